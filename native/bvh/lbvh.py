@@ -1,0 +1,166 @@
+"""BVH v1: a linear BVH from Morton codes (Karras, "Maximizing Parallelism in the Construction of
+BVHs, Octrees, and k-d Trees", HPG 2012), as Warp kernels for CPU and CUDA.
+
+Steps: centroid bounds → 30-bit Morton codes → one radix sort (code, primitive id) → every internal
+node finds its range and split independently → boxes bottom-up (``refit.propagate_bounds``).
+One primitive per leaf; later builders (HLBVH2, grid SAH) emit the same ``Bvh2`` layout.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from ..intrinsics import count_leading_zeros
+from .layout import NO_PARENT, Bvh2, encode_leaf
+from .refit import refit_bottom_up
+
+MORTON_BITS_PER_AXIS = 10
+MORTON_GRID = float(1 << MORTON_BITS_PER_AXIS)
+CENTROID_CHUNK = 256  # primitives reduced per thread before one atomic, to keep contention low
+
+
+@wp.func
+def expand_bits_10(v: int) -> int:
+    """Spread the low 10 bits of v so two zeros separate each (…x9 0 0 x8 0 0 …)."""
+    v = (v | (v << 16)) & 0x030000FF
+    v = (v | (v << 8)) & 0x0300F00F
+    v = (v | (v << 4)) & 0x030C30C3
+    v = (v | (v << 2)) & 0x09249249
+    return v
+
+
+@wp.func
+def morton_code_30(p: wp.vec3) -> int:
+    """Interleaved x, y, z in [0, 1): x takes the highest bit."""
+    top = MORTON_GRID - 1.0
+    x = int(wp.clamp(p[0] * MORTON_GRID, 0.0, top))
+    y = int(wp.clamp(p[1] * MORTON_GRID, 0.0, top))
+    z = int(wp.clamp(p[2] * MORTON_GRID, 0.0, top))
+    return (expand_bits_10(x) << 2) | (expand_bits_10(y) << 1) | expand_bits_10(z)
+
+
+@wp.kernel
+def reduce_centroid_bounds(prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3), count: int,
+                           out_lo: wp.array(dtype=wp.vec3), out_hi: wp.array(dtype=wp.vec3)):
+    chunk = wp.tid()
+    start = chunk * CENTROID_CHUNK
+    end = wp.min(start + CENTROID_CHUNK, count)
+    c = 0.5 * (prim_lo[start] + prim_hi[start])
+    lo = c
+    hi = c
+    for i in range(start + 1, end):
+        c = 0.5 * (prim_lo[i] + prim_hi[i])
+        lo = wp.min(lo, c)
+        hi = wp.max(hi, c)
+    wp.atomic_min(out_lo, 0, lo)
+    wp.atomic_max(out_hi, 0, hi)
+
+
+@wp.kernel
+def compute_morton_codes(prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3),
+                         centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
+                         keys: wp.array(dtype=int), values: wp.array(dtype=int)):
+    i = wp.tid()
+    lo = centroid_lo[0]
+    extent = centroid_hi[0] - lo
+    inv = wp.vec3(0.0)
+    for k in range(3):
+        if extent[k] > 0.0:
+            inv[k] = 1.0 / extent[k]
+    c = 0.5 * (prim_lo[i] + prim_hi[i])
+    keys[i] = morton_code_30(wp.cw_mul(c - lo, inv))
+    values[i] = i
+
+
+@wp.func
+def common_prefix(keys: wp.array(dtype=int), n: int, i: int, j: int) -> int:
+    """Karras' delta: shared leading bits of codes i and j, ties broken by index; -1 outside [0, n)."""
+    if j < 0 or j >= n:
+        return -1
+    a = keys[i]
+    b = keys[j]
+    if a == b:
+        return 32 + count_leading_zeros(i ^ j)
+    return count_leading_zeros(a ^ b)
+
+
+@wp.kernel
+def emit_hierarchy(keys: wp.array(dtype=int), n: int, children: wp.array2d(dtype=int),
+                   node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int)):
+    """Internal node i covers the sorted range [min(i,j), max(i,j)] and splits at gamma (Karras, Fig. 4)."""
+    i = wp.tid()
+    d = 1
+    if common_prefix(keys, n, i, i + 1) < common_prefix(keys, n, i, i - 1):
+        d = -1
+    delta_min = common_prefix(keys, n, i, i - d)
+    l_max = int(2)
+    while common_prefix(keys, n, i, i + l_max * d) > delta_min:
+        l_max *= 2
+    length = int(0)
+    t = l_max // 2
+    while t >= 1:
+        if common_prefix(keys, n, i, i + (length + t) * d) > delta_min:
+            length += t
+        t = t // 2
+    j = i + length * d
+    delta_node = common_prefix(keys, n, i, j)
+    split = int(0)
+    step = length
+    while step > 1:
+        step = (step + 1) // 2
+        if common_prefix(keys, n, i, i + (split + step) * d) > delta_node:
+            split += step
+    gamma = i + split * d + wp.min(d, 0)
+    first = wp.min(i, j)
+    last = wp.max(i, j)
+    if first == gamma:
+        children[i, 0] = encode_leaf(gamma, 1)
+        leaf_parent[gamma] = i * 2
+    else:
+        children[i, 0] = gamma
+        node_parent[gamma] = i * 2
+    if last == gamma + 1:
+        children[i, 1] = encode_leaf(gamma + 1, 1)
+        leaf_parent[gamma + 1] = i * 2 + 1
+    else:
+        children[i, 1] = gamma + 1
+        node_parent[gamma + 1] = i * 2 + 1
+    if i == 0:
+        node_parent[0] = NO_PARENT
+
+
+def build_lbvh(prim_lo: wp.array, prim_hi: wp.array) -> Bvh2:
+    """A Bvh2 over primitive boxes ``prim_lo``/``prim_hi`` (vec3 [P], P >= 1) on their device."""
+    device = prim_lo.device
+    n = int(prim_lo.shape[0])
+    if n < 1:
+        raise ValueError("build_lbvh needs at least one primitive")
+    node_count = max(n - 1, 1)
+    keys = wp.empty(2 * n, dtype=int, device=device)
+    values = wp.empty(2 * n, dtype=int, device=device)
+    children = wp.empty((node_count, 2), dtype=int, device=device)
+    node_parent = wp.empty(node_count, dtype=int, device=device)
+    # A one-primitive tree has one internal node whose two slots are both that primitive's leaf.
+    leaf_parent = wp.empty(max(n, 2), dtype=int, device=device)
+    bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
+    root_box = wp.empty(2, dtype=wp.vec3, device=device)
+
+    centroid_lo = wp.array([wp.vec3(np.inf)], dtype=wp.vec3, device=device)
+    centroid_hi = wp.array([wp.vec3(-np.inf)], dtype=wp.vec3, device=device)
+    chunks = (n + CENTROID_CHUNK - 1) // CENTROID_CHUNK
+    wp.launch(reduce_centroid_bounds, dim=chunks, inputs=[prim_lo, prim_hi, n, centroid_lo, centroid_hi],
+              device=device)
+    wp.launch(compute_morton_codes, dim=n, inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, keys, values],
+              device=device)
+    wp.utils.radix_sort_pairs(keys, values, n)
+    if n == 1:
+        children.assign(np.array([[~0, ~0]], dtype=np.int32))  # leaf (first 0, count 1) in both slots
+        node_parent.fill_(NO_PARENT)
+        leaf_parent.assign(np.array([0, 1], dtype=np.int32))
+    else:
+        wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, children, node_parent, leaf_parent], device=device)
+    prim_order = wp.clone(values[:n])
+    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, root_box, "lbvh", n)
+    refit_bottom_up(tree, prim_lo, prim_hi)
+    return tree

@@ -1,0 +1,97 @@
+"""Bottom-up box propagation: the last step of every build and, on its own, the refit of a tree whose
+primitives moved but kept their topology.
+
+One thread per leaf computes the leaf's box, stores it in its parent's slot, then bumps the parent's
+arrival counter; the second thread to arrive unions both slots and climbs on, so every node is written
+exactly once (Karras 2012, sec. 4). A device-wide fence before each arrival and atomic (L2) reads of
+the sibling's slot make the sibling's box visible across SMs.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from ..intrinsics import thread_fence
+from .layout import LEAF_COUNT_BITS, LEAF_COUNT_MASK, Bvh2
+
+
+@wp.func
+def store_child_box(bounds: wp.array(dtype=float), node: int, side: int, lo: wp.vec3, hi: wp.vec3):
+    base = node * 12 + side * 4
+    bounds[base + 0] = lo[0]
+    bounds[base + 1] = hi[0]
+    bounds[base + 2] = lo[1]
+    bounds[base + 3] = hi[1]
+    bounds[node * 12 + 8 + side * 2] = lo[2]
+    bounds[node * 12 + 9 + side * 2] = hi[2]
+
+
+@wp.func
+def load_child_box_coherent(bounds: wp.array(dtype=float), node: int, side: int):
+    """Read a slot another thread wrote, through L2 (atomic add of zero), never a stale L1 line."""
+    base = node * 12 + side * 4
+    zbase = node * 12 + 8 + side * 2
+    lo = wp.vec3(wp.atomic_add(bounds, base + 0, 0.0), wp.atomic_add(bounds, base + 2, 0.0),
+                 wp.atomic_add(bounds, zbase, 0.0))
+    hi = wp.vec3(wp.atomic_add(bounds, base + 1, 0.0), wp.atomic_add(bounds, base + 3, 0.0),
+                 wp.atomic_add(bounds, zbase + 1, 0.0))
+    return lo, hi
+
+
+@wp.kernel
+def propagate_bounds(leaf_parent: wp.array(dtype=int), children: wp.array2d(dtype=int),
+                     prim_order: wp.array(dtype=int), prim_lo: wp.array(dtype=wp.vec3),
+                     prim_hi: wp.array(dtype=wp.vec3), node_parent: wp.array(dtype=int),
+                     arrivals: wp.array(dtype=int), bounds: wp.array(dtype=float),
+                     root_box: wp.array(dtype=wp.vec3)):
+    leaf = wp.tid()
+    link = leaf_parent[leaf]
+    node = link >> 1
+    side = link & 1
+    code = ~children[node, side]
+    first = code >> LEAF_COUNT_BITS
+    count = (code & LEAF_COUNT_MASK) + 1
+    lo = prim_lo[prim_order[first]]
+    hi = prim_hi[prim_order[first]]
+    for k in range(1, count):
+        lo = wp.min(lo, prim_lo[prim_order[first + k]])
+        hi = wp.max(hi, prim_hi[prim_order[first + k]])
+    while True:
+        store_child_box(bounds, node, side, lo, hi)
+        thread_fence()
+        if wp.atomic_add(arrivals, node, 1) == 0:
+            return
+        thread_fence()
+        other_lo, other_hi = load_child_box_coherent(bounds, node, 1 - side)
+        lo = wp.min(lo, other_lo)
+        hi = wp.max(hi, other_hi)
+        link = node_parent[node]
+        if link < 0:
+            root_box[0] = lo
+            root_box[1] = hi
+            return
+        node = link >> 1
+        side = link & 1
+
+
+@wp.kernel
+def compute_triangle_bounds(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dtype=wp.int32),
+                            prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3)):
+    t = wp.tid()
+    a = positions[triangles[t, 0]]
+    b = positions[triangles[t, 1]]
+    c = positions[triangles[t, 2]]
+    prim_lo[t] = wp.min(wp.min(a, b), c)
+    prim_hi[t] = wp.max(wp.max(a, b), c)
+
+
+def refit_bottom_up(tree: Bvh2, prim_lo: wp.array, prim_hi: wp.array, arrivals: wp.array | None = None) -> None:
+    """Recompute every box of ``tree`` from primitive boxes; topology and prim_order stay."""
+    device = tree.children.device
+    if arrivals is None:
+        arrivals = wp.zeros(tree.node_count, dtype=int, device=device)
+    else:
+        arrivals.zero_()
+    wp.launch(propagate_bounds, dim=tree.leaf_count, device=device,
+              inputs=[tree.leaf_parent, tree.children, tree.prim_order, prim_lo, prim_hi, tree.node_parent,
+                      arrivals, tree.bounds.flatten(), tree.root_box])

@@ -1,0 +1,32 @@
+"""Which Warp device renders: CUDA when Warp sees a GPU (or the user asks for it), else the CPU."""
+
+from __future__ import annotations
+
+import warp as wp
+
+DEVICE_CHOICES = ("auto", "cpu", "cuda")
+
+
+def init_warp() -> None:
+    """Initialise Warp once, quietly (its banner would flood Blender's console)."""
+    wp.config.quiet = True
+    wp.init()
+
+
+def pick_device(preference: str = "auto") -> wp.Device:
+    if preference not in DEVICE_CHOICES:
+        raise ValueError(f"device '{preference}' is not one of {DEVICE_CHOICES}")
+    init_warp()
+    if preference == "cpu":
+        return wp.get_device("cpu")
+    if wp.is_cuda_available():
+        return wp.get_device("cuda:0")
+    if preference == "cuda":
+        raise RuntimeError("device 'cuda' was asked for but Warp sees no CUDA GPU")
+    return wp.get_device("cpu")
+
+
+def describe(device: wp.Device) -> str:
+    if device.is_cuda:
+        return f"GPU ({device.name})"
+    return "CPU (Warp CPU backend)"

@@ -1,0 +1,271 @@
+"""The device-side geometry of one scene, kept from frame to frame: per-mesh vertex and triangle
+buffers, per-mesh BVHs (bottom level), the top-level BVH over instances, and per-triangle shading data.
+
+This module owns every geometry buffer. Meshes live concatenated in pool arrays; each ``MeshSlot``
+holds views into them, so a refit writes straight into what the tracer reads. Per frame, each mesh's
+``ChangeKind`` decides the work (Cycles' ``device_update_bvh`` in spirit):
+  unchanged → nothing; positions → upload + refit, or rebuild when the refit tree's SAH cost grew
+  past ``REBUILD_SAH_GROWTH`` times the cost right after its last build; topology/added → rebuild.
+The top level is rebuilt every frame: it is small next to the meshes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from ..bvh import Bvh2, build_bvh, refit_bottom_up, sah_cost, triangle_bounds
+from ..scene import ChangeKind, MeshArrays, SceneArrays
+from ..trace import SceneGeometry
+
+REBUILD_SAH_GROWTH = 1.5
+
+
+@dataclass
+class MeshSlot:
+    key: str
+    vertex_count: int
+    triangle_count: int
+    bvh: Bvh2
+    positions: wp.array  # vec3 [V], view into the pool once packed
+    triangles: wp.array  # vec3i [T]
+    sah_after_build: float
+    has_normals: bool
+
+
+@dataclass
+class FrameStats:
+    """What one update did, for the per-frame log line and tests."""
+
+    built: list[str] = field(default_factory=list)
+    refit: list[str] = field(default_factory=list)
+    unchanged: list[str] = field(default_factory=list)
+    removed: list[str] = field(default_factory=list)
+    bvh_seconds: float = 0.0
+    triangles: int = 0
+    instances: int = 0
+
+
+@wp.kernel
+def compute_instance_bounds(mesh_box: wp.array2d(dtype=wp.vec3), instance_mesh: wp.array(dtype=int),
+                            to_world: wp.array(dtype=wp.mat44), lo_out: wp.array(dtype=wp.vec3),
+                            hi_out: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    m = instance_mesh[i]
+    lo = mesh_box[m, 0]
+    hi = mesh_box[m, 1]
+    xf = to_world[i]
+    out_lo = wp.vec3(1.0e38)
+    out_hi = wp.vec3(-1.0e38)
+    for corner in range(8):
+        p = wp.vec3(wp.where((corner & 1) != 0, hi[0], lo[0]), wp.where((corner & 2) != 0, hi[1], lo[1]),
+                    wp.where((corner & 4) != 0, hi[2], lo[2]))
+        q = wp.transform_point(xf, p)
+        out_lo = wp.min(out_lo, q)
+        out_hi = wp.max(out_hi, q)
+    lo_out[i] = out_lo
+    hi_out[i] = out_hi
+
+
+def _sah(tree: Bvh2) -> float:
+    return sah_cost(tree.to_host())
+
+
+class GeometryPool:
+    """All geometry of one scene on one device. ``update`` applies a frame; ``view`` is what kernels read."""
+
+    def __init__(self, device: wp.Device, builder: str = "lbvh"):
+        self.device = device
+        self.builder = builder
+        self.slots: dict[str, MeshSlot] = {}
+        self.order: list[str] = []
+        self.geometry: SceneGeometry | None = None
+        self._pool: dict[str, wp.array] = {}
+        self._tlas: Bvh2 | None = None
+        self._instances: dict[str, wp.array] = {}
+        self.shading: dict[str, wp.array] = {}
+
+    # -- per mesh --------------------------------------------------------------------------------
+    def _build_slot(self, mesh: MeshArrays) -> MeshSlot:
+        positions = wp.array(mesh.positions, dtype=wp.vec3, device=self.device)
+        triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.vec3i, device=self.device)
+        lo, hi = triangle_bounds(positions, triangles.view(wp.int32))
+        tree = build_bvh(lo, hi, self.builder)
+        return MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, positions, triangles,
+                        _sah(tree), mesh.corner_normals is not None)
+
+    def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays) -> bool:
+        """Upload new positions and refit; False when the tree degraded and must be rebuilt."""
+        slot.positions.assign(wp.array(mesh.positions, dtype=wp.vec3, device=self.device))
+        lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
+        refit_bottom_up(slot.bvh, lo, hi)
+        return _sah(slot.bvh) <= REBUILD_SAH_GROWTH * slot.sah_after_build
+
+    # -- per frame -------------------------------------------------------------------------------
+    def update(self, scene: SceneArrays) -> FrameStats:
+        stats = FrameStats()
+        start = time.perf_counter()
+        keys = [m.key for m in scene.meshes]
+        for key in list(self.slots):
+            if key not in keys:
+                del self.slots[key]
+                stats.removed.append(key)
+        repack = bool(stats.removed) or keys != self.order
+        for mesh in scene.meshes:
+            slot = self.slots.get(mesh.key)
+            changed_shape = slot is not None and (slot.vertex_count != len(mesh.positions)
+                                                  or slot.triangle_count != mesh.triangle_count)
+            if slot is None or mesh.change in (ChangeKind.TOPOLOGY, ChangeKind.ADDED) or changed_shape:
+                self.slots[mesh.key] = self._build_slot(mesh)
+                stats.built.append(mesh.key)
+                repack = True
+            elif mesh.change == ChangeKind.POSITIONS:
+                if self._refit_slot(slot, mesh):
+                    stats.refit.append(mesh.key)
+                else:
+                    self.slots[mesh.key] = self._build_slot(mesh)
+                    stats.built.append(mesh.key)
+                    repack = True
+            else:
+                stats.unchanged.append(mesh.key)
+        if repack:
+            self.order = keys
+            self._pack()
+        self._update_shading(scene, repack or any(m.change != ChangeKind.UNCHANGED for m in scene.meshes))
+        self._update_instances(scene)
+        wp.synchronize_device(self.device)
+        stats.bvh_seconds = time.perf_counter() - start
+        stats.triangles = scene.triangle_count
+        stats.instances = len(scene.instance_mesh)
+        return stats
+
+    def _pack(self) -> None:
+        """Concatenate every mesh's buffers into pool arrays and point the slots at views of them."""
+        slots = [self.slots[k] for k in self.order]
+        parts = {
+            "positions": [s.positions for s in slots], "triangles": [s.triangles for s in slots],
+            "bounds": [s.bvh.bounds.view(wp.vec4) for s in slots],
+            "children": [s.bvh.children.view(wp.vec2i) for s in slots],
+            "prim_order": [s.bvh.prim_order for s in slots],
+        }
+        pool: dict[str, wp.array] = {}
+        offsets: dict[str, list[int]] = {}
+        for name, arrays in parts.items():
+            sizes = [int(a.shape[0]) for a in arrays]
+            offsets[name] = list(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int))
+            pool[name] = wp.empty(max(sum(sizes), 1), dtype=arrays[0].dtype, device=self.device)
+            for a, off, size in zip(arrays, offsets[name], sizes):
+                wp.copy(pool[name], a, dest_offset=off, count=size)
+        for i, s in enumerate(slots):
+            v, t = offsets["positions"][i], offsets["triangles"][i]
+            s.positions = pool["positions"][v:v + s.vertex_count]
+            s.triangles = pool["triangles"][t:t + s.triangle_count]
+            n, p = offsets["bounds"][i], offsets["prim_order"][i]
+            nodes = s.bvh.node_count
+            s.bvh.bounds = _float_rows(pool["bounds"], n, 3 * nodes)
+            s.bvh.children = _int_pairs(pool["children"], offsets["children"][i], nodes)
+            s.bvh.prim_order = pool["prim_order"][p:p + s.bvh.prim_order.shape[0]]
+        self._pool = pool
+        self._offsets = {
+            "node": wp.array(np.array([o // 3 for o in offsets["bounds"]], np.int32), dtype=int, device=self.device),
+            "prim": wp.array(np.array(offsets["prim_order"], np.int32), dtype=int, device=self.device),
+            "triangle": wp.array(np.array(offsets["triangles"], np.int32), dtype=int, device=self.device),
+            "vertex": wp.array(np.array(offsets["positions"], np.int32), dtype=int, device=self.device),
+        }
+
+    def _update_shading(self, scene: SceneArrays, changed: bool) -> None:
+        """Per-triangle material ids and (where a mesh has them) corner normals, concatenated like triangles."""
+        if not changed and self.shading:
+            return
+        meshes = {m.key: m for m in scene.meshes}
+        ordered = [meshes[k] for k in self.order]
+        material = np.concatenate([m.material_indices for m in ordered]).astype(np.int32)
+        normal_base = np.full(len(ordered), -1, np.int32)
+        normal_parts, cursor = [], 0
+        for i, m in enumerate(ordered):
+            if m.corner_normals is not None:
+                normal_base[i] = cursor
+                normal_parts.append(m.corner_normals.reshape(-1, 3).astype(np.float32))
+                cursor += m.triangle_count
+        normals = np.concatenate(normal_parts) if normal_parts else np.zeros((3, 3), np.float32)
+        self.shading = {
+            "triangle_material": wp.array(material, dtype=int, device=self.device),
+            "mesh_normal_base": wp.array(normal_base, dtype=int, device=self.device),
+            "corner_normals": wp.array(normals, dtype=wp.vec3, device=self.device),
+        }
+
+    def _update_instances(self, scene: SceneArrays) -> None:
+        n = len(scene.instance_mesh)
+        index = {k: i for i, k in enumerate(self.order)}
+        remap = np.array([index[m.key] for m in scene.meshes], np.int32)
+        instance_mesh = remap[scene.instance_mesh] if n else np.zeros(0, np.int32)
+        to_world = np.zeros((max(n, 1), 4, 4), np.float32)
+        to_world[:, 3, 3] = 1.0
+        to_world[:n, :3, :] = scene.instance_to_world
+        if n == 0:
+            to_world[0, :3, :3] = np.eye(3)
+        world_to_object = np.linalg.inv(to_world.astype(np.float64)).astype(np.float32)
+        boxes = np.stack([self.slots[k].bvh.root_box.numpy() for k in self.order]) if self.order else \
+            np.zeros((1, 2, 3), np.float32)
+        d = self.device
+        self._instances = {
+            "mesh": wp.array(instance_mesh if n else np.zeros(1, np.int32), dtype=int, device=d),
+            "to_world": wp.array(to_world, dtype=wp.mat44, device=d),
+            "world_to_object": wp.array(world_to_object, dtype=wp.mat44, device=d),
+        }
+        if n == 0:
+            self._tlas = None
+            self.geometry = None
+            return
+        lo = wp.empty(n, dtype=wp.vec3, device=d)
+        hi = wp.empty(n, dtype=wp.vec3, device=d)
+        wp.launch(compute_instance_bounds, dim=n, device=d,
+                  inputs=[wp.array(boxes, dtype=wp.vec3, device=d), self._instances["mesh"],
+                          self._instances["to_world"], lo, hi])
+        self._tlas = build_bvh(lo, hi, "lbvh")
+        g = SceneGeometry()
+        g.blas_bounds = self._pool["bounds"]
+        g.blas_children = self._pool["children"]
+        g.blas_prim_order = self._pool["prim_order"]
+        g.positions = self._pool["positions"]
+        g.triangles = self._pool["triangles"]
+        g.mesh_node_base = self._offsets["node"]
+        g.mesh_prim_base = self._offsets["prim"]
+        g.mesh_triangle_base = self._offsets["triangle"]
+        g.mesh_vertex_base = self._offsets["vertex"]
+        g.tlas_bounds = self._tlas.bounds.view(wp.vec4)
+        g.tlas_children = self._tlas.children.view(wp.vec2i)
+        g.tlas_prim_order = self._tlas.prim_order
+        g.instance_mesh = self._instances["mesh"]
+        g.world_to_object = self._instances["world_to_object"]
+        self.geometry = g
+
+    @property
+    def instance_to_world(self) -> wp.array:
+        return self._instances["to_world"]
+
+    @property
+    def nbytes(self) -> int:
+        arrays = list(self._pool.values()) + list(self._instances.values()) + list(self.shading.values())
+        trees = sum(s.bvh.leaf_parent.capacity + s.bvh.node_parent.capacity for s in self.slots.values())
+        return sum(a.capacity for a in arrays) + trees + (self._tlas.nbytes if self._tlas else 0)
+
+    def release(self) -> None:
+        """Drop every device buffer this pool owns."""
+        self.slots.clear()
+        self.order = []
+        self._pool, self._instances, self.shading = {}, {}, {}
+        self._tlas = None
+        self.geometry = None
+
+
+def _float_rows(vec4_pool: wp.array, first_row: int, rows: int) -> wp.array:
+    """A float32 [rows, 4] view of ``rows`` vec4 entries of the pool, as Bvh2.bounds expects."""
+    return vec4_pool[first_row:first_row + rows].view(wp.float32)
+
+
+def _int_pairs(pair_pool: wp.array, first: int, count: int) -> wp.array:
+    return pair_pool[first:first + count].view(wp.int32)

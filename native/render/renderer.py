@@ -1,0 +1,191 @@
+"""The renderer: per-scene state kept across frames and viewport redraws, and progressive rendering.
+
+Use: ``update(scene)`` with each frame's SceneArrays (per-mesh ``ChangeKind`` says what changed), then
+``render(on_pass, should_stop)``; ``set_camera`` restarts accumulation for a camera move without
+touching geometry. Work is cut into launches of about ``LAUNCH_TARGET_SECONDS`` so ``should_stop`` (Esc)
+is checked several times a second even on the CPU backend.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import warp as wp
+
+from ..device import pick_device
+from ..integrator.lights import LightArrays, build_light_arrays
+from ..integrator.pathtracer import CameraParams, Lights, SceneFeatures, Shading, path_trace_kernel
+from ..integrator.sampling import blackman_harris_filter_table
+from ..scene import Camera, SceneArrays, screen_window
+from .film import Film
+from .geometry import FrameStats, GeometryPool
+
+LAUNCH_TARGET_SECONDS = 0.08
+FIRST_LAUNCH_PIXELS = 1024
+DEFAULT_CAMERA = Camera(to_world=np.array([[1, 0, 0, 0], [0, 0, -1, -10], [0, 1, 0, 0], [0, 0, 0, 1]], np.float64))
+
+
+@dataclass
+class RenderReport:
+    samples: int
+    seconds: float
+    cancelled: bool
+    launches: int
+
+
+def progressive_pass_sizes(total: int) -> list[int]:
+    """1, 1, 2, 4, ... samples per pass (each pass a full, viewable image), capped at 64, summing to total."""
+    sizes, done, step = [], 0, 1
+    while done < total:
+        n = min(step, total - done, 64)
+        sizes.append(n)
+        done += n
+        if len(sizes) > 1:
+            step *= 2
+    return sizes
+
+
+class Renderer:
+    def __init__(self, device: str | wp.Device = "auto", builder: str = "lbvh"):
+        self.device = device if isinstance(device, wp.Device) else pick_device(device)
+        self.pool = GeometryPool(self.device, builder)
+        self.scene: SceneArrays | None = None
+        self.film: Film | None = None
+        self._lights: LightArrays | None = None
+        self._shading: Shading | None = None
+        self._camera: CameraParams | None = None
+        self._filter_table: wp.array | None = None
+        self._filter_width: float | None = None
+        self._pixels_per_launch = FIRST_LAUNCH_PIXELS
+
+    # -- scene -----------------------------------------------------------------------------------
+    def update(self, scene: SceneArrays) -> FrameStats:
+        """Apply one frame. Raises SceneError (before touching device state) if the scene is invalid."""
+        scene.validate()
+        with wp.ScopedDevice(self.device):
+            stats = self.pool.update(scene)
+            self.scene = scene
+            self._lights = build_light_arrays(scene, self.device)
+            self._shading = self._make_shading(scene)
+            self.set_camera(scene.camera)
+        return stats
+
+    def _make_shading(self, scene: SceneArrays) -> Shading:
+        sh = Shading()
+        sh.instance_to_world = self.pool.instance_to_world
+        sh.triangle_material = self.pool.shading["triangle_material"]
+        sh.mesh_normal_base = self.pool.shading["mesh_normal_base"]
+        sh.corner_normals = self.pool.shading["corner_normals"]
+        sh.base_color = wp.array(np.array([m.base_color for m in scene.materials], np.float32), dtype=wp.vec3,
+                                 device=self.device)
+        sh.emission = wp.array(np.array([m.emission for m in scene.materials], np.float32), dtype=wp.vec3,
+                               device=self.device)
+        sh.world_color = wp.vec3(*scene.world_color)
+        return sh
+
+    def set_camera(self, camera: Camera | None) -> None:
+        """Point the camera (None: a default one) and restart accumulation."""
+        s = self.scene.settings
+        window = screen_window(camera or DEFAULT_CAMERA, s.width, s.height, s.pixel_aspect)
+        cam = CameraParams()
+        m = np.eye(4, dtype=np.float32)
+        m[:3, :] = window.camera_to_world
+        cam.to_world = wp.mat44(m)
+        cam.half_x, cam.half_y = window.half_x, window.half_y
+        cam.center_x, cam.center_y = window.center_x, window.center_y
+        cam.orthographic = int(window.orthographic)
+        cam.clip_start, cam.clip_end = window.clip_start, window.clip_end
+        self._camera = cam
+        if self.film is None or (self.film.width, self.film.height) != (s.width, s.height):
+            self.film = Film(s.width, s.height, self.device)
+        else:
+            self.film.reset()
+        if self._filter_width != s.filter_width:
+            self._filter_table = wp.array(blackman_harris_filter_table(s.filter_width), dtype=float,
+                                          device=self.device)
+            self._filter_width = s.filter_width
+
+    def features(self) -> SceneFeatures:
+        has_lights, has_emitters = self._lights.feature_flags
+        return SceneFeatures(has_lights, has_emitters, any(m.corner_normals is not None for m in self.scene.meshes))
+
+    # -- rendering -------------------------------------------------------------------------------
+    def render(self, on_pass: Callable[[int], None] | None = None,
+               should_stop: Callable[[], bool] | None = None, samples: int | None = None) -> RenderReport:
+        """Add ``samples`` (default: the scene's) per pixel in progressive passes."""
+        total = samples if samples is not None else self.scene.settings.samples
+        start = time.perf_counter()
+        launches = 0
+        for pass_samples in progressive_pass_sizes(total):
+            cancelled, n = self._render_pass(pass_samples, should_stop)
+            launches += n
+            if cancelled:
+                return RenderReport(self.film.samples, time.perf_counter() - start, True, launches)
+            self.film.samples += pass_samples
+            if on_pass is not None:
+                on_pass(self.film.samples)
+        return RenderReport(self.film.samples, time.perf_counter() - start, False, launches)
+
+    def _render_pass(self, samples: int, should_stop: Callable[[], bool] | None) -> tuple[bool, int]:
+        """One pass over every pixel; False-then-count, or True when stopped (the pass is dropped)."""
+        s = self.scene.settings
+        pixel_count = s.width * s.height
+        if self.pool.geometry is None:
+            # Nothing to intersect: every pixel sees the world.
+            self.film.sums.assign(np.tile(np.float32(self.scene.world_color) * (self.film.samples + samples),
+                                          (pixel_count, 1)))
+            return False, 0
+        kernel = path_trace_kernel(self.features())
+        backup = wp.clone(self.film.sums)
+        first, launches = 0, 0
+        while first < pixel_count:
+            count = min(self._pixels_per_launch, pixel_count - first)
+            t0 = time.perf_counter()
+            wp.launch(kernel, dim=count, device=self.device,
+                      inputs=[self.pool.geometry, self._shading, self._light_struct(), self._camera,
+                              self._filter_table, s.width, s.height, first, self.film.samples, samples,
+                              s.max_bounces, s.seed, self.film.sums])
+            wp.synchronize_device(self.device)
+            self._adapt_launch_size(count * samples, time.perf_counter() - t0, samples)
+            first += count
+            launches += 1
+            if should_stop is not None and should_stop():
+                self.film.sums.assign(backup)
+                return True, launches
+        return False, launches
+
+    def _adapt_launch_size(self, pixel_samples: int, seconds: float, samples: int) -> None:
+        rate = pixel_samples / max(seconds, 1e-6)
+        target = int(rate * LAUNCH_TARGET_SECONDS / max(samples, 1))
+        self._pixels_per_launch = int(np.clip(target, 64, 1 << 24))
+
+    def _light_struct(self) -> Lights:
+        la = self._lights
+        lights = Lights()
+        lights.light_type, lights.color = la.light_type, la.light_color
+        lights.position, lights.direction, lights.count = la.light_position, la.light_direction, la.light_count
+        lights.emitter_instance, lights.emitter_triangle = la.emitter_instance, la.emitter_triangle
+        lights.emitter_cdf, lights.emitter_count = la.emitter_cdf, la.emitter_count
+        lights.emitter_total_power = max(la.emitter_total_power, 1e-30)
+        return lights
+
+    def image(self) -> np.ndarray:
+        """Mean radiance so far, float32 RGBA [H, W, 4], row 0 at the bottom."""
+        return self.film.pixels()
+
+    @property
+    def device_bytes(self) -> int:
+        return self.pool.nbytes + (self.film.sums.capacity if self.film else 0)
+
+    def release(self) -> None:
+        """Free every device buffer; the renderer can be updated again afterwards."""
+        self.pool.release()
+        if self.film is not None:
+            self.film.release()
+        self.film = None
+        self._lights = self._shading = self._camera = self._filter_table = None
+        self._filter_width = None
+        self.scene = None

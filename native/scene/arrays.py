@@ -1,0 +1,188 @@
+"""The scene model: plain numpy arrays and their invariants.
+
+Everything the core renders arrives as a ``SceneArrays``. Units and conventions follow Cycles:
+lengths in Blender units, light power in watts (point) or irradiance in W/m^2 (sun), emission and
+world colors as radiance (color times strength), a scene-linear film.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from ..errors import SceneError
+
+
+class ChangeKind(str, Enum):
+    """What happened to a mesh since the previous frame (export → renderer)."""
+
+    UNCHANGED = "unchanged"
+    POSITIONS = "positions"  # same topology signature: refit or rebuild by policy
+    TOPOLOGY = "topology"  # new triangles: rebuild
+    ADDED = "added"
+
+
+@dataclass
+class MeshArrays:
+    """One mesh in object space. ``key`` is stable across frames and shared by all its instances.
+
+    positions float32 [V,3]; triangles uint32 [T,3] (vertex indices); material_indices int32 [T]
+    (into ``SceneArrays.materials``); optional corner normals float32 [T,3,3] and UVs float32 [T,3,2].
+    """
+
+    key: str
+    positions: np.ndarray
+    triangles: np.ndarray
+    material_indices: np.ndarray
+    corner_normals: np.ndarray | None = None
+    corner_uvs: np.ndarray | None = None
+    change: ChangeKind = ChangeKind.ADDED
+
+    @property
+    def triangle_count(self) -> int:
+        return int(self.triangles.shape[0])
+
+
+@dataclass
+class Material:
+    """Diffuse base color (linear RGB) and emitted radiance (color times strength)."""
+
+    name: str
+    base_color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    emission: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def is_emissive(self) -> bool:
+        return max(self.emission) > 0.0
+
+
+class LightType(str, Enum):
+    POINT = "point"  # radius 0; power in W, emitted uniformly: intensity = power / (4 pi)
+    SUN = "sun"  # angle 0; irradiance in W/m^2 on a surface facing it
+
+
+@dataclass
+class Light:
+    name: str
+    type: LightType
+    color: tuple[float, float, float]  # color times power (point) or strength (sun)
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    direction: tuple[float, float, float] = (0.0, 0.0, -1.0)  # the way the sun's light travels
+
+
+class CameraType(str, Enum):
+    PERSPECTIVE = "perspective"
+    ORTHOGRAPHIC = "orthographic"
+
+
+class SensorFit(str, Enum):
+    AUTO = "auto"
+    HORIZONTAL = "horizontal"
+    VERTICAL = "vertical"
+
+
+@dataclass
+class Camera:
+    """A Blender camera: looks down its local -Z with +Y up; ``to_world`` is its 4x4 world matrix."""
+
+    to_world: np.ndarray = field(default_factory=lambda: np.eye(4, dtype=np.float64))
+    type: CameraType = CameraType.PERSPECTIVE
+    lens_mm: float = 50.0
+    ortho_scale: float = 7.3142857
+    sensor_width_mm: float = 36.0
+    sensor_height_mm: float = 24.0
+    sensor_fit: SensorFit = SensorFit.AUTO
+    shift_x: float = 0.0
+    shift_y: float = 0.0
+    clip_start: float = 0.1
+    clip_end: float = 1000.0
+
+
+@dataclass
+class RenderSettings:
+    width: int = 64
+    height: int = 64
+    samples: int = 16
+    max_bounces: int = 8
+    seed: int = 0
+    filter_width: float = 1.5  # Blackman-Harris width in pixels, as Cycles' default
+    pixel_aspect: float = 1.0
+
+
+@dataclass
+class SceneArrays:
+    """All a frame needs. ``instance_mesh`` int32 [N] indexes ``meshes``; ``instance_to_world`` float32 [N,3,4]."""
+
+    meshes: list[MeshArrays] = field(default_factory=list)
+    instance_mesh: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int32))
+    instance_to_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 4), np.float32))
+    materials: list[Material] = field(default_factory=lambda: [Material("default")])
+    lights: list[Light] = field(default_factory=list)
+    camera: Camera | None = None
+    world_color: tuple[float, float, float] = (0.05, 0.05, 0.05)
+    settings: RenderSettings = field(default_factory=RenderSettings)
+
+    @property
+    def triangle_count(self) -> int:
+        """Triangles in the scene counted per instance."""
+        counts = np.array([m.triangle_count for m in self.meshes], dtype=np.int64)
+        return int(counts[self.instance_mesh].sum()) if len(self.instance_mesh) else 0
+
+    def replace(self, **changes) -> "SceneArrays":
+        return dataclasses.replace(self, **changes)
+
+    def validate(self) -> None:
+        """Raise SceneError naming the first object that breaks an invariant."""
+        for mesh in self.meshes:
+            problem = mesh_problem(mesh, len(self.materials))
+            if problem:
+                raise SceneError(f"mesh '{mesh.key}'", problem)
+        n = len(self.instance_mesh)
+        if self.instance_to_world.shape != (n, 3, 4):
+            raise SceneError("instances", f"transforms have shape {self.instance_to_world.shape}, expected ({n}, 3, 4)")
+        if n and (self.instance_mesh.min() < 0 or self.instance_mesh.max() >= len(self.meshes)):
+            raise SceneError("instances", "mesh index out of range")
+        if n and not np.isfinite(self.instance_to_world).all():
+            bad = int(np.flatnonzero(~np.isfinite(self.instance_to_world).reshape(n, -1).all(axis=1))[0])
+            raise SceneError(f"instance {bad}", "transform is not finite")
+        s = self.settings
+        if s.width < 1 or s.height < 1:
+            raise SceneError("render settings", f"resolution {s.width}x{s.height} must be at least 1x1")
+        if s.samples < 1:
+            raise SceneError("render settings", f"samples must be at least 1, got {s.samples}")
+        if s.max_bounces < 0:
+            raise SceneError("render settings", f"max_bounces must be at least 0, got {s.max_bounces}")
+        for light in self.lights:
+            if not np.isfinite(np.r_[light.color, light.position, light.direction]).all():
+                raise SceneError(f"light '{light.name}'", "color, position or direction is not finite")
+            if light.type == LightType.SUN and np.linalg.norm(light.direction) == 0.0:
+                raise SceneError(f"light '{light.name}'", "sun direction is zero")
+
+
+def mesh_problem(mesh: MeshArrays, material_count: int) -> str | None:
+    """The first broken invariant of ``mesh``, in words, or None. Used by validate and by export to skip."""
+    p, t = mesh.positions, mesh.triangles
+    if p.ndim != 2 or p.shape[1] != 3 or p.dtype != np.float32:
+        return f"positions must be float32 [V,3], got {p.dtype} {p.shape}"
+    if t.ndim != 2 or t.shape[1] != 3 or t.dtype != np.uint32:
+        return f"triangles must be uint32 [T,3], got {t.dtype} {t.shape}"
+    if t.shape[0] == 0:
+        return "has no triangles"
+    finite = np.isfinite(p).all(axis=1)
+    if not finite.all():
+        return f"{int((~finite).sum())} of {len(p)} vertices are not finite (NaN or infinite), e.g. vertex {int(np.flatnonzero(~finite)[0])}"
+    if int(t.max()) >= len(p):
+        return f"triangle vertex index {int(t.max())} is out of range for {len(p)} vertices"
+    m = mesh.material_indices
+    if m.shape != (t.shape[0],) or m.dtype != np.int32:
+        return f"material_indices must be int32 [T], got {m.dtype} {m.shape}"
+    if m.min() < 0 or m.max() >= material_count:
+        return f"material index {int(m.max())} is out of range for {material_count} materials"
+    if mesh.corner_normals is not None and mesh.corner_normals.shape != (t.shape[0], 3, 3):
+        return f"corner_normals must be [T,3,3], got {mesh.corner_normals.shape}"
+    if mesh.corner_uvs is not None and mesh.corner_uvs.shape != (t.shape[0], 3, 2):
+        return f"corner_uvs must be [T,3,2], got {mesh.corner_uvs.shape}"
+    return None

@@ -1,0 +1,125 @@
+"""Deterministic procedural scenes for tests, benchmarks and the demo when Blender is absent."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .arrays import Camera, ChangeKind, Light, LightType, Material, MeshArrays, RenderSettings, SceneArrays
+
+
+def quad(corner: np.ndarray, edge_u: np.ndarray, edge_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    p = np.array([corner, corner + edge_u, corner + edge_u + edge_v, corner + edge_v], np.float32)
+    return p, np.array([[0, 1, 2], [0, 2, 3]], np.uint32)
+
+
+def merge(parts: list[tuple[np.ndarray, np.ndarray, int]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Concatenate (positions, triangles, material) parts into one mesh's arrays."""
+    positions, triangles, materials, base = [], [], [], 0
+    for p, t, m in parts:
+        positions.append(p)
+        triangles.append(t + base)
+        materials.append(np.full(len(t), m, np.int32))
+        base += len(p)
+    return np.concatenate(positions), np.concatenate(triangles).astype(np.uint32), np.concatenate(materials)
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """A Blender camera matrix (looking down local -Z, +Y up) at ``eye`` facing ``target``."""
+    eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
+    back = eye - target
+    back /= np.linalg.norm(back)
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, np.cross(back, right), back, eye
+    return m
+
+
+CORNELL_MATERIALS = [Material("white", (0.8, 0.8, 0.8)), Material("red", (0.8, 0.1, 0.1)),
+                     Material("green", (0.1, 0.8, 0.1)), Material("emitter", (0.0, 0.0, 0.0), (4.0, 3.6, 3.0))]
+
+
+def cornell_box(width: int = 64, height: int = 64, samples: int = 16) -> SceneArrays:
+    """A 2 m box open towards the camera (-Y): diffuse walls, two blocks, an emissive quad below the
+    ceiling, a point light and a sun through the open side. Matches blend_scenes/make_cornell.py."""
+    v = np.array
+    parts = [
+        (*quad(v([-1, -1, 0.0]), v([2, 0, 0.0]), v([0, 2, 0.0])), 0),  # floor
+        (*quad(v([-1, -1, 2.0]), v([0, 2, 0.0]), v([2, 0, 0.0])), 0),  # ceiling
+        (*quad(v([-1, 1, 0.0]), v([2, 0, 0.0]), v([0, 0, 2.0])), 0),  # back
+        (*quad(v([-1, -1, 0.0]), v([0, 0, 2.0]), v([0, 2, 0.0])), 1),  # left, red
+        (*quad(v([1, -1, 0.0]), v([0, 2, 0.0]), v([0, 0, 2.0])), 2),  # right, green
+    ]
+    box_p, box_t, box_m = merge(parts)
+    light_p, light_t = quad(v([-0.3, -0.3, 1.98]), v([0.6, 0, 0.0]), v([0, 0.6, 0.0]))
+    block_p, block_t = box_mesh(v([0.6, 0.6, 1.2]))
+    meshes = [
+        MeshArrays("walls", box_p, box_t, box_m),
+        MeshArrays("emitter", light_p, light_t, np.full(2, 3, np.int32)),
+        MeshArrays("block", block_p, block_t, np.zeros(len(block_t), np.int32)),
+    ]
+    tall = _translate_rotate((-0.35, 0.3, 0.6), 0.3)
+    short = _translate_rotate((0.4, -0.3, 0.3), -0.25) @ np.diag([1.0, 1.0, 0.5, 1.0])
+    instances = np.array([np.eye(4)[:3], np.eye(4)[:3], tall[:3], short[:3]], np.float32)
+    camera = Camera(to_world=look_at((0.0, -4.2, 1.0), (0.0, 0.0, 1.0)), lens_mm=40.0)
+    lights = [Light("point", LightType.POINT, (60.0, 60.0, 60.0), position=(0.5, -0.5, 1.5)),
+              Light("sun", LightType.SUN, (1.5, 1.4, 1.2), direction=(0.3, 0.8, -0.5))]
+    return SceneArrays(meshes, np.array([0, 1, 2, 2], np.int32), instances, list(CORNELL_MATERIALS), lights,
+                       camera, (0.02, 0.02, 0.03),
+                       RenderSettings(width=width, height=height, samples=samples, max_bounces=8))
+
+
+def _translate_rotate(t, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    m = np.eye(4)
+    m[:2, :2] = [[c, -s], [s, c]]
+    m[:3, 3] = t
+    return m
+
+
+def box_mesh(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A closed box centred at the origin: 8 shared vertices, 12 outward-facing triangles."""
+    h = 0.5 * np.asarray(size, np.float64)
+    p = np.array([[x, y, z] for z in (-1, 1) for y in (-1, 1) for x in (-1, 1)], np.float32) * h
+    t = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
+                  [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]], np.uint32)
+    return p.astype(np.float32), t
+
+
+def uv_sphere(rings: int, segments: int, radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A closed UV sphere with shared poles: every edge is shared by exactly two triangles."""
+    theta = np.linspace(0, np.pi, rings + 1)[1:-1]
+    phi = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack([np.outer(np.sin(theta), np.cos(phi)), np.outer(np.sin(theta), np.sin(phi)),
+                     np.repeat(np.cos(theta)[:, None], segments, 1)], -1).reshape(-1, 3)
+    p = np.concatenate([[[0, 0, 1]], ring, [[0, 0, -1]]]) * radius
+    tris = []
+    j = np.arange(segments)
+    jn = (j + 1) % segments
+    tris += list(np.stack([np.zeros(segments, int), 1 + j, 1 + jn], 1))
+    for r in range(rings - 2):
+        a, b = 1 + r * segments, 1 + (r + 1) * segments
+        tris += list(np.stack([a + j, b + j, b + jn], 1)) + list(np.stack([a + j, b + jn, a + jn], 1))
+    south = len(p) - 1
+    last = 1 + (rings - 2) * segments
+    tris += list(np.stack([np.full(segments, south), last + jn, last + j], 1))
+    return p.astype(np.float32), np.array(tris, np.uint32)
+
+
+def displaced_grid(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """An n x n vertex height field with 2(n-1)^2 triangles: a large, deterministic benchmark mesh."""
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.linspace(-1, 1, n, dtype=np.float32), np.linspace(-1, 1, n, dtype=np.float32))
+    z = 0.05 * np.sin(7 * x) * np.cos(5 * y) + 0.01 * rng.standard_normal(x.shape).astype(np.float32)
+    p = np.stack([x, y, z], -1).reshape(-1, 3)
+    i = np.arange((n - 1) * (n - 1))
+    r, c = i // (n - 1), i % (n - 1)
+    a = r * n + c
+    t = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
+    return p.astype(np.float32), t.astype(np.uint32)
+
+
+def single_mesh_scene(positions: np.ndarray, triangles: np.ndarray, key: str = "mesh") -> SceneArrays:
+    """One mesh, one identity instance, default material: for ray-casting tests and benchmarks."""
+    mesh = MeshArrays(key, positions, triangles, np.zeros(len(triangles), np.int32), change=ChangeKind.ADDED)
+    return SceneArrays([mesh], np.zeros(1, np.int32), np.eye(4, dtype=np.float32)[None, :3])

@@ -1,0 +1,155 @@
+"""Closest-hit and any-hit traversal of the two-level structure (a top-level BVH over instances, one
+bottom-level BVH per mesh), one ray per thread with a short local stack, nearer child first.
+
+``SceneGeometry`` is the device view the tracer reads; ``native/render/geometry.py`` owns its arrays.
+Bottom-level trees are concatenated: mesh m's nodes start at ``mesh_node_base[m]``, its leaf slots at
+``mesh_prim_base[m]`` (of ``blas_prim_order``), its triangles at ``mesh_triangle_base[m]`` and its
+vertices at ``mesh_vertex_base[m]``; indices stored inside each tree are local to it. Instance rays are
+transformed, not renormalised, into object space, so ``t`` means the same at both levels.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from ..bvh.layout import LEAF_COUNT_BITS, LEAF_COUNT_MASK
+from .intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
+
+STACK_SIZE = 96
+NO_HIT = -1
+
+
+@wp.struct
+class SceneGeometry:
+    blas_bounds: wp.array(dtype=wp.vec4)
+    blas_children: wp.array(dtype=wp.vec2i)
+    blas_prim_order: wp.array(dtype=int)
+    positions: wp.array(dtype=wp.vec3)
+    triangles: wp.array(dtype=wp.vec3i)
+    mesh_node_base: wp.array(dtype=int)
+    mesh_prim_base: wp.array(dtype=int)
+    mesh_triangle_base: wp.array(dtype=int)
+    mesh_vertex_base: wp.array(dtype=int)
+    tlas_bounds: wp.array(dtype=wp.vec4)
+    tlas_children: wp.array(dtype=wp.vec2i)
+    tlas_prim_order: wp.array(dtype=int)
+    instance_mesh: wp.array(dtype=int)
+    world_to_object: wp.array(dtype=wp.mat44)
+
+
+@wp.struct
+class Hit:
+    t: float
+    instance: int  # NO_HIT when the ray missed
+    triangle: int  # local to the instance's mesh
+    b1: float  # barycentric weight of the triangle's second vertex
+    b2: float
+
+
+@wp.func
+def transform_ray_frame(m: wp.mat44, origin: wp.vec3, direction: wp.vec3) -> RayFrame:
+    o = wp.vec3(m[0, 0] * origin[0] + m[0, 1] * origin[1] + m[0, 2] * origin[2] + m[0, 3],
+                m[1, 0] * origin[0] + m[1, 1] * origin[1] + m[1, 2] * origin[2] + m[1, 3],
+                m[2, 0] * origin[0] + m[2, 1] * origin[1] + m[2, 2] * origin[2] + m[2, 3])
+    d = wp.vec3(m[0, 0] * direction[0] + m[0, 1] * direction[1] + m[0, 2] * direction[2],
+                m[1, 0] * direction[0] + m[1, 1] * direction[1] + m[1, 2] * direction[2],
+                m[2, 0] * direction[0] + m[2, 1] * direction[1] + m[2, 2] * direction[2])
+    return make_ray_frame(o, d)
+
+
+@wp.func
+def child_boxes(bounds: wp.array(dtype=wp.vec4), node: int):
+    n0 = bounds[3 * node + 0]
+    n1 = bounds[3 * node + 1]
+    n2 = bounds[3 * node + 2]
+    return (wp.vec3(n0[0], n0[2], n2[0]), wp.vec3(n0[1], n0[3], n2[1]),
+            wp.vec3(n1[0], n1[2], n2[2]), wp.vec3(n1[1], n1[3], n2[3]))
+
+
+@wp.func
+def trace_ray(geo: SceneGeometry, origin: wp.vec3, direction: wp.vec3, t_min: float, t_max: float,
+              any_hit: bool) -> Hit:
+    """Nearest hit in (t_min, t_max), or with ``any_hit`` the first one found (for shadow rays)."""
+    hit = Hit()
+    hit.t = t_max
+    hit.instance = NO_HIT
+    stack = wp.zeros(shape=STACK_SIZE, dtype=int)
+    sp = int(0)
+    world = make_ray_frame(origin, direction)
+    f = world
+    in_blas = bool(False)
+    blas_stack_floor = int(0)
+    instance = int(0)
+    node_base = int(0)
+    prim_base = int(0)
+    tri_base = int(0)
+    vert_base = int(0)
+    node = int(0)
+    done = bool(False)
+    while not done:
+        if node >= 0:
+            if in_blas:
+                l_lo, l_hi, r_lo, r_hi = child_boxes(geo.blas_bounds, node_base + node)
+                pair = geo.blas_children[node_base + node]
+            else:
+                l_lo, l_hi, r_lo, r_hi = child_boxes(geo.tlas_bounds, node)
+                pair = geo.tlas_children[node]
+            t_left = intersect_box(f, l_lo, l_hi, t_min, hit.t)
+            t_right = intersect_box(f, r_lo, r_hi, t_min, hit.t)
+            if t_left >= 0.0 and t_right >= 0.0:
+                near = pair[0]
+                far = pair[1]
+                if t_right < t_left:
+                    near = pair[1]
+                    far = pair[0]
+                if sp < STACK_SIZE:
+                    stack[sp] = far
+                    sp += 1
+                node = near
+                continue
+            if t_left >= 0.0:
+                node = pair[0]
+                continue
+            if t_right >= 0.0:
+                node = pair[1]
+                continue
+        else:
+            first = (~node) >> LEAF_COUNT_BITS
+            count = ((~node) & LEAF_COUNT_MASK) + 1
+            if not in_blas:
+                # Top-level leaves hold one instance each (built by lbvh): enter its mesh's tree.
+                instance = geo.tlas_prim_order[first]
+                mesh = geo.instance_mesh[instance]
+                node_base = geo.mesh_node_base[mesh]
+                prim_base = geo.mesh_prim_base[mesh]
+                tri_base = geo.mesh_triangle_base[mesh]
+                vert_base = geo.mesh_vertex_base[mesh]
+                f = transform_ray_frame(geo.world_to_object[instance], origin, direction)
+                in_blas = True
+                blas_stack_floor = sp
+                node = 0
+                continue
+            for k in range(count):
+                tri = geo.blas_prim_order[prim_base + first + k]
+                idx = geo.triangles[tri_base + tri]
+                ok, t, b1, b2 = intersect_triangle(f, geo.positions[vert_base + idx[0]],
+                                                   geo.positions[vert_base + idx[1]],
+                                                   geo.positions[vert_base + idx[2]], t_min, hit.t)
+                if ok:
+                    hit.t = t
+                    hit.instance = instance
+                    hit.triangle = tri
+                    hit.b1 = b1
+                    hit.b2 = b2
+            if any_hit and hit.instance != NO_HIT:
+                return hit
+        # pop
+        if in_blas and sp == blas_stack_floor:
+            in_blas = False
+            f = world
+        if sp == 0:
+            done = True
+        else:
+            sp -= 1
+            node = stack[sp]
+    return hit
