@@ -1,0 +1,39 @@
+"""Batch ray casts through a SceneGeometry: the query tests and benchmarks compare with Embree and Warp."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .traverse import SceneGeometry, trace_ray
+
+
+@wp.kernel
+def cast_rays_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
+                     t_min: float, t_max: float, any_hit: int, t_out: wp.array(dtype=float),
+                     instance_out: wp.array(dtype=int), triangle_out: wp.array(dtype=int)):
+    i = wp.tid()
+    hit = trace_ray(geo, origins[i], directions[i], t_min, t_max, any_hit != 0)
+    t_out[i] = hit.t
+    instance_out[i] = hit.instance
+    triangle_out[i] = hit.triangle
+
+
+def cast_rays(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min: float = 0.0,
+              t_max: float = 1.0e30, any_hit: bool = False) -> tuple[wp.array, wp.array, wp.array]:
+    """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss."""
+    n = int(origins.shape[0])
+    device = origins.device
+    t = wp.empty(n, dtype=float, device=device)
+    inst = wp.empty(n, dtype=int, device=device)
+    tri = wp.empty(n, dtype=int, device=device)
+    wp.launch(cast_rays_kernel, dim=n, device=device,
+              inputs=[geo, origins, directions, t_min, t_max, int(any_hit), t, inst, tri])
+    return t, inst, tri
+
+
+def cast_rays_numpy(geo: SceneGeometry, origins: np.ndarray, directions: np.ndarray, device, **kw):
+    o = wp.array(origins.astype(np.float32), dtype=wp.vec3, device=device)
+    d = wp.array(directions.astype(np.float32), dtype=wp.vec3, device=device)
+    t, inst, tri = cast_rays(geo, o, d, **kw)
+    return t.numpy(), inst.numpy(), tri.numpy()

@@ -1,0 +1,81 @@
+"""LBVH build and refit against float64 references, including degenerate inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from native.bvh import build_bvh, refit_bottom_up, sah_cost, triangle_bounds
+from native.scene.procedural import displaced_grid
+from tests.conftest import devices
+
+from .checks import check_tree
+
+
+def build_on(device, positions, triangles):
+    pos = wp.array(positions, dtype=wp.vec3, device=device)
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+    lo, hi = triangle_bounds(pos, tri)
+    return pos, tri, lo, hi, build_bvh(lo, hi, "lbvh")
+
+
+def reference_bounds(positions, triangles):
+    corners = positions.astype(np.float64)[triangles]
+    return corners.min(axis=1), corners.max(axis=1)
+
+
+def random_soup(rng, n, scale=1.0, offset=0.0):
+    centers = rng.random((n, 1, 3)) * scale + offset
+    p = (centers + 0.01 * scale * rng.standard_normal((n, 3, 3))).reshape(-1, 3).astype(np.float32)
+    return p, np.arange(3 * n, dtype=np.uint32).reshape(n, 3)
+
+
+CASES = {
+    "one_triangle": lambda rng: random_soup(rng, 1),
+    "two_triangles": lambda rng: random_soup(rng, 2),
+    "random_5000": lambda rng: random_soup(rng, 5000),
+    "grid": lambda rng: displaced_grid(40),
+    "huge_coordinates": lambda rng: random_soup(rng, 2000, scale=1e3, offset=1e6),
+    "tiny_coordinates": lambda rng: random_soup(rng, 2000, scale=1e-6),
+    "all_centroids_equal": lambda rng: (np.tile(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), (700, 1)),
+                                        np.arange(2100, dtype=np.uint32).reshape(700, 3)),
+    "zero_area": lambda rng: (np.repeat(rng.random((500, 1, 3)), 3, axis=1).reshape(-1, 3).astype(np.float32),
+                              np.arange(1500, dtype=np.uint32).reshape(500, 3)),
+}
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_lbvh_builds_a_valid_tree(device, case, rng):
+    positions, triangles = CASES[case](rng)
+    *_, tree = build_on(device, positions, triangles)
+    lo, hi = reference_bounds(positions, triangles)
+    check_tree(tree.to_host(), lo, hi)
+
+
+@pytest.mark.parametrize("device", devices())
+def test_refit_matches_a_fresh_bound_computation(device, rng):
+    """After vertices move, refit boxes must contain the moved triangles and be tight at the root."""
+    positions, triangles = displaced_grid(30)
+    pos, tri, lo, hi, tree = build_on(device, positions, triangles)
+    moved = positions + 0.2 * rng.standard_normal(positions.shape).astype(np.float32)
+    pos.assign(moved)
+    new_lo, new_hi = triangle_bounds(pos, tri)
+    refit_bottom_up(tree, new_lo, new_hi)
+    ref_lo, ref_hi = reference_bounds(moved, triangles)
+    check_tree(tree.to_host(), ref_lo, ref_hi)
+
+
+def test_sah_cost_of_a_two_leaf_tree_by_hand():
+    """Two unit cubes side by side: 1 + (6 + 6) / 10 with unit costs (root box 2x1x1 has area 10)."""
+    lo = np.array([[0, 0, 0], [1, 0, 0]], np.float32)
+    hi = lo + 1
+    tree = build_bvh(wp.array(lo, dtype=wp.vec3, device="cpu"), wp.array(hi, dtype=wp.vec3, device="cpu"))
+    assert sah_cost(tree.to_host()) == pytest.approx(1.0 + 12.0 / 10.0)
+
+
+def test_unknown_builder_is_named():
+    lo = wp.zeros(1, dtype=wp.vec3, device="cpu")
+    with pytest.raises(ValueError, match="unknown BVH builder 'nope'"):
+        build_bvh(lo, lo, "nope")

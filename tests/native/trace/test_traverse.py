@@ -1,0 +1,116 @@
+"""Closest-hit and any-hit traversal against Embree on real meshes, on instanced scenes, and
+watertightness on rays aimed exactly at shared edges and vertices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from native.meshio import load_mesh
+from native.render.geometry import GeometryPool
+from native.scene import MeshArrays, SceneArrays
+from native.scene.procedural import box_mesh, single_mesh_scene, uv_sphere
+from native.trace.cast import cast_rays_numpy
+from tests.conftest import devices, shared_scene
+from tests.embree_reference import compare_with_embree
+
+import warp as wp
+
+
+def pool_for(scene: SceneArrays, device) -> GeometryPool:
+    pool = GeometryPool(wp.get_device(device))
+    pool.update(scene)
+    return pool
+
+
+def random_rays(rng, positions, n):
+    """Rays from points around the mesh's bounds towards random points inside it (hits and misses)."""
+    lo, hi = positions.min(0), positions.max(0)
+    center, extent = 0.5 * (lo + hi), (hi - lo)
+    origins = center + extent * (rng.random((n, 3)) - 0.5) * 3.0
+    targets = lo + extent * rng.random((n, 3))
+    d = targets - origins
+    return origins.astype(np.float32), (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+
+
+@pytest.mark.parametrize("device,mesh_name,rays", [
+    pytest.param("cpu", "stanford-bunny.obj", 40_000, id="cpu-bunny"),
+    pytest.param("cuda:0", "dragon_vrip_binary.ply", 1_000_000, id="cuda-dragon", marks=pytest.mark.gpu),
+    pytest.param("cuda:0", "stanford-bunny.obj", 1_000_000, id="cuda-bunny", marks=pytest.mark.gpu),
+])
+def test_closest_hits_agree_with_embree(device, mesh_name, rays, rng):
+    positions, triangles = load_mesh(shared_scene(mesh_name))
+    pool = pool_for(single_mesh_scene(positions, triangles), device)
+    origins, directions = random_rays(rng, positions, rays)
+    t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+    tri = np.where(inst >= 0, tri, -1)
+    report = compare_with_embree(positions, triangles, origins, directions, t, tri)
+    assert report["hits"] > rays // 10, report
+    assert report["mismatches"] == 0, report
+
+
+@pytest.mark.parametrize("device", devices())
+def test_instanced_scene_agrees_with_flattened_embree(device, rng):
+    """Four transformed instances of two meshes against Embree over the flattened world triangles."""
+    sphere_p, sphere_t = uv_sphere(24, 48)
+    box_p, box_t = box_mesh(np.array([1.0, 2.0, 0.5]))
+    meshes = [MeshArrays("sphere", sphere_p, sphere_t, np.zeros(len(sphere_t), np.int32)),
+              MeshArrays("box", box_p, box_t, np.zeros(len(box_t), np.int32))]
+    xfs = []
+    for k in range(4):
+        a = rng.standard_normal((3, 3)) * 0.3 + np.eye(3) * (0.5 + 0.3 * k)
+        xfs.append(np.concatenate([a, rng.uniform(-3, 3, (3, 1))], 1))
+    scene = SceneArrays(meshes, np.array([0, 1, 0, 1], np.int32), np.array(xfs, np.float32))
+    pool = pool_for(scene, device)
+    world_p, world_t, tri_base = [], [], []
+    base = 0
+    for inst, m in enumerate(scene.instance_mesh):
+        p = meshes[m].positions.astype(np.float64) @ scene.instance_to_world[inst][:, :3].T.astype(np.float64) \
+            + scene.instance_to_world[inst][:, 3]
+        tri_base.append(sum(len(w) for w in world_t))
+        world_t.append(meshes[m].triangles + base)
+        world_p.append(p)
+        base += len(p)
+    world_p, world_t = np.concatenate(world_p).astype(np.float32), np.concatenate(world_t)
+    origins, directions = random_rays(rng, world_p, 20_000)
+    t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+    flat = np.where(inst >= 0, np.asarray(tri_base)[np.maximum(inst, 0)] + tri, -1)
+    report = compare_with_embree(world_p, world_t, origins, directions, t, flat, rel_tol=1e-4)
+    assert report["hits"] > 2000, report
+    assert report["mismatches"] == 0, report
+
+
+@pytest.mark.parametrize("device", devices())
+def test_any_hit_agrees_with_closest_hit(device, rng):
+    p, tris = uv_sphere(16, 32)
+    pool = pool_for(single_mesh_scene(p, tris), device)
+    origins, directions = random_rays(rng, p, 5000)
+    t, inst, _ = cast_rays_numpy(pool.geometry, origins, directions, device)
+    for limit in (0.5, 2.0, 10.0):
+        _, occluded, _ = cast_rays_numpy(pool.geometry, origins, directions, device, t_max=limit, any_hit=True)
+        assert np.array_equal(occluded >= 0, (inst >= 0) & (t < limit))
+
+
+def edge_and_vertex_targets(positions, triangles, rng, count):
+    """Points exactly on shared vertices and (rounded) on shared edges of a closed mesh."""
+    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    s = rng.random((len(edges), 1)).astype(np.float32)
+    on_edges = positions[edges[:, 0]] * (1 - s) + positions[edges[:, 1]] * s
+    mids = 0.5 * (positions[edges[:, 0]] + positions[edges[:, 1]])
+    targets = np.concatenate([positions, on_edges, mids]).astype(np.float32)
+    return targets[rng.permutation(len(targets))[:count]]
+
+
+@pytest.mark.parametrize("device", devices())
+def test_watertight_on_shared_edges_and_vertices(device, rng):
+    """Rays from inside a closed mesh through its vertices and edges must all hit (no leaks)."""
+    p, tris = uv_sphere(120, 240)
+    pool = pool_for(single_mesh_scene(p, tris), device)
+    targets = edge_and_vertex_targets(p, tris, rng, 100_000)
+    assert len(targets) >= 100_000
+    for origin in ([0.0, 0.0, 0.0], [0.1, -0.2, 0.05], [0.31, 0.27, -0.4]):
+        o = np.tile(np.float32(origin), (len(targets), 1))
+        d = targets - o
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        _, inst, _ = cast_rays_numpy(pool.geometry, o, d, device)
+        assert int((inst < 0).sum()) == 0, f"{int((inst < 0).sum())} leaks from {origin}"
