@@ -7,17 +7,21 @@ Acquire by scene key; release when the scene is closed, the add-on unregistered 
 from __future__ import annotations
 
 import threading
-from typing import Callable
+from typing import Callable, Protocol
 
-from .renderer import Renderer
+
+class Releasable(Protocol):
+    def release(self) -> None: ...
 
 
 class RendererRegistry:
+    """Per-scene sessions (a Renderer, or the add-on's session that holds one) by key."""
+
     def __init__(self):
-        self._renderers: dict[str, Renderer] = {}
+        self._renderers: dict[str, Releasable] = {}
         self._lock = threading.Lock()
 
-    def acquire(self, key: str, create: Callable[[], Renderer]) -> Renderer:
+    def acquire(self, key: str, create: Callable[[], Releasable]) -> Releasable:
         with self._lock:
             renderer = self._renderers.get(key)
             if renderer is None:

@@ -1,0 +1,96 @@
+"""Lantern's RenderEngine: thin, delegating to export (depsgraph → arrays), the core's renderer and the
+viewport module. Errors from the core are caught here, once, and reported to the user."""
+
+from __future__ import annotations
+
+import time
+
+import bpy
+
+from .core import device as core_device
+from .core import errors
+from .export_scene import ExportMessages, export_depsgraph, render_settings
+from .properties import DEVICE_NAMES
+from .session import acquire_session, release_all_sessions
+from .viewport import ViewportSession
+
+
+class LanternRenderEngine(bpy.types.RenderEngine):
+    bl_idname = "LANTERN"
+    bl_label = "Lantern"
+    bl_use_preview = False  # material previews would need a render per thumbnail
+    bl_use_shading_nodes_custom = False  # keep Blender's material node editor
+    bl_use_postprocess = True  # compositor and sequencer run after a Lantern render
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._viewport: ViewportSession | None = None
+
+    def __del__(self):
+        viewport = getattr(self, "_viewport", None)
+        if viewport is not None:
+            viewport.stop()
+
+    # -- final renders (F12, animations, headless) ---------------------------------------------------
+    def render(self, depsgraph):
+        scene = depsgraph.scene
+        try:
+            self._render_frame(depsgraph, scene)
+        except errors.SceneError as e:
+            self.report({"ERROR"}, f"Lantern: {e}")
+            self.error_set(f"Lantern: {e}")
+        except (MemoryError, errors.BudgetError) as e:
+            release_all_sessions()
+            self.report({"ERROR"}, f"Lantern: out of memory ({e}); cached scene data was released, render again")
+        except RuntimeError as e:
+            self.report({"ERROR"}, f"Lantern: {e}")
+            self.error_set(f"Lantern: {e}")
+
+    def _render_frame(self, depsgraph, scene):
+        lantern = scene.lantern
+        session = acquire_session(scene, "final", DEVICE_NAMES[lantern.device])
+        messages = ExportMessages()
+        t0 = time.perf_counter()
+        arrays = export_depsgraph(depsgraph, session.export_cache, render_settings(scene, lantern), messages,
+                                  self.test_break)
+        if arrays is None:
+            return
+        for text in messages.warnings:
+            self.report({"WARNING"}, text)
+        for text in messages.infos:
+            self.report({"INFO"}, text)
+        export_seconds = time.perf_counter() - t0
+        renderer = session.renderer
+        stats = renderer.update(arrays)
+        s = arrays.settings
+        result = self.begin_result(0, 0, s.width, s.height)
+        combined = result.layers[0].passes["Combined"]
+        started = time.perf_counter()
+
+        def on_pass(samples: int):
+            combined.rect.foreach_set(renderer.image().reshape(-1))
+            self.update_result(result)
+            self.update_progress(samples / s.samples)
+            self.update_stats("", f"Lantern | Sample {samples}/{s.samples} | {time.perf_counter() - started:.1f} s"
+                                  f" | Device memory {renderer.device_bytes / 2**20:.1f} MiB")
+
+        report = renderer.render(on_pass, self.test_break)
+        self.end_result(result, cancel=report.cancelled)
+        print(f"Lantern frame {scene.frame_current}: {stats.triangles} triangles, {len(stats.built)} built / "
+              f"{len(stats.refit)} refit / {len(stats.unchanged)} unchanged meshes, "
+              f"BVH {stats.bvh_seconds * 1e3:.1f} ms, export {export_seconds * 1e3:.1f} ms, "
+              f"{report.samples} samples, render {report.seconds:.2f} s, device "
+              f"{core_device.describe(renderer.device)}{' (cancelled)' if report.cancelled else ''}", flush=True)
+
+    # -- rendered viewport ------------------------------------------------------------------------
+    def view_update(self, context, depsgraph):
+        if self._viewport is None:
+            self._viewport = ViewportSession(self, context.scene)
+        try:
+            self._viewport.update_scene(context, depsgraph)
+        except errors.SceneError as e:
+            self.report({"ERROR"}, f"Lantern: {e}")
+
+    def view_draw(self, context, depsgraph):
+        if self._viewport is not None:
+            self._viewport.draw(context, depsgraph)

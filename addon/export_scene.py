@@ -1,0 +1,222 @@
+"""A depsgraph → SceneArrays: instances, materials, lights, camera and world, in Cycles' conventions.
+
+Every instance of the same mesh data shares one exported mesh (geometry-nodes instances report the
+instancer object and a zero persistent id, so meshes are keyed by data, not by object). Problems are
+collected per object as messages; the object is left out and the rest of the frame exports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .core import scene as core_scene
+from .export_mesh import MeshRecord, export_mesh
+
+S = core_scene
+CONVERTIBLE_TYPES = {"CURVE", "SURFACE", "FONT", "META", "CURVES"}
+FALLBACK_MATERIAL = S.Material("Lantern fallback", (0.8, 0.8, 0.8))
+
+
+@dataclass
+class ExportCache:
+    """Per-scene export state kept across frames (owned by the add-on's scene session)."""
+
+    meshes: dict[str, MeshRecord] = field(default_factory=dict)
+
+
+@dataclass
+class ExportMessages:
+    warnings: list[str] = field(default_factory=list)
+    infos: list[str] = field(default_factory=list)
+
+
+def mesh_key(instance) -> str:
+    """Instances share data; an object's own evaluated mesh (modifiers, shape keys) is keyed by object."""
+    obj = instance.object
+    if instance.is_instance or not _has_own_evaluated_geometry(obj):
+        return "data:" + obj.data.original.name_full if obj.type == "MESH" else "obj:" + obj.original.name_full
+    return "obj:" + obj.original.name_full
+
+
+def _has_own_evaluated_geometry(obj) -> bool:
+    original = obj.original
+    return original.type != "MESH" or bool(original.modifiers) or original.data.shape_keys is not None
+
+
+class MaterialTable:
+    """Blender materials → an index into SceneArrays.materials (index 0 is the fallback)."""
+
+    def __init__(self, messages: ExportMessages):
+        self.materials = [FALLBACK_MATERIAL]
+        self._index: dict[str, int] = {}
+        self._messages = messages
+
+    def index(self, material) -> int:
+        if material is None:
+            return 0
+        name = material.name_full
+        if name not in self._index:
+            self._index[name] = len(self.materials)
+            self.materials.append(convert_material(material, self._messages))
+        return self._index[name]
+
+    def slots(self, obj) -> np.ndarray:
+        slots = [self.index(slot.material) for slot in obj.material_slots]
+        return np.array(slots or [0], np.int32)
+
+
+def _socket_color(node, name: str, messages: ExportMessages, owner: str) -> tuple[float, float, float]:
+    socket = node.inputs.get(name)
+    if socket is None:
+        return (0.0, 0.0, 0.0)
+    if socket.is_linked:
+        messages.infos.append(f"Material '{owner}': '{name}' is linked to nodes Lantern does not evaluate; "
+                              "its unlinked value is used")
+    return tuple(float(c) for c in socket.default_value[:3])
+
+
+def _socket_float(node, name: str, default: float) -> float:
+    socket = node.inputs.get(name)
+    return float(socket.default_value) if socket is not None else default
+
+
+def convert_material(material, messages: ExportMessages):
+    """Principled BSDF (base color, emission), Diffuse BSDF and Emission nodes; else the viewport color."""
+    name = material.name_full
+    surface = None
+    if material.use_nodes and material.node_tree is not None:
+        output = next((n for n in material.node_tree.nodes if n.type == "OUTPUT_MATERIAL" and n.is_active_output),
+                      None)
+        if output is not None and output.inputs["Surface"].is_linked:
+            surface = output.inputs["Surface"].links[0].from_node
+    if surface is None:
+        return S.Material(name, tuple(material.diffuse_color[:3]))
+    if surface.type == "BSDF_PRINCIPLED":
+        strength = _socket_float(surface, "Emission Strength", 0.0)
+        emission = tuple(c * strength for c in _socket_color(surface, "Emission Color", messages, name))
+        return S.Material(name, _socket_color(surface, "Base Color", messages, name), emission)
+    if surface.type == "BSDF_DIFFUSE":
+        return S.Material(name, _socket_color(surface, "Color", messages, name))
+    if surface.type == "EMISSION":
+        strength = _socket_float(surface, "Strength", 1.0)
+        return S.Material(name, (0.0, 0.0, 0.0),
+                          tuple(c * strength for c in _socket_color(surface, "Color", messages, name)))
+    messages.warnings.append(f"Material '{name}': shader '{surface.bl_label}' is not supported; "
+                             "rendered as diffuse with its viewport color")
+    return S.Material(name, tuple(material.diffuse_color[:3]))
+
+
+def convert_light(obj, matrix, messages: ExportMessages):
+    light = obj.data
+    color = np.asarray(light.color[:3], np.float64) * float(light.energy)
+    m = np.asarray(matrix, np.float64)
+    if light.type == "POINT":
+        if getattr(light, "shadow_soft_size", 0.0) > 0.0:
+            messages.infos.append(f"Light '{obj.name}': radius {light.shadow_soft_size:g} is rendered as 0 "
+                                  "(soft point lights come later)")
+        return S.Light(obj.name, S.LightType.POINT, tuple(color), position=tuple(m[:3, 3]))
+    if light.type == "SUN":
+        direction = -m[:3, 2] / np.linalg.norm(m[:3, 2])
+        return S.Light(obj.name, S.LightType.SUN, tuple(color), direction=tuple(direction))
+    messages.warnings.append(f"Light '{obj.name}': {light.type.lower()} lights are not supported yet; left out")
+    return None
+
+
+def convert_camera(cam_obj, matrix) -> "S.Camera":
+    data = cam_obj.data
+    return S.Camera(
+        to_world=np.asarray(matrix, np.float64),
+        type=S.CameraType.ORTHOGRAPHIC if data.type == "ORTHO" else S.CameraType.PERSPECTIVE,
+        lens_mm=float(data.lens), ortho_scale=float(data.ortho_scale),
+        sensor_width_mm=float(data.sensor_width), sensor_height_mm=float(data.sensor_height),
+        sensor_fit=S.SensorFit(data.sensor_fit.lower()), shift_x=float(data.shift_x), shift_y=float(data.shift_y),
+        clip_start=float(data.clip_start), clip_end=float(data.clip_end))
+
+
+def world_color(world) -> tuple[float, float, float]:
+    if world is None:
+        return (0.0, 0.0, 0.0)
+    if world.use_nodes and world.node_tree is not None:
+        background = next((n for n in world.node_tree.nodes if n.type == "BACKGROUND"), None)
+        if background is not None:
+            strength = float(background.inputs["Strength"].default_value)
+            return tuple(float(c) * strength for c in background.inputs["Color"].default_value[:3])
+    return tuple(float(c) for c in world.color[:3])
+
+
+def render_settings(scene, lantern, viewport: bool = False) -> "S.RenderSettings":
+    r = scene.render
+    scale = r.resolution_percentage / 100.0
+    return S.RenderSettings(width=max(1, int(r.resolution_x * scale)), height=max(1, int(r.resolution_y * scale)),
+                            samples=lantern.preview_samples if viewport else lantern.samples,
+                            max_bounces=lantern.max_bounces, seed=lantern.seed, filter_width=lantern.filter_width,
+                            pixel_aspect=r.pixel_aspect_x / r.pixel_aspect_y)
+
+
+def export_depsgraph(depsgraph, cache: ExportCache, settings, messages: ExportMessages,
+                     is_cancelled=lambda: False):
+    """The frame's SceneArrays. Meshes seen in an earlier frame carry their ChangeKind."""
+    materials = MaterialTable(messages)
+    meshes: list = []
+    mesh_index: dict[str, int] = {}
+    rejected: set[str] = set()
+    instance_mesh, instance_xf, lights = [], [], []
+    for count, instance in enumerate(depsgraph.object_instances):
+        if count % 4096 == 0 and is_cancelled():
+            return None
+        obj = instance.object
+        if obj.type == "LIGHT":
+            light = convert_light(obj, instance.matrix_world, messages)
+            if light is not None:
+                lights.append(light)
+            continue
+        if obj.type != "MESH" and obj.type not in CONVERTIBLE_TYPES:
+            continue
+        key = mesh_key(instance)
+        if key in rejected:
+            continue
+        if key not in mesh_index:
+            arrays = _export_object_mesh(obj, key, cache, materials, messages)
+            if arrays is None:
+                rejected.add(key)
+                continue
+            mesh_index[key] = len(meshes)
+            meshes.append(arrays)
+        instance_mesh.append(mesh_index[key])
+        instance_xf.append(np.asarray(instance.matrix_world, np.float32)[:3])
+    for key in list(cache.meshes):
+        if key not in mesh_index:
+            del cache.meshes[key]
+    scene = depsgraph.scene
+    camera = None
+    if scene.camera is not None:
+        cam_eval = scene.camera.evaluated_get(depsgraph)
+        camera = convert_camera(cam_eval, cam_eval.matrix_world)
+    else:
+        messages.warnings.append("Scene has no camera: rendering from a default view")
+    return S.SceneArrays(meshes, np.array(instance_mesh, np.int32),
+                         np.array(instance_xf, np.float32).reshape(-1, 3, 4), materials.materials, lights, camera,
+                         world_color(scene.world), settings)
+
+
+def _export_object_mesh(obj, key: str, cache: ExportCache, materials: MaterialTable, messages: ExportMessages):
+    """Export one object's evaluated mesh; None (with a message) when it cannot be rendered."""
+    converted = obj.type != "MESH"
+    mesh = obj.to_mesh() if converted else obj.data
+    try:
+        if mesh is None or len(mesh.polygons) == 0:
+            messages.infos.append(f"Object '{obj.name}': mesh has no faces; left out")
+            return None
+        arrays, record = export_mesh(key, mesh, materials.slots(obj), cache.meshes.get(key))
+        problem = S.mesh_problem(arrays, len(materials.materials))
+        if problem:
+            messages.warnings.append(f"Object '{obj.name}': {problem}; left out")
+            cache.meshes.pop(key, None)
+            return None
+        cache.meshes[key] = record
+        return arrays
+    finally:
+        if converted:
+            obj.to_mesh_clear()
