@@ -35,7 +35,7 @@ def random_rays(rng, positions, n):
 
 @pytest.mark.parametrize("device,mesh_name,rays", [
     pytest.param("cpu", "stanford-bunny.obj", 40_000, id="cpu-bunny"),
-    pytest.param("cuda:0", "dragon_vrip_binary.ply", 1_000_000, id="cuda-dragon", marks=pytest.mark.gpu),
+    pytest.param("cuda:0", "dragon_vrip.ply.gz", 1_000_000, id="cuda-dragon", marks=pytest.mark.gpu),
     pytest.param("cuda:0", "stanford-bunny.obj", 1_000_000, id="cuda-bunny", marks=pytest.mark.gpu),
 ])
 def test_closest_hits_agree_with_embree(device, mesh_name, rays, rng):

@@ -1,0 +1,1 @@
+"""Build-time helpers (extension packaging); not part of the add-on."""
