@@ -24,50 +24,61 @@ class EmbreeReference:
         return t, tri
 
 
-def ray_triangle_t_f64(origins, directions, a, b, c):
-    """Float64 Moeller-Trumbore distances (nan when the line misses the triangle), to judge ties."""
+FLOAT32_ULP = 2.0 ** -23
+EDGE_TOLERANCE_ULPS = 32  # float32 rounding band around an edge inside which either neighbour is a correct hit
+
+
+def ray_triangle_f64(origins, directions, a, b, c):
+    """Float64 plane distance t and how far (absolute, 0 if inside) the plane hit lies outside the triangle."""
     o, d = origins.astype(np.float64), directions.astype(np.float64)
     a, b, c = (x.astype(np.float64) for x in (a, b, c))
-    e1, e2 = b - a, c - a
-    p = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, p)
+    n = np.cross(b - a, c - a)
+    denom = np.einsum("ij,ij->i", n, d)
     with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / det
-        s = o - a
-        u = np.einsum("ij,ij->i", s, p) * inv
-        q = np.cross(s, e1)
-        v = np.einsum("ij,ij->i", d, q) * inv
-        t = np.einsum("ij,ij->i", e2, q) * inv
-    tol = 1e-6
-    ok = (u >= -tol) & (v >= -tol) & (u + v <= 1 + tol) & np.isfinite(t)
-    return np.where(ok, t, np.nan)
+        t = np.einsum("ij,ij->i", n, a - o) / denom
+    p = o + t[:, None] * d
+    outside = np.zeros(len(t))
+    for e0, e1 in ((a, b), (b, c), (c, a)):
+        side = np.einsum("ij,ij->i", np.cross(e1 - e0, p - e0), n)
+        seg = e1 - e0
+        s = np.clip(np.einsum("ij,ij->i", p - e0, seg) / np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-300), 0, 1)
+        dist = np.linalg.norm(p - (e0 + s[:, None] * seg), axis=1)
+        outside = np.where(side < 0, np.maximum(outside, dist), outside)
+    scale = np.max(np.abs(np.stack([a - o, b - o, c - o])), axis=(0, 2))
+    tolerance = EDGE_TOLERANCE_ULPS * FLOAT32_ULP * scale
+    t = np.where(np.isfinite(t) & (denom != 0), t, np.nan)
+    return t, outside, tolerance
 
 
 def compare_with_embree(positions, triangles, origins, directions, t, tri, rel_tol=1e-5):
-    """Counts of agreeing rays, genuine ties (different triangle, same t in float64) and mismatches."""
+    """Agreement with Embree; disagreements are judged in float64 and counted as
+    ties (the ray passes within float32 rounding of both triangles, at the same t), Embree errors
+    (float64 confirms our hit, or says Embree's triangle is missed or farther), or mismatches."""
     ref_t, ref_tri = EmbreeReference(positions, triangles).closest(origins, directions)
     hit, ref_hit = tri >= 0, ref_tri >= 0
-    same_hit = hit == ref_hit
     both = hit & ref_hit
-    same_tri = both & (tri == ref_tri)
-    t_ok = np.zeros(len(t), bool)
-    t_ok[both] = np.abs(t[both] - ref_t[both]) <= rel_tol * np.maximum(np.abs(ref_t[both]), 1e-30)
-    differ = np.flatnonzero(both & (tri != ref_tri))
+    t_close = np.zeros(len(t), bool)
+    t_close[both] = np.abs(t[both] - ref_t[both]) <= rel_tol * np.maximum(np.abs(ref_t[both]), 1e-30)
+    agree = (~hit & ~ref_hit) | (both & (tri == ref_tri) & t_close)
     ties = np.zeros(len(t), bool)
-    if len(differ):
-        ours = ray_triangle_t_f64(origins[differ], directions[differ], *(positions[triangles[tri[differ], k]] for k in range(3)))
-        theirs = ray_triangle_t_f64(origins[differ], directions[differ],
-                                    *(positions[triangles[ref_tri[differ], k]] for k in range(3)))
-        ties[differ] = np.isfinite(ours) & np.isfinite(theirs) & (np.abs(ours - theirs) <= rel_tol * np.abs(theirs))
-    # Embree is not watertight: a miss of Embree's that we hit is acceptable when float64 confirms our hit.
-    only_ours = np.flatnonzero(hit & ~ref_hit)
-    confirmed = np.zeros(len(t), bool)
-    if len(only_ours):
-        t64 = ray_triangle_t_f64(origins[only_ours], directions[only_ours],
-                                 *(positions[triangles[tri[only_ours], k]] for k in range(3)))
-        confirmed[only_ours] = np.abs(t64 - t[only_ours]) <= rel_tol * np.abs(t64)
-    agree = (same_hit & ~both) | (same_tri & t_ok)
-    mismatches = ~(agree | ties | confirmed)
+    embree_wrong = np.zeros(len(t), bool)
+    for i in np.flatnonzero(~agree):
+        o, d = origins[i:i + 1], directions[i:i + 1]
+        ours = theirs = None
+        if hit[i]:
+            tt, out, tol = ray_triangle_f64(o, d, *(positions[triangles[tri[i:i + 1], k]] for k in range(3)))
+            ours = (tt[0], out[0] <= tol[0] and abs(tt[0] - t[i]) <= rel_tol * abs(tt[0]), out[0] == 0.0)
+        if ref_hit[i]:
+            tt, out, tol = ray_triangle_f64(o, d, *(positions[triangles[ref_tri[i:i + 1], k]] for k in range(3)))
+            theirs = (tt[0], out[0] <= tol[0], out[0] == 0.0)
+        if ours is not None and theirs is not None and ours[1] and theirs[1] and \
+                abs(ours[0] - theirs[0]) <= rel_tol * abs(theirs[0]):
+            ties[i] = True
+        elif ours is not None and ours[1] and (theirs is None or not theirs[2] or theirs[0] >= ours[0]):
+            embree_wrong[i] = True
+        elif ours is None and theirs is not None and not theirs[1]:
+            embree_wrong[i] = True
+    mismatches = ~(agree | ties | embree_wrong)
     return {"rays": len(t), "agree": int(agree.sum()), "ties": int(ties.sum()),
-            "embree_leaks": int(confirmed.sum()), "mismatches": int(mismatches.sum()),
+            "embree_wrong": int(embree_wrong.sum()), "mismatches": int(mismatches.sum()),
             "hits": int(hit.sum()), "mismatch_index": np.flatnonzero(mismatches)[:10]}

@@ -145,51 +145,60 @@ def make_path_trace_kernel(features: SceneFeatures):
     def direct_light(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, albedo: wp.vec3,
                      state: wp.uint32):
         """NEE: every delta light, plus one emitter sample weighted by MIS against the diffuse BSDF.
+        One shadow-ray call site for all of them keeps the kernel (and its compile time) small.
         Returns (radiance, advanced random state): Warp passes the state by value."""
         out = wp.vec3(0.0)
         origin = offset_ray_origin(sp.position, sp.geometric_normal)
         f = albedo / wp.pi
+        delta_count = int(0)
         if wp.static(HAS_DELTA_LIGHTS):
-            for i in range(lights.count):
-                to_light = wp.vec3(0.0)
-                distance = float(RAY_T_MAX)
-                radiance_scale = float(1.0)
-                if lights.light_type[i] == LIGHT_POINT:
-                    to_light = lights.position[i] - origin
+            delta_count = lights.count
+        shadow_rays = delta_count
+        if wp.static(HAS_EMITTERS):
+            shadow_rays += 1
+        for k in range(shadow_rays):
+            to_light = wp.vec3(0.0, 0.0, 1.0)
+            distance = float(RAY_T_MAX)
+            unshadowed = wp.vec3(0.0)
+            if k < delta_count:
+                if lights.light_type[k] == LIGHT_POINT:
+                    to_light = lights.position[k] - origin
                     distance = wp.length(to_light)
                     to_light = to_light / distance
-                    radiance_scale = INV_FOUR_PI / (distance * distance)
+                    falloff = INV_FOUR_PI / (distance * distance)
                 else:
-                    to_light = -lights.direction[i]
+                    to_light = -lights.direction[k]
+                    falloff = 1.0
                 cos_s = wp.dot(sp.shading_normal, to_light)
                 if cos_s > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
-                    blocked = trace_ray(geo, origin, to_light, 0.0, distance, True)
-                    if blocked.instance == NO_HIT:
-                        out += wp.cw_mul(f, lights.color[i]) * (cos_s * radiance_scale)
-        if wp.static(HAS_EMITTERS):
-            k = wp.min(wp.lower_bound(lights.emitter_cdf, 0, lights.emitter_count, wp.randf(state)),
-                       lights.emitter_count - 1)
-            instance = lights.emitter_instance[k]
-            triangle = lights.emitter_triangle[k]
-            w0, w1, w2 = world_triangle(geo, sh, instance, triangle)
-            su = wp.sqrt(wp.randf(state))
-            r2 = wp.randf(state)
-            q = w0 * (1.0 - su) + w1 * (su * (1.0 - r2)) + w2 * (su * r2)
-            n_light = wp.normalize(wp.cross(w1 - w0, w2 - w0))
-            to_light = q - origin
-            distance = wp.length(to_light)
-            to_light = to_light / distance
-            cos_s = wp.dot(sp.shading_normal, to_light)
-            cos_l = wp.abs(wp.dot(n_light, to_light))
-            if cos_s > 0.0 and cos_l > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
-                mesh = geo.instance_mesh[instance]
-                emission = sh.emission[sh.triangle_material[geo.mesh_triangle_base[mesh] + triangle]]
-                pdf_light = luminance(emission) / lights.emitter_total_power * distance * distance / cos_l
-                pdf_bsdf = cos_s / wp.pi
-                blocked = trace_ray(geo, origin, to_light, 0.0, distance * SHADOW_RAY_SHORTEN, True)
-                if blocked.instance == NO_HIT:
+                    unshadowed = wp.cw_mul(f, lights.color[k]) * (cos_s * falloff)
+            else:
+                e = wp.min(wp.lower_bound(lights.emitter_cdf, 0, lights.emitter_count, wp.randf(state)),
+                           lights.emitter_count - 1)
+                instance = lights.emitter_instance[e]
+                triangle = lights.emitter_triangle[e]
+                w0, w1, w2 = world_triangle(geo, sh, instance, triangle)
+                su = wp.sqrt(wp.randf(state))
+                r2 = wp.randf(state)
+                q = w0 * (1.0 - su) + w1 * (su * (1.0 - r2)) + w2 * (su * r2)
+                n_light = wp.normalize(wp.cross(w1 - w0, w2 - w0))
+                to_light = q - origin
+                distance = wp.length(to_light)
+                to_light = to_light / distance
+                cos_s = wp.dot(sp.shading_normal, to_light)
+                cos_l = wp.abs(wp.dot(n_light, to_light))
+                if cos_s > 0.0 and cos_l > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
+                    mesh = geo.instance_mesh[instance]
+                    emission = sh.emission[sh.triangle_material[geo.mesh_triangle_base[mesh] + triangle]]
+                    pdf_light = luminance(emission) / lights.emitter_total_power * distance * distance / cos_l
+                    pdf_bsdf = cos_s / wp.pi
                     weight = pdf_light * pdf_light / (pdf_light * pdf_light + pdf_bsdf * pdf_bsdf)
-                    out += wp.cw_mul(f, emission) * (cos_s * weight / pdf_light)
+                    unshadowed = wp.cw_mul(f, emission) * (cos_s * weight / pdf_light)
+                distance = distance * SHADOW_RAY_SHORTEN
+            if unshadowed[0] > 0.0 or unshadowed[1] > 0.0 or unshadowed[2] > 0.0:
+                blocked = trace_ray(geo, origin, to_light, 0.0, distance, True)
+                if blocked.instance == NO_HIT:
+                    out += unshadowed
         return out, state
 
     @wp.func

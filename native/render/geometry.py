@@ -99,7 +99,7 @@ class GeometryPool:
 
     def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays) -> bool:
         """Upload new positions and refit; False when the tree degraded and must be rebuilt."""
-        slot.positions.assign(wp.array(mesh.positions, dtype=wp.vec3, device=self.device))
+        slot.positions.assign(mesh.positions)
         lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
         refit_bottom_up(slot.bvh, lo, hi)
         return _sah(slot.bvh) <= REBUILD_SAH_GROWTH * slot.sah_after_build
@@ -134,8 +134,12 @@ class GeometryPool:
         if repack:
             self.order = keys
             self._pack()
-        self._update_shading(scene, repack or any(m.change != ChangeKind.UNCHANGED for m in scene.meshes))
-        self._update_instances(scene)
+        if not self.order or len(scene.instance_mesh) == 0:
+            # Nothing to intersect: the tracer is skipped and every pixel sees the world.
+            self._instances, self.shading, self._tlas, self.geometry = {}, {}, None, None
+        else:
+            self._update_shading(scene, repack or any(m.change != ChangeKind.UNCHANGED for m in scene.meshes))
+            self._update_instances(scene)
         wp.synchronize_device(self.device)
         stats.bvh_seconds = time.perf_counter() - start
         stats.triangles = scene.triangle_count
@@ -145,6 +149,9 @@ class GeometryPool:
     def _pack(self) -> None:
         """Concatenate every mesh's buffers into pool arrays and point the slots at views of them."""
         slots = [self.slots[k] for k in self.order]
+        if not slots:
+            self._pool, self._offsets = {}, {}
+            return
         parts = {
             "positions": [s.positions for s in slots], "triangles": [s.triangles for s in slots],
             "bounds": [s.bvh.bounds.view(wp.vec4) for s in slots],
@@ -155,7 +162,7 @@ class GeometryPool:
         offsets: dict[str, list[int]] = {}
         for name, arrays in parts.items():
             sizes = [int(a.shape[0]) for a in arrays]
-            offsets[name] = list(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int))
+            offsets[name] = [int(x) for x in np.concatenate([[0], np.cumsum(sizes)[:-1]])]
             pool[name] = wp.empty(max(sum(sizes), 1), dtype=arrays[0].dtype, device=self.device)
             for a, off, size in zip(arrays, offsets[name], sizes):
                 wp.copy(pool[name], a, dest_offset=off, count=size)
@@ -201,25 +208,17 @@ class GeometryPool:
         n = len(scene.instance_mesh)
         index = {k: i for i, k in enumerate(self.order)}
         remap = np.array([index[m.key] for m in scene.meshes], np.int32)
-        instance_mesh = remap[scene.instance_mesh] if n else np.zeros(0, np.int32)
-        to_world = np.zeros((max(n, 1), 4, 4), np.float32)
+        to_world = np.zeros((n, 4, 4), np.float32)
         to_world[:, 3, 3] = 1.0
-        to_world[:n, :3, :] = scene.instance_to_world
-        if n == 0:
-            to_world[0, :3, :3] = np.eye(3)
-        world_to_object = np.linalg.inv(to_world.astype(np.float64)).astype(np.float32)
-        boxes = np.stack([self.slots[k].bvh.root_box.numpy() for k in self.order]) if self.order else \
-            np.zeros((1, 2, 3), np.float32)
+        to_world[:, :3, :] = scene.instance_to_world
+        world_to_object = _affine_inverse(to_world)
+        boxes = np.stack([self.slots[k].bvh.root_box.numpy() for k in self.order])
         d = self.device
         self._instances = {
-            "mesh": wp.array(instance_mesh if n else np.zeros(1, np.int32), dtype=int, device=d),
+            "mesh": wp.array(remap[scene.instance_mesh], dtype=int, device=d),
             "to_world": wp.array(to_world, dtype=wp.mat44, device=d),
             "world_to_object": wp.array(world_to_object, dtype=wp.mat44, device=d),
         }
-        if n == 0:
-            self._tlas = None
-            self.geometry = None
-            return
         lo = wp.empty(n, dtype=wp.vec3, device=d)
         hi = wp.empty(n, dtype=wp.vec3, device=d)
         wp.launch(compute_instance_bounds, dim=n, device=d,
@@ -260,6 +259,22 @@ class GeometryPool:
         self._pool, self._instances, self.shading = {}, {}, {}
         self._tlas = None
         self.geometry = None
+
+
+def _affine_inverse(m: np.ndarray) -> np.ndarray:
+    """Inverses of affine 4x4 matrices [N,4,4] in float64 (a singular one, e.g. zero scale, becomes a
+    matrix that sends every ray far away, so the instance is never hit)."""
+    a = m[:, :3, :3].astype(np.float64)
+    det = np.linalg.det(a)
+    singular = np.abs(det) < 1e-30
+    a[singular] = np.eye(3)
+    inv = np.linalg.inv(a)
+    out = np.zeros_like(m, dtype=np.float64)
+    out[:, :3, :3] = inv
+    out[:, :3, 3] = -np.einsum("nij,nj->ni", inv, m[:, :3, 3].astype(np.float64))
+    out[:, 3, 3] = 1.0
+    out[singular, :3, 3] = 1.0e30
+    return out.astype(np.float32)
 
 
 def _float_rows(vec4_pool: wp.array, first_row: int, rows: int) -> wp.array:

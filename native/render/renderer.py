@@ -69,7 +69,7 @@ class Renderer:
             stats = self.pool.update(scene)
             self.scene = scene
             self._lights = build_light_arrays(scene, self.device)
-            self._shading = self._make_shading(scene)
+            self._shading = self._make_shading(scene) if self.pool.geometry is not None else None
             self.set_camera(scene.camera)
         return stats
 
