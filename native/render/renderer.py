@@ -60,6 +60,7 @@ class Renderer:
         self._filter_table: wp.array | None = None
         self._filter_width: float | None = None
         self._pixels_per_launch = FIRST_LAUNCH_PIXELS
+        self.last_stats: FrameStats | None = None
 
     # -- scene -----------------------------------------------------------------------------------
     def update(self, scene: SceneArrays) -> FrameStats:
@@ -71,6 +72,7 @@ class Renderer:
             self._lights = build_light_arrays(scene, self.device)
             self._shading = self._make_shading(scene) if self.pool.geometry is not None else None
             self.set_camera(scene.camera)
+        self.last_stats = stats
         return stats
 
     def _make_shading(self, scene: SceneArrays) -> Shading:
@@ -189,3 +191,4 @@ class Renderer:
         self._lights = self._shading = self._camera = self._filter_table = None
         self._filter_width = None
         self.scene = None
+        self.last_stats = None
