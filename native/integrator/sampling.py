@@ -61,10 +61,11 @@ def luminance(c: wp.vec3) -> float:
 
 def blackman_harris_filter_table(width: float) -> np.ndarray:
     """Inverse CDF of Cycles' Blackman-Harris pixel filter of ``width`` pixels, sampled separably in x
-    and y as Cycles does (filter importance sampling; every sample then has weight 1)."""
-    width = max(float(width), 1e-6)
-    x = np.linspace(-0.5 * width, 0.5 * width, 4096)
-    v = 2.0 * np.pi * (x / width + 0.5)
+    and y as Cycles does (filter importance sampling; every sample then has weight 1). As in Cycles'
+    ``film.cpp``, the Blackman-Harris window spans twice the user's width: offsets reach +-width."""
+    span = 2.0 * max(float(width), 1e-6)
+    x = np.linspace(-0.5 * span, 0.5 * span, 4096)
+    v = 2.0 * np.pi * (x / span + 0.5)
     density = 0.35875 - 0.48829 * np.cos(v) + 0.14128 * np.cos(2 * v) - 0.01168 * np.cos(3 * v)
     cdf = np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(x))])
     cdf /= cdf[-1]
