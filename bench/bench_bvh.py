@@ -1,0 +1,307 @@
+"""BVH build time and closest-hit trace speed: Lantern's builders and traversal next to Warp's own
+``wp.Mesh`` (constructors lbvh and sah) with ``wp.mesh_query_ray``, and Embree on the CPU; plus the
+viewport's first-pass latency after a camera move. Every figure comes with the rays' agreement with a
+reference (Warp's SAH tree on the GPU, Embree on the CPU).
+
+    python3 build.py bench [--device cuda|cpu] [--scenes dragon,grid10m] [--out DIR]
+
+Prints a table last; writes bench_bvh.json under --out (default out/bench, or $OUT on the GPU machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from native.device import describe, pick_device
+
+REPEATS = 5
+CAMERA_WIDTH, CAMERA_HEIGHT = 1920, 1080
+SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
+SCENES = {
+    "bunny": lambda: _load("stanford-bunny.obj"),
+    "dragon200k": lambda: _load("dragon_vrip_res2.ply.gz"),
+    "dragon": lambda: _load("dragon_vrip.ply.gz", "dragon_vrip_binary.ply"),
+    "grid1m": lambda: _grid(708),
+    "grid10m": lambda: _grid(2300),
+}
+
+
+def _load(*names):
+    from native.meshio import load_mesh
+
+    for name in names:
+        if (SHARED / name).exists():
+            return load_mesh(SHARED / name)
+    raise FileNotFoundError(f"none of {names} in {SHARED}")
+
+
+def _grid(n):
+    from native.scene.procedural import displaced_grid
+
+    return displaced_grid(n)
+
+
+def timed(fn, device, repeats=REPEATS):
+    """Median wall time of fn() in seconds, synchronised, after one warm-up run (compiles kernels)."""
+    import warp as wp
+
+    fn()
+    wp.synchronize_device(device)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        wp.synchronize_device(device)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def camera_rays(positions):
+    """A 1080p pinhole camera looking at the mesh's bounds from the front-left-above, fixed."""
+    lo, hi = positions.min(0).astype(np.float64), positions.max(0).astype(np.float64)
+    center, radius = 0.5 * (lo + hi), 0.5 * np.linalg.norm(hi - lo)
+    eye = center + radius * np.array([-1.2, -2.0, 1.0])
+    forward = center - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    x = (np.arange(CAMERA_WIDTH) + 0.5) / CAMERA_WIDTH * 2 - 1
+    y = (np.arange(CAMERA_HEIGHT) + 0.5) / CAMERA_HEIGHT * 2 - 1
+    xx, yy = np.meshgrid(x * 0.45 * CAMERA_WIDTH / CAMERA_HEIGHT, y * 0.45)
+    d = forward + xx.reshape(-1, 1) * right + yy.reshape(-1, 1) * up
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.tile(eye, (len(d), 1)).astype(np.float32), d.astype(np.float32)
+
+
+def diffuse_rays(positions, triangles, o, d, t, tri, seed=7):
+    """One-bounce rays: cosine-distributed about the hit's geometric normal, from the hit points."""
+    rng = np.random.default_rng(seed)
+    hit = tri >= 0
+    p = o[hit] + t[hit, None] * d[hit]
+    a, b, c = (positions[triangles[tri[hit], k]].astype(np.float64) for k in range(3))
+    n = np.cross(b - a, c - a)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+    n = np.where((n * d[hit]).sum(1, keepdims=True) > 0, -n, n)
+    u1, u2 = rng.random(len(p)), rng.random(len(p))
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    helper = np.where(np.abs(n[:, :1]) > 0.9, [[0, 1.0, 0]], [[1.0, 0, 0]])
+    tx = np.cross(helper, n)
+    tx /= np.linalg.norm(tx, axis=1, keepdims=True)
+    ty = np.cross(n, tx)
+    w = tx * (r * np.cos(phi))[:, None] + ty * (r * np.sin(phi))[:, None] + n * np.sqrt(1 - u1)[:, None]
+    scale = np.abs(p).max(1, keepdims=True)
+    origin = p + n * (1e-4 * np.maximum(scale, 1e-3))
+    return origin.astype(np.float32), (w / np.linalg.norm(w, axis=1, keepdims=True)).astype(np.float32)
+
+
+def lantern_side(device, positions, triangles, builder="lbvh"):
+    import warp as wp
+
+    from native.bvh import build_bvh, triangle_bounds
+    from native.render.geometry import GeometryPool
+    from native.scene.procedural import single_mesh_scene
+
+    pos = wp.array(positions, dtype=wp.vec3, device=device)
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+    build_s = timed(lambda: build_bvh(*triangle_bounds(pos, tri), builder), device)
+    pool = GeometryPool(device, builder)
+    pool.update(single_mesh_scene(positions, triangles))
+    from native.bvh import sah_cost
+
+    sah = sah_cost(pool.slots["mesh"].bvh.to_host())
+    return build_s, pool, sah
+
+
+def trace_lantern(device, pool, o, d):
+    import warp as wp
+
+    from native.trace.cast import cast_rays
+
+    wo = wp.array(o, dtype=wp.vec3, device=device)
+    wd = wp.array(d, dtype=wp.vec3, device=device)
+    seconds = timed(lambda: cast_rays(pool.geometry, wo, wd), device)
+    t, inst, tri = cast_rays(pool.geometry, wo, wd)
+    return seconds, t.numpy(), np.where(inst.numpy() >= 0, tri.numpy(), -1)
+
+
+def warp_mesh_side(device, positions, triangles, constructor):
+    import warp as wp
+
+    pos = wp.array(positions, dtype=wp.vec3, device=device)
+    idx = wp.array(triangles.astype(np.int32).reshape(-1), dtype=wp.int32, device=device)
+    holder = {}
+
+    def build():
+        holder["mesh"] = wp.Mesh(points=pos, indices=idx, bvh_constructor=constructor)
+
+    seconds = timed(build, device, repeats=3 if constructor == "sah" and not device.is_cuda else REPEATS)
+    return seconds, holder["mesh"]
+
+
+def _warp_trace_kernel():
+    import warp as wp
+
+    @wp.kernel
+    def warp_trace(mesh: wp.uint64, o: wp.array(dtype=wp.vec3), d: wp.array(dtype=wp.vec3),
+                   t_out: wp.array(dtype=float), f_out: wp.array(dtype=int)):
+        i = wp.tid()
+        q = wp.mesh_query_ray(mesh, o[i], d[i], 1.0e30)
+        if q.result:
+            t_out[i] = q.t
+            f_out[i] = q.face
+        else:
+            t_out[i] = 1.0e30
+            f_out[i] = -1
+
+    return warp_trace
+
+
+def trace_warp(device, mesh, o, d, kernel):
+    import warp as wp
+
+    wo = wp.array(o, dtype=wp.vec3, device=device)
+    wd = wp.array(d, dtype=wp.vec3, device=device)
+    t = wp.empty(len(o), dtype=float, device=device)
+    f = wp.empty(len(o), dtype=int, device=device)
+    launch = lambda: wp.launch(kernel, dim=len(o), inputs=[mesh.id, wo, wd, t, f], device=device)
+    seconds = timed(launch, device)
+    launch()
+    return seconds, t.numpy(), f.numpy()
+
+
+def disagreement(t, tri, ref_t, ref_tri, rel=1e-4):
+    """Fraction of rays whose hit/miss differs or whose distance differs by more than rel."""
+    hit, ref = tri >= 0, ref_tri >= 0
+    bad = hit != ref
+    both = hit & ref
+    bad[both] |= np.abs(t[both] - ref_t[both]) > rel * np.abs(ref_t[both])
+    return float(bad.mean())
+
+
+def viewport_latency(device, positions, triangles):
+    """Milliseconds from a camera move to the first finished 1-sample pass at 1280x720 (the core's API
+    path the rendered viewport takes), median of REPEATS moves."""
+    from native.render.renderer import Renderer
+    from native.scene import Camera, Light, LightType, RenderSettings
+    from native.scene.procedural import look_at, single_mesh_scene
+
+    scene = single_mesh_scene(positions, triangles)
+    lo, hi = positions.min(0), positions.max(0)
+    center, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    scene.lights = [Light("sun", LightType.SUN, (3.0, 3.0, 3.0), direction=(0.3, 0.2, -1.0))]
+    scene.settings = RenderSettings(1280, 720, 1, max_bounces=2)
+    scene.camera = Camera(to_world=look_at(center + radius * np.array([0, -2.5, 0.8]), center))
+    r = Renderer(device)
+    r.update(scene)
+    r.render(samples=1)
+    times = []
+    for k in range(REPEATS):
+        angle = 0.3 * (k + 1)
+        eye = center + radius * np.array([2.5 * np.sin(angle), -2.5 * np.cos(angle), 0.8])
+        t0 = time.perf_counter()
+        r.set_camera(Camera(to_world=look_at(eye, center)))
+        r.render(samples=1)
+        times.append(time.perf_counter() - t0)
+    r.release()
+    return 1e3 * statistics.median(times)
+
+
+def embree_side(positions, triangles, ray_sets):
+    from embreex import rtcore_scene as rtcs
+    from embreex.mesh_construction import TriangleMesh
+
+    t0 = time.perf_counter()
+    scene = rtcs.EmbreeScene()
+    TriangleMesh(scene, positions, triangles.astype(np.int32))
+    scene.run(ray_sets["camera"][0][:1], ray_sets["camera"][1][:1])  # Embree builds lazily on first query
+    build = time.perf_counter() - t0
+    out = {"build_s": build}
+    for name, (o, d) in ray_sets.items():
+        t0 = time.perf_counter()
+        res = scene.run(o, d, output=1)
+        seconds = time.perf_counter() - t0
+        tri = np.where(res["geomID"] != -1, res["primID"], -1)
+        out[name] = (seconds, np.where(tri >= 0, res["tfar"], 1e30), tri)
+    return out
+
+
+def bench_scene(name, device, kernel, with_embree):
+    positions, triangles = SCENES[name]()
+    row = {"scene": name, "triangles": int(len(triangles)), "device": describe(device)}
+    build_s, pool, sah = lantern_side(device, positions, triangles)
+    row["lantern_lbvh_build_ms"], row["lantern_lbvh_sah"] = 1e3 * build_s, sah
+    o, d = camera_rays(positions)
+    cam_s, cam_t, cam_tri = trace_lantern(device, pool, o, d)
+    ray_sets = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, cam_t, cam_tri)}
+    ours = {"camera": (cam_s, cam_t, cam_tri), "diffuse": trace_lantern(device, pool, *ray_sets["diffuse"])}
+    reference = None
+    for constructor in ("lbvh", "sah"):
+        seconds, mesh = warp_mesh_side(device, positions, triangles, constructor)
+        row[f"warp_{constructor}_build_ms"] = 1e3 * seconds
+        for rays, (ro, rd) in ray_sets.items():
+            s, t, f = trace_warp(device, mesh, ro, rd, kernel)
+            row[f"warp_{constructor}_{rays}_mrays"] = len(ro) / s / 1e6
+            if constructor == "sah":
+                reference = reference or {}
+                reference[rays] = (t, f)
+    if with_embree:
+        emb = embree_side(positions, triangles, ray_sets)
+        row["embree_build_ms"] = 1e3 * emb["build_s"]
+        for rays in ray_sets:
+            row[f"embree_{rays}_mrays"] = len(ray_sets[rays][0]) / emb[rays][0] / 1e6
+            reference[rays] = emb[rays][1:]
+    for rays, (s, t, tri) in ours.items():
+        row[f"lantern_{rays}_mrays"] = len(ray_sets[rays][0]) / s / 1e6
+        row[f"lantern_{rays}_disagree"] = disagreement(t, tri, *reference[rays])
+        row[f"{rays}_rays"] = int(len(ray_sets[rays][0]))
+    row["reference"] = "embree" if with_embree else "warp sah"
+    if name in ("grid1m", "dragon"):
+        row["viewport_first_pass_ms"] = viewport_latency(device, positions, triangles)
+    return row
+
+
+def print_table(rows):
+    cols = [("scene", "{}"), ("triangles", "{:,}"), ("lantern_lbvh_build_ms", "{:.2f}"),
+            ("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"), ("lantern_camera_mrays", "{:.0f}"),
+            ("warp_sah_camera_mrays", "{:.0f}"), ("lantern_diffuse_mrays", "{:.0f}"),
+            ("warp_sah_diffuse_mrays", "{:.0f}"), ("lantern_diffuse_disagree", "{:.2e}"),
+            ("embree_camera_mrays", "{:.1f}"), ("viewport_first_pass_ms", "{:.1f}")]
+    cols = [c for c in cols if any(c[0] in r for r in rows)]
+    print(" | ".join(c for c, _ in cols))
+    for r in rows:
+        print(" | ".join(f.format(r[c]) if c in r else "-" for c, f in cols))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="build.py bench")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--scenes", default="bunny,dragon200k,dragon,grid10m")
+    parser.add_argument("--embree", action="store_true", help="also time Embree on this machine's CPU")
+    parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
+    args = parser.parse_args(argv)
+    device = pick_device(args.device)
+    kernel = _warp_trace_kernel()
+    rows = []
+    for name in args.scenes.split(","):
+        rows.append(bench_scene(name, device, kernel, args.embree))
+        print(json.dumps(rows[-1]), flush=True)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_bvh.json").write_text(json.dumps({"commit": commit, "device": describe(device),
+                                                    "date": time.strftime("%Y-%m-%d"), "rows": rows}, indent=1))
+    print_table(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
