@@ -14,9 +14,14 @@ def init_warp() -> None:
 
 
 def pick_device(preference: str = "auto") -> wp.Device:
-    if preference not in DEVICE_CHOICES:
-        raise ValueError(f"device '{preference}' is not one of {DEVICE_CHOICES}")
+    """``auto``, ``cpu``, ``cuda`` or a specific ``cuda:N``."""
+    if preference not in DEVICE_CHOICES and not preference.startswith("cuda:"):
+        raise ValueError(f"device '{preference}' is not one of {DEVICE_CHOICES} or 'cuda:N'")
     init_warp()
+    if preference.startswith("cuda:"):
+        if not wp.is_cuda_available():
+            raise RuntimeError(f"device '{preference}' was asked for but Warp sees no CUDA GPU")
+        return wp.get_device(preference)
     if preference == "cpu":
         return wp.get_device("cpu")
     if wp.is_cuda_available():

@@ -38,3 +38,18 @@ union { float f; int i; } u; u.i = x; return u.f;
 """)
 def int_as_float(x: int) -> float:
     ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return __fsub_rn(__fmul_rn(a, b), __fmul_rn(c, d));
+#else
+volatile float ab = a * b;
+volatile float cd = c * d;
+return ab - cd;
+#endif
+""")
+def difference_of_products_rounded(a: float, b: float, c: float, d: float) -> float:
+    """a*b - c*d with each product rounded on its own: never fused into an FMA, so swapping the two
+    products negates the result exactly (what watertight edge functions of a shared edge rely on)."""
+    ...

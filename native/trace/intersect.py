@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from ..intrinsics import float_as_int, int_as_float
+from ..intrinsics import difference_of_products_rounded, float_as_int, int_as_float
 
 FLOAT_EPSILON = 5.960464477539063e-08  # 2^-24, float32 unit roundoff
 GAMMA3 = 3.0 * FLOAT_EPSILON / (1.0 - 3.0 * FLOAT_EPSILON)
@@ -30,7 +30,9 @@ OFFSET_ORIGIN = 1.0 / 32.0
 
 @wp.struct
 class RayFrame:
-    """A ray prepared for traversal: inverse direction for boxes, shear for triangles."""
+    """A ray prepared for traversal: inverse direction for boxes, shear for triangles. The axis
+    permutation (kx, ky, kz) is applied with selects, never dynamic vector indexing, which would put
+    vectors in GPU local memory."""
 
     origin: wp.vec3
     direction: wp.vec3
@@ -39,6 +41,11 @@ class RayFrame:
     ky: int
     kz: int
     shear: wp.vec3  # Sx, Sy, Sz
+
+
+@wp.func
+def component(v: wp.vec3, k: int) -> float:
+    return wp.where(k == 0, v[0], wp.where(k == 1, v[1], v[2]))
 
 
 @wp.func
@@ -64,14 +71,15 @@ def make_ray_frame(origin: wp.vec3, direction: wp.vec3) -> RayFrame:
         kz = 2
     kx = (kz + 1) % 3
     ky = (kx + 1) % 3
-    if direction[kz] < 0.0:
+    if component(direction, kz) < 0.0:
         swap = kx
         kx = ky
         ky = swap
     f.kx = kx
     f.ky = ky
     f.kz = kz
-    f.shear = wp.vec3(direction[kx] / direction[kz], direction[ky] / direction[kz], 1.0 / direction[kz])
+    dz = component(direction, kz)
+    f.shear = wp.vec3(component(direction, kx) / dz, component(direction, ky) / dz, 1.0 / dz)
     return f
 
 
@@ -101,15 +109,18 @@ def intersect_triangle(f: RayFrame, a: wp.vec3, b: wp.vec3, c: wp.vec3, t_min: f
     sx = f.shear[0]
     sy = f.shear[1]
     sz = f.shear[2]
-    ax = A[f.kx] - sx * A[f.kz]
-    ay = A[f.ky] - sy * A[f.kz]
-    bx = B[f.kx] - sx * B[f.kz]
-    by = B[f.ky] - sy * B[f.kz]
-    cx = C[f.kx] - sx * C[f.kz]
-    cy = C[f.ky] - sy * C[f.kz]
-    u = cx * by - cy * bx
-    v = ax * cy - ay * cx
-    w = bx * ay - by * ax
+    a_z = component(A, f.kz)
+    b_z = component(B, f.kz)
+    c_z = component(C, f.kz)
+    ax = component(A, f.kx) - sx * a_z
+    ay = component(A, f.ky) - sy * a_z
+    bx = component(B, f.kx) - sx * b_z
+    by = component(B, f.ky) - sy * b_z
+    cx = component(C, f.kx) - sx * c_z
+    cy = component(C, f.ky) - sy * c_z
+    u = difference_of_products_rounded(cx, by, cy, bx)
+    v = difference_of_products_rounded(ax, cy, ay, cx)
+    w = difference_of_products_rounded(bx, ay, by, ax)
     if u == 0.0 or v == 0.0 or w == 0.0:
         u = edge_function_f64(cx, cy, bx, by)
         v = edge_function_f64(ax, ay, cx, cy)
@@ -118,9 +129,9 @@ def intersect_triangle(f: RayFrame, a: wp.vec3, b: wp.vec3, c: wp.vec3, t_min: f
     det = u + v + w
     if miss or det == 0.0:
         return False, 0.0, 0.0, 0.0
-    az = sz * A[f.kz]
-    bz = sz * B[f.kz]
-    cz = sz * C[f.kz]
+    az = sz * a_z
+    bz = sz * b_z
+    cz = sz * c_z
     t_scaled = u * az + v * bz + w * cz
     if det < 0.0:
         t_scaled = -t_scaled

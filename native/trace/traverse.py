@@ -15,7 +15,7 @@ import warp as wp
 from ..bvh.layout import LEAF_COUNT_BITS, LEAF_COUNT_MASK
 from .intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
 
-STACK_SIZE = 96
+STACK_SIZE = 64  # entries shared by both levels; LBVH depth stays far below it
 NO_HIT = -1
 
 
