@@ -57,8 +57,11 @@ def compare_with_embree(positions, triangles, origins, directions, t, tri, rel_t
     ref_t, ref_tri = EmbreeReference(positions, triangles).closest(origins, directions)
     hit, ref_hit = tri >= 0, ref_tri >= 0
     both = hit & ref_hit
+    # Distances err by rounding of the coordinates, not of t: an absolute floor of a few ulps of the scene's
+    # magnitude keeps rays that start on a surface (t ~ 1e-7) from counting as disagreements.
+    abs_tol = EDGE_TOLERANCE_ULPS * FLOAT32_ULP * float(np.abs(positions).max())
     t_close = np.zeros(len(t), bool)
-    t_close[both] = np.abs(t[both] - ref_t[both]) <= rel_tol * np.maximum(np.abs(ref_t[both]), 1e-30)
+    t_close[both] = np.abs(t[both] - ref_t[both]) <= rel_tol * np.abs(ref_t[both]) + abs_tol
     agree = (~hit & ~ref_hit) | (both & (tri == ref_tri) & t_close)
     ties = np.zeros(len(t), bool)
     embree_wrong = np.zeros(len(t), bool)
