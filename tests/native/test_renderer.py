@@ -217,3 +217,29 @@ def test_registry_acquires_once_and_empties():
     first.update(cornell_box(4, 4, 1))
     registry.release_all()
     assert registry.keys() == [] and first.pool.geometry is None and first.film is None
+
+
+@pytest.mark.gpu
+def test_release_after_a_cancelled_render_returns_device_memory():
+    """Bad input and Esc must not leave GPU memory behind: mempool use returns to its baseline."""
+    import warp as wp
+
+    from native import SceneError
+
+    device = wp.get_device("cuda:0")
+    wp.synchronize_device(device)
+    baseline = wp.get_mempool_used_mem_current(device)
+    r = Renderer("cuda:0")
+    r.update(cornell_box(256, 256, 64))
+    r.render(should_stop=lambda: True)
+    broken = cornell_box(8, 8, 1)
+    broken.meshes[0].positions[0, 0] = np.nan
+    with pytest.raises(SceneError):
+        r.update(broken)
+    assert wp.get_mempool_used_mem_current(device) > baseline
+    r.release()
+    import gc
+
+    gc.collect()
+    wp.synchronize_device(device)
+    assert wp.get_mempool_used_mem_current(device) == baseline
