@@ -23,6 +23,7 @@ import numpy as np
 from native.device import describe, pick_device
 
 REPEATS = 5
+LANTERN_BUILDERS = ("lbvh", "lbvh1")  # leaves of up to 4 triangles; one triangle per leaf
 CAMERA_WIDTH, CAMERA_HEIGHT = 1920, 1080
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
 SCENES = {
@@ -237,12 +238,16 @@ def embree_side(positions, triangles, ray_sets):
 def bench_scene(name, device, kernel, with_embree):
     positions, triangles = SCENES[name]()
     row = {"scene": name, "triangles": int(len(triangles)), "device": describe(device)}
-    build_s, pool, sah = lantern_side(device, positions, triangles)
-    row["lantern_lbvh_build_ms"], row["lantern_lbvh_sah"] = 1e3 * build_s, sah
     o, d = camera_rays(positions)
-    cam_s, cam_t, cam_tri = trace_lantern(device, pool, o, d)
-    ray_sets = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, cam_t, cam_tri)}
-    ours = {"camera": (cam_s, cam_t, cam_tri), "diffuse": trace_lantern(device, pool, *ray_sets["diffuse"])}
+    ours, ray_sets = {}, None
+    for builder in LANTERN_BUILDERS:
+        build_s, pool, sah = lantern_side(device, positions, triangles, builder)
+        row[f"lantern_{builder}_build_ms"], row[f"lantern_{builder}_sah"] = 1e3 * build_s, sah
+        cam = trace_lantern(device, pool, o, d)
+        if ray_sets is None:
+            ray_sets = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, cam[1], cam[2])}
+        ours[builder] = {"camera": cam, "diffuse": trace_lantern(device, pool, *ray_sets["diffuse"])}
+        pool.release()
     reference = None
     for constructor in ("lbvh", "sah"):
         seconds, mesh = warp_mesh_side(device, positions, triangles, constructor)
@@ -259,10 +264,11 @@ def bench_scene(name, device, kernel, with_embree):
         for rays in ray_sets:
             row[f"embree_{rays}_mrays"] = len(ray_sets[rays][0]) / emb[rays][0] / 1e6
             reference[rays] = emb[rays][1:]
-    for rays, (s, t, tri) in ours.items():
-        row[f"lantern_{rays}_mrays"] = len(ray_sets[rays][0]) / s / 1e6
-        row[f"lantern_{rays}_disagree"] = disagreement(t, tri, *reference[rays])
-        row[f"{rays}_rays"] = int(len(ray_sets[rays][0]))
+    for builder, results in ours.items():
+        for rays, (s, t, tri) in results.items():
+            row[f"lantern_{builder}_{rays}_mrays"] = len(ray_sets[rays][0]) / s / 1e6
+            row[f"lantern_{builder}_{rays}_disagree"] = disagreement(t, tri, *reference[rays])
+            row[f"{rays}_rays"] = int(len(ray_sets[rays][0]))
     row["reference"] = "embree" if with_embree else "warp sah"
     if name in ("grid1m", "dragon"):
         row["viewport_first_pass_ms"] = viewport_latency(device, positions, triangles)
@@ -271,10 +277,13 @@ def bench_scene(name, device, kernel, with_embree):
 
 def print_table(rows):
     cols = [("scene", "{}"), ("triangles", "{:,}"), ("lantern_lbvh_build_ms", "{:.2f}"),
-            ("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"), ("lantern_camera_mrays", "{:.0f}"),
-            ("warp_sah_camera_mrays", "{:.0f}"), ("lantern_diffuse_mrays", "{:.0f}"),
-            ("warp_sah_diffuse_mrays", "{:.0f}"), ("lantern_diffuse_disagree", "{:.2e}"),
-            ("embree_camera_mrays", "{:.1f}"), ("viewport_first_pass_ms", "{:.1f}")]
+            ("lantern_lbvh1_build_ms", "{:.2f}"), ("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"),
+            ("lantern_lbvh_camera_mrays", "{:.0f}"), ("lantern_lbvh1_camera_mrays", "{:.0f}"),
+            ("warp_lbvh_camera_mrays", "{:.0f}"), ("warp_sah_camera_mrays", "{:.0f}"),
+            ("lantern_lbvh_diffuse_mrays", "{:.0f}"), ("lantern_lbvh1_diffuse_mrays", "{:.0f}"),
+            ("warp_lbvh_diffuse_mrays", "{:.0f}"), ("warp_sah_diffuse_mrays", "{:.0f}"),
+            ("lantern_lbvh_diffuse_disagree", "{:.2e}"), ("embree_camera_mrays", "{:.1f}"),
+            ("viewport_first_pass_ms", "{:.1f}")]
     cols = [c for c in cols if any(c[0] in r for r in rows)]
     print(" | ".join(c for c, _ in cols))
     for r in rows:

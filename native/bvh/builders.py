@@ -14,7 +14,8 @@ from .lbvh import build_lbvh
 from .refit import compute_triangle_bounds
 
 BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
-    "lbvh": build_lbvh,
+    "lbvh": build_lbvh,  # leaves of up to 4 primitives
+    "lbvh1": lambda lo, hi: build_lbvh(lo, hi, max_leaf_size=1),  # one primitive per leaf (Karras as published)
 }
 
 

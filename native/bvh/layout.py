@@ -13,7 +13,8 @@ internal node stores its two children's boxes, so one 48-byte fetch tests both c
 Node 0 is the root; a one-primitive tree's root holds that primitive's leaf in both slots. Indices are local to the tree, so trees concatenate by memcpy.
 
 For updates every tree keeps ``leaf_parent`` [L] and ``node_parent`` [I], each ``parent*2 + side``
-(-1 at the root), which is all the bottom-up refit needs.
+(-1 at the root, and for slots that start no leaf), which is all the bottom-up refit needs. A builder may
+leave unreachable nodes in the arrays (LBVH's collapsed ranges); metrics walk from the root.
 """
 
 from __future__ import annotations
@@ -94,8 +95,9 @@ class HostBvh2:
     root_box: np.ndarray
 
     def child_boxes(self) -> tuple[np.ndarray, np.ndarray]:
-        """lo, hi float64 [I, 2, 3] of each node's two children."""
-        b = self.bounds.astype(np.float64)
+        """lo, hi float64 [I, 2, 3] of each node's two children (garbage for unreachable nodes)."""
+        with np.errstate(invalid="ignore"):
+            b = self.bounds.astype(np.float64)
         lo = np.stack([np.stack([b[:, 0, 0], b[:, 0, 2], b[:, 2, 0]], -1),
                        np.stack([b[:, 1, 0], b[:, 1, 2], b[:, 2, 2]], -1)], 1)
         hi = np.stack([np.stack([b[:, 0, 1], b[:, 0, 3], b[:, 2, 1]], -1),
@@ -103,10 +105,10 @@ class HostBvh2:
         return lo, hi
 
     def leaves(self) -> list[tuple[int, int, int, int]]:
-        """(parent, side, first, count) of every leaf slot, in node order."""
+        """(parent, side, first, count) of every reachable leaf slot, in node order."""
         out = []
-        for node, pair in enumerate(self.children):
-            for side, c in enumerate(pair):
+        for node in sorted(reachable_nodes(self)):
+            for side, c in enumerate(self.children[node]):
                 if c < 0:
                     code = ~int(c)
                     out.append((node, side, code >> LEAF_COUNT_BITS, (code & LEAF_COUNT_MASK) + 1))
@@ -118,12 +120,25 @@ def surface_area(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return 2.0 * (d[..., 0] * d[..., 1] + d[..., 1] * d[..., 2] + d[..., 2] * d[..., 0])
 
 
+def reachable_nodes(tree: HostBvh2) -> np.ndarray:
+    """Indices of the internal nodes reachable from the root, level by level."""
+    found, frontier = [], np.array([0])
+    while len(frontier):
+        found.append(frontier)
+        kids = tree.children[frontier].reshape(-1)
+        frontier = np.unique(kids[kids >= 0])
+    return np.concatenate(found)
+
+
 def sah_cost(tree: HostBvh2) -> float:
     """SAH cost in float64 with SAH_TRAVERSAL_COST and SAH_INTERSECTION_COST, relative to the root's area."""
+    nodes = reachable_nodes(tree)
     lo, hi = tree.child_boxes()
+    lo, hi = lo[nodes], hi[nodes]
     area = surface_area(lo, hi)
-    internal = tree.children >= 0
-    code = ~np.where(internal, 0, tree.children)
+    children = tree.children[nodes]
+    internal = children >= 0
+    code = ~np.where(internal, 0, children)
     counts = (code & LEAF_COUNT_MASK) + 1
     weights = np.where(internal, SAH_TRAVERSAL_COST, SAH_INTERSECTION_COST * counts)
     root_area = surface_area(tree.root_box[0].astype(np.float64), tree.root_box[1].astype(np.float64))

@@ -3,7 +3,9 @@ BVHs, Octrees, and k-d Trees", HPG 2012), as Warp kernels for CPU and CUDA.
 
 Steps: centroid bounds → 30-bit Morton codes → one radix sort (code, primitive id) → every internal
 node finds its range and split independently → boxes bottom-up (``refit.propagate_bounds``).
-One primitive per leaf; later builders (HLBVH2, grid SAH) emit the same ``Bvh2`` layout.
+Every node covers a contiguous range of the sorted primitives, so a child whose range holds at most
+``max_leaf_size`` primitives becomes a leaf in place (the nodes inside it stay in the arrays, unreached).
+Later builders (HLBVH2, grid SAH) emit the same ``Bvh2`` layout.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import numpy as np
 import warp as wp
 
 from ..intrinsics import count_leading_zeros
-from .layout import NO_PARENT, Bvh2, encode_leaf
+from .layout import MAX_LEAF_PRIMS, NO_PARENT, Bvh2, encode_leaf
 from .refit import refit_bottom_up
 
 MORTON_BITS_PER_AXIS = 10
@@ -86,9 +88,11 @@ def common_prefix(keys: wp.array(dtype=int), n: int, i: int, j: int) -> int:
 
 
 @wp.kernel
-def emit_hierarchy(keys: wp.array(dtype=int), n: int, children: wp.array2d(dtype=int),
+def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, children: wp.array2d(dtype=int),
                    node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int)):
-    """Internal node i covers the sorted range [min(i,j), max(i,j)] and splits at gamma (Karras, Fig. 4)."""
+    """Internal node i covers the sorted range [min(i,j), max(i,j)] and splits at gamma (Karras, Fig. 4).
+    A child range of at most max_leaf_size primitives is emitted as a leaf; a node whose own range is that
+    small lies inside such a leaf and writes nothing. ``leaf_parent`` is indexed by a leaf's first slot."""
     i = wp.tid()
     d = 1
     if common_prefix(keys, n, i, i + 1) < common_prefix(keys, n, i, i - 1):
@@ -114,14 +118,18 @@ def emit_hierarchy(keys: wp.array(dtype=int), n: int, children: wp.array2d(dtype
     gamma = i + split * d + wp.min(d, 0)
     first = wp.min(i, j)
     last = wp.max(i, j)
-    if first == gamma:
-        children[i, 0] = encode_leaf(gamma, 1)
-        leaf_parent[gamma] = i * 2
+    if i != 0 and last - first + 1 <= max_leaf_size:
+        return
+    left_size = gamma - first + 1
+    if left_size <= max_leaf_size:
+        children[i, 0] = encode_leaf(first, left_size)
+        leaf_parent[first] = i * 2
     else:
         children[i, 0] = gamma
         node_parent[gamma] = i * 2
-    if last == gamma + 1:
-        children[i, 1] = encode_leaf(gamma + 1, 1)
+    right_size = last - gamma
+    if right_size <= max_leaf_size:
+        children[i, 1] = encode_leaf(gamma + 1, right_size)
         leaf_parent[gamma + 1] = i * 2 + 1
     else:
         children[i, 1] = gamma + 1
@@ -130,12 +138,17 @@ def emit_hierarchy(keys: wp.array(dtype=int), n: int, children: wp.array2d(dtype
         node_parent[0] = NO_PARENT
 
 
-def build_lbvh(prim_lo: wp.array, prim_hi: wp.array) -> Bvh2:
+DEFAULT_MAX_LEAF_SIZE = 4
+
+
+def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAULT_MAX_LEAF_SIZE) -> Bvh2:
     """A Bvh2 over primitive boxes ``prim_lo``/``prim_hi`` (vec3 [P], P >= 1) on their device."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     if n < 1:
         raise ValueError("build_lbvh needs at least one primitive")
+    if not 1 <= max_leaf_size <= MAX_LEAF_PRIMS:
+        raise ValueError(f"max_leaf_size {max_leaf_size} must be in [1, {MAX_LEAF_PRIMS}]")
     node_count = max(n - 1, 1)
     keys = wp.empty(2 * n, dtype=int, device=device)
     values = wp.empty(2 * n, dtype=int, device=device)
@@ -159,8 +172,10 @@ def build_lbvh(prim_lo: wp.array, prim_hi: wp.array) -> Bvh2:
         node_parent.fill_(NO_PARENT)
         leaf_parent.assign(np.array([0, 1], dtype=np.int32))
     else:
-        wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, children, node_parent, leaf_parent], device=device)
+        leaf_parent.fill_(NO_PARENT)
+        wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, max_leaf_size, children, node_parent, leaf_parent],
+                  device=device)
     prim_order = wp.clone(values[:n])
-    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, root_box, "lbvh", n)
+    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, root_box, f"lbvh{max_leaf_size}", n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     return tree

@@ -1,7 +1,7 @@
 """Bottom-up box propagation: the last step of every build and, on its own, the refit of a tree whose
 primitives moved but kept their topology.
 
-One thread per leaf computes the leaf's box, stores it in its parent's slot, then bumps the parent's
+One thread per leaf (``leaf_parent`` entries of -1 are skipped) computes the leaf's box, stores it in its parent's slot, then bumps the parent's
 arrival counter; the second thread to arrive unions both slots and climbs on, so every node is written
 exactly once (Karras 2012, sec. 4). A device-wide fence before each arrival and atomic (L2) reads of
 the sibling's slot make the sibling's box visible across SMs.
@@ -46,6 +46,8 @@ def propagate_bounds(leaf_parent: wp.array(dtype=int), children: wp.array2d(dtyp
                      root_box: wp.array(dtype=wp.vec3)):
     leaf = wp.tid()
     link = leaf_parent[leaf]
+    if link < 0:
+        return  # this slot is not the first of a leaf
     node = link >> 1
     side = link & 1
     code = ~children[node, side]

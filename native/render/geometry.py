@@ -224,7 +224,7 @@ class GeometryPool:
         wp.launch(compute_instance_bounds, dim=n, device=d,
                   inputs=[wp.array(boxes, dtype=wp.vec3, device=d), self._instances["mesh"],
                           self._instances["to_world"], lo, hi])
-        self._tlas = build_bvh(lo, hi, "lbvh")
+        self._tlas = build_bvh(lo, hi, "lbvh1")  # traversal enters one instance per top-level leaf
         g = SceneGeometry()
         g.blas_bounds = self._pool["bounds"]
         g.blas_children = self._pool["children"]

@@ -13,11 +13,11 @@ from tests.conftest import devices
 from .checks import check_tree
 
 
-def build_on(device, positions, triangles):
+def build_on(device, positions, triangles, builder="lbvh"):
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     lo, hi = triangle_bounds(pos, tri)
-    return pos, tri, lo, hi, build_bvh(lo, hi, "lbvh")
+    return pos, tri, lo, hi, build_bvh(lo, hi, builder)
 
 
 def reference_bounds(positions, triangles):
@@ -46,19 +46,21 @@ CASES = {
 
 
 @pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh1"])
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_lbvh_builds_a_valid_tree(device, case, rng):
+def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
     positions, triangles = CASES[case](rng)
-    *_, tree = build_on(device, positions, triangles)
+    *_, tree = build_on(device, positions, triangles, builder)
     lo, hi = reference_bounds(positions, triangles)
     check_tree(tree.to_host(), lo, hi)
 
 
 @pytest.mark.parametrize("device", devices())
-def test_refit_matches_a_fresh_bound_computation(device, rng):
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh1"])
+def test_refit_matches_a_fresh_bound_computation(device, builder, rng):
     """After vertices move, refit boxes must contain the moved triangles and be tight at the root."""
     positions, triangles = displaced_grid(30)
-    pos, tri, lo, hi, tree = build_on(device, positions, triangles)
+    pos, tri, lo, hi, tree = build_on(device, positions, triangles, builder)
     moved = positions + 0.2 * rng.standard_normal(positions.shape).astype(np.float32)
     pos.assign(moved)
     new_lo, new_hi = triangle_bounds(pos, tri)
@@ -79,3 +81,15 @@ def test_unknown_builder_is_named():
     lo = wp.zeros(1, dtype=wp.vec3, device="cpu")
     with pytest.raises(ValueError, match="unknown BVH builder 'nope'"):
         build_bvh(lo, lo, "nope")
+
+
+def test_collapsed_leaves_replace_the_bottom_levels():
+    """Leaves of up to 4 triangles: at most 4 per leaf, and well under half the nodes left to visit."""
+    from native.bvh.layout import reachable_nodes
+
+    positions, triangles = displaced_grid(60)
+    *_, single = build_on("cpu", positions, triangles, "lbvh1")
+    *_, collapsed = build_on("cpu", positions, triangles, "lbvh")
+    host = collapsed.to_host()
+    assert max(leaf[3] for leaf in host.leaves()) <= 4
+    assert len(reachable_nodes(host)) < 0.5 * len(reachable_nodes(single.to_host()))
