@@ -23,7 +23,7 @@ import numpy as np
 from native.device import describe, pick_device
 
 REPEATS = 5
-LANTERN_BUILDERS = ("lbvh", "lbvh1")  # leaves of up to 4 triangles; one triangle per leaf
+LANTERN_BUILDERS = ("lbvh", "lbvh4")  # one triangle per leaf; leaves of up to 4
 CAMERA_WIDTH, CAMERA_HEIGHT = 1920, 1080
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
 SCENES = {
@@ -277,10 +277,10 @@ def bench_scene(name, device, kernel, with_embree):
 
 def print_table(rows):
     cols = [("scene", "{}"), ("triangles", "{:,}"), ("lantern_lbvh_build_ms", "{:.2f}"),
-            ("lantern_lbvh1_build_ms", "{:.2f}"), ("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"),
-            ("lantern_lbvh_camera_mrays", "{:.0f}"), ("lantern_lbvh1_camera_mrays", "{:.0f}"),
+            ("lantern_lbvh4_build_ms", "{:.2f}"), ("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"),
+            ("lantern_lbvh_camera_mrays", "{:.0f}"), ("lantern_lbvh4_camera_mrays", "{:.0f}"),
             ("warp_lbvh_camera_mrays", "{:.0f}"), ("warp_sah_camera_mrays", "{:.0f}"),
-            ("lantern_lbvh_diffuse_mrays", "{:.0f}"), ("lantern_lbvh1_diffuse_mrays", "{:.0f}"),
+            ("lantern_lbvh_diffuse_mrays", "{:.0f}"), ("lantern_lbvh4_diffuse_mrays", "{:.0f}"),
             ("warp_lbvh_diffuse_mrays", "{:.0f}"), ("warp_sah_diffuse_mrays", "{:.0f}"),
             ("lantern_lbvh_diffuse_disagree", "{:.2e}"), ("embree_camera_mrays", "{:.1f}"),
             ("viewport_first_pass_ms", "{:.1f}")]

@@ -14,8 +14,10 @@ from .lbvh import build_lbvh
 from .refit import compute_triangle_bounds
 
 BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
-    "lbvh": build_lbvh,  # leaves of up to 4 primitives
-    "lbvh1": lambda lo, hi: build_lbvh(lo, hi, max_leaf_size=1),  # one primitive per leaf (Karras as published)
+    "lbvh": build_lbvh,  # one primitive per leaf (Karras as published)
+    # Contiguous ranges of up to 4 collapsed into leaves without a cost model: measured slower on the GPU
+    # (dragon camera rays 1193 vs 1387 Mrays/s on an H100, BENCHMARKS.md); kept for comparison.
+    "lbvh4": lambda lo, hi: build_lbvh(lo, hi, max_leaf_size=4),
 }
 
 

@@ -138,7 +138,7 @@ def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, childr
         node_parent[0] = NO_PARENT
 
 
-DEFAULT_MAX_LEAF_SIZE = 4
+DEFAULT_MAX_LEAF_SIZE = 1
 
 
 def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAULT_MAX_LEAF_SIZE) -> Bvh2:
@@ -176,6 +176,6 @@ def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAUL
         wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, max_leaf_size, children, node_parent, leaf_parent],
                   device=device)
     prim_order = wp.clone(values[:n])
-    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, root_box, f"lbvh{max_leaf_size}", n)
+    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, root_box, "lbvh" if max_leaf_size == 1 else f"lbvh{max_leaf_size}", n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     return tree

@@ -84,6 +84,7 @@ class GeometryPool:
         self.order: list[str] = []
         self.geometry: SceneGeometry | None = None
         self._pool: dict[str, wp.array] = {}
+        self._offsets: dict[str, wp.array] = {}
         self._tlas: Bvh2 | None = None
         self._instances: dict[str, wp.array] = {}
         self.shading: dict[str, wp.array] = {}
@@ -224,7 +225,7 @@ class GeometryPool:
         wp.launch(compute_instance_bounds, dim=n, device=d,
                   inputs=[wp.array(boxes, dtype=wp.vec3, device=d), self._instances["mesh"],
                           self._instances["to_world"], lo, hi])
-        self._tlas = build_bvh(lo, hi, "lbvh1")  # traversal enters one instance per top-level leaf
+        self._tlas = build_bvh(lo, hi, "lbvh")  # traversal enters one instance per top-level leaf
         g = SceneGeometry()
         g.blas_bounds = self._pool["bounds"]
         g.blas_children = self._pool["children"]
@@ -248,7 +249,7 @@ class GeometryPool:
 
     @property
     def nbytes(self) -> int:
-        arrays = list(self._pool.values()) + list(self._instances.values()) + list(self.shading.values())
+        arrays = [*self._pool.values(), *self._offsets.values(), *self._instances.values(), *self.shading.values()]
         trees = sum(s.bvh.leaf_parent.capacity + s.bvh.node_parent.capacity for s in self.slots.values())
         return sum(a.capacity for a in arrays) + trees + (self._tlas.nbytes if self._tlas else 0)
 
@@ -256,7 +257,7 @@ class GeometryPool:
         """Drop every device buffer this pool owns."""
         self.slots.clear()
         self.order = []
-        self._pool, self._instances, self.shading = {}, {}, {}
+        self._pool, self._offsets, self._instances, self.shading = {}, {}, {}, {}
         self._tlas = None
         self.geometry = None
 

@@ -46,7 +46,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh1"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4"])
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
     positions, triangles = CASES[case](rng)
@@ -56,7 +56,7 @@ def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh1"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4"])
 def test_refit_matches_a_fresh_bound_computation(device, builder, rng):
     """After vertices move, refit boxes must contain the moved triangles and be tight at the root."""
     positions, triangles = displaced_grid(30)
@@ -88,8 +88,8 @@ def test_collapsed_leaves_replace_the_bottom_levels():
     from native.bvh.layout import reachable_nodes
 
     positions, triangles = displaced_grid(60)
-    *_, single = build_on("cpu", positions, triangles, "lbvh1")
-    *_, collapsed = build_on("cpu", positions, triangles, "lbvh")
+    *_, single = build_on("cpu", positions, triangles, "lbvh")
+    *_, collapsed = build_on("cpu", positions, triangles, "lbvh4")
     host = collapsed.to_host()
     assert max(leaf[3] for leaf in host.leaves()) <= 4
     assert len(reachable_nodes(host)) < 0.5 * len(reachable_nodes(single.to_host()))
