@@ -95,7 +95,9 @@ def trace_ray(geo: SceneGeometry, origin: wp.vec3, direction: wp.vec3, t_min: fl
                 l_lo, l_hi, r_lo, r_hi = child_boxes(geo.tlas_bounds, node)
                 pair = geo.tlas_children[node]
             t_left = intersect_box(f, l_lo, l_hi, t_min, hit.t)
-            t_right = intersect_box(f, r_lo, r_hi, t_min, hit.t)
+            t_right = float(-1.0)
+            if pair[1] != pair[0]:  # a one-primitive tree repeats its leaf in both slots: visit it once
+                t_right = intersect_box(f, r_lo, r_hi, t_min, hit.t)
             if t_left >= 0.0 and t_right >= 0.0:
                 near = pair[0]
                 far = pair[1]
