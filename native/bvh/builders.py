@@ -9,6 +9,7 @@ from typing import Callable
 
 import warp as wp
 
+from .hlbvh2 import build_hlbvh2
 from .layout import Bvh2
 from .lbvh import build_lbvh
 from .refit import compute_triangle_bounds
@@ -18,6 +19,7 @@ BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
     # Contiguous ranges of up to 4 collapsed into leaves without a cost model: measured slower on the GPU
     # (dragon camera rays 1193 vs 1387 Mrays/s on an H100, BENCHMARKS.md); kept for comparison.
     "lbvh4": lambda lo, hi: build_lbvh(lo, hi, max_leaf_size=4),
+    "hlbvh2": build_hlbvh2,  # Garanzha et al. 2011: SAH over 15-bit Morton clusters, work-queue bottom levels
 }
 
 

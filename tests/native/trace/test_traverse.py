@@ -17,8 +17,8 @@ from tests.embree_reference import compare_with_embree
 import warp as wp
 
 
-def pool_for(scene: SceneArrays, device) -> GeometryPool:
-    pool = GeometryPool(wp.get_device(device))
+def pool_for(scene: SceneArrays, device, builder: str = "lbvh") -> GeometryPool:
+    pool = GeometryPool(wp.get_device(device), builder)
     pool.update(scene)
     return pool
 
@@ -33,14 +33,15 @@ def random_rays(rng, positions, n):
     return origins.astype(np.float32), (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
 
 
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
 @pytest.mark.parametrize("device,mesh_name,rays", [
     pytest.param("cpu", "stanford-bunny.obj", 40_000, id="cpu-bunny"),
     pytest.param("cuda:0", "dragon_vrip.ply.gz", 1_000_000, id="cuda-dragon", marks=pytest.mark.gpu),
     pytest.param("cuda:0", "stanford-bunny.obj", 1_000_000, id="cuda-bunny", marks=pytest.mark.gpu),
 ])
-def test_closest_hits_agree_with_embree(device, mesh_name, rays, rng):
+def test_closest_hits_agree_with_embree(device, mesh_name, rays, builder, rng):
     positions, triangles = load_mesh(shared_scene(mesh_name))
-    pool = pool_for(single_mesh_scene(positions, triangles), device)
+    pool = pool_for(single_mesh_scene(positions, triangles), device, builder)
     origins, directions = random_rays(rng, positions, rays)
     t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
     tri = np.where(inst >= 0, tri, -1)

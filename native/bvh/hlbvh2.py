@@ -1,0 +1,276 @@
+"""HLBVH2: Garanzha, Pantaleoni and McAllister, "Simpler and Faster HLBVH with Work Queues" (HPG 2011),
+as Warp kernels for CPU and CUDA, emitting the shared ``Bvh2`` layout.
+
+Steps (each a named launch, see ``build_hlbvh2``):
+1. Morton codes of primitive centroids and one radix sort (shared with ``lbvh``).
+2. Clusters: runs of primitives whose codes share the top ``CLUSTER_BITS`` bits (the paper's 15-bit
+   clusters, a few thousand per scene), found by a head flag and a prefix sum; their boxes by atomics.
+3. Top levels over clusters, by SAH: a task splits its run of clusters where the surface area heuristic
+   is lowest. Simplification of the paper's binned SAH: candidate splits are the cluster boundaries in
+   Morton order (an exact sweep over them), not a 3D re-partition of the clusters.
+4. Bottom levels inside each cluster: a task splits its sorted range at the highest differing Morton bit,
+   found by binary search (a median split when all codes are equal).
+Steps 3 and 4 share one work queue: every launch takes the queue of one level, and appends the children
+that need splitting to the next queue through an atomic counter; node ids come from another atomic
+counter. Boxes are propagated bottom-up last (``refit.propagate_bounds``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ..intrinsics import count_leading_zeros
+from .layout import MAX_LEAF_PRIMS, NO_PARENT, Bvh2, encode_leaf
+from .lbvh import CENTROID_CHUNK, compute_morton_codes, reduce_centroid_bounds
+from .refit import refit_bottom_up
+
+MORTON_BITS = 30
+CLUSTER_BITS = 15
+CLUSTER_SHIFT = MORTON_BITS - CLUSTER_BITS
+TASK_TOP = 0  # a run of clusters, split by SAH
+TASK_BOTTOM = 1  # a range of sorted primitives, split at the highest differing Morton bit
+BIG = 1.0e30
+
+
+@dataclass
+class BuildReport:
+    """Memory figures as the paper reports them (bytes), and the shape of the result."""
+
+    peak_temporary_bytes: int
+    tree_bytes: int
+    clusters: int
+    levels: int
+
+
+@wp.kernel
+def mark_cluster_heads(keys: wp.array(dtype=int), heads: wp.array(dtype=int)):
+    i = wp.tid()
+    head = 1
+    if i > 0:
+        if (keys[i] >> CLUSTER_SHIFT) == (keys[i - 1] >> CLUSTER_SHIFT):
+            head = 0
+    heads[i] = head
+
+
+@wp.kernel
+def record_clusters(heads: wp.array(dtype=int), cluster_of: wp.array(dtype=int), n: int,
+                    cluster_first: wp.array(dtype=int), cluster_last: wp.array(dtype=int)):
+    i = wp.tid()
+    c = cluster_of[i] - 1  # inclusive scan of heads: 1-based cluster ids
+    if heads[i] == 1:
+        cluster_first[c] = i
+    if i == n - 1 or heads[i + 1] == 1:
+        cluster_last[c] = i
+
+
+@wp.kernel
+def accumulate_cluster_boxes(cluster_of: wp.array(dtype=int), order: wp.array(dtype=int),
+                             prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3),
+                             cluster_lo: wp.array(dtype=wp.vec3), cluster_hi: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    c = cluster_of[i] - 1
+    p = order[i]
+    wp.atomic_min(cluster_lo, c, prim_lo[p])
+    wp.atomic_max(cluster_hi, c, prim_hi[p])
+
+
+@wp.func
+def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
+    d = wp.max(hi - lo, wp.vec3(0.0))
+    return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+
+
+@wp.func
+def highest_bit_split(keys: wp.array(dtype=int), first: int, last: int) -> int:
+    """Last index of the left half: where the highest differing bit of the range flips (Karras' findSplit)."""
+    a = keys[first]
+    b = keys[last]
+    if a == b:
+        return (first + last) >> 1
+    prefix = count_leading_zeros(a ^ b)
+    split = int(first)
+    step = int(last - first)
+    while step > 1:
+        step = (step + 1) >> 1
+        probe = split + step
+        if probe < last:
+            if count_leading_zeros(a ^ keys[probe]) > prefix:
+                split = probe
+    return split
+
+
+@wp.func
+def sah_cluster_split(first: int, last: int, cluster_lo: wp.array(dtype=wp.vec3),
+                      cluster_hi: wp.array(dtype=wp.vec3), cluster_first: wp.array(dtype=int),
+                      cluster_last: wp.array(dtype=int), left_cost: wp.array(dtype=float)) -> int:
+    """Last cluster of the left child minimising A_L*N_L + A_R*N_R over Morton-ordered boundaries."""
+    lo = wp.vec3(BIG)
+    hi = wp.vec3(-BIG)
+    count = int(0)
+    for k in range(first, last):
+        lo = wp.min(lo, cluster_lo[k])
+        hi = wp.max(hi, cluster_hi[k])
+        count += cluster_last[k] - cluster_first[k] + 1
+        left_cost[k] = half_area(lo, hi) * float(count)
+    lo = wp.vec3(BIG)
+    hi = wp.vec3(-BIG)
+    count = int(0)
+    best = float(BIG)
+    best_split = int(first)
+    k = int(last)
+    while k > first:
+        lo = wp.min(lo, cluster_lo[k])
+        hi = wp.max(hi, cluster_hi[k])
+        count += cluster_last[k] - cluster_first[k] + 1
+        cost = left_cost[k - 1] + half_area(lo, hi) * float(count)
+        if cost < best:
+            best = cost
+            best_split = k - 1
+        k -= 1
+    return best_split
+
+
+@wp.func
+def emit_child(node: int, side: int, kind: int, first: int, last: int, prim_first: int, prim_last: int,
+               max_leaf_size: int, children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+               leaf_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int),
+               out_node: wp.array(dtype=int), out_first: wp.array(dtype=int), out_last: wp.array(dtype=int),
+               out_kind: wp.array(dtype=int), out_count: wp.array(dtype=int)):
+    """A child covering clusters [first, last] (kind top) or primitives [first, last] (kind bottom)."""
+    size = prim_last - prim_first + 1
+    if size <= max_leaf_size:
+        children[node, side] = encode_leaf(prim_first, size)
+        leaf_parent[prim_first] = node * 2 + side
+        return
+    child = wp.atomic_add(node_counter, 0, 1)
+    children[node, side] = child
+    node_parent[child] = node * 2 + side
+    slot = wp.atomic_add(out_count, 0, 1)
+    out_node[slot] = child
+    if kind == TASK_TOP and first == last:
+        # One cluster left: its primitives are split by Morton bits from here on.
+        out_first[slot] = prim_first
+        out_last[slot] = prim_last
+        out_kind[slot] = TASK_BOTTOM
+    else:
+        out_first[slot] = first
+        out_last[slot] = last
+        out_kind[slot] = kind
+
+
+@wp.kernel
+def split_tasks(keys: wp.array(dtype=int), in_node: wp.array(dtype=int), in_first: wp.array(dtype=int),
+                in_last: wp.array(dtype=int), in_kind: wp.array(dtype=int), cluster_lo: wp.array(dtype=wp.vec3),
+                cluster_hi: wp.array(dtype=wp.vec3), cluster_first: wp.array(dtype=int),
+                cluster_last: wp.array(dtype=int), left_cost: wp.array(dtype=float), max_leaf_size: int,
+                children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+                node_counter: wp.array(dtype=int), out_node: wp.array(dtype=int), out_first: wp.array(dtype=int),
+                out_last: wp.array(dtype=int), out_kind: wp.array(dtype=int), out_count: wp.array(dtype=int)):
+    task = wp.tid()
+    node = in_node[task]
+    first = in_first[task]
+    last = in_last[task]
+    kind = in_kind[task]
+    if kind == TASK_TOP:
+        split = sah_cluster_split(first, last, cluster_lo, cluster_hi, cluster_first, cluster_last, left_cost)
+        emit_child(node, 0, kind, first, split, cluster_first[first], cluster_last[split], max_leaf_size, children,
+                   node_parent, leaf_parent, node_counter, out_node, out_first, out_last, out_kind, out_count)
+        emit_child(node, 1, kind, split + 1, last, cluster_first[split + 1], cluster_last[last], max_leaf_size,
+                   children, node_parent, leaf_parent, node_counter, out_node, out_first, out_last, out_kind,
+                   out_count)
+    else:
+        split = highest_bit_split(keys, first, last)
+        emit_child(node, 0, kind, first, split, first, split, max_leaf_size, children, node_parent, leaf_parent,
+                   node_counter, out_node, out_first, out_last, out_kind, out_count)
+        emit_child(node, 1, kind, split + 1, last, split + 1, last, max_leaf_size, children, node_parent,
+                   leaf_parent, node_counter, out_node, out_first, out_last, out_kind, out_count)
+
+
+class _Queue:
+    def __init__(self, capacity: int, device):
+        self.node, self.first, self.last, self.kind = (wp.empty(capacity, dtype=int, device=device) for _ in range(4))
+
+    @property
+    def nbytes(self) -> int:
+        return 4 * self.node.capacity
+
+
+def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
+                 report: list | None = None) -> Bvh2:
+    """A Bvh2 over primitive boxes (vec3 [P]); appends a BuildReport to ``report`` when given one."""
+    device = prim_lo.device
+    n = int(prim_lo.shape[0])
+    if n < 1:
+        raise ValueError("build_hlbvh2 needs at least one primitive")
+    if not 1 <= max_leaf_size <= MAX_LEAF_PRIMS:
+        raise ValueError(f"max_leaf_size {max_leaf_size} must be in [1, {MAX_LEAF_PRIMS}]")
+    if n <= max(max_leaf_size, 1) or n == 1:
+        from .lbvh import build_lbvh
+
+        return build_lbvh(prim_lo, prim_hi, max_leaf_size)
+
+    # 1. Morton codes, sorted with primitive ids.
+    keys = wp.empty(2 * n, dtype=int, device=device)
+    order = wp.empty(2 * n, dtype=int, device=device)
+    centroid_lo = wp.array([wp.vec3(np.inf)], dtype=wp.vec3, device=device)
+    centroid_hi = wp.array([wp.vec3(-np.inf)], dtype=wp.vec3, device=device)
+    wp.launch(reduce_centroid_bounds, dim=(n + CENTROID_CHUNK - 1) // CENTROID_CHUNK,
+              inputs=[prim_lo, prim_hi, n, centroid_lo, centroid_hi], device=device)
+    wp.launch(compute_morton_codes, dim=n, inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, keys, order],
+              device=device)
+    wp.utils.radix_sort_pairs(keys, order, n)
+
+    # 2. Clusters of equal top bits.
+    heads = wp.empty(n, dtype=int, device=device)
+    cluster_of = wp.empty(n, dtype=int, device=device)
+    wp.launch(mark_cluster_heads, dim=n, inputs=[keys, heads], device=device)
+    wp.utils.array_scan(heads, cluster_of, inclusive=True)
+    clusters = int(cluster_of[n - 1:n].numpy()[0])
+    cluster_first = wp.empty(clusters, dtype=int, device=device)
+    cluster_last = wp.empty(clusters, dtype=int, device=device)
+    cluster_lo = wp.full(clusters, wp.vec3(BIG), dtype=wp.vec3, device=device)
+    cluster_hi = wp.full(clusters, wp.vec3(-BIG), dtype=wp.vec3, device=device)
+    left_cost = wp.empty(clusters, dtype=float, device=device)
+    wp.launch(record_clusters, dim=n, inputs=[heads, cluster_of, n, cluster_first, cluster_last], device=device)
+    wp.launch(accumulate_cluster_boxes, dim=n, inputs=[cluster_of, order, prim_lo, prim_hi, cluster_lo, cluster_hi],
+              device=device)
+
+    # 3-4. Work queues, one launch per level.
+    capacity = n // 2 + 1
+    queues = [_Queue(capacity, device), _Queue(capacity, device)]
+    node_capacity = n - 1
+    children = wp.empty((node_capacity, 2), dtype=int, device=device)
+    node_parent = wp.empty(node_capacity, dtype=int, device=device)
+    leaf_parent = wp.full(n, NO_PARENT, dtype=int, device=device)
+    node_counter = wp.array([1], dtype=int, device=device)  # node 0 is the root
+    out_count = wp.zeros(1, dtype=int, device=device)
+    root_kind = TASK_TOP if clusters > 1 else TASK_BOTTOM
+    root_last = clusters - 1 if clusters > 1 else n - 1
+    for a, v in ((queues[0].node, 0), (queues[0].first, 0), (queues[0].last, root_last), (queues[0].kind, root_kind)):
+        a[:1].fill_(v)
+    node_parent[:1].fill_(NO_PARENT)
+    count, levels = 1, 0
+    while count > 0:
+        src, dst = queues[levels % 2], queues[(levels + 1) % 2]
+        out_count.zero_()
+        wp.launch(split_tasks, dim=count, device=device,
+                  inputs=[keys, src.node, src.first, src.last, src.kind, cluster_lo, cluster_hi, cluster_first,
+                          cluster_last, left_cost, max_leaf_size, children, node_parent, leaf_parent, node_counter,
+                          dst.node, dst.first, dst.last, dst.kind, out_count])
+        count = int(out_count.numpy()[0])
+        levels += 1
+
+    node_count = int(node_counter.numpy()[0])
+    bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
+    tree = Bvh2(bounds, wp.clone(children[:node_count]), wp.clone(order[:n]), leaf_parent,
+                wp.clone(node_parent[:node_count]), wp.empty(2, dtype=wp.vec3, device=device), "hlbvh2", n)
+    refit_bottom_up(tree, prim_lo, prim_hi)
+    if report is not None:
+        temporaries = [keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, left_cost,
+                       children, node_parent, node_counter, out_count]
+        peak = sum(a.capacity for a in temporaries) + sum(q.nbytes for q in queues) + tree.bounds.capacity
+        report.append(BuildReport(peak, tree.nbytes, clusters, levels))
+    return tree
