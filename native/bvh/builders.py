@@ -9,10 +9,12 @@ from typing import Callable
 
 import warp as wp
 
+from .grid_sah import build_grid_sah
 from .hlbvh2 import build_hlbvh2
 from .layout import Bvh2
 from .lbvh import build_lbvh
 from .refit import compute_triangle_bounds
+from .triangle_split import split_triangles
 
 BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
     "lbvh": build_lbvh,  # one primitive per leaf (Karras as published)
@@ -20,7 +22,11 @@ BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
     # (dragon camera rays 1193 vs 1387 Mrays/s on an H100, BENCHMARKS.md); kept for comparison.
     "lbvh4": lambda lo, hi: build_lbvh(lo, hi, max_leaf_size=4),
     "hlbvh2": build_hlbvh2,  # Garanzha et al. 2011: SAH over 15-bit Morton clusters, work-queue bottom levels
+    "grid_sah": build_grid_sah,  # Garanzha et al. CGI 2011: binned SAH on a uniform grid's cell planes
 }
+# Builders that split triangles into several references: (positions, triangles, budget) → Bvh2.
+SPLITTING_BUILDERS = ("grid_sah_split",)
+DEFAULT_SPLIT_BUDGET = 1.3
 
 
 def build_bvh(prim_lo: wp.array, prim_hi: wp.array, builder: str = "lbvh") -> Bvh2:
@@ -29,6 +35,16 @@ def build_bvh(prim_lo: wp.array, prim_hi: wp.array, builder: str = "lbvh") -> Bv
     except KeyError:
         raise ValueError(f"unknown BVH builder '{builder}'; choose one of {sorted(BUILDERS)}") from None
     return build(prim_lo, prim_hi)
+
+
+def build_triangle_bvh(positions: wp.array, triangles: wp.array, builder: str = "lbvh",
+                       split_budget: float = DEFAULT_SPLIT_BUDGET) -> Bvh2:
+    """A Bvh2 over a mesh's triangles: by box (every builder), or grid SAH over split references
+    (``grid_sah_split``: at most ``split_budget`` references per triangle on average)."""
+    if builder == "grid_sah_split":
+        ref_lo, ref_hi, ref_triangle = split_triangles(positions, triangles, split_budget)
+        return build_grid_sah(ref_lo, ref_hi, ref_triangle=ref_triangle)
+    return build_bvh(*triangle_bounds(positions, triangles), builder)
 
 
 def triangle_bounds(positions: wp.array, triangles: wp.array) -> tuple[wp.array, wp.array]:

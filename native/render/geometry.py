@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from ..bvh import Bvh2, build_bvh, refit_bottom_up, sah_cost, triangle_bounds
+from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, sah_cost, triangle_bounds
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 
@@ -93,8 +93,7 @@ class GeometryPool:
     def _build_slot(self, mesh: MeshArrays) -> MeshSlot:
         positions = wp.array(mesh.positions, dtype=wp.vec3, device=self.device)
         triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.vec3i, device=self.device)
-        lo, hi = triangle_bounds(positions, triangles.view(wp.int32))
-        tree = build_bvh(lo, hi, self.builder)
+        tree = build_triangle_bvh(positions, triangles.view(wp.int32), self.builder)
         return MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, positions, triangles,
                         _sah(tree), mesh.corner_normals is not None)
 

@@ -33,7 +33,7 @@ def random_rays(rng, positions, n):
     return origins.astype(np.float32), (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
 
 
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "grid_sah", "grid_sah_split"])
 @pytest.mark.parametrize("device,mesh_name,rays", [
     pytest.param("cpu", "stanford-bunny.obj", 40_000, id="cpu-bunny"),
     pytest.param("cuda:0", "dragon_vrip.ply.gz", 1_000_000, id="cuda-dragon", marks=pytest.mark.gpu),

@@ -1,4 +1,4 @@
-"""LBVH build and refit against float64 references, including degenerate inputs."""
+"""Every builder (lbvh, lbvh4, hlbvh2, grid_sah) and refit against float64 references, degenerate inputs included."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "grid_sah"])
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
     positions, triangles = CASES[case](rng)
@@ -56,7 +56,7 @@ def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "grid_sah"])
 def test_refit_matches_a_fresh_bound_computation(device, builder, rng):
     """After vertices move, refit boxes must contain the moved triangles and be tight at the root."""
     positions, triangles = displaced_grid(30)

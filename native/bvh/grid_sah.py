@@ -1,0 +1,311 @@
+"""Grid-based binned SAH (after Garanzha, Premoze, Bely and Galaktionov, "Grid-based SAH BVH construction
+on a GPU", CGI 2011), optionally over split triangle references (``triangle_split``).
+
+A uniform grid of ``GRID_CELLS`` cells per axis spans the centroid bounds; every reference is assigned to
+its centroid's cell once. A node owns a box of grid cells; its candidate splits are the cell planes
+inside it, grouped into at most ``MAX_BINS`` bins per axis, so each node costs a bounded amount of work
+per reference and the tree is built breadth first, one level per round of launches:
+  clear bins → bin references (atomics into their node's bins) → choose splits (SAH sweep per node and
+  axis) → partition references (atomic cursors per child) into the other buffer, which first receives a
+  copy so references already in leaves keep their places.
+A node whose references share one bin on every axis is split at its middle reference (any partition is
+valid). References that reach a leaf are final; the round repeats while nodes remain.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .layout import MAX_LEAF_PRIMS, NO_PARENT, Bvh2, encode_leaf
+from .lbvh import CENTROID_CHUNK, reduce_centroid_bounds
+from .refit import refit_bottom_up
+
+GRID_CELLS = 1024
+MAX_BINS = 16
+NO_TASK = -1
+BIG = 1.0e30
+
+
+@wp.kernel
+def assign_cells(ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
+                 centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
+                 cells: wp.array(dtype=wp.vec3i), order: wp.array(dtype=int), task: wp.array(dtype=int)):
+    i = wp.tid()
+    lo = centroid_lo[0]
+    extent = centroid_hi[0] - lo
+    c = 0.5 * (ref_lo[i] + ref_hi[i])
+    cell = wp.vec3i(0, 0, 0)
+    for k in range(3):
+        if extent[k] > 0.0:
+            cell[k] = wp.clamp(int((c[k] - lo[k]) / extent[k] * float(GRID_CELLS)), 0, GRID_CELLS - 1)
+    cells[i] = cell
+    order[i] = i
+    task[i] = 0
+
+
+@wp.func
+def bin_of(cell: int, cell_lo: int, cell_hi: int) -> int:
+    span = cell_hi - cell_lo + 1
+    bins = wp.min(span, MAX_BINS)
+    return (cell - cell_lo) * bins / span
+
+
+@wp.kernel
+def clear_bins(bin_count: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    bin_count[i] = 0
+    bin_lo[i] = wp.vec3(BIG)
+    bin_hi[i] = wp.vec3(-BIG)
+
+
+@wp.kernel
+def bin_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+                   ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
+                   task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                   bin_count: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
+    pos = wp.tid()
+    t = task[pos]
+    if t == NO_TASK:
+        return
+    r = order[pos]
+    cell = cells[r]
+    lo = ref_lo[r]
+    hi = ref_hi[r]
+    cl = task_cell_lo[t]
+    ch = task_cell_hi[t]
+    for axis in range(3):
+        slot = (t * 3 + axis) * MAX_BINS + bin_of(cell[axis], cl[axis], ch[axis])
+        wp.atomic_add(bin_count, slot, 1)
+        wp.atomic_min(bin_lo, slot, lo)
+        wp.atomic_max(bin_hi, slot, hi)
+
+
+@wp.func
+def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
+    d = wp.max(hi - lo, wp.vec3(0.0))
+    return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+
+
+@wp.kernel
+def choose_splits(task_node: wp.array(dtype=int), task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
+                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                  bin_count: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
+                  left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
+                  node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+                  node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
+                  split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
+                  next_count: wp.array(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
+                  next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
+                  next_cell_hi: wp.array(dtype=wp.vec3i)):
+    t = wp.tid()
+    first = task_first[t]
+    last = task_last[t]
+    cl = task_cell_lo[t]
+    ch = task_cell_hi[t]
+    best = float(BIG)
+    best_axis = int(-1)
+    best_bin = int(0)
+    best_left = int((last - first + 1) / 2)
+    for axis in range(3):
+        base = (t * 3 + axis) * MAX_BINS
+        bins = wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)
+        lo = wp.vec3(BIG)
+        hi = wp.vec3(-BIG)
+        count = int(0)
+        for b in range(bins - 1):
+            lo = wp.min(lo, bin_lo[base + b])
+            hi = wp.max(hi, bin_hi[base + b])
+            count += bin_count[base + b]
+            left_cost[base + b] = half_area(lo, hi) * float(count)
+        lo = wp.vec3(BIG)
+        hi = wp.vec3(-BIG)
+        count = int(0)
+        total = last - first + 1
+        b = int(bins - 1)
+        while b > 0:
+            lo = wp.min(lo, bin_lo[base + b])
+            hi = wp.max(hi, bin_hi[base + b])
+            count += bin_count[base + b]
+            if count > 0 and count < total:
+                cost = left_cost[base + b - 1] + half_area(lo, hi) * float(count)
+                if cost < best:
+                    best = cost
+                    best_axis = axis
+                    best_bin = b - 1
+                    best_left = total - count
+            b -= 1
+    split_axis[t] = best_axis
+    split_bin[t] = best_bin
+    split_left[t] = best_left
+    node = task_node[t]
+    for side in range(2):
+        c_first = wp.where(side == 0, first, first + best_left)
+        c_last = wp.where(side == 0, first + best_left - 1, last)
+        size = c_last - c_first + 1
+        if size <= max_leaf_size:
+            children[node, side] = encode_leaf(c_first, size)
+            leaf_parent[c_first] = node * 2 + side
+            child_task[t, side] = NO_TASK
+        else:
+            child = wp.atomic_add(node_counter, 0, 1)
+            children[node, side] = child
+            node_parent[child] = node * 2 + side
+            slot = wp.atomic_add(next_count, 0, 1)
+            next_node[slot] = child
+            next_first[slot] = c_first
+            next_last[slot] = c_last
+            lo_cells = cl
+            hi_cells = ch
+            if best_axis >= 0:
+                # The split plane between bins best_bin and best_bin + 1, back in grid cells.
+                span = ch[best_axis] - cl[best_axis] + 1
+                bins = wp.min(span, MAX_BINS)
+                plane = cl[best_axis] + ((best_bin + 1) * span + bins - 1) / bins
+                if side == 0:
+                    hi_cells[best_axis] = plane - 1
+                else:
+                    lo_cells[best_axis] = plane
+            next_cell_lo[slot] = lo_cells
+            next_cell_hi[slot] = hi_cells
+            child_task[t, side] = slot
+
+
+@wp.kernel
+def partition_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+                         task_first: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
+                         task_cell_hi: wp.array(dtype=wp.vec3i), split_axis: wp.array(dtype=int),
+                         split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
+                         child_task: wp.array2d(dtype=int), cursor: wp.array2d(dtype=int),
+                         out_task: wp.array(dtype=int), out_order: wp.array(dtype=int)):
+    pos = wp.tid()
+    t = task[pos]
+    if t == NO_TASK:
+        return
+    r = order[pos]
+    first = task_first[t]
+    axis = split_axis[t]
+    side = int(0)
+    if axis < 0:
+        if pos - first >= split_left[t]:
+            side = 1
+    else:
+        c = cells[r]
+        if bin_of(c[axis], task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
+            side = 1
+    offset = wp.atomic_add(cursor, t, side, 1)
+    dest = first + offset + side * split_left[t]
+    out_order[dest] = r
+    out_task[dest] = child_task[t, side]
+
+
+def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
+                   ref_triangle: wp.array | None = None) -> Bvh2:
+    """A Bvh2 over reference boxes (vec3 [R]). With ``ref_triangle`` (references of split triangles) the
+    leaves' ``prim_order`` holds triangle ids; its later refits then use whole-triangle boxes."""
+    device = prim_lo.device
+    n = int(prim_lo.shape[0])
+    if n < 2:
+        from .lbvh import build_lbvh
+
+        tree = build_lbvh(prim_lo, prim_hi)
+        return _as_triangles(tree, ref_triangle)
+    if not 1 <= max_leaf_size <= MAX_LEAF_PRIMS:
+        raise ValueError(f"max_leaf_size {max_leaf_size} must be in [1, {MAX_LEAF_PRIMS}]")
+    centroid_lo = wp.array([wp.vec3(np.inf)], dtype=wp.vec3, device=device)
+    centroid_hi = wp.array([wp.vec3(-np.inf)], dtype=wp.vec3, device=device)
+    wp.launch(reduce_centroid_bounds, dim=(n + CENTROID_CHUNK - 1) // CENTROID_CHUNK,
+              inputs=[prim_lo, prim_hi, n, centroid_lo, centroid_hi], device=device)
+    cells = wp.empty(n, dtype=wp.vec3i, device=device)
+    order = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
+    task = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
+    wp.launch(assign_cells, dim=n, inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, cells, order[0], task[0]],
+              device=device)
+
+    capacity = n // 2 + 1
+    tasks = [_Tasks(capacity, device), _Tasks(capacity, device)]
+    bins = _Bins(capacity, device)
+    children = wp.empty((n - 1, 2), dtype=int, device=device)
+    node_parent = wp.empty(n - 1, dtype=int, device=device)
+    leaf_parent = wp.full(n, NO_PARENT, dtype=int, device=device)
+    node_counter = wp.array([1], dtype=int, device=device)
+    next_count = wp.zeros(1, dtype=int, device=device)
+    tasks[0].set_root(n, device)
+    node_parent[:1].fill_(NO_PARENT)
+    count, level = 1, 0
+    while count > 0:
+        cur, nxt = tasks[level % 2], tasks[(level + 1) % 2]
+        src, dst = level % 2, (level + 1) % 2
+        wp.launch(clear_bins, dim=count * 3 * MAX_BINS, inputs=[bins.count, bins.lo, bins.hi], device=device)
+        wp.launch(bin_references, dim=n, device=device,
+                  inputs=[task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo, cur.cell_hi, bins.count,
+                          bins.lo, bins.hi])
+        next_count.zero_()
+        wp.launch(choose_splits, dim=count, device=device,
+                  inputs=[cur.node, cur.first, cur.last, cur.cell_lo, cur.cell_hi, bins.count, bins.lo, bins.hi,
+                          bins.left_cost, max_leaf_size, children, node_parent, leaf_parent, node_counter,
+                          cur.split_axis, cur.split_bin, cur.split_left, cur.child_task, next_count, nxt.node,
+                          nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi])
+        cur.cursor[:count].zero_()
+        # References already in leaves keep their place: carry them over, then move the active ones.
+        wp.copy(task[dst], task[src])
+        wp.copy(order[dst], order[src])
+        wp.launch(partition_references, dim=n, device=device,
+                  inputs=[task[src], order[src], cells, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
+                          cur.split_bin, cur.split_left, cur.child_task, cur.cursor, task[dst], order[dst]])
+        count = int(next_count.numpy()[0])
+        level += 1
+    final_order = order[level % 2]
+    node_count = int(node_counter.numpy()[0])
+    tree = Bvh2(wp.empty((3 * node_count, 4), dtype=float, device=device), wp.clone(children[:node_count]),
+                wp.clone(final_order), leaf_parent, wp.clone(node_parent[:node_count]),
+                wp.empty(2, dtype=wp.vec3, device=device), "grid_sah", n)
+    refit_bottom_up(tree, prim_lo, prim_hi)
+    return _as_triangles(tree, ref_triangle)
+
+
+def _as_triangles(tree: Bvh2, ref_triangle: wp.array | None) -> Bvh2:
+    """Leaves of split references name their triangle, which is what traversal intersects."""
+    if ref_triangle is None:
+        return tree
+    mapped = wp.empty_like(tree.prim_order)
+    wp.launch(map_references, dim=tree.prim_order.shape[0], inputs=[tree.prim_order, ref_triangle, mapped],
+              device=tree.prim_order.device)
+    tree.prim_order = mapped
+    tree.builder += "+splits"
+    return tree
+
+
+@wp.kernel
+def map_references(order: wp.array(dtype=int), ref_triangle: wp.array(dtype=int), out: wp.array(dtype=int)):
+    i = wp.tid()
+    out[i] = ref_triangle[order[i]]
+
+
+class _Tasks:
+    """One level's nodes to split (structure of arrays)."""
+
+    def __init__(self, capacity: int, device):
+        ints = lambda: wp.empty(capacity, dtype=int, device=device)
+        self.node, self.first, self.last = ints(), ints(), ints()
+        self.split_axis, self.split_bin, self.split_left = ints(), ints(), ints()
+        self.cell_lo = wp.empty(capacity, dtype=wp.vec3i, device=device)
+        self.cell_hi = wp.empty(capacity, dtype=wp.vec3i, device=device)
+        self.child_task = wp.empty((capacity, 2), dtype=int, device=device)
+        self.cursor = wp.empty((capacity, 2), dtype=int, device=device)
+
+    def set_root(self, n: int, device) -> None:
+        self.node[:1].fill_(0)
+        self.first[:1].fill_(0)
+        self.last[:1].fill_(n - 1)
+        self.cell_lo[:1].fill_(wp.vec3i(0, 0, 0))
+        self.cell_hi[:1].fill_(wp.vec3i(GRID_CELLS - 1, GRID_CELLS - 1, GRID_CELLS - 1))
+
+
+class _Bins:
+    def __init__(self, capacity: int, device):
+        size = capacity * 3 * MAX_BINS
+        self.count = wp.empty(size, dtype=int, device=device)
+        self.lo = wp.empty(size, dtype=wp.vec3, device=device)
+        self.hi = wp.empty(size, dtype=wp.vec3, device=device)
+        self.left_cost = wp.empty(size, dtype=float, device=device)

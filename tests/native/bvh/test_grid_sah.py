@@ -1,0 +1,97 @@
+"""Grid SAH quality against a full binned-SAH sweep, and triangle splitting under its budget."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from native.bvh import build_bvh, build_triangle_bvh, sah_cost, triangle_bounds
+from native.bvh.grid_sah import build_grid_sah
+from native.bvh.triangle_split import split_triangles
+from native.scene.procedural import displaced_grid, uv_sphere
+from tests.conftest import devices
+
+from .checks import check_tree
+from .sah_reference import binned_sah_reference_cost
+
+
+def arrays(device, positions, triangles):
+    return (wp.array(positions, dtype=wp.vec3, device=device),
+            wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device))
+
+
+def slanted_strips(n=400, seed=3):
+    """Long thin diagonal triangles: their boxes are mostly empty, what splitting is for."""
+    rng = np.random.default_rng(seed)
+    a = rng.random((n, 3))
+    direction = rng.standard_normal((n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    b = a + direction * 0.8
+    c = a + 0.01 * rng.standard_normal((n, 3))
+    p = np.stack([a, b, c], 1).reshape(-1, 3).astype(np.float32)
+    return p, np.arange(3 * n, dtype=np.uint32).reshape(n, 3)
+
+
+@pytest.mark.parametrize("device", devices())
+def test_grid_sah_is_close_to_a_full_binned_sah_sweep(device):
+    positions, triangles = displaced_grid(45)
+    pos, tri = arrays(device, positions, triangles)
+    lo, hi = triangle_bounds(pos, tri)
+    ours = sah_cost(build_grid_sah(lo, hi).to_host())
+    reference = binned_sah_reference_cost(lo.numpy().astype(np.float64), hi.numpy().astype(np.float64))
+    lbvh = sah_cost(build_bvh(lo, hi, "lbvh").to_host())
+    assert ours <= 1.05 * reference, (ours, reference, lbvh)
+    assert ours < lbvh
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("budget", [1.0, 1.2, 1.5])
+def test_split_references_respect_the_budget_and_cover_their_triangles(device, budget):
+    positions, triangles = slanted_strips()
+    pos, tri = arrays(device, positions, triangles)
+    ref_lo, ref_hi, ref_triangle = split_triangles(pos, tri, budget)
+    lo, hi, owner = ref_lo.numpy().astype(np.float64), ref_hi.numpy().astype(np.float64), ref_triangle.numpy()
+    assert len(owner) <= int(np.floor(budget * len(triangles)))
+    assert np.array_equal(np.unique(owner), np.arange(len(triangles)))
+    if budget > 1.0:
+        assert len(owner) > len(triangles), "slanted strips must get split"
+    corners = positions.astype(np.float64)[triangles]
+    tri_lo, tri_hi = corners.min(1), corners.max(1)
+    assert (lo >= tri_lo[owner] - 1e-6).all() and (hi <= tri_hi[owner] + 1e-6).all()
+    rng = np.random.default_rng(0)
+    for t in range(0, len(triangles), 7):  # points on the triangle lie in one of its references
+        u, v = rng.random(64), rng.random(64)
+        flip = u + v > 1
+        u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+        pts = corners[t, 0] + u[:, None] * (corners[t, 1] - corners[t, 0]) + v[:, None] * (corners[t, 2] - corners[t, 0])
+        mine = owner == t
+        inside = ((pts[:, None] >= lo[mine] - 1e-6) & (pts[:, None] <= hi[mine] + 1e-6)).all(-1).any(1)
+        assert inside.all(), f"triangle {t} is not covered by its references"
+    check_tree(build_grid_sah(ref_lo, ref_hi).to_host(), lo, hi)
+
+
+@pytest.mark.parametrize("device", devices())
+def test_splitting_lowers_the_sah_cost_of_slanted_triangles(device):
+    positions, triangles = slanted_strips(2000)
+    pos, tri = arrays(device, positions, triangles)
+    plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah").to_host())
+    ref_lo, ref_hi, _ = split_triangles(pos, tri, 1.5)
+    split = sah_cost(build_grid_sah(ref_lo, ref_hi).to_host())
+    assert split < plain
+
+
+@pytest.mark.parametrize("device", devices())
+def test_split_tree_refits_conservatively(device):
+    positions, triangles = uv_sphere(12, 24)
+    pos, tri = arrays(device, positions, triangles)
+    tree = build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.5)
+    lo, hi = triangle_bounds(pos, tri)
+    from native.bvh import refit_bottom_up
+
+    refit_bottom_up(tree, lo, hi)
+    host = tree.to_host()
+    seen = np.zeros(len(triangles), int)
+    for *_, first, count in host.leaves():
+        seen[host.prim_order[first:first + count]] += 1
+    assert (seen >= 1).all()
