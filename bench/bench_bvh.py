@@ -23,7 +23,7 @@ import numpy as np
 from native.device import describe, pick_device
 
 REPEATS = 5
-LANTERN_BUILDERS = ("lbvh", "lbvh4")  # one triangle per leaf; leaves of up to 4
+LANTERN_BUILDERS = ("lbvh", "hlbvh2", "grid_sah", "grid_sah_split")
 CAMERA_WIDTH, CAMERA_HEIGHT = 1920, 1080
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
 SCENES = {
@@ -107,19 +107,35 @@ def diffuse_rays(positions, triangles, o, d, t, tri, seed=7):
 def lantern_side(device, positions, triangles, builder="lbvh"):
     import warp as wp
 
-    from native.bvh import build_bvh, triangle_bounds
+    from native.bvh import build_triangle_bvh
     from native.render.geometry import GeometryPool
     from native.scene.procedural import single_mesh_scene
 
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
-    build_s = timed(lambda: build_bvh(*triangle_bounds(pos, tri), builder), device)
+    build_s = timed(lambda: build_triangle_bvh(pos, tri, builder), device)
     pool = GeometryPool(device, builder)
     pool.update(single_mesh_scene(positions, triangles))
     from native.bvh import sah_cost
 
     sah = sah_cost(pool.slots["mesh"].bvh.to_host())
     return build_s, pool, sah
+
+
+def hlbvh2_memory(device, positions, triangles):
+    """Peak temporary and finished-tree megabytes of one HLBVH2 build, as the paper's Table 1 reports."""
+    import warp as wp
+
+    from native.bvh import triangle_bounds
+    from native.bvh.hlbvh2 import build_hlbvh2
+
+    pos = wp.array(positions, dtype=wp.vec3, device=device)
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+    report = []
+    build_hlbvh2(*triangle_bounds(pos, tri), report=report)
+    r = report[0]
+    return {"hlbvh2_peak_temp_mb": r.peak_temporary_bytes / 1e6, "hlbvh2_tree_mb": r.tree_bytes / 1e6,
+            "hlbvh2_clusters": r.clusters, "hlbvh2_levels": r.levels}
 
 
 def trace_lantern(device, pool, o, d):
@@ -243,6 +259,8 @@ def bench_scene(name, device, kernel, with_embree):
     for builder in LANTERN_BUILDERS:
         build_s, pool, sah = lantern_side(device, positions, triangles, builder)
         row[f"lantern_{builder}_build_ms"], row[f"lantern_{builder}_sah"] = 1e3 * build_s, sah
+        if builder == "hlbvh2":
+            row.update(hlbvh2_memory(device, positions, triangles))
         cam = trace_lantern(device, pool, o, d)
         if ray_sets is None:
             ray_sets = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, cam[1], cam[2])}
@@ -276,18 +294,21 @@ def bench_scene(name, device, kernel, with_embree):
 
 
 def print_table(rows):
-    cols = [("scene", "{}"), ("triangles", "{:,}"), ("lantern_lbvh_build_ms", "{:.2f}"),
-            ("lantern_lbvh4_build_ms", "{:.2f}"), ("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"),
-            ("lantern_lbvh_camera_mrays", "{:.0f}"), ("lantern_lbvh4_camera_mrays", "{:.0f}"),
-            ("warp_lbvh_camera_mrays", "{:.0f}"), ("warp_sah_camera_mrays", "{:.0f}"),
-            ("lantern_lbvh_diffuse_mrays", "{:.0f}"), ("lantern_lbvh4_diffuse_mrays", "{:.0f}"),
-            ("warp_lbvh_diffuse_mrays", "{:.0f}"), ("warp_sah_diffuse_mrays", "{:.0f}"),
-            ("lantern_lbvh_diffuse_disagree", "{:.2e}"), ("embree_camera_mrays", "{:.1f}"),
-            ("viewport_first_pass_ms", "{:.1f}")]
+    cols = [("scene", "{}"), ("triangles", "{:,}")]
+    for b in LANTERN_BUILDERS:
+        cols += [(f"lantern_{b}_build_ms", "{:.2f}"), (f"lantern_{b}_sah", "{:.1f}"),
+                 (f"lantern_{b}_camera_mrays", "{:.1f}"), (f"lantern_{b}_diffuse_mrays", "{:.1f}")]
+    cols += [("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"), ("warp_lbvh_camera_mrays", "{:.0f}"),
+             ("warp_sah_camera_mrays", "{:.0f}"), ("warp_lbvh_diffuse_mrays", "{:.0f}"),
+             ("warp_sah_diffuse_mrays", "{:.0f}"), ("hlbvh2_peak_temp_mb", "{:.0f}"), ("hlbvh2_tree_mb", "{:.0f}"),
+             ("embree_build_ms", "{:.0f}"), ("embree_camera_mrays", "{:.1f}"), ("embree_diffuse_mrays", "{:.1f}"),
+             ("viewport_first_pass_ms", "{:.1f}")]
     cols = [c for c in cols if any(c[0] in r for r in rows)]
-    print(" | ".join(c for c, _ in cols))
-    for r in rows:
-        print(" | ".join(f.format(r[c]) if c in r else "-" for c, f in cols))
+    for r in rows:  # one block per scene: the columns are too many for one line
+        print(f"== {r['scene']} ({r['triangles']:,} triangles, {r['device']})")
+        for c, f in cols[2:]:
+            if c in r:
+                print(f"   {c:32s} {f.format(r[c])}")
 
 
 def main(argv=None) -> int:
