@@ -14,11 +14,10 @@ valid). References that reach a leaf are final; the round repeats while nodes re
 
 from __future__ import annotations
 
-import numpy as np
 import warp as wp
 
-from .layout import MAX_LEAF_PRIMS, NO_PARENT, Bvh2, encode_leaf
-from .lbvh import CENTROID_CHUNK, reduce_centroid_bounds
+from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
+from .lbvh import build_lbvh, centroid_bounds
 from .refit import refit_bottom_up
 
 GRID_CELLS = 1024
@@ -205,17 +204,10 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     leaves' ``prim_order`` holds triangle ids; its later refits then use whole-triangle boxes."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
+    check_build_inputs("build_grid_sah", n, max_leaf_size)
     if n < 2:
-        from .lbvh import build_lbvh
-
-        tree = build_lbvh(prim_lo, prim_hi)
-        return _as_triangles(tree, ref_triangle)
-    if not 1 <= max_leaf_size <= MAX_LEAF_PRIMS:
-        raise ValueError(f"max_leaf_size {max_leaf_size} must be in [1, {MAX_LEAF_PRIMS}]")
-    centroid_lo = wp.array([wp.vec3(np.inf)], dtype=wp.vec3, device=device)
-    centroid_hi = wp.array([wp.vec3(-np.inf)], dtype=wp.vec3, device=device)
-    wp.launch(reduce_centroid_bounds, dim=(n + CENTROID_CHUNK - 1) // CENTROID_CHUNK,
-              inputs=[prim_lo, prim_hi, n, centroid_lo, centroid_hi], device=device)
+        return _as_triangles(build_lbvh(prim_lo, prim_hi), ref_triangle)
+    centroid_lo, centroid_hi = centroid_bounds(prim_lo, prim_hi)
     cells = wp.empty(n, dtype=wp.vec3i, device=device)
     order = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
     task = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]

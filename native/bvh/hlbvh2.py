@@ -19,12 +19,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import warp as wp
 
 from ..intrinsics import count_leading_zeros
-from .layout import MAX_LEAF_PRIMS, NO_PARENT, Bvh2, encode_leaf
-from .lbvh import CENTROID_CHUNK, compute_morton_codes, reduce_centroid_bounds
+from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
+from .lbvh import build_lbvh, sorted_morton_codes
 from .refit import refit_bottom_up
 
 MORTON_BITS = 30
@@ -203,25 +202,12 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     """A Bvh2 over primitive boxes (vec3 [P]); appends a BuildReport to ``report`` when given one."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
-    if n < 1:
-        raise ValueError("build_hlbvh2 needs at least one primitive")
-    if not 1 <= max_leaf_size <= MAX_LEAF_PRIMS:
-        raise ValueError(f"max_leaf_size {max_leaf_size} must be in [1, {MAX_LEAF_PRIMS}]")
-    if n <= max(max_leaf_size, 1) or n == 1:
-        from .lbvh import build_lbvh
-
+    check_build_inputs("build_hlbvh2", n, max_leaf_size)
+    if n <= max_leaf_size or n == 1:
         return build_lbvh(prim_lo, prim_hi, max_leaf_size)
 
     # 1. Morton codes, sorted with primitive ids.
-    keys = wp.empty(2 * n, dtype=int, device=device)
-    order = wp.empty(2 * n, dtype=int, device=device)
-    centroid_lo = wp.array([wp.vec3(np.inf)], dtype=wp.vec3, device=device)
-    centroid_hi = wp.array([wp.vec3(-np.inf)], dtype=wp.vec3, device=device)
-    wp.launch(reduce_centroid_bounds, dim=(n + CENTROID_CHUNK - 1) // CENTROID_CHUNK,
-              inputs=[prim_lo, prim_hi, n, centroid_lo, centroid_hi], device=device)
-    wp.launch(compute_morton_codes, dim=n, inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, keys, order],
-              device=device)
-    wp.utils.radix_sort_pairs(keys, order, n)
+    keys, order = sorted_morton_codes(prim_lo, prim_hi)
 
     # 2. Clusters of equal top bits.
     heads = wp.empty(n, dtype=int, device=device)

@@ -35,6 +35,14 @@ SAH_TRAVERSAL_COST = 1.0
 SAH_INTERSECTION_COST = 1.0
 
 
+def check_build_inputs(builder: str, prim_count: int, max_leaf_size: int) -> None:
+    """Every builder's entry check, naming the builder and the bad value."""
+    if prim_count < 1:
+        raise ValueError(f"{builder} needs at least one primitive")
+    if not 1 <= max_leaf_size <= MAX_LEAF_PRIMS:
+        raise ValueError(f"{builder}: max_leaf_size {max_leaf_size} must be in [1, {MAX_LEAF_PRIMS}]")
+
+
 @wp.func
 def encode_leaf(first: int, count: int) -> int:
     return ~((first << LEAF_COUNT_BITS) | (count - 1))

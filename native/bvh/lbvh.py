@@ -14,7 +14,7 @@ import numpy as np
 import warp as wp
 
 from ..intrinsics import count_leading_zeros
-from .layout import MAX_LEAF_PRIMS, NO_PARENT, Bvh2, encode_leaf
+from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
 from .refit import refit_bottom_up
 
 MORTON_BITS_PER_AXIS = 10
@@ -141,17 +141,33 @@ def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, childr
 DEFAULT_MAX_LEAF_SIZE = 1
 
 
+def centroid_bounds(prim_lo: wp.array, prim_hi: wp.array) -> tuple[wp.array, wp.array]:
+    """Device vec3 [1] lo and hi of the primitive centroids."""
+    device, n = prim_lo.device, int(prim_lo.shape[0])
+    lo = wp.array([wp.vec3(np.inf)], dtype=wp.vec3, device=device)
+    hi = wp.array([wp.vec3(-np.inf)], dtype=wp.vec3, device=device)
+    wp.launch(reduce_centroid_bounds, dim=(n + CENTROID_CHUNK - 1) // CENTROID_CHUNK,
+              inputs=[prim_lo, prim_hi, n, lo, hi], device=device)
+    return lo, hi
+
+
+def sorted_morton_codes(prim_lo: wp.array, prim_hi: wp.array) -> tuple[wp.array, wp.array]:
+    """(codes, primitive ids), both int32 [2P] (the radix sort's scratch half), sorted by code in [:P]."""
+    device, n = prim_lo.device, int(prim_lo.shape[0])
+    keys = wp.empty(2 * n, dtype=int, device=device)
+    values = wp.empty(2 * n, dtype=int, device=device)
+    lo, hi = centroid_bounds(prim_lo, prim_hi)
+    wp.launch(compute_morton_codes, dim=n, inputs=[prim_lo, prim_hi, lo, hi, keys, values], device=device)
+    wp.utils.radix_sort_pairs(keys, values, n)
+    return keys, values
+
+
 def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAULT_MAX_LEAF_SIZE) -> Bvh2:
     """A Bvh2 over primitive boxes ``prim_lo``/``prim_hi`` (vec3 [P], P >= 1) on their device."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
-    if n < 1:
-        raise ValueError("build_lbvh needs at least one primitive")
-    if not 1 <= max_leaf_size <= MAX_LEAF_PRIMS:
-        raise ValueError(f"max_leaf_size {max_leaf_size} must be in [1, {MAX_LEAF_PRIMS}]")
+    check_build_inputs("build_lbvh", n, max_leaf_size)
     node_count = max(n - 1, 1)
-    keys = wp.empty(2 * n, dtype=int, device=device)
-    values = wp.empty(2 * n, dtype=int, device=device)
     children = wp.empty((node_count, 2), dtype=int, device=device)
     node_parent = wp.empty(node_count, dtype=int, device=device)
     # A one-primitive tree has one internal node whose two slots are both that primitive's leaf.
@@ -159,14 +175,7 @@ def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAUL
     bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
     root_box = wp.empty(2, dtype=wp.vec3, device=device)
 
-    centroid_lo = wp.array([wp.vec3(np.inf)], dtype=wp.vec3, device=device)
-    centroid_hi = wp.array([wp.vec3(-np.inf)], dtype=wp.vec3, device=device)
-    chunks = (n + CENTROID_CHUNK - 1) // CENTROID_CHUNK
-    wp.launch(reduce_centroid_bounds, dim=chunks, inputs=[prim_lo, prim_hi, n, centroid_lo, centroid_hi],
-              device=device)
-    wp.launch(compute_morton_codes, dim=n, inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, keys, values],
-              device=device)
-    wp.utils.radix_sort_pairs(keys, values, n)
+    keys, values = sorted_morton_codes(prim_lo, prim_hi)
     if n == 1:
         children.assign(np.array([[~0, ~0]], dtype=np.int32))  # leaf (first 0, count 1) in both slots
         node_parent.fill_(NO_PARENT)
