@@ -298,9 +298,9 @@ def print_table(rows):
     for b in LANTERN_BUILDERS:
         cols += [(f"lantern_{b}_build_ms", "{:.2f}"), (f"lantern_{b}_sah", "{:.1f}"),
                  (f"lantern_{b}_camera_mrays", "{:.1f}"), (f"lantern_{b}_diffuse_mrays", "{:.1f}")]
-    cols += [("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"), ("warp_lbvh_camera_mrays", "{:.0f}"),
-             ("warp_sah_camera_mrays", "{:.0f}"), ("warp_lbvh_diffuse_mrays", "{:.0f}"),
-             ("warp_sah_diffuse_mrays", "{:.0f}"), ("hlbvh2_peak_temp_mb", "{:.0f}"), ("hlbvh2_tree_mb", "{:.0f}"),
+    cols += [("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"), ("warp_lbvh_camera_mrays", "{:.1f}"),
+             ("warp_sah_camera_mrays", "{:.1f}"), ("warp_lbvh_diffuse_mrays", "{:.1f}"),
+             ("warp_sah_diffuse_mrays", "{:.1f}"), ("hlbvh2_peak_temp_mb", "{:.0f}"), ("hlbvh2_tree_mb", "{:.0f}"),
              ("embree_build_ms", "{:.0f}"), ("embree_camera_mrays", "{:.1f}"), ("embree_diffuse_mrays", "{:.1f}"),
              ("viewport_first_pass_ms", "{:.1f}")]
     cols = [c for c in cols if any(c[0] in r for r in rows)]
