@@ -32,6 +32,7 @@ class MeshSlot:
     bvh: Bvh2
     positions: wp.array  # vec3 [V], view into the pool once packed
     triangles: wp.array  # vec3i [T]
+    leaf_vertices: wp.array  # vec4 [3 * leaf slots]: each slot's triangle corners, in leaf order
     sah_after_build: float
     has_normals: bool
 
@@ -94,14 +95,18 @@ class GeometryPool:
         positions = wp.array(mesh.positions, dtype=wp.vec3, device=self.device)
         triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.vec3i, device=self.device)
         tree = build_triangle_bvh(positions, triangles.view(wp.int32), self.builder)
-        return MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, positions, triangles,
-                        _sah(tree), mesh.corner_normals is not None)
+        leaf_vertices = wp.empty(3 * int(tree.prim_order.shape[0]), dtype=wp.vec4, device=self.device)
+        slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, positions, triangles,
+                        leaf_vertices, _sah(tree), mesh.corner_normals is not None)
+        _gather_leaf_vertices(slot)
+        return slot
 
     def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays) -> bool:
         """Upload new positions and refit; False when the tree degraded and must be rebuilt."""
         slot.positions.assign(mesh.positions)
         lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
         refit_bottom_up(slot.bvh, lo, hi)
+        _gather_leaf_vertices(slot)
         return _sah(slot.bvh) <= REBUILD_SAH_GROWTH * slot.sah_after_build
 
     # -- per frame -------------------------------------------------------------------------------
@@ -157,6 +162,7 @@ class GeometryPool:
             "bounds": [s.bvh.bounds.view(wp.vec4) for s in slots],
             "children": [s.bvh.children.view(wp.vec2i) for s in slots],
             "prim_order": [s.bvh.prim_order for s in slots],
+            "leaf_vertices": [s.leaf_vertices for s in slots],
         }
         pool: dict[str, wp.array] = {}
         offsets: dict[str, list[int]] = {}
@@ -175,6 +181,8 @@ class GeometryPool:
             s.bvh.bounds = _float_rows(pool["bounds"], n, 3 * nodes)
             s.bvh.children = _int_pairs(pool["children"], offsets["children"][i], nodes)
             s.bvh.prim_order = pool["prim_order"][p:p + s.bvh.prim_order.shape[0]]
+            lv = offsets["leaf_vertices"][i]
+            s.leaf_vertices = pool["leaf_vertices"][lv:lv + s.leaf_vertices.shape[0]]
         self._pool = pool
         self._offsets = {
             "node": wp.array(np.array([o // 3 for o in offsets["bounds"]], np.int32), dtype=int, device=self.device),
@@ -229,6 +237,7 @@ class GeometryPool:
         g.blas_bounds = self._pool["bounds"]
         g.blas_children = self._pool["children"]
         g.blas_prim_order = self._pool["prim_order"]
+        g.leaf_vertices = self._pool["leaf_vertices"]
         g.positions = self._pool["positions"]
         g.triangles = self._pool["triangles"]
         g.mesh_node_base = self._offsets["node"]
@@ -259,6 +268,23 @@ class GeometryPool:
         self._pool, self._offsets, self._instances, self.shading = {}, {}, {}, {}
         self._tlas = None
         self.geometry = None
+
+
+@wp.kernel
+def gather_leaf_vertices(prim_order: wp.array(dtype=int), triangles: wp.array(dtype=wp.vec3i),
+                         positions: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec4)):
+    k = wp.tid()
+    idx = triangles[prim_order[k]]
+    for j in range(3):
+        p = positions[idx[j]]
+        out[3 * k + j] = wp.vec4(p[0], p[1], p[2], 0.0)
+
+
+def _gather_leaf_vertices(slot: MeshSlot) -> None:
+    """Copy each leaf slot's triangle corners into leaf order, so traversal reads them with three aligned
+    16-byte loads and no index indirection (Aila and Laine 2009 keep triangles in leaf order too)."""
+    wp.launch(gather_leaf_vertices, dim=int(slot.bvh.prim_order.shape[0]), device=slot.positions.device,
+              inputs=[slot.bvh.prim_order, slot.triangles, slot.positions, slot.leaf_vertices])
 
 
 def _affine_inverse(m: np.ndarray) -> np.ndarray:

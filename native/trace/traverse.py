@@ -4,8 +4,10 @@ bottom-level BVH per mesh), one ray per thread with a short local stack, nearer 
 ``SceneGeometry`` is the device view the tracer reads; ``native/render/geometry.py`` owns its arrays.
 Bottom-level trees are concatenated: mesh m's nodes start at ``mesh_node_base[m]``, its leaf slots at
 ``mesh_prim_base[m]`` (of ``blas_prim_order``), its triangles at ``mesh_triangle_base[m]`` and its
-vertices at ``mesh_vertex_base[m]``; indices stored inside each tree are local to it. Instance rays are
-transformed, not renormalised, into object space, so ``t`` means the same at both levels.
+vertices at ``mesh_vertex_base[m]``; indices stored inside each tree are local to it. Leaves read their
+triangles' corners from ``leaf_vertices`` (three vec4 per leaf slot, in leaf order), not through the index
+buffer. Instance rays are transformed, not renormalised, into object space, so ``t`` means the same at
+both levels.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ class SceneGeometry:
     blas_bounds: wp.array(dtype=wp.vec4)
     blas_children: wp.array(dtype=wp.vec2i)
     blas_prim_order: wp.array(dtype=int)
+    leaf_vertices: wp.array(dtype=wp.vec4)  # 3 per leaf slot, indexed like blas_prim_order
     positions: wp.array(dtype=wp.vec3)
     triangles: wp.array(dtype=wp.vec3i)
     mesh_node_base: wp.array(dtype=int)
@@ -82,8 +85,6 @@ def trace_ray(geo: SceneGeometry, origin: wp.vec3, direction: wp.vec3, t_min: fl
     instance = int(0)
     node_base = int(0)
     prim_base = int(0)
-    tri_base = int(0)
-    vert_base = int(0)
     node = int(0)
     done = bool(False)
     while not done:
@@ -124,23 +125,22 @@ def trace_ray(geo: SceneGeometry, origin: wp.vec3, direction: wp.vec3, t_min: fl
                 mesh = geo.instance_mesh[instance]
                 node_base = geo.mesh_node_base[mesh]
                 prim_base = geo.mesh_prim_base[mesh]
-                tri_base = geo.mesh_triangle_base[mesh]
-                vert_base = geo.mesh_vertex_base[mesh]
                 f = transform_ray_frame(geo.world_to_object[instance], origin, direction)
                 in_blas = True
                 blas_stack_floor = sp
                 node = 0
                 continue
             for k in range(count):
-                tri = geo.blas_prim_order[prim_base + first + k]
-                idx = geo.triangles[tri_base + tri]
-                ok, t, b1, b2 = intersect_triangle(f, geo.positions[vert_base + idx[0]],
-                                                   geo.positions[vert_base + idx[1]],
-                                                   geo.positions[vert_base + idx[2]], t_min, hit.t)
+                slot = prim_base + first + k
+                v0 = geo.leaf_vertices[3 * slot + 0]
+                v1 = geo.leaf_vertices[3 * slot + 1]
+                v2 = geo.leaf_vertices[3 * slot + 2]
+                ok, t, b1, b2 = intersect_triangle(f, wp.vec3(v0[0], v0[1], v0[2]), wp.vec3(v1[0], v1[1], v1[2]),
+                                                   wp.vec3(v2[0], v2[1], v2[2]), t_min, hit.t)
                 if ok:
                     hit.t = t
                     hit.instance = instance
-                    hit.triangle = tri
+                    hit.triangle = geo.blas_prim_order[slot]
                     hit.b1 = b1
                     hit.b2 = b2
             if any_hit and hit.instance != NO_HIT:
