@@ -97,3 +97,28 @@ def refit_bottom_up(tree: Bvh2, prim_lo: wp.array, prim_hi: wp.array, arrivals: 
     wp.launch(propagate_bounds, dim=tree.leaf_count, device=device,
               inputs=[tree.leaf_parent, tree.children, tree.prim_order, prim_lo, prim_hi, tree.node_parent,
                       arrivals, tree.bounds.flatten(), tree.root_box])
+
+
+@wp.kernel
+def measure_leaf_depths(leaf_parent: wp.array(dtype=int), node_parent: wp.array(dtype=int),
+                        deepest: wp.array(dtype=int)):
+    """Internal nodes from each leaf up to the root (the traversal stack never holds more than this)."""
+    leaf = wp.tid()
+    link = leaf_parent[leaf]
+    if link < 0:
+        return
+    depth = int(0)
+    node = link >> 1
+    while node >= 0:
+        depth += 1
+        link = node_parent[node]
+        node = wp.where(link < 0, -1, link >> 1)
+    wp.atomic_max(deepest, 0, depth)
+
+
+def tree_depth(tree: Bvh2) -> int:
+    """Internal nodes on the longest root-to-leaf path."""
+    deepest = wp.zeros(1, dtype=int, device=tree.children.device)
+    wp.launch(measure_leaf_depths, dim=tree.leaf_count, inputs=[tree.leaf_parent, tree.node_parent, deepest],
+              device=tree.children.device)
+    return int(deepest.numpy()[0])

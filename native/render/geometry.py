@@ -18,8 +18,11 @@ import numpy as np
 import warp as wp
 
 from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, sah_cost, triangle_bounds
+from ..bvh.refit import tree_depth
+from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
+from ..trace.traverse import STACK_SIZE
 
 REBUILD_SAH_GROWTH = 1.5
 
@@ -35,6 +38,7 @@ class MeshSlot:
     leaf_vertices: wp.array  # vec4 [3 * leaf slots]: each slot's triangle corners, in leaf order
     sah_after_build: float
     has_normals: bool
+    depth: int = 0
 
 
 @dataclass
@@ -99,6 +103,7 @@ class GeometryPool:
         slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, positions, triangles,
                         leaf_vertices, _sah(tree), mesh.corner_normals is not None)
         _gather_leaf_vertices(slot)
+        slot.depth = tree_depth(tree)
         return slot
 
     def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays) -> bool:
@@ -233,6 +238,7 @@ class GeometryPool:
                   inputs=[wp.array(boxes, dtype=wp.vec3, device=d), self._instances["mesh"],
                           self._instances["to_world"], lo, hi])
         self._tlas = build_bvh(lo, hi, "lbvh")  # traversal enters one instance per top-level leaf
+        self._check_stack_depth()
         g = SceneGeometry()
         g.blas_bounds = self._pool["bounds"]
         g.blas_children = self._pool["children"]
@@ -250,6 +256,16 @@ class GeometryPool:
         g.instance_mesh = self._instances["mesh"]
         g.world_to_object = self._instances["world_to_object"]
         self.geometry = g
+
+    def _check_stack_depth(self) -> None:
+        """Both levels share one traversal stack of STACK_SIZE entries: refuse a scene that could overflow it
+        (traversal would silently skip nodes) instead of rendering it wrong."""
+        deepest = max(self.slots[k].depth for k in self.order)
+        depth = tree_depth(self._tlas) + deepest
+        if depth >= STACK_SIZE:
+            key = max(self.order, key=lambda k: self.slots[k].depth)
+            raise SceneError("scene", f"BVH depth {depth} (mesh '{key}': {deepest}) exceeds the traversal stack "
+                                      f"of {STACK_SIZE}; try another BVH builder such as grid_sah")
 
     @property
     def instance_to_world(self) -> wp.array:

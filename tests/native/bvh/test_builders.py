@@ -93,3 +93,12 @@ def test_collapsed_leaves_replace_the_bottom_levels():
     host = collapsed.to_host()
     assert max(leaf[3] for leaf in host.leaves()) <= 4
     assert len(reachable_nodes(host)) < 0.5 * len(reachable_nodes(single.to_host()))
+
+
+def test_tree_depth_counts_internal_nodes_on_the_longest_path():
+    from native.bvh.refit import tree_depth
+
+    for n, expected in ((1, 1), (2, 1), (4, 2), (1024, 10)):
+        lo = np.stack([np.arange(n), np.zeros(n), np.zeros(n)], 1).astype(np.float32)
+        tree = build_bvh(wp.array(lo, dtype=wp.vec3, device="cpu"), wp.array(lo + 0.5, dtype=wp.vec3, device="cpu"))
+        assert tree_depth(tree) == expected, n
