@@ -42,9 +42,10 @@ class LanternRenderEngine(bpy.types.RenderEngine):
         except (MemoryError, errors.BudgetError) as e:
             release_all_sessions()
             self.report({"ERROR"}, f"Lantern: out of memory ({e}); cached scene data was released, render again")
-        except RuntimeError as e:
-            self.report({"ERROR"}, f"Lantern: {e}")
-            self.error_set(f"Lantern: {e}")
+        except Exception as e:  # the one boundary to Blender: report, never a traceback in its console
+            message = f"Lantern: {type(e).__name__}: {e}"
+            self.report({"ERROR"}, message)
+            self.error_set(message)
 
     def _render_frame(self, depsgraph, scene):
         lantern = scene.lantern
@@ -88,8 +89,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
             self._viewport = ViewportSession(self, context.scene)
         try:
             self._viewport.update_scene(context, depsgraph)
-        except errors.SceneError as e:
-            self.report({"ERROR"}, f"Lantern: {e}")
+        except Exception as e:  # boundary to Blender's UI: report, keep the viewport alive
+            self.report({"ERROR"}, f"Lantern: {type(e).__name__}: {e}")
 
     def view_draw(self, context, depsgraph):
         if self._viewport is not None:
