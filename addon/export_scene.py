@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .core import scene as core_scene
+from .export_instances import bulk_instances
 from .export_mesh import MeshRecord, export_mesh
 
 S = core_scene
@@ -155,17 +156,72 @@ def render_settings(scene, lantern, viewport: bool = False) -> "S.RenderSettings
                             pixel_aspect=r.pixel_aspect_x / r.pixel_aspect_y)
 
 
+class _FrameMeshes:
+    """The meshes and instances of one frame as export finds them; each mesh key is exported once."""
+
+    def __init__(self, cache: ExportCache, materials: MaterialTable, messages: ExportMessages):
+        self.cache, self.materials, self.messages = cache, materials, messages
+        self.meshes: list = []
+        self.index: dict[str, int] = {}
+        self.rejected: set[str] = set()
+        self.instance_blocks: list[tuple[np.ndarray, np.ndarray]] = []
+        self._mesh_rows: list[int] = []
+        self._xf_rows: list[np.ndarray] = []
+
+    def mesh(self, key: str, export) -> int | None:
+        """Index of the mesh ``key``, exporting it with ``export()`` the first time; None if rejected."""
+        if key in self.index:
+            return self.index[key]
+        if key in self.rejected:
+            return None
+        arrays = export()
+        if arrays is None:
+            self.rejected.add(key)
+            return None
+        self.index[key] = len(self.meshes)
+        self.meshes.append(arrays)
+        return self.index[key]
+
+    def add_instance(self, mesh: int, matrix) -> None:
+        self._mesh_rows.append(mesh)
+        self._xf_rows.append(np.asarray(matrix, np.float32)[:3])
+
+    def add_bulk(self, bulk) -> None:
+        """Instances of a geometry-nodes instancer: one mesh per reference, keyed by instancer and slot."""
+        lookup = np.full(len(bulk.references), -1, np.int32)
+        for i, (mesh, name) in enumerate(zip(bulk.references, bulk.reference_names)):
+            key = f"gn:{bulk.instancer}:{i}:{name}"
+            found = self.mesh(key, lambda: _export_mesh_data(mesh, key, self.cache, self.materials, self.messages))
+            lookup[i] = -1 if found is None else found
+        mesh_of = lookup[np.clip(bulk.reference_index, 0, len(lookup) - 1)]
+        keep = mesh_of >= 0
+        self.instance_blocks.append((mesh_of[keep], bulk.to_world[keep]))
+
+    def instances(self) -> tuple[np.ndarray, np.ndarray]:
+        blocks = self.instance_blocks + [(np.array(self._mesh_rows, np.int32),
+                                          np.array(self._xf_rows, np.float32).reshape(-1, 3, 4))]
+        return (np.concatenate([b[0] for b in blocks]).astype(np.int32),
+                np.concatenate([b[1] for b in blocks]).astype(np.float32))
+
+
 def export_depsgraph(depsgraph, cache: ExportCache, settings, messages: ExportMessages,
                      is_cancelled=lambda: False):
     """The frame's SceneArrays. Meshes seen in an earlier frame carry their ChangeKind."""
     materials = MaterialTable(messages)
-    meshes: list = []
-    mesh_index: dict[str, int] = {}
-    rejected: set[str] = set()
-    instance_mesh, instance_xf, lights = [], [], []
+    frame = _FrameMeshes(cache, materials, messages)
+    bulk_instancers = set()
+    for obj in depsgraph.objects:
+        bulk = bulk_instances(obj) if obj.type == "MESH" else None
+        if bulk is not None:
+            frame.add_bulk(bulk)
+            bulk_instancers.add(bulk.instancer)
+    lights = []
     for count, instance in enumerate(depsgraph.object_instances):
         if count % 4096 == 0 and is_cancelled():
             return None
+        if bulk_instancers and instance.is_instance and instance.parent is not None \
+                and instance.parent.original.name_full in bulk_instancers:
+            continue
         obj = instance.object
         if obj.type == "LIGHT":
             light = convert_light(obj, instance.matrix_world, messages)
@@ -175,19 +231,11 @@ def export_depsgraph(depsgraph, cache: ExportCache, settings, messages: ExportMe
         if obj.type != "MESH" and obj.type not in CONVERTIBLE_TYPES:
             continue
         key = mesh_key(instance)
-        if key in rejected:
-            continue
-        if key not in mesh_index:
-            arrays = _export_object_mesh(obj, key, cache, materials, messages)
-            if arrays is None:
-                rejected.add(key)
-                continue
-            mesh_index[key] = len(meshes)
-            meshes.append(arrays)
-        instance_mesh.append(mesh_index[key])
-        instance_xf.append(np.asarray(instance.matrix_world, np.float32)[:3])
+        index = frame.mesh(key, lambda: _export_object_mesh(obj, key, cache, materials, messages))
+        if index is not None:
+            frame.add_instance(index, instance.matrix_world)
     for key in list(cache.meshes):
-        if key not in mesh_index:
+        if key not in frame.index:
             del cache.meshes[key]
     scene = depsgraph.scene
     camera = None
@@ -196,8 +244,8 @@ def export_depsgraph(depsgraph, cache: ExportCache, settings, messages: ExportMe
         camera = convert_camera(cam_eval, cam_eval.matrix_world)
     else:
         messages.warnings.append("Scene has no camera: rendering from a default view")
-    return S.SceneArrays(meshes, np.array(instance_mesh, np.int32),
-                         np.array(instance_xf, np.float32).reshape(-1, 3, 4), materials.materials, lights, camera,
+    instance_mesh, instance_to_world = frame.instances()
+    return S.SceneArrays(frame.meshes, instance_mesh, instance_to_world, materials.materials, lights, camera,
                          world_color(scene.world), settings)
 
 
@@ -206,17 +254,28 @@ def _export_object_mesh(obj, key: str, cache: ExportCache, materials: MaterialTa
     converted = obj.type != "MESH"
     mesh = obj.to_mesh() if converted else obj.data
     try:
-        if mesh is None or len(mesh.polygons) == 0:
-            messages.infos.append(f"Object '{obj.name}': mesh has no faces; left out")
-            return None
-        arrays, record = export_mesh(key, mesh, materials.slots(obj), cache.meshes.get(key))
-        problem = S.mesh_problem(arrays, len(materials.materials))
-        if problem:
-            messages.warnings.append(f"Object '{obj.name}': {problem}; left out")
-            cache.meshes.pop(key, None)
-            return None
-        cache.meshes[key] = record
-        return arrays
+        return _checked_mesh(mesh, key, f"Object '{obj.name}'", materials.slots(obj), cache, materials, messages)
     finally:
         if converted:
             obj.to_mesh_clear()
+
+
+def _export_mesh_data(mesh, key: str, cache: ExportCache, materials: MaterialTable, messages: ExportMessages):
+    """A geometry-nodes reference mesh: its own material list stands for the object's slots."""
+    slots = np.array([materials.index(m) for m in mesh.materials] or [0], np.int32)
+    return _checked_mesh(mesh, key, f"Instanced mesh '{mesh.name}'", slots, cache, materials, messages)
+
+
+def _checked_mesh(mesh, key, owner: str, slots, cache: ExportCache, materials: MaterialTable,
+                  messages: ExportMessages):
+    if mesh is None or len(mesh.polygons) == 0:
+        messages.infos.append(f"{owner}: mesh has no faces; left out")
+        return None
+    arrays, record = export_mesh(key, mesh, slots, cache.meshes.get(key))
+    problem = S.mesh_problem(arrays, len(materials.materials))
+    if problem:
+        messages.warnings.append(f"{owner}: {problem}; left out")
+        cache.meshes.pop(key, None)
+        return None
+    cache.meshes[key] = record
+    return arrays

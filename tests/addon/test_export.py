@@ -217,3 +217,35 @@ def test_change_kinds_from_export(empty_file):
     cube.data.vertices[0].co.x += 0.1
     cube.data.update()
     assert kinds() == [ChangeKind.POSITIONS]
+
+
+def test_bulk_geometry_nodes_instances_match_the_per_instance_path(empty_file, monkeypatch):
+    """Transforms read in bulk from the instancer's GeometrySet equal depsgraph.object_instances'."""
+    import addon.export_scene as export_scene
+    from bench.bench_export import instancing_tree
+
+    scene = use_lantern(empty_file)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=4, y_subdivisions=5, size=3)
+    grid = bpy.context.active_object
+    grid.rotation_euler, grid.scale, grid.location = (0.3, 0.2, 0.9), (1.0, 2.0, 0.5), (1.0, -2.0, 0.5)
+    bpy.ops.mesh.primitive_monkey_add(size=0.3)
+    monkey = bpy.context.active_object
+    monkey.hide_render = True
+    monkey.location = (50, 0, 0)  # the reference's own placement must not leak into the instances
+    grid.modifiers.new("Scatter", "NODES").node_group = instancing_tree(bpy, monkey)
+
+    def export():
+        return export_depsgraph(bpy.context.evaluated_depsgraph_get(), ExportCache(),
+                                render_settings(scene, scene.lantern), ExportMessages())
+
+    bulk = export()
+    monkeypatch.setattr(export_scene, "bulk_instances", lambda obj: None)
+    slow = export()
+    def pick(arrays):  # the scattered monkeys' transforms, not the hidden source object's own one
+        monkeys = np.isin(arrays.instance_mesh, [i for i, m in enumerate(arrays.meshes) if m.triangle_count == 968])
+        xf = arrays.instance_to_world[monkeys]
+        return np.array(sorted(xf[xf[:, 0, 3] < 40].reshape(-1, 12).tolist()))
+
+    assert len(pick(bulk)) == 30
+    assert np.allclose(pick(bulk), pick(slow), atol=1e-5)
+    assert any(m.key.startswith("gn:Grid:") for m in bulk.meshes)

@@ -1,0 +1,82 @@
+"""Export speed in headless Blender: a 1M-vertex mesh (first frame: signature + triangulation; then an
+unchanged frame; then moved vertices) and 1M geometry-nodes instances of one mesh.
+
+    .venv/bin/python -m bench.bench_export
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def timed(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0
+
+
+def instancing_tree(bpy, instance_object):
+    tree = bpy.data.node_groups.new("scatter", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    n_in, n_out = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
+    points = tree.nodes.new("GeometryNodeMeshToPoints")
+    info = tree.nodes.new("GeometryNodeObjectInfo")
+    info.inputs["Object"].default_value = instance_object
+    inst = tree.nodes.new("GeometryNodeInstanceOnPoints")
+    tree.links.new(n_in.outputs[0], points.inputs["Mesh"])
+    tree.links.new(points.outputs["Points"], inst.inputs["Points"])
+    tree.links.new(info.outputs["Geometry"], inst.inputs["Instance"])
+    tree.links.new(inst.outputs["Instances"], n_out.inputs[0])
+    return tree
+
+
+def main() -> int:
+    import bpy
+
+    from addon.export_scene import ExportCache, ExportMessages, export_depsgraph
+    from native.scene import RenderSettings
+
+    rows = {}
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=999, y_subdivisions=999, size=4)
+    grid = bpy.context.active_object
+    cache = ExportCache()
+    export = lambda: export_depsgraph(bpy.context.evaluated_depsgraph_get(), cache, RenderSettings(), ExportMessages())
+    arrays, rows["mesh_first_frame_s"] = timed(export)
+    rows["mesh_vertices"], rows["mesh_triangles"] = len(arrays.meshes[0].positions), arrays.meshes[0].triangle_count
+    _, rows["mesh_unchanged_frame_s"] = timed(export)
+    co = np.empty(len(grid.data.vertices) * 3, np.float32)
+    grid.data.attributes["position"].data.foreach_get("vector", co)
+    co[2::3] += 0.01
+    grid.data.attributes["position"].data.foreach_set("vector", co)
+    grid.data.update()
+    arrays, rows["mesh_moved_frame_s"] = timed(export)
+    assert arrays.meshes[0].change.value == "positions"
+    slow = np.empty(len(grid.data.vertices) * 3, np.float32)
+    _, rows["vertices_co_foreach_get_s"] = timed(lambda: grid.data.vertices.foreach_get("co", slow))
+    _, rows["position_attribute_foreach_get_s"] = timed(
+        lambda: grid.data.attributes["position"].data.foreach_get("vector", slow))
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=999, y_subdivisions=999, size=100)
+    points = bpy.context.active_object
+    bpy.ops.mesh.primitive_cube_add(size=0.05)
+    cube = bpy.context.active_object
+    cube.hide_render = True
+    points.modifiers.new("Scatter", "NODES").node_group = instancing_tree(bpy, cube)
+    arrays, rows["instances_frame_s"] = timed(lambda: export_depsgraph(
+        bpy.context.evaluated_depsgraph_get(), ExportCache(), RenderSettings(), ExportMessages()))
+    rows["instances"], rows["instanced_meshes"] = len(arrays.instance_mesh), len(arrays.meshes)
+    print(json.dumps(rows, indent=1))
+    Path("out/bench").mkdir(parents=True, exist_ok=True)
+    Path("out/bench/bench_export.json").write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
