@@ -67,7 +67,11 @@ class Renderer:
         """Apply one frame. Raises SceneError (before touching device state) if the scene is invalid."""
         scene.validate()
         with wp.ScopedDevice(self.device):
-            stats = self.pool.update(scene)
+            try:
+                stats = self.pool.update(scene)
+            except Exception:
+                self.release()  # half-updated geometry must not be rendered; the next update starts clean
+                raise
             self.scene = scene
             self._lights = build_light_arrays(scene, self.device)
             self._shading = self._make_shading(scene) if self.pool.geometry is not None else None
