@@ -5,9 +5,9 @@ Steps (each a named launch, see ``build_hlbvh2``):
 1. Morton codes of primitive centroids and one radix sort (shared with ``lbvh``).
 2. Clusters: runs of primitives whose codes share the top ``CLUSTER_BITS`` bits (the paper's 15-bit
    clusters, a few thousand per scene), found by a head flag and a prefix sum; their boxes by atomics.
-3. Top levels over clusters, by SAH: a task splits its run of clusters where the surface area heuristic
-   is lowest. Simplification of the paper's binned SAH: candidate splits are the cluster boundaries in
-   Morton order (an exact sweep over them), not a 3D re-partition of the clusters.
+3. Top levels over clusters, by binned SAH as in the paper: a task bins its clusters' centroids
+   (``CLUSTER_BINS`` per axis, weighted by primitive count), picks the cheapest plane and partitions its
+   clusters in place (one thread per task: there are a few thousand clusters).
 4. Bottom levels inside each cluster: a task splits its sorted range at the highest differing Morton bit,
    found by binary search (a median split when all codes are equal).
 Steps 3 and 4 share one work queue: every launch takes the queue of one level, and appends the children
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import warp as wp
 
 from ..intrinsics import count_leading_zeros
@@ -31,6 +32,9 @@ CLUSTER_BITS = 15
 CLUSTER_SHIFT = MORTON_BITS - CLUSTER_BITS
 TASK_TOP = 0  # a run of clusters, split by SAH
 TASK_BOTTOM = 1  # a range of sorted primitives, split at the highest differing Morton bit
+CLUSTER_BINS = 16
+CLUSTER_BIN_SLOTS = 3 * CLUSTER_BINS  # one set of bins per axis
+MAX_PRIMS = 1 << 30
 BIG = 1.0e30
 
 
@@ -102,34 +106,83 @@ def highest_bit_split(keys: wp.array(dtype=int), first: int, last: int) -> int:
 
 
 @wp.func
-def sah_cluster_split(first: int, last: int, cluster_lo: wp.array(dtype=wp.vec3),
-                      cluster_hi: wp.array(dtype=wp.vec3), cluster_first: wp.array(dtype=int),
-                      cluster_last: wp.array(dtype=int), left_cost: wp.array(dtype=float)) -> int:
-    """Last cluster of the left child minimising A_L*N_L + A_R*N_R over Morton-ordered boundaries."""
-    lo = wp.vec3(BIG)
-    hi = wp.vec3(-BIG)
-    count = int(0)
-    for k in range(first, last):
-        lo = wp.min(lo, cluster_lo[k])
-        hi = wp.max(hi, cluster_hi[k])
-        count += cluster_last[k] - cluster_first[k] + 1
-        left_cost[k] = half_area(lo, hi) * float(count)
-    lo = wp.vec3(BIG)
-    hi = wp.vec3(-BIG)
-    count = int(0)
+def binned_cluster_split(first: int, last: int, perm: wp.array(dtype=int), cluster_lo: wp.array(dtype=wp.vec3),
+                         cluster_hi: wp.array(dtype=wp.vec3), cluster_first: wp.array(dtype=int),
+                         cluster_last: wp.array(dtype=int)) -> int:
+    """Binned SAH over the task's clusters (``perm[first..last]``): centroids in CLUSTER_BINS bins per axis,
+    each weighted by its primitive count; the clusters are partitioned in place and the last position of the
+    left part is returned (the middle when every centroid falls in one bin)."""
+    c_lo = wp.vec3(BIG)
+    c_hi = wp.vec3(-BIG)
+    for k in range(first, last + 1):
+        c = perm[k]
+        centre = 0.5 * (cluster_lo[c] + cluster_hi[c])
+        c_lo = wp.min(c_lo, centre)
+        c_hi = wp.max(c_hi, centre)
+    counts = wp.zeros(shape=CLUSTER_BIN_SLOTS, dtype=int)
+    lows = wp.zeros(shape=CLUSTER_BIN_SLOTS, dtype=wp.vec3)
+    highs = wp.zeros(shape=CLUSTER_BIN_SLOTS, dtype=wp.vec3)
+    for b in range(CLUSTER_BIN_SLOTS):
+        lows[b] = wp.vec3(BIG)
+        highs[b] = wp.vec3(-BIG)
+    for k in range(first, last + 1):
+        c = perm[k]
+        centre = 0.5 * (cluster_lo[c] + cluster_hi[c])
+        weight = cluster_last[c] - cluster_first[c] + 1
+        for axis in range(3):
+            b = cluster_bin(centre, c_lo, c_hi, axis)
+            slot = axis * CLUSTER_BINS + b
+            counts[slot] = counts[slot] + weight
+            lows[slot] = wp.min(lows[slot], cluster_lo[c])
+            highs[slot] = wp.max(highs[slot], cluster_hi[c])
     best = float(BIG)
-    best_split = int(first)
-    k = int(last)
-    while k > first:
-        lo = wp.min(lo, cluster_lo[k])
-        hi = wp.max(hi, cluster_hi[k])
-        count += cluster_last[k] - cluster_first[k] + 1
-        cost = left_cost[k - 1] + half_area(lo, hi) * float(count)
-        if cost < best:
-            best = cost
-            best_split = k - 1
-        k -= 1
-    return best_split
+    best_axis = int(-1)
+    best_bin = int(0)
+    for axis in range(3):
+        for split_bin in range(CLUSTER_BINS - 1):
+            l_lo = wp.vec3(BIG)
+            l_hi = wp.vec3(-BIG)
+            r_lo = wp.vec3(BIG)
+            r_hi = wp.vec3(-BIG)
+            n_left = int(0)
+            n_right = int(0)
+            for b in range(CLUSTER_BINS):
+                slot = axis * CLUSTER_BINS + b
+                if b <= split_bin:
+                    n_left += counts[slot]
+                    l_lo = wp.min(l_lo, lows[slot])
+                    l_hi = wp.max(l_hi, highs[slot])
+                else:
+                    n_right += counts[slot]
+                    r_lo = wp.min(r_lo, lows[slot])
+                    r_hi = wp.max(r_hi, highs[slot])
+            if n_left > 0 and n_right > 0:
+                cost = half_area(l_lo, l_hi) * float(n_left) + half_area(r_lo, r_hi) * float(n_right)
+                if cost < best:
+                    best = cost
+                    best_axis = axis
+                    best_bin = split_bin
+    if best_axis < 0:
+        return (first + last) >> 1
+    i = int(first)
+    j = int(last)
+    while i <= j:  # in-place partition: left bins to the front
+        c = perm[i]
+        if cluster_bin(0.5 * (cluster_lo[c] + cluster_hi[c]), c_lo, c_hi, best_axis) <= best_bin:
+            i += 1
+        else:
+            perm[i] = perm[j]
+            perm[j] = c
+            j -= 1
+    return wp.clamp(i - 1, first, last - 1)
+
+
+@wp.func
+def cluster_bin(centre: wp.vec3, lo: wp.vec3, hi: wp.vec3, axis: int) -> int:
+    extent = hi[axis] - lo[axis]
+    if extent <= 0.0:
+        return 0
+    return wp.clamp(int((centre[axis] - lo[axis]) / extent * float(CLUSTER_BINS)), 0, CLUSTER_BINS - 1)
 
 
 @wp.func
@@ -162,9 +215,9 @@ def emit_child(node: int, side: int, kind: int, first: int, last: int, prim_firs
 
 @wp.kernel
 def split_tasks(keys: wp.array(dtype=int), in_node: wp.array(dtype=int), in_first: wp.array(dtype=int),
-                in_last: wp.array(dtype=int), in_kind: wp.array(dtype=int), cluster_lo: wp.array(dtype=wp.vec3),
-                cluster_hi: wp.array(dtype=wp.vec3), cluster_first: wp.array(dtype=int),
-                cluster_last: wp.array(dtype=int), left_cost: wp.array(dtype=float), max_leaf_size: int,
+                in_last: wp.array(dtype=int), in_kind: wp.array(dtype=int), cluster_perm: wp.array(dtype=int),
+                cluster_lo: wp.array(dtype=wp.vec3), cluster_hi: wp.array(dtype=wp.vec3),
+                cluster_first: wp.array(dtype=int), cluster_last: wp.array(dtype=int), max_leaf_size: int,
                 children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
                 node_counter: wp.array(dtype=int), out_node: wp.array(dtype=int), out_first: wp.array(dtype=int),
                 out_last: wp.array(dtype=int), out_kind: wp.array(dtype=int), out_count: wp.array(dtype=int)):
@@ -174,12 +227,18 @@ def split_tasks(keys: wp.array(dtype=int), in_node: wp.array(dtype=int), in_firs
     last = in_last[task]
     kind = in_kind[task]
     if kind == TASK_TOP:
-        split = sah_cluster_split(first, last, cluster_lo, cluster_hi, cluster_first, cluster_last, left_cost)
-        emit_child(node, 0, kind, first, split, cluster_first[first], cluster_last[split], max_leaf_size, children,
-                   node_parent, leaf_parent, node_counter, out_node, out_first, out_last, out_kind, out_count)
-        emit_child(node, 1, kind, split + 1, last, cluster_first[split + 1], cluster_last[last], max_leaf_size,
-                   children, node_parent, leaf_parent, node_counter, out_node, out_first, out_last, out_kind,
-                   out_count)
+        split = binned_cluster_split(first, last, cluster_perm, cluster_lo, cluster_hi, cluster_first, cluster_last)
+        for side in range(2):
+            a = wp.where(side == 0, first, split + 1)
+            b = wp.where(side == 0, split, last)
+            # A run of several clusters is not contiguous in primitive order: it stays a top-level task.
+            prim_first = int(0)
+            prim_last = int(MAX_PRIMS)
+            if a == b:
+                prim_first = cluster_first[cluster_perm[a]]
+                prim_last = cluster_last[cluster_perm[a]]
+            emit_child(node, side, kind, a, b, prim_first, prim_last, max_leaf_size, children, node_parent,
+                       leaf_parent, node_counter, out_node, out_first, out_last, out_kind, out_count)
     else:
         split = highest_bit_split(keys, first, last)
         emit_child(node, 0, kind, first, split, first, split, max_leaf_size, children, node_parent, leaf_parent,
@@ -219,7 +278,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     cluster_last = wp.empty(clusters, dtype=int, device=device)
     cluster_lo = wp.full(clusters, wp.vec3(BIG), dtype=wp.vec3, device=device)
     cluster_hi = wp.full(clusters, wp.vec3(-BIG), dtype=wp.vec3, device=device)
-    left_cost = wp.empty(clusters, dtype=float, device=device)
+    cluster_perm = wp.array(np.arange(clusters, dtype=np.int32), dtype=int, device=device)
     wp.launch(record_clusters, dim=n, inputs=[heads, cluster_of, n, cluster_first, cluster_last], device=device)
     wp.launch(accumulate_cluster_boxes, dim=n, inputs=[cluster_of, order, prim_lo, prim_hi, cluster_lo, cluster_hi],
               device=device)
@@ -243,8 +302,8 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         src, dst = queues[levels % 2], queues[(levels + 1) % 2]
         out_count.zero_()
         wp.launch(split_tasks, dim=count, device=device,
-                  inputs=[keys, src.node, src.first, src.last, src.kind, cluster_lo, cluster_hi, cluster_first,
-                          cluster_last, left_cost, max_leaf_size, children, node_parent, leaf_parent, node_counter,
+                  inputs=[keys, src.node, src.first, src.last, src.kind, cluster_perm, cluster_lo, cluster_hi,
+                          cluster_first, cluster_last, max_leaf_size, children, node_parent, leaf_parent, node_counter,
                           dst.node, dst.first, dst.last, dst.kind, out_count])
         count = int(out_count.numpy()[0])
         levels += 1
@@ -255,7 +314,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                 wp.clone(node_parent[:node_count]), wp.empty(2, dtype=wp.vec3, device=device), "hlbvh2", n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     if report is not None:
-        temporaries = [keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, left_cost,
+        temporaries = [keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, cluster_perm,
                        children, node_parent, node_counter, out_count]
         peak = sum(a.capacity for a in temporaries) + sum(q.nbytes for q in queues) + tree.bounds.capacity
         report.append(BuildReport(peak, tree.nbytes, clusters, levels))
