@@ -7,6 +7,8 @@ import warp as _warp
 
 from .errors import BudgetError, SceneError
 
-_warp.config.quiet = True  # keep Warp's banner out of Blender's console and test logs
+# Keep Warp's banner and per-module load lines out of Blender's console and test logs; warnings still show.
+_warp.config.quiet = True
+_warp.config.log_level = _warp.LOG_WARNING
 
 __all__ = ["BudgetError", "SceneError"]

@@ -10,6 +10,7 @@ DEVICE_CHOICES = ("auto", "cpu", "cuda")
 def init_warp() -> None:
     """Initialise Warp once, quietly (its banner would flood Blender's console)."""
     wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING
     wp.init()
 
 
