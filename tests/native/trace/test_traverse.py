@@ -115,3 +115,23 @@ def test_watertight_on_shared_edges_and_vertices(device, rng):
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         _, inst, _ = cast_rays_numpy(pool.geometry, o, d, device)
         assert int((inst < 0).sum()) == 0, f"{int((inst < 0).sum())} leaks from {origin}"
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "grid_sah", "grid_sah_split"])
+def test_hits_stay_exact_after_a_refit(device, builder, rng):
+    """Moved vertices, same topology: the refit tree (split trees refit with whole-triangle boxes) must
+    still find exactly Embree's hits on the moved mesh."""
+    from native.scene import ChangeKind
+
+    p, tris = uv_sphere(24, 48)
+    scene = single_mesh_scene(p, tris)
+    pool = pool_for(scene, device, builder)
+    moved = (p * 1.1 + 0.01 * rng.standard_normal(p.shape)).astype(np.float32)  # mild: the policy keeps the refit
+    scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
+    stats = pool.update(scene)
+    assert stats.refit == ["mesh"]
+    origins, directions = random_rays(rng, moved, 20_000)
+    t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+    report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
+    assert report["hits"] > 2000 and report["mismatches"] == 0, report
