@@ -8,7 +8,9 @@ is checked several times a second even on the CPU backend.
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -60,6 +62,9 @@ class Renderer:
         self._filter_table: wp.array | None = None
         self._filter_width: float | None = None
         self._pixels_per_launch = FIRST_LAUNCH_PIXELS
+        self._cpu_workers = 1 if self.device.is_cuda else max(1, os.cpu_count() or 1)
+        self._workers: ThreadPoolExecutor | None = None
+        self._loaded_kernels: set = set()
         self.last_stats: FrameStats | None = None
 
     # -- scene -----------------------------------------------------------------------------------
@@ -145,23 +150,42 @@ class Renderer:
                                           (pixel_count, 1)))
             return False, 0
         kernel = path_trace_kernel(self.features())
+        lights = self._light_struct()
         backup = wp.clone(self.film.sums)
+
+        def launch(start: int, count: int) -> None:
+            wp.launch(kernel, dim=count, device=self.device,
+                      inputs=[self.pool.geometry, self._shading, lights, self._camera, self._filter_table, s.width,
+                              s.height, start, self.film.samples, samples, s.max_bounces, s.seed, self.film.sums])
+
         first, launches = 0, 0
         while first < pixel_count:
-            count = min(self._pixels_per_launch, pixel_count - first)
+            workers = self._cpu_workers if kernel in self._loaded_kernels else 1  # a first launch loads, alone
+            count = min(self._pixels_per_launch * workers, pixel_count - first)
             t0 = time.perf_counter()
-            wp.launch(kernel, dim=count, device=self.device,
-                      inputs=[self.pool.geometry, self._shading, self._light_struct(), self._camera,
-                              self._filter_table, s.width, s.height, first, self.film.samples, samples,
-                              s.max_bounces, s.seed, self.film.sums])
+            if workers == 1:
+                launch(first, count)
+            else:
+                self._launch_in_parallel(launch, first, count, workers)
             wp.synchronize_device(self.device)
-            self._adapt_launch_size(count * samples, time.perf_counter() - t0, samples)
+            self._adapt_launch_size(count * samples // workers, time.perf_counter() - t0, samples)
+            self._loaded_kernels.add(kernel)
             first += count
             launches += 1
             if should_stop is not None and should_stop():
                 self.film.sums.assign(backup)
                 return True, launches
         return False, launches
+
+    def _launch_in_parallel(self, launch, first: int, count: int, workers: int) -> None:
+        """Warp's CPU backend runs a launch on one core but releases the GIL while it runs: disjoint pixel
+        ranges launched from a thread pool use every core (the film's pixels are disjoint too)."""
+        if self._workers is None:
+            self._workers = ThreadPoolExecutor(self._cpu_workers, thread_name_prefix="lantern-cpu")
+        bounds = np.linspace(first, first + count, workers + 1).astype(int)
+        parts = [(int(a), int(b - a)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        for future in [self._workers.submit(launch, a, n) for a, n in parts]:
+            future.result()
 
     def _adapt_launch_size(self, pixel_samples: int, seconds: float, samples: int) -> None:
         rate = pixel_samples / max(seconds, 1e-6)
@@ -196,3 +220,6 @@ class Renderer:
         self._filter_width = None
         self.scene = None
         self.last_stats = None
+        if self._workers is not None:
+            self._workers.shutdown()
+            self._workers = None
