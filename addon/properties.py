@@ -1,7 +1,5 @@
 """Lantern's settings, like Cycles' ``scene.cycles``: a property group at ``scene.lantern``."""
 
-from __future__ import annotations
-
 import bpy
 
 

@@ -42,7 +42,7 @@ def pinned(package: str, root: Path) -> str:
 
 
 def blender_ext_tool() -> Path:
-    import bpy  # noqa: F401  (the module locates Blender's bundled scripts)
+    import bpy  # noqa: F401  (importing it locates Blender's bundled scripts)
 
     scripts = Path(sys.modules["bpy"].__file__).parents[2]  # bpy/<version>/scripts/modules/bpy/__init__.py
     found = sorted(scripts.glob("addons_core/bl_pkg/cli/blender_ext.py"))

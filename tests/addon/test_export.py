@@ -192,7 +192,7 @@ def test_tiny_resolution_and_no_lights(empty_file):
 
 
 def test_no_camera_is_a_clear_blender_error(empty_file):
-    scene = use_lantern(empty_file)
+    use_lantern(empty_file)
     bpy.ops.mesh.primitive_cube_add()
     with pytest.raises(RuntimeError, match="camera"):
         bpy.ops.render.render()

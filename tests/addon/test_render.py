@@ -16,7 +16,6 @@ import resource
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from native.imageio import read_image, write_image
 
