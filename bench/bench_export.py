@@ -19,26 +19,11 @@ def timed(fn):
     return out, time.perf_counter() - t0
 
 
-def instancing_tree(bpy, instance_object):
-    tree = bpy.data.node_groups.new("scatter", "GeometryNodeTree")
-    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-    n_in, n_out = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
-    points = tree.nodes.new("GeometryNodeMeshToPoints")
-    info = tree.nodes.new("GeometryNodeObjectInfo")
-    info.inputs["Object"].default_value = instance_object
-    inst = tree.nodes.new("GeometryNodeInstanceOnPoints")
-    tree.links.new(n_in.outputs[0], points.inputs["Mesh"])
-    tree.links.new(points.outputs["Points"], inst.inputs["Points"])
-    tree.links.new(info.outputs["Geometry"], inst.inputs["Instance"])
-    tree.links.new(inst.outputs["Instances"], n_out.inputs[0])
-    return tree
-
-
 def main() -> int:
     import bpy
 
     from addon.export_scene import ExportCache, ExportMessages, export_depsgraph
+    from blend_scenes.scenes import scatter_instances
     from native.scene import RenderSettings
 
     rows = {}
@@ -68,7 +53,7 @@ def main() -> int:
     bpy.ops.mesh.primitive_cube_add(size=0.05)
     cube = bpy.context.active_object
     cube.hide_render = True
-    points.modifiers.new("Scatter", "NODES").node_group = instancing_tree(bpy, cube)
+    scatter_instances(points, cube)
     arrays, rows["instances_frame_s"] = timed(lambda: export_depsgraph(
         bpy.context.evaluated_depsgraph_get(), ExportCache(), RenderSettings(), ExportMessages()))
     rows["instances"], rows["instanced_meshes"] = len(arrays.instance_mesh), len(arrays.meshes)

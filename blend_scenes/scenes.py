@@ -45,6 +45,24 @@ def _mesh_object(name: str, positions, triangles, material_indices, materials, m
     return obj
 
 
+def scatter_instances(target, instance_object):
+    """A geometry-nodes modifier on ``target`` putting an instance of ``instance_object`` on every vertex."""
+    tree = bpy.data.node_groups.new("scatter", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    n_in, n_out = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
+    points = tree.nodes.new("GeometryNodeMeshToPoints")
+    info = tree.nodes.new("GeometryNodeObjectInfo")
+    info.inputs["Object"].default_value = instance_object
+    inst = tree.nodes.new("GeometryNodeInstanceOnPoints")
+    tree.links.new(n_in.outputs[0], points.inputs["Mesh"])
+    tree.links.new(points.outputs["Points"], inst.inputs["Points"])
+    tree.links.new(info.outputs["Geometry"], inst.inputs["Instance"])
+    tree.links.new(inst.outputs["Instances"], n_out.inputs[0])
+    target.modifiers.new("Scatter", "NODES").node_group = tree
+    return tree
+
+
 def build_cornell(width: int = 64, height: int = 64, samples: int = 16):
     """An empty file holding the Cornell box of ``procedural.cornell_box``; returns the scene."""
     bpy.ops.wm.read_factory_settings(use_empty=True)

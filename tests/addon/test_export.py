@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from addon.export_scene import ExportCache, ExportMessages, export_depsgraph, render_settings
+from blend_scenes.scenes import scatter_instances
 from native.scene import ChangeKind
 
 from .conftest import add_camera, bpy, render_frame, use_lantern
@@ -140,19 +141,7 @@ def test_geometry_nodes_instances_key_by_data(empty_file):
     bpy.ops.mesh.primitive_cube_add(size=0.2)
     cube = bpy.context.active_object
     cube.hide_render = True
-    tree = bpy.data.node_groups.new("scatter", "GeometryNodeTree")
-    tree.interface.new_socket("Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
-    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
-    n_in, n_out = tree.nodes.new("NodeGroupInput"), tree.nodes.new("NodeGroupOutput")
-    points = tree.nodes.new("GeometryNodeMeshToPoints")
-    info = tree.nodes.new("GeometryNodeObjectInfo")
-    info.inputs["Object"].default_value = cube
-    inst = tree.nodes.new("GeometryNodeInstanceOnPoints")
-    tree.links.new(n_in.outputs[0], points.inputs["Mesh"])
-    tree.links.new(points.outputs["Points"], inst.inputs["Points"])
-    tree.links.new(info.outputs["Geometry"], inst.inputs["Instance"])
-    tree.links.new(inst.outputs["Instances"], n_out.inputs[0])
-    plane.modifiers.new("Scatter", "NODES").node_group = tree
+    scatter_instances(plane, cube)
     session = render_frame(scene, 1)
     arrays = session.renderer.scene
     assert len(arrays.instance_mesh) == 4 and len(arrays.meshes) == 1
@@ -222,7 +211,6 @@ def test_change_kinds_from_export(empty_file):
 def test_bulk_geometry_nodes_instances_match_the_per_instance_path(empty_file, monkeypatch):
     """Transforms read in bulk from the instancer's GeometrySet equal depsgraph.object_instances'."""
     import addon.export_scene as export_scene
-    from bench.bench_export import instancing_tree
 
     scene = use_lantern(empty_file)
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=4, y_subdivisions=5, size=3)
@@ -232,7 +220,7 @@ def test_bulk_geometry_nodes_instances_match_the_per_instance_path(empty_file, m
     monkey = bpy.context.active_object
     monkey.hide_render = True
     monkey.location = (50, 0, 0)  # the reference's own placement must not leak into the instances
-    grid.modifiers.new("Scatter", "NODES").node_group = instancing_tree(bpy, monkey)
+    scatter_instances(grid, monkey)
 
     def export():
         return export_depsgraph(bpy.context.evaluated_depsgraph_get(), ExportCache(),
