@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# Everything the GPU machine is needed for, in one call (after both staging calls of docs/GPU.md):
+# GPU tests, the BVH/trace benchmark on five sizes with Embree on the machine's CPU cores, and the film
+# dump for the CPU/GPU image comparison. Writes logs and JSON under $OUT; prints the tables last.
+#   bash bench/gpu_session.sh            (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md)
+set -u
+out="${OUT:-out/gpu}"
+mkdir -p "$out"
+export PYTHONUNBUFFERED=1
+timeout "${GPU_TEST_SECONDS:-180}" python3 -m pytest tests/native -q -m gpu --tb=line -p no:warnings \
+  > "$out/gpu_tests.log" 2>&1
+tail -3 "$out/gpu_tests.log"
+python3 -m bench.render_film --device cuda --out "$out/film_cuda.npy" > /dev/null 2>&1
+timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \
+  --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid10m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
