@@ -169,7 +169,7 @@ def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAUL
     check_build_inputs("build_lbvh", n, max_leaf_size)
     node_count = max(n - 1, 1)
     children = wp.empty((node_count, 2), dtype=int, device=device)
-    node_parent = wp.empty(node_count, dtype=int, device=device)
+    node_parent = wp.full(node_count, NO_PARENT, dtype=int, device=device)  # stays -1 inside collapsed leaves
     # A one-primitive tree has one internal node whose two slots are both that primitive's leaf.
     leaf_parent = wp.empty(max(n, 2), dtype=int, device=device)
     bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)

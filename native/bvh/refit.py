@@ -12,7 +12,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..intrinsics import thread_fence
-from .layout import LEAF_COUNT_BITS, LEAF_COUNT_MASK, Bvh2
+from .layout import LEAF_COUNT_BITS, LEAF_COUNT_MASK, SAH_INTERSECTION_COST, SAH_TRAVERSAL_COST, Bvh2
 
 
 @wp.func
@@ -122,3 +122,45 @@ def tree_depth(tree: Bvh2) -> int:
     wp.launch(measure_leaf_depths, dim=tree.leaf_count, inputs=[tree.leaf_parent, tree.node_parent, deepest],
               device=tree.children.device)
     return int(deepest.numpy()[0])
+
+
+@wp.func
+def box_area(lo: wp.vec3, hi: wp.vec3) -> float:
+    d = wp.max(hi - lo, wp.vec3(0.0))
+    return 2.0 * (d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
+
+
+@wp.kernel
+def accumulate_sah(bounds: wp.array(dtype=float), children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+                   total: wp.array(dtype=wp.float64)):
+    """Each reachable internal node adds its two slots' area times their cost (node 0 and every node with a
+    parent link are reachable; nodes inside collapsed leaves keep -1)."""
+    node = wp.tid()
+    if node != 0 and node_parent[node] < 0:
+        return
+    cost = float(0.0)
+    for side in range(2):
+        base = node * 12 + side * 4
+        lo = wp.vec3(bounds[base + 0], bounds[base + 2], bounds[node * 12 + 8 + side * 2])
+        hi = wp.vec3(bounds[base + 1], bounds[base + 3], bounds[node * 12 + 9 + side * 2])
+        child = children[node, side]
+        weight = float(SAH_TRAVERSAL_COST)
+        if child < 0:
+            weight = SAH_INTERSECTION_COST * float(((~child) & LEAF_COUNT_MASK) + 1)
+        cost += box_area(lo, hi) * weight
+    wp.atomic_add(total, 0, wp.float64(cost))
+
+
+def sah_cost_on_device(tree: Bvh2) -> float:
+    """``layout.sah_cost`` without copying the tree to the host: one kernel and an 8-byte read-back, for the
+    per-frame refit-or-rebuild decision."""
+    device = tree.children.device
+    total = wp.zeros(1, dtype=wp.float64, device=device)
+    wp.launch(accumulate_sah, dim=tree.node_count, inputs=[tree.bounds.flatten(), tree.children, tree.node_parent,
+                                                             total], device=device)
+    root = tree.root_box.numpy().astype("float64")
+    d = (root[1] - root[0]).clip(min=0.0)
+    root_area = 2.0 * (d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
+    if root_area <= 0.0:
+        return float(SAH_TRAVERSAL_COST + SAH_INTERSECTION_COST * tree.prim_count)
+    return float(SAH_TRAVERSAL_COST + float(total.numpy()[0]) / root_area)

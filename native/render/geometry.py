@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, sah_cost, triangle_bounds
-from ..bvh.refit import tree_depth
+from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle_bounds
+from ..bvh.refit import sah_cost_on_device, tree_depth
 from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
@@ -76,7 +76,7 @@ def compute_instance_bounds(mesh_box: wp.array2d(dtype=wp.vec3), instance_mesh: 
 
 
 def _sah(tree: Bvh2) -> float:
-    return sah_cost(tree.to_host())
+    return sah_cost_on_device(tree)
 
 
 class GeometryPool:

@@ -102,3 +102,13 @@ def test_tree_depth_counts_internal_nodes_on_the_longest_path():
         lo = np.stack([np.arange(n), np.zeros(n), np.zeros(n)], 1).astype(np.float32)
         tree = build_bvh(wp.array(lo, dtype=wp.vec3, device="cpu"), wp.array(lo + 0.5, dtype=wp.vec3, device="cpu"))
         assert tree_depth(tree) == expected, n
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "grid_sah"])
+def test_device_sah_cost_matches_the_float64_host_cost(device, builder):
+    from native.bvh.refit import sah_cost_on_device
+
+    positions, triangles = displaced_grid(40)
+    *_, tree = build_on(device, positions, triangles, builder)
+    assert sah_cost_on_device(tree) == pytest.approx(sah_cost(tree.to_host()), rel=1e-5)
