@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import warp as wp
 
-from ..bvh.layout import LEAF_COUNT_BITS, LEAF_COUNT_MASK
+from ..bvh.layout import leaf_count, leaf_first
 from .intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
 
 STACK_SIZE = 64  # entries shared by both levels; LBVH depth stays far below it
 NO_HIT = -1
+STACK_EMPTY = -2147483648  # no node or leaf encodes to INT_MIN: leaf codes are ~(first << 4 | count-1)
 
 
 @wp.struct
@@ -70,88 +71,95 @@ def child_boxes(bounds: wp.array(dtype=wp.vec4), node: int):
 
 
 @wp.func
+def descend(stack: wp.array(dtype=int), sp: int, pair: wp.vec2i, t_left: float, t_right: float):
+    """The next node after testing an internal node's two children (nearer first, the other pushed),
+    or STACK_EMPTY when both missed (the caller pops). Returns (node, stack size)."""
+    if t_left >= 0.0 and t_right >= 0.0:
+        near = pair[0]
+        far = pair[1]
+        if t_right < t_left:
+            near = pair[1]
+            far = pair[0]
+        if sp < STACK_SIZE:
+            stack[sp] = far
+            return near, sp + 1
+        return near, sp
+    if t_left >= 0.0:
+        return pair[0], sp
+    if t_right >= 0.0:
+        return pair[1], sp
+    return STACK_EMPTY, sp
+
+
+@wp.func
 def trace_ray(geo: SceneGeometry, origin: wp.vec3, direction: wp.vec3, t_min: float, t_max: float,
               any_hit: bool) -> Hit:
-    """Nearest hit in (t_min, t_max), or with ``any_hit`` the first one found (for shadow rays)."""
+    """Nearest hit in (t_min, t_max), or with ``any_hit`` the first one found (for shadow rays).
+
+    Two nested loops share one stack (Aila and Laine's while-while shape, per level): the outer one walks
+    the top level; reaching an instance, the inner one walks that mesh's tree down to the stack depth it
+    started at, so the inner loop, where nearly all the time goes, carries no top-level branches."""
     hit = Hit()
     hit.t = t_max
     hit.instance = NO_HIT
     stack = wp.zeros(shape=STACK_SIZE, dtype=int)
     sp = int(0)
     world = make_ray_frame(origin, direction)
-    f = world
-    in_blas = bool(False)
-    blas_stack_floor = int(0)
-    instance = int(0)
-    node_base = int(0)
-    prim_base = int(0)
     node = int(0)
-    done = bool(False)
-    while not done:
+    while node != STACK_EMPTY:
         if node >= 0:
-            if in_blas:
-                l_lo, l_hi, r_lo, r_hi = child_boxes(geo.blas_bounds, node_base + node)
-                pair = geo.blas_children[node_base + node]
-            else:
-                l_lo, l_hi, r_lo, r_hi = child_boxes(geo.tlas_bounds, node)
-                pair = geo.tlas_children[node]
-            t_left = intersect_box(f, l_lo, l_hi, t_min, hit.t)
+            l_lo, l_hi, r_lo, r_hi = child_boxes(geo.tlas_bounds, node)
+            pair = geo.tlas_children[node]
+            t_left = intersect_box(world, l_lo, l_hi, t_min, hit.t)
             t_right = float(-1.0)
-            if pair[1] != pair[0]:  # a one-primitive tree repeats its leaf in both slots: visit it once
-                t_right = intersect_box(f, r_lo, r_hi, t_min, hit.t)
-            if t_left >= 0.0 and t_right >= 0.0:
-                near = pair[0]
-                far = pair[1]
-                if t_right < t_left:
-                    near = pair[1]
-                    far = pair[0]
-                if sp < STACK_SIZE:
-                    stack[sp] = far
-                    sp += 1
-                node = near
-                continue
-            if t_left >= 0.0:
-                node = pair[0]
-                continue
-            if t_right >= 0.0:
-                node = pair[1]
-                continue
+            if pair[1] != pair[0]:  # a one-instance top level repeats its leaf in both slots: visit it once
+                t_right = intersect_box(world, r_lo, r_hi, t_min, hit.t)
+            node, sp = descend(stack, sp, pair, t_left, t_right)
         else:
-            first = (~node) >> LEAF_COUNT_BITS
-            count = ((~node) & LEAF_COUNT_MASK) + 1
-            if not in_blas:
-                # Top-level leaves hold one instance each (built by lbvh): enter its mesh's tree.
-                instance = geo.tlas_prim_order[first]
-                mesh = geo.instance_mesh[instance]
-                node_base = geo.mesh_node_base[mesh]
-                prim_base = geo.mesh_prim_base[mesh]
-                f = transform_ray_frame(geo.world_to_object[instance], origin, direction)
-                in_blas = True
-                blas_stack_floor = sp
-                node = 0
-                continue
-            for k in range(count):
-                slot = prim_base + first + k
-                v0 = geo.leaf_vertices[3 * slot + 0]
-                v1 = geo.leaf_vertices[3 * slot + 1]
-                v2 = geo.leaf_vertices[3 * slot + 2]
-                ok, t, b1, b2 = intersect_triangle(f, wp.vec3(v0[0], v0[1], v0[2]), wp.vec3(v1[0], v1[1], v1[2]),
-                                                   wp.vec3(v2[0], v2[1], v2[2]), t_min, hit.t)
-                if ok:
-                    hit.t = t
-                    hit.instance = instance
-                    hit.triangle = geo.blas_prim_order[slot]
-                    hit.b1 = b1
-                    hit.b2 = b2
-            if any_hit and hit.instance != NO_HIT:
-                return hit
-        # pop
-        if in_blas and sp == blas_stack_floor:
-            in_blas = False
-            f = world
-        if sp == 0:
-            done = True
-        else:
+            # Top-level leaves hold one instance each (built by lbvh): walk its mesh's tree.
+            instance = geo.tlas_prim_order[leaf_first(node)]
+            mesh = geo.instance_mesh[instance]
+            node_base = geo.mesh_node_base[mesh]
+            prim_base = geo.mesh_prim_base[mesh]
+            f = transform_ray_frame(geo.world_to_object[instance], origin, direction)
+            floor = sp
+            inner = int(0)
+            while inner != STACK_EMPTY:
+                if inner >= 0:
+                    l_lo, l_hi, r_lo, r_hi = child_boxes(geo.blas_bounds, node_base + inner)
+                    pair = geo.blas_children[node_base + inner]
+                    t_left = intersect_box(f, l_lo, l_hi, t_min, hit.t)
+                    t_right = float(-1.0)
+                    if pair[1] != pair[0]:
+                        t_right = intersect_box(f, r_lo, r_hi, t_min, hit.t)
+                    inner, sp = descend(stack, sp, pair, t_left, t_right)
+                    if inner == STACK_EMPTY and sp > floor:
+                        sp -= 1
+                        inner = stack[sp]
+                else:
+                    first = leaf_first(inner)
+                    for k in range(leaf_count(inner)):
+                        slot = prim_base + first + k
+                        v0 = geo.leaf_vertices[3 * slot + 0]
+                        v1 = geo.leaf_vertices[3 * slot + 1]
+                        v2 = geo.leaf_vertices[3 * slot + 2]
+                        ok, t, b1, b2 = intersect_triangle(f, wp.vec3(v0[0], v0[1], v0[2]),
+                                                           wp.vec3(v1[0], v1[1], v1[2]),
+                                                           wp.vec3(v2[0], v2[1], v2[2]), t_min, hit.t)
+                        if ok:
+                            hit.t = t
+                            hit.instance = instance
+                            hit.triangle = geo.blas_prim_order[slot]
+                            hit.b1 = b1
+                            hit.b2 = b2
+                    if any_hit and hit.instance != NO_HIT:
+                        return hit
+                    inner = STACK_EMPTY
+                    if sp > floor:
+                        sp -= 1
+                        inner = stack[sp]
+            node = STACK_EMPTY
+        if node == STACK_EMPTY and sp > 0:
             sp -= 1
             node = stack[sp]
     return hit
