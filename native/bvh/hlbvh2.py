@@ -35,6 +35,9 @@ TASK_BOTTOM = 1  # a range of sorted primitives, split at the highest differing 
 CLUSTER_BINS = 16
 CLUSTER_BIN_SLOTS = 3 * CLUSTER_BINS  # one set of bins per axis
 MAX_PRIMS = 1 << 30
+MAX_LEVELS = 1024  # a tree of 2^30 primitives split at Morton bits and by SAH stays far below
+LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of each level's launch (grid-stride beyond it)
+LEVELS_PER_CHECK = 6
 BIG = 1.0e30
 
 
@@ -190,7 +193,7 @@ def emit_child(node: int, side: int, kind: int, first: int, last: int, prim_firs
                max_leaf_size: int, children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
                leaf_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int),
                out_node: wp.array(dtype=int), out_first: wp.array(dtype=int), out_last: wp.array(dtype=int),
-               out_kind: wp.array(dtype=int), out_count: wp.array(dtype=int)):
+               out_kind: wp.array(dtype=int), level_counts: wp.array(dtype=int), out_level: int):
     """A child covering clusters [first, last] (kind top) or primitives [first, last] (kind bottom)."""
     size = prim_last - prim_first + 1
     if size <= max_leaf_size:
@@ -200,7 +203,7 @@ def emit_child(node: int, side: int, kind: int, first: int, last: int, prim_firs
     child = wp.atomic_add(node_counter, 0, 1)
     children[node, side] = child
     node_parent[child] = node * 2 + side
-    slot = wp.atomic_add(out_count, 0, 1)
+    slot = wp.atomic_add(level_counts, out_level, 1)
     out_node[slot] = child
     if kind == TASK_TOP and first == last:
         # One cluster left: its primitives are split by Morton bits from here on.
@@ -213,19 +216,15 @@ def emit_child(node: int, side: int, kind: int, first: int, last: int, prim_firs
         out_kind[slot] = kind
 
 
-@wp.kernel
-def split_tasks(keys: wp.array(dtype=int), in_node: wp.array(dtype=int), in_first: wp.array(dtype=int),
-                in_last: wp.array(dtype=int), in_kind: wp.array(dtype=int), cluster_perm: wp.array(dtype=int),
-                cluster_lo: wp.array(dtype=wp.vec3), cluster_hi: wp.array(dtype=wp.vec3),
-                cluster_first: wp.array(dtype=int), cluster_last: wp.array(dtype=int), max_leaf_size: int,
-                children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
-                node_counter: wp.array(dtype=int), out_node: wp.array(dtype=int), out_first: wp.array(dtype=int),
-                out_last: wp.array(dtype=int), out_kind: wp.array(dtype=int), out_count: wp.array(dtype=int)):
-    task = wp.tid()
-    node = in_node[task]
-    first = in_first[task]
-    last = in_last[task]
-    kind = in_kind[task]
+@wp.func
+def split_task(keys: wp.array(dtype=int), node: int, first: int, last: int, kind: int,
+               cluster_perm: wp.array(dtype=int), cluster_lo: wp.array(dtype=wp.vec3),
+               cluster_hi: wp.array(dtype=wp.vec3), cluster_first: wp.array(dtype=int),
+               cluster_last: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
+               node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int),
+               out_node: wp.array(dtype=int), out_first: wp.array(dtype=int), out_last: wp.array(dtype=int),
+               out_kind: wp.array(dtype=int), level_counts: wp.array(dtype=int), out_level: int):
+    """Split one task's node in two; children that need splitting go to the next level's queue."""
     if kind == TASK_TOP:
         split = binned_cluster_split(first, last, cluster_perm, cluster_lo, cluster_hi, cluster_first, cluster_last)
         for side in range(2):
@@ -238,13 +237,30 @@ def split_tasks(keys: wp.array(dtype=int), in_node: wp.array(dtype=int), in_firs
                 prim_first = cluster_first[cluster_perm[a]]
                 prim_last = cluster_last[cluster_perm[a]]
             emit_child(node, side, kind, a, b, prim_first, prim_last, max_leaf_size, children, node_parent,
-                       leaf_parent, node_counter, out_node, out_first, out_last, out_kind, out_count)
+                       leaf_parent, node_counter, out_node, out_first, out_last, out_kind, level_counts, out_level)
     else:
         split = highest_bit_split(keys, first, last)
         emit_child(node, 0, kind, first, split, first, split, max_leaf_size, children, node_parent, leaf_parent,
-                   node_counter, out_node, out_first, out_last, out_kind, out_count)
+                   node_counter, out_node, out_first, out_last, out_kind, level_counts, out_level)
         emit_child(node, 1, kind, split + 1, last, split + 1, last, max_leaf_size, children, node_parent,
-                   leaf_parent, node_counter, out_node, out_first, out_last, out_kind, out_count)
+                   leaf_parent, node_counter, out_node, out_first, out_last, out_kind, level_counts, out_level)
+
+
+@wp.kernel
+def split_tasks(keys: wp.array(dtype=int), in_node: wp.array(dtype=int), in_first: wp.array(dtype=int),
+                in_last: wp.array(dtype=int), in_kind: wp.array(dtype=int), cluster_perm: wp.array(dtype=int),
+                cluster_lo: wp.array(dtype=wp.vec3), cluster_hi: wp.array(dtype=wp.vec3),
+                cluster_first: wp.array(dtype=int), cluster_last: wp.array(dtype=int), max_leaf_size: int,
+                children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+                node_counter: wp.array(dtype=int), out_node: wp.array(dtype=int), out_first: wp.array(dtype=int),
+                out_last: wp.array(dtype=int), out_kind: wp.array(dtype=int), level_counts: wp.array(dtype=int),
+                level: int, threads: int):
+    # Grid-stride over this level's tasks: the launch has a fixed size and reads the task count on the
+    # device, so one level follows the other without a read-back to the host.
+    for task in range(wp.tid(), level_counts[level], threads):
+        split_task(keys, in_node[task], in_first[task], in_last[task], in_kind[task], cluster_perm, cluster_lo,
+                   cluster_hi, cluster_first, cluster_last, max_leaf_size, children, node_parent, leaf_parent,
+                   node_counter, out_node, out_first, out_last, out_kind, level_counts, level + 1)
 
 
 class _Queue:
@@ -291,22 +307,38 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     node_parent = wp.empty(node_capacity, dtype=int, device=device)
     leaf_parent = wp.full(n, NO_PARENT, dtype=int, device=device)
     node_counter = wp.array([1], dtype=int, device=device)  # node 0 is the root
-    out_count = wp.zeros(1, dtype=int, device=device)
+    level_counts = wp.zeros(MAX_LEVELS + 1, dtype=int, device=device)
+    level_counts[:1].fill_(1)
     root_kind = TASK_TOP if clusters > 1 else TASK_BOTTOM
     root_last = clusters - 1 if clusters > 1 else n - 1
     for a, v in ((queues[0].node, 0), (queues[0].first, 0), (queues[0].last, root_last), (queues[0].kind, root_kind)):
         a[:1].fill_(v)
     node_parent[:1].fill_(NO_PARENT)
-    count, levels = 1, 0
-    while count > 0:
-        src, dst = queues[levels % 2], queues[(levels + 1) % 2]
-        out_count.zero_()
-        wp.launch(split_tasks, dim=count, device=device,
-                  inputs=[keys, src.node, src.first, src.last, src.kind, cluster_perm, cluster_lo, cluster_hi,
-                          cluster_first, cluster_last, max_leaf_size, children, node_parent, leaf_parent, node_counter,
-                          dst.node, dst.first, dst.last, dst.kind, out_count])
-        count = int(out_count.numpy()[0])
-        levels += 1
+    # The CPU backend runs a launch's threads one after another: one thread walks the whole queue.
+    threads = 1 if device.is_cpu else min(capacity, LEVEL_LAUNCH_THREADS)
+    launches = []
+    for parity in range(2):
+        src, dst = queues[parity], queues[1 - parity]
+        launches.append(wp.launch(
+            split_tasks, dim=threads, device=device, record_cmd=True,
+            inputs=[keys, src.node, src.first, src.last, src.kind, cluster_perm, cluster_lo, cluster_hi, cluster_first,
+                    cluster_last, max_leaf_size, children, node_parent, leaf_parent, node_counter, dst.node, dst.first,
+                    dst.last, dst.kind, level_counts, 0, threads]))
+    levels = 0
+    while True:
+        # Launch LEVELS_PER_CHECK levels, then look at the last one's queue once: levels past the end find
+        # an empty queue and return at once, cheaper than a read-back per level.
+        for _ in range(LEVELS_PER_CHECK):
+            if levels == MAX_LEVELS:
+                raise RuntimeError(f"build_hlbvh2: more than {MAX_LEVELS} levels")
+            cmd = launches[levels % 2]
+            cmd.set_param_by_name("level", levels)
+            cmd.launch()
+            levels += 1
+        if int(level_counts[levels:levels + 1].numpy()[0]) == 0:
+            break
+    counts = level_counts.numpy()
+    levels = int(np.flatnonzero(counts)[-1]) + 1
 
     node_count = int(node_counter.numpy()[0])
     bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
@@ -315,7 +347,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     refit_bottom_up(tree, prim_lo, prim_hi)
     if report is not None:
         temporaries = [keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, cluster_perm,
-                       children, node_parent, node_counter, out_count]
+                       children, node_parent, node_counter, level_counts]
         peak = sum(a.capacity for a in temporaries) + sum(q.nbytes for q in queues) + tree.bounds.capacity
         report.append(BuildReport(peak, tree.nbytes, clusters, levels))
     return tree
