@@ -1,0 +1,116 @@
+"""Trace speed of several versions of the core's traversal on the same rays, same card, same run: each
+version is a folder holding a ``native/`` package (an older commit's, unpacked with ``git archive``), run in
+its own process so its kernels are its own. Next to them, Warp's ``wp.mesh_query_ray`` over Warp's SAH tree.
+
+    python3 -m bench.bench_traverse --versions .variants/base,.variants/nested,. --scenes dragon --builders lbvh
+
+Prints a table last; writes bench_traverse.json under --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def measure(version: str, scene: str, builders: list[str], device: str) -> dict:
+    """Runs in a child process whose sys.path puts ``version``'s native/ first."""
+    import numpy as np
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING
+    from bench.bench_bvh import SCENES, camera_rays, diffuse_rays, timed
+    from native.render.geometry import GeometryPool
+    from native.scene.procedural import single_mesh_scene
+    from native.trace.cast import cast_rays
+
+    dev = wp.get_device(device)
+    positions, triangles = SCENES[scene]()
+    o, d = camera_rays(positions)
+    row = {"version": version, "scene": scene, "triangles": int(len(triangles))}
+    rays = None
+    for builder in builders:
+        pool = GeometryPool(dev, builder)
+        pool.update(single_mesh_scene(positions, triangles))
+        if rays is None:
+            wo, wd = wp.array(o, dtype=wp.vec3, device=dev), wp.array(d, dtype=wp.vec3, device=dev)
+            t, inst, tri = cast_rays(pool.geometry, wo, wd)
+            hit_tri = np.where(inst.numpy() >= 0, tri.numpy(), -1)
+            rays = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, t.numpy(), hit_tri)}
+        for name, (ro, rd) in rays.items():
+            wo, wd = wp.array(ro, dtype=wp.vec3, device=dev), wp.array(rd, dtype=wp.vec3, device=dev)
+            seconds = timed(lambda: cast_rays(pool.geometry, wo, wd), dev)
+            t, inst, tri = cast_rays(pool.geometry, wo, wd)
+            row[f"{builder}_{name}_mrays"] = len(ro) / seconds / 1e6
+            row[f"{builder}_{name}_hits"] = int((inst.numpy() >= 0).sum())
+        pool.release()
+    return row
+
+
+def warp_row(scene: str, device: str) -> dict:
+    import warp as wp
+
+    from bench.bench_bvh import SCENES, _warp_trace_kernel, camera_rays, diffuse_rays, trace_warp, warp_mesh_side
+
+    dev = wp.get_device(device)
+    positions, triangles = SCENES[scene]()
+    o, d = camera_rays(positions)
+    kernel = _warp_trace_kernel()
+    _, mesh = warp_mesh_side(dev, positions, triangles, "sah")
+    seconds, t, f = trace_warp(dev, mesh, o, d, kernel)
+    row = {"version": "warp mesh_query_ray (sah)", "scene": scene, "camera_mrays": len(o) / seconds / 1e6}
+    od, dd = diffuse_rays(positions, triangles, o, d, t, f)
+    seconds, _, _ = trace_warp(dev, mesh, od, dd, kernel)
+    row["diffuse_mrays"] = len(od) / seconds / 1e6
+    return row
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--versions", default=".")
+    parser.add_argument("--scenes", default="dragon")
+    parser.add_argument("--builders", default="lbvh")
+    parser.add_argument("--device", default="cuda")
+    parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
+    parser.add_argument("--child", nargs=2, metavar=("VERSION", "SCENE"), help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    builders = args.builders.split(",")
+    if args.child:
+        version, scene = args.child
+        if version not in (".", "warp"):  # python -m put the repository first on sys.path: this version wins
+            sys.path.insert(0, str((REPO / version).resolve()))
+        row = warp_row(scene, args.device) if version == "warp" else measure(version, scene, builders, args.device)
+        print("ROW " + json.dumps(row), flush=True)
+        return 0
+    rows = []
+    for scene in args.scenes.split(","):
+        for version in ["warp", *args.versions.split(",")]:
+            proc = subprocess.run([sys.executable, "-m", "bench.bench_traverse", "--child", version, scene,
+                                   "--builders", args.builders, "--device", args.device],
+                                  cwd=REPO, capture_output=True, text=True)
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("ROW ")]
+            if proc.returncode or not lines:
+                print(f"{version} on {scene} failed:\n{proc.stderr[-3000:]}", flush=True)
+                continue
+            rows.append(json.loads(lines[-1][4:]))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_traverse.json").write_text(json.dumps(rows, indent=1))
+    print("scene | version | " + " | ".join(f"{b} camera / diffuse Mrays/s" for b in builders))
+    for r in rows:
+        if "camera_mrays" in r:
+            cells = [f"{r['camera_mrays']:.4g} / {r['diffuse_mrays']:.4g}"]
+        else:
+            cells = [f"{r[f'{b}_camera_mrays']:.4g} / {r[f'{b}_diffuse_mrays']:.4g}" for b in builders]
+        print(f"{r['scene']} | {r['version']} | " + " | ".join(cells))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
