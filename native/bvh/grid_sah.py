@@ -14,6 +14,7 @@ valid). References that reach a leaf are final; the round repeats while nodes re
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
@@ -24,6 +25,9 @@ GRID_CELLS = 1024
 MAX_BINS = 16
 NO_TASK = -1
 BIG = 1.0e30
+MAX_LEVELS = 4096  # a level per tree depth; middle splits bound the depth by the reference count
+LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of the per-task launches (grid-stride beyond it)
+LEVELS_PER_CHECK = 4
 
 
 @wp.kernel
@@ -51,11 +55,12 @@ def bin_of(cell: int, cell_lo: int, cell_hi: int) -> int:
 
 
 @wp.kernel
-def clear_bins(bin_count: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    bin_count[i] = 0
-    bin_lo[i] = wp.vec3(BIG)
-    bin_hi[i] = wp.vec3(-BIG)
+def clear_bins(level_counts: wp.array(dtype=int), level: int, threads: int, bin_count: wp.array(dtype=int),
+               bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
+    for i in range(wp.tid(), level_counts[level] * 3 * MAX_BINS, threads):
+        bin_count[i] = 0
+        bin_lo[i] = wp.vec3(BIG)
+        bin_hi[i] = wp.vec3(-BIG)
 
 
 @wp.kernel
@@ -86,18 +91,21 @@ def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
     return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
 
 
-@wp.kernel
-def choose_splits(task_node: wp.array(dtype=int), task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
+@wp.func
+def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
                   task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
                   bin_count: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
                   left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
                   node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
                   node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
                   split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
-                  next_count: wp.array(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
+                  cursor: wp.array2d(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
+                  next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
                   next_cell_hi: wp.array(dtype=wp.vec3i)):
-    t = wp.tid()
+    """SAH sweep over one node's bins; writes its split, its children and the next level's tasks."""
+    cursor[t, 0] = 0
+    cursor[t, 1] = 0
     first = task_first[t]
     last = task_last[t]
     cl = task_cell_lo[t]
@@ -150,7 +158,7 @@ def choose_splits(task_node: wp.array(dtype=int), task_first: wp.array(dtype=int
             child = wp.atomic_add(node_counter, 0, 1)
             children[node, side] = child
             node_parent[child] = node * 2 + side
-            slot = wp.atomic_add(next_count, 0, 1)
+            slot = wp.atomic_add(level_counts, next_level, 1)
             next_node[slot] = child
             next_first[slot] = c_first
             next_last[slot] = c_last
@@ -168,6 +176,25 @@ def choose_splits(task_node: wp.array(dtype=int), task_first: wp.array(dtype=int
             next_cell_lo[slot] = lo_cells
             next_cell_hi[slot] = hi_cells
             child_task[t, side] = slot
+
+
+@wp.kernel
+def choose_splits(level_counts: wp.array(dtype=int), level: int, threads: int, task_node: wp.array(dtype=int),
+                  task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
+                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                  bin_count: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
+                  left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
+                  node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+                  node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
+                  split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
+                  cursor: wp.array2d(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
+                  next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
+                  next_cell_hi: wp.array(dtype=wp.vec3i)):
+    for t in range(wp.tid(), level_counts[level], threads):
+        choose_split(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_lo, bin_hi,
+                     left_cost, max_leaf_size, children, node_parent, leaf_parent, node_counter, split_axis,
+                     split_bin, split_left, child_task, cursor, level_counts, level + 1, next_node, next_first,
+                     next_last, next_cell_lo, next_cell_hi)
 
 
 @wp.kernel
@@ -221,32 +248,52 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     node_parent = wp.empty(n - 1, dtype=int, device=device)
     leaf_parent = wp.full(n, NO_PARENT, dtype=int, device=device)
     node_counter = wp.array([1], dtype=int, device=device)
-    next_count = wp.zeros(1, dtype=int, device=device)
+    level_counts = wp.zeros(MAX_LEVELS + 1, dtype=int, device=device)
+    level_counts[:1].fill_(1)
     tasks[0].set_root(n, device)
     node_parent[:1].fill_(NO_PARENT)
-    count, level = 1, 0
-    while count > 0:
-        cur, nxt = tasks[level % 2], tasks[(level + 1) % 2]
-        src, dst = level % 2, (level + 1) % 2
-        wp.launch(clear_bins, dim=count * 3 * MAX_BINS, inputs=[bins.count, bins.lo, bins.hi], device=device)
-        wp.launch(bin_references, dim=n, device=device,
-                  inputs=[task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo, cur.cell_hi, bins.count,
-                          bins.lo, bins.hi])
-        next_count.zero_()
-        wp.launch(choose_splits, dim=count, device=device,
-                  inputs=[cur.node, cur.first, cur.last, cur.cell_lo, cur.cell_hi, bins.count, bins.lo, bins.hi,
-                          bins.left_cost, max_leaf_size, children, node_parent, leaf_parent, node_counter,
-                          cur.split_axis, cur.split_bin, cur.split_left, cur.child_task, next_count, nxt.node,
-                          nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi])
-        cur.cursor[:count].zero_()
-        # References already in leaves keep their place: carry them over, then move the active ones.
-        wp.copy(task[dst], task[src])
-        wp.copy(order[dst], order[src])
-        wp.launch(partition_references, dim=n, device=device,
-                  inputs=[task[src], order[src], cells, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
-                          cur.split_bin, cur.split_left, cur.child_task, cur.cursor, task[dst], order[dst]])
-        count = int(next_count.numpy()[0])
-        level += 1
+    # Fixed-size launches recorded once per buffer parity; each reads its level's task count on the device
+    # (grid-stride), so the host looks at the queue only every LEVELS_PER_CHECK levels. The CPU backend
+    # runs threads one after another: one thread walks a level's tasks there.
+    threads = 1 if device.is_cpu else min(capacity * 3 * MAX_BINS, LEVEL_LAUNCH_THREADS)
+    rounds = []
+    for src in range(2):
+        dst = 1 - src
+        cur, nxt = tasks[src], tasks[dst]
+        rounds.append([
+            (wp.launch(clear_bins, dim=threads, device=device, record_cmd=True,
+                       inputs=[level_counts, 0, threads, bins.count, bins.lo, bins.hi]), True),
+            (wp.launch(bin_references, dim=n, device=device, record_cmd=True,
+                       inputs=[task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo, cur.cell_hi, bins.count,
+                               bins.lo, bins.hi]), False),
+            (wp.launch(choose_splits, dim=threads, device=device, record_cmd=True,
+                       inputs=[level_counts, 0, threads, cur.node, cur.first, cur.last, cur.cell_lo, cur.cell_hi,
+                               bins.count, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children, node_parent,
+                               leaf_parent, node_counter, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task,
+                               cur.cursor, nxt.node, nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi]), True),
+            lambda src=src, dst=dst: (wp.copy(task[dst], task[src]), wp.copy(order[dst], order[src])),
+            (wp.launch(partition_references, dim=n, device=device, record_cmd=True,
+                       inputs=[task[src], order[src], cells, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
+                               cur.split_bin, cur.split_left, cur.child_task, cur.cursor, task[dst], order[dst]]), False),
+        ])
+    level = 0
+    while True:
+        for _ in range(LEVELS_PER_CHECK):
+            if level == MAX_LEVELS:
+                raise RuntimeError(f"build_grid_sah: more than {MAX_LEVELS} levels")
+            for step in rounds[level % 2]:
+                if callable(step):
+                    step()  # references already in leaves keep their place: copied, then the active ones move
+                    continue
+                launch, per_level = step
+                if per_level:
+                    launch.set_param_by_name("level", level)
+                launch.launch()
+            level += 1
+        if int(level_counts[level:level + 1].numpy()[0]) == 0:
+            break
+    # The last level with tasks decides which buffer holds the final order.
+    level = int(np.flatnonzero(level_counts.numpy())[-1]) + 1
     final_order = order[level % 2]
     node_count = int(node_counter.numpy()[0])
     tree = Bvh2(wp.empty((3 * node_count, 4), dtype=float, device=device), wp.clone(children[:node_count]),
