@@ -141,13 +141,13 @@ def hlbvh2_memory(device, positions, triangles):
 def trace_lantern(device, pool, o, d):
     import warp as wp
 
-    from native.trace.cast import cast_rays
+    from native.trace.cast import cast_rays, traversal_steps
 
     wo = wp.array(o, dtype=wp.vec3, device=device)
     wd = wp.array(d, dtype=wp.vec3, device=device)
     seconds = timed(lambda: cast_rays(pool.geometry, wo, wd), device)
     t, inst, tri = cast_rays(pool.geometry, wo, wd)
-    return seconds, t.numpy(), np.where(inst.numpy() >= 0, tri.numpy(), -1)
+    return seconds, t.numpy(), np.where(inst.numpy() >= 0, tri.numpy(), -1), traversal_steps(pool.geometry, wo, wd)
 
 
 def warp_mesh_side(device, positions, triangles, constructor):
@@ -283,8 +283,10 @@ def bench_scene(name, device, kernel, with_embree):
             row[f"embree_{rays}_mrays"] = len(ray_sets[rays][0]) / emb[rays][0] / 1e6
             reference[rays] = emb[rays][1:]
     for builder, results in ours.items():
-        for rays, (s, t, tri) in results.items():
+        for rays, (s, t, tri, (nodes, tris)) in results.items():
             row[f"lantern_{builder}_{rays}_mrays"] = len(ray_sets[rays][0]) / s / 1e6
+            row[f"lantern_{builder}_{rays}_nodes_per_ray"] = nodes
+            row[f"lantern_{builder}_{rays}_triangles_per_ray"] = tris
             row[f"lantern_{builder}_{rays}_disagree"] = disagreement(t, tri, *reference[rays])
             row[f"{rays}_rays"] = int(len(ray_sets[rays][0]))
     row["reference"] = "embree" if with_embree else "warp sah"
@@ -297,7 +299,9 @@ def print_table(rows):
     cols = [("scene", "{}"), ("triangles", "{:,}")]
     for b in LANTERN_BUILDERS:
         cols += [(f"lantern_{b}_build_ms", "{:.2f}"), (f"lantern_{b}_sah", "{:.1f}"),
-                 (f"lantern_{b}_camera_mrays", "{:.1f}"), (f"lantern_{b}_diffuse_mrays", "{:.1f}")]
+                 (f"lantern_{b}_camera_mrays", "{:.1f}"), (f"lantern_{b}_diffuse_mrays", "{:.1f}"),
+                 (f"lantern_{b}_camera_nodes_per_ray", "{:.1f}"), (f"lantern_{b}_camera_triangles_per_ray", "{:.2f}"),
+                 (f"lantern_{b}_diffuse_nodes_per_ray", "{:.1f}"), (f"lantern_{b}_diffuse_triangles_per_ray", "{:.2f}")]
     cols += [("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"), ("warp_lbvh_camera_mrays", "{:.1f}"),
              ("warp_sah_camera_mrays", "{:.1f}"), ("warp_lbvh_diffuse_mrays", "{:.1f}"),
              ("warp_sah_diffuse_mrays", "{:.1f}"), ("hlbvh2_peak_temp_mb", "{:.0f}"), ("hlbvh2_tree_mb", "{:.0f}"),

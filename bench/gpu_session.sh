@@ -1,15 +1,26 @@
 #!/usr/bin/env bash
 # Everything the GPU machine is needed for, in one call (after both staging calls of docs/GPU.md):
-# GPU tests, the BVH/trace benchmark on five sizes with Embree on the machine's CPU cores, and the film
-# dump for the CPU/GPU image comparison. Writes logs and JSON under $OUT; prints the tables last.
+# GPU tests, the traversal versions side by side (when .variants/ was carried), the BVH/trace benchmark
+# with Embree on the machine's CPU cores, and the film dump for the CPU/GPU image comparison. Writes logs
+# and JSON under $OUT; prints the tables last.
 #   bash bench/gpu_session.sh            (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md)
 set -u
 out="${OUT:-out/gpu}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
-timeout "${GPU_TEST_SECONDS:-180}" python3 -m pytest tests/native -q -m gpu --tb=line -p no:warnings \
-  > "$out/gpu_tests.log" 2>&1
-tail -3 "$out/gpu_tests.log"
-python3 -m bench.render_film --device cuda --out "$out/film_cuda.npy" > /dev/null 2>&1
-timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \
-  --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid10m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
+if [ "${GPU_SKIP_TESTS:-0}" != 1 ]; then
+  timeout "${GPU_TEST_SECONDS:-180}" python3 -m pytest tests/native -q -m gpu --tb=short -p no:warnings \
+    > "$out/gpu_tests.log" 2>&1
+  tail -3 "$out/gpu_tests.log"
+  python3 -m bench.render_film --device cuda --out "$out/film_cuda.npy" > /dev/null 2>&1
+fi
+if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
+  versions=$(ls -d .variants/* | tr '\n' ',')
+  timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions "${versions}." \
+    --scenes "${GPU_VARIANT_SCENES:-dragon}" --builders "${GPU_VARIANT_BUILDERS:-lbvh,grid_sah}" --out "$out" \
+    2>&1 | tee "$out/traverse_table.txt"
+fi
+if [ "${GPU_SKIP_BENCH:-0}" != 1 ]; then
+  timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \
+    --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid10m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
+fi

@@ -22,6 +22,7 @@ from ..bvh.refit import sah_cost_on_device, tree_depth
 from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
+from ..intrinsics import int_as_float
 from ..trace.traverse import STACK_SIZE
 
 REBUILD_SAH_GROWTH = 1.5
@@ -242,6 +243,9 @@ class GeometryPool:
         g = SceneGeometry()
         g.blas_bounds = self._pool["bounds"]
         g.blas_children = self._pool["children"]
+        nn = int(self._pool["children"].shape[0])
+        g.blas_nodes = wp.empty(4 * nn, dtype=wp.vec4, device=self.device)
+        wp.launch(pack_nodes, dim=nn, inputs=[self._pool["bounds"], self._pool["children"], g.blas_nodes], device=self.device)
         g.blas_prim_order = self._pool["prim_order"]
         g.leaf_vertices = self._pool["leaf_vertices"]
         g.positions = self._pool["positions"]
@@ -284,6 +288,15 @@ class GeometryPool:
         self._pool, self._offsets, self._instances, self.shading = {}, {}, {}, {}
         self._tlas = None
         self.geometry = None
+
+
+@wp.kernel
+def pack_nodes(b: wp.array(dtype=wp.vec4), c: wp.array(dtype=wp.vec2i), out: wp.array(dtype=wp.vec4)):
+    i = wp.tid()
+    out[4 * i + 0] = b[3 * i + 0]
+    out[4 * i + 1] = b[3 * i + 1]
+    out[4 * i + 2] = b[3 * i + 2]
+    out[4 * i + 3] = wp.vec4(int_as_float(c[i][0]), int_as_float(c[i][1]), 0.0, 0.0)
 
 
 @wp.kernel

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .traverse import SceneGeometry, trace_ray
+from .traverse import SceneGeometry, trace_ray, trace_ray_counting
 
 
 @wp.kernel
@@ -19,6 +19,16 @@ def cast_rays_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), direc
     triangle_out[i] = hit.triangle
 
 
+@wp.kernel
+def count_traversal_steps_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3),
+                                 directions: wp.array(dtype=wp.vec3), t_min: float, t_max: float, any_hit: int,
+                                 nodes_out: wp.array(dtype=int), triangles_out: wp.array(dtype=int)):
+    i = wp.tid()
+    hit = trace_ray_counting(geo, origins[i], directions[i], t_min, t_max, any_hit != 0)
+    nodes_out[i] = hit.nodes_visited
+    triangles_out[i] = hit.triangles_tested
+
+
 def cast_rays(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min: float = 0.0,
               t_max: float = 1.0e30, any_hit: bool = False) -> tuple[wp.array, wp.array, wp.array]:
     """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss."""
@@ -30,6 +40,18 @@ def cast_rays(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min
     wp.launch(cast_rays_kernel, dim=n, device=device,
               inputs=[geo, origins, directions, t_min, t_max, int(any_hit), t, inst, tri])
     return t, inst, tri
+
+
+def traversal_steps(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min: float = 0.0,
+                    t_max: float = 1.0e30, any_hit: bool = False) -> tuple[float, float]:
+    """Mean internal nodes visited and triangles tested per ray, by the same traversal ``cast_rays`` runs."""
+    n = int(origins.shape[0])
+    device = origins.device
+    nodes = wp.empty(n, dtype=int, device=device)
+    triangles = wp.empty(n, dtype=int, device=device)
+    wp.launch(count_traversal_steps_kernel, dim=n, device=device,
+              inputs=[geo, origins, directions, t_min, t_max, int(any_hit), nodes, triangles])
+    return float(nodes.numpy().mean()), float(triangles.numpy().mean())
 
 
 def cast_rays_numpy(geo: SceneGeometry, origins: np.ndarray, directions: np.ndarray, device, **kw):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..bvh.layout import leaf_count, leaf_first
+from ..intrinsics import float_as_int
 from .intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
 
 STACK_SIZE = 64  # entries shared by both levels; LBVH depth stays far below it
@@ -25,6 +26,7 @@ STACK_EMPTY = -2147483648  # no node or leaf encodes to INT_MIN: leaf codes are 
 @wp.struct
 class SceneGeometry:
     blas_bounds: wp.array(dtype=wp.vec4)
+    blas_nodes: wp.array(dtype=wp.vec4)
     blas_children: wp.array(dtype=wp.vec2i)
     blas_prim_order: wp.array(dtype=int)
     leaf_vertices: wp.array(dtype=wp.vec4)  # 3 per leaf slot, indexed like blas_prim_order
@@ -48,6 +50,8 @@ class Hit:
     triangle: int  # local to the instance's mesh
     b1: float  # barycentric weight of the triangle's second vertex
     b2: float
+    nodes_visited: int  # internal nodes whose child boxes were tested (counting traversal only)
+    triangles_tested: int  # (counting traversal only)
 
 
 @wp.func
@@ -91,75 +95,97 @@ def descend(stack: wp.array(dtype=int), sp: int, pair: wp.vec2i, t_left: float, 
     return STACK_EMPTY, sp
 
 
-@wp.func
-def trace_ray(geo: SceneGeometry, origin: wp.vec3, direction: wp.vec3, t_min: float, t_max: float,
-              any_hit: bool) -> Hit:
-    """Nearest hit in (t_min, t_max), or with ``any_hit`` the first one found (for shadow rays).
+def make_trace_ray(counting: bool):
+    """The traversal, specialised at code generation: with ``counting`` it also tallies the nodes visited
+    and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish."""
 
-    Two nested loops share one stack (Aila and Laine's while-while shape, per level): the outer one walks
-    the top level; reaching an instance, the inner one walks that mesh's tree down to the stack depth it
-    started at, so the inner loop, where nearly all the time goes, carries no top-level branches."""
-    hit = Hit()
-    hit.t = t_max
-    hit.instance = NO_HIT
-    stack = wp.zeros(shape=STACK_SIZE, dtype=int)
-    sp = int(0)
-    world = make_ray_frame(origin, direction)
-    node = int(0)
-    while node != STACK_EMPTY:
-        if node >= 0:
-            l_lo, l_hi, r_lo, r_hi = child_boxes(geo.tlas_bounds, node)
-            pair = geo.tlas_children[node]
-            t_left = intersect_box(world, l_lo, l_hi, t_min, hit.t)
-            t_right = float(-1.0)
-            if pair[1] != pair[0]:  # a one-instance top level repeats its leaf in both slots: visit it once
-                t_right = intersect_box(world, r_lo, r_hi, t_min, hit.t)
-            node, sp = descend(stack, sp, pair, t_left, t_right)
-        else:
-            # Top-level leaves hold one instance each (built by lbvh): walk its mesh's tree.
-            instance = geo.tlas_prim_order[leaf_first(node)]
-            mesh = geo.instance_mesh[instance]
-            node_base = geo.mesh_node_base[mesh]
-            prim_base = geo.mesh_prim_base[mesh]
-            f = transform_ray_frame(geo.world_to_object[instance], origin, direction)
-            floor = sp
-            inner = int(0)
-            while inner != STACK_EMPTY:
-                if inner >= 0:
-                    l_lo, l_hi, r_lo, r_hi = child_boxes(geo.blas_bounds, node_base + inner)
-                    pair = geo.blas_children[node_base + inner]
-                    t_left = intersect_box(f, l_lo, l_hi, t_min, hit.t)
-                    t_right = float(-1.0)
-                    if pair[1] != pair[0]:
-                        t_right = intersect_box(f, r_lo, r_hi, t_min, hit.t)
-                    inner, sp = descend(stack, sp, pair, t_left, t_right)
-                    if inner == STACK_EMPTY and sp > floor:
-                        sp -= 1
-                        inner = stack[sp]
-                else:
-                    first = leaf_first(inner)
-                    for k in range(leaf_count(inner)):
-                        slot = prim_base + first + k
-                        v0 = geo.leaf_vertices[3 * slot + 0]
-                        v1 = geo.leaf_vertices[3 * slot + 1]
-                        v2 = geo.leaf_vertices[3 * slot + 2]
-                        ok, t, b1, b2 = intersect_triangle(f, wp.vec3(v0[0], v0[1], v0[2]),
-                                                           wp.vec3(v1[0], v1[1], v1[2]),
-                                                           wp.vec3(v2[0], v2[1], v2[2]), t_min, hit.t)
-                        if ok:
-                            hit.t = t
-                            hit.instance = instance
-                            hit.triangle = geo.blas_prim_order[slot]
-                            hit.b1 = b1
-                            hit.b2 = b2
-                    if any_hit and hit.instance != NO_HIT:
-                        return hit
-                    inner = STACK_EMPTY
-                    if sp > floor:
-                        sp -= 1
-                        inner = stack[sp]
-            node = STACK_EMPTY
-        if node == STACK_EMPTY and sp > 0:
-            sp -= 1
-            node = stack[sp]
-    return hit
+    @wp.func
+    def trace_ray(geo: SceneGeometry, origin: wp.vec3, direction: wp.vec3, t_min: float, t_max: float,
+                  any_hit: bool) -> Hit:
+        """Nearest hit in (t_min, t_max), or with ``any_hit`` the first one found (for shadow rays).
+
+        Two nested loops share one stack (Aila and Laine's while-while shape, per level): the outer one walks
+        the top level; reaching an instance, the inner one walks that mesh's tree down to the stack depth it
+        started at, so the inner loop, where nearly all the time goes, carries no top-level branches."""
+        hit = Hit()
+        hit.t = t_max
+        hit.instance = NO_HIT
+        stack = wp.zeros(shape=STACK_SIZE, dtype=int)
+        sp = int(0)
+        world = make_ray_frame(origin, direction)
+        node = int(0)
+        while node != STACK_EMPTY:
+            if node >= 0:
+                l_lo, l_hi, r_lo, r_hi = child_boxes(geo.tlas_bounds, node)
+                pair = geo.tlas_children[node]
+                t_left = intersect_box(world, l_lo, l_hi, t_min, hit.t)
+                t_right = float(-1.0)
+                if pair[1] != pair[0]:  # a one-instance top level repeats its leaf in both slots: visit it once
+                    t_right = intersect_box(world, r_lo, r_hi, t_min, hit.t)
+                node, sp = descend(stack, sp, pair, t_left, t_right)
+            else:
+                # Top-level leaves hold one instance each (built by lbvh): walk its mesh's tree.
+                instance = geo.tlas_prim_order[leaf_first(node)]
+                mesh = geo.instance_mesh[instance]
+                node_base = geo.mesh_node_base[mesh]
+                prim_base = geo.mesh_prim_base[mesh]
+                f = transform_ray_frame(geo.world_to_object[instance], origin, direction)
+                floor = sp
+                inner = int(0)
+                while inner != STACK_EMPTY:
+                    if inner >= 0:
+                        nb = 4 * (node_base + inner)
+                        n0 = geo.blas_nodes[nb + 0]
+                        n1 = geo.blas_nodes[nb + 1]
+                        n2 = geo.blas_nodes[nb + 2]
+                        n3 = geo.blas_nodes[nb + 3]
+                        l_lo = wp.vec3(n0[0], n0[2], n2[0])
+                        l_hi = wp.vec3(n0[1], n0[3], n2[1])
+                        r_lo = wp.vec3(n1[0], n1[2], n2[2])
+                        r_hi = wp.vec3(n1[1], n1[3], n2[3])
+                        pair = wp.vec2i(float_as_int(n3[0]), float_as_int(n3[1]))
+                        t_left = intersect_box(f, l_lo, l_hi, t_min, hit.t)
+                        t_right = float(-1.0)
+                        if pair[1] != pair[0]:
+                            t_right = intersect_box(f, r_lo, r_hi, t_min, hit.t)
+                        if wp.static(counting):
+                            hit.nodes_visited += 1
+                        inner, sp = descend(stack, sp, pair, t_left, t_right)
+                        if inner == STACK_EMPTY and sp > floor:
+                            sp -= 1
+                            inner = stack[sp]
+                    else:
+                        first = leaf_first(inner)
+                        for k in range(leaf_count(inner)):
+                            slot = prim_base + first + k
+                            if wp.static(counting):
+                                hit.triangles_tested += 1
+                            v0 = geo.leaf_vertices[3 * slot + 0]
+                            v1 = geo.leaf_vertices[3 * slot + 1]
+                            v2 = geo.leaf_vertices[3 * slot + 2]
+                            ok, t, b1, b2 = intersect_triangle(f, wp.vec3(v0[0], v0[1], v0[2]),
+                                                               wp.vec3(v1[0], v1[1], v1[2]),
+                                                               wp.vec3(v2[0], v2[1], v2[2]), t_min, hit.t)
+                            if ok:
+                                hit.t = t
+                                hit.instance = instance
+                                hit.triangle = geo.blas_prim_order[slot]
+                                hit.b1 = b1
+                                hit.b2 = b2
+                        if any_hit and hit.instance != NO_HIT:
+                            return hit
+                        inner = STACK_EMPTY
+                        if sp > floor:
+                            sp -= 1
+                            inner = stack[sp]
+                node = STACK_EMPTY
+            if node == STACK_EMPTY and sp > 0:
+                sp -= 1
+                node = stack[sp]
+        return hit
+
+    return trace_ray
+
+
+trace_ray = make_trace_ray(False)
+trace_ray_counting = make_trace_ray(True)
