@@ -19,10 +19,12 @@ import warp as wp
 
 from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle_bounds
 from ..bvh.refit import sah_cost_on_device, tree_depth
+from ..bvh.wide import NODE_ROWS as WIDE_NODE_ROWS
+from ..bvh.wide import WIDTH as WIDE_WIDTH
+from ..bvh.wide import WideBvh4, collapse_to_wide, refresh_wide
 from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
-from ..intrinsics import int_as_float
 from ..trace.traverse import STACK_SIZE
 
 REBUILD_SAH_GROWTH = 1.5
@@ -34,6 +36,7 @@ class MeshSlot:
     vertex_count: int
     triangle_count: int
     bvh: Bvh2
+    wide: WideBvh4  # what the tracer walks; collapsed from bvh, boxes refreshed after each refit
     positions: wp.array  # vec3 [V], view into the pool once packed
     triangles: wp.array  # vec3i [T]
     leaf_vertices: wp.array  # vec4 [3 * leaf slots]: each slot's triangle corners, in leaf order
@@ -101,10 +104,10 @@ class GeometryPool:
         triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.vec3i, device=self.device)
         tree = build_triangle_bvh(positions, triangles.view(wp.int32), self.builder)
         leaf_vertices = wp.empty(3 * int(tree.prim_order.shape[0]), dtype=wp.vec4, device=self.device)
-        slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, positions, triangles,
-                        leaf_vertices, _sah(tree), mesh.corner_normals is not None)
+        slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, collapse_to_wide(tree), positions,
+                        triangles, leaf_vertices, _sah(tree), mesh.corner_normals is not None)
         _gather_leaf_vertices(slot)
-        slot.depth = tree_depth(tree)
+        slot.depth = (WIDE_WIDTH - 1) * slot.wide.depth  # stack entries a ray can push in this mesh
         return slot
 
     def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays) -> bool:
@@ -112,6 +115,7 @@ class GeometryPool:
         slot.positions.assign(mesh.positions)
         lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
         refit_bottom_up(slot.bvh, lo, hi)
+        refresh_wide(slot.bvh, slot.wide)
         _gather_leaf_vertices(slot)
         return _sah(slot.bvh) <= REBUILD_SAH_GROWTH * slot.sah_after_build
 
@@ -165,8 +169,7 @@ class GeometryPool:
             return
         parts = {
             "positions": [s.positions for s in slots], "triangles": [s.triangles for s in slots],
-            "bounds": [s.bvh.bounds.view(wp.vec4) for s in slots],
-            "children": [s.bvh.children.view(wp.vec2i) for s in slots],
+            "wide_nodes": [s.wide.nodes for s in slots],
             "prim_order": [s.bvh.prim_order for s in slots],
             "leaf_vertices": [s.leaf_vertices for s in slots],
         }
@@ -182,16 +185,15 @@ class GeometryPool:
             v, t = offsets["positions"][i], offsets["triangles"][i]
             s.positions = pool["positions"][v:v + s.vertex_count]
             s.triangles = pool["triangles"][t:t + s.triangle_count]
-            n, p = offsets["bounds"][i], offsets["prim_order"][i]
-            nodes = s.bvh.node_count
-            s.bvh.bounds = _float_rows(pool["bounds"], n, 3 * nodes)
-            s.bvh.children = _int_pairs(pool["children"], offsets["children"][i], nodes)
+            n, p = offsets["wide_nodes"][i], offsets["prim_order"][i]
+            s.wide.nodes = pool["wide_nodes"][n:n + s.wide.nodes.shape[0]]
             s.bvh.prim_order = pool["prim_order"][p:p + s.bvh.prim_order.shape[0]]
             lv = offsets["leaf_vertices"][i]
             s.leaf_vertices = pool["leaf_vertices"][lv:lv + s.leaf_vertices.shape[0]]
         self._pool = pool
         self._offsets = {
-            "node": wp.array(np.array([o // 3 for o in offsets["bounds"]], np.int32), dtype=int, device=self.device),
+            "node": wp.array(np.array([o // WIDE_NODE_ROWS for o in offsets["wide_nodes"]], np.int32), dtype=int,
+                             device=self.device),
             "prim": wp.array(np.array(offsets["prim_order"], np.int32), dtype=int, device=self.device),
             "triangle": wp.array(np.array(offsets["triangles"], np.int32), dtype=int, device=self.device),
             "vertex": wp.array(np.array(offsets["positions"], np.int32), dtype=int, device=self.device),
@@ -241,11 +243,7 @@ class GeometryPool:
         self._tlas = build_bvh(lo, hi, "lbvh")  # traversal enters one instance per top-level leaf
         self._check_stack_depth()
         g = SceneGeometry()
-        g.blas_bounds = self._pool["bounds"]
-        g.blas_children = self._pool["children"]
-        nn = int(self._pool["children"].shape[0])
-        g.blas_nodes = wp.empty(4 * nn, dtype=wp.vec4, device=self.device)
-        wp.launch(pack_nodes, dim=nn, inputs=[self._pool["bounds"], self._pool["children"], g.blas_nodes], device=self.device)
+        g.blas_nodes = self._pool["wide_nodes"]
         g.blas_prim_order = self._pool["prim_order"]
         g.leaf_vertices = self._pool["leaf_vertices"]
         g.positions = self._pool["positions"]
@@ -268,7 +266,7 @@ class GeometryPool:
         depth = tree_depth(self._tlas) + deepest
         if depth >= STACK_SIZE:
             key = max(self.order, key=lambda k: self.slots[k].depth)
-            raise SceneError("scene", f"BVH depth {depth} (mesh '{key}': {deepest}) exceeds the traversal stack "
+            raise SceneError("scene", f"BVH stack need {depth} (mesh '{key}': {deepest}) exceeds the traversal stack "
                                       f"of {STACK_SIZE}; try another BVH builder such as grid_sah")
 
     @property
@@ -278,7 +276,8 @@ class GeometryPool:
     @property
     def nbytes(self) -> int:
         arrays = [*self._pool.values(), *self._offsets.values(), *self._instances.values(), *self.shading.values()]
-        trees = sum(s.bvh.leaf_parent.capacity + s.bvh.node_parent.capacity for s in self.slots.values())
+        trees = sum(s.bvh.bounds.capacity + s.bvh.children.capacity + s.bvh.leaf_parent.capacity
+                    + s.bvh.node_parent.capacity + s.wide.sources.capacity for s in self.slots.values())
         return sum(a.capacity for a in arrays) + trees + (self._tlas.nbytes if self._tlas else 0)
 
     def release(self) -> None:
@@ -288,15 +287,6 @@ class GeometryPool:
         self._pool, self._offsets, self._instances, self.shading = {}, {}, {}, {}
         self._tlas = None
         self.geometry = None
-
-
-@wp.kernel
-def pack_nodes(b: wp.array(dtype=wp.vec4), c: wp.array(dtype=wp.vec2i), out: wp.array(dtype=wp.vec4)):
-    i = wp.tid()
-    out[4 * i + 0] = b[3 * i + 0]
-    out[4 * i + 1] = b[3 * i + 1]
-    out[4 * i + 2] = b[3 * i + 2]
-    out[4 * i + 3] = wp.vec4(int_as_float(c[i][0]), int_as_float(c[i][1]), 0.0, 0.0)
 
 
 @wp.kernel
@@ -331,11 +321,3 @@ def _affine_inverse(m: np.ndarray) -> np.ndarray:
     out[singular, :3, 3] = 1.0e30
     return out.astype(np.float32)
 
-
-def _float_rows(vec4_pool: wp.array, first_row: int, rows: int) -> wp.array:
-    """A float32 [rows, 4] view of ``rows`` vec4 entries of the pool, as Bvh2.bounds expects."""
-    return vec4_pool[first_row:first_row + rows].view(wp.float32)
-
-
-def _int_pairs(pair_pool: wp.array, first: int, count: int) -> wp.array:
-    return pair_pool[first:first + count].view(wp.int32)

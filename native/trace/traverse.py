@@ -15,19 +15,20 @@ from __future__ import annotations
 import warp as wp
 
 from ..bvh.layout import leaf_count, leaf_first
+from ..bvh.wide import EMPTY_CHILD
+from ..bvh.wide import NODE_ROWS as WIDE_ROWS
 from ..intrinsics import float_as_int
 from .intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
 
-STACK_SIZE = 64  # entries shared by both levels; LBVH depth stays far below it
+STACK_SIZE = 96  # entries shared by both levels: a wide level pushes up to 3 (geometry.py checks)
 NO_HIT = -1
 STACK_EMPTY = -2147483648  # no node or leaf encodes to INT_MIN: leaf codes are ~(first << 4 | count-1)
+MISSED = 3.0e38  # entry distance of a child the ray misses (sorts last)
 
 
 @wp.struct
 class SceneGeometry:
-    blas_bounds: wp.array(dtype=wp.vec4)
-    blas_nodes: wp.array(dtype=wp.vec4)
-    blas_children: wp.array(dtype=wp.vec2i)
+    blas_nodes: wp.array(dtype=wp.vec4)  # four-wide mesh trees (bvh/wide.py layout), concatenated
     blas_prim_order: wp.array(dtype=int)
     leaf_vertices: wp.array(dtype=wp.vec4)  # 3 per leaf slot, indexed like blas_prim_order
     positions: wp.array(dtype=wp.vec3)
@@ -95,6 +96,65 @@ def descend(stack: wp.array(dtype=int), sp: int, pair: wp.vec2i, t_left: float, 
     return STACK_EMPTY, sp
 
 
+@wp.func
+def wide_child_entry(f: RayFrame, lo: wp.vec3, hi: wp.vec3, t_min: float, t_max: float, code: int) -> float:
+    """Entry distance into one child of a wide node, MISSED when the ray misses it or the slot is empty."""
+    t = intersect_box(f, lo, hi, t_min, t_max)
+    if t < 0.0 or code == EMPTY_CHILD:
+        return MISSED
+    return t
+
+
+@wp.func
+def visit_wide_node(nodes: wp.array(dtype=wp.vec4), node: int, f: RayFrame, t_min: float, t_max: float,
+                    stack: wp.array(dtype=int), sp: int, floor: int):
+    """Test a wide node's four children; continue with the nearest hit child and push the others far to
+    near (a sorting network of five compare-exchanges orders the four). When none is hit, pop (not below
+    ``floor``). Returns (next node or STACK_EMPTY, stack size)."""
+    base = WIDE_ROWS * node
+    lx = nodes[base + 0]
+    hx = nodes[base + 1]
+    ly = nodes[base + 2]
+    hy = nodes[base + 3]
+    lz = nodes[base + 4]
+    hz = nodes[base + 5]
+    codes = nodes[base + 6]
+    c0 = float_as_int(codes[0])
+    c1 = float_as_int(codes[1])
+    c2 = float_as_int(codes[2])
+    c3 = float_as_int(codes[3])
+    t0 = wide_child_entry(f, wp.vec3(lx[0], ly[0], lz[0]), wp.vec3(hx[0], hy[0], hz[0]), t_min, t_max, c0)
+    t1 = wide_child_entry(f, wp.vec3(lx[1], ly[1], lz[1]), wp.vec3(hx[1], hy[1], hz[1]), t_min, t_max, c1)
+    t2 = wide_child_entry(f, wp.vec3(lx[2], ly[2], lz[2]), wp.vec3(hx[2], hy[2], hz[2]), t_min, t_max, c2)
+    t3 = wide_child_entry(f, wp.vec3(lx[3], ly[3], lz[3]), wp.vec3(hx[3], hy[3], hz[3]), t_min, t_max, c3)
+    t0, c0, t1, c1 = order_pair(t0, c0, t1, c1)
+    t2, c2, t3, c3 = order_pair(t2, c2, t3, c3)
+    t0, c0, t2, c2 = order_pair(t0, c0, t2, c2)
+    t1, c1, t3, c3 = order_pair(t1, c1, t3, c3)
+    t1, c1, t2, c2 = order_pair(t1, c1, t2, c2)
+    if t0 == MISSED:
+        if sp > floor:
+            return stack[sp - 1], sp - 1
+        return STACK_EMPTY, sp
+    if t3 != MISSED:
+        stack[sp] = c3
+        sp += 1
+    if t2 != MISSED:
+        stack[sp] = c2
+        sp += 1
+    if t1 != MISSED:
+        stack[sp] = c1
+        sp += 1
+    return c0, sp
+
+
+@wp.func
+def order_pair(ta: float, ca: int, tb: float, cb: int):
+    if tb < ta:
+        return tb, cb, ta, ca
+    return ta, ca, tb, cb
+
+
 def make_trace_ray(counting: bool):
     """The traversal, specialised at code generation: with ``counting`` it also tallies the nodes visited
     and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish."""
@@ -134,26 +194,10 @@ def make_trace_ray(counting: bool):
                 inner = int(0)
                 while inner != STACK_EMPTY:
                     if inner >= 0:
-                        nb = 4 * (node_base + inner)
-                        n0 = geo.blas_nodes[nb + 0]
-                        n1 = geo.blas_nodes[nb + 1]
-                        n2 = geo.blas_nodes[nb + 2]
-                        n3 = geo.blas_nodes[nb + 3]
-                        l_lo = wp.vec3(n0[0], n0[2], n2[0])
-                        l_hi = wp.vec3(n0[1], n0[3], n2[1])
-                        r_lo = wp.vec3(n1[0], n1[2], n2[2])
-                        r_hi = wp.vec3(n1[1], n1[3], n2[3])
-                        pair = wp.vec2i(float_as_int(n3[0]), float_as_int(n3[1]))
-                        t_left = intersect_box(f, l_lo, l_hi, t_min, hit.t)
-                        t_right = float(-1.0)
-                        if pair[1] != pair[0]:
-                            t_right = intersect_box(f, r_lo, r_hi, t_min, hit.t)
                         if wp.static(counting):
                             hit.nodes_visited += 1
-                        inner, sp = descend(stack, sp, pair, t_left, t_right)
-                        if inner == STACK_EMPTY and sp > floor:
-                            sp -= 1
-                            inner = stack[sp]
+                        inner, sp = visit_wide_node(geo.blas_nodes, node_base + inner, f, t_min, hit.t, stack, sp,
+                                                    floor)
                     else:
                         first = leaf_first(inner)
                         for k in range(leaf_count(inner)):
