@@ -21,6 +21,8 @@ from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
 from .lbvh import build_lbvh, centroid_bounds
 from .refit import refit_bottom_up
 
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
 GRID_CELLS = 1024
 MAX_BINS = 16
 NO_TASK = -1

@@ -27,6 +27,8 @@ from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
 from .lbvh import build_lbvh, sorted_morton_codes
 from .refit import refit_bottom_up
 
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
 MORTON_BITS = 30
 CLUSTER_BITS = 15
 CLUSTER_SHIFT = MORTON_BITS - CLUSTER_BITS

@@ -17,6 +17,8 @@ from ..intrinsics import count_leading_zeros
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
 from .refit import refit_bottom_up
 
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
 MORTON_BITS_PER_AXIS = 10
 MORTON_GRID = float(1 << MORTON_BITS_PER_AXIS)
 CENTROID_CHUNK = 256  # primitives reduced per thread before one atomic, to keep contention low

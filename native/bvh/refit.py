@@ -14,6 +14,8 @@ import warp as wp
 from ..intrinsics import thread_fence
 from .layout import LEAF_COUNT_BITS, LEAF_COUNT_MASK, SAH_INTERSECTION_COST, SAH_TRAVERSAL_COST, Bvh2
 
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
 
 @wp.func
 def store_child_box(bounds: wp.array(dtype=float), node: int, side: int, lo: wp.vec3, hi: wp.vec3):

@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
 MAX_PIECES = 16  # per triangle, to keep one triangle from taking the whole budget
 
 

@@ -29,6 +29,8 @@ import warp as wp
 from ..intrinsics import float_as_int, int_as_float
 from .layout import Bvh2
 
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
 WIDTH = 4
 NODE_ROWS = 7
 EMPTY_CHILD = -2147483648  # INT_MIN: no leaf code ~(first << 4 | count - 1) reaches it

@@ -24,6 +24,8 @@ from ..trace import NO_HIT, SceneGeometry, offset_ray_origin, trace_ray
 from .lights import LIGHT_POINT
 from .sampling import hash_pixel, luminance, sample_cosine_hemisphere, sample_filter
 
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
 ROULETTE_START_BOUNCE = 3
 SHADOW_RAY_SHORTEN = 1.0 - 1.0e-4  # shadow rays to emitters stop short of the emitter itself
 RAY_T_MAX = 1.0e30

@@ -27,6 +27,8 @@ from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 from ..trace.traverse import STACK_SIZE
 
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
 REBUILD_SAH_GROWTH = 1.5
 
 

@@ -7,6 +7,8 @@ import warp as wp
 
 from .traverse import SceneGeometry, trace_ray, trace_ray_counting
 
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
 
 @wp.kernel
 def cast_rays_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
