@@ -114,12 +114,16 @@ def lantern_side(device, positions, triangles, builder="lbvh"):
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     build_s = timed(lambda: build_triangle_bvh(pos, tri, builder), device)
+    from native.bvh.wide import collapse_to_wide
+
+    tree = build_triangle_bvh(pos, tri, builder)
+    collapse_s = timed(lambda: collapse_to_wide(tree), device)
     pool = GeometryPool(device, builder)
     pool.update(single_mesh_scene(positions, triangles))
     from native.bvh import sah_cost
 
     sah = sah_cost(pool.slots["mesh"].bvh.to_host())
-    return build_s, pool, sah
+    return build_s, collapse_s, pool, sah
 
 
 def hlbvh2_memory(device, positions, triangles):
@@ -257,8 +261,9 @@ def bench_scene(name, device, kernel, with_embree):
     o, d = camera_rays(positions)
     ours, ray_sets = {}, None
     for builder in LANTERN_BUILDERS:
-        build_s, pool, sah = lantern_side(device, positions, triangles, builder)
+        build_s, collapse_s, pool, sah = lantern_side(device, positions, triangles, builder)
         row[f"lantern_{builder}_build_ms"], row[f"lantern_{builder}_sah"] = 1e3 * build_s, sah
+        row[f"lantern_{builder}_wide_collapse_ms"] = 1e3 * collapse_s
         if builder == "hlbvh2":
             row.update(hlbvh2_memory(device, positions, triangles))
         cam = trace_lantern(device, pool, o, d)
@@ -298,7 +303,8 @@ def bench_scene(name, device, kernel, with_embree):
 def print_table(rows):
     cols = [("scene", "{}"), ("triangles", "{:,}")]
     for b in LANTERN_BUILDERS:
-        cols += [(f"lantern_{b}_build_ms", "{:.2f}"), (f"lantern_{b}_sah", "{:.1f}"),
+        cols += [(f"lantern_{b}_build_ms", "{:.2f}"), (f"lantern_{b}_wide_collapse_ms", "{:.2f}"),
+                 (f"lantern_{b}_sah", "{:.1f}"),
                  (f"lantern_{b}_camera_mrays", "{:.1f}"), (f"lantern_{b}_diffuse_mrays", "{:.1f}"),
                  (f"lantern_{b}_camera_nodes_per_ray", "{:.1f}"), (f"lantern_{b}_camera_triangles_per_ray", "{:.2f}"),
                  (f"lantern_{b}_diffuse_nodes_per_ray", "{:.1f}"), (f"lantern_{b}_diffuse_triangles_per_ray", "{:.2f}")]
