@@ -50,7 +50,29 @@ def measure(version: str, scene: str, builders: list[str], device: str) -> dict:
             row[f"{builder}_{name}_mrays"] = len(ro) / seconds / 1e6
             row[f"{builder}_{name}_hits"] = int((inst.numpy() >= 0).sum())
         pool.release()
+    from native.trace.cast import cast_rays_kernel
+
+    row.update(kernel_resources(cast_rays_kernel, dev))
     return row
+
+
+def kernel_resources(kernel, dev) -> dict:
+    """Registers and local (spilled / stack) bytes per thread of a loaded CUDA kernel, from the driver."""
+    import ctypes
+
+    if not dev.is_cuda:
+        return {}
+    try:
+        hooks = kernel.module.get_kernel_hooks(kernel, dev)
+        cuda = ctypes.CDLL("libcuda.so.1")
+        out = {}
+        for name, attribute in (("registers", 4), ("local_bytes", 3)):  # CU_FUNC_ATTRIBUTE_NUM_REGS, LOCAL_SIZE_BYTES
+            value = ctypes.c_int(0)
+            if cuda.cuFuncGetAttribute(ctypes.byref(value), attribute, ctypes.c_void_p(hooks.forward)) == 0:
+                out[name] = value.value
+        return out
+    except Exception as error:  # a diagnostic only: never fail the benchmark for it
+        return {"resources_error": str(error)[:200]}
 
 
 def warp_row(scene: str, device: str) -> dict:
@@ -102,12 +124,13 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_traverse.json").write_text(json.dumps(rows, indent=1))
-    print("scene | version | " + " | ".join(f"{b} camera / diffuse Mrays/s" for b in builders))
+    print("scene | version | " + " | ".join(f"{b} camera / diffuse Mrays/s" for b in builders) + " | registers, local bytes")
     for r in rows:
         if "camera_mrays" in r:
             cells = [f"{r['camera_mrays']:.4g} / {r['diffuse_mrays']:.4g}"]
         else:
             cells = [f"{r[f'{b}_camera_mrays']:.4g} / {r[f'{b}_diffuse_mrays']:.4g}" for b in builders]
+        cells.append(f"{r.get('registers', '-')}, {r.get('local_bytes', '-')}")
         print(f"{r['scene']} | {r['version']} | " + " | ".join(cells))
     return 0
 
