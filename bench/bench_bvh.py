@@ -32,6 +32,7 @@ SCENES = {
     "dragon": lambda: _load("dragon_vrip.ply.gz", "dragon_vrip_binary.ply"),
     "grid1m": lambda: _grid(708),
     "grid10m": lambda: _grid(2300),
+    "grid12m": lambda: _grid(2520),  # 12.69M triangles: the size of the HLBVH paper's Power Plant (12.7M)
 }
 
 
@@ -51,11 +52,15 @@ def _grid(n):
 
 
 def timed(fn, device, repeats=REPEATS):
-    """Median wall time of fn() in seconds, synchronised, after one warm-up run (compiles kernels)."""
+    """Median wall time of fn() in seconds, synchronised, after one warm-up run (compiles kernels); slow
+    functions (over a second warm) are timed twice only."""
     import warp as wp
 
+    t0 = time.perf_counter()
     fn()
     wp.synchronize_device(device)
+    if time.perf_counter() - t0 > 1.0:
+        repeats = min(repeats, 2)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -164,7 +169,7 @@ def warp_mesh_side(device, positions, triangles, constructor):
     def build():
         holder["mesh"] = wp.Mesh(points=pos, indices=idx, bvh_constructor=constructor)
 
-    seconds = timed(build, device, repeats=3 if constructor == "sah" and not device.is_cuda else REPEATS)
+    seconds = timed(build, device)
     return seconds, holder["mesh"]
 
 

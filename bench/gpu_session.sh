@@ -22,5 +22,5 @@ if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
 fi
 if [ "${GPU_SKIP_BENCH:-0}" != 1 ]; then
   timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \
-    --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid10m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
+    --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid12m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
 fi
