@@ -52,17 +52,14 @@ def _grid(n):
 
 
 def timed(fn, device, repeats=REPEATS):
-    """Median wall time of fn() in seconds, synchronised, after one warm-up run (compiles kernels); slow
-    functions (over a second warm) are timed twice only."""
+    """Median wall time of fn() in seconds, synchronised, after one warm-up run (compiles kernels); a
+    function slower than a second is timed twice only."""
     import warp as wp
 
-    t0 = time.perf_counter()
     fn()
     wp.synchronize_device(device)
-    if time.perf_counter() - t0 > 1.0:
-        repeats = min(repeats, 2)
     times = []
-    for _ in range(repeats):
+    while len(times) < (repeats if not times or times[0] <= 1.0 else 2):
         t0 = time.perf_counter()
         fn()
         wp.synchronize_device(device)
