@@ -265,13 +265,17 @@ def split_tasks(keys: wp.array(dtype=int), in_node: wp.array(dtype=int), in_firs
                    node_counter, out_node, out_first, out_last, out_kind, level_counts, level + 1)
 
 
+def _bytes(*arrays: wp.array) -> int:
+    return sum(a.capacity for a in arrays)
+
+
 class _Queue:
     def __init__(self, capacity: int, device):
         self.node, self.first, self.last, self.kind = (wp.empty(capacity, dtype=int, device=device) for _ in range(4))
 
     @property
     def nbytes(self) -> int:
-        return 4 * self.node.capacity
+        return 4 * self.node.capacity  # four int arrays of equal size
 
 
 def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
@@ -300,6 +304,9 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     wp.launch(record_clusters, dim=n, inputs=[heads, cluster_of, n, cluster_first, cluster_last], device=device)
     wp.launch(accumulate_cluster_boxes, dim=n, inputs=[cluster_of, order, prim_lo, prim_hi, cluster_lo, cluster_hi],
               device=device)
+    clusters_phase = _bytes(keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi,
+                            cluster_perm)
+    del heads, cluster_of  # not needed by the levels: their memory goes back to the pool before the queues
 
     # 3-4. Work queues, one launch per level.
     capacity = n // 2 + 1
@@ -348,8 +355,10 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                 wp.clone(node_parent[:node_count]), wp.empty(2, dtype=wp.vec3, device=device), "hlbvh2", n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     if report is not None:
-        temporaries = [keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, cluster_perm,
-                       children, node_parent, node_counter, level_counts]
-        peak = sum(a.capacity for a in temporaries) + sum(q.nbytes for q in queues) + tree.bounds.capacity
+        # Peak over the build's phases of everything alive besides the inputs: clustering; the levels; the
+        # finished tree with the level buffers still held (bounds are filled last).
+        levels_phase = (_bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, cluster_perm, children,
+                               node_parent, leaf_parent, node_counter, level_counts) + sum(q.nbytes for q in queues))
+        peak = max(clusters_phase, levels_phase, levels_phase + tree.nbytes - leaf_parent.capacity)
         report.append(BuildReport(peak, tree.nbytes, clusters, levels))
     return tree
