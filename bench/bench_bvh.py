@@ -297,7 +297,7 @@ def bench_scene(name, device, kernel, with_embree):
             row[f"lantern_{builder}_{rays}_disagree"] = disagreement(t, tri, *reference[rays])
             row[f"{rays}_rays"] = int(len(ray_sets[rays][0]))
     row["reference"] = "embree" if with_embree else "warp sah"
-    if name in ("grid1m", "dragon"):
+    if name in os.environ.get("LANTERN_VIEWPORT_SCENES", "grid1m,dragon").split(","):
         row["viewport_first_pass_ms"] = viewport_latency(device, positions, triangles)
     return row
 
