@@ -333,14 +333,15 @@ def main(argv=None) -> int:
     device = pick_device(args.device)
     kernel = _warp_trace_kernel()
     rows = []
-    for name in args.scenes.split(","):
-        rows.append(bench_scene(name, device, kernel, args.embree))
-        print(json.dumps(rows[-1]), flush=True)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_bvh.json").write_text(json.dumps({"commit": commit, "device": describe(device),
-                                                    "date": time.strftime("%Y-%m-%d"), "rows": rows}, indent=1))
+    for name in args.scenes.split(","):
+        rows.append(bench_scene(name, device, kernel, args.embree))
+        print(json.dumps(rows[-1]), flush=True)
+        # Written after every scene, so a run cut short keeps what it measured.
+        (out / "bench_bvh.json").write_text(json.dumps({"commit": commit, "device": describe(device),
+                                                        "date": time.strftime("%Y-%m-%d"), "rows": rows}, indent=1))
     print_table(rows)
     return 0
 

@@ -14,13 +14,13 @@ if [ "${GPU_SKIP_TESTS:-0}" != 1 ]; then
   tail -3 "$out/gpu_tests.log"
   [ "${GPU_SKIP_FILM:-0}" = 1 ] || python3 -m bench.render_film --device cuda --out "$out/film_cuda.npy" > /dev/null 2>&1
 fi
+if [ "${GPU_SKIP_BENCH:-0}" != 1 ]; then
+  timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \
+    --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid12m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
+fi
 if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
   versions=$(ls -d .variants/* | tr '\n' ',')
   timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions "${versions}." \
     --scenes "${GPU_VARIANT_SCENES:-dragon}" --builders "${GPU_VARIANT_BUILDERS:-lbvh,grid_sah}" --out "$out" \
     2>&1 | tee "$out/traverse_table.txt"
-fi
-if [ "${GPU_SKIP_BENCH:-0}" != 1 ]; then
-  timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \
-    --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid12m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
 fi
