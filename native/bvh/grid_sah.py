@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
+from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, half_area
 from .lbvh import build_lbvh, centroid_bounds
 from .refit import refit_bottom_up
 
@@ -85,12 +85,6 @@ def bin_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells:
         wp.atomic_add(bin_count, slot, 1)
         wp.atomic_min(bin_lo, slot, lo)
         wp.atomic_max(bin_hi, slot, hi)
-
-
-@wp.func
-def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
-    d = wp.max(hi - lo, wp.vec3(0.0))
-    return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
 
 
 @wp.func

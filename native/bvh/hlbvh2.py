@@ -23,7 +23,7 @@ import numpy as np
 import warp as wp
 
 from ..intrinsics import count_leading_zeros
-from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
+from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, half_area
 from .lbvh import build_lbvh, sorted_morton_codes
 from .refit import refit_bottom_up
 
@@ -83,12 +83,6 @@ def accumulate_cluster_boxes(cluster_of: wp.array(dtype=int), order: wp.array(dt
     p = order[i]
     wp.atomic_min(cluster_lo, c, prim_lo[p])
     wp.atomic_max(cluster_hi, c, prim_hi[p])
-
-
-@wp.func
-def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
-    d = wp.max(hi - lo, wp.vec3(0.0))
-    return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
 
 
 @wp.func

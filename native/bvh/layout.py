@@ -44,6 +44,13 @@ def check_build_inputs(builder: str, prim_count: int, max_leaf_size: int) -> Non
 
 
 @wp.func
+def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
+    """Half the surface area of a box (the SAH's measure; an inverted box counts as empty)."""
+    d = wp.max(hi - lo, wp.vec3(0.0))
+    return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+
+
+@wp.func
 def encode_leaf(first: int, count: int) -> int:
     return ~((first << LEAF_COUNT_BITS) | (count - 1))
 

@@ -27,7 +27,7 @@ import numpy as np
 import warp as wp
 
 from ..intrinsics import float_as_int, int_as_float
-from .layout import Bvh2
+from .layout import Bvh2, half_area
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -63,12 +63,6 @@ def binary_child_box(bounds: wp.array(dtype=wp.vec4), node: int, side: int):
     if side == 0:
         return wp.vec3(n0[0], n0[2], n2[0]), wp.vec3(n0[1], n0[3], n2[1])
     return wp.vec3(n1[0], n1[2], n2[2]), wp.vec3(n1[1], n1[3], n2[3])
-
-
-@wp.func
-def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
-    d = wp.max(hi - lo, wp.vec3(0.0))
-    return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
 
 
 @wp.func
