@@ -1,4 +1,4 @@
-"""Trace speed of several versions of the core's traversal on the same rays, same card, same run: each
+"""Build time and trace speed of several versions of the core's traversal on the same rays, same card, same run: each
 version is a folder holding a ``native/`` package (an older commit's, unpacked with ``git archive``), run in
 its own process so its kernels are its own. Next to them, Warp's ``wp.mesh_query_ray`` over Warp's SAH tree.
 
@@ -35,7 +35,13 @@ def measure(version: str, scene: str, builders: list[str], device: str) -> dict:
     o, d = camera_rays(positions)
     row = {"version": version, "scene": scene, "triangles": int(len(triangles))}
     rays = None
+    from native.bvh import build_triangle_bvh
+
+    mesh_positions = wp.array(positions, dtype=wp.vec3, device=dev)
+    mesh_triangles = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=dev)
     for builder in builders:
+        row[f"{builder}_build_ms"] = 1e3 * timed(lambda: build_triangle_bvh(mesh_positions, mesh_triangles, builder),
+                                                 dev)
         pool = GeometryPool(dev, builder)
         pool.update(single_mesh_scene(positions, triangles))
         if rays is None:
@@ -124,12 +130,14 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_traverse.json").write_text(json.dumps(rows, indent=1))
-    print("scene | version | " + " | ".join(f"{b} camera / diffuse Mrays/s" for b in builders) + " | registers, local bytes")
+    print("scene | version | " + " | ".join(f"{b} build ms, camera / diffuse Mrays/s" for b in builders)
+          + " | registers, local bytes")
     for r in rows:
         if "camera_mrays" in r:
             cells = [f"{r['camera_mrays']:.4g} / {r['diffuse_mrays']:.4g}"]
         else:
-            cells = [f"{r[f'{b}_camera_mrays']:.4g} / {r[f'{b}_diffuse_mrays']:.4g}" for b in builders]
+            cells = [f"{r[f'{b}_build_ms']:.3g}, {r[f'{b}_camera_mrays']:.4g} / {r[f'{b}_diffuse_mrays']:.4g}"
+                     for b in builders]
         cells.append(f"{r.get('registers', '-')}, {r.get('local_bytes', '-')}")
         print(f"{r['scene']} | {r['version']} | " + " | ".join(cells))
     return 0
