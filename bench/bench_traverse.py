@@ -118,7 +118,7 @@ def main(argv=None) -> int:
         return 0
     rows = []
     for scene in args.scenes.split(","):
-        for version in ["warp", *args.versions.split(",")]:
+        for version in ["warp", *[v for v in args.versions.split(",") if v]]:
             proc = subprocess.run([sys.executable, "-m", "bench.bench_traverse", "--child", version, scene,
                                    "--builders", args.builders, "--device", args.device],
                                   cwd=REPO, capture_output=True, text=True)
@@ -127,6 +127,8 @@ def main(argv=None) -> int:
                 print(f"{version} on {scene} failed:\n{proc.stderr[-3000:]}", flush=True)
                 continue
             rows.append(json.loads(lines[-1][4:]))
+            (Path(args.out) / "bench_traverse.partial.json").parent.mkdir(parents=True, exist_ok=True)
+            (Path(args.out) / "bench_traverse.partial.json").write_text(json.dumps(rows, indent=1))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_traverse.json").write_text(json.dumps(rows, indent=1))

@@ -19,8 +19,9 @@ if [ "${GPU_SKIP_BENCH:-0}" != 1 ]; then
     --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid12m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
 fi
 if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
-  versions=$(ls -d .variants/* | tr '\n' ',')
-  timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions "${versions}." \
+  versions=$(ls -d .variants/* | paste -sd, -)
+  # The working tree first: a run cut short by its timeout still has the current version.
+  timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions ".,${versions}" \
     --scenes "${GPU_VARIANT_SCENES:-dragon}" --builders "${GPU_VARIANT_BUILDERS:-lbvh,grid_sah}" --out "$out" \
     2>&1 | tee "$out/traverse_table.txt"
 fi
