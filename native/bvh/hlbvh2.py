@@ -344,15 +344,23 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     levels = int(np.flatnonzero(counts)[-1]) + 1
 
     node_count = int(node_counter.numpy()[0])
+    # What the levels held is given back before the finished tree's boxes are allocated.
+    levels_phase = (_bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, cluster_perm, children,
+                           node_parent, leaf_parent, node_counter, level_counts) + sum(q.nbytes for q in queues))
+    del launches, queues, keys
+    prim_order = wp.clone(order[:n])
+    del order
+    if node_count < int(children.shape[0]):  # leaves of several primitives: fewer nodes than allocated
+        children, node_parent = wp.clone(children[:node_count]), wp.clone(node_parent[:node_count])
     bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
-    tree = Bvh2(bounds, wp.clone(children[:node_count]), wp.clone(order[:n]), leaf_parent,
-                wp.clone(node_parent[:node_count]), wp.empty(2, dtype=wp.vec3, device=device), "hlbvh2", n)
+    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, wp.empty(2, dtype=wp.vec3, device=device),
+                "hlbvh2", n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     if report is not None:
         # Peak over the build's phases of everything alive besides the inputs: clustering; the levels; the
-        # finished tree with the level buffers still held (bounds are filled last).
-        levels_phase = (_bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, cluster_perm, children,
-                               node_parent, leaf_parent, node_counter, level_counts) + sum(q.nbytes for q in queues))
-        peak = max(clusters_phase, levels_phase, levels_phase + tree.nbytes - leaf_parent.capacity)
+        # finished tree while its boxes are propagated (one arrival counter per node).
+        cluster_arrays = _bytes(cluster_first, cluster_last, cluster_lo, cluster_hi, cluster_perm)
+        boxes_phase = tree.nbytes + 4 * node_count + cluster_arrays
+        peak = max(clusters_phase, levels_phase, boxes_phase)
         report.append(BuildReport(peak, tree.nbytes, clusters, levels))
     return tree
