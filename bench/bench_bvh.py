@@ -124,7 +124,7 @@ def lantern_side(device, positions, triangles, builder="lbvh"):
     pool.update(single_mesh_scene(positions, triangles))
     from native.bvh import sah_cost
 
-    sah = sah_cost(pool.slots["mesh"].bvh.to_host())
+    sah = sah_cost(tree.to_host())
     return build_s, collapse_s, pool, sah
 
 

@@ -69,7 +69,7 @@ def leaf_count(child: int) -> int:
 class Bvh2:
     """One BVH on one device. Owns its arrays; ``release`` frees them."""
 
-    bounds: wp.array  # float32 [3*I, 4]
+    bounds: wp.array | None  # float32 [3*I, 4]; None where an owner keeps the boxes elsewhere between refits
     children: wp.array  # int32 [I, 2]
     prim_order: wp.array  # int32 [P]
     leaf_parent: wp.array  # int32 [L]
@@ -89,7 +89,7 @@ class Bvh2:
     @property
     def nbytes(self) -> int:
         return sum(a.capacity for a in (self.bounds, self.children, self.prim_order, self.leaf_parent,
-                                        self.node_parent, self.root_box))
+                                        self.node_parent, self.root_box) if a is not None)
 
     def release(self) -> None:
         for name in ("bounds", "children", "prim_order", "leaf_parent", "node_parent", "root_box"):

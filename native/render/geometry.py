@@ -110,16 +110,22 @@ class GeometryPool:
                         triangles, leaf_vertices, _sah(tree), mesh.corner_normals is not None)
         _gather_leaf_vertices(slot)
         slot.depth = (WIDE_WIDTH - 1) * slot.wide.depth  # stack entries a ray can push in this mesh
+        # The tracer reads the wide copy of the boxes: the binary ones (48 B per node) are rebuilt only
+        # while a refit needs them.
+        tree.bounds = None
         return slot
 
     def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays) -> bool:
         """Upload new positions and refit; False when the tree degraded and must be rebuilt."""
         slot.positions.assign(mesh.positions)
         lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
+        slot.bvh.bounds = wp.empty((3 * slot.bvh.node_count, 4), dtype=float, device=self.device)
         refit_bottom_up(slot.bvh, lo, hi)
         refresh_wide(slot.bvh, slot.wide)
         _gather_leaf_vertices(slot)
-        return _sah(slot.bvh) <= REBUILD_SAH_GROWTH * slot.sah_after_build
+        keep = _sah(slot.bvh) <= REBUILD_SAH_GROWTH * slot.sah_after_build
+        slot.bvh.bounds = None
+        return keep
 
     # -- per frame -------------------------------------------------------------------------------
     def update(self, scene: SceneArrays) -> FrameStats:
@@ -278,8 +284,8 @@ class GeometryPool:
     @property
     def nbytes(self) -> int:
         arrays = [*self._pool.values(), *self._offsets.values(), *self._instances.values(), *self.shading.values()]
-        trees = sum(s.bvh.bounds.capacity + s.bvh.children.capacity + s.bvh.leaf_parent.capacity
-                    + s.bvh.node_parent.capacity + s.wide.sources.capacity for s in self.slots.values())
+        trees = sum(s.bvh.children.capacity + s.bvh.leaf_parent.capacity + s.bvh.node_parent.capacity
+                    + s.bvh.root_box.capacity + s.wide.sources.capacity for s in self.slots.values())
         return sum(a.capacity for a in arrays) + trees + (self._tlas.nbytes if self._tlas else 0)
 
     def release(self) -> None:
