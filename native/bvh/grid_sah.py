@@ -58,9 +58,10 @@ def bin_of(cell: int, cell_lo: int, cell_hi: int) -> int:
 
 @wp.kernel
 def clear_bins(level_counts: wp.array(dtype=int), level: int, threads: int, bin_count: wp.array(dtype=int),
-               bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
+               bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
     for i in range(wp.tid(), level_counts[level] * 3 * MAX_BINS, threads):
         bin_count[i] = 0
+        bin_weight[i] = 0
         bin_lo[i] = wp.vec3(BIG)
         bin_hi[i] = wp.vec3(-BIG)
 
@@ -69,7 +70,8 @@ def clear_bins(level_counts: wp.array(dtype=int), level: int, threads: int, bin_
 def bin_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
                    ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                    task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                   bin_count: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
+                   ref_weight: wp.array(dtype=int), bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
+                   bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
     pos = wp.tid()
     t = task[pos]
     if t == NO_TASK:
@@ -80,9 +82,11 @@ def bin_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells:
     hi = ref_hi[r]
     cl = task_cell_lo[t]
     ch = task_cell_hi[t]
+    weight = ref_weight[r]
     for axis in range(3):
         slot = (t * 3 + axis) * MAX_BINS + bin_of(cell[axis], cl[axis], ch[axis])
         wp.atomic_add(bin_count, slot, 1)
+        wp.atomic_add(bin_weight, slot, weight)
         wp.atomic_min(bin_lo, slot, lo)
         wp.atomic_max(bin_hi, slot, hi)
 
@@ -90,7 +94,8 @@ def bin_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells:
 @wp.func
 def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
                   task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                  bin_count: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
+                  bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+                  bin_hi: wp.array(dtype=wp.vec3),
                   left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
                   node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
                   node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
@@ -115,23 +120,25 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
         bins = wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)
         lo = wp.vec3(BIG)
         hi = wp.vec3(-BIG)
-        count = int(0)
+        weight = int(0)
         for b in range(bins - 1):
             lo = wp.min(lo, bin_lo[base + b])
             hi = wp.max(hi, bin_hi[base + b])
-            count += bin_count[base + b]
-            left_cost[base + b] = half_area(lo, hi) * float(count)
+            weight += bin_weight[base + b]
+            left_cost[base + b] = half_area(lo, hi) * float(weight)
         lo = wp.vec3(BIG)
         hi = wp.vec3(-BIG)
         count = int(0)
+        weight = int(0)
         total = last - first + 1
         b = int(bins - 1)
         while b > 0:
             lo = wp.min(lo, bin_lo[base + b])
             hi = wp.max(hi, bin_hi[base + b])
             count += bin_count[base + b]
+            weight += bin_weight[base + b]
             if count > 0 and count < total:
-                cost = left_cost[base + b - 1] + half_area(lo, hi) * float(count)
+                cost = left_cost[base + b - 1] + half_area(lo, hi) * float(weight)
                 if cost < best:
                     best = cost
                     best_axis = axis
@@ -178,7 +185,8 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
 def choose_splits(level_counts: wp.array(dtype=int), level: int, threads: int, task_node: wp.array(dtype=int),
                   task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
                   task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                  bin_count: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
+                  bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+                  bin_hi: wp.array(dtype=wp.vec3),
                   left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
                   node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
                   node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
@@ -187,7 +195,8 @@ def choose_splits(level_counts: wp.array(dtype=int), level: int, threads: int, t
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
                   next_cell_hi: wp.array(dtype=wp.vec3i)):
     for t in range(wp.tid(), level_counts[level], threads):
-        choose_split(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_lo, bin_hi,
+        choose_split(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_weight, bin_lo,
+                     bin_hi,
                      left_cost, max_leaf_size, children, node_parent, leaf_parent, node_counter, split_axis,
                      split_bin, split_left, child_task, cursor, level_counts, level + 1, next_node, next_first,
                      next_last, next_cell_lo, next_cell_hi)
@@ -222,14 +231,17 @@ def partition_references(task: wp.array(dtype=int), order: wp.array(dtype=int), 
 
 
 def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                   ref_triangle: wp.array | None = None) -> Bvh2:
+                   ref_triangle: wp.array | None = None, weights: wp.array | None = None) -> Bvh2:
     """A Bvh2 over reference boxes (vec3 [R]). With ``ref_triangle`` (references of split triangles) the
-    leaves' ``prim_order`` holds triangle ids; its later refits then use whole-triangle boxes."""
+    leaves' ``prim_order`` holds triangle ids; its later refits then use whole-triangle boxes. ``weights``
+    (int [R], default 1) is what the SAH counts per reference: HLBVH2 gives each cluster its size."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("build_grid_sah", n, max_leaf_size)
     if n < 2:
         return _as_triangles(build_lbvh(prim_lo, prim_hi), ref_triangle)
+    if weights is None:
+        weights = wp.full(n, 1, dtype=int, device=device)
     centroid_lo, centroid_hi = centroid_bounds(prim_lo, prim_hi)
     cells = wp.empty(n, dtype=wp.vec3i, device=device)
     order = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
@@ -258,13 +270,14 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         cur, nxt = tasks[src], tasks[dst]
         rounds.append([
             (wp.launch(clear_bins, dim=threads, device=device, record_cmd=True,
-                       inputs=[level_counts, 0, threads, bins.count, bins.lo, bins.hi]), True),
+                       inputs=[level_counts, 0, threads, bins.count, bins.weight, bins.lo, bins.hi]), True),
             (wp.launch(bin_references, dim=n, device=device, record_cmd=True,
-                       inputs=[task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo, cur.cell_hi, bins.count,
-                               bins.lo, bins.hi]), False),
+                       inputs=[task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo, cur.cell_hi, weights,
+                               bins.count, bins.weight, bins.lo, bins.hi]), False),
             (wp.launch(choose_splits, dim=threads, device=device, record_cmd=True,
                        inputs=[level_counts, 0, threads, cur.node, cur.first, cur.last, cur.cell_lo, cur.cell_hi,
-                               bins.count, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children, node_parent,
+                               bins.count, bins.weight, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children,
+                               node_parent,
                                leaf_parent, node_counter, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task,
                                cur.cursor, nxt.node, nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi]), True),
             lambda src=src, dst=dst: (wp.copy(task[dst], task[src]), wp.copy(order[dst], order[src])),
@@ -341,6 +354,7 @@ class _Bins:
     def __init__(self, capacity: int, device):
         size = capacity * 3 * MAX_BINS
         self.count = wp.empty(size, dtype=int, device=device)
+        self.weight = wp.empty(size, dtype=int, device=device)  # SAH weight: references, or a cluster's primitives
         self.lo = wp.empty(size, dtype=wp.vec3, device=device)
         self.hi = wp.empty(size, dtype=wp.vec3, device=device)
         self.left_cost = wp.empty(size, dtype=float, device=device)
