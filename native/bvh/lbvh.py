@@ -89,13 +89,10 @@ def common_prefix(keys: wp.array(dtype=int), n: int, i: int, j: int) -> int:
     return count_leading_zeros(a ^ b)
 
 
-@wp.kernel
-def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, children: wp.array2d(dtype=int),
-                   node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int)):
-    """Internal node i covers the sorted range [min(i,j), max(i,j)] and splits at gamma (Karras, Fig. 4).
-    A child range of at most max_leaf_size primitives is emitted as a leaf; a node whose own range is that
-    small lies inside such a leaf and writes nothing. ``leaf_parent`` is indexed by a leaf's first slot."""
-    i = wp.tid()
+@wp.func
+def karras_node(keys: wp.array(dtype=int), n: int, i: int):
+    """Internal node i of Karras' radix tree: (first, last, gamma), its sorted range [first, last] and the
+    last slot of its left child (Karras 2012, Fig. 4)."""
     d = 1
     if common_prefix(keys, n, i, i + 1) < common_prefix(keys, n, i, i - 1):
         d = -1
@@ -118,8 +115,17 @@ def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, childr
         if common_prefix(keys, n, i, i + (split + step) * d) > delta_node:
             split += step
     gamma = i + split * d + wp.min(d, 0)
-    first = wp.min(i, j)
-    last = wp.max(i, j)
+    return wp.min(i, j), wp.max(i, j), gamma
+
+
+@wp.kernel
+def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, children: wp.array2d(dtype=int),
+                   node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int)):
+    """Internal node i covers the sorted range [first, last] and splits after gamma (``karras_node``).
+    A child range of at most max_leaf_size primitives is emitted as a leaf; a node whose own range is that
+    small lies inside such a leaf and writes nothing. ``leaf_parent`` is indexed by a leaf's first slot."""
+    i = wp.tid()
+    first, last, gamma = karras_node(keys, n, i)
     if i != 0 and last - first + 1 <= max_leaf_size:
         return
     left_size = gamma - first + 1
