@@ -76,12 +76,19 @@ def bin_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells:
     t = task[pos]
     if t == NO_TASK:
         return
-    r = order[pos]
+    bin_reference(t, order[pos], cells, ref_lo, ref_hi, task_cell_lo[t], task_cell_hi[t], ref_weight, bin_count,
+                  bin_weight, bin_lo, bin_hi)
+
+
+@wp.func
+def bin_reference(t: int, r: int, cells: wp.array(dtype=wp.vec3i), ref_lo: wp.array(dtype=wp.vec3),
+                  ref_hi: wp.array(dtype=wp.vec3), cl: wp.vec3i, ch: wp.vec3i, ref_weight: wp.array(dtype=int),
+                  bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+                  bin_hi: wp.array(dtype=wp.vec3)):
+    """Add reference r to task t's bins (3 axes x MAX_BINS slots from (3 t) MAX_BINS)."""
     cell = cells[r]
     lo = ref_lo[r]
     hi = ref_hi[r]
-    cl = task_cell_lo[t]
-    ch = task_cell_hi[t]
     weight = ref_weight[r]
     for axis in range(3):
         slot = (t * 3 + axis) * MAX_BINS + bin_of(cell[axis], cl[axis], ch[axis])
@@ -92,25 +99,11 @@ def bin_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells:
 
 
 @wp.func
-def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
-                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                  bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
-                  bin_hi: wp.array(dtype=wp.vec3),
-                  left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
-                  node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
-                  node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
-                  split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
-                  cursor: wp.array2d(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
-                  next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
-                  next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
-                  next_cell_hi: wp.array(dtype=wp.vec3i)):
-    """SAH sweep over one node's bins; writes its split, its children and the next level's tasks."""
-    cursor[t, 0] = 0
-    cursor[t, 1] = 0
-    first = task_first[t]
-    last = task_last[t]
-    cl = task_cell_lo[t]
-    ch = task_cell_hi[t]
+def sweep_bins(t: int, first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, bin_count: wp.array(dtype=int),
+               bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
+               left_cost: wp.array(dtype=float)):
+    """SAH sweep over task t's bins: (axis, last bin of the left side, references on the left); axis -1
+    when no plane separates the references (split at the middle reference)."""
     best = float(BIG)
     best_axis = int(-1)
     best_bin = int(0)
@@ -145,6 +138,47 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
                     best_bin = b - 1
                     best_left = total - count
             b -= 1
+    return best_axis, best_bin, best_left
+
+
+@wp.func
+def child_cells(cl: wp.vec3i, ch: wp.vec3i, best_axis: int, best_bin: int, side: int):
+    """A child's box of grid cells: the parent's, cut at the split plane between best_bin and best_bin + 1."""
+    lo_cells = cl
+    hi_cells = ch
+    if best_axis >= 0:
+        span = ch[best_axis] - cl[best_axis] + 1
+        bins = wp.min(span, MAX_BINS)
+        plane = cl[best_axis] + ((best_bin + 1) * span + bins - 1) / bins
+        if side == 0:
+            hi_cells[best_axis] = plane - 1
+        else:
+            lo_cells[best_axis] = plane
+    return lo_cells, hi_cells
+
+
+@wp.func
+def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
+                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                  bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+                  bin_hi: wp.array(dtype=wp.vec3),
+                  left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
+                  node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+                  node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
+                  split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
+                  cursor: wp.array2d(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
+                  next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
+                  next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
+                  next_cell_hi: wp.array(dtype=wp.vec3i)):
+    """SAH sweep over one node's bins; writes its split, its children and the next level's tasks."""
+    cursor[t, 0] = 0
+    cursor[t, 1] = 0
+    first = task_first[t]
+    last = task_last[t]
+    cl = task_cell_lo[t]
+    ch = task_cell_hi[t]
+    best_axis, best_bin, best_left = sweep_bins(t, first, last, cl, ch, bin_count, bin_weight, bin_lo, bin_hi,
+                                                left_cost)
     split_axis[t] = best_axis
     split_bin[t] = best_bin
     split_left[t] = best_left
@@ -165,17 +199,7 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
             next_node[slot] = child
             next_first[slot] = c_first
             next_last[slot] = c_last
-            lo_cells = cl
-            hi_cells = ch
-            if best_axis >= 0:
-                # The split plane between bins best_bin and best_bin + 1, back in grid cells.
-                span = ch[best_axis] - cl[best_axis] + 1
-                bins = wp.min(span, MAX_BINS)
-                plane = cl[best_axis] + ((best_bin + 1) * span + bins - 1) / bins
-                if side == 0:
-                    hi_cells[best_axis] = plane - 1
-                else:
-                    lo_cells[best_axis] = plane
+            lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
             next_cell_lo[slot] = lo_cells
             next_cell_hi[slot] = hi_cells
             child_task[t, side] = slot
