@@ -30,6 +30,22 @@ BIG = 1.0e30
 MAX_LEVELS = 4096  # a level per tree depth; middle splits bound the depth by the reference count
 LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of the per-task launches (grid-stride beyond it)
 LEVELS_PER_CHECK = 4
+# A node of at most this many references is built by one thread, depth first, with the same bins, sweep and
+# (stable) partition as the levels: the deep levels of few references each no longer cost a round of
+# launches over every reference.
+SMALL_TASK_REFS = 32
+
+
+@wp.struct
+class SmallTasks:
+    """Nodes of at most SMALL_TASK_REFS references, left to one thread each after the level loop."""
+
+    count: wp.array(dtype=int)  # [1]
+    node: wp.array(dtype=int)
+    first: wp.array(dtype=int)
+    last: wp.array(dtype=int)
+    cell_lo: wp.array(dtype=wp.vec3i)
+    cell_hi: wp.array(dtype=wp.vec3i)
 
 
 @wp.kernel
@@ -169,8 +185,9 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
                   cursor: wp.array2d(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
                   next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
-                  next_cell_hi: wp.array(dtype=wp.vec3i)):
-    """SAH sweep over one node's bins; writes its split, its children and the next level's tasks."""
+                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks):
+    """SAH sweep over one node's bins; writes its split, its children and the next level's tasks (children
+    of at most SMALL_TASK_REFS references go to ``small`` instead, built later by one thread each)."""
     cursor[t, 0] = 0
     cursor[t, 1] = 0
     first = task_first[t]
@@ -191,6 +208,18 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
             children[node, side] = encode_leaf(c_first, size)
             leaf_parent[c_first] = node * 2 + side
             child_task[t, side] = NO_TASK
+        elif size <= SMALL_TASK_REFS:
+            child = wp.atomic_add(node_counter, 0, 1)
+            children[node, side] = child
+            node_parent[child] = node * 2 + side
+            lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
+            k = wp.atomic_add(small.count, 0, 1)
+            small.node[k] = child
+            small.first[k] = c_first
+            small.last[k] = c_last
+            small.cell_lo[k] = lo_cells
+            small.cell_hi[k] = hi_cells
+            child_task[t, side] = NO_TASK  # its references are final after this level's partition
         else:
             child = wp.atomic_add(node_counter, 0, 1)
             children[node, side] = child
@@ -217,13 +246,13 @@ def choose_splits(level_counts: wp.array(dtype=int), level: int, threads: int, t
                   split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
                   cursor: wp.array2d(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
-                  next_cell_hi: wp.array(dtype=wp.vec3i)):
+                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks):
     for t in range(wp.tid(), level_counts[level], threads):
         choose_split(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_weight, bin_lo,
                      bin_hi,
                      left_cost, max_leaf_size, children, node_parent, leaf_parent, node_counter, split_axis,
                      split_bin, split_left, child_task, cursor, level_counts, level + 1, next_node, next_first,
-                     next_last, next_cell_lo, next_cell_hi)
+                     next_last, next_cell_lo, next_cell_hi, small)
 
 
 @wp.kernel
@@ -254,6 +283,75 @@ def partition_references(task: wp.array(dtype=int), order: wp.array(dtype=int), 
     out_task[dest] = child_task[t, side]
 
 
+@wp.kernel
+def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=int), scratch: wp.array(dtype=int),
+                         cells: wp.array(dtype=wp.vec3i), ref_lo: wp.array(dtype=wp.vec3),
+                         ref_hi: wp.array(dtype=wp.vec3), ref_weight: wp.array(dtype=int),
+                         bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
+                         bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
+                         left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
+                         node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+                         node_counter: wp.array(dtype=int)):
+    for t in range(wp.tid(), small.count[0], threads):
+        stack_node = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
+        stack_first = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
+        stack_last = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
+        stack_lo = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
+        stack_hi = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
+        stack_node[0] = small.node[t]
+        stack_first[0] = small.first[t]
+        stack_last[0] = small.last[t]
+        stack_lo[0] = small.cell_lo[t]
+        stack_hi[0] = small.cell_hi[t]
+        sp = int(1)
+        while sp > 0:
+            sp -= 1
+            node = stack_node[sp]
+            first = stack_first[sp]
+            last = stack_last[sp]
+            cl = stack_lo[sp]
+            ch = stack_hi[sp]
+            for k in range(3 * MAX_BINS):  # this thread's bins: slots of task t
+                bin_count[t * 3 * MAX_BINS + k] = 0
+                bin_weight[t * 3 * MAX_BINS + k] = 0
+                bin_lo[t * 3 * MAX_BINS + k] = wp.vec3(BIG)
+                bin_hi[t * 3 * MAX_BINS + k] = wp.vec3(-BIG)
+            for pos in range(first, last + 1):
+                bin_reference(t, order[pos], cells, ref_lo, ref_hi, cl, ch, ref_weight, bin_count, bin_weight,
+                              bin_lo, bin_hi)
+            best_axis, best_bin, best_left = sweep_bins(t, first, last, cl, ch, bin_count, bin_weight, bin_lo,
+                                                        bin_hi, left_cost)
+            if best_axis >= 0:  # stable partition through the other order buffer, as the levels' cursors do
+                w = first
+                for side in range(2):
+                    for pos in range(first, last + 1):
+                        r = order[pos]
+                        right = bin_of(cells[r][best_axis], cl[best_axis], ch[best_axis]) > best_bin
+                        if right == (side == 1):
+                            scratch[w] = r
+                            w += 1
+                for pos in range(first, last + 1):
+                    order[pos] = scratch[pos]
+            for side in range(2):
+                c_first = wp.where(side == 0, first, first + best_left)
+                c_last = wp.where(side == 0, first + best_left - 1, last)
+                size = c_last - c_first + 1
+                if size <= max_leaf_size:
+                    children[node, side] = encode_leaf(c_first, size)
+                    leaf_parent[c_first] = node * 2 + side
+                else:
+                    child = wp.atomic_add(node_counter, 0, 1)
+                    children[node, side] = child
+                    node_parent[child] = node * 2 + side
+                    lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
+                    stack_node[sp] = child
+                    stack_first[sp] = c_first
+                    stack_last[sp] = c_last
+                    stack_lo[sp] = lo_cells
+                    stack_hi[sp] = hi_cells
+                    sp += 1
+
+
 def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                    ref_triangle: wp.array | None = None, weights: wp.array | None = None) -> Bvh2:
     """A Bvh2 over reference boxes (vec3 [R]). With ``ref_triangle`` (references of split triangles) the
@@ -282,6 +380,10 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     node_counter = wp.array([1], dtype=int, device=device)
     level_counts = wp.zeros(MAX_LEVELS + 1, dtype=int, device=device)
     level_counts[:1].fill_(1)
+    small = SmallTasks()
+    small.count = wp.zeros(1, dtype=int, device=device)
+    small.node, small.first, small.last = (wp.empty(capacity, dtype=int, device=device) for _ in range(3))
+    small.cell_lo, small.cell_hi = (wp.empty(capacity, dtype=wp.vec3i, device=device) for _ in range(2))
     tasks[0].set_root(n, device)
     node_parent[:1].fill_(NO_PARENT)
     # Fixed-size launches recorded once per buffer parity; each reads its level's task count on the device
@@ -303,7 +405,7 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                                bins.count, bins.weight, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children,
                                node_parent,
                                leaf_parent, node_counter, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task,
-                               cur.cursor, nxt.node, nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi]), True),
+                               cur.cursor, nxt.node, nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi, small]), True),
             lambda src=src, dst=dst: (wp.copy(task[dst], task[src]), wp.copy(order[dst], order[src])),
             (wp.launch(partition_references, dim=n, device=device, record_cmd=True,
                        inputs=[task[src], order[src], cells, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
@@ -328,6 +430,10 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     # The last level with tasks decides which buffer holds the final order.
     level = int(np.flatnonzero(level_counts.numpy())[-1]) + 1
     final_order = order[level % 2]
+    wp.launch(build_small_subtrees, dim=threads, device=device,
+              inputs=[small, threads, final_order, order[1 - level % 2], cells, prim_lo, prim_hi, weights, bins.count,
+                      bins.weight, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children, node_parent, leaf_parent,
+                      node_counter])
     node_count = int(node_counter.numpy()[0])
     tree = Bvh2(wp.empty((3 * node_count, 4), dtype=float, device=device), wp.clone(children[:node_count]),
                 wp.clone(final_order), leaf_parent, wp.clone(node_parent[:node_count]),
