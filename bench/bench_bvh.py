@@ -23,6 +23,7 @@ import numpy as np
 from native.device import describe, pick_device
 
 REPEATS = 5
+EMBREE_CHUNK = 1 << 16  # rays per embreex call when tracing from a thread pool
 LANTERN_BUILDERS = ("lbvh", "hlbvh2", "grid_sah", "grid_sah_split")
 CAMERA_WIDTH, CAMERA_HEIGHT = 1920, 1080
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
@@ -239,6 +240,10 @@ def viewport_latency(device, positions, triangles):
 
 
 def embree_side(positions, triangles, ray_sets):
+    """Embree (embreex) build and closest-hit traces; rays are cast in chunks from a pool of one thread per
+    CPU core (embreex casts one chunk per call on the calling thread)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from embreex import rtcore_scene as rtcs
     from embreex.mesh_construction import TriangleMesh
 
@@ -247,13 +252,18 @@ def embree_side(positions, triangles, ray_sets):
     TriangleMesh(scene, positions, triangles.astype(np.int32))
     scene.run(ray_sets["camera"][0][:1], ray_sets["camera"][1][:1])  # Embree builds lazily on first query
     build = time.perf_counter() - t0
-    out = {"build_s": build}
-    for name, (o, d) in ray_sets.items():
-        t0 = time.perf_counter()
-        res = scene.run(o, d, output=1)
-        seconds = time.perf_counter() - t0
-        tri = np.where(res["geomID"] != -1, res["primID"], -1)
-        out[name] = (seconds, np.where(tri >= 0, res["tfar"], 1e30), tri)
+    out = {"build_s": build, "threads": os.cpu_count() or 1}
+    with ThreadPoolExecutor(out["threads"]) as pool:
+        for name, (o, d) in ray_sets.items():
+            chunks = [slice(a, a + EMBREE_CHUNK) for a in range(0, len(o), EMBREE_CHUNK)]
+            t0 = time.perf_counter()
+            parts = list(pool.map(lambda c: scene.run(o[c], d[c], output=1), chunks))
+            seconds = time.perf_counter() - t0
+            geom = np.concatenate([p["geomID"] for p in parts])
+            prim = np.concatenate([p["primID"] for p in parts])
+            tfar = np.concatenate([p["tfar"] for p in parts])
+            tri = np.where(geom != -1, prim, -1)
+            out[name] = (seconds, np.where(tri >= 0, tfar, 1e30), tri)
     return out
 
 
@@ -286,6 +296,7 @@ def bench_scene(name, device, kernel, with_embree):
     if with_embree:
         emb = embree_side(positions, triangles, ray_sets)
         row["embree_build_ms"] = 1e3 * emb["build_s"]
+        row["embree_threads"] = emb["threads"]
         for rays in ray_sets:
             row[f"embree_{rays}_mrays"] = len(ray_sets[rays][0]) / emb[rays][0] / 1e6
             reference[rays] = emb[rays][1:]
