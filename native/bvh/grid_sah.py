@@ -174,6 +174,21 @@ def child_cells(cl: wp.vec3i, ch: wp.vec3i, best_axis: int, best_bin: int, side:
 
 
 @wp.func
+def link_child(node: int, side: int, c_first: int, size: int, max_leaf_size: int, children: wp.array2d(dtype=int),
+               node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+               node_counter: wp.array(dtype=int)) -> int:
+    """Hang a child range under (node, side): a leaf when small enough (returns -1), else a new node (its id)."""
+    if size <= max_leaf_size:
+        children[node, side] = encode_leaf(c_first, size)
+        leaf_parent[c_first] = node * 2 + side
+        return -1
+    child = wp.atomic_add(node_counter, 0, 1)
+    children[node, side] = child
+    node_parent[child] = node * 2 + side
+    return child
+
+
+@wp.func
 def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
                   task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
                   bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
@@ -204,14 +219,11 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
         c_first = wp.where(side == 0, first, first + best_left)
         c_last = wp.where(side == 0, first + best_left - 1, last)
         size = c_last - c_first + 1
-        if size <= max_leaf_size:
-            children[node, side] = encode_leaf(c_first, size)
-            leaf_parent[c_first] = node * 2 + side
+        child = link_child(node, side, c_first, size, max_leaf_size, children, node_parent, leaf_parent,
+                           node_counter)
+        if child < 0:
             child_task[t, side] = NO_TASK
         elif size <= SMALL_TASK_REFS:
-            child = wp.atomic_add(node_counter, 0, 1)
-            children[node, side] = child
-            node_parent[child] = node * 2 + side
             lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
             k = wp.atomic_add(small.count, 0, 1)
             small.node[k] = child
@@ -221,9 +233,6 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
             small.cell_hi[k] = hi_cells
             child_task[t, side] = NO_TASK  # its references are final after this level's partition
         else:
-            child = wp.atomic_add(node_counter, 0, 1)
-            children[node, side] = child
-            node_parent[child] = node * 2 + side
             slot = wp.atomic_add(level_counts, next_level, 1)
             next_node[slot] = child
             next_first[slot] = c_first
@@ -335,14 +344,9 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
             for side in range(2):
                 c_first = wp.where(side == 0, first, first + best_left)
                 c_last = wp.where(side == 0, first + best_left - 1, last)
-                size = c_last - c_first + 1
-                if size <= max_leaf_size:
-                    children[node, side] = encode_leaf(c_first, size)
-                    leaf_parent[c_first] = node * 2 + side
-                else:
-                    child = wp.atomic_add(node_counter, 0, 1)
-                    children[node, side] = child
-                    node_parent[child] = node * 2 + side
+                child = link_child(node, side, c_first, c_last - c_first + 1, max_leaf_size, children,
+                                   node_parent, leaf_parent, node_counter)
+                if child >= 0:
                     lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
                     stack_node[sp] = child
                     stack_first[sp] = c_first

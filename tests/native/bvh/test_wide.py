@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import warp as wp
 
 from native.bvh import refit_bottom_up, triangle_bounds
 from native.bvh.wide import EMPTY_CHILD, NODE_ROWS, WIDTH, collapse_to_wide, refresh_wide
