@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Everything the GPU machine is needed for, in one call (after both staging calls of docs/GPU.md):
-# GPU tests, the traversal versions side by side (when .variants/ was carried), the BVH/trace benchmark
+# GPU tests, a per-kernel profile of the builds, the traversal versions side by side (when .variants/ was carried), the BVH/trace benchmark
 # with Embree on the machine's CPU cores, and the film dump for the CPU/GPU image comparison. Writes logs
 # and JSON under $OUT; prints the tables last.
 #   bash bench/gpu_session.sh            (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md)
@@ -13,6 +13,11 @@ if [ "${GPU_SKIP_TESTS:-0}" != 1 ]; then
     > "$out/gpu_tests.log" 2>&1
   tail -3 "$out/gpu_tests.log"
   [ "${GPU_SKIP_FILM:-0}" = 1 ] || python3 -m bench.render_film --device cuda --out "$out/film_cuda.npy" > /dev/null 2>&1
+fi
+if [ "${GPU_SKIP_PROFILE:-0}" != 1 ]; then
+  timeout "${GPU_PROFILE_SECONDS:-150}" python3 -m bench.profile_build --device cuda --out "$out" \
+    --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" --builders "${GPU_PROFILE_BUILDERS:-hlbvh2,grid_sah,grid_sah_split}" \
+    2>&1 | tee "$out/profile_table.txt"
 fi
 if [ "${GPU_SKIP_BENCH:-0}" != 1 ]; then
   timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \
