@@ -6,17 +6,18 @@ its centroid's cell once. A node owns a box of grid cells; its candidate splits 
 inside it, grouped into at most ``MAX_BINS`` bins per axis, so each node costs a bounded amount of work
 per reference and the tree is built breadth first, one level per round of launches:
   clear bins → bin references (atomics into their node's bins) → choose splits (SAH sweep per node and
-  axis) → partition references (atomic cursors per child) into the other buffer, which first receives a
-  copy so references already in leaves keep their places.
+  axis) → partition references (atomic cursors per child) into the other buffer, where references
+  already in leaves are copied to the same places.
 A node whose references share one bin on every axis is split at its middle reference (any partition is
-valid). References that reach a leaf are final; the round repeats while nodes remain.
+valid). References that reach a leaf are final; the rounds repeat while nodes remain, driven on the device
+(``level_loop``: one CUDA graph for the whole loop where the driver allows).
 """
 
 from __future__ import annotations
 
-import numpy as np
 import warp as wp
 
+from .level_loop import LEVEL, LevelLoop
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, half_area
 from .lbvh import build_lbvh, centroid_bounds
 from .refit import refit_bottom_up
@@ -29,7 +30,6 @@ NO_TASK = -1
 BIG = 1.0e30
 MAX_LEVELS = 4096  # a level per tree depth; middle splits bound the depth by the reference count
 LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of the per-task launches (grid-stride beyond it)
-LEVELS_PER_CHECK = 4
 # A node of at most this many references is built by one thread, depth first, with the same bins, sweep and
 # (stable) partition as the levels: the deep levels of few references each no longer cost a round of
 # launches over every reference.
@@ -73,9 +73,10 @@ def bin_of(cell: int, cell_lo: int, cell_hi: int) -> int:
 
 
 @wp.kernel
-def clear_bins(level_counts: wp.array(dtype=int), level: int, threads: int, bin_count: wp.array(dtype=int),
-               bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
-    for i in range(wp.tid(), level_counts[level] * 3 * MAX_BINS, threads):
+def clear_bins(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), threads: int,
+               bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+               bin_hi: wp.array(dtype=wp.vec3)):
+    for i in range(wp.tid(), level_counts[state[LEVEL]] * 3 * MAX_BINS, threads):
         bin_count[i] = 0
         bin_weight[i] = 0
         bin_lo[i] = wp.vec3(BIG)
@@ -83,14 +84,15 @@ def clear_bins(level_counts: wp.array(dtype=int), level: int, threads: int, bin_
 
 
 @wp.kernel
-def bin_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+def bin_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
+                   order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
                    ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                    task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
                    ref_weight: wp.array(dtype=int), bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
                    bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
     pos = wp.tid()
     t = task[pos]
-    if t == NO_TASK:
+    if t == NO_TASK or level_counts[state[LEVEL]] == 0:
         return
     bin_reference(t, order[pos], cells, ref_lo, ref_hi, task_cell_lo[t], task_cell_hi[t], ref_weight, bin_count,
                   bin_weight, bin_lo, bin_hi)
@@ -244,7 +246,8 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
 
 
 @wp.kernel
-def choose_splits(level_counts: wp.array(dtype=int), level: int, threads: int, task_node: wp.array(dtype=int),
+def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), threads: int,
+                  task_node: wp.array(dtype=int),
                   task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
                   task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
                   bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
@@ -256,6 +259,7 @@ def choose_splits(level_counts: wp.array(dtype=int), level: int, threads: int, t
                   cursor: wp.array2d(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
                   next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks):
+    level = state[LEVEL]
     for t in range(wp.tid(), level_counts[level], threads):
         choose_split(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_weight, bin_lo,
                      bin_hi,
@@ -265,7 +269,8 @@ def choose_splits(level_counts: wp.array(dtype=int), level: int, threads: int, t
 
 
 @wp.kernel
-def partition_references(task: wp.array(dtype=int), order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
+                         order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
                          task_first: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
                          task_cell_hi: wp.array(dtype=wp.vec3i), split_axis: wp.array(dtype=int),
                          split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
@@ -273,9 +278,11 @@ def partition_references(task: wp.array(dtype=int), order: wp.array(dtype=int), 
                          out_task: wp.array(dtype=int), out_order: wp.array(dtype=int)):
     pos = wp.tid()
     t = task[pos]
-    if t == NO_TASK:
-        return
     r = order[pos]
+    if t == NO_TASK or level_counts[state[LEVEL]] == 0:  # in a leaf (or a small node built later): stays
+        out_order[pos] = r
+        out_task[pos] = t
+        return
     first = task_first[t]
     axis = split_axis[t]
     side = int(0)
@@ -382,62 +389,47 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     node_parent = wp.empty(n - 1, dtype=int, device=device)
     leaf_parent = wp.full(n, NO_PARENT, dtype=int, device=device)
     node_counter = wp.array([1], dtype=int, device=device)
-    level_counts = wp.zeros(MAX_LEVELS + 1, dtype=int, device=device)
-    level_counts[:1].fill_(1)
+    loop = LevelLoop(device, MAX_LEVELS, "build_grid_sah")
+    level_counts = loop.level_counts
     small = SmallTasks()
     small.count = wp.zeros(1, dtype=int, device=device)
     small.node, small.first, small.last = (wp.empty(capacity, dtype=int, device=device) for _ in range(3))
     small.cell_lo, small.cell_hi = (wp.empty(capacity, dtype=wp.vec3i, device=device) for _ in range(2))
     tasks[0].set_root(n, device)
     node_parent[:1].fill_(NO_PARENT)
-    # Fixed-size launches recorded once per buffer parity; each reads its level's task count on the device
-    # (grid-stride), so the host looks at the queue only every LEVELS_PER_CHECK levels. The CPU backend
-    # runs threads one after another: one thread walks a level's tasks there.
+    # Per-task launches are of a fixed size and walk their level's tasks grid-stride, the count read on the
+    # device. The CPU backend runs threads one after another: one thread walks a level's tasks there.
     threads = 1 if device.is_cpu else min(capacity * 3 * MAX_BINS, LEVEL_LAUNCH_THREADS)
-    rounds = []
-    for src in range(2):
-        dst = 1 - src
-        cur, nxt = tasks[src], tasks[dst]
-        rounds.append([
-            (wp.launch(clear_bins, dim=threads, device=device, record_cmd=True,
-                       inputs=[level_counts, 0, threads, bins.count, bins.weight, bins.lo, bins.hi]), True),
-            (wp.launch(bin_references, dim=n, device=device, record_cmd=True,
-                       inputs=[task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo, cur.cell_hi, weights,
-                               bins.count, bins.weight, bins.lo, bins.hi]), False),
-            (wp.launch(choose_splits, dim=threads, device=device, record_cmd=True,
-                       inputs=[level_counts, 0, threads, cur.node, cur.first, cur.last, cur.cell_lo, cur.cell_hi,
-                               bins.count, bins.weight, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children,
-                               node_parent,
-                               leaf_parent, node_counter, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task,
-                               cur.cursor, nxt.node, nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi, small]), True),
-            lambda src=src, dst=dst: (wp.copy(task[dst], task[src]), wp.copy(order[dst], order[src])),
-            (wp.launch(partition_references, dim=n, device=device, record_cmd=True,
-                       inputs=[task[src], order[src], cells, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
-                               cur.split_bin, cur.split_left, cur.child_task, cur.cursor, task[dst], order[dst]]), False),
-        ])
-    level = 0
-    while True:
-        for _ in range(LEVELS_PER_CHECK):
-            if level == MAX_LEVELS:
-                raise RuntimeError(f"build_grid_sah: more than {MAX_LEVELS} levels")
-            for step in rounds[level % 2]:
-                if callable(step):
-                    step()  # references already in leaves keep their place: copied, then the active ones move
-                    continue
-                launch, per_level = step
-                if per_level:
-                    launch.set_param_by_name("level", level)
-                launch.launch()
-            level += 1
-        if int(level_counts[level:level + 1].numpy()[0]) == 0:
-            break
-    # The last level with tasks decides which buffer holds the final order.
-    level = int(np.flatnonzero(level_counts.numpy())[-1]) + 1
-    final_order = order[level % 2]
+
+    def two_levels():
+        """Rounds from buffers 0 to 1 and back, so the order ends in buffer 0 (a round over an empty level
+        copies it across)."""
+        for src in range(2):
+            dst = 1 - src
+            cur, nxt = tasks[src], tasks[dst]
+            wp.launch(clear_bins, dim=threads, device=device,
+                      inputs=[level_counts, loop.state, threads, bins.count, bins.weight, bins.lo, bins.hi])
+            wp.launch(bin_references, dim=n, device=device,
+                      inputs=[level_counts, loop.state, task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo, cur.cell_hi, weights,
+                              bins.count, bins.weight, bins.lo, bins.hi])
+            wp.launch(choose_splits, dim=threads, device=device,
+                      inputs=[level_counts, loop.state, threads, cur.node, cur.first, cur.last, cur.cell_lo,
+                              cur.cell_hi, bins.count, bins.weight, bins.lo, bins.hi, bins.left_cost,
+                              max_leaf_size, children, node_parent, leaf_parent, node_counter, cur.split_axis,
+                              cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.node, nxt.first,
+                              nxt.last, nxt.cell_lo, nxt.cell_hi, small])
+            wp.launch(partition_references, dim=n, device=device,
+                      inputs=[level_counts, loop.state, task[src], order[src], cells, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
+                              cur.split_bin, cur.split_left, cur.child_task, cur.cursor, task[dst], order[dst]])
+            loop.advance()
+
+    loop.run(two_levels, modules=[__name__])
+    final_order = order[0]
     wp.launch(build_small_subtrees, dim=threads, device=device,
-              inputs=[small, threads, final_order, order[1 - level % 2], cells, prim_lo, prim_hi, weights, bins.count,
+              inputs=[small, threads, final_order, order[1], cells, prim_lo, prim_hi, weights, bins.count,
                       bins.weight, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children, node_parent, leaf_parent,
                       node_counter])
+    loop.check()
     node_count = int(node_counter.numpy()[0])
     tree = Bvh2(wp.empty((3 * node_count, 4), dtype=float, device=device), wp.clone(children[:node_count]),
                 wp.clone(final_order), leaf_parent, wp.clone(node_parent[:node_count]),

@@ -6,7 +6,7 @@ independent work in each (Wald et al., "Getting Rid of Packets", 2008; Ylitie et
 Incoherent Ray Traversal on GPUs Through Compressed Wide BVHs", HPG 2017, go to eight with quantised
 boxes).
 
-Collapse (top down, one launch per wide level, as the binary builders' work queues): a wide node starts
+Collapse (top down, one launch per wide level, as the binary builders' work queues, in ``level_loop``): a wide node starts
 from a binary node's two children and repeatedly opens the internal child of largest surface area until
 it has four children or only leaves (the greedy rule of Embree's BVH4 builders). Leaves and the leaf
 order are the binary tree's, so ``prim_order`` and the leaf-ordered triangle corners are shared.
@@ -23,11 +23,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import warp as wp
 
 from ..intrinsics import float_as_int, int_as_float
 from .layout import Bvh2, half_area
+from .level_loop import LEVEL, LevelLoop
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -37,7 +37,6 @@ EMPTY_CHILD = -2147483648  # INT_MIN: no leaf code ~(first << 4 | count - 1) rea
 NO_SOURCE = -1
 MAX_LEVELS = 4096
 LEVEL_LAUNCH_THREADS = 1 << 18
-LEVELS_PER_CHECK = 4
 
 
 @dataclass
@@ -129,11 +128,13 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
 
 
 @wp.kernel
-def collapse_level(level_counts: wp.array(dtype=int), level: int, threads: int, in_wide: wp.array(dtype=int),
+def collapse_level(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), threads: int,
+                   in_wide: wp.array(dtype=int),
                    in_binary: wp.array(dtype=int), children: wp.array(dtype=wp.vec2i),
                    bounds: wp.array(dtype=wp.vec4), nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int),
                    wide_counter: wp.array(dtype=int), out_wide: wp.array(dtype=int),
                    out_binary: wp.array(dtype=int)):
+    level = state[LEVEL]
     for task in range(wp.tid(), level_counts[level], threads):
         collapse_one(in_wide[task], in_binary[task], children, bounds, nodes, sources, wide_counter, out_wide,
                      out_binary, level_counts, level + 1)
@@ -162,25 +163,20 @@ def collapse_to_wide(tree: Bvh2) -> WideBvh4:
     sources = wp.empty(WIDTH * capacity, dtype=int, device=device)
     queues = [(wp.zeros(capacity, dtype=int, device=device), wp.zeros(capacity, dtype=int, device=device))
               for _ in range(2)]
-    level_counts = wp.zeros(MAX_LEVELS + 1, dtype=int, device=device)
-    level_counts[:1].fill_(1)  # queue 0 holds (wide 0, binary root 0)
+    loop = LevelLoop(device, MAX_LEVELS, "collapse_to_wide")  # queue 0 holds (wide 0, binary root 0)
     wide_counter = wp.array([1], dtype=int, device=device)
     threads = 1 if device.is_cpu else min(capacity, LEVEL_LAUNCH_THREADS)
-    launches = [wp.launch(collapse_level, dim=threads, device=device, record_cmd=True,
-                          inputs=[level_counts, 0, threads, queues[p][0], queues[p][1], children, bounds, nodes,
-                                  sources, wide_counter, queues[1 - p][0], queues[1 - p][1]])
-                for p in range(2)]
-    level = 0
-    while True:
-        for _ in range(LEVELS_PER_CHECK):
-            if level == MAX_LEVELS:
-                raise RuntimeError(f"collapse_to_wide: more than {MAX_LEVELS} levels")
-            launches[level % 2].set_param_by_name("level", level)
-            launches[level % 2].launch()
-            level += 1
-        if int(level_counts[level:level + 1].numpy()[0]) == 0:
-            break
-    depth = int(np.flatnonzero(level_counts.numpy())[-1]) + 1
+
+    def two_levels():
+        for p in range(2):
+            wp.launch(collapse_level, dim=threads, device=device,
+                      inputs=[loop.level_counts, loop.state, threads, queues[p][0], queues[p][1], children, bounds,
+                              nodes, sources, wide_counter, queues[1 - p][0], queues[1 - p][1]])
+            loop.advance()
+
+    loop.run(two_levels, modules=[__name__])
+    loop.check()
+    depth = int(loop.state.numpy()[LEVEL])  # the first level without tasks
     count = int(wide_counter.numpy()[0])
     return WideBvh4(wp.clone(nodes[:NODE_ROWS * count]), wp.clone(sources[:WIDTH * count]), depth)
 

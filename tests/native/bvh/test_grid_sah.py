@@ -95,3 +95,16 @@ def test_split_tree_refits_conservatively(device):
     for *_, first, count in host.leaves():
         seen[host.prim_order[first:first + count]] += 1
     assert (seen >= 1).all()
+
+
+@pytest.mark.parametrize("device", devices())
+def test_a_build_deeper_than_its_level_budget_raises(device, monkeypatch):
+    """The device-driven level loop stops at its level budget and says so (no silently partial tree)."""
+    import native.bvh.grid_sah as grid_sah
+
+    lo = wp.array(np.arange(300, dtype=np.float32).repeat(3).reshape(-1, 3), dtype=wp.vec3, device=device)
+    monkeypatch.setattr(grid_sah, "MAX_LEVELS", 3)
+    with pytest.raises(RuntimeError, match="more than 3 levels"):
+        build_grid_sah(lo, lo)
+    monkeypatch.undo()
+    check_tree(build_grid_sah(lo, lo).to_host(), lo.numpy(), lo.numpy())

@@ -1,0 +1,85 @@
+"""Breadth-first build loops (one round of launches per tree level) that run until their work queue is
+empty without the host in between.
+
+Why: a level's launches take microseconds of GPU time once the nodes are many and small, while issuing
+them from Python costs about as much each; reading the queue's length back every level adds a stall.
+So the current level lives on the device (``LevelLoop.state``; kernels read it instead of a launch
+argument), ``advance_level`` moves it on after each round, and on CUDA the whole loop is one CUDA graph
+with a conditional while node (``wp.capture_while``, CUDA 12.4+). Elsewhere the host runs the rounds
+itself, reading the queue only every few levels: a round over an empty level does nothing, so running a
+few too many is harmless.
+
+A round's kernels find their task count at ``level_counts[state[LEVEL]]`` and append the next level's
+tasks at ``level_counts[state[LEVEL] + 1]``; kernels over all references must do nothing but copy when
+that count is zero (after an overflow, references still name tasks that will never run).
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
+LEVEL = 0  # state slots: the level whose tasks the next round processes,
+OVERFLOW = 1  # and 1 once more levels were needed than level_counts holds
+HOST_ROUNDS_PER_CHECK = 4  # without conditional graphs: rounds between two reads of the queue on CUDA
+
+
+@wp.kernel
+def advance_level(level_counts: wp.array(dtype=int), max_levels: int, state: wp.array(dtype=int),
+                  keep_going: wp.array(dtype=wp.int32)):
+    """After a round: step to the next level if this one had tasks, and say whether that one has any."""
+    level = state[LEVEL]
+    if level_counts[level] > 0:
+        if level + 1 >= max_levels:  # park on a level nobody appends to: later rounds find no tasks
+            state[OVERFLOW] = 1
+            state[LEVEL] = max_levels + 1
+            keep_going[0] = 0
+            return
+        level += 1
+        state[LEVEL] = level
+    keep_going[0] = wp.where(level_counts[level] > 0, 1, 0)
+
+
+class LevelLoop:
+    """Device-side level counter and queue lengths for one build; ``run`` drives the rounds."""
+
+    def __init__(self, device, max_levels: int, name: str):
+        self.device = device
+        self.max_levels = max_levels
+        self.name = name
+        # [max_levels] receives the tasks beyond the budget; [max_levels + 1] stays empty (see advance_level)
+        self.level_counts = wp.zeros(max_levels + 2, dtype=int, device=device)
+        self.level_counts[:1].fill_(1)  # the root is level 0's one task
+        self.state = wp.zeros(2, dtype=int, device=device)
+        self.keep_going = wp.ones(1, dtype=wp.int32, device=device)
+
+    def run(self, rounds: Callable[[], None], modules=()) -> None:
+        """Calls ``rounds()`` (which launches one or more levels' rounds, each followed by ``advance``)
+        until the queue is empty. ``modules``: the kernel modules the rounds launch, loaded before a
+        graph capture (no module may be compiled or loaded while one is recorded)."""
+        device = self.device
+        if device.is_cuda and wp.is_conditional_graph_supported():
+            for module in modules:
+                wp.load_module(sys.modules[module] if isinstance(module, str) else module, device=device)
+            wp.load_module(sys.modules[__name__], device=device)
+            with wp.ScopedCapture(device, force_module_load=False) as capture:
+                wp.capture_while(self.keep_going, rounds)
+            wp.capture_launch(capture.graph)
+            return
+        checks = 1 if device.is_cpu else HOST_ROUNDS_PER_CHECK
+        while int(self.keep_going.numpy()[0]) != 0:
+            for _ in range(checks):
+                rounds()
+
+    def advance(self) -> None:
+        wp.launch(advance_level, dim=1, device=self.device,
+                  inputs=[self.level_counts, self.max_levels, self.state, self.keep_going])
+
+    def check(self) -> None:
+        """Raise if the loop stopped for lack of levels (reads the device: call it once the result is needed)."""
+        if int(self.state.numpy()[OVERFLOW]) != 0:
+            raise RuntimeError(f"{self.name}: more than {self.max_levels} levels")
