@@ -53,3 +53,28 @@ def difference_of_products_rounded(a: float, b: float, c: float, d: float) -> fl
     """a*b - c*d with each product rounded on its own: never fused into an FMA, so swapping the two
     products negates the result exactly (what watertight edge functions of a shared edge rely on)."""
     ...
+
+
+@wp.func_native("""
+int* p = wp::address(counter, index);
+#if defined(__CUDA_ARCH__)
+unsigned int lane;
+asm("mov.u32 %0, %%laneid;" : "=r"(lane));
+unsigned int peers = __match_any_sync(__activemask(), (unsigned long long)p);
+unsigned int leader = __ffs(peers) - 1;
+int base = 0;
+if (lane == leader)
+    base = atomicAdd(p, __popc(peers));
+base = __shfl_sync(peers, base, leader);
+return base + __popc(peers & ((1u << lane) - 1u));
+#else
+int old = *p;
+*p = old + 1;
+return old;
+#endif
+""")
+def aggregated_increment(counter: wp.array(dtype=int), index: int) -> int:
+    """``atomic_add(counter, index, 1)``: the old value, each caller a distinct one. The threads of a warp
+    that increment the same counter do it with one atomic (their leader's), and each takes its rank among
+    them: queues and cursors that a whole level appends to stop serialising on one address."""
+    ...

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from ..intrinsics import aggregated_increment
 from .level_loop import LEVEL, LevelLoop
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, half_area
 from .lbvh import build_lbvh, centroid_bounds
@@ -28,7 +29,9 @@ GRID_CELLS = 1024
 MAX_BINS = 16
 NO_TASK = -1
 BIG = 1.0e30
-MAX_LEVELS = 4096  # a level per tree depth; middle splits bound the depth by the reference count
+# A level per tree depth. A build over at most this many references cannot run out of levels (each level
+# shrinks the largest node), so it needs no check on the host; a larger one checks once at its end.
+MAX_LEVELS = 1 << 16
 LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of the per-task launches (grid-stride beyond it)
 # A node of at most this many references is built by one thread, depth first, with the same bins, sweep and
 # (stable) partition as the levels: the deep levels of few references each no longer cost a round of
@@ -103,15 +106,17 @@ def bin_reference(t: int, r: int, cells: wp.array(dtype=wp.vec3i), ref_lo: wp.ar
                   ref_hi: wp.array(dtype=wp.vec3), cl: wp.vec3i, ch: wp.vec3i, ref_weight: wp.array(dtype=int),
                   bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
                   bin_hi: wp.array(dtype=wp.vec3)):
-    """Add reference r to task t's bins (3 axes x MAX_BINS slots from (3 t) MAX_BINS)."""
+    """Add reference r to task t's bins (3 axes x MAX_BINS slots from (3 t) MAX_BINS). Unweighted builds
+    pass no weights (empty ``ref_weight``) and the count array as ``bin_weight``."""
     cell = cells[r]
     lo = ref_lo[r]
     hi = ref_hi[r]
-    weight = ref_weight[r]
+    weighted = ref_weight.shape[0] > 0
     for axis in range(3):
         slot = (t * 3 + axis) * MAX_BINS + bin_of(cell[axis], cl[axis], ch[axis])
-        wp.atomic_add(bin_count, slot, 1)
-        wp.atomic_add(bin_weight, slot, weight)
+        aggregated_increment(bin_count, slot)
+        if weighted:
+            wp.atomic_add(bin_weight, slot, ref_weight[r])
         wp.atomic_min(bin_lo, slot, lo)
         wp.atomic_max(bin_hi, slot, hi)
 
@@ -184,7 +189,7 @@ def link_child(node: int, side: int, c_first: int, size: int, max_leaf_size: int
         children[node, side] = encode_leaf(c_first, size)
         leaf_parent[c_first] = node * 2 + side
         return -1
-    child = wp.atomic_add(node_counter, 0, 1)
+    child = aggregated_increment(node_counter, 0)
     children[node, side] = child
     node_parent[child] = node * 2 + side
     return child
@@ -199,14 +204,14 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
                   node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
                   node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
                   split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
-                  cursor: wp.array2d(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
+                  cursor: wp.array(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
                   next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
                   next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks):
     """SAH sweep over one node's bins; writes its split, its children and the next level's tasks (children
     of at most SMALL_TASK_REFS references go to ``small`` instead, built later by one thread each)."""
-    cursor[t, 0] = 0
-    cursor[t, 1] = 0
+    cursor[2 * t] = 0
+    cursor[2 * t + 1] = 0
     first = task_first[t]
     last = task_last[t]
     cl = task_cell_lo[t]
@@ -227,7 +232,7 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
             child_task[t, side] = NO_TASK
         elif size <= SMALL_TASK_REFS:
             lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
-            k = wp.atomic_add(small.count, 0, 1)
+            k = aggregated_increment(small.count, 0)
             small.node[k] = child
             small.first[k] = c_first
             small.last[k] = c_last
@@ -235,7 +240,7 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
             small.cell_hi[k] = hi_cells
             child_task[t, side] = NO_TASK  # its references are final after this level's partition
         else:
-            slot = wp.atomic_add(level_counts, next_level, 1)
+            slot = aggregated_increment(level_counts, next_level)
             next_node[slot] = child
             next_first[slot] = c_first
             next_last[slot] = c_last
@@ -256,7 +261,7 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
                   node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
                   node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
                   split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
-                  cursor: wp.array2d(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
+                  cursor: wp.array(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
                   next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks):
     level = state[LEVEL]
@@ -274,7 +279,7 @@ def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtyp
                          task_first: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
                          task_cell_hi: wp.array(dtype=wp.vec3i), split_axis: wp.array(dtype=int),
                          split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
-                         child_task: wp.array2d(dtype=int), cursor: wp.array2d(dtype=int),
+                         child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
                          out_task: wp.array(dtype=int), out_order: wp.array(dtype=int)):
     pos = wp.tid()
     t = task[pos]
@@ -293,7 +298,7 @@ def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtyp
         c = cells[r]
         if bin_of(c[axis], task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
             side = 1
-    offset = wp.atomic_add(cursor, t, side, 1)
+    offset = aggregated_increment(cursor, 2 * t + side)
     dest = first + offset + side * split_left[t]
     out_order[dest] = r
     out_task[dest] = child_task[t, side]
@@ -373,8 +378,9 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     check_build_inputs("build_grid_sah", n, max_leaf_size)
     if n < 2:
         return _as_triangles(build_lbvh(prim_lo, prim_hi), ref_triangle)
-    if weights is None:
-        weights = wp.full(n, 1, dtype=int, device=device)
+    unweighted = weights is None
+    if unweighted:
+        weights = wp.empty(0, dtype=int, device=device)
     centroid_lo, centroid_hi = centroid_bounds(prim_lo, prim_hi)
     cells = wp.empty(n, dtype=wp.vec3i, device=device)
     order = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
@@ -384,7 +390,7 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
 
     capacity = n // 2 + 1
     tasks = [_Tasks(capacity, device), _Tasks(capacity, device)]
-    bins = _Bins(capacity, device)
+    bins = _Bins(capacity, device, unweighted)
     children = wp.empty((n - 1, 2), dtype=int, device=device)
     node_parent = wp.empty(n - 1, dtype=int, device=device)
     leaf_parent = wp.full(n, NO_PARENT, dtype=int, device=device)
@@ -410,7 +416,8 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
             wp.launch(clear_bins, dim=threads, device=device,
                       inputs=[level_counts, loop.state, threads, bins.count, bins.weight, bins.lo, bins.hi])
             wp.launch(bin_references, dim=n, device=device,
-                      inputs=[level_counts, loop.state, task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo, cur.cell_hi, weights,
+                      inputs=[level_counts, loop.state, task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo,
+                              cur.cell_hi, weights,
                               bins.count, bins.weight, bins.lo, bins.hi])
             wp.launch(choose_splits, dim=threads, device=device,
                       inputs=[level_counts, loop.state, threads, cur.node, cur.first, cur.last, cur.cell_lo,
@@ -429,12 +436,14 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
               inputs=[small, threads, final_order, order[1], cells, prim_lo, prim_hi, weights, bins.count,
                       bins.weight, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children, node_parent, leaf_parent,
                       node_counter])
-    loop.check()
-    node_count = int(node_counter.numpy()[0])
+    # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
+    node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
     tree = Bvh2(wp.empty((3 * node_count, 4), dtype=float, device=device), wp.clone(children[:node_count]),
                 wp.clone(final_order), leaf_parent, wp.clone(node_parent[:node_count]),
                 wp.empty(2, dtype=wp.vec3, device=device), "grid_sah", n)
     refit_bottom_up(tree, prim_lo, prim_hi)
+    if n > MAX_LEVELS:
+        loop.check()
     return _as_triangles(tree, ref_triangle)
 
 
@@ -466,7 +475,7 @@ class _Tasks:
         self.cell_lo = wp.empty(capacity, dtype=wp.vec3i, device=device)
         self.cell_hi = wp.empty(capacity, dtype=wp.vec3i, device=device)
         self.child_task = wp.empty((capacity, 2), dtype=int, device=device)
-        self.cursor = wp.empty((capacity, 2), dtype=int, device=device)
+        self.cursor = wp.empty(2 * capacity, dtype=int, device=device)  # per task: next slot left, right
 
     def set_root(self, n: int, device) -> None:
         self.node[:1].fill_(0)
@@ -477,10 +486,11 @@ class _Tasks:
 
 
 class _Bins:
-    def __init__(self, capacity: int, device):
+    def __init__(self, capacity: int, device, unweighted: bool):
         size = capacity * 3 * MAX_BINS
         self.count = wp.empty(size, dtype=int, device=device)
-        self.weight = wp.empty(size, dtype=int, device=device)  # SAH weight: references, or a cluster's primitives
+        # SAH weight: a cluster's primitives (HLBVH2's top levels), else the count itself
+        self.weight = self.count if unweighted else wp.empty(size, dtype=int, device=device)
         self.lo = wp.empty(size, dtype=wp.vec3, device=device)
         self.hi = wp.empty(size, dtype=wp.vec3, device=device)
         self.left_cost = wp.empty(size, dtype=float, device=device)

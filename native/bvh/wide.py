@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..intrinsics import float_as_int, int_as_float
+from ..intrinsics import aggregated_increment, float_as_int, int_as_float
 from .layout import Bvh2, half_area
 from .level_loop import LEVEL, LevelLoop
 
@@ -119,8 +119,8 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
             lo, hi = binary_child_box(bounds, e / 2, e % 2)
             code = children[e / 2][e % 2]
             if code >= 0:
-                child = wp.atomic_add(wide_counter, 0, 1)
-                slot = wp.atomic_add(level_counts, out_level, 1)
+                child = aggregated_increment(wide_counter, 0)
+                slot = aggregated_increment(level_counts, out_level)
                 out_wide[slot] = child
                 out_binary[slot] = code
                 code = child

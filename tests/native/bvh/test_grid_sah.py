@@ -103,7 +103,7 @@ def test_a_build_deeper_than_its_level_budget_raises(device, monkeypatch):
     import native.bvh.grid_sah as grid_sah
 
     lo = wp.array(np.arange(300, dtype=np.float32).repeat(3).reshape(-1, 3), dtype=wp.vec3, device=device)
-    monkeypatch.setattr(grid_sah, "MAX_LEVELS", 3)
+    monkeypatch.setattr(grid_sah, "MAX_LEVELS", 3)  # and 300 references: checked
     with pytest.raises(RuntimeError, match="more than 3 levels"):
         build_grid_sah(lo, lo)
     monkeypatch.undo()
