@@ -26,6 +26,7 @@ REPEATS = 5
 EMBREE_CHUNK = 1 << 16  # rays per embreex call when tracing from a thread pool
 LANTERN_BUILDERS = ("lbvh", "hlbvh2", "grid_sah", "grid_sah_split")
 CAMERA_WIDTH, CAMERA_HEIGHT = 1920, 1080
+DIFFUSE_RAYS = 1 << 21  # about a 1080p frame's worth
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
 SCENES = {
     "bunny": lambda: _load("stanford-bunny.obj"),
@@ -69,32 +70,47 @@ def timed(fn, device, repeats=REPEATS):
 
 
 def camera_rays(positions):
-    """A 1080p pinhole camera looking at the mesh's bounds from the front-left-above, fixed."""
+    """A 1080p pinhole camera looking at the broad side of the mesh's bounding box (along its thinnest
+    axis, a little from the side and above, the longest axis across the frame), the frame fitted to the
+    projected box: a frame mostly of background would time misses, not traversal."""
     lo, hi = positions.min(0).astype(np.float64), positions.max(0).astype(np.float64)
     center, radius = 0.5 * (lo + hi), 0.5 * np.linalg.norm(hi - lo)
-    eye = center + radius * np.array([-1.2, -2.0, 1.0])
+    thin, middle, long = np.argsort(hi - lo)
+    axes = np.eye(3)
+    view = axes[thin] + 0.35 * axes[long] + 0.25 * axes[middle]  # from the eye's side towards the centre
+    eye = center - 2.5 * radius * view / np.linalg.norm(view)
     forward = center - eye
     forward /= np.linalg.norm(forward)
-    right = np.cross(forward, [0, 0, 1.0])
+    right = np.cross(forward, axes[middle])
     right /= np.linalg.norm(right)
     up = np.cross(right, forward)
+    rel = positions.astype(np.float64) - eye  # the frame: the vertices' projected extent, 2% margin
+    px, py = rel @ right / (rel @ forward), rel @ up / (rel @ forward)
+    mid_x, mid_y = 0.5 * (px.min() + px.max()), 0.5 * (py.min() + py.max())
+    aspect = CAMERA_WIDTH / CAMERA_HEIGHT
+    half_h = 1.02 * max(0.5 * (py.max() - py.min()), 0.5 * (px.max() - px.min()) / aspect)
     x = (np.arange(CAMERA_WIDTH) + 0.5) / CAMERA_WIDTH * 2 - 1
     y = (np.arange(CAMERA_HEIGHT) + 0.5) / CAMERA_HEIGHT * 2 - 1
-    xx, yy = np.meshgrid(x * 0.45 * CAMERA_WIDTH / CAMERA_HEIGHT, y * 0.45)
+    xx, yy = np.meshgrid(mid_x + x * half_h * aspect, mid_y + y * half_h)
     d = forward + xx.reshape(-1, 1) * right + yy.reshape(-1, 1) * up
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     return np.tile(eye, (len(d), 1)).astype(np.float32), d.astype(np.float32)
 
 
-def diffuse_rays(positions, triangles, o, d, t, tri, seed=7):
-    """One-bounce rays: cosine-distributed about the hit's geometric normal, from the hit points."""
+def diffuse_rays(positions, triangles, o, d, t, tri, seed=7, count=DIFFUSE_RAYS):
+    """``count`` one-bounce rays from the camera rays' hit points (each point in turn, so every point
+    sends count / hits of them), cosine-distributed about the geometric normal: enough rays to fill the
+    GPU, as a path tracer's bounce of a full frame does."""
     rng = np.random.default_rng(seed)
-    hit = tri >= 0
-    p = o[hit] + t[hit, None] * d[hit]
-    a, b, c = (positions[triangles[tri[hit], k]].astype(np.float64) for k in range(3))
+    hits = np.flatnonzero(tri >= 0)
+    if len(hits) == 0:
+        raise ValueError("the camera sees nothing of the mesh: no diffuse rays to make")
+    ray = hits[np.arange(count) % len(hits)]
+    p = o[ray] + t[ray, None] * d[ray]
+    a, b, c = (positions[triangles[tri[ray], k]].astype(np.float64) for k in range(3))
     n = np.cross(b - a, c - a)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-    n = np.where((n * d[hit]).sum(1, keepdims=True) > 0, -n, n)
+    n = np.where((n * d[ray]).sum(1, keepdims=True) > 0, -n, n)
     u1, u2 = rng.random(len(p)), rng.random(len(p))
     r, phi = np.sqrt(u1), 2 * np.pi * u2
     helper = np.where(np.abs(n[:, :1]) > 0.9, [[0, 1.0, 0]], [[1.0, 0, 0]])
@@ -281,6 +297,8 @@ def bench_scene(name, device, kernel, with_embree):
         cam = trace_lantern(device, pool, o, d)
         if ray_sets is None:
             ray_sets = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, cam[1], cam[2])}
+            row["camera_hit_fraction"] = float((cam[2] >= 0).mean())
+            row["diffuse_rays"] = len(ray_sets["diffuse"][0])
         ours[builder] = {"camera": cam, "diffuse": trace_lantern(device, pool, *ray_sets["diffuse"])}
         pool.release()
     reference = None
