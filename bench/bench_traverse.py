@@ -19,7 +19,26 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def measure(version: str, scene: str, builders: list[str], device: str) -> dict:
+def capped_cast_kernel(max_registers: int, block_dim: int, stack_size: int):
+    """The working tree's cast kernel compiled with a register cap (``cast.capped_cast_kernel``), launched
+    with ``block_dim`` threads per block. Returns the kernel and a launcher like ``cast_rays``."""
+    import warp as wp
+
+    from native.trace.cast import capped_cast_kernel as make
+
+    kernel = make(max_registers, stack_size)
+
+    def cast(geo, o, d):
+        n = int(o.shape[0])
+        outs = (wp.empty(n, dtype=float, device=o.device), wp.empty(n, dtype=int, device=o.device),
+                wp.empty(n, dtype=int, device=o.device))
+        wp.launch(kernel, dim=n, inputs=[geo, o, d, 0.0, 1.0e30, 0, *outs], device=o.device, block_dim=block_dim)
+        return outs
+
+    return kernel, cast
+
+
+def measure(version: str, scene: str, builders: list[str], device: str, shapes=()) -> dict:
     """Runs in a child process whose sys.path puts ``version``'s native/ first."""
     import numpy as np
     import warp as wp
@@ -55,6 +74,15 @@ def measure(version: str, scene: str, builders: list[str], device: str) -> dict:
             t, inst, tri = cast_rays(pool.geometry, wo, wd)
             row[f"{builder}_{name}_mrays"] = len(ro) / seconds / 1e6
             row[f"{builder}_{name}_hits"] = int((inst.numpy() >= 0).sum())
+            for max_registers, block_dim, stack_size in shapes:  # same rays and tree, other kernel shapes
+                kernel, cast = capped_cast_kernel(max_registers, block_dim, stack_size)
+                seconds = timed(lambda: cast(pool.geometry, wo, wd), dev)
+                hits = cast(pool.geometry, wo, wd)[1]
+                key = f"{builder}_{name}_r{max_registers}b{block_dim}s{stack_size}"
+                row[key + "_mrays"] = len(ro) / seconds / 1e6
+                row[key + "_hits_equal"] = bool((hits.numpy() == inst.numpy()).all())
+                row.update({f"r{max_registers}b{block_dim}s{stack_size}_{k}": v
+                            for k, v in kernel_resources(kernel, dev).items()})
         pool.release()
     from native.trace.cast import cast_rays_kernel
 
@@ -105,6 +133,8 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", default="dragon")
     parser.add_argument("--builders", default="lbvh")
     parser.add_argument("--device", default="cuda")
+    parser.add_argument("--shapes", default="", help="for the working tree: kernel shapes to time besides "
+                        "the default one, REGISTERSxBLOCKxSTACK (0 registers: no cap), e.g. 64x256x96,0x256x64")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
     parser.add_argument("--child", nargs=2, metavar=("VERSION", "SCENE"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -113,14 +143,16 @@ def main(argv=None) -> int:
         version, scene = args.child
         if version not in (".", "warp"):  # python -m put the repository first on sys.path: this version wins
             sys.path.insert(0, str((REPO / version).resolve()))
-        row = warp_row(scene, args.device) if version == "warp" else measure(version, scene, builders, args.device)
+        shapes = [tuple(int(v) for v in s.split("x")) for s in args.shapes.split(",") if s] if version == "." else []
+        row = warp_row(scene, args.device) if version == "warp" else measure(version, scene, builders, args.device,
+                                                                            shapes)
         print("ROW " + json.dumps(row), flush=True)
         return 0
     rows = []
     for scene in args.scenes.split(","):
         for version in ["warp", *[v for v in args.versions.split(",") if v]]:
             proc = subprocess.run([sys.executable, "-m", "bench.bench_traverse", "--child", version, scene,
-                                   "--builders", args.builders, "--device", args.device],
+                                   "--builders", args.builders, "--device", args.device, "--shapes", args.shapes],
                                   cwd=REPO, capture_output=True, text=True)
             lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("ROW ")]
             if proc.returncode or not lines:
@@ -142,6 +174,8 @@ def main(argv=None) -> int:
                      for b in builders]
         cells.append(f"{r.get('registers', '-')}, {r.get('local_bytes', '-')}")
         print(f"{r['scene']} | {r['version']} | " + " | ".join(cells))
+        for key in sorted(k for k in r if k.endswith("_mrays") and "_r" in k and k.count("_") >= 3):
+            print(f"    {key}: {r[key]:.4g} Mrays/s (hits equal: {r[key[:-6] + '_hits_equal']})")
     return 0
 
 

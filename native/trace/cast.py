@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .traverse import SceneGeometry, trace_ray, trace_ray_counting
+from .traverse import STACK_SIZE, SceneGeometry, make_trace_ray, trace_ray, trace_ray_counting
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -19,6 +19,25 @@ def cast_rays_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), direc
     t_out[i] = hit.t
     instance_out[i] = hit.instance
     triangle_out[i] = hit.triangle
+
+
+def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE):
+    """``cast_rays_kernel`` compiled with at most ``max_registers`` registers per thread (CUDA; 0: no cap):
+    more resident warps to hide incoherent rays' memory latency, at the price of spills; and with another
+    traversal stack size. For measuring kernel shapes."""
+    trace = trace_ray if stack_size == STACK_SIZE else make_trace_ray(False, stack_size)
+
+    def cast_capped(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
+                    t_min: float, t_max: float, any_hit: int, t_out: wp.array(dtype=float),
+                    instance_out: wp.array(dtype=int), triangle_out: wp.array(dtype=int)):
+        i = wp.tid()
+        hit = trace(geo, origins[i], directions[i], t_min, t_max, any_hit != 0)
+        t_out[i] = hit.t
+        instance_out[i] = hit.instance
+        triangle_out[i] = hit.triangle
+
+    return wp.kernel(cast_capped, cuda_max_registers=max_registers if max_registers > 0 else None,
+                     module="unique", enable_backward=False)
 
 
 @wp.kernel

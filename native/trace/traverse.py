@@ -155,9 +155,11 @@ def order_pair(ta: float, ca: int, tb: float, cb: int):
     return ta, ca, tb, cb
 
 
-def make_trace_ray(counting: bool):
+def make_trace_ray(counting: bool, stack_size: int = STACK_SIZE):
     """The traversal, specialised at code generation: with ``counting`` it also tallies the nodes visited
-    and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish."""
+    and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish.
+    ``stack_size`` other than STACK_SIZE is for measuring what the stack costs (scenes are checked
+    against STACK_SIZE only)."""
 
     @wp.func
     def trace_ray(geo: SceneGeometry, origin: wp.vec3, direction: wp.vec3, t_min: float, t_max: float,
@@ -170,7 +172,7 @@ def make_trace_ray(counting: bool):
         hit = Hit()
         hit.t = t_max
         hit.instance = NO_HIT
-        stack = wp.zeros(shape=STACK_SIZE, dtype=int)
+        stack = wp.zeros(shape=stack_size, dtype=int)
         sp = int(0)
         world = make_ray_frame(origin, direction)
         node = int(0)
