@@ -28,5 +28,6 @@ if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
   # The working tree first: a run cut short by its timeout still has the current version.
   timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions ".,${versions}" \
     --scenes "${GPU_VARIANT_SCENES:-dragon}" --builders "${GPU_VARIANT_BUILDERS:-lbvh,grid_sah}" --out "$out" \
+    --shapes "${GPU_VARIANT_SHAPES:-}" \
     2>&1 | tee "$out/traverse_table.txt"
 fi
