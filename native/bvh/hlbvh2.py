@@ -13,7 +13,9 @@ Steps (each a named launch, see ``build_hlbvh2``):
    the grid-binned SAH builder (``grid_sah``) over cluster boxes, whose bins are filled by all clusters in
    parallel (a first version let one thread bin a task's clusters: 21 ms of the dragon's build on an H200).
 5. Graft: the top tree's leaves point at the cluster roots; radix-tree nodes above the clusters become
-   unreachable (parent link -1, as inside LBVH's collapsed leaves). Boxes last (``refit.propagate_bounds``).
+   unreachable (parent link -1, as inside LBVH's collapsed leaves). With leaves of several primitives
+   (``max_leaf_size``, the paper's trees), the unreachable nodes are dropped (``compact``) before any box
+   is allocated. Boxes last (``refit.propagate_bounds``).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
+from .compact import compact_nodes
 from .grid_sah import build_grid_sah
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, leaf_first
 from .lbvh import build_lbvh, emit_hierarchy, karras_node, sorted_morton_codes
@@ -195,17 +198,24 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     del keys
     prim_order = wp.clone(order[:n])
     del order
-    node_count = capacity
+    compact_phase = 0
+    if max_leaf_size > 1:  # most radix-tree nodes lie inside leaves now: keep only the reachable ones
+        compact_report = []
+        children, node_parent = compact_nodes(children, node_parent, leaf_parent, compact_report)
+        compact_phase = (compact_report[0] + _bytes(prim_order, leaf_parent, cluster_first, cluster_last, cluster_lo,
+                                                    cluster_hi) + capacity * 12)  # the input children, parents
+    node_count = int(children.shape[0])
     bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
+    name = "hlbvh2" if max_leaf_size == 1 else f"hlbvh2_{max_leaf_size}"
     tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, wp.empty(2, dtype=wp.vec3, device=device),
-                "hlbvh2", n)
+                name, n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     if report is not None:
         # Peak over the build's phases of everything alive besides the inputs: clustering; the levels; the
         # finished tree while its boxes are propagated (one arrival counter per node).
         boxes_phase = tree.nbytes + 4 * node_count + _bytes(cluster_first, cluster_last, cluster_lo, cluster_hi)
-        report.append(BuildReport(max(clusters_phase, levels_phase, boxes_phase), tree.nbytes, clusters,
-                                  tree_depth(tree)))
+        report.append(BuildReport(max(clusters_phase, levels_phase, compact_phase, boxes_phase), tree.nbytes,
+                                  clusters, tree_depth(tree)))
     return tree
 
 

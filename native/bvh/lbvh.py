@@ -14,6 +14,7 @@ import numpy as np
 import warp as wp
 
 from ..intrinsics import count_leading_zeros
+from .compact import compact_nodes
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
 from .refit import refit_bottom_up
 
@@ -193,6 +194,11 @@ def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAUL
         wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, max_leaf_size, children, node_parent, leaf_parent],
                   device=device)
     prim_order = wp.clone(values[:n])
-    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, root_box, "lbvh" if max_leaf_size == 1 else f"lbvh{max_leaf_size}", n)
+    if max_leaf_size > 1 and n > 1:  # most nodes lie inside leaves: keep only the reachable ones
+        del keys, values, bounds
+        children, node_parent = compact_nodes(children, node_parent, leaf_parent)
+        bounds = wp.empty((3 * int(children.shape[0]), 4), dtype=float, device=device)
+    name = "lbvh" if max_leaf_size == 1 else f"lbvh{max_leaf_size}"
+    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, root_box, name, n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     return tree

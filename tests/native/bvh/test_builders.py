@@ -46,7 +46,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "grid_sah"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah"])
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
     positions, triangles = CASES[case](rng)
@@ -56,7 +56,7 @@ def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "grid_sah"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah"])
 def test_refit_matches_a_fresh_bound_computation(device, builder, rng):
     """After vertices move, refit boxes must contain the moved triangles and be tight at the root."""
     positions, triangles = displaced_grid(30)
@@ -105,10 +105,31 @@ def test_tree_depth_counts_internal_nodes_on_the_longest_path():
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "grid_sah"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah"])
 def test_device_sah_cost_matches_the_float64_host_cost(device, builder):
     from native.bvh.refit import sah_cost_on_device
 
     positions, triangles = displaced_grid(40)
     *_, tree = build_on(device, positions, triangles, builder)
     assert sah_cost_on_device(tree) == pytest.approx(sah_cost(tree.to_host()), rel=1e-5)
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("builder", ["lbvh4", "hlbvh2_4"])
+def test_multi_primitive_leaves_leave_no_unreachable_nodes(device, builder, rng):
+    """Compaction keeps exactly the nodes a ray can reach, root first, with parent links that match."""
+    from native.bvh.layout import reachable_nodes
+
+    positions, triangles = displaced_grid(100)  # 20K triangles, dozens per 15-bit cluster
+    *_, tree = build_on(device, positions, triangles, builder)
+    host = tree.to_host()
+    node_parent = tree.node_parent.numpy()
+    reached = reachable_nodes(host)
+    assert len(reached) == host.children.shape[0] < len(triangles) // 2
+    for node in reached[1:]:
+        parent, side = divmod(int(node_parent[node]), 2)
+        assert host.children[parent, side] == node
+    assert node_parent[0] == -1
+    leaves = [c for c in host.children.ravel() if c < 0]
+    counts = [((~c) & 15) + 1 for c in leaves]
+    assert sum(counts) == len(triangles) and max(counts) <= 4 and np.mean(counts) > 2
