@@ -24,7 +24,7 @@ from native.device import describe, pick_device
 
 REPEATS = 5
 EMBREE_CHUNK = 1 << 16  # rays per embreex call when tracing from a thread pool
-LANTERN_BUILDERS = ("lbvh", "hlbvh2", "grid_sah", "grid_sah_split")
+LANTERN_BUILDERS = ("lbvh", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_split")
 CAMERA_WIDTH, CAMERA_HEIGHT = 1920, 1080
 DIFFUSE_RAYS = 1 << 21  # about a 1080p frame's worth
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
@@ -145,8 +145,9 @@ def lantern_side(device, positions, triangles, builder="lbvh"):
     return build_s, collapse_s, pool, sah
 
 
-def hlbvh2_memory(device, positions, triangles):
-    """Peak temporary and finished-tree megabytes of one HLBVH2 build, as the paper's Table 1 reports."""
+def hlbvh2_memory(device, positions, triangles, max_leaf_size=1):
+    """Peak temporary and finished-tree megabytes of one HLBVH2 build, as the paper's Table 1 reports; the
+    tree also without the parent links kept for refits (what traversal reads: boxes, children, order)."""
     import warp as wp
 
     from native.bvh import triangle_bounds
@@ -155,10 +156,12 @@ def hlbvh2_memory(device, positions, triangles):
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     report = []
-    build_hlbvh2(*triangle_bounds(pos, tri), report=report)
+    tree = build_hlbvh2(*triangle_bounds(pos, tri), max_leaf_size=max_leaf_size, report=report)
     r = report[0]
-    return {"hlbvh2_peak_temp_mb": r.peak_temporary_bytes / 1e6, "hlbvh2_tree_mb": r.tree_bytes / 1e6,
-            "hlbvh2_clusters": r.clusters, "hlbvh2_levels": r.levels}
+    name = "hlbvh2" if max_leaf_size == 1 else f"hlbvh2_{max_leaf_size}"
+    traversed = tree.bounds.capacity + tree.children.capacity + tree.prim_order.capacity
+    return {f"{name}_peak_temp_mb": r.peak_temporary_bytes / 1e6, f"{name}_tree_mb": r.tree_bytes / 1e6,
+            f"{name}_traversed_tree_mb": traversed / 1e6, f"{name}_clusters": r.clusters, f"{name}_levels": r.levels}
 
 
 def trace_lantern(device, pool, o, d):
@@ -292,8 +295,8 @@ def bench_scene(name, device, kernel, with_embree):
         build_s, collapse_s, pool, sah = lantern_side(device, positions, triangles, builder)
         row[f"lantern_{builder}_build_ms"], row[f"lantern_{builder}_sah"] = 1e3 * build_s, sah
         row[f"lantern_{builder}_wide_collapse_ms"] = 1e3 * collapse_s
-        if builder == "hlbvh2":
-            row.update(hlbvh2_memory(device, positions, triangles))
+        if builder.startswith("hlbvh2"):
+            row.update(hlbvh2_memory(device, positions, triangles, 4 if builder == "hlbvh2_4" else 1))
         cam = trace_lantern(device, pool, o, d)
         if ray_sets is None:
             ray_sets = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, cam[1], cam[2])}
@@ -341,7 +344,8 @@ def print_table(rows):
                  (f"lantern_{b}_diffuse_nodes_per_ray", "{:.1f}"), (f"lantern_{b}_diffuse_triangles_per_ray", "{:.2f}")]
     cols += [("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"), ("warp_lbvh_camera_mrays", "{:.1f}"),
              ("warp_sah_camera_mrays", "{:.1f}"), ("warp_lbvh_diffuse_mrays", "{:.1f}"),
-             ("warp_sah_diffuse_mrays", "{:.1f}"), ("hlbvh2_peak_temp_mb", "{:.0f}"), ("hlbvh2_tree_mb", "{:.0f}"),
+             ("warp_sah_diffuse_mrays", "{:.1f}"), ("hlbvh2_peak_temp_mb", "{:.1f}"), ("hlbvh2_tree_mb", "{:.1f}"),
+             ("hlbvh2_4_peak_temp_mb", "{:.1f}"), ("hlbvh2_4_tree_mb", "{:.1f}"), ("hlbvh2_4_traversed_tree_mb", "{:.1f}"),
              ("embree_build_ms", "{:.0f}"), ("embree_camera_mrays", "{:.1f}"), ("embree_diffuse_mrays", "{:.1f}"),
              ("viewport_first_pass_ms", "{:.1f}")]
     cols = [c for c in cols if any(c[0] in r for r in rows)]
