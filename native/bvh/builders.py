@@ -25,6 +25,7 @@ BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
     # Leaves of up to four primitives, as the paper's trees: a third of the nodes and memory.
     "hlbvh2_4": lambda lo, hi: build_hlbvh2(lo, hi, max_leaf_size=4),
     "grid_sah": build_grid_sah,  # Garanzha et al. CGI 2011: binned SAH on a uniform grid's cell planes
+    "grid_sah_4": lambda lo, hi: build_grid_sah(lo, hi, max_leaf_size=4),  # nodes of up to four become leaves
 }
 # Builders that split triangles into several references: (positions, triangles, budget) → Bvh2.
 SPLITTING_BUILDERS = ("grid_sah_split",)

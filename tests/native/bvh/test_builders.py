@@ -46,7 +46,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4"])
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
     positions, triangles = CASES[case](rng)
@@ -56,7 +56,7 @@ def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4"])
 def test_refit_matches_a_fresh_bound_computation(device, builder, rng):
     """After vertices move, refit boxes must contain the moved triangles and be tight at the root."""
     positions, triangles = displaced_grid(30)
@@ -105,7 +105,7 @@ def test_tree_depth_counts_internal_nodes_on_the_longest_path():
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4"])
 def test_device_sah_cost_matches_the_float64_host_cost(device, builder):
     from native.bvh.refit import sah_cost_on_device
 
@@ -115,7 +115,7 @@ def test_device_sah_cost_matches_the_float64_host_cost(device, builder):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh4", "hlbvh2_4"])
+@pytest.mark.parametrize("builder", ["lbvh4", "hlbvh2_4", "grid_sah_4"])
 def test_multi_primitive_leaves_leave_no_unreachable_nodes(device, builder, rng):
     """Compaction keeps exactly the nodes a ray can reach, root first, with parent links that match."""
     from native.bvh.layout import reachable_nodes

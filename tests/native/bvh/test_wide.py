@@ -53,7 +53,7 @@ def check_wide(tree, wide):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4"])
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_wide_tree_reaches_every_leaf_once_with_the_binary_boxes(device, builder, case, rng):
     positions, triangles = CASES[case](rng)
