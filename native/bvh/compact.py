@@ -20,26 +20,29 @@ wp.set_module_options({"enable_backward": False})  # forward kernels only: no ad
 
 
 @wp.kernel
-def mark_reachable(node_parent: wp.array(dtype=int), reachable: wp.array(dtype=int)):
+def mark_reachable(node_parent: wp.array(dtype=int)):
+    """In place: node_parent becomes 1 for a kept node, 0 for an unreachable one."""
     i = wp.tid()
-    reachable[i] = wp.where(i == 0 or node_parent[i] != NO_PARENT, 1, 0)
+    node_parent[i] = wp.where(i == 0 or node_parent[i] != NO_PARENT, 1, 0)
 
 
 @wp.kernel
-def renumber_nodes(children: wp.array2d(dtype=int), reachable: wp.array(dtype=int),
-                   new_index: wp.array(dtype=int), out_children: wp.array2d(dtype=int),
-                   out_node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int)):
-    """Node i (if kept) moves to new_index[i]; its children follow, and their parent links with them."""
+def renumber_nodes(children: wp.array2d(dtype=int), kept_through: wp.array(dtype=int),
+                   out_children: wp.array2d(dtype=int), out_node_parent: wp.array(dtype=int),
+                   leaf_parent: wp.array(dtype=int)):
+    """Node i, if kept, moves to kept_through[i] - 1 (an inclusive prefix sum of the kept flags); its
+    children follow, and their parent links with them."""
     i = wp.tid()
-    if reachable[i] == 0:
-        return
-    j = new_index[i]
+    j = kept_through[i] - 1
+    if i > 0:
+        if kept_through[i - 1] == kept_through[i]:
+            return
     if i == 0:
         out_node_parent[0] = NO_PARENT
     for side in range(2):
         child = children[i, side]
         if child >= 0:
-            moved = new_index[child]
+            moved = kept_through[child] - 1
             out_children[j, side] = moved
             out_node_parent[moved] = j * 2 + side
         else:
@@ -47,21 +50,26 @@ def renumber_nodes(children: wp.array2d(dtype=int), reachable: wp.array(dtype=in
             leaf_parent[leaf_first(child)] = j * 2 + side
 
 
-def compact_nodes(children: wp.array, node_parent: wp.array, leaf_parent: wp.array,
-                  report: list | None = None) -> tuple[wp.array, wp.array]:
+def compact_nodes(parts: list, leaf_parent: wp.array, report: list | None = None) -> tuple[wp.array, wp.array]:
     """(children, node_parent) of the reachable nodes only, renumbered; ``leaf_parent`` is rewritten in
-    place. With ``report``, appends the bytes this step holds at its peak besides its inputs."""
+    place. ``parts`` = [children, node_parent] is emptied: this step owns them, so the parent links (reused
+    for the kept flags) and the old children are freed as soon as they are read. With ``report``, appends
+    the bytes held at this step's peak, its inputs included."""
+    children, node_parent = parts
+    parts.clear()
     device = children.device
     count = int(children.shape[0])
-    reachable = wp.empty(count, dtype=int, device=device)
-    new_index = wp.empty(count, dtype=int, device=device)
-    wp.launch(mark_reachable, dim=count, inputs=[node_parent, reachable], device=device)
-    wp.utils.array_scan(reachable, new_index, inclusive=False)
-    kept = int(new_index[count - 1:count].numpy()[0]) + int(reachable[count - 1:count].numpy()[0])
+    wp.launch(mark_reachable, dim=count, inputs=[node_parent], device=device)
+    kept_through = wp.empty(count, dtype=int, device=device)
+    wp.utils.array_scan(node_parent, kept_through, inclusive=True)
+    peak = children.capacity + node_parent.capacity + kept_through.capacity
+    del node_parent
+    kept = int(kept_through[count - 1:count].numpy()[0])
     out_children = wp.empty((kept, 2), dtype=int, device=device)
     out_node_parent = wp.empty(kept, dtype=int, device=device)
     wp.launch(renumber_nodes, dim=count, device=device,
-              inputs=[children, reachable, new_index, out_children, out_node_parent, leaf_parent])
+              inputs=[children, kept_through, out_children, out_node_parent, leaf_parent])
     if report is not None:
-        report.append(reachable.capacity + new_index.capacity + out_children.capacity + out_node_parent.capacity)
+        report.append(max(peak, children.capacity + kept_through.capacity + out_children.capacity
+                          + out_node_parent.capacity))
     return out_children, out_node_parent

@@ -426,8 +426,9 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                               cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.node, nxt.first,
                               nxt.last, nxt.cell_lo, nxt.cell_hi, small])
             wp.launch(partition_references, dim=n, device=device,
-                      inputs=[level_counts, loop.state, task[src], order[src], cells, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
-                              cur.split_bin, cur.split_left, cur.child_task, cur.cursor, task[dst], order[dst]])
+                      inputs=[level_counts, loop.state, task[src], order[src], cells, cur.first, cur.cell_lo,
+                              cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task, cur.cursor,
+                              task[dst], order[dst]])
             loop.advance()
 
     loop.run(two_levels, modules=[__name__])

@@ -27,7 +27,7 @@ import warp as wp
 from .compact import compact_nodes
 from .grid_sah import build_grid_sah
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, leaf_first
-from .lbvh import build_lbvh, emit_hierarchy, karras_node, sorted_morton_codes
+from .lbvh import SORT_PEAK_BYTES_PER_PRIM, build_lbvh, emit_hierarchy, karras_node, sorted_morton_codes
 from .refit import refit_bottom_up, tree_depth
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -196,14 +196,16 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     levels_phase = _bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, children, node_parent,
                           leaf_parent) + top_phase
     del keys
-    prim_order = wp.clone(order[:n])
+    prim_order = order
     del order
     compact_phase = 0
     if max_leaf_size > 1:  # most radix-tree nodes lie inside leaves now: keep only the reachable ones
         compact_report = []
-        children, node_parent = compact_nodes(children, node_parent, leaf_parent, compact_report)
-        compact_phase = (compact_report[0] + _bytes(prim_order, leaf_parent, cluster_first, cluster_last, cluster_lo,
-                                                    cluster_hi) + capacity * 12)  # the input children, parents
+        parts = [children, node_parent]
+        del children, node_parent
+        children, node_parent = compact_nodes(parts, leaf_parent, compact_report)
+        compact_phase = compact_report[0] + _bytes(prim_order, leaf_parent, cluster_first, cluster_last, cluster_lo,
+                                                   cluster_hi)
     node_count = int(children.shape[0])
     bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
     name = "hlbvh2" if max_leaf_size == 1 else f"hlbvh2_{max_leaf_size}"
@@ -211,11 +213,13 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                 name, n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     if report is not None:
-        # Peak over the build's phases of everything alive besides the inputs: clustering; the levels; the
-        # finished tree while its boxes are propagated (one arrival counter per node).
+        # Peak over the build's phases of everything alive besides the inputs: the sort; clustering; the
+        # levels; compaction; the finished tree while its boxes are propagated (one arrival counter per node).
+        # (The radix sort's own temporary storage inside Warp is not counted.)
         boxes_phase = tree.nbytes + 4 * node_count + _bytes(cluster_first, cluster_last, cluster_lo, cluster_hi)
-        report.append(BuildReport(max(clusters_phase, levels_phase, compact_phase, boxes_phase), tree.nbytes,
-                                  clusters, tree_depth(tree)))
+        sort_phase = SORT_PEAK_BYTES_PER_PRIM * n
+        report.append(BuildReport(max(sort_phase, clusters_phase, levels_phase, compact_phase, boxes_phase),
+                                  tree.nbytes, clusters, tree_depth(tree)))
     return tree
 
 

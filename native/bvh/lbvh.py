@@ -160,15 +160,20 @@ def centroid_bounds(prim_lo: wp.array, prim_hi: wp.array) -> tuple[wp.array, wp.
     return lo, hi
 
 
+SORT_PEAK_BYTES_PER_PRIM = 20  # sorted_morton_codes at its peak: keys and ids [2P] each, plus one [P] copy
+
+
 def sorted_morton_codes(prim_lo: wp.array, prim_hi: wp.array) -> tuple[wp.array, wp.array]:
-    """(codes, primitive ids), both int32 [2P] (the radix sort's scratch half), sorted by code in [:P]."""
+    """(codes, primitive ids), both int32 [P], sorted by code. The sort needs [2P] arrays (its scratch
+    half); the results are copied out so the scratch is freed before the hierarchy is built."""
     device, n = prim_lo.device, int(prim_lo.shape[0])
     keys = wp.empty(2 * n, dtype=int, device=device)
     values = wp.empty(2 * n, dtype=int, device=device)
     lo, hi = centroid_bounds(prim_lo, prim_hi)
     wp.launch(compute_morton_codes, dim=n, inputs=[prim_lo, prim_hi, lo, hi, keys, values], device=device)
     wp.utils.radix_sort_pairs(keys, values, n)
-    return keys, values
+    keys = wp.clone(keys[:n])
+    return keys, wp.clone(values[:n])
 
 
 def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAULT_MAX_LEAF_SIZE) -> Bvh2:
@@ -193,10 +198,12 @@ def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAUL
         leaf_parent.fill_(NO_PARENT)
         wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, max_leaf_size, children, node_parent, leaf_parent],
                   device=device)
-    prim_order = wp.clone(values[:n])
+    prim_order = values
     if max_leaf_size > 1 and n > 1:  # most nodes lie inside leaves: keep only the reachable ones
         del keys, values, bounds
-        children, node_parent = compact_nodes(children, node_parent, leaf_parent)
+        parts = [children, node_parent]
+        del children, node_parent
+        children, node_parent = compact_nodes(parts, leaf_parent)
         bounds = wp.empty((3 * int(children.shape[0]), 4), dtype=float, device=device)
     name = "lbvh" if max_leaf_size == 1 else f"lbvh{max_leaf_size}"
     tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, root_box, name, n)
