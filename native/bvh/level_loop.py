@@ -17,6 +17,7 @@ that count is zero (after an overflow, references still name tasks that will nev
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Callable
 
 import warp as wp
@@ -44,6 +45,14 @@ def advance_level(level_counts: wp.array(dtype=int), max_levels: int, state: wp.
     keep_going[0] = wp.where(level_counts[level] > 0, 1, 0)
 
 
+_loaded: set = set()  # (module name, device) loaded before a capture
+_graphs_failed: dict = {}  # device alias → the error of a capture that failed there (not tried again)
+
+
+def _graphs_usable(device) -> bool:
+    return device.alias not in _graphs_failed and wp.is_conditional_graph_supported()
+
+
 class LevelLoop:
     """Device-side level counter and queue lengths for one build; ``run`` drives the rounds."""
 
@@ -59,17 +68,23 @@ class LevelLoop:
 
     def run(self, rounds: Callable[[], None], modules=()) -> None:
         """Calls ``rounds()`` (which launches one or more levels' rounds, each followed by ``advance``)
-        until the queue is empty. ``modules``: the kernel modules the rounds launch, loaded before a
-        graph capture (no module may be compiled or loaded while one is recorded)."""
+        until the queue is empty. ``modules``: names of the kernel modules the rounds launch, loaded before
+        a graph capture (no module may be compiled or loaded while one is recorded)."""
         device = self.device
-        if device.is_cuda and wp.is_conditional_graph_supported():
-            for module in modules:
-                wp.load_module(sys.modules[module] if isinstance(module, str) else module, device=device)
-            wp.load_module(sys.modules[__name__], device=device)
-            with wp.ScopedCapture(device, force_module_load=False) as capture:
-                wp.capture_while(self.keep_going, rounds)
-            wp.capture_launch(capture.graph)
-            return
+        if device.is_cuda and _graphs_usable(device):
+            for module in (*modules, __name__):
+                if (module, device.alias) not in _loaded:
+                    wp.load_module(sys.modules[module], device=device)
+                    _loaded.add((module, device.alias))
+            try:
+                with wp.ScopedCapture(device, force_module_load=False) as capture:
+                    wp.capture_while(self.keep_going, rounds)
+            except Exception as error:  # nothing ran while recording: the host loop below starts afresh
+                _graphs_failed[device.alias] = error
+                warnings.warn(f"{self.name}: CUDA graph capture failed ({error}); building with host-driven levels")
+            else:
+                wp.capture_launch(capture.graph)
+                return
         checks = 1 if device.is_cpu else HOST_ROUNDS_PER_CHECK
         while int(self.keep_going.numpy()[0]) != 0:
             for _ in range(checks):
