@@ -356,6 +356,29 @@ def print_table(rows):
                 print(f"   {c:32s} {f.format(r[c])}")
 
 
+def print_build_vs_trace(rows):
+    """The issue's table: per scene and builder, build time against closest-hit trace speed."""
+    print("\nscene | triangles | builder | build ms | SAH | camera Mrays/s | diffuse Mrays/s | diffuse nodes / "
+          "triangles per ray | rays disagreeing with the reference")
+    for r in rows:
+        lead = f"{r['scene']} | {r['triangles']:,}"
+        for b in LANTERN_BUILDERS:
+            if f"lantern_{b}_build_ms" not in r:
+                continue
+            p = f"lantern_{b}_"
+            disagree = max(r.get(p + "camera_disagree", 0.0), r.get(p + "diffuse_disagree", 0.0))
+            print(f"{lead} | {b} | {r[p + 'build_ms']:.2f} | {r[p + 'sah']:.1f} | {r[p + 'camera_mrays']:.4g} | "
+                  f"{r[p + 'diffuse_mrays']:.4g} | {r[p + 'diffuse_nodes_per_ray']:.1f} / "
+                  f"{r[p + 'diffuse_triangles_per_ray']:.2f} | {disagree:.1e}")
+        for c in ("lbvh", "sah"):
+            if f"warp_{c}_build_ms" in r:
+                print(f"{lead} | warp wp.Mesh {c} | {r[f'warp_{c}_build_ms']:.2f} | - | "
+                      f"{r[f'warp_{c}_camera_mrays']:.4g} | {r[f'warp_{c}_diffuse_mrays']:.4g} | - | -")
+        if "embree_build_ms" in r:
+            print(f"{lead} | embree ({r['embree_threads']} CPU threads) | {r['embree_build_ms']:.0f} | - | "
+                  f"{r['embree_camera_mrays']:.4g} | {r['embree_diffuse_mrays']:.4g} | - | reference")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="build.py bench")
     parser.add_argument("--device", default="auto")
@@ -376,6 +399,7 @@ def main(argv=None) -> int:
         (out / "bench_bvh.json").write_text(json.dumps({"commit": commit, "device": describe(device),
                                                         "date": time.strftime("%Y-%m-%d"), "rows": rows}, indent=1))
     print_table(rows)
+    print_build_vs_trace(rows)
     return 0
 
 
