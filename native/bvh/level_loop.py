@@ -16,6 +16,7 @@ that count is zero (after an overflow, references still name tasks that will nev
 
 from __future__ import annotations
 
+import os
 import sys
 import warnings
 from typing import Callable
@@ -49,8 +50,13 @@ _loaded: set = set()  # (module name, device) loaded before a capture
 _graphs_failed: dict = {}  # device alias → the error of a capture that failed there (not tried again)
 
 
+# "graph" (default) or "host": how CUDA builds drive their levels; host-driven is kept for measuring the
+# two against each other (LANTERN_LEVEL_LOOP=host) and for drivers without conditional graph nodes.
+LOOP_MODE = os.environ.get("LANTERN_LEVEL_LOOP", "graph")
+
+
 def _graphs_usable(device) -> bool:
-    return device.alias not in _graphs_failed and wp.is_conditional_graph_supported()
+    return LOOP_MODE == "graph" and device.alias not in _graphs_failed and wp.is_conditional_graph_supported()
 
 
 class LevelLoop:
