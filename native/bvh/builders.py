@@ -12,6 +12,7 @@ import warp as wp
 from .grid_sah import build_grid_sah
 from .hlbvh2 import build_hlbvh2
 from .layout import Bvh2
+from .leaves import collapse_leaves
 from .lbvh import build_lbvh
 from .refit import compute_triangle_bounds
 from .triangle_split import split_triangles
@@ -25,7 +26,8 @@ BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
     # Leaves of up to four primitives, as the paper's trees: a third of the nodes and memory.
     "hlbvh2_4": lambda lo, hi: build_hlbvh2(lo, hi, max_leaf_size=4),
     "grid_sah": build_grid_sah,  # Garanzha et al. CGI 2011: binned SAH on a uniform grid's cell planes
-    "grid_sah_4": lambda lo, hi: build_grid_sah(lo, hi, max_leaf_size=4),  # nodes of up to four become leaves
+    # Subtrees of up to four primitives become leaves where the SAH says so (bvh/leaves.py).
+    "grid_sah_4": lambda lo, hi: collapse_leaves(build_grid_sah(lo, hi), lo, hi, 4),
 }
 # Builders that split triangles into several references: (positions, triangles, budget) → Bvh2.
 SPLITTING_BUILDERS = ("grid_sah_split",)

@@ -115,9 +115,11 @@ def test_device_sah_cost_matches_the_float64_host_cost(device, builder):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh4", "hlbvh2_4", "grid_sah_4"])
-def test_multi_primitive_leaves_leave_no_unreachable_nodes(device, builder, rng):
-    """Compaction keeps exactly the nodes a ray can reach, root first, with parent links that match."""
+@pytest.mark.parametrize("builder, most_nodes, least_mean_leaf", [("lbvh4", 0.5, 2.0), ("hlbvh2_4", 0.5, 2.0),
+                                                                  ("grid_sah_4", 0.75, 1.3)])
+def test_multi_primitive_leaves_leave_no_unreachable_nodes(device, builder, most_nodes, least_mean_leaf, rng):
+    """Compaction keeps exactly the nodes a ray can reach, root first, with parent links that match.
+    (Ranges of up to four all become leaves; the SAH-chosen ones, grid_sah_4, only where cheaper.)"""
     from native.bvh.layout import reachable_nodes
 
     positions, triangles = displaced_grid(100)  # 20K triangles, dozens per 15-bit cluster
@@ -125,11 +127,24 @@ def test_multi_primitive_leaves_leave_no_unreachable_nodes(device, builder, rng)
     host = tree.to_host()
     node_parent = tree.node_parent.numpy()
     reached = reachable_nodes(host)
-    assert len(reached) == host.children.shape[0] < len(triangles) // 2
+    assert len(reached) == host.children.shape[0] < most_nodes * len(triangles)
     for node in reached[1:]:
         parent, side = divmod(int(node_parent[node]), 2)
         assert host.children[parent, side] == node
     assert node_parent[0] == -1
     leaves = [c for c in host.children.ravel() if c < 0]
     counts = [((~c) & 15) + 1 for c in leaves]
-    assert sum(counts) == len(triangles) and max(counts) <= 4 and np.mean(counts) > 2
+    assert sum(counts) == len(triangles) and max(counts) <= 4 and np.mean(counts) > least_mean_leaf
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("case", ["grid", "random_5000"])
+def test_sah_chosen_leaves_never_raise_the_sah_cost(device, case, rng):
+    """Each subtree becomes a leaf only where that is cheaper by the same SAH the metric sums: the total
+    can only fall (float64 metric, so allow rounding)."""
+    positions, triangles = CASES[case](rng)
+    *_, singles = build_on(device, positions, triangles, "grid_sah")
+    *_, leaves = build_on(device, positions, triangles, "grid_sah_4")
+    before, after = sah_cost(singles.to_host()), sah_cost(leaves.to_host())
+    assert after <= before * (1 + 1e-5)
+    assert leaves.node_count < singles.node_count
