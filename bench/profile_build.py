@@ -58,6 +58,7 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", default="dragon")
     parser.add_argument("--builders", default="lbvh,hlbvh2,grid_sah,grid_sah_split")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
+    parser.add_argument("--warp-lbvh", action="store_true", help="also time wp.Mesh's lbvh build (median wall)")
     args = parser.parse_args(argv)
     wp.config.quiet = True
     wp.init()
@@ -65,6 +66,12 @@ def main(argv=None) -> int:
     rows = []
     for scene in args.scenes.split(","):
         positions, triangles = SCENES[scene]()
+        if args.warp_lbvh:  # the baseline a Warp user has, timed the same way in the same run
+            from bench.bench_bvh import warp_mesh_side
+
+            seconds, _ = warp_mesh_side(device, positions, triangles, "lbvh")
+            rows.append({"scene": scene, "triangles": int(len(triangles)), "builder": "warp wp.Mesh lbvh",
+                         "wall_ms": 1e3 * seconds, "device_ms": 0.0, "launches": 0, "steps": []})
         for builder in args.builders.split(","):
             row = profile(device, positions, triangles, builder)
             row.update(scene=scene, triangles=int(len(triangles)))
