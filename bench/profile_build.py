@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -28,12 +27,9 @@ def profile(device, positions, triangles, builder: str) -> dict:
 
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
-    build_triangle_bvh(pos, tri, builder)  # compiles and warms the allocator
-    wp.synchronize_device(device)
-    t0 = time.perf_counter()
-    build_triangle_bvh(pos, tri, builder)
-    wp.synchronize_device(device)
-    wall_ms = 1e3 * (time.perf_counter() - t0)
+    from bench.bench_bvh import timed
+
+    wall_ms = 1e3 * timed(lambda: build_triangle_bvh(pos, tri, builder), device)  # median, after a warm-up
     wp.timing_begin(cuda_filter=wp.TIMING_ALL)
     build_triangle_bvh(pos, tri, builder)
     results = wp.timing_end()
