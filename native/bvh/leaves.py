@@ -27,8 +27,7 @@ from .refit import refit_bottom_up
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
-NOT_CHOSEN = 0
-CHOSEN = 1
+CHOSEN = 1  # in ``choice``, zero-initialised: nodes stay nodes unless the SAH chose a leaf
 
 
 @wp.func
