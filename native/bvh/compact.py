@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .layout import NO_PARENT, leaf_first
+from .layout import NO_PARENT
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -28,8 +28,7 @@ def mark_reachable(node_parent: wp.array(dtype=int)):
 
 @wp.kernel
 def renumber_nodes(children: wp.array2d(dtype=int), kept_through: wp.array(dtype=int),
-                   out_children: wp.array2d(dtype=int), out_node_parent: wp.array(dtype=int),
-                   leaf_parent: wp.array(dtype=int)):
+                   out_children: wp.array2d(dtype=int), out_node_parent: wp.array(dtype=int)):
     """Node i, if kept, moves to kept_through[i] - 1 (an inclusive prefix sum of the kept flags); its
     children follow, and their parent links with them."""
     i = wp.tid()
@@ -47,12 +46,10 @@ def renumber_nodes(children: wp.array2d(dtype=int), kept_through: wp.array(dtype
             out_node_parent[moved] = j * 2 + side
         else:
             out_children[j, side] = child
-            leaf_parent[leaf_first(child)] = j * 2 + side
 
 
-def compact_nodes(parts: list, leaf_parent: wp.array, report: list | None = None) -> tuple[wp.array, wp.array]:
-    """(children, node_parent) of the reachable nodes only, renumbered; ``leaf_parent`` is rewritten in
-    place. ``parts`` = [children, node_parent] is emptied: this step owns them, so the parent links (reused
+def compact_nodes(parts: list, report: list | None = None) -> tuple[wp.array, wp.array]:
+    """(children, node_parent) of the reachable nodes only, renumbered. ``parts`` = [children, node_parent] is emptied: this step owns them, so the parent links (reused
     for the kept flags) and the old children are freed as soon as they are read. With ``report``, appends
     the bytes held at this step's peak, its inputs included."""
     children, node_parent = parts
@@ -68,7 +65,7 @@ def compact_nodes(parts: list, leaf_parent: wp.array, report: list | None = None
     out_children = wp.empty((kept, 2), dtype=int, device=device)
     out_node_parent = wp.empty(kept, dtype=int, device=device)
     wp.launch(renumber_nodes, dim=count, device=device,
-              inputs=[children, kept_through, out_children, out_node_parent, leaf_parent])
+              inputs=[children, kept_through, out_children, out_node_parent])
     if report is not None:
         report.append(max(peak, children.capacity + kept_through.capacity + out_children.capacity
                           + out_node_parent.capacity))

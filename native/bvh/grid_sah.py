@@ -182,12 +182,10 @@ def child_cells(cl: wp.vec3i, ch: wp.vec3i, best_axis: int, best_bin: int, side:
 
 @wp.func
 def link_child(node: int, side: int, c_first: int, size: int, max_leaf_size: int, children: wp.array2d(dtype=int),
-               node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
-               node_counter: wp.array(dtype=int)) -> int:
+               node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int)) -> int:
     """Hang a child range under (node, side): a leaf when small enough (returns -1), else a new node (its id)."""
     if size <= max_leaf_size:
         children[node, side] = encode_leaf(c_first, size)
-        leaf_parent[c_first] = node * 2 + side
         return -1
     child = aggregated_increment(node_counter, 0)
     children[node, side] = child
@@ -201,7 +199,7 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
                   bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
                   bin_hi: wp.array(dtype=wp.vec3),
                   left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
-                  node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+                  node_parent: wp.array(dtype=int),
                   node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
                   split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
                   cursor: wp.array(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
@@ -226,7 +224,7 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
         c_first = wp.where(side == 0, first, first + best_left)
         c_last = wp.where(side == 0, first + best_left - 1, last)
         size = c_last - c_first + 1
-        child = link_child(node, side, c_first, size, max_leaf_size, children, node_parent, leaf_parent,
+        child = link_child(node, side, c_first, size, max_leaf_size, children, node_parent,
                            node_counter)
         if child < 0:
             child_task[t, side] = NO_TASK
@@ -258,7 +256,7 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
                   bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
                   bin_hi: wp.array(dtype=wp.vec3),
                   left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
-                  node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+                  node_parent: wp.array(dtype=int),
                   node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
                   split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
                   cursor: wp.array(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
@@ -268,7 +266,7 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
     for t in range(wp.tid(), level_counts[level], threads):
         choose_split(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_weight, bin_lo,
                      bin_hi,
-                     left_cost, max_leaf_size, children, node_parent, leaf_parent, node_counter, split_axis,
+                     left_cost, max_leaf_size, children, node_parent, node_counter, split_axis,
                      split_bin, split_left, child_task, cursor, level_counts, level + 1, next_node, next_first,
                      next_last, next_cell_lo, next_cell_hi, small)
 
@@ -311,7 +309,7 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
                          bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
                          bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
                          left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
-                         node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int),
+                         node_parent: wp.array(dtype=int),
                          node_counter: wp.array(dtype=int)):
     for t in range(wp.tid(), small.count[0], threads):
         stack_node = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
@@ -357,7 +355,7 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
                 c_first = wp.where(side == 0, first, first + best_left)
                 c_last = wp.where(side == 0, first + best_left - 1, last)
                 child = link_child(node, side, c_first, c_last - c_first + 1, max_leaf_size, children,
-                                   node_parent, leaf_parent, node_counter)
+                                   node_parent, node_counter)
                 if child >= 0:
                     lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
                     stack_node[sp] = child
@@ -391,9 +389,10 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     capacity = n // 2 + 1
     tasks = [_Tasks(capacity, device), _Tasks(capacity, device)]
     bins = _Bins(capacity, device, unweighted)
-    children = wp.empty((n - 1, 2), dtype=int, device=device)
-    node_parent = wp.empty(n - 1, dtype=int, device=device)
-    leaf_parent = wp.full(n, NO_PARENT, dtype=int, device=device)
+    # Filled so a build cut short by its level budget still refits safely before it raises: a node never
+    # split holds leaf (0, 1) in both slots; a node never created is unreachable.
+    children = wp.full((n - 1, 2), -1, dtype=int, device=device)
+    node_parent = wp.full(n - 1, NO_PARENT, dtype=int, device=device)
     node_counter = wp.array([1], dtype=int, device=device)
     loop = LevelLoop(device, MAX_LEVELS, "build_grid_sah")
     level_counts = loop.level_counts
@@ -402,7 +401,6 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     small.node, small.first, small.last = (wp.empty(capacity, dtype=int, device=device) for _ in range(3))
     small.cell_lo, small.cell_hi = (wp.empty(capacity, dtype=wp.vec3i, device=device) for _ in range(2))
     tasks[0].set_root(n, device)
-    node_parent[:1].fill_(NO_PARENT)
     # Per-task launches are of a fixed size and walk their level's tasks grid-stride, the count read on the
     # device. The CPU backend runs threads one after another: one thread walks a level's tasks there.
     threads = 1 if device.is_cpu else min(capacity * 3 * MAX_BINS, LEVEL_LAUNCH_THREADS)
@@ -422,7 +420,7 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
             wp.launch(choose_splits, dim=threads, device=device,
                       inputs=[level_counts, loop.state, threads, cur.node, cur.first, cur.last, cur.cell_lo,
                               cur.cell_hi, bins.count, bins.weight, bins.lo, bins.hi, bins.left_cost,
-                              max_leaf_size, children, node_parent, leaf_parent, node_counter, cur.split_axis,
+                              max_leaf_size, children, node_parent, node_counter, cur.split_axis,
                               cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.node, nxt.first,
                               nxt.last, nxt.cell_lo, nxt.cell_hi, small])
             wp.launch(partition_references, dim=n, device=device,
@@ -435,12 +433,12 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     final_order = order[0]
     wp.launch(build_small_subtrees, dim=threads, device=device,
               inputs=[small, threads, final_order, order[1], cells, prim_lo, prim_hi, weights, bins.count,
-                      bins.weight, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children, node_parent, leaf_parent,
+                      bins.weight, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children, node_parent,
                       node_counter])
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
     node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
     tree = Bvh2(wp.empty((3 * node_count, 4), dtype=float, device=device), wp.clone(children[:node_count]),
-                wp.clone(final_order), leaf_parent, wp.clone(node_parent[:node_count]),
+                wp.clone(final_order), wp.clone(node_parent[:node_count]),
                 wp.empty(2, dtype=wp.vec3, device=device), "grid_sah", n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     if n > MAX_LEVELS:

@@ -118,8 +118,7 @@ def grafted_index(t: int, base: int) -> int:
 
 @wp.kernel
 def graft_top_levels(top_children: wp.array2d(dtype=int), top_order: wp.array(dtype=int), roots: wp.array(dtype=int),
-                     base: int, children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                     leaf_parent: wp.array(dtype=int)):
+                     base: int, children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int)):
     t = wp.tid()
     node = grafted_index(t, base)
     if t == 0:
@@ -134,8 +133,6 @@ def graft_top_levels(top_children: wp.array2d(dtype=int), top_order: wp.array(dt
         children[node, side] = child
         if child >= 0:
             node_parent[child] = node * 2 + side
-        else:
-            leaf_parent[leaf_first(child)] = node * 2 + side
 
 
 def _bytes(*arrays: wp.array) -> int:
@@ -175,8 +172,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     capacity = radix_nodes + max(clusters - 2, 0)
     children = wp.empty((capacity, 2), dtype=int, device=device)
     node_parent = wp.full(capacity, NO_PARENT, dtype=int, device=device)
-    leaf_parent = wp.full(n, NO_PARENT, dtype=int, device=device)
-    wp.launch(emit_hierarchy, dim=radix_nodes, inputs=[keys, n, max_leaf_size, children, node_parent, leaf_parent],
+    wp.launch(emit_hierarchy, dim=radix_nodes, inputs=[keys, n, max_leaf_size, children, node_parent],
               device=device)
 
     # 4-5. SAH over the clusters, weighted by their sizes, grafted onto the cluster roots.
@@ -190,11 +186,11 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         top = build_grid_sah(cluster_lo, cluster_hi, weights=weights)
         wp.launch(unlink_above_clusters, dim=radix_nodes, inputs=[keys, n, node_parent], device=device)
         wp.launch(graft_top_levels, dim=top.node_count, device=device,
-                  inputs=[top.children, top.prim_order, roots, radix_nodes, children, node_parent, leaf_parent])
+                  inputs=[top.children, top.prim_order, roots, radix_nodes, children, node_parent])
         top_phase = _bytes(roots, weights) + top.nbytes
         del top, roots, weights
-    levels_phase = _bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, children, node_parent,
-                          leaf_parent) + top_phase
+    levels_phase = _bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, children,
+                          node_parent) + top_phase
     del keys
     prim_order = order
     del order
@@ -203,13 +199,12 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         compact_report = []
         parts = [children, node_parent]
         del children, node_parent
-        children, node_parent = compact_nodes(parts, leaf_parent, compact_report)
-        compact_phase = compact_report[0] + _bytes(prim_order, leaf_parent, cluster_first, cluster_last, cluster_lo,
-                                                   cluster_hi)
+        children, node_parent = compact_nodes(parts, compact_report)
+        compact_phase = compact_report[0] + _bytes(prim_order, cluster_first, cluster_last, cluster_lo, cluster_hi)
     node_count = int(children.shape[0])
     bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
     name = "hlbvh2" if max_leaf_size == 1 else f"hlbvh2_{max_leaf_size}"
-    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, wp.empty(2, dtype=wp.vec3, device=device),
+    tree = Bvh2(bounds, children, prim_order, node_parent, wp.empty(2, dtype=wp.vec3, device=device),
                 name, n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     if report is not None:

@@ -12,8 +12,9 @@ internal node stores its two children's boxes, so one 48-byte fetch tests both c
 ``first << LEAF_COUNT_BITS | (count - 1)``, a range of ``prim_order`` (leaf slot → primitive id).
 Node 0 is the root; a one-primitive tree's root holds that primitive's leaf in both slots. Indices are local to the tree, so trees concatenate by memcpy.
 
-For updates every tree keeps ``leaf_parent`` [L] and ``node_parent`` [I], each ``parent*2 + side``
-(-1 at the root, and for slots that start no leaf), which is all the bottom-up refit needs. A builder may
+For updates every tree keeps ``node_parent`` [I], each ``parent*2 + side`` (-1 at the root and at nodes no
+ray reaches), which with the child slots is all the bottom-up refit needs: it starts from the slots that hold
+leaves, so no per-leaf parent links are stored. A builder may
 leave unreachable nodes in the arrays (LBVH's collapsed ranges); metrics walk from the root.
 """
 
@@ -72,7 +73,6 @@ class Bvh2:
     bounds: wp.array | None  # float32 [3*I, 4]; None where an owner keeps the boxes elsewhere between refits
     children: wp.array  # int32 [I, 2]
     prim_order: wp.array  # int32 [P]
-    leaf_parent: wp.array  # int32 [L]
     node_parent: wp.array  # int32 [I]
     root_box: wp.array  # float32 [2, 3]: lo, hi of the whole tree
     builder: str
@@ -83,16 +83,12 @@ class Bvh2:
         return int(self.children.shape[0])
 
     @property
-    def leaf_count(self) -> int:
-        return int(self.leaf_parent.shape[0])
-
-    @property
     def nbytes(self) -> int:
-        return sum(a.capacity for a in (self.bounds, self.children, self.prim_order, self.leaf_parent,
-                                        self.node_parent, self.root_box) if a is not None)
+        return sum(a.capacity for a in (self.bounds, self.children, self.prim_order, self.node_parent,
+                                        self.root_box) if a is not None)
 
     def release(self) -> None:
-        for name in ("bounds", "children", "prim_order", "leaf_parent", "node_parent", "root_box"):
+        for name in ("bounds", "children", "prim_order", "node_parent", "root_box"):
             setattr(self, name, None)
 
     def to_host(self) -> "HostBvh2":

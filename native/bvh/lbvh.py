@@ -121,10 +121,10 @@ def karras_node(keys: wp.array(dtype=int), n: int, i: int):
 
 @wp.kernel
 def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, children: wp.array2d(dtype=int),
-                   node_parent: wp.array(dtype=int), leaf_parent: wp.array(dtype=int)):
+                   node_parent: wp.array(dtype=int)):
     """Internal node i covers the sorted range [first, last] and splits after gamma (``karras_node``).
     A child range of at most max_leaf_size primitives is emitted as a leaf; a node whose own range is that
-    small lies inside such a leaf and writes nothing. ``leaf_parent`` is indexed by a leaf's first slot."""
+    small lies inside such a leaf and writes nothing."""
     i = wp.tid()
     first, last, gamma = karras_node(keys, n, i)
     if i != 0 and last - first + 1 <= max_leaf_size:
@@ -132,14 +132,12 @@ def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, childr
     left_size = gamma - first + 1
     if left_size <= max_leaf_size:
         children[i, 0] = encode_leaf(first, left_size)
-        leaf_parent[first] = i * 2
     else:
         children[i, 0] = gamma
         node_parent[gamma] = i * 2
     right_size = last - gamma
     if right_size <= max_leaf_size:
         children[i, 1] = encode_leaf(gamma + 1, right_size)
-        leaf_parent[gamma + 1] = i * 2 + 1
     else:
         children[i, 1] = gamma + 1
         node_parent[gamma + 1] = i * 2 + 1
@@ -184,28 +182,25 @@ def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAUL
     node_count = max(n - 1, 1)
     children = wp.empty((node_count, 2), dtype=int, device=device)
     node_parent = wp.full(node_count, NO_PARENT, dtype=int, device=device)  # stays -1 inside collapsed leaves
-    # A one-primitive tree has one internal node whose two slots are both that primitive's leaf.
-    leaf_parent = wp.empty(max(n, 2), dtype=int, device=device)
     bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
     root_box = wp.empty(2, dtype=wp.vec3, device=device)
 
     keys, values = sorted_morton_codes(prim_lo, prim_hi)
     if n == 1:
-        children.assign(np.array([[~0, ~0]], dtype=np.int32))  # leaf (first 0, count 1) in both slots
+        # One internal node whose two slots are both the one primitive's leaf (first 0, count 1).
+        children.assign(np.array([[~0, ~0]], dtype=np.int32))
         node_parent.fill_(NO_PARENT)
-        leaf_parent.assign(np.array([0, 1], dtype=np.int32))
     else:
-        leaf_parent.fill_(NO_PARENT)
-        wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, max_leaf_size, children, node_parent, leaf_parent],
+        wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, max_leaf_size, children, node_parent],
                   device=device)
     prim_order = values
     if max_leaf_size > 1 and n > 1:  # most nodes lie inside leaves: keep only the reachable ones
         del keys, values, bounds
         parts = [children, node_parent]
         del children, node_parent
-        children, node_parent = compact_nodes(parts, leaf_parent)
+        children, node_parent = compact_nodes(parts)
         bounds = wp.empty((3 * int(children.shape[0]), 4), dtype=float, device=device)
     name = "lbvh" if max_leaf_size == 1 else f"lbvh{max_leaf_size}"
-    tree = Bvh2(bounds, children, prim_order, leaf_parent, node_parent, root_box, name, n)
+    tree = Bvh2(bounds, children, prim_order, node_parent, root_box, name, n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     return tree

@@ -9,10 +9,10 @@ triangles than they save boxes. The SAH decides per subtree, bottom up: with the
 first only for subtrees of at most ``max_leaf_size`` primitives that sit contiguously in ``prim_order``
 (true for every builder here below HLBVH2's cluster level).
 
-Steps: ``choose_leaves`` (one thread per leaf, climbing with arrival counters as the refit does) writes each
-node's cost, primitive range and choice; ``unlink_inside_leaves`` detaches the nodes and leaf slots under
-a chosen node; ``hang_new_leaves`` puts each topmost chosen node into its parent as a leaf; compaction and
-a refit follow.
+Steps: ``choose_leaves`` (one thread per leaf slot, climbing with arrival counters as the refit does) writes
+each node's cost, primitive range and choice; ``unlink_inside_leaves`` finds the topmost chosen node above
+each node; ``hang_new_leaves`` puts each topmost chosen node into its parent as a leaf; the nodes under one
+lose their parent links; compaction and a refit follow.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ import warp as wp
 from ..intrinsics import thread_fence
 from .compact import compact_nodes
 from .layout import (LEAF_COUNT_BITS, LEAF_COUNT_MASK, NO_PARENT, SAH_INTERSECTION_COST, SAH_TRAVERSAL_COST, Bvh2,
-                     encode_leaf, half_area, leaf_first)
-from .refit import refit_bottom_up
+                     encode_leaf, half_area)
+from .refit import reachable_leaf_slot, refit_bottom_up
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -48,19 +48,17 @@ def node_area(bounds: wp.array(dtype=wp.vec4), node: int) -> float:
 
 
 @wp.kernel
-def choose_leaves(leaf_parent: wp.array(dtype=int), children: wp.array2d(dtype=int),
-                  node_parent: wp.array(dtype=int), bounds: wp.array(dtype=wp.vec4), max_leaf_size: int,
+def choose_leaves(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), bounds: wp.array(dtype=wp.vec4), max_leaf_size: int,
                   arrivals: wp.array(dtype=int), slot_cost: wp.array(dtype=float), slot_first: wp.array(dtype=int),
                   slot_count: wp.array(dtype=int), node_first: wp.array(dtype=int),
                   node_count: wp.array(dtype=int), choice: wp.array(dtype=int)):
     """Per node: the SAH's cheaper of (leaf, subtree), the range of its primitives, and whether it chose
     to be a leaf. Each slot (node * 2 + side) receives its child's cost and range from the child's thread."""
     slot = wp.tid()
-    link = leaf_parent[slot]
-    if link < 0:
+    if not reachable_leaf_slot(children, node_parent, slot):
         return
-    node = link >> 1
-    side = link & 1
+    node = slot >> 1
+    side = slot & 1
     code = ~children[node, side]
     first = code >> LEAF_COUNT_BITS
     count = (code & LEAF_COUNT_MASK) + 1
@@ -111,23 +109,15 @@ def topmost_chosen(node: int, node_parent: wp.array(dtype=int), choice: wp.array
 
 @wp.kernel
 def unlink_inside_leaves(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                         choice: wp.array(dtype=int), inside: wp.array(dtype=int), leaf_parent: wp.array(dtype=int)):
-    """Nodes under (or at) a topmost chosen node, and their leaf slots, stop being linked."""
+                         choice: wp.array(dtype=int), inside: wp.array(dtype=int)):
+    """Which topmost chosen node (if any) each node lies under or is."""
     node = wp.tid()
-    top = topmost_chosen(node, node_parent, choice)
-    inside[node] = top
-    if top < 0:
-        return
-    for side in range(2):
-        child = children[node, side]
-        if child < 0:
-            leaf_parent[leaf_first(child)] = NO_PARENT
+    inside[node] = topmost_chosen(node, node_parent, choice)
 
 
 @wp.kernel
 def hang_new_leaves(inside: wp.array(dtype=int), node_first: wp.array(dtype=int), node_count: wp.array(dtype=int),
-                    children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                    leaf_parent: wp.array(dtype=int)):
+                    children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int)):
     node = wp.tid()
     top = inside[node]
     if top < 0:
@@ -135,7 +125,6 @@ def hang_new_leaves(inside: wp.array(dtype=int), node_first: wp.array(dtype=int)
     if top == node:  # a topmost chosen node: its parent holds it as a leaf now
         link = node_parent[node]
         children[link >> 1, link & 1] = encode_leaf(node_first[node], node_count[node])
-        leaf_parent[node_first[node]] = link
 
 
 @wp.kernel
@@ -157,21 +146,21 @@ def collapse_leaves(tree: Bvh2, prim_lo: wp.array, prim_hi: wp.array, max_leaf_s
     arrivals, choice, node_first, node_count = ints(count), ints(count), ints(count), ints(count)
     slot_cost = wp.zeros(2 * count, dtype=float, device=device)
     slot_first, slot_count = ints(2 * count), ints(2 * count)
-    wp.launch(choose_leaves, dim=int(tree.leaf_parent.shape[0]), device=device,
-              inputs=[tree.leaf_parent, tree.children, tree.node_parent, bounds, max_leaf_size, arrivals, slot_cost,
+    wp.launch(choose_leaves, dim=2 * count, device=device,
+              inputs=[tree.children, tree.node_parent, bounds, max_leaf_size, arrivals, slot_cost,
                       slot_first, slot_count, node_first, node_count, choice])
     del arrivals, slot_cost, slot_first, slot_count
     inside = ints(count)
     wp.launch(unlink_inside_leaves, dim=count, device=device,
-              inputs=[tree.children, tree.node_parent, choice, inside, tree.leaf_parent])
+              inputs=[tree.children, tree.node_parent, choice, inside])
     wp.launch(hang_new_leaves, dim=count, device=device,
-              inputs=[inside, node_first, node_count, tree.children, tree.node_parent, tree.leaf_parent])
+              inputs=[inside, node_first, node_count, tree.children, tree.node_parent])
     wp.launch(drop_parent_links, dim=count, inputs=[inside, tree.node_parent], device=device)
     del inside, choice, node_first, node_count
     parts = [tree.children, tree.node_parent]
     tree.children = tree.node_parent = tree.bounds = None
-    children, node_parent = compact_nodes(parts, tree.leaf_parent)
+    children, node_parent = compact_nodes(parts)
     out = Bvh2(wp.empty((3 * int(children.shape[0]), 4), dtype=float, device=device), children, tree.prim_order,
-               tree.leaf_parent, node_parent, tree.root_box, f"{tree.builder}+sah{max_leaf_size}", tree.prim_count)
+               node_parent, tree.root_box, f"{tree.builder}+sah{max_leaf_size}", tree.prim_count)
     refit_bottom_up(out, prim_lo, prim_hi)
     return out

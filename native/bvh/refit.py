@@ -1,7 +1,8 @@
 """Bottom-up box propagation: the last step of every build and, on its own, the refit of a tree whose
 primitives moved but kept their topology.
 
-One thread per leaf (``leaf_parent`` entries of -1 are skipped) computes the leaf's box, stores it in its parent's slot, then bumps the parent's
+One thread per child slot that holds a leaf (slots of nodes no ray reaches are skipped) computes the leaf's
+box, stores it in that slot, then bumps the parent's
 arrival counter; the second thread to arrive unions both slots and climbs on, so every node is written
 exactly once (Karras 2012, sec. 4). A device-wide fence before each arrival and atomic (L2) reads of
 the sibling's slot make the sibling's box visible across SMs.
@@ -40,18 +41,25 @@ def load_child_box_coherent(bounds: wp.array(dtype=float), node: int, side: int)
     return lo, hi
 
 
+@wp.func
+def reachable_leaf_slot(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), slot: int) -> bool:
+    """Child slot ``slot`` (node * 2 + side) holds a leaf of a node a ray can reach."""
+    node = slot >> 1
+    if children[node, slot & 1] >= 0:
+        return False
+    return node == 0 or node_parent[node] >= 0
+
+
 @wp.kernel
-def propagate_bounds(leaf_parent: wp.array(dtype=int), children: wp.array2d(dtype=int),
-                     prim_order: wp.array(dtype=int), prim_lo: wp.array(dtype=wp.vec3),
-                     prim_hi: wp.array(dtype=wp.vec3), node_parent: wp.array(dtype=int),
-                     arrivals: wp.array(dtype=int), bounds: wp.array(dtype=float),
+def propagate_bounds(children: wp.array2d(dtype=int), prim_order: wp.array(dtype=int),
+                     prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3),
+                     node_parent: wp.array(dtype=int), arrivals: wp.array(dtype=int), bounds: wp.array(dtype=float),
                      root_box: wp.array(dtype=wp.vec3)):
-    leaf = wp.tid()
-    link = leaf_parent[leaf]
-    if link < 0:
-        return  # this slot is not the first of a leaf
-    node = link >> 1
-    side = link & 1
+    slot = wp.tid()
+    if not reachable_leaf_slot(children, node_parent, slot):
+        return
+    node = slot >> 1
+    side = slot & 1
     code = ~children[node, side]
     first = code >> LEAF_COUNT_BITS
     count = (code & LEAF_COUNT_MASK) + 1
@@ -96,21 +104,20 @@ def refit_bottom_up(tree: Bvh2, prim_lo: wp.array, prim_hi: wp.array, arrivals: 
         arrivals = wp.zeros(tree.node_count, dtype=int, device=device)
     else:
         arrivals.zero_()
-    wp.launch(propagate_bounds, dim=tree.leaf_count, device=device,
-              inputs=[tree.leaf_parent, tree.children, tree.prim_order, prim_lo, prim_hi, tree.node_parent,
-                      arrivals, tree.bounds.flatten(), tree.root_box])
+    wp.launch(propagate_bounds, dim=2 * tree.node_count, device=device,
+              inputs=[tree.children, tree.prim_order, prim_lo, prim_hi, tree.node_parent, arrivals,
+                      tree.bounds.flatten(), tree.root_box])
 
 
 @wp.kernel
-def measure_leaf_depths(leaf_parent: wp.array(dtype=int), node_parent: wp.array(dtype=int),
+def measure_leaf_depths(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
                         deepest: wp.array(dtype=int)):
     """Internal nodes from each leaf up to the root (the traversal stack never holds more than this)."""
-    leaf = wp.tid()
-    link = leaf_parent[leaf]
-    if link < 0:
+    slot = wp.tid()
+    if not reachable_leaf_slot(children, node_parent, slot):
         return
     depth = int(0)
-    node = link >> 1
+    node = slot >> 1
     while node >= 0:
         depth += 1
         link = node_parent[node]
@@ -121,7 +128,7 @@ def measure_leaf_depths(leaf_parent: wp.array(dtype=int), node_parent: wp.array(
 def tree_depth(tree: Bvh2) -> int:
     """Internal nodes on the longest root-to-leaf path."""
     deepest = wp.zeros(1, dtype=int, device=tree.children.device)
-    wp.launch(measure_leaf_depths, dim=tree.leaf_count, inputs=[tree.leaf_parent, tree.node_parent, deepest],
+    wp.launch(measure_leaf_depths, dim=2 * tree.node_count, inputs=[tree.children, tree.node_parent, deepest],
               device=tree.children.device)
     return int(deepest.numpy()[0])
 

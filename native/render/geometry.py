@@ -284,7 +284,7 @@ class GeometryPool:
     @property
     def nbytes(self) -> int:
         arrays = [*self._pool.values(), *self._offsets.values(), *self._instances.values(), *self.shading.values()]
-        trees = sum(s.bvh.children.capacity + s.bvh.leaf_parent.capacity + s.bvh.node_parent.capacity
+        trees = sum(s.bvh.children.capacity + s.bvh.node_parent.capacity
                     + s.bvh.root_box.capacity + s.wide.sources.capacity for s in self.slots.values())
         return sum(a.capacity for a in arrays) + trees + (self._tlas.nbytes if self._tlas else 0)
 
