@@ -14,8 +14,8 @@ Node 0 is the root; a one-primitive tree's root holds that primitive's leaf in b
 
 For updates every tree keeps ``node_parent`` [I], each ``parent*2 + side`` (-1 at the root and at nodes no
 ray reaches), which with the child slots is all the bottom-up refit needs: it starts from the slots that hold
-leaves, so no per-leaf parent links are stored. A builder may
-leave unreachable nodes in the arrays (LBVH's collapsed ranges); metrics walk from the root.
+leaves, so no per-leaf parent links are stored. A builder may leave unreachable nodes in the arrays (HLBVH2's
+radix nodes above its clusters; multi-primitive leaves are compacted, ``compact``); metrics walk from the root.
 """
 
 from __future__ import annotations

@@ -2,9 +2,8 @@
 primitives moved but kept their topology.
 
 One thread per child slot that holds a leaf (slots of nodes no ray reaches are skipped) computes the leaf's
-box, stores it in that slot, then bumps the parent's
-arrival counter; the second thread to arrive unions both slots and climbs on, so every node is written
-exactly once (Karras 2012, sec. 4). A device-wide fence before each arrival and atomic (L2) reads of
+box, stores it in that slot, then bumps the node's arrival counter; the second thread to arrive unions both
+slots and climbs on, so every node is written exactly once (Karras 2012, sec. 4). A device-wide fence before each arrival and atomic (L2) reads of
 the sibling's slot make the sibling's box visible across SMs.
 """
 
