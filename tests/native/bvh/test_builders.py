@@ -1,4 +1,4 @@
-"""Every builder (lbvh, lbvh4, hlbvh2, grid_sah) and refit against float64 references, degenerate inputs included."""
+"""Every builder (lbvh, lbvh4, hlbvh2, hlbvh2_4, grid_sah, grid_sah_4) and refit against float64 references, degenerate inputs included; compaction and SAH-chosen leaves."""
 
 from __future__ import annotations
 
