@@ -1,4 +1,5 @@
-"""Every builder (lbvh, lbvh4, hlbvh2, hlbvh2_4, grid_sah, grid_sah_4) and refit against float64 references, degenerate inputs included; compaction and SAH-chosen leaves."""
+"""Every builder (lbvh, lbvh4, hlbvh2, hlbvh2_4, grid_sah, grid_sah_4) and refit against float64 references,
+degenerate inputs included; compaction and SAH-chosen leaves."""
 
 from __future__ import annotations
 
