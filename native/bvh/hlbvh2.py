@@ -192,8 +192,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     levels_phase = _bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, children,
                           node_parent) + top_phase
     del keys
-    prim_order = order
-    del order
+    prim_order = order  # the sorted primitive ids are the leaf order
     compact_phase = 0
     if max_leaf_size > 1:  # most radix-tree nodes lie inside leaves now: keep only the reachable ones
         compact_report = []

@@ -10,9 +10,9 @@ first only for subtrees of at most ``max_leaf_size`` primitives that sit contigu
 (true for every builder here below HLBVH2's cluster level).
 
 Steps: ``choose_leaves`` (one thread per leaf slot, climbing with arrival counters as the refit does) writes
-each node's cost, primitive range and choice; ``unlink_inside_leaves`` finds the topmost chosen node above
-each node; ``hang_new_leaves`` puts each topmost chosen node into its parent as a leaf; the nodes under one
-lose their parent links; compaction and a refit follow.
+each node's cost, primitive range and choice; ``find_topmost_chosen`` finds the topmost chosen node above
+each node; ``hang_new_leaves`` puts each topmost chosen node into its parent as a leaf and unlinks the nodes
+under it; compaction and a refit follow.
 """
 
 from __future__ import annotations
@@ -21,9 +21,8 @@ import warp as wp
 
 from ..intrinsics import thread_fence
 from .compact import compact_nodes
-from .layout import (LEAF_COUNT_BITS, LEAF_COUNT_MASK, NO_PARENT, SAH_INTERSECTION_COST, SAH_TRAVERSAL_COST, Bvh2,
-                     encode_leaf, half_area)
-from .refit import reachable_leaf_slot, refit_bottom_up
+from .layout import NO_PARENT, SAH_INTERSECTION_COST, SAH_TRAVERSAL_COST, Bvh2, encode_leaf, half_area
+from .refit import leaf_in_slot, reachable_leaf_slot, refit_bottom_up
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -57,11 +56,7 @@ def choose_leaves(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=i
     slot = wp.tid()
     if not reachable_leaf_slot(children, node_parent, slot):
         return
-    node = slot >> 1
-    side = slot & 1
-    code = ~children[node, side]
-    first = code >> LEAF_COUNT_BITS
-    count = (code & LEAF_COUNT_MASK) + 1
+    node, side, first, count = leaf_in_slot(children, slot)
     cost = SAH_INTERSECTION_COST * float(count) * slot_area(bounds, node, side)
     while True:
         slot_cost[2 * node + side] = cost
@@ -108,8 +103,7 @@ def topmost_chosen(node: int, node_parent: wp.array(dtype=int), choice: wp.array
 
 
 @wp.kernel
-def unlink_inside_leaves(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                         choice: wp.array(dtype=int), inside: wp.array(dtype=int)):
+def find_topmost_chosen(node_parent: wp.array(dtype=int), choice: wp.array(dtype=int), inside: wp.array(dtype=int)):
     """Which topmost chosen node (if any) each node lies under or is."""
     node = wp.tid()
     inside[node] = topmost_chosen(node, node_parent, choice)
@@ -125,13 +119,7 @@ def hang_new_leaves(inside: wp.array(dtype=int), node_first: wp.array(dtype=int)
     if top == node:  # a topmost chosen node: its parent holds it as a leaf now
         link = node_parent[node]
         children[link >> 1, link & 1] = encode_leaf(node_first[node], node_count[node])
-
-
-@wp.kernel
-def drop_parent_links(inside: wp.array(dtype=int), node_parent: wp.array(dtype=int)):
-    node = wp.tid()
-    if inside[node] >= 0:
-        node_parent[node] = NO_PARENT
+    node_parent[node] = NO_PARENT  # each thread reads and clears only its own node's link
 
 
 def collapse_leaves(tree: Bvh2, prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int) -> Bvh2:
@@ -151,11 +139,9 @@ def collapse_leaves(tree: Bvh2, prim_lo: wp.array, prim_hi: wp.array, max_leaf_s
                       slot_first, slot_count, node_first, node_count, choice])
     del arrivals, slot_cost, slot_first, slot_count
     inside = ints(count)
-    wp.launch(unlink_inside_leaves, dim=count, device=device,
-              inputs=[tree.children, tree.node_parent, choice, inside])
+    wp.launch(find_topmost_chosen, dim=count, inputs=[tree.node_parent, choice, inside], device=device)
     wp.launch(hang_new_leaves, dim=count, device=device,
               inputs=[inside, node_first, node_count, tree.children, tree.node_parent])
-    wp.launch(drop_parent_links, dim=count, inputs=[inside, tree.node_parent], device=device)
     del inside, choice, node_first, node_count
     parts = [tree.children, tree.node_parent]
     tree.children = tree.node_parent = tree.bounds = None

@@ -49,6 +49,15 @@ def reachable_leaf_slot(children: wp.array2d(dtype=int), node_parent: wp.array(d
     return node == 0 or node_parent[node] >= 0
 
 
+@wp.func
+def leaf_in_slot(children: wp.array2d(dtype=int), slot: int):
+    """(node, side, first, count) of the leaf held in child slot ``slot`` (node * 2 + side)."""
+    node = slot >> 1
+    side = slot & 1
+    code = ~children[node, side]
+    return node, side, code >> LEAF_COUNT_BITS, (code & LEAF_COUNT_MASK) + 1
+
+
 @wp.kernel
 def propagate_bounds(children: wp.array2d(dtype=int), prim_order: wp.array(dtype=int),
                      prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3),
@@ -57,11 +66,7 @@ def propagate_bounds(children: wp.array2d(dtype=int), prim_order: wp.array(dtype
     slot = wp.tid()
     if not reachable_leaf_slot(children, node_parent, slot):
         return
-    node = slot >> 1
-    side = slot & 1
-    code = ~children[node, side]
-    first = code >> LEAF_COUNT_BITS
-    count = (code & LEAF_COUNT_MASK) + 1
+    node, side, first, count = leaf_in_slot(children, slot)
     lo = prim_lo[prim_order[first]]
     hi = prim_hi[prim_order[first]]
     for k in range(1, count):
