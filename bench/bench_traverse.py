@@ -25,6 +25,7 @@ def capped_cast_kernel(max_registers: int, block_dim: int, stack_size: int):
     import warp as wp
 
     from native.trace.cast import capped_cast_kernel as make
+    from native.trace.cast import cast_threads
 
     kernel = make(max_registers, stack_size)
 
@@ -32,7 +33,9 @@ def capped_cast_kernel(max_registers: int, block_dim: int, stack_size: int):
         n = int(o.shape[0])
         outs = (wp.empty(n, dtype=float, device=o.device), wp.empty(n, dtype=int, device=o.device),
                 wp.empty(n, dtype=int, device=o.device))
-        wp.launch(kernel, dim=n, inputs=[geo, o, d, 0.0, 1.0e30, 0, *outs], device=o.device, block_dim=block_dim)
+        threads = cast_threads(n, o.device)
+        wp.launch(kernel, dim=threads, inputs=[geo, o, d, 0.0, 1.0e30, 0, threads, *outs], device=o.device,
+                  block_dim=block_dim)
         return outs
 
     return kernel, cast

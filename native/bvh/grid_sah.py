@@ -37,6 +37,7 @@ LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of the per-task launches (grid-stri
 # (stable) partition as the levels: the deep levels of few references each no longer cost a round of
 # launches over every reference.
 SMALL_TASK_REFS = 32
+TASK_BINS = 3 * MAX_BINS  # one node's bins: MAX_BINS per axis
 
 
 @wp.struct
@@ -302,24 +303,53 @@ def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtyp
     out_task[dest] = child_task[t, side]
 
 
+@wp.func
+def add_to_local_bins(cell: wp.vec3i, lo: wp.vec3, hi: wp.vec3, weight: int, cl: wp.vec3i, ch: wp.vec3i,
+                      bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
+                      bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
+    """``bin_reference`` for bins that one thread owns: plain updates, no atomics."""
+    for axis in range(3):
+        slot = axis * MAX_BINS + bin_of(cell[axis], cl[axis], ch[axis])
+        bin_count[slot] = bin_count[slot] + 1
+        bin_weight[slot] = bin_weight[slot] + weight
+        bin_lo[slot] = wp.min(bin_lo[slot], lo)
+        bin_hi[slot] = wp.max(bin_hi[slot], hi)
+
+
 @wp.kernel
-def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=int), scratch: wp.array(dtype=int),
-                         cells: wp.array(dtype=wp.vec3i), ref_lo: wp.array(dtype=wp.vec3),
-                         ref_hi: wp.array(dtype=wp.vec3), ref_weight: wp.array(dtype=int),
-                         bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
-                         bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
-                         left_cost: wp.array(dtype=float), max_leaf_size: int, children: wp.array2d(dtype=int),
-                         node_parent: wp.array(dtype=int),
-                         node_counter: wp.array(dtype=int)):
+def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+                         ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
+                         ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
+                         node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int)):
+    """One thread per small node, depth first. Its references, bins and stack live in the thread's own
+    (local) memory: a chain of some thirty splits over global atomics was the whole build's longest path."""
+    weighted = ref_weight.shape[0] > 0
     for t in range(wp.tid(), small.count[0], threads):
+        base = small.first[t]
+        size = small.last[t] - base + 1
+        # the node's references, loaded once; positions below are relative to base
+        refs = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
+        ref_cell = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
+        sorted_refs = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)  # partition: positions in their new order
+        moved_refs = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
+        moved_cells = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
+        for i in range(size):
+            r = order[base + i]
+            refs[i] = r
+            ref_cell[i] = cells[r]
+        count = wp.zeros(shape=TASK_BINS, dtype=int)
+        weight = wp.zeros(shape=TASK_BINS, dtype=int)
+        lo = wp.zeros(shape=TASK_BINS, dtype=wp.vec3)
+        hi = wp.zeros(shape=TASK_BINS, dtype=wp.vec3)
+        left_cost = wp.zeros(shape=TASK_BINS, dtype=float)
         stack_node = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
         stack_first = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
         stack_last = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
         stack_lo = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
         stack_hi = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
         stack_node[0] = small.node[t]
-        stack_first[0] = small.first[t]
-        stack_last[0] = small.last[t]
+        stack_first[0] = 0
+        stack_last[0] = size - 1
         stack_lo[0] = small.cell_lo[t]
         stack_hi[0] = small.cell_hi[t]
         sp = int(1)
@@ -330,31 +360,36 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
             last = stack_last[sp]
             cl = stack_lo[sp]
             ch = stack_hi[sp]
-            for k in range(3 * MAX_BINS):  # this thread's bins: slots of task t
-                bin_count[t * 3 * MAX_BINS + k] = 0
-                bin_weight[t * 3 * MAX_BINS + k] = 0
-                bin_lo[t * 3 * MAX_BINS + k] = wp.vec3(BIG)
-                bin_hi[t * 3 * MAX_BINS + k] = wp.vec3(-BIG)
-            for pos in range(first, last + 1):
-                bin_reference(t, order[pos], cells, ref_lo, ref_hi, cl, ch, ref_weight, bin_count, bin_weight,
-                              bin_lo, bin_hi)
-            best_axis, best_bin, best_left = sweep_bins(t, first, last, cl, ch, bin_count, bin_weight, bin_lo,
-                                                        bin_hi, left_cost)
-            if best_axis >= 0:  # stable partition through the other order buffer, as the levels' cursors do
+            for k in range(TASK_BINS):
+                count[k] = 0
+                weight[k] = 0
+                lo[k] = wp.vec3(BIG)
+                hi[k] = wp.vec3(-BIG)
+            for i in range(first, last + 1):
+                r = refs[i]
+                w = int(1)
+                if weighted:
+                    w = ref_weight[r]
+                add_to_local_bins(ref_cell[i], ref_lo[r], ref_hi[r], w, cl, ch, count, weight, lo, hi)
+            best_axis, best_bin, best_left = sweep_bins(0, first, last, cl, ch, count, weight, lo, hi, left_cost)
+            if best_axis >= 0:  # stable partition, as the levels' cursors do
                 w = first
                 for side in range(2):
-                    for pos in range(first, last + 1):
-                        r = order[pos]
-                        right = bin_of(cells[r][best_axis], cl[best_axis], ch[best_axis]) > best_bin
+                    for i in range(first, last + 1):
+                        right = bin_of(ref_cell[i][best_axis], cl[best_axis], ch[best_axis]) > best_bin
                         if right == (side == 1):
-                            scratch[w] = r
+                            sorted_refs[w] = i
                             w += 1
-                for pos in range(first, last + 1):
-                    order[pos] = scratch[pos]
+                for i in range(first, last + 1):
+                    moved_refs[i] = refs[sorted_refs[i]]
+                    moved_cells[i] = ref_cell[sorted_refs[i]]
+                for i in range(first, last + 1):
+                    refs[i] = moved_refs[i]
+                    ref_cell[i] = moved_cells[i]
             for side in range(2):
                 c_first = wp.where(side == 0, first, first + best_left)
                 c_last = wp.where(side == 0, first + best_left - 1, last)
-                child = link_child(node, side, c_first, c_last - c_first + 1, max_leaf_size, children,
+                child = link_child(node, side, base + c_first, c_last - c_first + 1, max_leaf_size, children,
                                    node_parent, node_counter)
                 if child >= 0:
                     lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
@@ -364,6 +399,8 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
                     stack_lo[sp] = lo_cells
                     stack_hi[sp] = hi_cells
                     sp += 1
+        for i in range(size):
+            order[base + i] = refs[i]
 
 
 def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
@@ -432,9 +469,8 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     loop.run(two_levels, modules=[__name__])
     final_order = order[0]
     wp.launch(build_small_subtrees, dim=threads, device=device,
-              inputs=[small, threads, final_order, order[1], cells, prim_lo, prim_hi, weights, bins.count,
-                      bins.weight, bins.lo, bins.hi, bins.left_cost, max_leaf_size, children, node_parent,
-                      node_counter])
+              inputs=[small, threads, final_order, cells, prim_lo, prim_hi, weights, max_leaf_size, children,
+                      node_parent, node_counter])
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
     node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
     tree = Bvh2(wp.empty((3 * node_count, 4), dtype=float, device=device), wp.clone(children[:node_count]),

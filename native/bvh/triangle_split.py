@@ -18,6 +18,8 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 MAX_PIECES = 16  # per triangle, to keep one triangle from taking the whole budget
+FLOAT_EPSILON = 1.1920929e-07  # float32 spacing at 1
+CLIP_PAD_ULPS = 4.0  # a clipped point's rounding is within about two ulps per coordinate
 
 
 @wp.kernel
@@ -94,6 +96,9 @@ def emit_references(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dt
         axis = 2
     start = wp.where(axis == 0, lo[0], wp.where(axis == 1, lo[1], lo[2]))
     extent = wp.where(axis == 0, d[0], wp.where(axis == 1, d[1], d[2]))
+    magnitude = wp.max(wp.max(wp.abs(lo[0]), wp.abs(hi[0])),
+                       wp.max(wp.max(wp.abs(lo[1]), wp.abs(hi[1])), wp.max(wp.abs(lo[2]), wp.abs(hi[2]))))
+    pad = wp.vec3(CLIP_PAD_ULPS * FLOAT_EPSILON * magnitude)
     for k in range(count):
         plane_lo = start + extent * float(k) / float(count)
         plane_hi = start + extent * float(k + 1) / float(count)
@@ -104,10 +109,12 @@ def emit_references(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dt
         box_lo, box_hi = clip_edge(a, b, axis, plane_lo, plane_hi, box_lo, box_hi)
         box_lo, box_hi = clip_edge(b, c, axis, plane_lo, plane_hi, box_lo, box_hi)
         box_lo, box_hi = clip_edge(c, a, axis, plane_lo, plane_hi, box_lo, box_hi)
-        # Clipping points are rounded: never let a piece poke outside the triangle's box, and keep it
-        # non-empty (a slab of a continuous triangle always holds part of it).
-        box_lo = wp.max(wp.min(box_lo, hi), lo)
-        box_hi = wp.min(wp.max(box_hi, box_lo), hi)
+        # Clipping points are rounded, either way (and differently where the compiler fuses p + s (q - p)):
+        # pad each piece by a few units in the last place of the triangle's coordinates so that the pieces
+        # still cover the whole triangle, then keep it inside the triangle's (exact) box and non-empty (a
+        # slab of a continuous triangle always holds part of it).
+        box_lo = wp.max(wp.min(box_lo - pad, hi), lo)
+        box_hi = wp.min(wp.max(box_hi + pad, box_lo), hi)
         ref_lo[base + k] = box_lo
         ref_hi[base + k] = box_hi
         ref_triangle[base + k] = t

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..trace import NO_HIT, SceneGeometry, offset_ray_origin, trace_ray
+from ..trace.traverse import STACK_SIZE
 from .lights import LIGHT_POINT
 from .sampling import hash_pixel, luminance, sample_cosine_hemisphere, sample_filter
 
@@ -145,7 +146,7 @@ def make_path_trace_kernel(features: SceneFeatures):
 
     @wp.func
     def direct_light(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, albedo: wp.vec3,
-                     state: wp.uint32):
+                     state: wp.uint32, stack: wp.array(dtype=int)):
         """NEE: every delta light, plus one emitter sample weighted by MIS against the diffuse BSDF.
         One shadow-ray call site for all of them keeps the kernel (and its compile time) small.
         Returns (radiance, advanced random state): Warp passes the state by value."""
@@ -198,14 +199,14 @@ def make_path_trace_kernel(features: SceneFeatures):
                     unshadowed = wp.cw_mul(f, emission) * (cos_s * weight / pdf_light)
                 distance = distance * SHADOW_RAY_SHORTEN
             if unshadowed[0] > 0.0 or unshadowed[1] > 0.0 or unshadowed[2] > 0.0:
-                blocked = trace_ray(geo, origin, to_light, 0.0, distance, True)
+                blocked = trace_ray(geo, origin, to_light, 0.0, distance, True, stack)
                 if blocked.instance == NO_HIT:
                     out += unshadowed
         return out, state
 
     @wp.func
     def path_radiance(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, direction: wp.vec3,
-                      t_min: float, t_max: float, max_bounces: int, state: wp.uint32):
+                      t_min: float, t_max: float, max_bounces: int, state: wp.uint32, stack: wp.array(dtype=int)):
         radiance = wp.vec3(0.0)
         throughput = wp.vec3(1.0)
         pdf_bsdf = float(0.0)
@@ -215,7 +216,7 @@ def make_path_trace_kernel(features: SceneFeatures):
         lo = t_min
         hi = t_max
         while True:
-            hit = trace_ray(geo, o, d, lo, hi, False)
+            hit = trace_ray(geo, o, d, lo, hi, False, stack)
             if hit.instance == NO_HIT:
                 radiance += wp.cw_mul(throughput, sh.world_color)
                 break
@@ -233,7 +234,7 @@ def make_path_trace_kernel(features: SceneFeatures):
             if bounce > max_bounces:
                 break
             albedo = sh.base_color[sp.material]
-            direct, state = direct_light(geo, sh, lights, sp, albedo, state)
+            direct, state = direct_light(geo, sh, lights, sp, albedo, state, stack)
             radiance += wp.cw_mul(throughput, direct)
             d = sample_cosine_hemisphere(sp.shading_normal, wp.randf(state), wp.randf(state))
             cos_g = wp.dot(d, sp.geometric_normal)
@@ -264,6 +265,7 @@ def make_path_trace_kernel(features: SceneFeatures):
         py = pixel // width  # row 0 is the bottom row, as in Blender's render buffers
         pixel_seed = hash_pixel(seed, pixel)
         total = wp.vec3(0.0)
+        stack = wp.zeros(shape=STACK_SIZE, dtype=int)  # the traversal's, set up once for all samples' rays
         for s in range(samples):
             state = wp.rand_init(pixel_seed, sample_start + s)
             fx = sample_filter(filter_table, wp.randf(state))
@@ -271,7 +273,7 @@ def make_path_trace_kernel(features: SceneFeatures):
             u = 2.0 * (float(px) + 0.5 + fx) / float(width) - 1.0
             v = 2.0 * (float(py) + 0.5 + fy) / float(height) - 1.0
             o, d, t0, t1 = camera_ray(cam, u, v)
-            radiance, state = path_radiance(geo, sh, lights, o, d, t0, t1, max_bounces, state)
+            radiance, state = path_radiance(geo, sh, lights, o, d, t0, t1, max_bounces, state, stack)
             total += radiance
         film[pixel] = film[pixel] + total
 

@@ -5,39 +5,54 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .traverse import STACK_SIZE, SceneGeometry, make_trace_ray, trace_ray, trace_ray_counting
+from .traverse import STACK_SIZE, SceneGeometry, trace_ray, trace_ray_counting
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 
+# Cast launches are persistent: a fixed number of threads walk the rays grid-stride, so each thread sets
+# up its traversal stack once for several rays. Enough threads to fill every SM whatever the occupancy.
+CAST_THREADS_PER_SM = 2048
+CAST_BLOCK_DIM = 128
+
+
 @wp.kernel
 def cast_rays_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
-                     t_min: float, t_max: float, any_hit: int, t_out: wp.array(dtype=float),
+                     t_min: float, t_max: float, any_hit: int, threads: int, t_out: wp.array(dtype=float),
                      instance_out: wp.array(dtype=int), triangle_out: wp.array(dtype=int)):
-    i = wp.tid()
-    hit = trace_ray(geo, origins[i], directions[i], t_min, t_max, any_hit != 0)
-    t_out[i] = hit.t
-    instance_out[i] = hit.instance
-    triangle_out[i] = hit.triangle
+    stack = wp.zeros(shape=STACK_SIZE, dtype=int)
+    for i in range(wp.tid(), origins.shape[0], threads):
+        hit = trace_ray(geo, origins[i], directions[i], t_min, t_max, any_hit != 0, stack)
+        t_out[i] = hit.t
+        instance_out[i] = hit.instance
+        triangle_out[i] = hit.triangle
 
 
 def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE):
     """``cast_rays_kernel`` compiled with at most ``max_registers`` registers per thread (CUDA; 0: no cap):
     more resident warps to hide incoherent rays' memory latency, at the price of spills; and with another
-    traversal stack size. For measuring kernel shapes."""
-    trace = trace_ray if stack_size == STACK_SIZE else make_trace_ray(False, stack_size)
+    traversal stack size (deep trees overflow a short one: scenes are checked against STACK_SIZE only).
+    For measuring kernel shapes."""
 
     def cast_capped(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
-                    t_min: float, t_max: float, any_hit: int, t_out: wp.array(dtype=float),
+                    t_min: float, t_max: float, any_hit: int, threads: int, t_out: wp.array(dtype=float),
                     instance_out: wp.array(dtype=int), triangle_out: wp.array(dtype=int)):
-        i = wp.tid()
-        hit = trace(geo, origins[i], directions[i], t_min, t_max, any_hit != 0)
-        t_out[i] = hit.t
-        instance_out[i] = hit.instance
-        triangle_out[i] = hit.triangle
+        stack = wp.zeros(shape=stack_size, dtype=int)
+        for i in range(wp.tid(), origins.shape[0], threads):
+            hit = trace_ray(geo, origins[i], directions[i], t_min, t_max, any_hit != 0, stack)
+            t_out[i] = hit.t
+            instance_out[i] = hit.instance
+            triangle_out[i] = hit.triangle
 
     return wp.kernel(cast_capped, cuda_max_registers=max_registers if max_registers > 0 else None,
                      module="unique", enable_backward=False)
+
+
+def cast_threads(n: int, device) -> int:
+    """Threads of a persistent cast launch over n rays (the CPU backend runs threads one by one: n)."""
+    if device.is_cpu:
+        return max(n, 1)
+    return max(1, min(n, device.sm_count * CAST_THREADS_PER_SM))
 
 
 @wp.kernel
@@ -45,7 +60,8 @@ def count_traversal_steps_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.
                                  directions: wp.array(dtype=wp.vec3), t_min: float, t_max: float, any_hit: int,
                                  nodes_out: wp.array(dtype=int), triangles_out: wp.array(dtype=int)):
     i = wp.tid()
-    hit = trace_ray_counting(geo, origins[i], directions[i], t_min, t_max, any_hit != 0)
+    stack = wp.zeros(shape=STACK_SIZE, dtype=int)
+    hit = trace_ray_counting(geo, origins[i], directions[i], t_min, t_max, any_hit != 0, stack)
     nodes_out[i] = hit.nodes_visited
     triangles_out[i] = hit.triangles_tested
 
@@ -58,8 +74,9 @@ def cast_rays(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min
     t = wp.empty(n, dtype=float, device=device)
     inst = wp.empty(n, dtype=int, device=device)
     tri = wp.empty(n, dtype=int, device=device)
-    wp.launch(cast_rays_kernel, dim=n, device=device,
-              inputs=[geo, origins, directions, t_min, t_max, int(any_hit), t, inst, tri])
+    threads = cast_threads(n, device)
+    wp.launch(cast_rays_kernel, dim=threads, block_dim=CAST_BLOCK_DIM, device=device,
+              inputs=[geo, origins, directions, t_min, t_max, int(any_hit), threads, t, inst, tri])
     return t, inst, tri
 
 

@@ -85,7 +85,7 @@ def descend(stack: wp.array(dtype=int), sp: int, pair: wp.vec2i, t_left: float, 
         if t_right < t_left:
             near = pair[1]
             far = pair[0]
-        if sp < STACK_SIZE:
+        if sp < stack.shape[0]:
             stack[sp] = far
             return near, sp + 1
         return near, sp
@@ -155,16 +155,16 @@ def order_pair(ta: float, ca: int, tb: float, cb: int):
     return ta, ca, tb, cb
 
 
-def make_trace_ray(counting: bool, stack_size: int = STACK_SIZE):
+def make_trace_ray(counting: bool):
     """The traversal, specialised at code generation: with ``counting`` it also tallies the nodes visited
-    and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish.
-    ``stack_size`` other than STACK_SIZE is for measuring what the stack costs (scenes are checked
-    against STACK_SIZE only)."""
+    and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish."""
 
     @wp.func
     def trace_ray(geo: SceneGeometry, origin: wp.vec3, direction: wp.vec3, t_min: float, t_max: float,
-                  any_hit: bool) -> Hit:
+                  any_hit: bool, stack: wp.array(dtype=int)) -> Hit:
         """Nearest hit in (t_min, t_max), or with ``any_hit`` the first one found (for shadow rays).
+        ``stack`` is the calling kernel's, of STACK_SIZE entries (``wp.zeros(shape=STACK_SIZE, dtype=int)``
+        once per thread): a local array made here would be zeroed and copied on every ray.
 
         Two nested loops share one stack (Aila and Laine's while-while shape, per level): the outer one walks
         the top level; reaching an instance, the inner one walks that mesh's tree down to the stack depth it
@@ -172,7 +172,6 @@ def make_trace_ray(counting: bool, stack_size: int = STACK_SIZE):
         hit = Hit()
         hit.t = t_max
         hit.instance = NO_HIT
-        stack = wp.zeros(shape=stack_size, dtype=int)
         sp = int(0)
         world = make_ray_frame(origin, direction)
         node = int(0)

@@ -21,10 +21,11 @@ def arrays(device, positions, triangles):
             wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device))
 
 
-def slanted_strips(n=400, seed=3):
-    """Long thin diagonal triangles: their boxes are mostly empty, what splitting is for."""
+def slanted_strips(n=400, seed=3, offset=0.0):
+    """Long thin diagonal triangles: their boxes are mostly empty, what splitting is for. Far from the
+    origin (``offset``), rounding errors of clipped corners are large in absolute terms."""
     rng = np.random.default_rng(seed)
-    a = rng.random((n, 3))
+    a = rng.random((n, 3)) + offset
     direction = rng.standard_normal((n, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     b = a + direction * 0.8
@@ -46,9 +47,9 @@ def test_grid_sah_is_close_to_a_full_binned_sah_sweep(device):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("budget", [1.0, 1.2, 1.5])
-def test_split_references_respect_the_budget_and_cover_their_triangles(device, budget):
-    positions, triangles = slanted_strips()
+@pytest.mark.parametrize("budget,offset", [(1.0, 0.0), (1.2, 0.0), (1.5, 0.0), (1.5, 1000.0)])
+def test_split_references_respect_the_budget_and_cover_their_triangles(device, budget, offset):
+    positions, triangles = slanted_strips(offset=offset)
     pos, tri = arrays(device, positions, triangles)
     ref_lo, ref_hi, ref_triangle = split_triangles(pos, tri, budget)
     lo, hi, owner = ref_lo.numpy().astype(np.float64), ref_hi.numpy().astype(np.float64), ref_triangle.numpy()
@@ -58,16 +59,20 @@ def test_split_references_respect_the_budget_and_cover_their_triangles(device, b
         assert len(owner) > len(triangles), "slanted strips must get split"
     corners = positions.astype(np.float64)[triangles]
     tri_lo, tri_hi = corners.min(1), corners.max(1)
-    assert (lo >= tri_lo[owner] - 1e-6).all() and (hi <= tri_hi[owner] + 1e-6).all()
+    assert (lo >= tri_lo[owner]).all() and (hi <= tri_hi[owner]).all()
     rng = np.random.default_rng(0)
-    for t in range(0, len(triangles), 7):  # points on the triangle lie in one of its references
+    edge = np.linspace(0.0, 1.0, 257)[:, None]
+    for t in range(0, len(triangles), 7):  # points on the triangle lie in one of its references, exactly
         u, v = rng.random(64), rng.random(64)
         flip = u + v > 1
         u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-        pts = corners[t, 0] + u[:, None] * (corners[t, 1] - corners[t, 0]) + v[:, None] * (corners[t, 2] - corners[t, 0])
+        a, b, c = corners[t]
+        pts = a + u[:, None] * (b - a) + v[:, None] * (c - a)
+        # the edges too, densely: where they cross the slab planes, the clipped corners were rounded
+        pts = np.concatenate([pts, a + edge * (b - a), b + edge * (c - b), c + edge * (a - c)])
         mine = owner == t
-        inside = ((pts[:, None] >= lo[mine] - 1e-6) & (pts[:, None] <= hi[mine] + 1e-6)).all(-1).any(1)
-        assert inside.all(), f"triangle {t} is not covered by its references"
+        inside = ((pts[:, None] >= lo[mine]) & (pts[:, None] <= hi[mine])).all(-1).any(1)
+        assert inside.all(), f"triangle {t} is not covered by its references: {pts[~inside][:3]}"
     check_tree(build_grid_sah(ref_lo, ref_hi).to_host(), lo, hi)
 
 
