@@ -18,6 +18,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 MAX_PIECES = 16  # per triangle, to keep one triangle from taking the whole budget
+OPEN_PLANE = 1.0e30
 FLOAT_EPSILON = 1.1920929e-07  # float32 spacing at 1
 CLIP_PAD_ULPS = 4.0  # a clipped point's rounding is within about two ulps per coordinate
 
@@ -64,7 +65,7 @@ def clip_edge(p: wp.vec3, q: wp.vec3, axis: int, lo_plane: float, hi_plane: floa
         for k in range(2):
             plane = wp.where(k == 0, lo_plane, hi_plane)
             s = (plane - pa) / (qa - pa)
-            if s > 0.0 and s < 1.0:
+            if s >= 0.0 and s <= 1.0:  # never beyond the outer slabs' planes (at +-OPEN_PLANE)
                 x = p + s * (q - p)
                 box_lo = wp.min(box_lo, x)
                 box_hi = wp.max(box_hi, x)
@@ -100,10 +101,14 @@ def emit_references(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dt
                        wp.max(wp.max(wp.abs(lo[1]), wp.abs(hi[1])), wp.max(wp.abs(lo[2]), wp.abs(hi[2]))))
     pad = wp.vec3(CLIP_PAD_ULPS * FLOAT_EPSILON * magnitude)
     for k in range(count):
+        # The outer slabs are open: start + extent can round below the box's top (and a crossing parameter to
+        # 1), which once dropped the corners lying on it from the last piece.
         plane_lo = start + extent * float(k) / float(count)
         plane_hi = start + extent * float(k + 1) / float(count)
+        if k == 0:
+            plane_lo = -OPEN_PLANE
         if k == count - 1:
-            plane_hi = start + extent
+            plane_hi = OPEN_PLANE
         box_lo = wp.vec3(1.0e30)
         box_hi = wp.vec3(-1.0e30)
         box_lo, box_hi = clip_edge(a, b, axis, plane_lo, plane_hi, box_lo, box_hi)

@@ -16,23 +16,10 @@ CAST_THREADS_PER_SM = 2048
 CAST_BLOCK_DIM = 128
 
 
-@wp.kernel
-def cast_rays_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
-                     t_min: float, t_max: float, any_hit: int, threads: int, t_out: wp.array(dtype=float),
-                     instance_out: wp.array(dtype=int), triangle_out: wp.array(dtype=int)):
-    stack = wp.zeros(shape=STACK_SIZE, dtype=int)
-    for i in range(wp.tid(), origins.shape[0], threads):
-        hit = trace_ray(geo, origins[i], directions[i], t_min, t_max, any_hit != 0, stack)
-        t_out[i] = hit.t
-        instance_out[i] = hit.instance
-        triangle_out[i] = hit.triangle
-
-
 def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE):
-    """``cast_rays_kernel`` compiled with at most ``max_registers`` registers per thread (CUDA; 0: no cap):
-    more resident warps to hide incoherent rays' memory latency, at the price of spills; and with another
-    traversal stack size (deep trees overflow a short one: scenes are checked against STACK_SIZE only).
-    For measuring kernel shapes."""
+    """The cast kernel compiled with at most ``max_registers`` registers per thread (CUDA; 0: no cap): more
+    resident warps to hide incoherent rays' memory latency, at the price of spills. Another ``stack_size``
+    is for measuring (deep trees overflow a short stack: scenes are checked against STACK_SIZE only)."""
 
     def cast_capped(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
                     t_min: float, t_max: float, any_hit: int, threads: int, t_out: wp.array(dtype=float),
@@ -46,6 +33,12 @@ def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE):
 
     return wp.kernel(cast_capped, cuda_max_registers=max_registers if max_registers > 0 else None,
                      module="unique", enable_backward=False)
+
+
+# 64 registers (80 uncapped): on the dragon (H100, BENCHMARKS.md) diffuse 988 vs 804 Mrays/s and camera 2328
+# vs 2070, persistent 128-thread blocks both.
+CAST_MAX_REGISTERS = 64
+cast_rays_kernel = capped_cast_kernel(CAST_MAX_REGISTERS)
 
 
 def cast_threads(n: int, device) -> int:

@@ -77,6 +77,25 @@ def test_split_references_respect_the_budget_and_cover_their_triangles(device, b
 
 
 @pytest.mark.parametrize("device", devices())
+def test_split_pieces_keep_the_corners_on_the_outer_planes(device):
+    """A dragon triangle whose box top, lo + (hi - lo) in float32, rounds below its two corners on it: its
+    last piece once lost one of them (a 3e-4 hole that rays went through)."""
+    corners = np.array([[-0.036573, 0.17929099, -0.000287496], [-0.0363799, 0.179425, -0.000987496],
+                        [-0.0360573, 0.179775, -0.000287496]], np.float32)
+    triangles = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1]], np.uint32)  # every corner in every role
+    pos, tri = arrays(device, corners, triangles)
+    ref_lo, ref_hi, owner = (x.numpy() for x in split_triangles(pos, tri, 2.0))
+    assert np.bincount(owner).tolist() == [2, 2, 2]
+    edge = np.linspace(0.0, 1.0, 1025)[:, None]
+    c = corners.astype(np.float64)
+    points = np.concatenate([c, c[0] + edge * (c[1] - c[0]), c[1] + edge * (c[2] - c[1]), c[2] + edge * (c[0] - c[2])])
+    for t in range(3):
+        mine = owner == t
+        inside = ((points[:, None] >= ref_lo[mine]) & (points[:, None] <= ref_hi[mine])).all(-1).any(1)
+        assert inside.all(), (t, points[~inside][:3])
+
+
+@pytest.mark.parametrize("device", devices())
 def test_splitting_lowers_the_sah_cost_of_slanted_triangles(device):
     positions, triangles = slanted_strips(2000)
     pos, tri = arrays(device, positions, triangles)
