@@ -35,8 +35,11 @@ MAX_LEVELS = 1 << 16
 LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of the per-task launches (grid-stride beyond it)
 # A node of at most this many references is built by one thread, depth first, with the same bins, sweep and
 # (stable) partition as the levels: the deep levels of few references each no longer cost a round of
-# launches over every reference.
+# launches over every reference. A build may hand over smaller nodes only (``small_task_refs``): one
+# thread's chain of splits is the build's longest path, and over a few thousand clusters (HLBVH2's top
+# levels) nothing else runs beside it.
 SMALL_TASK_REFS = 32
+CLUSTER_SMALL_TASK_REFS = 8
 TASK_BINS = 3 * MAX_BINS  # one node's bins: MAX_BINS per axis
 
 
@@ -206,9 +209,9 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
                   cursor: wp.array(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
                   next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
-                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks):
+                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks, small_task_refs: int):
     """SAH sweep over one node's bins; writes its split, its children and the next level's tasks (children
-    of at most SMALL_TASK_REFS references go to ``small`` instead, built later by one thread each)."""
+    of at most ``small_task_refs`` references go to ``small`` instead, built later by one thread each)."""
     cursor[2 * t] = 0
     cursor[2 * t + 1] = 0
     first = task_first[t]
@@ -229,7 +232,7 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
                            node_counter)
         if child < 0:
             child_task[t, side] = NO_TASK
-        elif size <= SMALL_TASK_REFS:
+        elif size <= small_task_refs:
             lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
             k = aggregated_increment(small.count, 0)
             small.node[k] = child
@@ -262,14 +265,14 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
                   split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
                   cursor: wp.array(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
-                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks):
+                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks, small_task_refs: int):
     level = state[LEVEL]
     for t in range(wp.tid(), level_counts[level], threads):
         choose_split(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_weight, bin_lo,
                      bin_hi,
                      left_cost, max_leaf_size, children, node_parent, node_counter, split_axis,
                      split_bin, split_left, child_task, cursor, level_counts, level + 1, next_node, next_first,
-                     next_last, next_cell_lo, next_cell_hi, small)
+                     next_last, next_cell_lo, next_cell_hi, small, small_task_refs)
 
 
 @wp.kernel
@@ -360,11 +363,13 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
             last = stack_last[sp]
             cl = stack_lo[sp]
             ch = stack_hi[sp]
-            for k in range(TASK_BINS):
-                count[k] = 0
-                weight[k] = 0
-                lo[k] = wp.vec3(BIG)
-                hi[k] = wp.vec3(-BIG)
+            for axis in range(3):  # only the bins this node has (sweep_bins reads no others)
+                for b in range(wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)):
+                    k = axis * MAX_BINS + b
+                    count[k] = 0
+                    weight[k] = 0
+                    lo[k] = wp.vec3(BIG)
+                    hi[k] = wp.vec3(-BIG)
             for i in range(first, last + 1):
                 r = refs[i]
                 w = int(1)
@@ -404,13 +409,17 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
 
 
 def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                   ref_triangle: wp.array | None = None, weights: wp.array | None = None) -> Bvh2:
+                   ref_triangle: wp.array | None = None, weights: wp.array | None = None,
+                   small_task_refs: int = SMALL_TASK_REFS) -> Bvh2:
     """A Bvh2 over reference boxes (vec3 [R]). With ``ref_triangle`` (references of split triangles) the
     leaves' ``prim_order`` holds triangle ids; its later refits then use whole-triangle boxes. ``weights``
-    (int [R], default 1) is what the SAH counts per reference: HLBVH2 gives each cluster its size."""
+    (int [R], default 1) is what the SAH counts per reference: HLBVH2 gives each cluster its size.
+    Nodes of at most ``small_task_refs`` (<= SMALL_TASK_REFS) references are finished by one thread each."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("build_grid_sah", n, max_leaf_size)
+    if not 1 <= small_task_refs <= SMALL_TASK_REFS:
+        raise ValueError(f"build_grid_sah: small_task_refs {small_task_refs} must be in 1..{SMALL_TASK_REFS}")
     if n < 2:
         return _as_triangles(build_lbvh(prim_lo, prim_hi), ref_triangle)
     unweighted = weights is None
@@ -459,7 +468,7 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                               cur.cell_hi, bins.count, bins.weight, bins.lo, bins.hi, bins.left_cost,
                               max_leaf_size, children, node_parent, node_counter, cur.split_axis,
                               cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.node, nxt.first,
-                              nxt.last, nxt.cell_lo, nxt.cell_hi, small])
+                              nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs])
             wp.launch(partition_references, dim=n, device=device,
                       inputs=[level_counts, loop.state, task[src], order[src], cells, cur.first, cur.cell_lo,
                               cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task, cur.cursor,

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import warp as wp
 
 from .compact import compact_nodes
-from .grid_sah import build_grid_sah
+from .grid_sah import CLUSTER_SMALL_TASK_REFS, build_grid_sah
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, leaf_first
 from .lbvh import SORT_PEAK_BYTES_PER_PRIM, build_lbvh, emit_hierarchy, karras_node, sorted_morton_codes
 from .refit import refit_bottom_up, tree_depth
@@ -140,8 +140,9 @@ def _bytes(*arrays: wp.array) -> int:
 
 
 def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                 report: list | None = None) -> Bvh2:
-    """A Bvh2 over primitive boxes (vec3 [P]); appends a BuildReport to ``report`` when given one."""
+                 report: list | None = None, small_task_refs: int = CLUSTER_SMALL_TASK_REFS) -> Bvh2:
+    """A Bvh2 over primitive boxes (vec3 [P]); appends a BuildReport to ``report`` when given one.
+    ``small_task_refs``: the top levels' hand-over to one thread per node (``grid_sah``)."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("build_hlbvh2", n, max_leaf_size)
@@ -183,7 +184,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                   device=device)
         weights = wp.empty(clusters, dtype=int, device=device)
         wp.launch(cluster_sizes, dim=clusters, inputs=[cluster_first, cluster_last, weights], device=device)
-        top = build_grid_sah(cluster_lo, cluster_hi, weights=weights)
+        top = build_grid_sah(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs)
         wp.launch(unlink_above_clusters, dim=radix_nodes, inputs=[keys, n, node_parent], device=device)
         wp.launch(graft_top_levels, dim=top.node_count, device=device,
                   inputs=[top.children, top.prim_order, roots, radix_nodes, children, node_parent])

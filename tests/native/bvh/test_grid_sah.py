@@ -46,6 +46,24 @@ def test_grid_sah_is_close_to_a_full_binned_sah_sweep(device):
     assert ours < lbvh
 
 
+@pytest.mark.parametrize("weighted", [False, True])
+def test_one_thread_subtrees_split_as_the_levels_do(weighted):
+    """The small nodes' one-thread builder (thread-local bins) against the level loop doing every level: on the
+    CPU backend the levels' partition is stable too, so both must give the same leaf order and SAH cost."""
+    positions, triangles = displaced_grid(30)
+    pos, tri = arrays("cpu", positions, triangles)
+    lo, hi = triangle_bounds(pos, tri)
+    weights = None
+    if weighted:  # as HLBVH2's clusters
+        weights = wp.array(np.random.default_rng(1).integers(1, 50, lo.shape[0]).astype(np.int32), device="cpu")
+    trees = [build_grid_sah(lo, hi, weights=weights, small_task_refs=k) for k in (1, 8, 32)]
+    order = trees[0].prim_order.numpy()
+    for tree in trees[1:]:
+        check_tree(tree.to_host(), lo.numpy(), hi.numpy())
+        assert np.array_equal(tree.prim_order.numpy(), order)
+        assert sah_cost(tree.to_host()) == pytest.approx(sah_cost(trees[0].to_host()), rel=1e-6)
+
+
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("budget,offset", [(1.0, 0.0), (1.2, 0.0), (1.5, 0.0), (1.5, 1000.0)])
 def test_split_references_respect_the_budget_and_cover_their_triangles(device, budget, offset):
