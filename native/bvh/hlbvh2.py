@@ -35,6 +35,7 @@ wp.set_module_options({"enable_backward": False})  # forward kernels only: no ad
 MORTON_BITS = 30
 CLUSTER_BITS = 15
 CLUSTER_SHIFT = MORTON_BITS - CLUSTER_BITS
+CLUSTER_BOX_CHUNK = 16  # sorted primitives per thread when boxing the clusters
 BIG = 1.0e30
 
 
@@ -73,11 +74,27 @@ def record_clusters(heads: wp.array(dtype=int), cluster_of: wp.array(dtype=int),
 def accumulate_cluster_boxes(cluster_of: wp.array(dtype=int), order: wp.array(dtype=int),
                              prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3),
                              cluster_lo: wp.array(dtype=wp.vec3), cluster_hi: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    c = cluster_of[i] - 1
-    p = order[i]
-    wp.atomic_min(cluster_lo, c, prim_lo[p])
-    wp.atomic_max(cluster_hi, c, prim_hi[p])
+    """Each thread folds CLUSTER_BOX_CHUNK consecutive sorted primitives and does one atomic per cluster it
+    saw: with one atomic per primitive, a cluster's hundreds of primitives serialised on its box."""
+    n = order.shape[0]
+    start = wp.tid() * CLUSTER_BOX_CHUNK
+    end = wp.min(start + CLUSTER_BOX_CHUNK, n)
+    c = cluster_of[start] - 1
+    lo = wp.vec3(BIG)
+    hi = wp.vec3(-BIG)
+    for i in range(start, end):
+        ci = cluster_of[i] - 1
+        if ci != c:
+            wp.atomic_min(cluster_lo, c, lo)
+            wp.atomic_max(cluster_hi, c, hi)
+            c = ci
+            lo = wp.vec3(BIG)
+            hi = wp.vec3(-BIG)
+        p = order[i]
+        lo = wp.min(lo, prim_lo[p])
+        hi = wp.max(hi, prim_hi[p])
+    wp.atomic_min(cluster_lo, c, lo)
+    wp.atomic_max(cluster_hi, c, hi)
 
 
 @wp.kernel
@@ -163,8 +180,8 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     cluster_lo = wp.full(clusters, wp.vec3(BIG), dtype=wp.vec3, device=device)
     cluster_hi = wp.full(clusters, wp.vec3(-BIG), dtype=wp.vec3, device=device)
     wp.launch(record_clusters, dim=n, inputs=[heads, cluster_of, n, cluster_first, cluster_last], device=device)
-    wp.launch(accumulate_cluster_boxes, dim=n, inputs=[cluster_of, order, prim_lo, prim_hi, cluster_lo, cluster_hi],
-              device=device)
+    wp.launch(accumulate_cluster_boxes, dim=(n + CLUSTER_BOX_CHUNK - 1) // CLUSTER_BOX_CHUNK,
+              inputs=[cluster_of, order, prim_lo, prim_hi, cluster_lo, cluster_hi], device=device)
     clusters_phase = _bytes(keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi)
     del heads, cluster_of
 

@@ -149,3 +149,27 @@ def test_sah_chosen_leaves_never_raise_the_sah_cost(device, case, rng):
     before, after = sah_cost(singles.to_host()), sah_cost(leaves.to_host())
     assert after <= before * (1 + 1e-5)
     assert leaves.node_count < singles.node_count
+
+
+@pytest.mark.parametrize("device", devices())
+def test_cluster_boxes_match_a_float64_reduction(device, rng):
+    """HLBVH2's cluster boxes (chunks of sorted primitives, one atomic per cluster seen) against numpy, with
+    clusters of one primitive, clusters straddling chunks and one cluster spanning many."""
+    from native.bvh.hlbvh2 import CLUSTER_BOX_CHUNK, accumulate_cluster_boxes
+
+    sizes = np.concatenate([np.ones(20, int), rng.integers(1, 3 * CLUSTER_BOX_CHUNK, 40), [10 * CLUSTER_BOX_CHUNK + 3]])
+    rng.shuffle(sizes)
+    n, clusters = int(sizes.sum()), len(sizes)
+    cluster_of = np.repeat(np.arange(1, clusters + 1), sizes).astype(np.int32)  # 1-based, as the inclusive scan
+    order = rng.permutation(n).astype(np.int32)
+    lo = rng.standard_normal((n, 3)).astype(np.float32)
+    hi = lo + rng.random((n, 3)).astype(np.float32)
+    out_lo = wp.full(clusters, wp.vec3(1e30), dtype=wp.vec3, device=device)
+    out_hi = wp.full(clusters, wp.vec3(-1e30), dtype=wp.vec3, device=device)
+    wp.launch(accumulate_cluster_boxes, dim=(n + CLUSTER_BOX_CHUNK - 1) // CLUSTER_BOX_CHUNK, device=device,
+              inputs=[wp.array(cluster_of, device=device), wp.array(order, device=device),
+                      wp.array(lo, dtype=wp.vec3, device=device), wp.array(hi, dtype=wp.vec3, device=device),
+                      out_lo, out_hi])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    assert np.array_equal(out_lo.numpy(), np.minimum.reduceat(lo[order], starts))
+    assert np.array_equal(out_hi.numpy(), np.maximum.reduceat(hi[order], starts))
