@@ -78,3 +78,51 @@ def aggregated_increment(counter: wp.array(dtype=int), index: int) -> int:
     that increment the same counter do it with one atomic (their leader's), and each takes its rank among
     them: queues and cursors that a whole level appends to stop serialising on one address."""
     ...
+
+
+@wp.func_native("""
+wp::vec3* box_lo = wp::address(bin_lo, index);
+wp::vec3* box_hi = wp::address(bin_hi, index);
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
+unsigned int lane;
+asm("mov.u32 %0, %%laneid;" : "=r"(lane));
+unsigned int peers = __match_any_sync(__activemask(), (unsigned long long)box_lo);
+bool leader = lane == (unsigned int)(__ffs(peers) - 1);
+for (int k = 0; k < 3; ++k) {
+    // floats as order-preserving ints (negative ones with their magnitude bits flipped), reduced over the peers
+    int l = __float_as_int(lo.c[k]);
+    int h = __float_as_int(hi.c[k]);
+    l = __reduce_min_sync(peers, l < 0 ? l ^ 0x7fffffff : l);
+    h = __reduce_max_sync(peers, h < 0 ? h ^ 0x7fffffff : h);
+    if (leader) {
+        // float min and max with integer atomics: non-negative floats order as ints, negative ones reversed
+        // as unsigned ints (no compare-and-swap loop, which contended bins retry over and over)
+        // (-0 becomes +0 first: as an int it is INT_MIN, below every negative float)
+        int bl = l < 0 ? l ^ 0x7fffffff : l;
+        int bh = h < 0 ? h ^ 0x7fffffff : h;
+        float fl = bl == (int)0x80000000 ? 0.0f : __int_as_float(bl);
+        float fh = bh == (int)0x80000000 ? 0.0f : __int_as_float(bh);
+        if (fl >= 0.0f) atomicMin((int*)&box_lo->c[k], __float_as_int(fl));
+        else atomicMax((unsigned int*)&box_lo->c[k], __float_as_uint(fl));
+        if (fh >= 0.0f) atomicMax((int*)&box_hi->c[k], __float_as_int(fh));
+        else atomicMin((unsigned int*)&box_hi->c[k], __float_as_uint(fh));
+    }
+}
+#elif defined(__CUDA_ARCH__)
+for (int k = 0; k < 3; ++k) {
+    wp::atomic_min(&box_lo->c[k], lo.c[k]);
+    wp::atomic_max(&box_hi->c[k], hi.c[k]);
+}
+#else
+for (int k = 0; k < 3; ++k) {
+    box_lo->c[k] = box_lo->c[k] < lo.c[k] ? box_lo->c[k] : lo.c[k];
+    box_hi->c[k] = box_hi->c[k] > hi.c[k] ? box_hi->c[k] : hi.c[k];
+}
+#endif
+""")
+def aggregated_grow_box(bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3), index: int, lo: wp.vec3,
+                        hi: wp.vec3):
+    """``atomic_min(bin_lo, index, lo)`` and ``atomic_max(bin_hi, index, hi)`` for boxes free of NaNs. The
+    threads of a warp that grow the same box reduce their boxes first (one atomic per component for all of
+    them), and the atomics are integer ones: a level's bins take every reference of their nodes."""
+    ...

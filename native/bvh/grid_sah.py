@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from ..intrinsics import aggregated_increment
+from ..intrinsics import aggregated_grow_box, aggregated_increment
 from .level_loop import LEVEL, LevelLoop
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, half_area
 from .lbvh import build_lbvh, centroid_bounds
@@ -121,8 +121,7 @@ def bin_reference(t: int, r: int, cells: wp.array(dtype=wp.vec3i), ref_lo: wp.ar
         aggregated_increment(bin_count, slot)
         if weighted:
             wp.atomic_add(bin_weight, slot, ref_weight[r])
-        wp.atomic_min(bin_lo, slot, lo)
-        wp.atomic_max(bin_hi, slot, hi)
+        aggregated_grow_box(bin_lo, bin_hi, slot, lo, hi)
 
 
 @wp.func
