@@ -1,0 +1,50 @@
+"""Every kernel module compiles for CUDA (sm_90, the H100/H200 of the GPU machine) with NVRTC, which Warp
+ships: no GPU needed, so CI catches what only the CUDA branches of the native snippets (``#if
+__CUDA_ARCH__``) or the CUDA code generator would break. Uses Warp 1.19's module code generation
+directly (``warp-lang`` is pinned)."""
+
+from __future__ import annotations
+
+import importlib
+import os
+
+import pytest
+import warp as wp
+
+CUDA_ARCH = 90
+KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.triangle_split",
+                  "native.bvh.refit", "native.bvh.compact", "native.bvh.leaves", "native.bvh.wide",
+                  "native.bvh.level_loop", "native.render.geometry"]
+
+
+def compile_for_cuda(module: wp.context.Module, tmp_path) -> str:
+    """The module's CUDA source through NVRTC; returns the PTX."""
+    options = dict(module.options)
+    options.setdefault("block_dim", 256)
+    options["output_arch"] = CUDA_ARCH
+    source = module._run_codegen(options, is_cpu=False)[0]
+    cu, ptx = os.path.join(tmp_path, "module.cu"), os.path.join(tmp_path, "module.ptx")
+    with open(cu, "w") as f:
+        f.write(source)
+    wp._src.build.build_cuda(cu, CUDA_ARCH, ptx, pch_dir=None, use_precompiled_headers=False, config="release")
+    with open(ptx) as f:
+        return f.read()
+
+
+@pytest.mark.parametrize("name", KERNEL_MODULES)
+def test_kernel_module_compiles_for_cuda(name, tmp_path):
+    importlib.import_module(name)
+    ptx = compile_for_cuda(wp.get_module(name), tmp_path)
+    assert ".entry" in ptx
+    if name == "native.bvh.grid_sah":  # the warp-aggregated bins: match and reduce, integer atomics
+        assert "match.any" in ptx and "redux.sync" in ptx
+
+
+def test_generated_kernels_compile_for_cuda(tmp_path):
+    """The per-scene path tracer (all features on) and the register-capped cast kernel live in modules of
+    their own."""
+    from native.integrator.pathtracer import SceneFeatures, path_trace_kernel
+    from native.trace.cast import cast_rays_kernel
+
+    for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel):
+        assert ".entry" in compile_for_cuda(kernel.module, tmp_path)
