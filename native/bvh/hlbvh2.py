@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
+from ..intrinsics import aggregated_grow_box
 from .compact import compact_nodes
 from .grid_sah import CLUSTER_SMALL_TASK_REFS, build_grid_sah
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, leaf_first
@@ -74,8 +75,9 @@ def record_clusters(heads: wp.array(dtype=int), cluster_of: wp.array(dtype=int),
 def accumulate_cluster_boxes(cluster_of: wp.array(dtype=int), order: wp.array(dtype=int),
                              prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3),
                              cluster_lo: wp.array(dtype=wp.vec3), cluster_hi: wp.array(dtype=wp.vec3)):
-    """Each thread folds CLUSTER_BOX_CHUNK consecutive sorted primitives and does one atomic per cluster it
-    saw: with one atomic per primitive, a cluster's hundreds of primitives serialised on its box."""
+    """Each thread folds CLUSTER_BOX_CHUNK consecutive sorted primitives and merges one box per cluster it
+    saw (warp-aggregated): with one atomic per primitive, a cluster's hundreds of primitives serialised on
+    its box."""
     n = order.shape[0]
     start = wp.tid() * CLUSTER_BOX_CHUNK
     end = wp.min(start + CLUSTER_BOX_CHUNK, n)
@@ -85,16 +87,14 @@ def accumulate_cluster_boxes(cluster_of: wp.array(dtype=int), order: wp.array(dt
     for i in range(start, end):
         ci = cluster_of[i] - 1
         if ci != c:
-            wp.atomic_min(cluster_lo, c, lo)
-            wp.atomic_max(cluster_hi, c, hi)
+            aggregated_grow_box(cluster_lo, cluster_hi, c, lo, hi)
             c = ci
             lo = wp.vec3(BIG)
             hi = wp.vec3(-BIG)
         p = order[i]
         lo = wp.min(lo, prim_lo[p])
         hi = wp.max(hi, prim_hi[p])
-    wp.atomic_min(cluster_lo, c, lo)
-    wp.atomic_max(cluster_hi, c, hi)
+    aggregated_grow_box(cluster_lo, cluster_hi, c, lo, hi)
 
 
 @wp.kernel

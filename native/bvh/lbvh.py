@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..intrinsics import count_leading_zeros
+from ..intrinsics import aggregated_grow_box, count_leading_zeros
 from .compact import compact_nodes
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
 from .refit import refit_bottom_up
@@ -22,7 +22,8 @@ wp.set_module_options({"enable_backward": False})  # forward kernels only: no ad
 
 MORTON_BITS_PER_AXIS = 10
 MORTON_GRID = float(1 << MORTON_BITS_PER_AXIS)
-CENTROID_CHUNK = 256  # primitives reduced per thread before one atomic, to keep contention low
+CENTROID_CHUNK = 32  # centroids folded per thread before the warp's one atomic per component
+BIG = 1.0e30
 
 
 @wp.func
@@ -47,19 +48,16 @@ def morton_code_30(p: wp.vec3) -> int:
 
 @wp.kernel
 def reduce_centroid_bounds(prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3), count: int,
-                           out_lo: wp.array(dtype=wp.vec3), out_hi: wp.array(dtype=wp.vec3)):
-    chunk = wp.tid()
-    start = chunk * CENTROID_CHUNK
-    end = wp.min(start + CENTROID_CHUNK, count)
-    c = 0.5 * (prim_lo[start] + prim_hi[start])
-    lo = c
-    hi = c
-    for i in range(start + 1, end):
+                           threads: int, out_lo: wp.array(dtype=wp.vec3), out_hi: wp.array(dtype=wp.vec3)):
+    """Each thread folds the centroids i, i + threads, ... (neighbouring threads read neighbouring boxes),
+    then the warp's threads merge theirs into one integer atomic per component."""
+    lo = wp.vec3(BIG)
+    hi = wp.vec3(-BIG)
+    for i in range(wp.tid(), count, threads):
         c = 0.5 * (prim_lo[i] + prim_hi[i])
         lo = wp.min(lo, c)
         hi = wp.max(hi, c)
-    wp.atomic_min(out_lo, 0, lo)
-    wp.atomic_max(out_hi, 0, hi)
+    aggregated_grow_box(out_lo, out_hi, 0, lo, hi)
 
 
 @wp.kernel
@@ -153,8 +151,8 @@ def centroid_bounds(prim_lo: wp.array, prim_hi: wp.array) -> tuple[wp.array, wp.
     device, n = prim_lo.device, int(prim_lo.shape[0])
     lo = wp.array([wp.vec3(np.inf)], dtype=wp.vec3, device=device)
     hi = wp.array([wp.vec3(-np.inf)], dtype=wp.vec3, device=device)
-    wp.launch(reduce_centroid_bounds, dim=(n + CENTROID_CHUNK - 1) // CENTROID_CHUNK,
-              inputs=[prim_lo, prim_hi, n, lo, hi], device=device)
+    threads = max(1, (n + CENTROID_CHUNK - 1) // CENTROID_CHUNK)
+    wp.launch(reduce_centroid_bounds, dim=threads, inputs=[prim_lo, prim_hi, n, threads, lo, hi], device=device)
     return lo, hi
 
 

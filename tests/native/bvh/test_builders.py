@@ -173,3 +173,19 @@ def test_cluster_boxes_match_a_float64_reduction(device, rng):
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     assert np.array_equal(out_lo.numpy(), np.minimum.reduceat(lo[order], starts))
     assert np.array_equal(out_hi.numpy(), np.maximum.reduceat(hi[order], starts))
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("n", [1, 31, 1000, 40_001])
+def test_centroid_bounds_match_numpy(device, n, rng):
+    """The reduction every builder starts from (grid-stride per thread, warp-merged integer atomics), with
+    centroids of both signs and exact zeros."""
+    from native.bvh.lbvh import centroid_bounds
+
+    lo = (rng.standard_normal((n, 3)) * 1e3).astype(np.float32)
+    lo[rng.random((n, 3)) < 0.05] = 0.0
+    hi = lo + rng.random((n, 3)).astype(np.float32)
+    c_lo, c_hi = centroid_bounds(wp.array(lo, dtype=wp.vec3, device=device), wp.array(hi, dtype=wp.vec3, device=device))
+    centroids = np.float32(0.5) * (lo + hi)
+    assert np.array_equal(c_lo.numpy()[0], centroids.min(0))
+    assert np.array_equal(c_hi.numpy()[0], centroids.max(0))
