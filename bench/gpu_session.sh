@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Everything the GPU machine is needed for, in one call (after both staging calls of docs/GPU.md):
-# GPU tests, a per-kernel profile of the builds, the traversal versions side by side (when .variants/ was carried), the BVH/trace benchmark
+# GPU tests, a per-kernel profile of the builds, HLBVH2's hand-over sweep, the traversal versions side by side (when .variants/ was carried), the BVH/trace benchmark
 # with Embree on the machine's CPU cores, and the film dump for the CPU/GPU image comparison. Writes logs
 # and JSON under $OUT; prints the tables last.
 #   bash bench/gpu_session.sh            (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md)
@@ -19,6 +19,10 @@ if [ "${GPU_SKIP_PROFILE:-0}" != 1 ]; then
     --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" --builders "${GPU_PROFILE_BUILDERS:-lbvh,hlbvh2,hlbvh2_4,grid_sah,grid_sah_split}" \
     2>&1 | tee "$out/profile_table.txt"
 fi
+if [ "${GPU_SKIP_SWEEP:-0}" != 1 ]; then
+  timeout "${GPU_SWEEP_SECONDS:-60}" python3 -m bench.sweep_small_tasks --device cuda --out "$out" \
+    --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" --sizes 4,8,16,32 2>&1 | tee "$out/sweep_table.txt"
+fi
 if [ "${GPU_SKIP_BENCH:-0}" != 1 ]; then
   timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \
     --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid12m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
@@ -27,7 +31,7 @@ if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
   versions=$(ls -d .variants/* | paste -sd, -)
   # The working tree first: a run cut short by its timeout still has the current version.
   timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions ".,${versions}" \
-    --scenes "${GPU_VARIANT_SCENES:-dragon}" --builders "${GPU_VARIANT_BUILDERS:-lbvh,grid_sah}" --out "$out" \
+    --scenes "${GPU_VARIANT_SCENES:-dragon}" --builders "${GPU_VARIANT_BUILDERS:-hlbvh2,grid_sah}" --out "$out" \
     --shapes "${GPU_VARIANT_SHAPES:-}" \
     2>&1 | tee "$out/traverse_table.txt"
 fi
