@@ -11,10 +11,18 @@ from a binary node's two children and repeatedly opens the internal child of lar
 it has four children or only leaves (the greedy rule of Embree's BVH4 builders). Leaves and the leaf
 order are the binary tree's, so ``prim_order`` and the leaf-ordered triangle corners are shared.
 
-Layout, per wide node w (``nodes`` vec4 [NODE_ROWS * W]):
-    rows 0-5: lo.x, hi.x, lo.y, hi.y, lo.z, hi.z of the four children (one child per component)
-    row 6:    the four child codes as float bits: >= 0 a wide node, < 0 a leaf code (``encode_leaf``),
-              EMPTY_CHILD for an unused slot
+Layout, per wide node w (``nodes`` vec4 [NODE_ROWS * W], 64 bytes a node), child boxes quantised to eight
+bits per coordinate in the node's own frame (as Ylitie et al.'s compressed nodes), which halves what a ray
+fetches per node against float boxes (112 bytes):
+    row 0: the frame's origin (x, y, z: the node box's lower corner) and, as float bits, the three biased
+           exponents e_x | e_y << 8 | e_z << 16 of the frame's steps 2^(e - 127) (power-of-two steps make
+           ``origin + q * step`` one rounding, so decoding is the same on every device)
+    row 1: per child (one per component) its lower corner's steps qx | qy << 8 | qz << 16, rounded down
+    row 2: per child its upper corner's steps, rounded up
+    row 3: the four child codes as float bits: >= 0 a wide node, < 0 a leaf code (``encode_leaf``),
+           EMPTY_CHILD for an unused slot
+The encoder checks each decoded corner against the float box (and steps further out where rounding would
+cut into it), so a decoded box always contains its child's.
 ``sources`` int [4 * W]: the binary edge (node * 2 + side) each slot's box is copied from, so a refit
 of the binary tree refreshes the wide boxes with one launch (``refresh_wide_boxes``).
 """
@@ -32,9 +40,12 @@ from .level_loop import LEVEL, LevelLoop
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 WIDTH = 4
-NODE_ROWS = 7
+NODE_ROWS = 4
+QUANT_MAX = 255  # steps per axis in a node's frame
+EMPTY_LO = 0xFFFFFF  # an unused slot decodes to an inverted box (and its code says so)
 EMPTY_CHILD = -2147483648  # INT_MIN: no leaf code ~(first << 4 | count - 1) reaches it
 NO_SOURCE = -1
+BIG = 1.0e30
 MAX_LEVELS = 4096
 LEVEL_LAUNCH_THREADS = 1 << 18
 
@@ -65,18 +76,100 @@ def binary_child_box(bounds: wp.array(dtype=wp.vec4), node: int, side: int):
 
 
 @wp.func
-def write_wide_slot(nodes: wp.array(dtype=wp.vec4), w: int, k: int, lo: wp.vec3, hi: wp.vec3, code: int):
-    base = NODE_ROWS * w
+def frame_exponent(origin: float, top: float) -> int:
+    """Biased exponent of the smallest power-of-two step whose QUANT_MAX steps from ``origin`` reach ``top``
+    after rounding."""
+    e = int(1)
+    extent = top - origin
+    if extent > 0.0:
+        bits = float_as_int(extent / float(QUANT_MAX))
+        e = (bits >> 23) & 255
+        if (bits & 0x7FFFFF) != 0:
+            e += 1
+        e = wp.clamp(e, 1, 254)
+    while e < 254 and origin + float(QUANT_MAX) * int_as_float(e << 23) < top:
+        e += 1
+    return e
+
+
+@wp.func
+def quantize_down(value: float, origin: float, step: float) -> int:
+    q = wp.clamp(int(wp.floor((value - origin) / step)), 0, QUANT_MAX)
+    while q > 0 and origin + float(q) * step > value:
+        q -= 1
+    return q
+
+
+@wp.func
+def quantize_up(value: float, origin: float, step: float) -> int:
+    q = wp.clamp(int(wp.ceil((value - origin) / step)), 0, QUANT_MAX)
+    while q < QUANT_MAX and origin + float(q) * step < value:
+        q += 1
+    return q
+
+
+@wp.func
+def frame_steps(exponents: int) -> wp.vec3:
+    return wp.vec3(int_as_float((exponents & 255) << 23), int_as_float(((exponents >> 8) & 255) << 23),
+                   int_as_float(((exponents >> 16) & 255) << 23))
+
+
+@wp.func
+def decode_corner(origin: wp.vec3, step: wp.vec3, q: int) -> wp.vec3:
+    """A child corner from its packed steps (each product exact: fused or not, one rounding)."""
+    return wp.vec3(origin[0] + float(q & 255) * step[0], origin[1] + float((q >> 8) & 255) * step[1],
+                   origin[2] + float((q >> 16) & 255) * step[2])
+
+
+@wp.func
+def encode_corner(c: wp.vec3, origin: wp.vec3, step: wp.vec3, up: bool) -> int:
+    q = int(0)
     for axis in range(3):
-        row_lo = nodes[base + 2 * axis]
-        row_hi = nodes[base + 2 * axis + 1]
-        row_lo[k] = lo[axis]
-        row_hi[k] = hi[axis]
-        nodes[base + 2 * axis] = row_lo
-        nodes[base + 2 * axis + 1] = row_hi
-    codes = nodes[base + 6]
-    codes[k] = int_as_float(code)
-    nodes[base + 6] = codes
+        if up:
+            q = q | (quantize_up(c[axis], origin[axis], step[axis]) << (8 * axis))
+        else:
+            q = q | (quantize_down(c[axis], origin[axis], step[axis]) << (8 * axis))
+    return q
+
+
+@wp.func
+def write_wide_node(nodes: wp.array(dtype=wp.vec4), w: int, lo0: wp.vec3, hi0: wp.vec3, lo1: wp.vec3, hi1: wp.vec3,
+                    lo2: wp.vec3, hi2: wp.vec3, lo3: wp.vec3, hi3: wp.vec3, codes: wp.vec4i):
+    """Quantise the four child boxes (slots with EMPTY_CHILD codes ignored) into node w's frame."""
+    origin = wp.vec3(BIG)
+    top = wp.vec3(-BIG)
+    for k in range(WIDTH):
+        if codes[k] != EMPTY_CHILD:
+            lo = wp.where(k == 0, lo0, wp.where(k == 1, lo1, wp.where(k == 2, lo2, lo3)))
+            hi = wp.where(k == 0, hi0, wp.where(k == 1, hi1, wp.where(k == 2, hi2, hi3)))
+            origin = wp.min(origin, lo)
+            top = wp.max(top, hi)
+    exponents = int(0)
+    for axis in range(3):
+        exponents = exponents | (frame_exponent(origin[axis], top[axis]) << (8 * axis))
+    step = frame_steps(exponents)
+    q_lo = wp.vec4i(EMPTY_LO)
+    q_hi = wp.vec4i(0)
+    for k in range(WIDTH):
+        if codes[k] != EMPTY_CHILD:
+            lo = wp.where(k == 0, lo0, wp.where(k == 1, lo1, wp.where(k == 2, lo2, lo3)))
+            hi = wp.where(k == 0, hi0, wp.where(k == 1, hi1, wp.where(k == 2, hi2, hi3)))
+            q_lo[k] = encode_corner(lo, origin, step, False)
+            q_hi[k] = encode_corner(hi, origin, step, True)
+    base = NODE_ROWS * w
+    nodes[base + 0] = wp.vec4(origin[0], origin[1], origin[2], int_as_float(exponents))
+    nodes[base + 1] = wp.vec4(int_as_float(q_lo[0]), int_as_float(q_lo[1]), int_as_float(q_lo[2]), int_as_float(q_lo[3]))
+    nodes[base + 2] = wp.vec4(int_as_float(q_hi[0]), int_as_float(q_hi[1]), int_as_float(q_hi[2]), int_as_float(q_hi[3]))
+    nodes[base + 3] = wp.vec4(int_as_float(codes[0]), int_as_float(codes[1]), int_as_float(codes[2]),
+                              int_as_float(codes[3]))
+
+
+@wp.func
+def edge_box(children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4), e: int):
+    """The box of binary edge e (node * 2 + side), or an empty one for NO_SOURCE."""
+    if e == NO_SOURCE:
+        return wp.vec3(1.0), wp.vec3(-1.0)
+    return binary_child_box(bounds, e / 2, e % 2)
 
 
 @wp.func
@@ -110,13 +203,11 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
             edges[best] = opened * 2
             edges[count] = opened * 2 + 1
             count += 1
+    codes = wp.vec4i(EMPTY_CHILD)
     for k in range(WIDTH):
         e = edges[k]
         sources[WIDTH * w + k] = e
-        if e == NO_SOURCE:
-            write_wide_slot(nodes, w, k, wp.vec3(1.0), wp.vec3(-1.0), EMPTY_CHILD)
-        else:
-            lo, hi = binary_child_box(bounds, e / 2, e % 2)
+        if e != NO_SOURCE:
             code = children[e / 2][e % 2]
             if code >= 0:
                 child = aggregated_increment(wide_counter, 0)
@@ -124,7 +215,12 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
                 out_wide[slot] = child
                 out_binary[slot] = code
                 code = child
-            write_wide_slot(nodes, w, k, lo, hi, code)
+            codes[k] = code
+    lo0, hi0 = edge_box(children, bounds, edges[0])
+    lo1, hi1 = edge_box(children, bounds, edges[1])
+    lo2, hi2 = edge_box(children, bounds, edges[2])
+    lo3, hi3 = edge_box(children, bounds, edges[3])
+    write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
 
 
 @wp.kernel
@@ -141,16 +237,18 @@ def collapse_level(level_counts: wp.array(dtype=int), state: wp.array(dtype=int)
 
 
 @wp.kernel
-def refresh_wide_boxes(sources: wp.array(dtype=int), bounds: wp.array(dtype=wp.vec4), nodes: wp.array(dtype=wp.vec4)):
-    """After a refit of the binary tree: copy each wide slot's box from its binary edge (one thread per
-    wide node, which owns its rows)."""
+def refresh_wide_boxes(sources: wp.array(dtype=int), children: wp.array(dtype=wp.vec2i),
+                       bounds: wp.array(dtype=wp.vec4), nodes: wp.array(dtype=wp.vec4)):
+    """After a refit of the binary tree: requantise each wide node from its slots' binary edges (one thread
+    per wide node, which owns its rows)."""
     w = wp.tid()
-    for k in range(WIDTH):
-        e = sources[WIDTH * w + k]
-        if e != NO_SOURCE:
-            lo, hi = binary_child_box(bounds, e / 2, e % 2)
-            code = float_as_int(nodes[NODE_ROWS * w + 6][k])
-            write_wide_slot(nodes, w, k, lo, hi, code)
+    row = nodes[NODE_ROWS * w + 3]
+    codes = wp.vec4i(float_as_int(row[0]), float_as_int(row[1]), float_as_int(row[2]), float_as_int(row[3]))
+    lo0, hi0 = edge_box(children, bounds, sources[WIDTH * w + 0])
+    lo1, hi1 = edge_box(children, bounds, sources[WIDTH * w + 1])
+    lo2, hi2 = edge_box(children, bounds, sources[WIDTH * w + 2])
+    lo3, hi3 = edge_box(children, bounds, sources[WIDTH * w + 3])
+    write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
 
 
 def collapse_to_wide(tree: Bvh2) -> WideBvh4:
@@ -184,5 +282,6 @@ def collapse_to_wide(tree: Bvh2) -> WideBvh4:
 def refresh_wide(tree: Bvh2, wide: WideBvh4) -> None:
     """Copy refit boxes of ``tree`` into the wide tree collapsed from it (same topology)."""
     bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
-    wp.launch(refresh_wide_boxes, dim=wide.node_count, inputs=[wide.sources, bounds, wide.nodes],
+    children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children
+    wp.launch(refresh_wide_boxes, dim=wide.node_count, inputs=[wide.sources, children, bounds, wide.nodes],
               device=wide.nodes.device)

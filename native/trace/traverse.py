@@ -15,7 +15,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..bvh.layout import leaf_count, leaf_first
-from ..bvh.wide import EMPTY_CHILD
+from ..bvh.wide import EMPTY_CHILD, decode_corner, frame_steps
 from ..bvh.wide import NODE_ROWS as WIDE_ROWS
 from ..intrinsics import float_as_int
 from .intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
@@ -112,21 +112,24 @@ def visit_wide_node(nodes: wp.array(dtype=wp.vec4), node: int, f: RayFrame, t_mi
     near (a sorting network of five compare-exchanges orders the four). When none is hit, pop (not below
     ``floor``). Returns (next node or STACK_EMPTY, stack size)."""
     base = WIDE_ROWS * node
-    lx = nodes[base + 0]
-    hx = nodes[base + 1]
-    ly = nodes[base + 2]
-    hy = nodes[base + 3]
-    lz = nodes[base + 4]
-    hz = nodes[base + 5]
-    codes = nodes[base + 6]
+    frame = nodes[base + 0]
+    q_lo = nodes[base + 1]
+    q_hi = nodes[base + 2]
+    codes = nodes[base + 3]
+    origin = wp.vec3(frame[0], frame[1], frame[2])
+    step = frame_steps(float_as_int(frame[3]))
     c0 = float_as_int(codes[0])
     c1 = float_as_int(codes[1])
     c2 = float_as_int(codes[2])
     c3 = float_as_int(codes[3])
-    t0 = wide_child_entry(f, wp.vec3(lx[0], ly[0], lz[0]), wp.vec3(hx[0], hy[0], hz[0]), t_min, t_max, c0)
-    t1 = wide_child_entry(f, wp.vec3(lx[1], ly[1], lz[1]), wp.vec3(hx[1], hy[1], hz[1]), t_min, t_max, c1)
-    t2 = wide_child_entry(f, wp.vec3(lx[2], ly[2], lz[2]), wp.vec3(hx[2], hy[2], hz[2]), t_min, t_max, c2)
-    t3 = wide_child_entry(f, wp.vec3(lx[3], ly[3], lz[3]), wp.vec3(hx[3], hy[3], hz[3]), t_min, t_max, c3)
+    t0 = wide_child_entry(f, decode_corner(origin, step, float_as_int(q_lo[0])),
+                          decode_corner(origin, step, float_as_int(q_hi[0])), t_min, t_max, c0)
+    t1 = wide_child_entry(f, decode_corner(origin, step, float_as_int(q_lo[1])),
+                          decode_corner(origin, step, float_as_int(q_hi[1])), t_min, t_max, c1)
+    t2 = wide_child_entry(f, decode_corner(origin, step, float_as_int(q_lo[2])),
+                          decode_corner(origin, step, float_as_int(q_hi[2])), t_min, t_max, c2)
+    t3 = wide_child_entry(f, decode_corner(origin, step, float_as_int(q_lo[3])),
+                          decode_corner(origin, step, float_as_int(q_hi[3])), t_min, t_max, c3)
     t0, c0, t1, c1 = order_pair(t0, c0, t1, c1)
     t2, c2, t3, c3 = order_pair(t2, c2, t3, c3)
     t0, c0, t2, c2 = order_pair(t0, c0, t2, c2)

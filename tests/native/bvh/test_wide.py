@@ -1,5 +1,6 @@
-"""The four-wide collapse (bvh/wide.py): same leaves as the binary tree, each reached once, boxes copied
-exactly from the binary children, at most four children per node, also after a refit's refresh."""
+"""The four-wide collapse (bvh/wide.py): same leaves as the binary tree, each reached once, at most four
+children per node, quantised boxes that contain the binary children's and are at most one step looser per
+side, also after a refit's refresh. The decoder here is numpy's, in float64, independent of the kernels'."""
 
 from __future__ import annotations
 
@@ -14,8 +15,19 @@ from .test_builders import CASES, build_on
 
 
 def wide_arrays(wide):
-    nodes = wide.nodes.numpy().reshape(-1, NODE_ROWS, 4)
-    return nodes[:, :6], nodes[:, 6].copy().view(np.int32), wide.sources.numpy().reshape(-1, WIDTH)
+    """(decoded child lo [W, 4, 3], hi [W, 4, 3], frame steps [W, 3], codes [W, 4], sources [W, 4])."""
+    rows = wide.nodes.numpy().reshape(-1, NODE_ROWS, 4)
+    bits = rows.copy().view(np.int32)
+    origin = rows[:, 0, :3].astype(np.float64)
+    exponents = bits[:, 0, 3]
+    step = np.stack([2.0 ** (((exponents >> (8 * a)) & 255).astype(np.float64) - 127) for a in range(3)], -1)
+
+    def corners(q):
+        steps = np.stack([(q >> (8 * a)) & 255 for a in range(3)], -1).astype(np.float64)
+        # rounded once to float32, as origin + q * step is on the device (the product is exact)
+        return (origin[:, None] + steps * step[:, None]).astype(np.float32)
+
+    return corners(bits[:, 1]), corners(bits[:, 2]), step, bits[:, 3].copy(), wide.sources.numpy().reshape(-1, WIDTH)
 
 
 def binary_edge_box(tree_host, edge):
@@ -25,7 +37,7 @@ def binary_edge_box(tree_host, edge):
 
 def check_wide(tree, wide):
     """Every binary leaf reached once, through nodes reached once, with boxes equal to the binary ones."""
-    boxes, codes, sources = wide_arrays(wide)
+    box_lo, box_hi, step, codes, sources = wide_arrays(wide)
     host = tree.to_host()
     binary_leaves = sorted({(first, count) for _, _, first, count in host.leaves()})  # a one-primitive tree lists its leaf twice
     reached, stack, visits = [], [0], np.zeros(len(codes), int)
@@ -39,8 +51,11 @@ def check_wide(tree, wide):
             if c == EMPTY_CHILD:
                 continue
             lo, hi = binary_edge_box(host, int(sources[w, k]))
-            np.testing.assert_array_equal(boxes[w, 0::2, k], lo.astype(np.float32))
-            np.testing.assert_array_equal(boxes[w, 1::2, k], hi.astype(np.float32))
+            lo, hi = lo.astype(np.float32), hi.astype(np.float32)
+            assert (box_lo[w, k] <= lo).all() and (box_hi[w, k] >= hi).all(), (w, k)  # conservative
+            slack = 1.0 + 1e-6  # one step per side, and the rounding of the decode
+            assert (lo - box_lo[w, k] <= step[w] * slack + 1e-30).all(), (w, k)
+            assert (box_hi[w, k] - hi <= step[w] * slack + 1e-30).all(), (w, k)
             if c >= 0:
                 depth_of[c] = depth_of[w] + 1
                 stack.append(c)
