@@ -15,6 +15,8 @@ valid). References that reach a leaf are final; the rounds repeat while nodes re
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import warp as wp
 
 from ..intrinsics import aggregated_grow_box, aggregated_increment
@@ -407,6 +409,20 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
             order[base + i] = refs[i]
 
 
+@dataclass
+class GridSahHierarchy:
+    """A grid-SAH tree without boxes: what a caller that refits a larger tree anyway (HLBVH2) needs."""
+
+    children: wp.array  # int [node_count, 2]
+    prim_order: wp.array  # int [R]
+    node_parent: wp.array  # int [node_count]
+    node_count: int
+
+    @property
+    def nbytes(self) -> int:
+        return self.children.capacity + self.prim_order.capacity + self.node_parent.capacity
+
+
 def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                    ref_triangle: wp.array | None = None, weights: wp.array | None = None,
                    small_task_refs: int = SMALL_TASK_REFS) -> Bvh2:
@@ -417,10 +433,25 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("build_grid_sah", n, max_leaf_size)
-    if not 1 <= small_task_refs <= SMALL_TASK_REFS:
-        raise ValueError(f"build_grid_sah: small_task_refs {small_task_refs} must be in 1..{SMALL_TASK_REFS}")
     if n < 2:
         return _as_triangles(build_lbvh(prim_lo, prim_hi), ref_triangle)
+    h = grid_sah_hierarchy(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs)
+    tree = Bvh2(wp.empty((3 * h.node_count, 4), dtype=float, device=device), h.children, h.prim_order,
+                h.node_parent, wp.empty(2, dtype=wp.vec3, device=device), "grid_sah", n)
+    refit_bottom_up(tree, prim_lo, prim_hi)
+    return _as_triangles(tree, ref_triangle)
+
+
+def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
+                       weights: wp.array | None = None, small_task_refs: int = SMALL_TASK_REFS) -> GridSahHierarchy:
+    """The grid-SAH topology over R >= 2 reference boxes (see ``build_grid_sah``), without node boxes."""
+    device = prim_lo.device
+    n = int(prim_lo.shape[0])
+    check_build_inputs("grid_sah_hierarchy", n, max_leaf_size)
+    if n < 2:
+        raise ValueError(f"grid_sah_hierarchy: needs at least two references, got {n}")
+    if not 1 <= small_task_refs <= SMALL_TASK_REFS:
+        raise ValueError(f"grid SAH: small_task_refs {small_task_refs} must be in 1..{SMALL_TASK_REFS}")
     unweighted = weights is None
     if unweighted:
         weights = wp.empty(0, dtype=int, device=device)
@@ -434,8 +465,8 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     capacity = n // 2 + 1
     tasks = [_Tasks(capacity, device), _Tasks(capacity, device)]
     bins = _Bins(capacity, device, unweighted)
-    # Filled so a build cut short by its level budget still refits safely before it raises: a node never
-    # split holds leaf (0, 1) in both slots; a node never created is unreachable.
+    # Filled so that a node never split or never created reads as such (a build cut short by its level
+    # budget raises before anything reads it).
     children = wp.full((n - 1, 2), -1, dtype=int, device=device)
     node_parent = wp.full(n - 1, NO_PARENT, dtype=int, device=device)
     node_counter = wp.array([1], dtype=int, device=device)
@@ -481,13 +512,12 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                       node_parent, node_counter])
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
     node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
-    tree = Bvh2(wp.empty((3 * node_count, 4), dtype=float, device=device), wp.clone(children[:node_count]),
-                wp.clone(final_order), wp.clone(node_parent[:node_count]),
-                wp.empty(2, dtype=wp.vec3, device=device), "grid_sah", n)
-    refit_bottom_up(tree, prim_lo, prim_hi)
     if n > MAX_LEVELS:
         loop.check()
-    return _as_triangles(tree, ref_triangle)
+    if node_count < n - 1:  # fewer nodes with bigger leaves: give the rest back
+        children = wp.clone(children[:node_count])
+        node_parent = wp.clone(node_parent[:node_count])
+    return GridSahHierarchy(children, final_order, node_parent, node_count)
 
 
 def _as_triangles(tree: Bvh2, ref_triangle: wp.array | None) -> Bvh2:

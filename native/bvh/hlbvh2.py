@@ -26,7 +26,7 @@ import warp as wp
 
 from ..intrinsics import aggregated_grow_box
 from .compact import compact_nodes
-from .grid_sah import CLUSTER_SMALL_TASK_REFS, build_grid_sah
+from .grid_sah import CLUSTER_SMALL_TASK_REFS, grid_sah_hierarchy
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, leaf_first
 from .lbvh import SORT_PEAK_BYTES_PER_PRIM, build_lbvh, emit_hierarchy, karras_node, sorted_morton_codes
 from .refit import refit_bottom_up, tree_depth
@@ -201,7 +201,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                   device=device)
         weights = wp.empty(clusters, dtype=int, device=device)
         wp.launch(cluster_sizes, dim=clusters, inputs=[cluster_first, cluster_last, weights], device=device)
-        top = build_grid_sah(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs)
+        top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs)
         wp.launch(unlink_above_clusters, dim=radix_nodes, inputs=[keys, n, node_parent], device=device)
         wp.launch(graft_top_levels, dim=top.node_count, device=device,
                   inputs=[top.children, top.prim_order, roots, radix_nodes, children, node_parent])
