@@ -4,7 +4,8 @@ its own process so its kernels are its own. Next to them, Warp's ``wp.mesh_query
 
     python3 -m bench.bench_traverse --versions .variants/base,.variants/nested,. --scenes dragon --builders lbvh
 
-Prints a table last; writes bench_traverse.json under --out.
+A builder may name the working tree's wide collapse after an @ (``grid_sah@greedy``; older versions take
+none). Prints a table last; writes bench_traverse.json under --out.
 """
 
 from __future__ import annotations
@@ -62,9 +63,9 @@ def measure(version: str, scene: str, builders: list[str], device: str, shapes=(
     mesh_positions = wp.array(positions, dtype=wp.vec3, device=dev)
     mesh_triangles = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=dev)
     for builder in builders:
-        row[f"{builder}_build_ms"] = 1e3 * timed(lambda: build_triangle_bvh(mesh_positions, mesh_triangles, builder),
-                                                 dev)
-        pool = GeometryPool(dev, builder)
+        name, _, collapse = builder.partition("@")
+        row[f"{builder}_build_ms"] = 1e3 * timed(lambda: build_triangle_bvh(mesh_positions, mesh_triangles, name), dev)
+        pool = GeometryPool(dev, name, collapse) if collapse else GeometryPool(dev, name)
         pool.update(single_mesh_scene(positions, triangles))
         if rays is None:
             wo, wd = wp.array(o, dtype=wp.vec3, device=dev), wp.array(d, dtype=wp.vec3, device=dev)

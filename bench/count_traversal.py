@@ -2,7 +2,9 @@
 GPU, for the bench scenes' camera and diffuse rays, subsampled: for comparing tree layouts and builders
 where no GPU is at hand.
 
-    python3 -m bench.count_traversal --device cpu --scenes dragon200k --builders lbvh,grid_sah --every 16
+    python3 -m bench.count_traversal --device cpu --scenes dragon200k --builders lbvh,grid_sah@greedy --every 16
+
+A builder may name the wide collapse after an @ (``sah``, the default, or ``greedy``: ``wide.collapse_to_wide``).
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ def main() -> None:
         o, d = o[::args.every], d[::args.every]
         rays = None
         for builder in args.builders.split(","):
-            pool = GeometryPool(device, builder)
+            name, _, collapse = builder.partition("@")
+            pool = GeometryPool(device, name, collapse or "sah")
             pool.update(single_mesh_scene(positions, triangles))
             if rays is None:
                 wo, wd = wp.array(o, dtype=wp.vec3, device=device), wp.array(d, dtype=wp.vec3, device=device)

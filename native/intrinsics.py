@@ -126,3 +126,58 @@ def aggregated_grow_box(bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=
     threads of a warp that grow the same box reduce their boxes first (one atomic per component for all of
     them), and the atomics are integer ones: a level's bins take every reference of their nodes."""
     ...
+
+
+@wp.func_native("""
+float* p = wp::address(a, index);
+#if defined(__CUDA_ARCH__)
+*reinterpret_cast<float4*>(p) = make_float4(v.c[0], v.c[1], v.c[2], v.c[3]);
+#else
+p[0] = v.c[0]; p[1] = v.c[1]; p[2] = v.c[2]; p[3] = v.c[3];
+#endif
+""")
+def store_float4(a: wp.array(dtype=float), index: int, v: wp.vec4):
+    """a[index : index + 4] = v with one 16-byte store (``index`` a multiple of 4 in a 16-byte aligned array)."""
+    ...
+
+
+@wp.func_native("""
+float* p = wp::address(a, index);
+#if defined(__CUDA_ARCH__)
+*reinterpret_cast<float2*>(p) = make_float2(x, y);
+#else
+p[0] = x; p[1] = y;
+#endif
+""")
+def store_float2(a: wp.array(dtype=float), index: int, x: float, y: float):
+    """a[index], a[index + 1] = x, y with one 8-byte store (``index`` even)."""
+    ...
+
+
+@wp.func_native("""
+const float* p = wp::address(a, index);
+#if defined(__CUDA_ARCH__)
+float4 v = __ldcg(reinterpret_cast<const float4*>(p));
+return wp::vec4(v.x, v.y, v.z, v.w);
+#else
+return wp::vec4(p[0], p[1], p[2], p[3]);
+#endif
+""")
+def load_float4_from_l2(a: wp.array(dtype=float), index: int) -> wp.vec4:
+    """a[index : index + 4] in one 16-byte load that bypasses L1 (``ld.global.cg``): what another SM wrote
+    and fenced, never a stale L1 line (an atomic add of zero per float did this before, six round trips)."""
+    ...
+
+
+@wp.func_native("""
+const float* p = wp::address(a, index);
+#if defined(__CUDA_ARCH__)
+float2 v = __ldcg(reinterpret_cast<const float2*>(p));
+return wp::vec2(v.x, v.y);
+#else
+return wp::vec2(p[0], p[1]);
+#endif
+""")
+def load_float2_from_l2(a: wp.array(dtype=float), index: int) -> wp.vec2:
+    """a[index], a[index + 1] in one 8-byte load that bypasses L1 (``index`` even)."""
+    ...

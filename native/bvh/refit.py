@@ -3,15 +3,16 @@ primitives moved but kept their topology.
 
 One thread per child slot that holds a leaf (slots of nodes no ray reaches are skipped) computes the leaf's
 box, stores it in that slot, then bumps the node's arrival counter; the second thread to arrive unions both
-slots and climbs on, so every node is written exactly once (Karras 2012, sec. 4). A device-wide fence before each arrival and atomic (L2) reads of
-the sibling's slot make the sibling's box visible across SMs.
+slots and climbs on, so every node is written exactly once (Karras 2012, sec. 4). A device-wide fence before
+each arrival and reads of the sibling's slot that bypass L1 (``ld.global.cg``) make the sibling's box visible
+across SMs; each slot is one 16-byte and one 8-byte access.
 """
 
 from __future__ import annotations
 
 import warp as wp
 
-from ..intrinsics import thread_fence
+from ..intrinsics import load_float2_from_l2, load_float4_from_l2, store_float2, store_float4, thread_fence
 from .layout import LEAF_COUNT_BITS, LEAF_COUNT_MASK, SAH_INTERSECTION_COST, SAH_TRAVERSAL_COST, Bvh2
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -19,25 +20,17 @@ wp.set_module_options({"enable_backward": False})  # forward kernels only: no ad
 
 @wp.func
 def store_child_box(bounds: wp.array(dtype=float), node: int, side: int, lo: wp.vec3, hi: wp.vec3):
-    base = node * 12 + side * 4
-    bounds[base + 0] = lo[0]
-    bounds[base + 1] = hi[0]
-    bounds[base + 2] = lo[1]
-    bounds[base + 3] = hi[1]
-    bounds[node * 12 + 8 + side * 2] = lo[2]
-    bounds[node * 12 + 9 + side * 2] = hi[2]
+    """One 16-byte store of the slot's x and y row, one 8-byte store of its half of the z row."""
+    store_float4(bounds, node * 12 + side * 4, wp.vec4(lo[0], hi[0], lo[1], hi[1]))
+    store_float2(bounds, node * 12 + 8 + side * 2, lo[2], hi[2])
 
 
 @wp.func
 def load_child_box_coherent(bounds: wp.array(dtype=float), node: int, side: int):
-    """Read a slot another thread wrote, through L2 (atomic add of zero), never a stale L1 line."""
-    base = node * 12 + side * 4
-    zbase = node * 12 + 8 + side * 2
-    lo = wp.vec3(wp.atomic_add(bounds, base + 0, 0.0), wp.atomic_add(bounds, base + 2, 0.0),
-                 wp.atomic_add(bounds, zbase, 0.0))
-    hi = wp.vec3(wp.atomic_add(bounds, base + 1, 0.0), wp.atomic_add(bounds, base + 3, 0.0),
-                 wp.atomic_add(bounds, zbase + 1, 0.0))
-    return lo, hi
+    """Read a slot another thread wrote, through L2, never a stale L1 line (two vector loads)."""
+    xy = load_float4_from_l2(bounds, node * 12 + side * 4)
+    z = load_float2_from_l2(bounds, node * 12 + 8 + side * 2)
+    return wp.vec3(xy[0], xy[2], z[0]), wp.vec3(xy[1], xy[3], z[1])
 
 
 @wp.func

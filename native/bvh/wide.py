@@ -6,10 +6,12 @@ independent work in each (Wald et al., "Getting Rid of Packets", 2008; Ylitie et
 Incoherent Ray Traversal on GPUs Through Compressed Wide BVHs", HPG 2017, go to eight with quantised
 boxes).
 
-Collapse (top down, one launch per wide level, as the binary builders' work queues, in ``level_loop``): a wide node starts
-from a binary node's two children and repeatedly opens the internal child of largest surface area until
-it has four children or only leaves (the greedy rule of Embree's BVH4 builders). Leaves and the leaf
-order are the binary tree's, so ``prim_order`` and the leaf-ordered triangle corners are shared.
+Collapse (top down, one launch per wide level, as the binary builders' work queues, in ``level_loop``): by
+default the SAH-optimal choice of wide nodes and leaves over the binary tree (``wide_sah``: binary
+subtrees of a few contiguous primitives may become one leaf); or greedily, a wide node starting from a
+binary node's two children and opening the internal child of largest surface area until it has four
+children or only leaves (the rule of Embree's BVH4 builders). Leaves are ranges of the binary tree's leaf
+order, so ``prim_order`` and the leaf-ordered triangle corners are shared.
 
 Layout, per wide node w (``nodes`` vec4 [NODE_ROWS * W], 64 bytes a node), child boxes quantised to eight
 bits per coordinate in the node's own frame (as Ylitie et al.'s compressed nodes), which halves what a ray
@@ -34,8 +36,9 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..intrinsics import aggregated_increment, float_as_int, int_as_float
-from .layout import Bvh2, half_area
+from .layout import Bvh2, encode_leaf, half_area
 from .level_loop import LEVEL, LevelLoop
+from .wide_sah import LEAF_BIT, MAX_WIDE_LEAF, WideChoice, node_split, slots_split
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -173,18 +176,15 @@ def edge_box(children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)
 
 
 @wp.func
-def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4),
-                 nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int), wide_counter: wp.array(dtype=int),
-                 out_wide: wp.array(dtype=int), out_binary: wp.array(dtype=int), level_counts: wp.array(dtype=int),
-                 out_level: int):
-    """Fill wide node w from binary node ``binary_node``; queue its internal children for the next level."""
+def greedy_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)):
+    """The binary edges under ``binary_node`` that fill a wide node when the internal child of largest area
+    is opened until four children (or only leaves) remain: (edges, their child codes, count)."""
     edges = wp.vec4i(binary_node * 2, binary_node * 2 + 1, NO_SOURCE, NO_SOURCE)
     pair = children[binary_node]
     count = int(2)
     if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
         edges[1] = NO_SOURCE
         count = 1
-    # Open the internal child of largest area until four children (or only leaves) remain.
     for _round in range(WIDTH - 2):
         best = int(-1)
         best_area = float(-1.0)
@@ -205,17 +205,78 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
             count += 1
     codes = wp.vec4i(EMPTY_CHILD)
     for k in range(WIDTH):
-        e = edges[k]
-        sources[WIDTH * w + k] = e
-        if e != NO_SOURCE:
-            code = children[e / 2][e % 2]
-            if code >= 0:
-                child = aggregated_increment(wide_counter, 0)
-                slot = aggregated_increment(level_counts, out_level)
-                out_wide[slot] = child
-                out_binary[slot] = code
-                code = child
-            codes[k] = code
+        if k < count:
+            codes[k] = children[edges[k] / 2][edges[k] % 2]
+    return edges, codes, count
+
+
+@wp.func
+def sah_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), choice: wp.array(dtype=int),
+              span: wp.array(dtype=int)):
+    """The children of the wide node made from ``binary_node`` as ``wide_sah`` chose them: each binary
+    child spread over its share of the four slots, down the argmins (a stack of at most four (edge,
+    share) pairs). Subtrees chosen as leaves get leaf codes of their primitive range."""
+    edges = wp.vec4i(NO_SOURCE)
+    codes = wp.vec4i(EMPTY_CHILD)
+    pair = children[binary_node]
+    if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
+        edges[0] = binary_node * 2
+        codes[0] = pair[0]
+        return edges, codes, 1
+    k = node_split(choice[binary_node])
+    stack_edge = wp.vec4i(binary_node * 2 + 1, binary_node * 2, 0, 0)  # popped from the end: left first
+    stack_share = wp.vec4i(WIDTH - k, k, 0, 0)
+    sp = int(2)
+    count = int(0)
+    while sp > 0:
+        sp -= 1
+        e = stack_edge[sp]
+        share = stack_share[sp]
+        code = children[e / 2][e % 2]
+        if code < 0 or share == 1:
+            if code >= 0 and (choice[code] & LEAF_BIT) != 0:
+                code = encode_leaf(span[2 * code], span[2 * code + 1])
+            edges[count] = e
+            codes[count] = code
+            count += 1
+        else:
+            split = slots_split(choice[code], share)
+            if split == 0:
+                stack_share[sp] = share - 1
+                sp += 1
+            else:
+                stack_edge[sp] = code * 2 + 1
+                stack_share[sp] = share - split
+                stack_edge[sp + 1] = code * 2
+                stack_share[sp + 1] = split
+                sp += 2
+    return edges, codes, count
+
+
+@wp.func
+def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4),
+                 choice: wp.array(dtype=int), span: wp.array(dtype=int),
+                 nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int), wide_counter: wp.array(dtype=int),
+                 out_wide: wp.array(dtype=int), out_binary: wp.array(dtype=int), level_counts: wp.array(dtype=int),
+                 out_level: int):
+    """Fill wide node w from binary node ``binary_node`` (by ``wide_sah``'s choice, or greedily when
+    ``choice`` is empty); queue its internal children for the next level."""
+    edges = wp.vec4i(NO_SOURCE)
+    codes = wp.vec4i(EMPTY_CHILD)
+    count = int(0)
+    if choice.shape[0] > 0:
+        edges, codes, count = sah_slots(binary_node, children, choice, span)
+    else:
+        edges, codes, count = greedy_slots(binary_node, children, bounds)
+    for k in range(WIDTH):
+        sources[WIDTH * w + k] = edges[k]
+        code = codes[k]
+        if code >= 0:
+            child = aggregated_increment(wide_counter, 0)
+            slot = aggregated_increment(level_counts, out_level)
+            out_wide[slot] = child
+            out_binary[slot] = code
+            codes[k] = child
     lo0, hi0 = edge_box(children, bounds, edges[0])
     lo1, hi1 = edge_box(children, bounds, edges[1])
     lo2, hi2 = edge_box(children, bounds, edges[2])
@@ -227,13 +288,14 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
 def collapse_level(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), threads: int,
                    in_wide: wp.array(dtype=int),
                    in_binary: wp.array(dtype=int), children: wp.array(dtype=wp.vec2i),
-                   bounds: wp.array(dtype=wp.vec4), nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int),
+                   bounds: wp.array(dtype=wp.vec4), choice: wp.array(dtype=int), span: wp.array(dtype=int),
+                   nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int),
                    wide_counter: wp.array(dtype=int), out_wide: wp.array(dtype=int),
                    out_binary: wp.array(dtype=int)):
     level = state[LEVEL]
     for task in range(wp.tid(), level_counts[level], threads):
-        collapse_one(in_wide[task], in_binary[task], children, bounds, nodes, sources, wide_counter, out_wide,
-                     out_binary, level_counts, level + 1)
+        collapse_one(in_wide[task], in_binary[task], children, bounds, choice, span, nodes, sources, wide_counter,
+                     out_wide, out_binary, level_counts, level + 1)
 
 
 @wp.kernel
@@ -251,8 +313,15 @@ def refresh_wide_boxes(sources: wp.array(dtype=int), children: wp.array(dtype=wp
     write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
 
 
-def collapse_to_wide(tree: Bvh2) -> WideBvh4:
-    """The four-wide tree over ``tree``'s leaves (same leaf codes, same ``prim_order``)."""
+COLLAPSE_METHODS = ("sah", "greedy")
+
+
+def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_LEAF) -> WideBvh4:
+    """The four-wide tree over ``tree``'s primitives (same ``prim_order``): ``sah`` chooses nodes and leaves
+    of up to ``max_leaf`` primitives by the SAH (``wide_sah``); ``greedy`` keeps the binary leaves and
+    opens the largest child first."""
+    if method not in COLLAPSE_METHODS:
+        raise ValueError(f"collapse_to_wide: unknown method '{method}'; choose one of {COLLAPSE_METHODS}")
     device = tree.children.device
     capacity = max(tree.node_count, 1)
     children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children
@@ -264,12 +333,17 @@ def collapse_to_wide(tree: Bvh2) -> WideBvh4:
     loop = LevelLoop(device, MAX_LEVELS, "collapse_to_wide")  # queue 0 holds (wide 0, binary root 0)
     wide_counter = wp.array([1], dtype=int, device=device)
     threads = 1 if device.is_cpu else min(capacity, LEVEL_LAUNCH_THREADS)
+    if method == "sah" and tree.node_count > 0:
+        chosen = WideChoice(tree, max_leaf)
+        choice, span = chosen.choice, chosen.span
+    else:
+        choice = span = wp.empty(0, dtype=int, device=device)
 
     def two_levels():
         for p in range(2):
             wp.launch(collapse_level, dim=threads, device=device,
                       inputs=[loop.level_counts, loop.state, threads, queues[p][0], queues[p][1], children, bounds,
-                              nodes, sources, wide_counter, queues[1 - p][0], queues[1 - p][1]])
+                              choice, span, nodes, sources, wide_counter, queues[1 - p][0], queues[1 - p][1]])
             loop.advance()
 
     loop.run(two_levels, modules=[__name__])

@@ -88,9 +88,10 @@ def _sah(tree: Bvh2) -> float:
 class GeometryPool:
     """All geometry of one scene on one device. ``update`` applies a frame; ``view`` is what kernels read."""
 
-    def __init__(self, device: wp.Device, builder: str = "lbvh"):
+    def __init__(self, device: wp.Device, builder: str = "lbvh", collapse: str = "sah"):
         self.device = device
         self.builder = builder
+        self.collapse = collapse  # how binary trees become the tracer's wide ones (``wide.collapse_to_wide``)
         self.slots: dict[str, MeshSlot] = {}
         self.order: list[str] = []
         self.geometry: SceneGeometry | None = None
@@ -106,8 +107,8 @@ class GeometryPool:
         triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.vec3i, device=self.device)
         tree = build_triangle_bvh(positions, triangles.view(wp.int32), self.builder)
         leaf_vertices = wp.empty(3 * int(tree.prim_order.shape[0]), dtype=wp.vec4, device=self.device)
-        slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, collapse_to_wide(tree), positions,
-                        triangles, leaf_vertices, _sah(tree), mesh.corner_normals is not None)
+        wide = collapse_to_wide(tree, self.collapse)
+        slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, wide, positions, triangles, leaf_vertices, _sah(tree), mesh.corner_normals is not None)
         _gather_leaf_vertices(slot)
         slot.depth = (WIDE_WIDTH - 1) * slot.wide.depth  # stack entries a ray can push in this mesh
         # The tracer reads the wide copy of the boxes: the binary ones (48 B per node) are rebuilt only

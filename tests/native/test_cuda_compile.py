@@ -14,6 +14,7 @@ import warp as wp
 CUDA_ARCH = 90
 KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.triangle_split",
                   "native.bvh.refit", "native.bvh.compact", "native.bvh.leaves", "native.bvh.wide",
+                  "native.bvh.wide_sah",
                   "native.bvh.level_loop", "native.render.geometry"]
 
 
@@ -48,3 +49,12 @@ def test_generated_kernels_compile_for_cuda(tmp_path):
 
     for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel):
         assert ".entry" in compile_for_cuda(kernel.module, tmp_path)
+
+
+def test_refit_reads_sibling_boxes_through_l2_in_vector_loads(tmp_path):
+    """The bottom-up refit's sibling reads are 16- and 8-byte loads that bypass L1, its slot writes vector
+    stores: what ``intrinsics.load_float4_from_l2`` and ``store_float4`` are for."""
+    importlib.import_module("native.bvh.refit")
+    ptx = compile_for_cuda(wp.get_module("native.bvh.refit"), tmp_path)
+    assert "ld.global.cg.v4.f32" in ptx and "ld.global.cg.v2.f32" in ptx
+    assert "st.global.v4.f32" in ptx and "st.global.v2.f32" in ptx

@@ -9,6 +9,7 @@ import pytest
 
 from native.bvh import refit_bottom_up, triangle_bounds
 from native.bvh.wide import EMPTY_CHILD, NODE_ROWS, WIDTH, collapse_to_wide, refresh_wide
+from native.bvh.wide_sah import MAX_WIDE_LEAF, NODE_COST, PRIM_COST, WideChoice
 from tests.conftest import devices
 
 from .test_builders import CASES, build_on
@@ -35,11 +36,26 @@ def binary_edge_box(tree_host, edge):
     return lo[edge // 2, edge % 2], hi[edge // 2, edge % 2]
 
 
-def check_wide(tree, wide):
-    """Every binary leaf reached once, through nodes reached once, with boxes equal to the binary ones."""
+def subtree_slots(host, edge):
+    """The leaf slots (of prim_order) under binary edge ``edge`` (node * 2 + side)."""
+    out, stack = [], [int(host.children[edge // 2, edge % 2])]
+    while stack:
+        c = stack.pop()
+        if c < 0:
+            first, count = (~c) >> 4, ((~c) & 15) + 1
+            out.extend(range(first, first + count))
+        else:
+            stack.extend(int(x) for x in host.children[c])
+    return sorted(out)
+
+
+def check_wide(tree, wide, max_merged_leaf=1):
+    """Every primitive slot of the binary leaves reached once, through wide nodes reached once, each slot's box
+    that of its binary edge; a leaf is its edge's binary leaf or, merged (at most ``max_merged_leaf``
+    primitives), exactly the contiguous slots of its edge's subtree."""
     box_lo, box_hi, step, codes, sources = wide_arrays(wide)
     host = tree.to_host()
-    binary_leaves = sorted({(first, count) for _, _, first, count in host.leaves()})  # a one-primitive tree lists its leaf twice
+    binary_slots = sorted({s for _, _, first, count in host.leaves() for s in range(first, first + count)})
     reached, stack, visits = [], [0], np.zeros(len(codes), int)
     depth_of = {0: 1}
     while stack:
@@ -61,10 +77,73 @@ def check_wide(tree, wide):
                 stack.append(c)
             else:
                 code = ~c
-                reached.append((code >> 4, (code & 15) + 1))
+                first, count = code >> 4, (code & 15) + 1
+                edge = int(sources[w, k])
+                if c != host.children[edge // 2, edge % 2]:
+                    assert count <= max_merged_leaf, (w, k, count)
+                    assert subtree_slots(host, edge) == list(range(first, first + count)), (w, k)
+                reached.extend(range(first, first + count))
     assert (visits == 1).all(), "every wide node reached exactly once"
-    assert sorted(reached) == binary_leaves
+    assert sorted(reached) == binary_slots
     assert wide.depth == max(depth_of.values())
+
+
+def wide_cost(tree, wide):
+    """The collapse's cost model evaluated on a finished wide tree in float64 (half areas of the float binary
+    boxes its slots come from; the root's box is the union of the root's two children)."""
+    host = tree.to_host()
+    lo, hi = host.child_boxes()
+    half_area = lambda l, h: float(np.prod(np.maximum(h - l, 0)[[0, 1]]) + np.prod(np.maximum(h - l, 0)[[1, 2]])
+                                   + np.prod(np.maximum(h - l, 0)[[2, 0]]))
+    _, _, _, codes, sources = wide_arrays(wide)
+    total = NODE_COST * half_area(lo[0].min(axis=0), hi[0].max(axis=0))
+    for w in range(len(codes)):
+        for k in range(WIDTH):
+            c, e = int(codes[w, k]), int(sources[w, k])
+            if c == EMPTY_CHILD:
+                continue
+            a = half_area(lo[e // 2, e % 2], hi[e // 2, e % 2])
+            total += a * (NODE_COST if c >= 0 else PRIM_COST * (((~c) & 15) + 1))
+    return total
+
+
+def optimal_cost(tree, max_leaf):
+    """``wide_sah``'s recurrence, written out in float64 python over the host tree: the reference optimum."""
+    host = tree.to_host()
+    lo, hi = host.child_boxes()
+    area = lambda l, h: float(np.prod(np.maximum(h - l, 0)[[0, 1]]) + np.prod(np.maximum(h - l, 0)[[1, 2]])
+                              + np.prod(np.maximum(h - l, 0)[[2, 0]]))
+    memo = {}
+
+    def edge(node, side):
+        """(cost(., 1..4), sorted slots) of the child in (node, side)."""
+        c = int(host.children[node, side])
+        a = area(lo[node, side], hi[node, side])
+        if c < 0:
+            first, count = (~c) >> 4, ((~c) & 15) + 1
+            return [a * PRIM_COST * count] * 4, list(range(first, first + count))
+        if c not in memo:
+            memo[c] = internal(c, a)
+        return memo[c]
+
+    def spread(node):
+        (l, ls), (r, rs) = edge(node, 0), edge(node, 1)
+        dist = {i: min(l[k - 1] + r[i - k - 1] for k in range(1, i)) for i in (2, 3, 4)}
+        return dist, sorted(ls + rs)
+
+    def internal(node, a):
+        dist, slots = spread(node)
+        leaf = a * PRIM_COST * len(slots) if len(slots) <= max_leaf and slots == list(
+            range(slots[0], slots[0] + len(slots))) else np.inf
+        c = [min(leaf, a * NODE_COST + dist[4])]
+        for i in (2, 3, 4):
+            c.append(min(c[-1], dist[i]))
+        return c, slots
+
+    import sys
+    sys.setrecursionlimit(100000)
+    dist, _ = spread(0)
+    return NODE_COST * area(lo[0].min(axis=0), hi[0].max(axis=0)) + dist[4]
 
 
 @pytest.mark.parametrize("device", devices())
@@ -73,7 +152,33 @@ def check_wide(tree, wide):
 def test_wide_tree_reaches_every_leaf_once_with_the_binary_boxes(device, builder, case, rng):
     positions, triangles = CASES[case](rng)
     *_, tree = build_on(device, positions, triangles, builder)
-    check_wide(tree, collapse_to_wide(tree))
+    check_wide(tree, collapse_to_wide(tree, "greedy"))
+    check_wide(tree, collapse_to_wide(tree), MAX_WIDE_LEAF)
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2_4", "grid_sah_4"])
+@pytest.mark.parametrize("case", ["random_5000", "grid", "huge_coordinates", "two_triangles", "zero_area"])
+@pytest.mark.parametrize("max_leaf", [1, 4, 8])
+def test_sah_collapse_finds_the_optimum_of_its_cost_model(device, builder, case, max_leaf, rng):
+    """The kernels' optimum equals the float64 recurrence's, the tree built from their choices costs that
+    much, and the greedy collapse (one of the trees the optimum ranges over) costs no less."""
+    positions, triangles = CASES[case](rng)
+    *_, tree = build_on(device, positions, triangles, builder)
+    reference = optimal_cost(tree, max_leaf)
+    found = float(WideChoice(tree, max_leaf).root_cost.numpy()[0])
+    wide = collapse_to_wide(tree, "sah", max_leaf)
+    check_wide(tree, wide, max_leaf)
+    built = wide_cost(tree, wide)
+    tol = 1e-5 * max(reference, 1e-30)
+    assert abs(found - reference) <= 10 * tol, (found, reference)
+    assert abs(built - reference) <= 10 * tol, (built, reference)
+    assert wide_cost(tree, collapse_to_wide(tree, "greedy")) >= reference - tol
+
+
+def test_unknown_collapse_method_is_named():
+    with pytest.raises(ValueError, match="unknown method 'best'"):
+        collapse_to_wide(None, "best")
 
 
 @pytest.mark.parametrize("device", devices())
@@ -87,4 +192,4 @@ def test_refresh_after_refit_copies_the_refit_boxes(device, rng):
     before = wide_arrays(wide)[0].copy()  # on the CPU, numpy() views the same memory
     refresh_wide(tree, wide)
     assert not np.array_equal(before, wide_arrays(wide)[0])
-    check_wide(tree, wide)
+    check_wide(tree, wide, MAX_WIDE_LEAF)

@@ -1,0 +1,145 @@
+"""Which binary nodes become four-wide nodes and which subtrees become leaves: the SAH-optimal choice over a
+fixed binary tree, by dynamic programming bottom up (Ylitie, Karras and Laine, "Efficient Incoherent Ray
+Traversal on GPUs Through Compressed Wide BVHs", HPG 2017, sec. 3.1, for four children).
+
+Why: the greedy collapse (open the largest child until four) keeps every binary leaf as it is and never
+weighs a node visit against triangle tests, so one-primitive trees stay one-primitive wide trees and
+trees with bigger leaves keep leaves where their triangles lie far apart. Here, for binary subtree n of
+box area A(n) (half areas; with the costs below):
+
+    cost(n, 1) = min(leaf(n), A(n) * NODE_COST + dist(n, 4))     n as one child: a leaf or a wide node
+    cost(n, i) = min(cost(n, i - 1), dist(n, i))  for i = 2..4   n spread over at most i children
+    dist(n, i) = min over k = 1..i-1 of cost(left, k) + cost(right, i - k)
+    leaf(n)    = A(n) * PRIM_COST * |n| for subtrees of at most ``max_leaf`` primitives that are contiguous
+                 in ``prim_order`` (a leaf is a range of it), else infinite
+
+and a binary leaf costs A * PRIM_COST * count whatever i. The root is a wide node: A * NODE_COST +
+dist(root, 4). The collapse (``wide.collapse_to_wide``) reads the argmins back top down.
+
+Costs: one wide node visit (four box tests) against one triangle test, measured on an H100 from two trees
+of the same builder with different leaf sizes (BENCHMARKS.md, session 4: their diffuse and camera rates
+give a triangle test 0.86 and 1.0 node visits): equal costs.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from ..intrinsics import load_float4_from_l2, store_float4, thread_fence
+from .layout import leaf_count, leaf_first
+from .leaves import node_area, slot_area
+from .refit import reachable_leaf_slot
+
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
+NODE_COST = 1.0
+PRIM_COST = 1.0
+MAX_WIDE_LEAF = 4  # primitives a merged leaf may hold (the binary tree's own leaves stay whatever size)
+BIG = 1.0e30
+NOT_CONTIGUOUS = -1  # a subtree's count when its primitives are no range of prim_order
+
+# ``choice`` bits per binary node: bit 0, cost(n, 1) is the leaf; bits 2i-3 and 2i-2 for i = 2..4, the
+# k of dist(n, i) that cost(n, i) takes (0: it takes cost(n, i - 1)); bits 7-8, the k of dist(n, 4) for the
+# wide node n becomes.
+LEAF_BIT = 1
+NODE_SPLIT_SHIFT = 7
+
+
+@wp.func
+def slots_split(choice: int, slots: int) -> int:
+    """The k (left child's share) with which cost(n, slots) spreads n, or 0 when it takes cost(n, slots - 1)."""
+    return (choice >> (2 * slots - 3)) & 3
+
+
+@wp.func
+def node_split(choice: int) -> int:
+    """The left child's share of the four children of the wide node made from n."""
+    return (choice >> NODE_SPLIT_SHIFT) & 3
+
+
+@wp.func
+def child_costs(children: wp.array2d(dtype=int), bounds: wp.array(dtype=wp.vec4), cost: wp.array(dtype=float),
+                span: wp.array(dtype=int), node: int, side: int, prim_cost: float):
+    """cost(child, 1..4), first primitive slot and count (NOT_CONTIGUOUS or the count) of a node's child.
+    An internal child's figures were written by another thread: read through L2, never a stale L1 line."""
+    c = children[node, side]
+    if c < 0:
+        v = slot_area(bounds, node, side) * prim_cost * float(leaf_count(c))
+        return wp.vec4(v), leaf_first(c), leaf_count(c)
+    return load_float4_from_l2(cost, 4 * c), wp.atomic_add(span, 2 * c, 0), wp.atomic_add(span, 2 * c + 1, 0)
+
+
+@wp.func
+def pick(best: float, best_k: int, candidate: float, k: int):
+    if candidate < best:
+        return candidate, k
+    return best, best_k
+
+
+@wp.kernel
+def choose_wide_nodes(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+                      bounds: wp.array(dtype=wp.vec4), max_leaf: int, node_cost: float, prim_cost: float,
+                      arrivals: wp.array(dtype=int), cost: wp.array(dtype=float), span: wp.array(dtype=int),
+                      choice: wp.array(dtype=int), root_cost: wp.array(dtype=float)):
+    """One thread per child slot that holds a leaf; the second thread to reach a node evaluates it (both
+    children's figures are final then) and climbs on, as ``refit.propagate_bounds`` does."""
+    slot = wp.tid()
+    if not reachable_leaf_slot(children, node_parent, slot):
+        return
+    node = slot >> 1
+    while True:
+        thread_fence()
+        if wp.atomic_add(arrivals, node, 1) == 0:
+            return
+        thread_fence()
+        l, l_first, l_count = child_costs(children, bounds, cost, span, node, 0, prim_cost)
+        r, r_first, r_count = child_costs(children, bounds, cost, span, node, 1, prim_cost)
+        d2 = l[0] + r[0]
+        d3, k3 = pick(l[0] + r[1], 1, l[1] + r[0], 2)
+        d4, k4 = pick(l[0] + r[2], 1, l[1] + r[1], 2)
+        d4, k4 = pick(d4, k4, l[2] + r[0], 3)
+        area = node_area(bounds, node)
+        as_node = area * node_cost + d4
+        count = NOT_CONTIGUOUS
+        if l_count > 0 and r_count > 0 and (l_first + l_count == r_first or r_first + r_count == l_first):
+            count = l_count + r_count
+        as_leaf = float(BIG)
+        if count > 0 and count <= max_leaf:
+            as_leaf = area * prim_cost * float(count)
+        bits = k4 << NODE_SPLIT_SHIFT
+        c1 = as_node
+        if as_leaf <= as_node:
+            c1 = as_leaf
+            bits = bits | LEAF_BIT
+        c2, s2 = pick(c1, 0, d2, 1)
+        c3, s3 = pick(c2, 0, d3, k3)
+        c4, s4 = pick(c3, 0, d4, k4)
+        choice[node] = bits | (s2 << 1) | (s3 << 3) | (s4 << 5)
+        span[2 * node] = wp.min(l_first, r_first)
+        span[2 * node + 1] = count
+        store_float4(cost, 4 * node, wp.vec4(c1, c2, c3, c4))
+        link = node_parent[node]
+        if link < 0:
+            root_cost[0] = as_node
+            return
+        node = link >> 1
+
+
+class WideChoice:
+    """``choose_wide_nodes``' result for one tree: per binary node its choice bits and primitive range
+    (``span``: first, count), and the optimum's cost (un-normalised half areas) for tests."""
+
+    def __init__(self, tree, max_leaf: int = MAX_WIDE_LEAF, node_cost: float = NODE_COST,
+                 prim_cost: float = PRIM_COST):
+        device = tree.children.device
+        count = tree.node_count
+        bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
+        children = tree.children.reshape((count, 2)) if tree.children.ndim == 1 else tree.children
+        self.choice = wp.zeros(count, dtype=int, device=device)
+        self.span = wp.zeros(2 * count, dtype=int, device=device)
+        self.root_cost = wp.zeros(1, dtype=float, device=device)
+        arrivals = wp.zeros(count, dtype=int, device=device)
+        cost = wp.zeros(4 * count, dtype=float, device=device)
+        wp.launch(choose_wide_nodes, dim=2 * count, device=device,
+                  inputs=[children, tree.node_parent, bounds, max_leaf, node_cost, prim_cost, arrivals, cost,
+                          self.span, self.choice, self.root_cost])
