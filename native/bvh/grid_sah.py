@@ -27,7 +27,8 @@ from .refit import refit_bottom_up
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
-GRID_CELLS = 1024
+CELL_BITS = 10
+GRID_CELLS = 1 << CELL_BITS  # cells per axis
 MAX_BINS = 16
 NO_TASK = -1
 BIG = 1.0e30
@@ -43,6 +44,8 @@ LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of the per-task launches (grid-stri
 SMALL_TASK_REFS = 32
 CLUSTER_SMALL_TASK_REFS = 8
 TASK_BINS = 3 * MAX_BINS  # one node's bins: MAX_BINS per axis
+SMALL_STACK = SMALL_TASK_REFS // 2  # pending nodes of a small node: disjoint, of two references or more
+CELL_MASK = (1 << CELL_BITS) - 1
 
 
 @wp.struct
@@ -127,45 +130,55 @@ def bin_reference(t: int, r: int, cells: wp.array(dtype=wp.vec3i), ref_lo: wp.ar
 
 
 @wp.func
+def sweep_axis(base: int, bins: int, total: int, bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
+               bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3), left_cost: wp.array(dtype=float),
+               axis: int, best: float, best_axis: int, best_bin: int, best_left: int):
+    """One axis of the SAH sweep over ``bins`` bins from ``base``: the best (cost, axis, bin, left count) so
+    far, improved where a plane of this axis is cheaper. ``left_cost`` from ``base`` is scratch."""
+    lo = wp.vec3(BIG)
+    hi = wp.vec3(-BIG)
+    weight = int(0)
+    for b in range(bins - 1):
+        lo = wp.min(lo, bin_lo[base + b])
+        hi = wp.max(hi, bin_hi[base + b])
+        weight += bin_weight[base + b]
+        left_cost[base + b] = half_area(lo, hi) * float(weight)
+    lo = wp.vec3(BIG)
+    hi = wp.vec3(-BIG)
+    count = int(0)
+    weight = int(0)
+    b = int(bins - 1)
+    while b > 0:
+        lo = wp.min(lo, bin_lo[base + b])
+        hi = wp.max(hi, bin_hi[base + b])
+        count += bin_count[base + b]
+        weight += bin_weight[base + b]
+        if count > 0 and count < total:
+            cost = left_cost[base + b - 1] + half_area(lo, hi) * float(weight)
+            if cost < best:
+                best = cost
+                best_axis = axis
+                best_bin = b - 1
+                best_left = total - count
+        b -= 1
+    return best, best_axis, best_bin, best_left
+
+
+@wp.func
 def sweep_bins(t: int, first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, bin_count: wp.array(dtype=int),
                bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
                left_cost: wp.array(dtype=float)):
     """SAH sweep over task t's bins: (axis, last bin of the left side, references on the left); axis -1
     when no plane separates the references (split at the middle reference)."""
+    total = last - first + 1
     best = float(BIG)
     best_axis = int(-1)
     best_bin = int(0)
-    best_left = int((last - first + 1) / 2)
+    best_left = int(total / 2)
     for axis in range(3):
-        base = (t * 3 + axis) * MAX_BINS
-        bins = wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)
-        lo = wp.vec3(BIG)
-        hi = wp.vec3(-BIG)
-        weight = int(0)
-        for b in range(bins - 1):
-            lo = wp.min(lo, bin_lo[base + b])
-            hi = wp.max(hi, bin_hi[base + b])
-            weight += bin_weight[base + b]
-            left_cost[base + b] = half_area(lo, hi) * float(weight)
-        lo = wp.vec3(BIG)
-        hi = wp.vec3(-BIG)
-        count = int(0)
-        weight = int(0)
-        total = last - first + 1
-        b = int(bins - 1)
-        while b > 0:
-            lo = wp.min(lo, bin_lo[base + b])
-            hi = wp.max(hi, bin_hi[base + b])
-            count += bin_count[base + b]
-            weight += bin_weight[base + b]
-            if count > 0 and count < total:
-                cost = left_cost[base + b - 1] + half_area(lo, hi) * float(weight)
-                if cost < best:
-                    best = cost
-                    best_axis = axis
-                    best_bin = b - 1
-                    best_left = total - count
-            b -= 1
+        best, best_axis, best_bin, best_left = sweep_axis(
+            (t * 3 + axis) * MAX_BINS, wp.min(ch[axis] - cl[axis] + 1, MAX_BINS), total, bin_count, bin_weight,
+            bin_lo, bin_hi, left_cost, axis, best, best_axis, best_bin, best_left)
     return best_axis, best_bin, best_left
 
 
@@ -308,16 +321,20 @@ def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtyp
 
 
 @wp.func
-def add_to_local_bins(cell: wp.vec3i, lo: wp.vec3, hi: wp.vec3, weight: int, cl: wp.vec3i, ch: wp.vec3i,
-                      bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
-                      bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
-    """``bin_reference`` for bins that one thread owns: plain updates, no atomics."""
-    for axis in range(3):
-        slot = axis * MAX_BINS + bin_of(cell[axis], cl[axis], ch[axis])
-        bin_count[slot] = bin_count[slot] + 1
-        bin_weight[slot] = bin_weight[slot] + weight
-        bin_lo[slot] = wp.min(bin_lo[slot], lo)
-        bin_hi[slot] = wp.max(bin_hi[slot], hi)
+def pack_cell(c: wp.vec3i) -> int:
+    """A grid cell (each coordinate below GRID_CELLS = 2^10) in one int: the one-thread builder's references
+    keep a third of the local memory."""
+    return c[0] | (c[1] << CELL_BITS) | (c[2] << (2 * CELL_BITS))
+
+
+@wp.func
+def unpack_cell(p: int) -> wp.vec3i:
+    return wp.vec3i(p & CELL_MASK, (p >> CELL_BITS) & CELL_MASK, p >> (2 * CELL_BITS))
+
+
+@wp.func
+def cell_on_axis(p: int, axis: int) -> int:
+    return (p >> (CELL_BITS * axis)) & CELL_MASK
 
 
 @wp.kernel
@@ -325,46 +342,51 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
                          ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                          ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
                          node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int)):
-    """One thread per small node, depth first. Its references, bins and stack live in the thread's own
-    (local) memory: a chain of some thirty splits over global atomics was the whole build's longest path."""
+    """One thread per small node, depth first, with the levels' bins, sweep and stable partition (the same
+    tree). Its references, bins and stack live in the thread's own (local) memory, kept small because a
+    GPU thread's local memory is only as fast as the L1 that holds it: cells packed in one int, a stack of
+    half the references (each pending node holds at least two), one buffer for the partition (2.4 KB a
+    thread, was 4 KB)."""
     weighted = ref_weight.shape[0] > 0
     for t in range(wp.tid(), small.count[0], threads):
         base = small.first[t]
         size = small.last[t] - base + 1
         # the node's references, loaded once; positions below are relative to base
         refs = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
-        ref_cell = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
-        sorted_refs = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)  # partition: positions in their new order
-        moved_refs = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
-        moved_cells = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
+        ref_cell = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)  # pack_cell
+        spill_refs = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)  # the partition's right side
+        spill_cells = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
         for i in range(size):
             r = order[base + i]
             refs[i] = r
-            ref_cell[i] = cells[r]
+            ref_cell[i] = pack_cell(cells[r])
         count = wp.zeros(shape=TASK_BINS, dtype=int)
         weight = wp.zeros(shape=TASK_BINS, dtype=int)
         lo = wp.zeros(shape=TASK_BINS, dtype=wp.vec3)
         hi = wp.zeros(shape=TASK_BINS, dtype=wp.vec3)
         left_cost = wp.zeros(shape=TASK_BINS, dtype=float)
-        stack_node = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
-        stack_first = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
-        stack_last = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
-        stack_lo = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
-        stack_hi = wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3i)
+        stack_node = wp.zeros(shape=SMALL_STACK, dtype=int)
+        stack_range = wp.zeros(shape=SMALL_STACK, dtype=int)  # first | last << 8
+        stack_lo = wp.zeros(shape=SMALL_STACK, dtype=int)  # pack_cell
+        stack_hi = wp.zeros(shape=SMALL_STACK, dtype=int)
         stack_node[0] = small.node[t]
-        stack_first[0] = 0
-        stack_last[0] = size - 1
-        stack_lo[0] = small.cell_lo[t]
-        stack_hi[0] = small.cell_hi[t]
+        stack_range[0] = (size - 1) << 8
+        stack_lo[0] = pack_cell(small.cell_lo[t])
+        stack_hi[0] = pack_cell(small.cell_hi[t])
         sp = int(1)
         while sp > 0:
             sp -= 1
             node = stack_node[sp]
-            first = stack_first[sp]
-            last = stack_last[sp]
-            cl = stack_lo[sp]
-            ch = stack_hi[sp]
-            for axis in range(3):  # only the bins this node has (sweep_bins reads no others)
+            first = stack_range[sp] & 255
+            last = stack_range[sp] >> 8
+            cl = unpack_cell(stack_lo[sp])
+            ch = unpack_cell(stack_hi[sp])
+            total = last - first + 1
+            best = float(BIG)
+            best_axis = int(-1)
+            best_bin = int(0)
+            best_left = int(total / 2)
+            for axis in range(3):  # only the bins this node has (the sweep reads no others)
                 for b in range(wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)):
                     k = axis * MAX_BINS + b
                     count[k] = 0
@@ -376,22 +398,33 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
                 w = int(1)
                 if weighted:
                     w = ref_weight[r]
-                add_to_local_bins(ref_cell[i], ref_lo[r], ref_hi[r], w, cl, ch, count, weight, lo, hi)
-            best_axis, best_bin, best_left = sweep_bins(0, first, last, cl, ch, count, weight, lo, hi, left_cost)
-            if best_axis >= 0:  # stable partition, as the levels' cursors do
+                r_lo = ref_lo[r]
+                r_hi = ref_hi[r]
+                for axis in range(3):
+                    k = axis * MAX_BINS + bin_of(cell_on_axis(ref_cell[i], axis), cl[axis], ch[axis])
+                    count[k] = count[k] + 1
+                    weight[k] = weight[k] + w
+                    lo[k] = wp.min(lo[k], r_lo)
+                    hi[k] = wp.max(hi[k], r_hi)
+            for axis in range(3):
+                best, best_axis, best_bin, best_left = sweep_axis(
+                    axis * MAX_BINS, wp.min(ch[axis] - cl[axis] + 1, MAX_BINS), total, count, weight, lo, hi,
+                    left_cost, axis, best, best_axis, best_bin, best_left)
+            if best_axis >= 0:  # stable partition, as the levels' cursors do: left in place, right spilled
                 w = first
-                for side in range(2):
-                    for i in range(first, last + 1):
-                        right = bin_of(ref_cell[i][best_axis], cl[best_axis], ch[best_axis]) > best_bin
-                        if right == (side == 1):
-                            sorted_refs[w] = i
-                            w += 1
+                spilled = int(0)
                 for i in range(first, last + 1):
-                    moved_refs[i] = refs[sorted_refs[i]]
-                    moved_cells[i] = ref_cell[sorted_refs[i]]
-                for i in range(first, last + 1):
-                    refs[i] = moved_refs[i]
-                    ref_cell[i] = moved_cells[i]
+                    if bin_of(cell_on_axis(ref_cell[i], best_axis), cl[best_axis], ch[best_axis]) > best_bin:
+                        spill_refs[spilled] = refs[i]
+                        spill_cells[spilled] = ref_cell[i]
+                        spilled += 1
+                    else:
+                        refs[w] = refs[i]
+                        ref_cell[w] = ref_cell[i]
+                        w += 1
+                for i in range(spilled):
+                    refs[w + i] = spill_refs[i]
+                    ref_cell[w + i] = spill_cells[i]
             for side in range(2):
                 c_first = wp.where(side == 0, first, first + best_left)
                 c_last = wp.where(side == 0, first + best_left - 1, last)
@@ -400,10 +433,9 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
                 if child >= 0:
                     lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
                     stack_node[sp] = child
-                    stack_first[sp] = c_first
-                    stack_last[sp] = c_last
-                    stack_lo[sp] = lo_cells
-                    stack_hi[sp] = hi_cells
+                    stack_range[sp] = c_first | (c_last << 8)
+                    stack_lo[sp] = pack_cell(lo_cells)
+                    stack_hi[sp] = pack_cell(hi_cells)
                     sp += 1
         for i in range(size):
             order[base + i] = refs[i]
