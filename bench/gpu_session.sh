@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Everything the GPU machine is needed for, in one call (after both staging calls of docs/GPU.md):
-# GPU tests, a per-kernel profile of the builds, HLBVH2's hand-over sweep, the traversal versions side by side (when .variants/ was carried), the BVH/trace benchmark
+# GPU tests, a per-kernel profile of the builds, HLBVH2's hand-over sweep, the wide collapses side by side, the
+# traversal versions side by side (when .variants/ was carried), the BVH/trace benchmark
 # with Embree on the machine's CPU cores, and the film dump for the CPU/GPU image comparison. Writes logs
 # and JSON under $OUT; prints the tables last.
 #   bash bench/gpu_session.sh            (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md)
@@ -26,6 +27,13 @@ fi
 if [ "${GPU_SKIP_BENCH:-0}" != 1 ]; then
   timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \
     --scenes "${GPU_BENCH_SCENES:-dragon200k,dragon,grid1m,grid12m}" 2>&1 | grep -v '^{' | tee "$out/bench_table.txt"
+fi
+if [ "${GPU_SKIP_COLLAPSE:-0}" != 1 ]; then
+  # The wide collapse by the SAH against the greedy one: same trees, same rays, same run.
+  timeout "${GPU_COLLAPSE_SECONDS:-120}" python3 -m bench.bench_traverse --versions . \
+    --scenes "${GPU_VARIANT_SCENES:-dragon}" --out "$out/collapse" \
+    --builders "${GPU_COLLAPSE_BUILDERS:-grid_sah,grid_sah@greedy,hlbvh2,hlbvh2@greedy,grid_sah_4,grid_sah_4@greedy}" \
+    2>&1 | tee "$out/collapse_table.txt"
 fi
 if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
   versions=$(ls -d .variants/* | paste -sd, -)
