@@ -181,3 +181,15 @@ return wp::vec2(p[0], p[1]);
 def load_float2_from_l2(a: wp.array(dtype=float), index: int) -> wp.vec2:
     """a[index], a[index + 1] in one 8-byte load that bypasses L1 (``index`` even)."""
     ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+__syncthreads();
+#endif
+""")
+def block_barrier():
+    """Every thread of the block waits here until all have arrived, and sees their global writes from before
+    (``__syncthreads``). For kernels launched as one block whose every thread reaches each barrier; the CPU
+    backend runs such a kernel as one thread, where it is a no-op."""
+    ...

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..intrinsics import aggregated_grow_box, aggregated_increment
+from ..intrinsics import aggregated_grow_box, aggregated_increment, block_barrier
 from .level_loop import LEVEL, LevelLoop
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, half_area
 from .lbvh import build_lbvh, centroid_bounds
@@ -44,6 +44,12 @@ LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of the per-task launches (grid-stri
 SMALL_TASK_REFS = 32
 CLUSTER_SMALL_TASK_REFS = 8
 TASK_BINS = 3 * MAX_BINS  # one node's bins: MAX_BINS per axis
+# Builds over at most this many references (HLBVH2's clusters: 2^15 at most) run as one block of
+# ONE_BLOCK_THREADS threads in one launch (``build_in_one_block``). 256 threads: a block of them launches
+# whatever registers the kernel takes (up to the 255 a thread may have), and a few thousand references
+# are a few dozen per thread and step.
+ONE_BLOCK_REFS = 1 << 15
+ONE_BLOCK_THREADS = 256
 SMALL_STACK = SMALL_TASK_REFS // 2  # pending nodes of a small node: disjoint, of two references or more
 CELL_MASK = (1 << CELL_BITS) - 1
 
@@ -60,13 +66,11 @@ class SmallTasks:
     cell_hi: wp.array(dtype=wp.vec3i)
 
 
-@wp.kernel
-def assign_cells(ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
-                 centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
-                 cells: wp.array(dtype=wp.vec3i), order: wp.array(dtype=int), task: wp.array(dtype=int)):
-    i = wp.tid()
-    lo = centroid_lo[0]
-    extent = centroid_hi[0] - lo
+@wp.func
+def assign_cell(i: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3), lo: wp.vec3, hi: wp.vec3,
+                cells: wp.array(dtype=wp.vec3i), order: wp.array(dtype=int), task: wp.array(dtype=int)):
+    """Reference i's grid cell in the centroid bounds [lo, hi]; it starts in the root task, in place."""
+    extent = hi - lo
     c = 0.5 * (ref_lo[i] + ref_hi[i])
     cell = wp.vec3i(0, 0, 0)
     for k in range(3):
@@ -77,6 +81,13 @@ def assign_cells(ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3
     task[i] = 0
 
 
+@wp.kernel
+def assign_cells(ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
+                 centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
+                 cells: wp.array(dtype=wp.vec3i), order: wp.array(dtype=int), task: wp.array(dtype=int)):
+    assign_cell(wp.tid(), ref_lo, ref_hi, centroid_lo[0], centroid_hi[0], cells, order, task)
+
+
 @wp.func
 def bin_of(cell: int, cell_lo: int, cell_hi: int) -> int:
     span = cell_hi - cell_lo + 1
@@ -84,15 +95,21 @@ def bin_of(cell: int, cell_lo: int, cell_hi: int) -> int:
     return (cell - cell_lo) * bins / span
 
 
+@wp.func
+def clear_bin(i: int, bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+              bin_hi: wp.array(dtype=wp.vec3)):
+    bin_count[i] = 0
+    bin_weight[i] = 0
+    bin_lo[i] = wp.vec3(BIG)
+    bin_hi[i] = wp.vec3(-BIG)
+
+
 @wp.kernel
 def clear_bins(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), threads: int,
                bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
                bin_hi: wp.array(dtype=wp.vec3)):
     for i in range(wp.tid(), level_counts[state[LEVEL]] * 3 * MAX_BINS, threads):
-        bin_count[i] = 0
-        bin_weight[i] = 0
-        bin_lo[i] = wp.vec3(BIG)
-        bin_hi[i] = wp.vec3(-BIG)
+        clear_bin(i, bin_count, bin_weight, bin_lo, bin_hi)
 
 
 @wp.kernel
@@ -289,18 +306,18 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
                      next_last, next_cell_lo, next_cell_hi, small, small_task_refs)
 
 
-@wp.kernel
-def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
-                         order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
-                         task_first: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
-                         task_cell_hi: wp.array(dtype=wp.vec3i), split_axis: wp.array(dtype=int),
-                         split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
-                         child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
-                         out_task: wp.array(dtype=int), out_order: wp.array(dtype=int)):
-    pos = wp.tid()
+@wp.func
+def partition_reference(pos: int, task: wp.array(dtype=int), order: wp.array(dtype=int),
+                        cells: wp.array(dtype=wp.vec3i), task_first: wp.array(dtype=int),
+                        task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                        split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
+                        split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
+                        cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int)):
+    """Move the reference at ``pos`` to its child's range in the other buffer (or across, when it is in a
+    leaf or a small node built later)."""
     t = task[pos]
     r = order[pos]
-    if t == NO_TASK or level_counts[state[LEVEL]] == 0:  # in a leaf (or a small node built later): stays
+    if t == NO_TASK:
         out_order[pos] = r
         out_task[pos] = t
         return
@@ -320,6 +337,23 @@ def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtyp
     out_task[dest] = child_task[t, side]
 
 
+@wp.kernel
+def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
+                         order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+                         task_first: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
+                         task_cell_hi: wp.array(dtype=wp.vec3i), split_axis: wp.array(dtype=int),
+                         split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
+                         child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
+                         out_task: wp.array(dtype=int), out_order: wp.array(dtype=int)):
+    pos = wp.tid()
+    if level_counts[state[LEVEL]] == 0:  # an empty round (or after an overflow): copy across
+        out_order[pos] = order[pos]
+        out_task[pos] = task[pos]
+        return
+    partition_reference(pos, task, order, cells, task_first, task_cell_lo, task_cell_hi, split_axis, split_bin,
+                        split_left, child_task, cursor, out_task, out_order)
+
+
 @wp.func
 def pack_cell(c: wp.vec3i) -> int:
     """A grid cell (each coordinate below GRID_CELLS = 2^10) in one int: the one-thread builder's references
@@ -337,108 +371,251 @@ def cell_on_axis(p: int, axis: int) -> int:
     return (p >> (CELL_BITS * axis)) & CELL_MASK
 
 
+@wp.func
+def small_ref_scratch():
+    """A small node's references, their packed cells and the partition's spill buffer (thread-local)."""
+    return (wp.zeros(shape=SMALL_TASK_REFS, dtype=int), wp.zeros(shape=SMALL_TASK_REFS, dtype=int),
+            wp.zeros(shape=SMALL_TASK_REFS, dtype=int), wp.zeros(shape=SMALL_TASK_REFS, dtype=int))
+
+
+@wp.func
+def small_bin_scratch():
+    """One node's bins, MAX_BINS per axis (thread-local)."""
+    return (wp.zeros(shape=TASK_BINS, dtype=int), wp.zeros(shape=TASK_BINS, dtype=int),
+            wp.zeros(shape=TASK_BINS, dtype=wp.vec3), wp.zeros(shape=TASK_BINS, dtype=wp.vec3),
+            wp.zeros(shape=TASK_BINS, dtype=float))
+
+
+@wp.func
+def small_stack_scratch():
+    """The depth-first stack of a small node's pending nodes (thread-local)."""
+    return (wp.zeros(shape=SMALL_STACK, dtype=int), wp.zeros(shape=SMALL_STACK, dtype=int),
+            wp.zeros(shape=SMALL_STACK, dtype=int), wp.zeros(shape=SMALL_STACK, dtype=int))
+
+
+@wp.func
+def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+                        ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
+                        ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
+                        node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int),
+                        refs: wp.array(dtype=int), ref_cell: wp.array(dtype=int), spill_refs: wp.array(dtype=int),
+                        spill_cells: wp.array(dtype=int), count: wp.array(dtype=int), weight: wp.array(dtype=int),
+                        lo: wp.array(dtype=wp.vec3), hi: wp.array(dtype=wp.vec3), left_cost: wp.array(dtype=float),
+                        stack_node: wp.array(dtype=int), stack_range: wp.array(dtype=int),
+                        stack_lo: wp.array(dtype=int), stack_hi: wp.array(dtype=int)):
+    """Small node t by one thread, depth first, with the levels' bins, sweep and stable partition (the same
+    tree). Its references, bins and stack live in the thread's own (local) memory, kept small because a
+    GPU thread's local memory is only as fast as the L1 that holds it: cells packed in one int, a stack of
+    half the references (each pending node holds at least two), one buffer for the partition (2.4 KB a
+    thread, was 4 KB, made once per thread by the caller: ``small_scratch``)."""
+    weighted = ref_weight.shape[0] > 0
+    base = small.first[t]
+    size = small.last[t] - base + 1
+    # the node's references (cells: pack_cell), loaded once; positions below are relative to base
+    for i in range(size):
+        r = order[base + i]
+        refs[i] = r
+        ref_cell[i] = pack_cell(cells[r])
+    stack_node[0] = small.node[t]  # ranges: first | last << 8; cells: pack_cell
+    stack_range[0] = (size - 1) << 8
+    stack_lo[0] = pack_cell(small.cell_lo[t])
+    stack_hi[0] = pack_cell(small.cell_hi[t])
+    sp = int(1)
+    while sp > 0:
+        sp -= 1
+        node = stack_node[sp]
+        first = stack_range[sp] & 255
+        last = stack_range[sp] >> 8
+        cl = unpack_cell(stack_lo[sp])
+        ch = unpack_cell(stack_hi[sp])
+        total = last - first + 1
+        best = float(BIG)
+        best_axis = int(-1)
+        best_bin = int(0)
+        best_left = int(total / 2)
+        for axis in range(3):  # only the bins this node has (the sweep reads no others)
+            for b in range(wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)):
+                k = axis * MAX_BINS + b
+                count[k] = 0
+                weight[k] = 0
+                lo[k] = wp.vec3(BIG)
+                hi[k] = wp.vec3(-BIG)
+        for i in range(first, last + 1):
+            r = refs[i]
+            w = int(1)
+            if weighted:
+                w = ref_weight[r]
+            r_lo = ref_lo[r]
+            r_hi = ref_hi[r]
+            for axis in range(3):
+                k = axis * MAX_BINS + bin_of(cell_on_axis(ref_cell[i], axis), cl[axis], ch[axis])
+                count[k] = count[k] + 1
+                weight[k] = weight[k] + w
+                lo[k] = wp.min(lo[k], r_lo)
+                hi[k] = wp.max(hi[k], r_hi)
+        for axis in range(3):
+            best, best_axis, best_bin, best_left = sweep_axis(
+                axis * MAX_BINS, wp.min(ch[axis] - cl[axis] + 1, MAX_BINS), total, count, weight, lo, hi,
+                left_cost, axis, best, best_axis, best_bin, best_left)
+        if best_axis >= 0:  # stable partition, as the levels' cursors do: left in place, right spilled
+            w = first
+            spilled = int(0)
+            for i in range(first, last + 1):
+                if bin_of(cell_on_axis(ref_cell[i], best_axis), cl[best_axis], ch[best_axis]) > best_bin:
+                    spill_refs[spilled] = refs[i]
+                    spill_cells[spilled] = ref_cell[i]
+                    spilled += 1
+                else:
+                    refs[w] = refs[i]
+                    ref_cell[w] = ref_cell[i]
+                    w += 1
+            for i in range(spilled):
+                refs[w + i] = spill_refs[i]
+                ref_cell[w + i] = spill_cells[i]
+        for side in range(2):
+            c_first = wp.where(side == 0, first, first + best_left)
+            c_last = wp.where(side == 0, first + best_left - 1, last)
+            child = link_child(node, side, base + c_first, c_last - c_first + 1, max_leaf_size, children,
+                               node_parent, node_counter)
+            if child >= 0:
+                lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
+                stack_node[sp] = child
+                stack_range[sp] = c_first | (c_last << 8)
+                stack_lo[sp] = pack_cell(lo_cells)
+                stack_hi[sp] = pack_cell(hi_cells)
+                sp += 1
+    for i in range(size):
+        order[base + i] = refs[i]
+
+
 @wp.kernel
 def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
                          ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                          ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
                          node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int)):
-    """One thread per small node, depth first, with the levels' bins, sweep and stable partition (the same
-    tree). Its references, bins and stack live in the thread's own (local) memory, kept small because a
-    GPU thread's local memory is only as fast as the L1 that holds it: cells packed in one int, a stack of
-    half the references (each pending node holds at least two), one buffer for the partition (2.4 KB a
-    thread, was 4 KB)."""
-    weighted = ref_weight.shape[0] > 0
+    refs, ref_cell, spill_refs, spill_cells = small_ref_scratch()
+    count, weight, lo, hi, left_cost = small_bin_scratch()
+    stack_node, stack_range, stack_lo, stack_hi = small_stack_scratch()
     for t in range(wp.tid(), small.count[0], threads):
-        base = small.first[t]
-        size = small.last[t] - base + 1
-        # the node's references, loaded once; positions below are relative to base
-        refs = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
-        ref_cell = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)  # pack_cell
-        spill_refs = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)  # the partition's right side
-        spill_cells = wp.zeros(shape=SMALL_TASK_REFS, dtype=int)
-        for i in range(size):
-            r = order[base + i]
-            refs[i] = r
-            ref_cell[i] = pack_cell(cells[r])
-        count = wp.zeros(shape=TASK_BINS, dtype=int)
-        weight = wp.zeros(shape=TASK_BINS, dtype=int)
-        lo = wp.zeros(shape=TASK_BINS, dtype=wp.vec3)
-        hi = wp.zeros(shape=TASK_BINS, dtype=wp.vec3)
-        left_cost = wp.zeros(shape=TASK_BINS, dtype=float)
-        stack_node = wp.zeros(shape=SMALL_STACK, dtype=int)
-        stack_range = wp.zeros(shape=SMALL_STACK, dtype=int)  # first | last << 8
-        stack_lo = wp.zeros(shape=SMALL_STACK, dtype=int)  # pack_cell
-        stack_hi = wp.zeros(shape=SMALL_STACK, dtype=int)
-        stack_node[0] = small.node[t]
-        stack_range[0] = (size - 1) << 8
-        stack_lo[0] = pack_cell(small.cell_lo[t])
-        stack_hi[0] = pack_cell(small.cell_hi[t])
-        sp = int(1)
-        while sp > 0:
-            sp -= 1
-            node = stack_node[sp]
-            first = stack_range[sp] & 255
-            last = stack_range[sp] >> 8
-            cl = unpack_cell(stack_lo[sp])
-            ch = unpack_cell(stack_hi[sp])
-            total = last - first + 1
-            best = float(BIG)
-            best_axis = int(-1)
-            best_bin = int(0)
-            best_left = int(total / 2)
-            for axis in range(3):  # only the bins this node has (the sweep reads no others)
-                for b in range(wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)):
-                    k = axis * MAX_BINS + b
-                    count[k] = 0
-                    weight[k] = 0
-                    lo[k] = wp.vec3(BIG)
-                    hi[k] = wp.vec3(-BIG)
-            for i in range(first, last + 1):
-                r = refs[i]
-                w = int(1)
-                if weighted:
-                    w = ref_weight[r]
-                r_lo = ref_lo[r]
-                r_hi = ref_hi[r]
-                for axis in range(3):
-                    k = axis * MAX_BINS + bin_of(cell_on_axis(ref_cell[i], axis), cl[axis], ch[axis])
-                    count[k] = count[k] + 1
-                    weight[k] = weight[k] + w
-                    lo[k] = wp.min(lo[k], r_lo)
-                    hi[k] = wp.max(hi[k], r_hi)
-            for axis in range(3):
-                best, best_axis, best_bin, best_left = sweep_axis(
-                    axis * MAX_BINS, wp.min(ch[axis] - cl[axis] + 1, MAX_BINS), total, count, weight, lo, hi,
-                    left_cost, axis, best, best_axis, best_bin, best_left)
-            if best_axis >= 0:  # stable partition, as the levels' cursors do: left in place, right spilled
-                w = first
-                spilled = int(0)
-                for i in range(first, last + 1):
-                    if bin_of(cell_on_axis(ref_cell[i], best_axis), cl[best_axis], ch[best_axis]) > best_bin:
-                        spill_refs[spilled] = refs[i]
-                        spill_cells[spilled] = ref_cell[i]
-                        spilled += 1
-                    else:
-                        refs[w] = refs[i]
-                        ref_cell[w] = ref_cell[i]
-                        w += 1
-                for i in range(spilled):
-                    refs[w + i] = spill_refs[i]
-                    ref_cell[w + i] = spill_cells[i]
-            for side in range(2):
-                c_first = wp.where(side == 0, first, first + best_left)
-                c_last = wp.where(side == 0, first + best_left - 1, last)
-                child = link_child(node, side, base + c_first, c_last - c_first + 1, max_leaf_size, children,
-                                   node_parent, node_counter)
-                if child >= 0:
-                    lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
-                    stack_node[sp] = child
-                    stack_range[sp] = c_first | (c_last << 8)
-                    stack_lo[sp] = pack_cell(lo_cells)
-                    stack_hi[sp] = pack_cell(hi_cells)
-                    sp += 1
-        for i in range(size):
-            order[base + i] = refs[i]
+        build_small_subtree(t, small, order, cells, ref_lo, ref_hi, ref_weight, max_leaf_size, children, node_parent,
+                            node_counter, refs, ref_cell, spill_refs, spill_cells, count, weight, lo, hi, left_cost,
+                            stack_node, stack_range, stack_lo, stack_hi)
+
+
+@wp.struct
+class TaskLevel:
+    """One level's nodes to split (structure of arrays), for the one-block build's ping-pong."""
+
+    node: wp.array(dtype=int)
+    first: wp.array(dtype=int)
+    last: wp.array(dtype=int)
+    cell_lo: wp.array(dtype=wp.vec3i)
+    cell_hi: wp.array(dtype=wp.vec3i)
+    split_axis: wp.array(dtype=int)
+    split_bin: wp.array(dtype=int)
+    split_left: wp.array(dtype=int)
+    child_task: wp.array2d(dtype=int)
+    cursor: wp.array(dtype=int)
+    task: wp.array(dtype=int)  # per reference position: its task at this level
+    order: wp.array(dtype=int)  # per reference position: the reference
+
+
+@wp.struct
+class LevelBins:
+    count: wp.array(dtype=int)
+    weight: wp.array(dtype=int)
+    lo: wp.array(dtype=wp.vec3)
+    hi: wp.array(dtype=wp.vec3)
+    left_cost: wp.array(dtype=float)
+
+
+@wp.func
+def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp.array(dtype=int), cur: TaskLevel,
+                    nxt: TaskLevel, bins: LevelBins, cells: wp.array(dtype=wp.vec3i), ref_lo: wp.array(dtype=wp.vec3),
+                    ref_hi: wp.array(dtype=wp.vec3), ref_weight: wp.array(dtype=int), max_leaf_size: int,
+                    children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+                    node_counter: wp.array(dtype=int), small: SmallTasks, small_task_refs: int):
+    """One level's round (clear bins, bin, choose splits, partition into ``nxt``) by the block's threads,
+    with a barrier after each step: the four launches of the level loop, in one launch."""
+    tasks = level_counts[level]
+    for i in range(tid, tasks * 3 * MAX_BINS, threads):
+        clear_bin(i, bins.count, bins.weight, bins.lo, bins.hi)
+    block_barrier()
+    for pos in range(tid, n, threads):
+        t = cur.task[pos]
+        if t != NO_TASK:
+            bin_reference(t, cur.order[pos], cells, ref_lo, ref_hi, cur.cell_lo[t], cur.cell_hi[t], ref_weight,
+                          bins.count, bins.weight, bins.lo, bins.hi)
+    block_barrier()
+    for t in range(tid, tasks, threads):
+        choose_split(t, cur.node, cur.first, cur.last, cur.cell_lo, cur.cell_hi, bins.count, bins.weight, bins.lo,
+                     bins.hi, bins.left_cost, max_leaf_size, children, node_parent, node_counter, cur.split_axis,
+                     cur.split_bin, cur.split_left, cur.child_task, cur.cursor, level_counts, level + 1, nxt.node,
+                     nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs)
+    block_barrier()
+    for pos in range(tid, n, threads):
+        partition_reference(pos, cur.task, cur.order, cells, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
+                            cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.task, nxt.order)
+    block_barrier()
+
+
+@wp.kernel
+def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
+                       ref_weight: wp.array(dtype=int), max_leaf_size: int, small_task_refs: int,
+                       centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
+                       cells: wp.array(dtype=wp.vec3i), level_a: TaskLevel, level_b: TaskLevel, bins: LevelBins,
+                       level_counts: wp.array(dtype=int), children: wp.array2d(dtype=int),
+                       node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int), small: SmallTasks):
+    """The whole grid-SAH build of a few thousand references (HLBVH2's clusters) as one block of threads,
+    one launch: centroid bounds, cells, every level, the small nodes. Where the level loop spends a round of
+    launches per level on a handful of nodes, this spends four barriers. ``level_counts`` arrives zeroed,
+    ``children`` and ``node_parent`` filled as for the level loop; the order ends in ``level_a.order``."""
+    tid = wp.tid()
+    n = ref_lo.shape[0]
+    if tid == 0:
+        centroid_lo[0] = wp.vec3(BIG)
+        centroid_hi[0] = wp.vec3(-BIG)
+    block_barrier()
+    lo = wp.vec3(BIG)
+    hi = wp.vec3(-BIG)
+    for i in range(tid, n, threads):
+        c = 0.5 * (ref_lo[i] + ref_hi[i])
+        lo = wp.min(lo, c)
+        hi = wp.max(hi, c)
+    aggregated_grow_box(centroid_lo, centroid_hi, 0, lo, hi)
+    if tid == 0:
+        level_counts[0] = 1
+        node_counter[0] = 1
+        small.count[0] = 0
+        level_a.node[0] = 0
+        level_a.first[0] = 0
+        level_a.last[0] = n - 1
+        level_a.cell_lo[0] = wp.vec3i(0, 0, 0)
+        level_a.cell_hi[0] = wp.vec3i(GRID_CELLS - 1, GRID_CELLS - 1, GRID_CELLS - 1)
+    block_barrier()
+    for i in range(tid, n, threads):
+        assign_cell(i, ref_lo, ref_hi, centroid_lo[0], centroid_hi[0], cells, level_a.order, level_a.task)
+    block_barrier()
+    level = int(0)
+    while level_counts[level] > 0:  # the same value in every thread: written before the last barrier
+        if level % 2 == 0:
+            one_block_level(tid, threads, n, level, level_counts, level_a, level_b, bins, cells, ref_lo, ref_hi,
+                            ref_weight, max_leaf_size, children, node_parent, node_counter, small, small_task_refs)
+        else:
+            one_block_level(tid, threads, n, level, level_counts, level_b, level_a, bins, cells, ref_lo, ref_hi,
+                            ref_weight, max_leaf_size, children, node_parent, node_counter, small, small_task_refs)
+        level += 1
+    if level % 2 == 1:  # the last round wrote buffer b
+        for pos in range(tid, n, threads):
+            level_a.order[pos] = level_b.order[pos]
+        block_barrier()
+    refs, ref_cell, spill_refs, spill_cells = small_ref_scratch()
+    count, weight, b_lo, b_hi, left_cost = small_bin_scratch()
+    stack_node, stack_range, stack_lo, stack_hi = small_stack_scratch()
+    for t in range(tid, small.count[0], threads):
+        build_small_subtree(t, small, level_a.order, cells, ref_lo, ref_hi, ref_weight, max_leaf_size, children,
+                            node_parent, node_counter, refs, ref_cell, spill_refs, spill_cells, count, weight, b_lo,
+                            b_hi, left_cost, stack_node, stack_range, stack_lo, stack_hi)
 
 
 @dataclass
@@ -449,6 +626,7 @@ class GridSahHierarchy:
     prim_order: wp.array  # int [R]
     node_parent: wp.array  # int [node_count]
     node_count: int
+    temporary_bytes: int  # what the build held besides these and its inputs, at its peak (all of it at once)
 
     @property
     def nbytes(self) -> int:
@@ -475,8 +653,11 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
 
 
 def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                       weights: wp.array | None = None, small_task_refs: int = SMALL_TASK_REFS) -> GridSahHierarchy:
-    """The grid-SAH topology over R >= 2 reference boxes (see ``build_grid_sah``), without node boxes."""
+                       weights: wp.array | None = None, small_task_refs: int = SMALL_TASK_REFS,
+                       one_block: bool | None = None) -> GridSahHierarchy:
+    """The grid-SAH topology over R >= 2 reference boxes (see ``build_grid_sah``), without node boxes.
+    ``one_block``: build in one launch of one thread block (``build_in_one_block``); by default for at most
+    ONE_BLOCK_REFS references, the level loop above."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("grid_sah_hierarchy", n, max_leaf_size)
@@ -487,6 +668,10 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     unweighted = weights is None
     if unweighted:
         weights = wp.empty(0, dtype=int, device=device)
+    if one_block is None:
+        one_block = n <= ONE_BLOCK_REFS
+    if one_block:
+        return _hierarchy_in_one_block(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs)
     centroid_lo, centroid_hi = centroid_bounds(prim_lo, prim_hi)
     cells = wp.empty(n, dtype=wp.vec3i, device=device)
     order = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
@@ -494,7 +679,7 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     wp.launch(assign_cells, dim=n, inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, cells, order[0], task[0]],
               device=device)
 
-    capacity = n // 2 + 1
+    capacity = level_task_capacity(n, small_task_refs)
     tasks = [_Tasks(capacity, device), _Tasks(capacity, device)]
     bins = _Bins(capacity, device, unweighted)
     # Filled so that a node never split or never created reads as such (a build cut short by its level
@@ -506,8 +691,9 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     level_counts = loop.level_counts
     small = SmallTasks()
     small.count = wp.zeros(1, dtype=int, device=device)
-    small.node, small.first, small.last = (wp.empty(capacity, dtype=int, device=device) for _ in range(3))
-    small.cell_lo, small.cell_hi = (wp.empty(capacity, dtype=wp.vec3i, device=device) for _ in range(2))
+    small_capacity = n // 2 + 1  # small nodes hold two references or more
+    small.node, small.first, small.last = (wp.empty(small_capacity, dtype=int, device=device) for _ in range(3))
+    small.cell_lo, small.cell_hi = (wp.empty(small_capacity, dtype=wp.vec3i, device=device) for _ in range(2))
     tasks[0].set_root(n, device)
     # Per-task launches are of a fixed size and walk their level's tasks grid-stride, the count read on the
     # device. The CPU backend runs threads one after another: one thread walks a level's tasks there.
@@ -546,10 +732,77 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
     if n > MAX_LEVELS:
         loop.check()
+    temporary = _bytes(centroid_lo, centroid_hi, cells, order[1], *task, small, loop.level_counts, node_counter,
+                       *tasks[0].arrays(), *tasks[1].arrays(), *bins.arrays())
     if node_count < n - 1:  # fewer nodes with bigger leaves: give the rest back
         children = wp.clone(children[:node_count])
         node_parent = wp.clone(node_parent[:node_count])
-    return GridSahHierarchy(children, final_order, node_parent, node_count)
+    return GridSahHierarchy(children, final_order, node_parent, node_count, temporary)
+
+
+def _task_level(capacity: int, n: int, device) -> TaskLevel:
+    level = TaskLevel()
+    ints = lambda size: wp.empty(size, dtype=int, device=device)
+    level.node, level.first, level.last = ints(capacity), ints(capacity), ints(capacity)
+    level.split_axis, level.split_bin, level.split_left = ints(capacity), ints(capacity), ints(capacity)
+    level.cell_lo = wp.empty(capacity, dtype=wp.vec3i, device=device)
+    level.cell_hi = wp.empty(capacity, dtype=wp.vec3i, device=device)
+    level.child_task = wp.empty((capacity, 2), dtype=int, device=device)
+    level.cursor = ints(2 * capacity)
+    level.task, level.order = ints(n), ints(n)
+    return level
+
+
+def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int, weights: wp.array,
+                            small_task_refs: int) -> GridSahHierarchy:
+    device = prim_lo.device
+    n = int(prim_lo.shape[0])
+    capacity = level_task_capacity(n, small_task_refs)
+    level_a, level_b = _task_level(capacity, n, device), _task_level(capacity, n, device)
+    bins = LevelBins()
+    size = capacity * 3 * MAX_BINS
+    bins.count = wp.empty(size, dtype=int, device=device)
+    bins.weight = bins.count if weights.shape[0] == 0 else wp.empty(size, dtype=int, device=device)
+    bins.lo, bins.hi = wp.empty(size, dtype=wp.vec3, device=device), wp.empty(size, dtype=wp.vec3, device=device)
+    bins.left_cost = wp.empty(size, dtype=float, device=device)
+    small = SmallTasks()
+    small.count = wp.empty(1, dtype=int, device=device)
+    small_capacity = n // 2 + 1  # small nodes hold two references or more
+    small.node, small.first, small.last = (wp.empty(small_capacity, dtype=int, device=device) for _ in range(3))
+    small.cell_lo, small.cell_hi = (wp.empty(small_capacity, dtype=wp.vec3i, device=device) for _ in range(2))
+    children = wp.full((n - 1, 2), -1, dtype=int, device=device)
+    node_parent = wp.full(n - 1, NO_PARENT, dtype=int, device=device)
+    node_counter = wp.empty(1, dtype=int, device=device)
+    level_counts = wp.zeros(n + 1, dtype=int, device=device)  # a level per depth: at most n - 1 of them
+    centroid_lo, centroid_hi = wp.empty(1, dtype=wp.vec3, device=device), wp.empty(1, dtype=wp.vec3, device=device)
+    cells = wp.empty(n, dtype=wp.vec3i, device=device)
+    threads = 1 if device.is_cpu else ONE_BLOCK_THREADS
+    wp.launch(build_in_one_block, dim=threads, block_dim=threads, device=device,
+              inputs=[threads, prim_lo, prim_hi, weights, max_leaf_size, small_task_refs, centroid_lo, centroid_hi,
+                      cells, level_a, level_b, bins, level_counts, children, node_parent, node_counter, small])
+    node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
+    temporary = _bytes(centroid_lo, centroid_hi, cells, small, level_counts, node_counter, level_b.order,
+                       *_struct_arrays(level_a, exclude=("order",)), *_struct_arrays(level_b, exclude=("order",)),
+                       *_struct_arrays(bins, exclude=("weight",) if bins.weight is bins.count else ()))
+    if node_count < n - 1:
+        children = wp.clone(children[:node_count])
+        node_parent = wp.clone(node_parent[:node_count])
+    return GridSahHierarchy(children, level_a.order, node_parent, node_count, temporary)
+
+
+def level_task_capacity(n: int, small_task_refs: int) -> int:
+    """Most nodes one level can split: the root, or disjoint nodes of more than ``small_task_refs`` references
+    (smaller ones go to the one-thread builder)."""
+    return n // (small_task_refs + 1) + 1
+
+
+def _struct_arrays(struct, exclude=()) -> list:
+    return [getattr(struct, name) for name in struct.cls.__annotations__ if name not in exclude]
+
+
+def _bytes(*items) -> int:
+    """Bytes of arrays and of the array fields of Warp structs."""
+    return sum(_bytes(*_struct_arrays(a)) if hasattr(a, "cls") else a.capacity for a in items)
 
 
 def _as_triangles(tree: Bvh2, ref_triangle: wp.array | None) -> Bvh2:
@@ -582,6 +835,10 @@ class _Tasks:
         self.child_task = wp.empty((capacity, 2), dtype=int, device=device)
         self.cursor = wp.empty(2 * capacity, dtype=int, device=device)  # per task: next slot left, right
 
+    def arrays(self) -> list:
+        return [self.node, self.first, self.last, self.split_axis, self.split_bin, self.split_left, self.cell_lo,
+                self.cell_hi, self.child_task, self.cursor]
+
     def set_root(self, n: int, device) -> None:
         self.node[:1].fill_(0)
         self.first[:1].fill_(0)
@@ -599,3 +856,7 @@ class _Bins:
         self.lo = wp.empty(size, dtype=wp.vec3, device=device)
         self.hi = wp.empty(size, dtype=wp.vec3, device=device)
         self.left_cost = wp.empty(size, dtype=float, device=device)
+
+    def arrays(self) -> list:
+        own_weight = [] if self.weight is self.count else [self.weight]
+        return [self.count, *own_weight, self.lo, self.hi, self.left_cost]

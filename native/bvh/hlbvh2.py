@@ -205,7 +205,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         wp.launch(unlink_above_clusters, dim=radix_nodes, inputs=[keys, n, node_parent], device=device)
         wp.launch(graft_top_levels, dim=top.node_count, device=device,
                   inputs=[top.children, top.prim_order, roots, radix_nodes, children, node_parent])
-        top_phase = _bytes(roots, weights) + top.nbytes
+        top_phase = _bytes(roots, weights) + top.nbytes + top.temporary_bytes
         del top, roots, weights
     levels_phase = _bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, children,
                           node_parent) + top_phase

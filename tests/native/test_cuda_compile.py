@@ -58,3 +58,12 @@ def test_refit_reads_sibling_boxes_through_l2_in_vector_loads(tmp_path):
     ptx = compile_for_cuda(wp.get_module("native.bvh.refit"), tmp_path)
     assert "ld.global.cg.v4.f32" in ptx and "ld.global.cg.v2.f32" in ptx
     assert "st.global.v4.f32" in ptx and "st.global.v2.f32" in ptx
+
+
+def test_one_block_build_synchronises_its_block(tmp_path):
+    """The one-block grid-SAH build's barriers reach the PTX (``__syncthreads`` is ``bar.sync``)."""
+    importlib.import_module("native.bvh.grid_sah")
+    ptx = compile_for_cuda(wp.get_module("native.bvh.grid_sah"), tmp_path)
+    entry = ptx[ptx.index(".entry build_in_one_block"):]
+    entry = entry[:entry.find(".entry", 1)] if ".entry" in entry[1:] else entry
+    assert "bar.sync" in entry

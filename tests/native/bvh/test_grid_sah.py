@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 from native.bvh import build_bvh, build_triangle_bvh, sah_cost, triangle_bounds
-from native.bvh.grid_sah import build_grid_sah
+from native.bvh.grid_sah import build_grid_sah, grid_sah_hierarchy
 from native.bvh.triangle_split import split_triangles
 from native.scene.procedural import displaced_grid, uv_sphere
 from tests.conftest import devices
@@ -47,9 +47,12 @@ def test_grid_sah_is_close_to_a_full_binned_sah_sweep(device):
 
 
 @pytest.mark.parametrize("weighted", [False, True])
-def test_one_thread_subtrees_split_as_the_levels_do(weighted):
+def test_one_thread_subtrees_split_as_the_levels_do(weighted, monkeypatch):
     """The small nodes' one-thread builder (thread-local bins) against the level loop doing every level: on the
     CPU backend the levels' partition is stable too, so both must give the same leaf order and SAH cost."""
+    import native.bvh.grid_sah as grid_sah
+
+    monkeypatch.setattr(grid_sah, "ONE_BLOCK_REFS", 0)  # the level loop, not the one-block build
     positions, triangles = displaced_grid(30)
     pos, tri = arrays("cpu", positions, triangles)
     lo, hi = triangle_bounds(pos, tri)
@@ -62,6 +65,30 @@ def test_one_thread_subtrees_split_as_the_levels_do(weighted):
         check_tree(tree.to_host(), lo.numpy(), hi.numpy())
         assert np.array_equal(tree.prim_order.numpy(), order)
         assert sah_cost(tree.to_host()) == pytest.approx(sah_cost(trees[0].to_host()), rel=1e-6)
+
+
+@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize("max_leaf_size,small_task_refs", [(1, 32), (1, 8), (1, 1), (4, 32)])
+@pytest.mark.parametrize("scene", ["grid", "equal_centroids", "far_away"])
+def test_one_block_build_is_the_level_loop_in_one_launch(weighted, max_leaf_size, small_task_refs, scene):
+    """On the CPU backend both run their threads in the same order: the one-block build (every level behind
+    barriers in one launch) must give the level loop's tree exactly, node for node."""
+    positions, triangles = {
+        "grid": lambda: displaced_grid(30),
+        "equal_centroids": lambda: (np.tile(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), (300, 1)),
+                                    np.arange(900, dtype=np.uint32).reshape(300, 3)),
+        "far_away": lambda: slanted_strips(600, offset=1.0e6),
+    }[scene]()
+    pos, tri = arrays("cpu", positions, triangles)
+    lo, hi = triangle_bounds(pos, tri)
+    weights = None
+    if weighted:
+        weights = wp.array(np.random.default_rng(2).integers(1, 50, lo.shape[0]).astype(np.int32), device="cpu")
+    loop, block = (grid_sah_hierarchy(lo, hi, max_leaf_size, weights, small_task_refs, one_block=b)
+                   for b in (False, True))
+    assert block.node_count == loop.node_count
+    for name in ("children", "prim_order", "node_parent"):
+        assert np.array_equal(getattr(block, name).numpy(), getattr(loop, name).numpy()), name
 
 
 @pytest.mark.parametrize("device", devices())
@@ -146,6 +173,7 @@ def test_a_build_deeper_than_its_level_budget_raises(device, monkeypatch):
 
     lo = wp.array(np.arange(300, dtype=np.float32).repeat(3).reshape(-1, 3), dtype=wp.vec3, device=device)
     monkeypatch.setattr(grid_sah, "MAX_LEVELS", 3)  # and 300 references: checked
+    monkeypatch.setattr(grid_sah, "ONE_BLOCK_REFS", 0)  # the level loop, not the one-block build
     with pytest.raises(RuntimeError, match="more than 3 levels"):
         build_grid_sah(lo, lo)
     monkeypatch.undo()
