@@ -565,13 +565,20 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
                        centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
                        cells: wp.array(dtype=wp.vec3i), level_a: TaskLevel, level_b: TaskLevel, bins: LevelBins,
                        level_counts: wp.array(dtype=int), children: wp.array2d(dtype=int),
-                       node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int), small: SmallTasks):
+                       node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int), small: SmallTasks,
+                       ref_count: wp.array(dtype=int)):
     """The whole grid-SAH build of a few thousand references (HLBVH2's clusters) as one block of threads,
     one launch: centroid bounds, cells, every level, the small nodes. Where the level loop spends a round of
     launches per level on a handful of nodes, this spends four barriers. ``level_counts`` arrives zeroed,
-    ``children`` and ``node_parent`` filled as for the level loop; the order ends in ``level_a.order``."""
+    ``children`` and ``node_parent`` filled as for the level loop; the order ends in ``level_a.order``.
+    With ``ref_count`` ([1], on the device) only that many of the references exist (none of the arrays is
+    read beyond it), and fewer than two build nothing."""
     tid = wp.tid()
     n = ref_lo.shape[0]
+    if ref_count.shape[0] > 0:
+        n = ref_count[0]
+    if n < 2:
+        return
     if tid == 0:
         centroid_lo[0] = wp.vec3(BIG)
         centroid_hi[0] = wp.vec3(-BIG)
@@ -654,10 +661,13 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
 
 def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                        weights: wp.array | None = None, small_task_refs: int = SMALL_TASK_REFS,
-                       one_block: bool | None = None) -> GridSahHierarchy:
+                       one_block: bool | None = None, count: wp.array | None = None) -> GridSahHierarchy:
     """The grid-SAH topology over R >= 2 reference boxes (see ``build_grid_sah``), without node boxes.
     ``one_block``: build in one launch of one thread block (``build_in_one_block``); by default for at most
-    ONE_BLOCK_REFS references, the level loop above."""
+    ONE_BLOCK_REFS references, the level loop above. ``count`` (int [1] on the device, one-block builds
+    only): how many of the R references exist, for callers that know it only on the device (HLBVH2's
+    clusters); the result then has R - 1 node slots, of which the first count - 1 are the tree's, and
+    nothing is read back."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("grid_sah_hierarchy", n, max_leaf_size)
@@ -671,7 +681,9 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     if one_block is None:
         one_block = n <= ONE_BLOCK_REFS
     if one_block:
-        return _hierarchy_in_one_block(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs)
+        return _hierarchy_in_one_block(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs, count)
+    if count is not None:
+        raise ValueError("grid_sah_hierarchy: a device-side reference count needs the one-block build")
     centroid_lo, centroid_hi = centroid_bounds(prim_lo, prim_hi)
     cells = wp.empty(n, dtype=wp.vec3i, device=device)
     order = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
@@ -754,9 +766,9 @@ def _task_level(capacity: int, n: int, device) -> TaskLevel:
 
 
 def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int, weights: wp.array,
-                            small_task_refs: int) -> GridSahHierarchy:
+                            small_task_refs: int, count: wp.array | None) -> GridSahHierarchy:
     device = prim_lo.device
-    n = int(prim_lo.shape[0])
+    n = int(prim_lo.shape[0])  # with ``count``, a capacity: arrays are sized for it
     capacity = level_task_capacity(n, small_task_refs)
     level_a, level_b = _task_level(capacity, n, device), _task_level(capacity, n, device)
     bins = LevelBins()
@@ -779,8 +791,9 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
     threads = 1 if device.is_cpu else ONE_BLOCK_THREADS
     wp.launch(build_in_one_block, dim=threads, block_dim=threads, device=device,
               inputs=[threads, prim_lo, prim_hi, weights, max_leaf_size, small_task_refs, centroid_lo, centroid_hi,
-                      cells, level_a, level_b, bins, level_counts, children, node_parent, node_counter, small])
-    node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
+                      cells, level_a, level_b, bins, level_counts, children, node_parent, node_counter, small,
+                      count if count is not None else wp.empty(0, dtype=int, device=device)])
+    node_count = n - 1 if max_leaf_size == 1 or count is not None else int(node_counter.numpy()[0])
     temporary = _bytes(centroid_lo, centroid_hi, cells, small, level_counts, node_counter, level_b.order,
                        *_struct_arrays(level_a, exclude=("order",)), *_struct_arrays(level_b, exclude=("order",)),
                        *_struct_arrays(bins, exclude=("weight",) if bins.weight is bins.count else ()))

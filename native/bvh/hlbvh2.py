@@ -11,7 +11,9 @@ Steps (each a named launch, see ``build_hlbvh2``):
    cluster's range is one node of the radix tree (a shared prefix is a subtree): its root.
 4. Top levels over clusters, by binned SAH as in the paper, each cluster weighted by its primitive count:
    the grid-binned SAH builder (``grid_sah``) over cluster boxes, whose bins are filled by all clusters in
-   parallel (a first version let one thread bin a task's clusters: 21 ms of the dragon's build on an H200).
+   parallel (a first version let one thread bin a task's clusters: 21 ms of the dragon's build on an H200),
+   as one launch of one thread block (``grid_sah.build_in_one_block``) that reads the cluster count on the
+   device: nothing in a build with one-primitive leaves waits for a read-back.
 5. Graft: the top tree's leaves point at the cluster roots; radix-tree nodes above the clusters become
    unreachable (parent link -1, as inside LBVH's collapsed leaves). With leaves of several primitives
    (``max_leaf_size``, the paper's trees), the unreachable nodes are dropped (``compact``) before any box
@@ -98,10 +100,13 @@ def accumulate_cluster_boxes(cluster_of: wp.array(dtype=int), order: wp.array(dt
 
 
 @wp.kernel
-def find_cluster_roots(keys: wp.array(dtype=int), n: int, max_leaf_size: int, cluster_first: wp.array(dtype=int),
-                       cluster_last: wp.array(dtype=int), roots: wp.array(dtype=int)):
+def find_cluster_roots(keys: wp.array(dtype=int), n: int, max_leaf_size: int, cluster_count: wp.array(dtype=int),
+                       cluster_first: wp.array(dtype=int), cluster_last: wp.array(dtype=int),
+                       roots: wp.array(dtype=int)):
     """The radix-tree node (or leaf code) whose range is exactly cluster c: one of the nodes at its ends."""
     c = wp.tid()
+    if c >= cluster_count[0]:
+        return
     a = cluster_first[c]
     b = cluster_last[c]
     size = b - a + 1
@@ -135,11 +140,19 @@ def grafted_index(t: int, base: int) -> int:
 
 @wp.kernel
 def graft_top_levels(top_children: wp.array2d(dtype=int), top_order: wp.array(dtype=int), roots: wp.array(dtype=int),
-                     base: int, children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int)):
+                     cluster_count: wp.array(dtype=int), base: int, children: wp.array2d(dtype=int),
+                     node_parent: wp.array(dtype=int)):
+    """Top-tree node t (of cluster_count - 1) into the tree; the node slots the top tree did not need get
+    empty children (unreachable: their parent links stay -1)."""
     t = wp.tid()
     node = grafted_index(t, base)
     if t == 0:
         node_parent[0] = NO_PARENT
+    if t >= cluster_count[0] - 1:
+        if t > 0:
+            children[node, 0] = -1
+            children[node, 1] = -1
+        return
     for side in range(2):
         code = top_children[t, side]
         child = int(0)
@@ -169,16 +182,18 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     # 1. Morton codes, sorted with primitive ids.
     keys, order = sorted_morton_codes(prim_lo, prim_hi)
 
-    # 2. Clusters of equal top bits.
+    # 2. Clusters of equal top bits: at most 2^CLUSTER_BITS, so their arrays are sized without reading the
+    # count back (it stays on the device: ``cluster_count``), and the host queues the whole build unblocked.
+    cluster_capacity = min(n, 1 << CLUSTER_BITS)
     heads = wp.empty(n, dtype=int, device=device)
     cluster_of = wp.empty(n, dtype=int, device=device)
     wp.launch(mark_cluster_heads, dim=n, inputs=[keys, heads], device=device)
     wp.utils.array_scan(heads, cluster_of, inclusive=True)
-    clusters = int(cluster_of[n - 1:n].numpy()[0])
-    cluster_first = wp.empty(clusters, dtype=int, device=device)
-    cluster_last = wp.empty(clusters, dtype=int, device=device)
-    cluster_lo = wp.full(clusters, wp.vec3(BIG), dtype=wp.vec3, device=device)
-    cluster_hi = wp.full(clusters, wp.vec3(-BIG), dtype=wp.vec3, device=device)
+    cluster_count = wp.clone(cluster_of[n - 1:n])
+    cluster_first = wp.empty(cluster_capacity, dtype=int, device=device)
+    cluster_last = wp.empty(cluster_capacity, dtype=int, device=device)
+    cluster_lo = wp.full(cluster_capacity, wp.vec3(BIG), dtype=wp.vec3, device=device)
+    cluster_hi = wp.full(cluster_capacity, wp.vec3(-BIG), dtype=wp.vec3, device=device)
     wp.launch(record_clusters, dim=n, inputs=[heads, cluster_of, n, cluster_first, cluster_last], device=device)
     wp.launch(accumulate_cluster_boxes, dim=(n + CLUSTER_BOX_CHUNK - 1) // CLUSTER_BOX_CHUNK,
               inputs=[cluster_of, order, prim_lo, prim_hi, cluster_lo, cluster_hi], device=device)
@@ -187,26 +202,28 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
 
     # 3. Bottom levels: the whole radix tree, one thread per node; room after it for the top levels.
     radix_nodes = n - 1
-    capacity = radix_nodes + max(clusters - 2, 0)
+    top_slots = cluster_capacity - 1  # the top tree's nodes (count - 1 of them), the first on node 0
+    capacity = radix_nodes + top_slots - 1
     children = wp.empty((capacity, 2), dtype=int, device=device)
     node_parent = wp.full(capacity, NO_PARENT, dtype=int, device=device)
     wp.launch(emit_hierarchy, dim=radix_nodes, inputs=[keys, n, max_leaf_size, children, node_parent],
               device=device)
 
-    # 4-5. SAH over the clusters, weighted by their sizes, grafted onto the cluster roots.
-    top_phase = 0
-    if clusters > 1:
-        roots = wp.empty(clusters, dtype=int, device=device)
-        wp.launch(find_cluster_roots, dim=clusters, inputs=[keys, n, max_leaf_size, cluster_first, cluster_last, roots],
-                  device=device)
-        weights = wp.empty(clusters, dtype=int, device=device)
-        wp.launch(cluster_sizes, dim=clusters, inputs=[cluster_first, cluster_last, weights], device=device)
-        top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs)
-        wp.launch(unlink_above_clusters, dim=radix_nodes, inputs=[keys, n, node_parent], device=device)
-        wp.launch(graft_top_levels, dim=top.node_count, device=device,
-                  inputs=[top.children, top.prim_order, roots, radix_nodes, children, node_parent])
-        top_phase = _bytes(roots, weights) + top.nbytes + top.temporary_bytes
-        del top, roots, weights
+    # 4-5. SAH over the clusters, weighted by their sizes, grafted onto the cluster roots (one cluster: the
+    # radix tree's root is its root, and nothing is grafted).
+    roots = wp.empty(cluster_capacity, dtype=int, device=device)
+    wp.launch(find_cluster_roots, dim=cluster_capacity, device=device,
+              inputs=[keys, n, max_leaf_size, cluster_count, cluster_first, cluster_last, roots])
+    weights = wp.empty(cluster_capacity, dtype=int, device=device)
+    wp.launch(cluster_sizes, dim=cluster_capacity, inputs=[cluster_count, cluster_first, cluster_last, weights],
+              device=device)
+    top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs,
+                             one_block=True, count=cluster_count)
+    wp.launch(unlink_above_clusters, dim=radix_nodes, inputs=[keys, n, node_parent], device=device)
+    wp.launch(graft_top_levels, dim=top_slots, device=device,
+              inputs=[top.children, top.prim_order, roots, cluster_count, radix_nodes, children, node_parent])
+    top_phase = _bytes(roots, weights, cluster_count) + top.nbytes + top.temporary_bytes
+    del top, roots, weights
     levels_phase = _bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, children,
                           node_parent) + top_phase
     del keys
@@ -231,11 +248,13 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         boxes_phase = tree.nbytes + 4 * node_count + _bytes(cluster_first, cluster_last, cluster_lo, cluster_hi)
         sort_phase = SORT_PEAK_BYTES_PER_PRIM * n
         report.append(BuildReport(max(sort_phase, clusters_phase, levels_phase, compact_phase, boxes_phase),
-                                  tree.nbytes, clusters, tree_depth(tree)))
+                                  tree.nbytes, int(cluster_count.numpy()[0]), tree_depth(tree)))
     return tree
 
 
 @wp.kernel
-def cluster_sizes(cluster_first: wp.array(dtype=int), cluster_last: wp.array(dtype=int), out: wp.array(dtype=int)):
+def cluster_sizes(cluster_count: wp.array(dtype=int), cluster_first: wp.array(dtype=int),
+                  cluster_last: wp.array(dtype=int), out: wp.array(dtype=int)):
     c = wp.tid()
-    out[c] = cluster_last[c] - cluster_first[c] + 1
+    if c < cluster_count[0]:
+        out[c] = cluster_last[c] - cluster_first[c] + 1

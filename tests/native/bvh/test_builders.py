@@ -189,3 +189,23 @@ def test_centroid_bounds_match_numpy(device, n, rng):
     centroids = np.float32(0.5) * (lo + hi)
     assert np.array_equal(c_lo.numpy()[0], centroids.min(0))
     assert np.array_equal(c_hi.numpy()[0], centroids.max(0))
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("case", ["random_5000", "all_centroids_equal", "two_triangles"])
+def test_hlbvh2_reads_nothing_back(device, case, rng, monkeypatch):
+    """With one-primitive leaves the whole HLBVH2 build is queued without waiting on the device: the cluster
+    count stays there (the top levels read it in their one launch). A read-back would stall the host."""
+    positions, triangles = CASES[case](rng)
+    pos = wp.array(positions, dtype=wp.vec3, device=device)
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+    lo, hi = triangle_bounds(pos, tri)
+    build_bvh(lo, hi, "hlbvh2")  # compiled and loaded before the count
+
+    def refuse(self, *args, **kwargs):
+        raise AssertionError("HLBVH2 read an array back during its build")
+
+    monkeypatch.setattr(wp.array, "numpy", refuse)
+    tree = build_bvh(lo, hi, "hlbvh2")
+    monkeypatch.undo()
+    check_tree(tree.to_host(), *reference_bounds(positions, triangles))
