@@ -1,7 +1,8 @@
-"""HLBVH2 build time and SAH cost against the top levels' hand-over size (``small_task_refs``: nodes of at
-most that many clusters are finished by one thread each), same card, same run.
+"""Build time and SAH cost against the grid-SAH hand-over size (``small_task_refs``: nodes of at most that
+many references are finished by one thread each), for HLBVH2 (its top levels over clusters) and grid SAH
+itself, same card, same run.
 
-    python3 -m bench.sweep_small_tasks --device cuda --scenes dragon,grid12m --sizes 4,8,16,32
+    python3 -m bench.sweep_small_tasks --device cuda --scenes dragon,grid12m --sizes 4,8,16,32 --builders hlbvh2,grid_sah
 
 Prints a table last; writes sweep_small_tasks.json under --out.
 """
@@ -18,6 +19,10 @@ def main() -> None:
     parser.add_argument("--device", default="cuda")
     parser.add_argument("--scenes", default="dragon,grid12m")
     parser.add_argument("--sizes", default="4,8,16,32")
+    parser.add_argument("--builders", default="hlbvh2,grid_sah")
+    parser.add_argument("--small-threads", default="",
+                        help="grid_sah only: also time the one-thread builder's launch with these threads per SM "
+                             "(grid_sah.SMALL_BUILDER_THREADS_PER_SM), e.g. 64,128,256,512,2048")
     parser.add_argument("--out", default="out/bench")
     args = parser.parse_args()
     import numpy as np
@@ -26,7 +31,10 @@ def main() -> None:
     wp.config.quiet = True
     from bench.bench_bvh import SCENES, timed
     from native.bvh import sah_cost, triangle_bounds
+    from native.bvh.grid_sah import build_grid_sah
     from native.bvh.hlbvh2 import build_hlbvh2
+
+    builds = {"hlbvh2": build_hlbvh2, "grid_sah": build_grid_sah}
 
     device = wp.get_device(args.device)
     rows = []
@@ -34,16 +42,28 @@ def main() -> None:
         positions, triangles = SCENES[scene]()
         lo, hi = triangle_bounds(wp.array(positions, dtype=wp.vec3, device=device),
                                  wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device))
-        for size in (int(s) for s in args.sizes.split(",")):
-            ms = 1e3 * timed(lambda: build_hlbvh2(lo, hi, small_task_refs=size), device)
-            sah = sah_cost(build_hlbvh2(lo, hi, small_task_refs=size).to_host())
-            rows.append({"scene": scene, "small_task_refs": size, "build_ms": ms, "sah": sah})
+        for builder in args.builders.split(","):
+            build = builds[builder]
+            for size in (int(s) for s in args.sizes.split(",")):
+                ms = 1e3 * timed(lambda: build(lo, hi, small_task_refs=size), device)
+                sah = sah_cost(build(lo, hi, small_task_refs=size).to_host())
+                rows.append({"scene": scene, "builder": builder, "small_task_refs": size, "build_ms": ms, "sah": sah})
+        if "grid_sah" in args.builders.split(","):
+            import native.bvh.grid_sah as grid_sah
+
+            default = grid_sah.SMALL_BUILDER_THREADS_PER_SM
+            for per_sm in (int(s) for s in args.small_threads.split(",") if s):
+                grid_sah.SMALL_BUILDER_THREADS_PER_SM = per_sm
+                ms = 1e3 * timed(lambda: build_grid_sah(lo, hi), device)
+                rows.append({"scene": scene, "builder": f"grid_sah, {per_sm} small-builder threads/SM",
+                             "small_task_refs": grid_sah.SMALL_TASK_REFS, "build_ms": ms, "sah": float("nan")})
+            grid_sah.SMALL_BUILDER_THREADS_PER_SM = default
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep_small_tasks.json").write_text(json.dumps(rows, indent=1))
-    print("scene | small_task_refs | hlbvh2 build ms | SAH")
+    print("scene | builder | small_task_refs | build ms | SAH")
     for r in rows:
-        print(f"{r['scene']} | {r['small_task_refs']} | {r['build_ms']:.2f} | {r['sah']:.1f}")
+        print(f"{r['scene']} | {r['builder']} | {r['small_task_refs']} | {r['build_ms']:.2f} | {r['sah']:.1f}")
 
 
 if __name__ == "__main__":

@@ -50,6 +50,11 @@ TASK_BINS = 3 * MAX_BINS  # one node's bins: MAX_BINS per axis
 # are a few dozen per thread and step.
 ONE_BLOCK_REFS = 1 << 15
 ONE_BLOCK_THREADS = 256
+# Threads of the one-thread builder's launch per SM. Its bins are indexed by data (each thread its own bin),
+# so local-memory accesses do not coalesce: fewer threads whose 2.5 KB stay in L1 may beat full occupancy
+# that spills to L2. 2048 (every thread the SM can hold) until the GPU sweep (bench.sweep_small_tasks
+# --small-threads) says otherwise.
+SMALL_BUILDER_THREADS_PER_SM = 2048
 SMALL_STACK = SMALL_TASK_REFS // 2  # pending nodes of a small node: disjoint, of two references or more
 CELL_MASK = (1 << CELL_BITS) - 1
 
@@ -737,8 +742,9 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
 
     loop.run(two_levels, modules=[__name__])
     final_order = order[0]
-    wp.launch(build_small_subtrees, dim=threads, device=device,
-              inputs=[small, threads, final_order, cells, prim_lo, prim_hi, weights, max_leaf_size, children,
+    small_threads = threads if device.is_cpu else min(threads, device.sm_count * SMALL_BUILDER_THREADS_PER_SM)
+    wp.launch(build_small_subtrees, dim=small_threads, device=device,
+              inputs=[small, small_threads, final_order, cells, prim_lo, prim_hi, weights, max_leaf_size, children,
                       node_parent, node_counter])
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
     node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
