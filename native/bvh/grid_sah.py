@@ -442,26 +442,31 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
             for b in range(wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)):
                 k = axis * MAX_BINS + b
                 count[k] = 0
-                weight[k] = 0
+                if weighted:
+                    weight[k] = 0
                 lo[k] = wp.vec3(BIG)
                 hi[k] = wp.vec3(-BIG)
         for i in range(first, last + 1):
             r = refs[i]
-            w = int(1)
-            if weighted:
-                w = ref_weight[r]
             r_lo = ref_lo[r]
             r_hi = ref_hi[r]
             for axis in range(3):
                 k = axis * MAX_BINS + bin_of(cell_on_axis(ref_cell[i], axis), cl[axis], ch[axis])
                 count[k] = count[k] + 1
-                weight[k] = weight[k] + w
+                if weighted:  # unweighted, the count is the weight: a quarter fewer scattered accesses
+                    weight[k] = weight[k] + ref_weight[r]
                 lo[k] = wp.min(lo[k], r_lo)
                 hi[k] = wp.max(hi[k], r_hi)
         for axis in range(3):
-            best, best_axis, best_bin, best_left = sweep_axis(
-                axis * MAX_BINS, wp.min(ch[axis] - cl[axis] + 1, MAX_BINS), total, count, weight, lo, hi,
-                left_cost, axis, best, best_axis, best_bin, best_left)
+            bins = wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)
+            if weighted:
+                best, best_axis, best_bin, best_left = sweep_axis(axis * MAX_BINS, bins, total, count, weight, lo,
+                                                                  hi, left_cost, axis, best, best_axis, best_bin,
+                                                                  best_left)
+            else:
+                best, best_axis, best_bin, best_left = sweep_axis(axis * MAX_BINS, bins, total, count, count, lo,
+                                                                  hi, left_cost, axis, best, best_axis, best_bin,
+                                                                  best_left)
         if best_axis >= 0:  # stable partition, as the levels' cursors do: left in place, right spilled
             w = first
             spilled = int(0)
