@@ -579,8 +579,8 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
                        ref_count: wp.array(dtype=int)):
     """The whole grid-SAH build of a few thousand references (HLBVH2's clusters) as one block of threads,
     one launch: centroid bounds, cells, every level, the small nodes. Where the level loop spends a round of
-    launches per level on a handful of nodes, this spends four barriers. ``level_counts`` arrives zeroed,
-    ``children`` and ``node_parent`` filled as for the level loop; the order ends in ``level_a.order``.
+    launches per level on a handful of nodes, this spends four barriers. It fills ``children``,
+    ``node_parent`` and ``level_counts`` itself (no memset launches); the order ends in ``level_a.order``.
     With ``ref_count`` ([1], on the device) only that many of the references exist (none of the arrays is
     read beyond it), and fewer than two build nothing."""
     tid = wp.tid()
@@ -592,6 +592,12 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
     if tid == 0:
         centroid_lo[0] = wp.vec3(BIG)
         centroid_hi[0] = wp.vec3(-BIG)
+    for i in range(tid, children.shape[0], threads):  # as the level loop's fills: nodes never split read so
+        children[i, 0] = -1
+        children[i, 1] = -1
+        node_parent[i] = NO_PARENT
+    for i in range(tid, level_counts.shape[0], threads):
+        level_counts[i] = 0
     block_barrier()
     lo = wp.vec3(BIG)
     hi = wp.vec3(-BIG)
@@ -793,10 +799,10 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
     small_capacity = n // 2 + 1  # small nodes hold two references or more
     small.node, small.first, small.last = (wp.empty(small_capacity, dtype=int, device=device) for _ in range(3))
     small.cell_lo, small.cell_hi = (wp.empty(small_capacity, dtype=wp.vec3i, device=device) for _ in range(2))
-    children = wp.full((n - 1, 2), -1, dtype=int, device=device)
-    node_parent = wp.full(n - 1, NO_PARENT, dtype=int, device=device)
+    children = wp.empty((n - 1, 2), dtype=int, device=device)  # these three filled by the kernel
+    node_parent = wp.empty(n - 1, dtype=int, device=device)
+    level_counts = wp.empty(n + 1, dtype=int, device=device)  # a level per depth: at most n - 1 of them
     node_counter = wp.empty(1, dtype=int, device=device)
-    level_counts = wp.zeros(n + 1, dtype=int, device=device)  # a level per depth: at most n - 1 of them
     centroid_lo, centroid_hi = wp.empty(1, dtype=wp.vec3, device=device), wp.empty(1, dtype=wp.vec3, device=device)
     cells = wp.empty(n, dtype=wp.vec3i, device=device)
     threads = 1 if device.is_cpu else ONE_BLOCK_THREADS

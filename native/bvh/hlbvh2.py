@@ -64,11 +64,15 @@ def mark_cluster_heads(keys: wp.array(dtype=int), heads: wp.array(dtype=int)):
 
 @wp.kernel
 def record_clusters(heads: wp.array(dtype=int), cluster_of: wp.array(dtype=int), n: int,
-                    cluster_first: wp.array(dtype=int), cluster_last: wp.array(dtype=int)):
+                    cluster_first: wp.array(dtype=int), cluster_last: wp.array(dtype=int),
+                    cluster_lo: wp.array(dtype=wp.vec3), cluster_hi: wp.array(dtype=wp.vec3)):
+    """Each cluster's range of sorted primitives, and its box emptied for ``accumulate_cluster_boxes``."""
     i = wp.tid()
     c = cluster_of[i] - 1  # inclusive scan of heads: 1-based cluster ids
     if heads[i] == 1:
         cluster_first[c] = i
+        cluster_lo[c] = wp.vec3(BIG)
+        cluster_hi[c] = wp.vec3(-BIG)
     if i == n - 1 or heads[i + 1] == 1:
         cluster_last[c] = i
 
@@ -192,9 +196,10 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     cluster_count = wp.clone(cluster_of[n - 1:n])
     cluster_first = wp.empty(cluster_capacity, dtype=int, device=device)
     cluster_last = wp.empty(cluster_capacity, dtype=int, device=device)
-    cluster_lo = wp.full(cluster_capacity, wp.vec3(BIG), dtype=wp.vec3, device=device)
-    cluster_hi = wp.full(cluster_capacity, wp.vec3(-BIG), dtype=wp.vec3, device=device)
-    wp.launch(record_clusters, dim=n, inputs=[heads, cluster_of, n, cluster_first, cluster_last], device=device)
+    cluster_lo = wp.empty(cluster_capacity, dtype=wp.vec3, device=device)
+    cluster_hi = wp.empty(cluster_capacity, dtype=wp.vec3, device=device)
+    wp.launch(record_clusters, dim=n, inputs=[heads, cluster_of, n, cluster_first, cluster_last, cluster_lo,
+                                              cluster_hi], device=device)
     wp.launch(accumulate_cluster_boxes, dim=(n + CLUSTER_BOX_CHUNK - 1) // CLUSTER_BOX_CHUNK,
               inputs=[cluster_of, order, prim_lo, prim_hi, cluster_lo, cluster_hi], device=device)
     clusters_phase = _bytes(keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi)
