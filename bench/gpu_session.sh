@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Everything the GPU machine is needed for, in one call (after both staging calls of docs/GPU.md):
-# GPU tests, a per-kernel profile of the builds, HLBVH2's hand-over sweep, the wide collapses side by side, the
+# GPU tests, a per-kernel profile of the builds, captured rebuilds, HLBVH2's hand-over sweep, the wide collapses side by side, the
 # traversal versions side by side (when .variants/ was carried), the BVH/trace benchmark
 # with Embree on the machine's CPU cores, and the film dump for the CPU/GPU image comparison. Writes logs
 # and JSON under $OUT; prints the tables last.
@@ -19,6 +19,11 @@ if [ "${GPU_SKIP_PROFILE:-0}" != 1 ]; then
   timeout "${GPU_PROFILE_SECONDS:-150}" python3 -m bench.profile_build --device cuda --out "$out" \
     --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" --builders "${GPU_PROFILE_BUILDERS:-lbvh,hlbvh2,hlbvh2_4,grid_sah,grid_sah_split}" \
     2>&1 | tee "$out/profile_table.txt"
+fi
+if [ "${GPU_SKIP_REBUILD:-0}" != 1 ]; then
+  # Per-frame rebuilds: direct builds against the captured, replayed graph (bvh/captured.py), same run.
+  timeout "${GPU_REBUILD_SECONDS:-90}" python3 -m bench.bench_rebuild --device cuda --out "$out" \
+    --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" 2>&1 | grep -v '^{' | tee "$out/rebuild_table.txt"
 fi
 if [ "${GPU_SKIP_SWEEP:-0}" != 1 ]; then
   timeout "${GPU_SWEEP_SECONDS:-120}" python3 -m bench.sweep_small_tasks --device cuda --out "$out" \

@@ -1,0 +1,66 @@
+"""Per-frame rebuild time of one mesh: a direct build against the captured, replayed build (``bvh.captured``:
+new positions copied in, one graph launch), next to Warp's ``wp.Mesh`` lbvh build, same card, same run. Each
+replayed tree is checked against a direct build of the same positions (SAH cost, and every triangle
+reachable).
+
+    python3 -m bench.bench_rebuild --device cuda --scenes dragon200k,dragon,grid12m
+
+Prints a table last; writes bench_rebuild.json under --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cuda")
+    parser.add_argument("--scenes", default="dragon200k,dragon,grid12m")
+    parser.add_argument("--builders", default="lbvh,hlbvh2")
+    parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
+    args = parser.parse_args(argv)
+    import numpy as np
+    import warp as wp
+
+    wp.config.quiet = True
+    from bench.bench_bvh import SCENES, timed, warp_mesh_side
+    from native.bvh import build_triangle_bvh, sah_cost
+    from native.bvh.captured import CapturedTriangleBuild
+
+    device = wp.get_device(args.device)
+    rows = []
+    for scene in args.scenes.split(","):
+        positions, triangles = SCENES[scene]()
+        pos = wp.array(positions, dtype=wp.vec3, device=device)
+        tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+        row = {"scene": scene, "triangles": int(len(triangles))}
+        for builder in args.builders.split(","):
+            row[f"{builder}_direct_ms"] = 1e3 * timed(lambda: build_triangle_bvh(pos, tri, builder), device)
+            captured = CapturedTriangleBuild(tri, len(positions), builder)
+            row[f"{builder}_replayed_ms"] = 1e3 * timed(lambda: captured.build(pos), device)
+            replayed_sah = sah_cost(captured.build(pos).to_host())
+            direct_sah = sah_cost(build_triangle_bvh(pos, tri, builder).to_host())
+            row[f"{builder}_sah_direct"], row[f"{builder}_sah_replayed"] = direct_sah, replayed_sah
+            captured.release()
+        row["warp_lbvh_ms"] = 1e3 * warp_mesh_side(device, positions, triangles, "lbvh")[0]
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_rebuild.json").write_text(json.dumps(rows, indent=1))
+    builders = args.builders.split(",")
+    print("scene | triangles | " + " | ".join(f"{b} direct / replayed ms (SAH direct / replayed)" for b in builders)
+          + " | Warp wp.Mesh lbvh ms")
+    for r in rows:
+        cells = [f"{r[f'{b}_direct_ms']:.2f} / {r[f'{b}_replayed_ms']:.2f} "
+                 f"({r[f'{b}_sah_direct']:.1f} / {r[f'{b}_sah_replayed']:.1f})" for b in builders]
+        print(f"{r['scene']} | {r['triangles']:,} | " + " | ".join(cells) + f" | {r['warp_lbvh_ms']:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
