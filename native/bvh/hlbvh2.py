@@ -14,8 +14,8 @@ Steps (each a named launch, see ``build_hlbvh2``):
    parallel (a first version let one thread bin a task's clusters: 21 ms of the dragon's build on an H200),
    as one launch of one thread block (``grid_sah.build_in_one_block``) that reads the cluster count on the
    device: nothing in a build with one-primitive leaves waits for a read-back.
-5. Graft: the top tree's leaves point at the cluster roots; radix-tree nodes above the clusters become
-   unreachable (parent link -1, as inside LBVH's collapsed leaves). With leaves of several primitives
+5. Graft: the top tree's leaves point at the cluster roots; radix-tree nodes above the clusters are
+   unreachable (``emit_hierarchy`` left their parent links -1, as inside LBVH's collapsed leaves). With leaves of several primitives
    (``max_leaf_size``, the paper's trees), the unreachable nodes are dropped (``compact``) before any box
    is allocated. Boxes last (``refit.propagate_bounds``).
 """
@@ -124,15 +124,6 @@ def find_cluster_roots(keys: wp.array(dtype=int), n: int, max_leaf_size: int, cl
         roots[c] = b
 
 
-@wp.kernel
-def unlink_above_clusters(keys: wp.array(dtype=int), n: int, node_parent: wp.array(dtype=int)):
-    """Radix-tree nodes whose range spans several clusters are replaced by the SAH top levels."""
-    i = wp.tid()
-    first, last, gamma = karras_node(keys, n, i)
-    if (keys[first] >> CLUSTER_SHIFT) != (keys[last] >> CLUSTER_SHIFT):
-        node_parent[i] = NO_PARENT
-
-
 @wp.func
 def grafted_index(t: int, base: int) -> int:
     """Where top-tree node t lands: its root on node 0 (the radix tree's root, unreachable now), the others
@@ -211,7 +202,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     capacity = radix_nodes + top_slots - 1
     children = wp.empty((capacity, 2), dtype=int, device=device)
     node_parent = wp.full(capacity, NO_PARENT, dtype=int, device=device)
-    wp.launch(emit_hierarchy, dim=radix_nodes, inputs=[keys, n, max_leaf_size, children, node_parent],
+    wp.launch(emit_hierarchy, dim=radix_nodes, inputs=[keys, n, max_leaf_size, CLUSTER_SHIFT, children, node_parent],
               device=device)
 
     # 4-5. SAH over the clusters, weighted by their sizes, grafted onto the cluster roots (one cluster: the
@@ -224,7 +215,6 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
               device=device)
     top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs,
                              one_block=True, count=cluster_count)
-    wp.launch(unlink_above_clusters, dim=radix_nodes, inputs=[keys, n, node_parent], device=device)
     wp.launch(graft_top_levels, dim=top_slots, device=device,
               inputs=[top.children, top.prim_order, roots, cluster_count, radix_nodes, children, node_parent])
     top_phase = _bytes(roots, weights, cluster_count) + top.nbytes + top.temporary_bytes

@@ -117,12 +117,22 @@ def karras_node(keys: wp.array(dtype=int), n: int, i: int):
     return wp.min(i, j), wp.max(i, j), gamma
 
 
+@wp.func
+def spans_clusters(keys: wp.array(dtype=int), first: int, last: int, cluster_shift: int) -> bool:
+    """The sorted range [first, last] holds codes of more than one cluster (top bits above cluster_shift);
+    never when cluster_shift < 0 (no clusters)."""
+    if cluster_shift < 0:
+        return False
+    return (keys[first] >> cluster_shift) != (keys[last] >> cluster_shift)
+
+
 @wp.kernel
-def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, children: wp.array2d(dtype=int),
-                   node_parent: wp.array(dtype=int)):
+def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, cluster_shift: int,
+                   children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int)):
     """Internal node i covers the sorted range [first, last] and splits after gamma (``karras_node``).
     A child range of at most max_leaf_size primitives is emitted as a leaf; a node whose own range is that
-    small lies inside such a leaf and writes nothing."""
+    small lies inside such a leaf and writes nothing. With clusters (``cluster_shift`` >= 0, HLBVH2) a child
+    whose range spans several is left unlinked (parent -1): the SAH top levels replace it."""
     i = wp.tid()
     first, last, gamma = karras_node(keys, n, i)
     if i != 0 and last - first + 1 <= max_leaf_size:
@@ -132,13 +142,15 @@ def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, childr
         children[i, 0] = encode_leaf(first, left_size)
     else:
         children[i, 0] = gamma
-        node_parent[gamma] = i * 2
+        if not spans_clusters(keys, first, gamma, cluster_shift):
+            node_parent[gamma] = i * 2
     right_size = last - gamma
     if right_size <= max_leaf_size:
         children[i, 1] = encode_leaf(gamma + 1, right_size)
     else:
         children[i, 1] = gamma + 1
-        node_parent[gamma + 1] = i * 2 + 1
+        if not spans_clusters(keys, gamma + 1, last, cluster_shift):
+            node_parent[gamma + 1] = i * 2 + 1
     if i == 0:
         node_parent[0] = NO_PARENT
 
@@ -189,7 +201,7 @@ def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAUL
         children.assign(np.array([[~0, ~0]], dtype=np.int32))
         node_parent.fill_(NO_PARENT)
     else:
-        wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, max_leaf_size, children, node_parent],
+        wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, max_leaf_size, -1, children, node_parent],
                   device=device)
     prim_order = values
     if max_leaf_size > 1 and n > 1:  # most nodes lie inside leaves: keep only the reachable ones
