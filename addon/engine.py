@@ -10,7 +10,7 @@ import bpy
 from .core import device as core_device
 from .core import errors
 from .export_scene import ExportMessages, export_depsgraph, render_settings
-from .properties import DEVICE_NAMES
+from .properties import BVH_BUILDER_NAMES, DEVICE_NAMES
 from .session import acquire_session, release_all_sessions
 from .viewport import ViewportSession
 
@@ -49,7 +49,7 @@ class LanternRenderEngine(bpy.types.RenderEngine):
 
     def _render_frame(self, depsgraph, scene):
         lantern = scene.lantern
-        session = acquire_session(scene, "final", DEVICE_NAMES[lantern.device])
+        session = acquire_session(scene, "final", DEVICE_NAMES[lantern.device], BVH_BUILDER_NAMES[lantern.bvh_builder])
         messages = ExportMessages()
         t0 = time.perf_counter()
         arrays = export_depsgraph(depsgraph, session.export_cache, render_settings(scene, lantern), messages,

@@ -3,6 +3,17 @@
 import bpy
 
 
+# The core's builders by name (native/bvh/builders.py), fastest build first.
+BVH_BUILDER_ITEMS = [
+    ("LBVH", "Fastest Build", "Morton-code radix tree (LBVH): the quickest build, the slowest rays"),
+    ("HLBVH2", "Balanced", "HLBVH2: SAH over Morton clusters, radix trees below them"),
+    ("GRID_SAH", "Best Rays", "Grid-binned SAH: the slowest build, the fastest rays"),
+    ("GRID_SAH_SPLIT", "Best Rays, Thin Triangles",
+     "Grid-binned SAH over long thin triangles split into tighter pieces (a budget of 1.3 references each)"),
+]
+BVH_BUILDER_NAMES = {"LBVH": "lbvh", "HLBVH2": "hlbvh2", "GRID_SAH": "grid_sah", "GRID_SAH_SPLIT": "grid_sah_split"}
+
+
 class LanternSceneSettings(bpy.types.PropertyGroup):
     samples: bpy.props.IntProperty(name="Samples", description="Samples per pixel for final renders",
                                    default=64, min=1, max=1 << 20)
@@ -15,6 +26,13 @@ class LanternSceneSettings(bpy.types.PropertyGroup):
                                    items=[("AUTO", "Automatic", "The GPU when Warp sees one, else the CPU"),
                                           ("GPU", "GPU", "CUDA through Warp"),
                                           ("CPU", "CPU", "Warp's CPU backend")], default="AUTO")
+    bvh_builder: bpy.props.EnumProperty(
+        name="BVH", description="How final renders build a mesh's BVH when it cannot be refit in place",
+        items=BVH_BUILDER_ITEMS, default="GRID_SAH")
+    viewport_bvh_builder: bpy.props.EnumProperty(
+        name="Viewport BVH", description="How the rendered viewport builds a mesh's BVH when it cannot be refit "
+                                         "in place (while scrubbing an animation, every such frame)",
+        items=BVH_BUILDER_ITEMS, default="HLBVH2")
     seed: bpy.props.IntProperty(name="Seed", description="Seed of the random numbers", default=0)
     filter_width: bpy.props.FloatProperty(name="Filter Width", description="Blackman-Harris pixel filter width",
                                           default=1.5, min=0.01, max=10.0, subtype="PIXEL")

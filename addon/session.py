@@ -8,9 +8,10 @@ from .export_scene import ExportCache
 
 
 class SceneSession:
-    def __init__(self, device: str):
+    def __init__(self, device: str, builder: str = "lbvh"):
         self.device_name = device
-        self.renderer = renderer.Renderer(device)
+        self.builder = builder
+        self.renderer = renderer.Renderer(device, builder)
         self.export_cache = ExportCache()
 
     def release(self) -> None:
@@ -24,12 +25,13 @@ def session_key(scene, purpose: str) -> str:
     return f"{bpy.data.filepath}::{scene.name_full}::{purpose}"
 
 
-def acquire_session(scene, purpose: str, device: str) -> SceneSession:
+def acquire_session(scene, purpose: str, device: str, builder: str = "lbvh") -> SceneSession:
+    """The scene's session for ``purpose``; a new one (BVHs built afresh) when the device or builder changed."""
     key = session_key(scene, purpose)
-    session = registry.RENDERERS.acquire(key, lambda: SceneSession(device))
-    if session.device_name != device:
+    session = registry.RENDERERS.acquire(key, lambda: SceneSession(device, builder))
+    if session.device_name != device or session.builder != builder:
         registry.RENDERERS.release(key)
-        session = registry.RENDERERS.acquire(key, lambda: SceneSession(device))
+        session = registry.RENDERERS.acquire(key, lambda: SceneSession(device, builder))
     return session
 
 

@@ -26,6 +26,8 @@ class LANTERN_PT_sampling(bpy.types.Panel):
         layout.prop(settings, "samples")
         layout.prop(settings, "preview_samples")
         layout.prop(settings, "max_bounces")
+        layout.prop(settings, "bvh_builder")
+        layout.prop(settings, "viewport_bvh_builder")
         layout.prop(settings, "seed")
         layout.prop(settings, "filter_width")
 

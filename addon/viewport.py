@@ -11,7 +11,7 @@ import numpy as np
 
 from .core import scene as S
 from .export_scene import ExportMessages, export_depsgraph, render_settings
-from .properties import DEVICE_NAMES
+from .properties import BVH_BUILDER_NAMES, DEVICE_NAMES
 from .session import acquire_session
 
 UNLIMITED_VIEWPORT_SAMPLES = 1 << 20
@@ -34,7 +34,8 @@ def viewport_camera(region_data, space) -> "S.Camera":
 class ViewportSession:
     def __init__(self, engine, scene):
         self._engine = weakref.ref(engine)
-        self.session = acquire_session(scene, "viewport", DEVICE_NAMES[scene.lantern.device])
+        self.session = acquire_session(scene, "viewport", DEVICE_NAMES[scene.lantern.device],
+                                       BVH_BUILDER_NAMES[scene.lantern.viewport_bvh_builder])
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None

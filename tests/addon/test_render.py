@@ -117,3 +117,26 @@ def test_twenty_frame_animation_reuses_work_and_keeps_memory_flat(lantern_addon)
     assert len(set(device[1:])) == 1, f"device memory changed across frames: {device}"
     growth = rss[-1] - rss[4]
     assert growth < 40.0, f"host memory grew {growth:.1f} MiB from frame 5 to 20: {np.round(rss, 1)}"
+
+
+def test_each_bvh_builder_renders_and_a_new_choice_rebuilds(lantern_addon, tmp_path):
+    """Every builder the render settings offer renders the demo frame, with the same seed, to the same image
+    (the rays meet the same triangles whatever the tree; only ties at shared edges may differ); switching
+    the setting builds the scene's BVHs afresh with the new builder (a new session), not the old trees."""
+    from addon.properties import BVH_BUILDER_NAMES
+    from blend_scenes.scenes import build_demo
+
+    scene = build_demo(frames=1, width=24, height=24, samples=4)
+    use_lantern(scene, 24, 24, 4)
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    images = {}
+    for choice, name in BVH_BUILDER_NAMES.items():
+        scene.lantern.bvh_builder = choice
+        images[choice] = render_to_array(scene, "LANTERN", 3, tmp_path / f"{choice}.exr")
+        session = final_session(scene)
+        assert session.renderer.pool.builder == name
+        assert session.renderer.last_stats.built, f"{choice}: the BVHs were not rebuilt"
+    reference = images["LBVH"]
+    for choice, image in images.items():
+        assert np.abs(image - reference).mean() <= 1e-3 * np.abs(reference).mean(), choice
