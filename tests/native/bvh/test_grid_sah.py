@@ -178,3 +178,21 @@ def test_a_build_deeper_than_its_level_budget_raises(device, monkeypatch):
         build_grid_sah(lo, lo)
     monkeypatch.undo()
     check_tree(build_grid_sah(lo, lo).to_host(), lo.numpy(), lo.numpy())
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("extra", [0, 1])
+def test_builds_at_the_one_block_limit_are_valid(device, extra, rng):
+    """The largest one-block build (ONE_BLOCK_REFS references: every thread of the block walks many) and the
+    smallest level-loop build beyond it both give valid trees, better by the SAH than LBVH's."""
+    from native.bvh.grid_sah import ONE_BLOCK_REFS
+
+    n = ONE_BLOCK_REFS + extra
+    centers = rng.random((n, 3)).astype(np.float32)
+    lo = centers - 0.002 * rng.random((n, 3)).astype(np.float32)
+    hi = centers + 0.002 * rng.random((n, 3)).astype(np.float32)
+    tree = build_grid_sah(wp.array(lo, dtype=wp.vec3, device=device), wp.array(hi, dtype=wp.vec3, device=device))
+    host = tree.to_host()
+    check_tree(host, lo.astype(np.float64), hi.astype(np.float64))
+    lbvh = build_bvh(wp.array(lo, dtype=wp.vec3, device=device), wp.array(hi, dtype=wp.vec3, device=device))
+    assert sah_cost(host) < sah_cost(lbvh.to_host())
