@@ -582,16 +582,16 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
     launches per level on a handful of nodes, this spends four barriers. It fills ``children``,
     ``node_parent`` and ``level_counts`` itself (no memset launches); the order ends in ``level_a.order``.
     With ``ref_count`` ([1], on the device) only that many of the references exist (none of the arrays is
-    read beyond it), and fewer than two build nothing."""
+    read beyond it), and fewer than two build nothing: node 0 then holds the one reference's leaf twice, as a
+    one-primitive tree does."""
     tid = wp.tid()
     n = ref_lo.shape[0]
     if ref_count.shape[0] > 0:
         n = ref_count[0]
-    if n < 2:
-        return
     if tid == 0:
         centroid_lo[0] = wp.vec3(BIG)
         centroid_hi[0] = wp.vec3(-BIG)
+        level_a.order[0] = 0  # a one-reference "tree" (both slots of node 0 its leaf) reads a valid reference
     for i in range(tid, children.shape[0], threads):  # as the level loop's fills: nodes never split read so
         children[i, 0] = -1
         children[i, 1] = -1
@@ -599,6 +599,8 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
     for i in range(tid, level_counts.shape[0], threads):
         level_counts[i] = 0
     block_barrier()
+    if n < 2:
+        return
     lo = wp.vec3(BIG)
     hi = wp.vec3(-BIG)
     for i in range(tid, n, threads):
