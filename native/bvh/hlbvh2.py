@@ -26,13 +26,13 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..intrinsics import aggregated_grow_box, thread_fence
+from ..intrinsics import aggregated_grow_box
 from .compact import compact_nodes
 from .grid_sah import CLUSTER_SMALL_TASK_REFS, grid_sah_hierarchy
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, leaf_first
-from .lbvh import (SORT_PEAK_BYTES_PER_PRIM, build_lbvh, common_prefix, emit_hierarchy, karras_node,
-                   sorted_morton_codes)
-from .refit import load_child_box_coherent, refit_bottom_up, store_child_box, tree_depth
+from .lbvh import SORT_PEAK_BYTES_PER_PRIM, build_lbvh, emit_hierarchy, karras_node, sorted_morton_codes
+from .climb import climb_radix_tree, move_root_to_node_zero
+from .refit import refit_bottom_up, tree_depth
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -162,57 +162,6 @@ def graft_top_levels(top_children: wp.array2d(dtype=int), top_order: wp.array(dt
 
 
 @wp.kernel
-def climb_to_clusters(keys: wp.array(dtype=int), n: int, cluster_of: wp.array(dtype=int), order: wp.array(dtype=int),
-                      prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3),
-                      other_end: wp.array(dtype=int), children: wp.array2d(dtype=int),
-                      node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float), roots: wp.array(dtype=int),
-                      cluster_lo: wp.array(dtype=wp.vec3), cluster_hi: wp.array(dtype=wp.vec3)):
-    """The bottom levels and their boxes in one pass (Apetrei, "Fast and Simple Agglomerative LBVH
-    Construction", 2014): one thread per sorted primitive climbs the radix tree. A node [l, r] is the left
-    child of internal node r or the right child of internal node l - 1, whichever split has the longer common
-    prefix; the first child to arrive leaves its far end in ``other_end`` and stops, the second joins the
-    ranges and boxes and climbs on. Internal node s is the one that splits after sorted position s, so the
-    splits between clusters are never used here: they are the top levels' slots. A node whose range is a
-    whole cluster is that cluster's root: its code and box go to ``roots`` and the cluster's box."""
-    i = wp.tid()
-    l = i
-    r = i
-    p = order[i]
-    lo = prim_lo[p]
-    hi = prim_hi[p]
-    code = encode_leaf(i, 1)
-    while True:
-        first_of_cluster = l == 0 or cluster_of[l - 1] != cluster_of[l]
-        last_of_cluster = r == n - 1 or cluster_of[r + 1] != cluster_of[r]
-        if first_of_cluster and last_of_cluster:
-            c = cluster_of[l] - 1
-            roots[c] = code
-            cluster_lo[c] = lo
-            cluster_hi[c] = hi
-            return
-        go_right = l == 0 or (r != n - 1 and common_prefix(keys, n, r, r + 1) > common_prefix(keys, n, l - 1, l))
-        parent = wp.where(go_right, r, l - 1)
-        side = wp.where(go_right, 0, 1)
-        store_child_box(bounds, parent, side, lo, hi)
-        children[parent, side] = code
-        if code >= 0:
-            node_parent[code] = parent * 2 + side
-        thread_fence()
-        other = wp.atomic_exch(other_end, parent, wp.where(go_right, l, r))
-        if other < 0:
-            return
-        thread_fence()
-        if go_right:
-            r = other
-        else:
-            l = other
-        other_lo, other_hi = load_child_box_coherent(bounds, parent, 1 - side)
-        lo = wp.min(lo, other_lo)
-        hi = wp.max(hi, other_hi)
-        code = parent
-
-
-@wp.kernel
 def graft_into_boundaries(top_children: wp.array2d(dtype=int), top_order: wp.array(dtype=int),
                           top_bounds: wp.array(dtype=wp.vec4), roots: wp.array(dtype=int),
                           cluster_count: wp.array(dtype=int), cluster_last: wp.array(dtype=int),
@@ -236,53 +185,6 @@ def graft_into_boundaries(top_children: wp.array2d(dtype=int), top_order: wp.arr
         children[node, side] = child
         if child >= 0:
             node_parent[child] = node * 2 + side
-
-
-@wp.kernel
-def move_root_to_node_zero(roots: wp.array(dtype=int), cluster_count: wp.array(dtype=int),
-                           cluster_last: wp.array(dtype=int), cluster_lo: wp.array(dtype=wp.vec3),
-                           cluster_hi: wp.array(dtype=wp.vec3), top_root_box: wp.array(dtype=wp.vec3),
-                           children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                           bounds: wp.array(dtype=wp.vec4), root_box: wp.array(dtype=wp.vec3)):
-    """One thread: the layout's root is node 0. The root (the one cluster's root, or the top tree's, in slot
-    cluster_last[0]) swaps places with whatever node 0 holds, links mended on both sides."""
-    root = int(0)
-    if cluster_count[0] == 1:
-        root = roots[0]
-        root_box[0] = cluster_lo[0]
-        root_box[1] = cluster_hi[0]
-    else:
-        root = cluster_last[0]
-        root_box[0] = top_root_box[0]
-        root_box[1] = top_root_box[1]
-    if root == 0:
-        node_parent[0] = NO_PARENT
-        return
-    zero_link = node_parent[0]  # the parent of what node 0 holds now (-1: nothing reaches it)
-    zero_children = wp.vec2i(children[0, 0], children[0, 1])
-    for row in range(3):
-        keep = bounds[row]
-        bounds[row] = bounds[3 * root + row]
-        bounds[3 * root + row] = keep
-    for side in range(2):
-        c = children[root, side]
-        if c == 0:  # the root's child was node 0, which moves to the root's old slot
-            c = root
-        children[0, side] = c
-        if c >= 0:
-            node_parent[c] = side
-        moved = zero_children[side]
-        children[root, side] = moved
-        if moved >= 0:
-            node_parent[moved] = root * 2 + side
-    node_parent[0] = NO_PARENT
-    if zero_link >= 0 and (zero_link >> 1) != root:
-        children[zero_link >> 1, zero_link & 1] = root
-        node_parent[root] = zero_link
-    elif zero_link >= 0:  # node 0 was a child of the root: now of node 0
-        node_parent[root] = zero_link & 1
-    else:
-        node_parent[root] = NO_PARENT
 
 
 def _bytes(*arrays: wp.array) -> int:
@@ -390,7 +292,7 @@ def _climb_and_graft(prim_lo: wp.array, prim_hi: wp.array, climb_inputs: list, o
                      cluster_capacity: int, cluster_count: wp.array, cluster_first: wp.array, cluster_last: wp.array,
                      cluster_lo: wp.array, cluster_hi: wp.array, small_task_refs: int) -> tuple[Bvh2, int]:
     """HLBVH2 with one-primitive leaves: the bottom levels with their boxes and the cluster boxes in one climb
-    (``climb_to_clusters``), the top levels over the clusters in one block, grafted into the n - 1 node
+    (``climb.climb_radix_tree``), the top levels over the clusters in one block, grafted into the n - 1 node
     slots (no room beyond them is needed), the root moved to node 0. No read-back. ``climb_inputs`` = [sorted
     codes, 1-based cluster ids] is emptied after the climb, their last use. Returns the tree and the bytes
     held at the peak of these steps (inputs and the sort's outputs included)."""
@@ -404,7 +306,7 @@ def _climb_and_graft(prim_lo: wp.array, prim_hi: wp.array, climb_inputs: list, o
     rows = bounds.view(wp.vec4)
     other_end = wp.full(n - 1, -1, dtype=int, device=device)
     roots = wp.empty(cluster_capacity, dtype=int, device=device)
-    wp.launch(climb_to_clusters, dim=n, device=device,
+    wp.launch(climb_radix_tree, dim=n, device=device,
               inputs=[keys, n, cluster_of, order, prim_lo, prim_hi, other_end, children, node_parent,
                       bounds.flatten(), roots, cluster_lo, cluster_hi])
     held = _bytes(keys, order, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, children, node_parent,

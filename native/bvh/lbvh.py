@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from ..intrinsics import aggregated_grow_box, count_leading_zeros
+from ..intrinsics import aggregated_grow_box
+from .climb import common_prefix, climb_radix_tree, move_root_to_node_zero
 from .compact import compact_nodes
 from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
 from .refit import refit_bottom_up
@@ -74,18 +75,6 @@ def compute_morton_codes(prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dty
     c = 0.5 * (prim_lo[i] + prim_hi[i])
     keys[i] = morton_code_30(wp.cw_mul(c - lo, inv))
     values[i] = i
-
-
-@wp.func
-def common_prefix(keys: wp.array(dtype=int), n: int, i: int, j: int) -> int:
-    """Karras' delta: shared leading bits of codes i and j, ties broken by index; -1 outside [0, n)."""
-    if j < 0 or j >= n:
-        return -1
-    a = keys[i]
-    b = keys[j]
-    if a == b:
-        return 32 + count_leading_zeros(i ^ j)
-    return count_leading_zeros(a ^ b)
 
 
 @wp.func
@@ -158,6 +147,29 @@ def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, cluste
 DEFAULT_MAX_LEAF_SIZE = 1
 
 
+def _climbed_lbvh(prim_lo: wp.array, prim_hi: wp.array) -> Bvh2:
+    """One-primitive leaves: the radix tree and its boxes in one climb from the leaves (``climb``), its root
+    then moved to node 0 (Karras' emit and a separate refit pass do the same in two)."""
+    device = prim_lo.device
+    n = int(prim_lo.shape[0])
+    keys, order = sorted_morton_codes(prim_lo, prim_hi)
+    children = wp.empty((n - 1, 2), dtype=int, device=device)
+    node_parent = wp.full(n - 1, NO_PARENT, dtype=int, device=device)
+    bounds = wp.empty((3 * (n - 1), 4), dtype=float, device=device)
+    other_end = wp.full(n - 1, -1, dtype=int, device=device)
+    root = wp.empty(1, dtype=int, device=device)
+    root_box = wp.empty(2, dtype=wp.vec3, device=device)
+    wp.launch(climb_radix_tree, dim=n, device=device,
+              inputs=[keys, n, wp.empty(0, dtype=int, device=device), order, prim_lo, prim_hi, other_end, children,
+                      node_parent, bounds.flatten(), root, root_box[0:1], root_box[1:2]])
+    del other_end, keys
+    one_cluster = wp.ones(1, dtype=int, device=device)
+    wp.launch(move_root_to_node_zero, dim=1, device=device,
+              inputs=[root, one_cluster, root, root_box[0:1], root_box[1:2], root_box, children, node_parent,
+                      bounds.view(wp.vec4), root_box])
+    return Bvh2(bounds, children, order, node_parent, root_box, "lbvh", n)
+
+
 def centroid_bounds(prim_lo: wp.array, prim_hi: wp.array) -> tuple[wp.array, wp.array]:
     """Device vec3 [1] lo and hi of the primitive centroids."""
     device, n = prim_lo.device, int(prim_lo.shape[0])
@@ -189,6 +201,8 @@ def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAUL
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("build_lbvh", n, max_leaf_size)
+    if max_leaf_size == 1 and n > 1:
+        return _climbed_lbvh(prim_lo, prim_hi)
     node_count = max(n - 1, 1)
     children = wp.empty((node_count, 2), dtype=int, device=device)
     node_parent = wp.full(node_count, NO_PARENT, dtype=int, device=device)  # stays -1 inside collapsed leaves
