@@ -3,21 +3,24 @@ as Warp kernels for CPU and CUDA, emitting the shared ``Bvh2`` layout.
 
 Steps (each a named launch, see ``build_hlbvh2``):
 1. Morton codes of primitive centroids and one radix sort (shared with ``lbvh``).
-2. Bottom levels: the hierarchy that splits every sorted range at its highest differing Morton bit, which
-   is Karras' radix tree: all levels at once, one thread per node (``lbvh.emit_hierarchy``), instead of
-   the paper's level-by-level queue of such splits.
-3. Clusters: runs of primitives whose codes share the top ``CLUSTER_BITS`` bits (the paper's 15-bit
-   clusters, a few thousand per scene), found by a head flag and a prefix sum; their boxes by atomics. Each
-   cluster's range is one node of the radix tree (a shared prefix is a subtree): its root.
+2. Clusters: runs of primitives whose codes share the top ``CLUSTER_BITS`` bits (the paper's 15-bit
+   clusters, a few thousand per scene), found by a head flag and a prefix sum. Each cluster's range is one
+   node of the radix tree (a shared prefix is a subtree): its root. At most 2^15 of them, so every cluster
+   array is sized without reading the count back.
+3. Bottom levels: the hierarchy that splits every sorted range at its highest differing Morton bit (the
+   radix tree), instead of the paper's level-by-level queue of such splits. With one-primitive leaves, one
+   climb from the leaves builds it with its boxes up to the cluster roots and yields the cluster boxes
+   (``climb.climb_radix_tree``); with bigger leaves, Karras' emit builds it all at once, leaving the nodes
+   that span clusters unlinked (``lbvh.emit_hierarchy``), and the cluster boxes come from atomics.
 4. Top levels over clusters, by binned SAH as in the paper, each cluster weighted by its primitive count:
-   the grid-binned SAH builder (``grid_sah``) over cluster boxes, whose bins are filled by all clusters in
-   parallel (a first version let one thread bin a task's clusters: 21 ms of the dragon's build on an H200),
-   as one launch of one thread block (``grid_sah.build_in_one_block``) that reads the cluster count on the
-   device: nothing in a build with one-primitive leaves waits for a read-back.
-5. Graft: the top tree's leaves point at the cluster roots; radix-tree nodes above the clusters are
-   unreachable (``emit_hierarchy`` left their parent links -1, as inside LBVH's collapsed leaves). With leaves of several primitives
-   (``max_leaf_size``, the paper's trees), the unreachable nodes are dropped (``compact``) before any box
-   is allocated. Boxes last (``refit.propagate_bounds``).
+   the grid-binned SAH builder over the cluster boxes as one launch of one thread block
+   (``grid_sah.build_in_one_block``), which reads the cluster count on the device: nothing in a build with
+   one-primitive leaves waits for a read-back.
+5. Graft: the top tree's leaves point at the cluster roots. One-primitive leaves: the top tree, boxed on its
+   own, moves into the node slots of the splits between clusters (which the climb never uses) and the root
+   into node 0 (``graft_into_boundaries``, ``climb.move_root_to_node_zero``). Bigger leaves: the top tree
+   goes after the radix nodes, the unreachable nodes are dropped (``compact``) and the boxes propagated last
+   (``refit.propagate_bounds``).
 """
 
 from __future__ import annotations
