@@ -72,16 +72,34 @@ class SmallTasks:
 
 
 @wp.func
+def pack_cell(c: wp.vec3i) -> int:
+    """A grid cell (each coordinate below GRID_CELLS = 2^10) in one int: the one-thread builder's references
+    keep a third of the local memory."""
+    return c[0] | (c[1] << CELL_BITS) | (c[2] << (2 * CELL_BITS))
+
+
+@wp.func
+def unpack_cell(p: int) -> wp.vec3i:
+    return wp.vec3i(p & CELL_MASK, (p >> CELL_BITS) & CELL_MASK, p >> (2 * CELL_BITS))
+
+
+@wp.func
+def cell_on_axis(p: int, axis: int) -> int:
+    return (p >> (CELL_BITS * axis)) & CELL_MASK
+
+
+@wp.func
 def assign_cell(i: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3), lo: wp.vec3, hi: wp.vec3,
-                cells: wp.array(dtype=wp.vec3i), order: wp.array(dtype=int), task: wp.array(dtype=int)):
-    """Reference i's grid cell in the centroid bounds [lo, hi]; it starts in the root task, in place."""
+                cell_at: wp.array(dtype=int), order: wp.array(dtype=int), task: wp.array(dtype=int)):
+    """Reference i's grid cell in the centroid bounds [lo, hi] (packed); it starts in the root task, in
+    place. Cells travel with their references through the partitions, so the levels read them in order."""
     extent = hi - lo
     c = 0.5 * (ref_lo[i] + ref_hi[i])
     cell = wp.vec3i(0, 0, 0)
     for k in range(3):
         if extent[k] > 0.0:
             cell[k] = wp.clamp(int((c[k] - lo[k]) / extent[k] * float(GRID_CELLS)), 0, GRID_CELLS - 1)
-    cells[i] = cell
+    cell_at[i] = pack_cell(cell)
     order[i] = i
     task[i] = 0
 
@@ -89,8 +107,8 @@ def assign_cell(i: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=
 @wp.kernel
 def assign_cells(ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                  centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
-                 cells: wp.array(dtype=wp.vec3i), order: wp.array(dtype=int), task: wp.array(dtype=int)):
-    assign_cell(wp.tid(), ref_lo, ref_hi, centroid_lo[0], centroid_hi[0], cells, order, task)
+                 cell_at: wp.array(dtype=int), order: wp.array(dtype=int), task: wp.array(dtype=int)):
+    assign_cell(wp.tid(), ref_lo, ref_hi, centroid_lo[0], centroid_hi[0], cell_at, order, task)
 
 
 @wp.func
@@ -119,7 +137,7 @@ def clear_bins(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), th
 
 @wp.kernel
 def bin_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
-                   order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+                   order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
                    ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                    task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
                    ref_weight: wp.array(dtype=int), bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
@@ -128,23 +146,22 @@ def bin_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int)
     t = task[pos]
     if t == NO_TASK or level_counts[state[LEVEL]] == 0:
         return
-    bin_reference(t, order[pos], cells, ref_lo, ref_hi, task_cell_lo[t], task_cell_hi[t], ref_weight, bin_count,
+    bin_reference(t, order[pos], cell_at[pos], ref_lo, ref_hi, task_cell_lo[t], task_cell_hi[t], ref_weight, bin_count,
                   bin_weight, bin_lo, bin_hi)
 
 
 @wp.func
-def bin_reference(t: int, r: int, cells: wp.array(dtype=wp.vec3i), ref_lo: wp.array(dtype=wp.vec3),
+def bin_reference(t: int, r: int, cell: int, ref_lo: wp.array(dtype=wp.vec3),
                   ref_hi: wp.array(dtype=wp.vec3), cl: wp.vec3i, ch: wp.vec3i, ref_weight: wp.array(dtype=int),
                   bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
                   bin_hi: wp.array(dtype=wp.vec3)):
     """Add reference r to task t's bins (3 axes x MAX_BINS slots from (3 t) MAX_BINS). Unweighted builds
     pass no weights (empty ``ref_weight``) and the count array as ``bin_weight``."""
-    cell = cells[r]
     lo = ref_lo[r]
     hi = ref_hi[r]
     weighted = ref_weight.shape[0] > 0
     for axis in range(3):
-        slot = (t * 3 + axis) * MAX_BINS + bin_of(cell[axis], cl[axis], ch[axis])
+        slot = (t * 3 + axis) * MAX_BINS + bin_of(cell_on_axis(cell, axis), cl[axis], ch[axis])
         aggregated_increment(bin_count, slot)
         if weighted:
             wp.atomic_add(bin_weight, slot, ref_weight[r])
@@ -313,18 +330,21 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
 
 @wp.func
 def partition_reference(pos: int, task: wp.array(dtype=int), order: wp.array(dtype=int),
-                        cells: wp.array(dtype=wp.vec3i), task_first: wp.array(dtype=int),
+                        cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
                         task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
                         split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
                         split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
-                        cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int)):
-    """Move the reference at ``pos`` to its child's range in the other buffer (or across, when it is in a
-    leaf or a small node built later)."""
+                        cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
+                        out_cell: wp.array(dtype=int)):
+    """Move the reference at ``pos`` (and its cell) to its child's range in the other buffer (or across, when
+    it is in a leaf or a small node built later)."""
     t = task[pos]
     r = order[pos]
+    c = cell_at[pos]
     if t == NO_TASK:
         out_order[pos] = r
         out_task[pos] = t
+        out_cell[pos] = c
         return
     first = task_first[t]
     axis = split_axis[t]
@@ -333,47 +353,31 @@ def partition_reference(pos: int, task: wp.array(dtype=int), order: wp.array(dty
         if pos - first >= split_left[t]:
             side = 1
     else:
-        c = cells[r]
-        if bin_of(c[axis], task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
+        if bin_of(cell_on_axis(c, axis), task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
             side = 1
     offset = aggregated_increment(cursor, 2 * t + side)
     dest = first + offset + side * split_left[t]
     out_order[dest] = r
     out_task[dest] = child_task[t, side]
+    out_cell[dest] = c
 
 
 @wp.kernel
 def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
-                         order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+                         order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
                          task_first: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
                          task_cell_hi: wp.array(dtype=wp.vec3i), split_axis: wp.array(dtype=int),
                          split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
                          child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
-                         out_task: wp.array(dtype=int), out_order: wp.array(dtype=int)):
+                         out_task: wp.array(dtype=int), out_order: wp.array(dtype=int), out_cell: wp.array(dtype=int)):
     pos = wp.tid()
     if level_counts[state[LEVEL]] == 0:  # an empty round (or after an overflow): copy across
         out_order[pos] = order[pos]
         out_task[pos] = task[pos]
+        out_cell[pos] = cell_at[pos]
         return
-    partition_reference(pos, task, order, cells, task_first, task_cell_lo, task_cell_hi, split_axis, split_bin,
-                        split_left, child_task, cursor, out_task, out_order)
-
-
-@wp.func
-def pack_cell(c: wp.vec3i) -> int:
-    """A grid cell (each coordinate below GRID_CELLS = 2^10) in one int: the one-thread builder's references
-    keep a third of the local memory."""
-    return c[0] | (c[1] << CELL_BITS) | (c[2] << (2 * CELL_BITS))
-
-
-@wp.func
-def unpack_cell(p: int) -> wp.vec3i:
-    return wp.vec3i(p & CELL_MASK, (p >> CELL_BITS) & CELL_MASK, p >> (2 * CELL_BITS))
-
-
-@wp.func
-def cell_on_axis(p: int, axis: int) -> int:
-    return (p >> (CELL_BITS * axis)) & CELL_MASK
+    partition_reference(pos, task, order, cell_at, task_first, task_cell_lo, task_cell_hi, split_axis, split_bin,
+                        split_left, child_task, cursor, out_task, out_order, out_cell)
 
 
 @wp.func
@@ -399,7 +403,7 @@ def small_stack_scratch():
 
 
 @wp.func
-def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
                         ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                         ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
                         node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int),
@@ -420,7 +424,7 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
     for i in range(size):
         r = order[base + i]
         refs[i] = r
-        ref_cell[i] = pack_cell(cells[r])
+        ref_cell[i] = cell_at[base + i]
     stack_node[0] = small.node[t]  # ranges: first | last << 8; cells: pack_cell
     stack_range[0] = (size - 1) << 8
     stack_lo[0] = pack_cell(small.cell_lo[t])
@@ -499,7 +503,7 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
 
 
 @wp.kernel
-def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=int), cells: wp.array(dtype=wp.vec3i),
+def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
                          ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                          ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
                          node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int)):
@@ -507,7 +511,7 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
     count, weight, lo, hi, left_cost = small_bin_scratch()
     stack_node, stack_range, stack_lo, stack_hi = small_stack_scratch()
     for t in range(wp.tid(), small.count[0], threads):
-        build_small_subtree(t, small, order, cells, ref_lo, ref_hi, ref_weight, max_leaf_size, children, node_parent,
+        build_small_subtree(t, small, order, cell_at, ref_lo, ref_hi, ref_weight, max_leaf_size, children, node_parent,
                             node_counter, refs, ref_cell, spill_refs, spill_cells, count, weight, lo, hi, left_cost,
                             stack_node, stack_range, stack_lo, stack_hi)
 
@@ -528,6 +532,7 @@ class TaskLevel:
     cursor: wp.array(dtype=int)
     task: wp.array(dtype=int)  # per reference position: its task at this level
     order: wp.array(dtype=int)  # per reference position: the reference
+    cell: wp.array(dtype=int)  # per reference position: its packed grid cell
 
 
 @wp.struct
@@ -541,7 +546,7 @@ class LevelBins:
 
 @wp.func
 def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp.array(dtype=int), cur: TaskLevel,
-                    nxt: TaskLevel, bins: LevelBins, cells: wp.array(dtype=wp.vec3i), ref_lo: wp.array(dtype=wp.vec3),
+                    nxt: TaskLevel, bins: LevelBins, ref_lo: wp.array(dtype=wp.vec3),
                     ref_hi: wp.array(dtype=wp.vec3), ref_weight: wp.array(dtype=int), max_leaf_size: int,
                     children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
                     node_counter: wp.array(dtype=int), small: SmallTasks, small_task_refs: int):
@@ -554,7 +559,7 @@ def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp
     for pos in range(tid, n, threads):
         t = cur.task[pos]
         if t != NO_TASK:
-            bin_reference(t, cur.order[pos], cells, ref_lo, ref_hi, cur.cell_lo[t], cur.cell_hi[t], ref_weight,
+            bin_reference(t, cur.order[pos], cur.cell[pos], ref_lo, ref_hi, cur.cell_lo[t], cur.cell_hi[t], ref_weight,
                           bins.count, bins.weight, bins.lo, bins.hi)
     block_barrier()
     for t in range(tid, tasks, threads):
@@ -564,8 +569,8 @@ def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp
                      nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs)
     block_barrier()
     for pos in range(tid, n, threads):
-        partition_reference(pos, cur.task, cur.order, cells, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
-                            cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.task, nxt.order)
+        partition_reference(pos, cur.task, cur.order, cur.cell, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
+                            cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.task, nxt.order, nxt.cell)
     block_barrier()
 
 
@@ -573,7 +578,7 @@ def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp
 def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                        ref_weight: wp.array(dtype=int), max_leaf_size: int, small_task_refs: int,
                        centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
-                       cells: wp.array(dtype=wp.vec3i), level_a: TaskLevel, level_b: TaskLevel, bins: LevelBins,
+                       level_a: TaskLevel, level_b: TaskLevel, bins: LevelBins,
                        level_counts: wp.array(dtype=int), children: wp.array2d(dtype=int),
                        node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int), small: SmallTasks,
                        ref_count: wp.array(dtype=int)):
@@ -619,26 +624,27 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
         level_a.cell_hi[0] = wp.vec3i(GRID_CELLS - 1, GRID_CELLS - 1, GRID_CELLS - 1)
     block_barrier()
     for i in range(tid, n, threads):
-        assign_cell(i, ref_lo, ref_hi, centroid_lo[0], centroid_hi[0], cells, level_a.order, level_a.task)
+        assign_cell(i, ref_lo, ref_hi, centroid_lo[0], centroid_hi[0], level_a.cell, level_a.order, level_a.task)
     block_barrier()
     level = int(0)
     while level_counts[level] > 0:  # the same value in every thread: written before the last barrier
         if level % 2 == 0:
-            one_block_level(tid, threads, n, level, level_counts, level_a, level_b, bins, cells, ref_lo, ref_hi,
+            one_block_level(tid, threads, n, level, level_counts, level_a, level_b, bins, ref_lo, ref_hi,
                             ref_weight, max_leaf_size, children, node_parent, node_counter, small, small_task_refs)
         else:
-            one_block_level(tid, threads, n, level, level_counts, level_b, level_a, bins, cells, ref_lo, ref_hi,
+            one_block_level(tid, threads, n, level, level_counts, level_b, level_a, bins, ref_lo, ref_hi,
                             ref_weight, max_leaf_size, children, node_parent, node_counter, small, small_task_refs)
         level += 1
     if level % 2 == 1:  # the last round wrote buffer b
         for pos in range(tid, n, threads):
             level_a.order[pos] = level_b.order[pos]
+            level_a.cell[pos] = level_b.cell[pos]
         block_barrier()
     refs, ref_cell, spill_refs, spill_cells = small_ref_scratch()
     count, weight, b_lo, b_hi, left_cost = small_bin_scratch()
     stack_node, stack_range, stack_lo, stack_hi = small_stack_scratch()
     for t in range(tid, small.count[0], threads):
-        build_small_subtree(t, small, level_a.order, cells, ref_lo, ref_hi, ref_weight, max_leaf_size, children,
+        build_small_subtree(t, small, level_a.order, level_a.cell, ref_lo, ref_hi, ref_weight, max_leaf_size, children,
                             node_parent, node_counter, refs, ref_cell, spill_refs, spill_cells, count, weight, b_lo,
                             b_hi, left_cost, stack_node, stack_range, stack_lo, stack_hi)
 
@@ -703,10 +709,10 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     if count is not None:
         raise ValueError("grid_sah_hierarchy: a device-side reference count needs the one-block build")
     centroid_lo, centroid_hi = centroid_bounds(prim_lo, prim_hi)
-    cells = wp.empty(n, dtype=wp.vec3i, device=device)
+    cell_at = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
     order = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
     task = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
-    wp.launch(assign_cells, dim=n, inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, cells, order[0], task[0]],
+    wp.launch(assign_cells, dim=n, inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, cell_at[0], order[0], task[0]],
               device=device)
 
     capacity = level_task_capacity(n, small_task_refs)
@@ -738,7 +744,7 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
             wp.launch(clear_bins, dim=threads, device=device,
                       inputs=[level_counts, loop.state, threads, bins.count, bins.weight, bins.lo, bins.hi])
             wp.launch(bin_references, dim=n, device=device,
-                      inputs=[level_counts, loop.state, task[src], order[src], cells, prim_lo, prim_hi, cur.cell_lo,
+                      inputs=[level_counts, loop.state, task[src], order[src], cell_at[src], prim_lo, prim_hi, cur.cell_lo,
                               cur.cell_hi, weights,
                               bins.count, bins.weight, bins.lo, bins.hi])
             wp.launch(choose_splits, dim=threads, device=device,
@@ -748,22 +754,22 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
                               cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.node, nxt.first,
                               nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs])
             wp.launch(partition_references, dim=n, device=device,
-                      inputs=[level_counts, loop.state, task[src], order[src], cells, cur.first, cur.cell_lo,
+                      inputs=[level_counts, loop.state, task[src], order[src], cell_at[src], cur.first, cur.cell_lo,
                               cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task, cur.cursor,
-                              task[dst], order[dst]])
+                              task[dst], order[dst], cell_at[dst]])
             loop.advance()
 
     loop.run(two_levels, modules=[__name__])
     final_order = order[0]
     small_threads = threads if device.is_cpu else min(threads, device.sm_count * SMALL_BUILDER_THREADS_PER_SM)
     wp.launch(build_small_subtrees, dim=small_threads, device=device,
-              inputs=[small, small_threads, final_order, cells, prim_lo, prim_hi, weights, max_leaf_size, children,
+              inputs=[small, small_threads, final_order, cell_at[0], prim_lo, prim_hi, weights, max_leaf_size, children,
                       node_parent, node_counter])
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
     node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
     if n > MAX_LEVELS:
         loop.check()
-    temporary = _bytes(centroid_lo, centroid_hi, cells, order[1], *task, small, loop.level_counts, node_counter,
+    temporary = _bytes(centroid_lo, centroid_hi, *cell_at, order[1], *task, small, loop.level_counts, node_counter,
                        *tasks[0].arrays(), *tasks[1].arrays(), *bins.arrays())
     if node_count < n - 1:  # fewer nodes with bigger leaves: give the rest back
         children = wp.clone(children[:node_count])
@@ -780,7 +786,7 @@ def _task_level(capacity: int, n: int, device) -> TaskLevel:
     level.cell_hi = wp.empty(capacity, dtype=wp.vec3i, device=device)
     level.child_task = wp.empty((capacity, 2), dtype=int, device=device)
     level.cursor = ints(2 * capacity)
-    level.task, level.order = ints(n), ints(n)
+    level.task, level.order, level.cell = ints(n), ints(n), ints(n)
     return level
 
 
@@ -806,14 +812,13 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
     level_counts = wp.empty(n + 1, dtype=int, device=device)  # a level per depth: at most n - 1 of them
     node_counter = wp.empty(1, dtype=int, device=device)
     centroid_lo, centroid_hi = wp.empty(1, dtype=wp.vec3, device=device), wp.empty(1, dtype=wp.vec3, device=device)
-    cells = wp.empty(n, dtype=wp.vec3i, device=device)
     threads = 1 if device.is_cpu else ONE_BLOCK_THREADS
     wp.launch(build_in_one_block, dim=threads, block_dim=threads, device=device,
               inputs=[threads, prim_lo, prim_hi, weights, max_leaf_size, small_task_refs, centroid_lo, centroid_hi,
-                      cells, level_a, level_b, bins, level_counts, children, node_parent, node_counter, small,
+                      level_a, level_b, bins, level_counts, children, node_parent, node_counter, small,
                       count if count is not None else wp.empty(0, dtype=int, device=device)])
     node_count = n - 1 if max_leaf_size == 1 or count is not None else int(node_counter.numpy()[0])
-    temporary = _bytes(centroid_lo, centroid_hi, cells, small, level_counts, node_counter, level_b.order,
+    temporary = _bytes(centroid_lo, centroid_hi, small, level_counts, node_counter, level_b.order,
                        *_struct_arrays(level_a, exclude=("order",)), *_struct_arrays(level_b, exclude=("order",)),
                        *_struct_arrays(bins, exclude=("weight",) if bins.weight is bins.count else ()))
     if node_count < n - 1:
