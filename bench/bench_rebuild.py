@@ -1,5 +1,6 @@
 """Per-frame rebuild time of one mesh: a direct build against the captured, replayed build (``bvh.captured``:
-new positions copied in, one graph launch), next to Warp's ``wp.Mesh`` lbvh build, same card, same run. Each
+new positions copied in, one graph launch), the wide collapse without levels against level by level, next to
+Warp's ``wp.Mesh`` lbvh build, same card, same run. Each
 replayed tree is checked against a direct build of the same positions (SAH cost, and every triangle
 reachable).
 
@@ -30,6 +31,7 @@ def main(argv=None) -> int:
     from bench.bench_bvh import SCENES, timed, warp_mesh_side
     from native.bvh import build_triangle_bvh, sah_cost
     from native.bvh.captured import CapturedTriangleBuild
+    from native.bvh.wide import collapse_to_wide
 
     device = wp.get_device(args.device)
     rows = []
@@ -46,6 +48,10 @@ def main(argv=None) -> int:
             direct_sah = sah_cost(build_triangle_bvh(pos, tri, builder).to_host())
             row[f"{builder}_sah_direct"], row[f"{builder}_sah_replayed"] = direct_sah, replayed_sah
             captured.release()
+            tree = build_triangle_bvh(pos, tri, builder)
+            for name, by_levels in (("levelless", False), ("levels", True)):  # the wide collapse, both ways
+                row[f"{builder}_collapse_{name}_ms"] = 1e3 * timed(lambda: collapse_to_wide(tree, by_levels=by_levels),
+                                                                   device)
         row["warp_lbvh_ms"] = 1e3 * warp_mesh_side(device, positions, triangles, "lbvh")[0]
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -53,11 +59,12 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_rebuild.json").write_text(json.dumps(rows, indent=1))
     builders = args.builders.split(",")
-    print("scene | triangles | " + " | ".join(f"{b} direct / replayed ms (SAH direct / replayed)" for b in builders)
-          + " | Warp wp.Mesh lbvh ms")
+    print("scene | triangles | " + " | ".join(f"{b} direct / replayed ms (SAH direct / replayed), wide collapse "
+                                              f"levelless / by levels ms" for b in builders) + " | Warp wp.Mesh lbvh ms")
     for r in rows:
         cells = [f"{r[f'{b}_direct_ms']:.2f} / {r[f'{b}_replayed_ms']:.2f} "
-                 f"({r[f'{b}_sah_direct']:.1f} / {r[f'{b}_sah_replayed']:.1f})" for b in builders]
+                 f"({r[f'{b}_sah_direct']:.1f} / {r[f'{b}_sah_replayed']:.1f}), "
+                 f"{r[f'{b}_collapse_levelless_ms']:.2f} / {r[f'{b}_collapse_levels_ms']:.2f}" for b in builders]
         print(f"{r['scene']} | {r['triangles']:,} | " + " | ".join(cells) + f" | {r['warp_lbvh_ms']:.2f}")
     return 0
 

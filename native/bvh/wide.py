@@ -313,19 +313,153 @@ def refresh_wide_boxes(sources: wp.array(dtype=int), children: wp.array(dtype=wp
     write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
 
 
+MAX_PATH = 256  # binary depth the levelless collapse walks; deeper trees collapse level by level
+
+
+@wp.func
+def resolved_share(node: int, share: int, choice: wp.array(dtype=int)) -> int:
+    """The children a binary node spread over ``share`` slots really fills: cost(n, j) may take
+    cost(n, j - 1) (``slots_split`` 0), down to 1 (the node is one slot: a wide node or a merged leaf)."""
+    j = share
+    while j > 1 and slots_split(choice[node], j) == 0:
+        j -= 1
+    return j
+
+
+@wp.kernel
+def mark_wide_nodes(children: wp.array(dtype=wp.vec2i), node_parent: wp.array(dtype=int), choice: wp.array(dtype=int),
+                    is_wide: wp.array(dtype=int), wide_depth: wp.array(dtype=int), too_deep: wp.array(dtype=int)):
+    """Whether binary node x becomes a wide node under ``wide_sah``'s choice, and at which wide depth: its
+    share of slots is decided by its ancestors only, so x walks up to the root and replays their choices
+    down its path (no level-by-level queue). The root is a wide node; a node whose resolved share is one
+    slot is one too unless it was chosen as a leaf; inside a merged leaf nothing is."""
+    x = wp.tid()
+    is_wide[x] = 0
+    if x != 0 and node_parent[x] < 0:
+        return  # unreachable
+    path = wp.zeros(shape=MAX_PATH, dtype=int)  # the links from x up to the root's child
+    length = int(0)
+    node = x
+    while node != 0:
+        if length == MAX_PATH:
+            too_deep[0] = 1
+            return
+        link = node_parent[node]
+        path[length] = link
+        length += 1
+        node = link >> 1
+    depth = int(1)  # the root: wide level 1
+    share = int(1)  # the root is a wide node whatever its share
+    wide = bool(True)
+    k = length - 1
+    while k >= 0:
+        link = path[k]
+        parent = link >> 1
+        side = link & 1
+        j = share
+        if not wide:
+            j = resolved_share(parent, share, choice)
+        if j == 1 and not wide:  # a one-slot node that is no wide node: a merged leaf
+            return
+        split = int(0)
+        if wide:
+            split = node_split(choice[parent])
+            j = WIDTH
+        else:
+            split = slots_split(choice[parent], j)
+        share = wp.where(side == 0, split, j - split)
+        c = children[parent][side]
+        wide = bool(False)
+        if resolved_share(c, share, choice) == 1 and (choice[c] & LEAF_BIT) == 0:
+            wide = bool(True)
+            depth += 1
+        k -= 1
+    if x == 0 or wide:
+        is_wide[x] = 1
+        wp.atomic_max(wide_depth, 0, depth)
+
+
+@wp.kernel
+def fill_wide_nodes(is_wide: wp.array(dtype=int), wide_index: wp.array(dtype=int), children: wp.array(dtype=wp.vec2i),
+                    bounds: wp.array(dtype=wp.vec4), choice: wp.array(dtype=int), span: wp.array(dtype=int),
+                    nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int)):
+    """Each binary node that is a wide node fills its wide node (index: exclusive prefix sum of the flags,
+    so the root is wide node 0) from its slots; internal slots name their wide nodes' indices."""
+    x = wp.tid()
+    if is_wide[x] == 0:
+        return
+    w = wide_index[x]
+    edges, codes, count = sah_slots(x, children, choice, span)
+    for k in range(WIDTH):
+        sources[WIDTH * w + k] = edges[k]
+        if codes[k] >= 0:
+            codes[k] = wide_index[codes[k]]
+    lo0, hi0 = edge_box(children, bounds, edges[0])
+    lo1, hi1 = edge_box(children, bounds, edges[1])
+    lo2, hi2 = edge_box(children, bounds, edges[2])
+    lo3, hi3 = edge_box(children, bounds, edges[3])
+    write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
+
+
+@wp.kernel
+def count_wide_nodes(is_wide: wp.array(dtype=int), wide_index: wp.array(dtype=int), wide_depth: wp.array(dtype=int),
+                     summary: wp.array(dtype=int)):
+    """(wide nodes, wide depth, too deep) in one array: one read-back for the host."""
+    last = is_wide.shape[0] - 1
+    summary[0] = wide_index[last] + is_wide[last]
+    summary[1] = wide_depth[0]
+
+
+def _collapse_by_choice(tree: Bvh2, chosen, children: wp.array, bounds: wp.array):
+    """The SAH collapse without levels (``mark_wide_nodes``, a scan, ``fill_wide_nodes``); None when the tree
+    is deeper than MAX_PATH (the caller collapses level by level)."""
+    device = tree.children.device
+    count = tree.node_count
+    is_wide = wp.empty(count, dtype=int, device=device)
+    summary = wp.zeros(3, dtype=int, device=device)  # wide nodes, depth, too deep
+    wp.launch(mark_wide_nodes, dim=count, device=device,
+              inputs=[children, tree.node_parent, chosen.choice, is_wide, summary[1:2], summary[2:3]])
+    wide_index = wp.empty(count, dtype=int, device=device)
+    wp.utils.array_scan(is_wide, wide_index, inclusive=False)
+    wp.launch(count_wide_nodes, dim=1, inputs=[is_wide, wide_index, summary[1:2], summary], device=device)
+    wide_count, depth, too_deep = (int(v) for v in summary.numpy())
+    if too_deep:
+        return None
+    nodes = wp.empty(NODE_ROWS * wide_count, dtype=wp.vec4, device=device)
+    sources = wp.empty(WIDTH * wide_count, dtype=int, device=device)
+    wp.launch(fill_wide_nodes, dim=count, device=device,
+              inputs=[is_wide, wide_index, children, bounds, chosen.choice, chosen.span, nodes, sources])
+    return WideBvh4(nodes, sources, depth)
+
+
 COLLAPSE_METHODS = ("sah", "greedy")
 
 
-def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_LEAF) -> WideBvh4:
+def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_LEAF,
+                     by_levels: bool | None = None) -> WideBvh4:
     """The four-wide tree over ``tree``'s primitives (same ``prim_order``): ``sah`` chooses nodes and leaves
-    of up to ``max_leaf`` primitives by the SAH (``wide_sah``); ``greedy`` keeps the binary leaves and
-    opens the largest child first."""
+    of up to ``max_leaf`` primitives by the SAH (``wide_sah``) and fills them without levels (each binary
+    node finds its place from its ancestors' choices: ``mark_wide_nodes``); ``greedy`` keeps the binary
+    leaves and opens the largest child first, level by level. ``by_levels`` collapses the SAH choice level
+    by level too, as trees deeper than MAX_PATH are (same tree, wide nodes numbered by level); by default
+    on the CPU backend, which runs threads one after another: there each node's walk up its path (n times
+    the depth) costs more than the levels' launches, which cost nothing to issue."""
     if method not in COLLAPSE_METHODS:
         raise ValueError(f"collapse_to_wide: unknown method '{method}'; choose one of {COLLAPSE_METHODS}")
     device = tree.children.device
     capacity = max(tree.node_count, 1)
     children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children
     bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
+    if method == "sah" and tree.node_count > 0:
+        chosen = WideChoice(tree, max_leaf)
+        if by_levels is None:
+            by_levels = device.is_cpu
+        wide = None if by_levels else _collapse_by_choice(tree, chosen, children, bounds)
+        if wide is not None:
+            return wide
+        choice, span = chosen.choice, chosen.span  # a tree deeper than MAX_PATH: level by level below
+    else:
+        choice = span = wp.empty(0, dtype=int, device=device)
     nodes = wp.empty(NODE_ROWS * capacity, dtype=wp.vec4, device=device)
     sources = wp.empty(WIDTH * capacity, dtype=int, device=device)
     queues = [(wp.zeros(capacity, dtype=int, device=device), wp.zeros(capacity, dtype=int, device=device))
@@ -333,11 +467,6 @@ def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_L
     loop = LevelLoop(device, MAX_LEVELS, "collapse_to_wide")  # queue 0 holds (wide 0, binary root 0)
     wide_counter = wp.array([1], dtype=int, device=device)
     threads = 1 if device.is_cpu else min(capacity, LEVEL_LAUNCH_THREADS)
-    if method == "sah" and tree.node_count > 0:
-        chosen = WideChoice(tree, max_leaf)
-        choice, span = chosen.choice, chosen.span
-    else:
-        choice = span = wp.empty(0, dtype=int, device=device)
 
     def two_levels():
         for p in range(2):

@@ -153,7 +153,8 @@ def test_wide_tree_reaches_every_leaf_once_with_the_binary_boxes(device, builder
     positions, triangles = CASES[case](rng)
     *_, tree = build_on(device, positions, triangles, builder)
     check_wide(tree, collapse_to_wide(tree, "greedy"))
-    check_wide(tree, collapse_to_wide(tree), MAX_WIDE_LEAF)
+    check_wide(tree, collapse_to_wide(tree, by_levels=True), MAX_WIDE_LEAF)
+    check_wide(tree, collapse_to_wide(tree, by_levels=False), MAX_WIDE_LEAF)
 
 
 @pytest.mark.parametrize("device", devices())
@@ -167,13 +168,27 @@ def test_sah_collapse_finds_the_optimum_of_its_cost_model(device, builder, case,
     *_, tree = build_on(device, positions, triangles, builder)
     reference = optimal_cost(tree, max_leaf)
     found = float(WideChoice(tree, max_leaf).root_cost.numpy()[0])
-    wide = collapse_to_wide(tree, "sah", max_leaf)
+    wide = collapse_to_wide(tree, "sah", max_leaf, by_levels=False)
     check_wide(tree, wide, max_leaf)
     built = wide_cost(tree, wide)
     tol = 1e-5 * max(reference, 1e-30)
     assert abs(found - reference) <= 10 * tol, (found, reference)
     assert abs(built - reference) <= 10 * tol, (built, reference)
     assert wide_cost(tree, collapse_to_wide(tree, "greedy")) >= reference - tol
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("builder", ["lbvh", "grid_sah_4"])
+def test_the_levelless_collapse_builds_the_level_by_level_tree(device, builder, rng):
+    """The SAH choice filled without levels and level by level (what trees deeper than MAX_PATH get): the
+    same wide tree up to numbering, so the same cost and depth and the same number of nodes."""
+    positions, triangles = CASES["random_5000"](rng)
+    *_, tree = build_on(device, positions, triangles, builder)
+    levelless, levels = collapse_to_wide(tree, by_levels=False), collapse_to_wide(tree, by_levels=True)
+    check_wide(tree, levelless, MAX_WIDE_LEAF)
+    check_wide(tree, levels, MAX_WIDE_LEAF)
+    assert levelless.node_count == levels.node_count and levelless.depth == levels.depth
+    assert wide_cost(tree, levelless) == pytest.approx(wide_cost(tree, levels), rel=1e-12)
 
 
 def test_unknown_collapse_method_is_named():
