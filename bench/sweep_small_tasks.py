@@ -23,6 +23,9 @@ def main() -> None:
     parser.add_argument("--small-threads", default="",
                         help="grid_sah only: also time the one-thread builder's launch with these threads per SM "
                              "(grid_sah.SMALL_BUILDER_THREADS_PER_SM), e.g. 64,128,256,512,2048")
+    parser.add_argument("--one-block-sizes", default="",
+                        help="also time grid SAH over this many random boxes as one block and by the level loop, "
+                             "e.g. 2048,8192,32768 (where grid_sah.ONE_BLOCK_AUTO_REFS should lie)")
     parser.add_argument("--out", default="out/bench")
     args = parser.parse_args()
     import numpy as np
@@ -58,6 +61,18 @@ def main() -> None:
                 rows.append({"scene": scene, "builder": f"grid_sah, {per_sm} small-builder threads/SM",
                              "small_task_refs": grid_sah.SMALL_TASK_REFS, "build_ms": ms, "sah": float("nan")})
             grid_sah.SMALL_BUILDER_THREADS_PER_SM = default
+    from native.bvh.grid_sah import grid_sah_hierarchy
+
+    rng = np.random.default_rng(5)
+    for n in (int(v) for v in args.one_block_sizes.split(",") if v):
+        centers = rng.random((n, 3)).astype(np.float32)
+        lo = wp.array(centers - 0.001, dtype=wp.vec3, device=device)
+        hi = wp.array(centers + 0.001, dtype=wp.vec3, device=device)
+        for one_block in (True, False):
+            ms = 1e3 * timed(lambda: grid_sah_hierarchy(lo, hi, one_block=one_block), device)
+            rows.append({"scene": f"{n} random boxes", "builder": "grid_sah " + ("one block" if one_block else
+                                                                                  "level loop"),
+                         "small_task_refs": 32, "build_ms": ms, "sah": float("nan")})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep_small_tasks.json").write_text(json.dumps(rows, indent=1))

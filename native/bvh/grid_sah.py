@@ -49,6 +49,10 @@ TASK_BINS = 3 * MAX_BINS  # one node's bins: MAX_BINS per axis
 # whatever registers the kernel takes (up to the 255 a thread may have), and a few thousand references
 # are a few dozen per thread and step.
 ONE_BLOCK_REFS = 1 << 15
+# Standalone builds of at most this many references take the one-block build by default (at most
+# ONE_BLOCK_REFS): one SM against the whole GPU's level loop, which costs a graph capture and launches; where
+# they break even is for the GPU sweep to say (bench.sweep_small_tasks --one-block-sizes).
+ONE_BLOCK_AUTO_REFS = ONE_BLOCK_REFS
 ONE_BLOCK_THREADS = 256
 # Threads of the one-thread builder's launch per SM. Its bins are indexed by data (each thread its own bin),
 # so local-memory accesses do not coalesce: fewer threads whose 2.5 KB stay in L1 may beat full occupancy
@@ -688,7 +692,7 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
                        one_block: bool | None = None, count: wp.array | None = None) -> GridSahHierarchy:
     """The grid-SAH topology over R >= 2 reference boxes (see ``build_grid_sah``), without node boxes.
     ``one_block``: build in one launch of one thread block (``build_in_one_block``); by default for at most
-    ONE_BLOCK_REFS references, the level loop above. ``count`` (int [1] on the device, one-block builds
+    ONE_BLOCK_AUTO_REFS references, the level loop above. ``count`` (int [1] on the device, one-block builds
     only): how many of the R references exist, for callers that know it only on the device (HLBVH2's
     clusters); the result then has R - 1 node slots, of which the first count - 1 are the tree's, and
     nothing is read back."""
@@ -703,8 +707,10 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     if unweighted:
         weights = wp.empty(0, dtype=int, device=device)
     if one_block is None:
-        one_block = n <= ONE_BLOCK_REFS
+        one_block = n <= ONE_BLOCK_AUTO_REFS
     if one_block:
+        if n > ONE_BLOCK_REFS:
+            raise ValueError(f"grid_sah_hierarchy: a one-block build takes at most {ONE_BLOCK_REFS} references, got {n}")
         return _hierarchy_in_one_block(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs, count)
     if count is not None:
         raise ValueError("grid_sah_hierarchy: a device-side reference count needs the one-block build")

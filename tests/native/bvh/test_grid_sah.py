@@ -52,7 +52,7 @@ def test_one_thread_subtrees_split_as_the_levels_do(weighted, monkeypatch):
     CPU backend the levels' partition is stable too, so both must give the same leaf order and SAH cost."""
     import native.bvh.grid_sah as grid_sah
 
-    monkeypatch.setattr(grid_sah, "ONE_BLOCK_REFS", 0)  # the level loop, not the one-block build
+    monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 0)  # the level loop, not the one-block build
     positions, triangles = displaced_grid(30)
     pos, tri = arrays("cpu", positions, triangles)
     lo, hi = triangle_bounds(pos, tri)
@@ -173,7 +173,7 @@ def test_a_build_deeper_than_its_level_budget_raises(device, monkeypatch):
 
     lo = wp.array(np.arange(300, dtype=np.float32).repeat(3).reshape(-1, 3), dtype=wp.vec3, device=device)
     monkeypatch.setattr(grid_sah, "MAX_LEVELS", 3)  # and 300 references: checked
-    monkeypatch.setattr(grid_sah, "ONE_BLOCK_REFS", 0)  # the level loop, not the one-block build
+    monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 0)  # the level loop, not the one-block build
     with pytest.raises(RuntimeError, match="more than 3 levels"):
         build_grid_sah(lo, lo)
     monkeypatch.undo()
