@@ -10,7 +10,7 @@ out="${OUT:-out/gpu}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 if [ "${GPU_SKIP_TESTS:-0}" != 1 ]; then
-  timeout "${GPU_TEST_SECONDS:-180}" python3 -m pytest ${GPU_TESTS:-tests/native} -q -m gpu --tb=short -p no:warnings \
+  timeout "${GPU_TEST_SECONDS:-240}" python3 -m pytest ${GPU_TESTS:-tests/native} -q -m gpu --tb=short -p no:warnings \
     > "$out/gpu_tests.log" 2>&1
   tail -3 "$out/gpu_tests.log"
   [ "${GPU_SKIP_FILM:-0}" = 1 ] || python3 -m bench.render_film --device cuda --out "$out/film_cuda.npy" > /dev/null 2>&1

@@ -260,3 +260,18 @@ def test_builders_that_read_back_are_refused_for_capture():
     tri = wp.array(np.arange(12, dtype=np.int32).reshape(4, 3), dtype=wp.int32, device="cpu")
     with pytest.raises(ValueError, match="hlbvh2_4"):
         CapturedTriangleBuild(tri, 12, "hlbvh2_4")
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "grid_sah"])
+def test_gpu_builds_at_scale_match_the_cpu(builder):
+    """Hundreds of thousands of threads racing up the climb (and through the one-block top levels): a race in
+    the arrival protocol shows at this scale, not in the small cases. The GPU tree must be valid in float64
+    and cost what the CPU's tree of the same mesh costs."""
+    positions, triangles = displaced_grid(390)  # 302,642 triangles
+    trees = {}
+    for device in ("cpu", "cuda:0"):
+        *_, tree = build_on(device, positions, triangles, builder)
+        trees[device] = tree.to_host()
+    check_tree(trees["cuda:0"], *reference_bounds(positions, triangles))
+    assert sah_cost(trees["cuda:0"]) == pytest.approx(sah_cost(trees["cpu"]), rel=1e-4)
