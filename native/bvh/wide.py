@@ -176,6 +176,18 @@ def edge_box(children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)
 
 
 @wp.func
+def write_wide_slots(nodes: wp.array(dtype=wp.vec4), w: int, children: wp.array(dtype=wp.vec2i),
+                     bounds: wp.array(dtype=wp.vec4), edges: wp.vec4i, codes: wp.vec4i):
+    """Wide node w from its four slots: each slot's binary edge gives its box, quantised with the slot's
+    child code."""
+    lo0, hi0 = edge_box(children, bounds, edges[0])
+    lo1, hi1 = edge_box(children, bounds, edges[1])
+    lo2, hi2 = edge_box(children, bounds, edges[2])
+    lo3, hi3 = edge_box(children, bounds, edges[3])
+    write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
+
+
+@wp.func
 def greedy_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)):
     """The binary edges under ``binary_node`` that fill a wide node when the internal child of largest area
     is opened until four children (or only leaves) remain: (edges, their child codes, count)."""
@@ -277,11 +289,7 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
             out_wide[slot] = child
             out_binary[slot] = code
             codes[k] = child
-    lo0, hi0 = edge_box(children, bounds, edges[0])
-    lo1, hi1 = edge_box(children, bounds, edges[1])
-    lo2, hi2 = edge_box(children, bounds, edges[2])
-    lo3, hi3 = edge_box(children, bounds, edges[3])
-    write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
+    write_wide_slots(nodes, w, children, bounds, edges, codes)
 
 
 @wp.kernel
@@ -306,11 +314,8 @@ def refresh_wide_boxes(sources: wp.array(dtype=int), children: wp.array(dtype=wp
     w = wp.tid()
     row = nodes[NODE_ROWS * w + 3]
     codes = wp.vec4i(float_as_int(row[0]), float_as_int(row[1]), float_as_int(row[2]), float_as_int(row[3]))
-    lo0, hi0 = edge_box(children, bounds, sources[WIDTH * w + 0])
-    lo1, hi1 = edge_box(children, bounds, sources[WIDTH * w + 1])
-    lo2, hi2 = edge_box(children, bounds, sources[WIDTH * w + 2])
-    lo3, hi3 = edge_box(children, bounds, sources[WIDTH * w + 3])
-    write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
+    edges = wp.vec4i(sources[WIDTH * w + 0], sources[WIDTH * w + 1], sources[WIDTH * w + 2], sources[WIDTH * w + 3])
+    write_wide_slots(nodes, w, children, bounds, edges, codes)
 
 
 MAX_PATH = 256  # binary depth the levelless collapse walks; deeper trees collapse level by level
@@ -394,20 +399,15 @@ def fill_wide_nodes(is_wide: wp.array(dtype=int), wide_index: wp.array(dtype=int
         sources[WIDTH * w + k] = edges[k]
         if codes[k] >= 0:
             codes[k] = wide_index[codes[k]]
-    lo0, hi0 = edge_box(children, bounds, edges[0])
-    lo1, hi1 = edge_box(children, bounds, edges[1])
-    lo2, hi2 = edge_box(children, bounds, edges[2])
-    lo3, hi3 = edge_box(children, bounds, edges[3])
-    write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
+    write_wide_slots(nodes, w, children, bounds, edges, codes)
 
 
 @wp.kernel
-def count_wide_nodes(is_wide: wp.array(dtype=int), wide_index: wp.array(dtype=int), wide_depth: wp.array(dtype=int),
-                     summary: wp.array(dtype=int)):
-    """(wide nodes, wide depth, too deep) in one array: one read-back for the host."""
+def count_wide_nodes(is_wide: wp.array(dtype=int), wide_index: wp.array(dtype=int), summary: wp.array(dtype=int)):
+    """The wide node count into summary[0], beside the depth and the too-deep flag ``mark_wide_nodes`` left in
+    summary[1] and [2]: one read-back for the host."""
     last = is_wide.shape[0] - 1
     summary[0] = wide_index[last] + is_wide[last]
-    summary[1] = wide_depth[0]
 
 
 def _collapse_by_choice(tree: Bvh2, chosen, children: wp.array, bounds: wp.array):
@@ -421,7 +421,7 @@ def _collapse_by_choice(tree: Bvh2, chosen, children: wp.array, bounds: wp.array
               inputs=[children, tree.node_parent, chosen.choice, is_wide, summary[1:2], summary[2:3]])
     wide_index = wp.empty(count, dtype=int, device=device)
     wp.utils.array_scan(is_wide, wide_index, inclusive=False)
-    wp.launch(count_wide_nodes, dim=1, inputs=[is_wide, wide_index, summary[1:2], summary], device=device)
+    wp.launch(count_wide_nodes, dim=1, inputs=[is_wide, wide_index, summary], device=device)
     wide_count, depth, too_deep = (int(v) for v in summary.numpy())
     if too_deep:
         return None
