@@ -522,7 +522,8 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
 
 @wp.struct
 class TaskLevel:
-    """One level's nodes to split (structure of arrays), for the one-block build's ping-pong."""
+    """One level's nodes to split and the references' positions (structure of arrays): the two buffers the
+    levels ping-pong between."""
 
     node: wp.array(dtype=int)
     first: wp.array(dtype=int)
@@ -715,15 +716,11 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     if count is not None:
         raise ValueError("grid_sah_hierarchy: a device-side reference count needs the one-block build")
     centroid_lo, centroid_hi = centroid_bounds(prim_lo, prim_hi)
-    cell_at = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
-    order = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
-    task = [wp.empty(n, dtype=int, device=device), wp.empty(n, dtype=int, device=device)]
-    wp.launch(assign_cells, dim=n, inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, cell_at[0], order[0], task[0]],
-              device=device)
-
     capacity = level_task_capacity(n, small_task_refs)
-    tasks = [_Tasks(capacity, device), _Tasks(capacity, device)]
-    bins = _Bins(capacity, device, unweighted)
+    tasks = [_task_level(capacity, n, device), _task_level(capacity, n, device)]
+    wp.launch(assign_cells, dim=n, device=device,
+              inputs=[prim_lo, prim_hi, centroid_lo, centroid_hi, tasks[0].cell, tasks[0].order, tasks[0].task])
+    bins = _level_bins(capacity, device, unweighted)
     # Filled so that a node never split or never created reads as such (a build cut short by its level
     # budget raises before anything reads it).
     children = wp.full((n - 1, 2), -1, dtype=int, device=device)
@@ -731,12 +728,9 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     node_counter = wp.array([1], dtype=int, device=device)
     loop = LevelLoop(device, MAX_LEVELS, "build_grid_sah")
     level_counts = loop.level_counts
-    small = SmallTasks()
-    small.count = wp.zeros(1, dtype=int, device=device)
-    small_capacity = n // 2 + 1  # small nodes hold two references or more
-    small.node, small.first, small.last = (wp.empty(small_capacity, dtype=int, device=device) for _ in range(3))
-    small.cell_lo, small.cell_hi = (wp.empty(small_capacity, dtype=wp.vec3i, device=device) for _ in range(2))
-    tasks[0].set_root(n, device)
+    small = _small_tasks(n, device)
+    small.count.zero_()
+    _set_root(tasks[0], n)
     # Per-task launches are of a fixed size and walk their level's tasks grid-stride, the count read on the
     # device. The CPU backend runs threads one after another: one thread walks a level's tasks there.
     threads = 1 if device.is_cpu else min(capacity * 3 * MAX_BINS, LEVEL_LAUNCH_THREADS)
@@ -750,7 +744,7 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
             wp.launch(clear_bins, dim=threads, device=device,
                       inputs=[level_counts, loop.state, threads, bins.count, bins.weight, bins.lo, bins.hi])
             wp.launch(bin_references, dim=n, device=device,
-                      inputs=[level_counts, loop.state, task[src], order[src], cell_at[src], prim_lo, prim_hi, cur.cell_lo,
+                      inputs=[level_counts, loop.state, cur.task, cur.order, cur.cell, prim_lo, prim_hi, cur.cell_lo,
                               cur.cell_hi, weights,
                               bins.count, bins.weight, bins.lo, bins.hi])
             wp.launch(choose_splits, dim=threads, device=device,
@@ -760,23 +754,24 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
                               cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.node, nxt.first,
                               nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs])
             wp.launch(partition_references, dim=n, device=device,
-                      inputs=[level_counts, loop.state, task[src], order[src], cell_at[src], cur.first, cur.cell_lo,
+                      inputs=[level_counts, loop.state, cur.task, cur.order, cur.cell, cur.first, cur.cell_lo,
                               cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task, cur.cursor,
-                              task[dst], order[dst], cell_at[dst]])
+                              nxt.task, nxt.order, nxt.cell])
             loop.advance()
 
     loop.run(two_levels, modules=[__name__])
-    final_order = order[0]
+    final_order = tasks[0].order
     small_threads = threads if device.is_cpu else min(threads, device.sm_count * SMALL_BUILDER_THREADS_PER_SM)
     wp.launch(build_small_subtrees, dim=small_threads, device=device,
-              inputs=[small, small_threads, final_order, cell_at[0], prim_lo, prim_hi, weights, max_leaf_size, children,
+              inputs=[small, small_threads, final_order, tasks[0].cell, prim_lo, prim_hi, weights, max_leaf_size, children,
                       node_parent, node_counter])
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
     node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
     if n > MAX_LEVELS:
         loop.check()
-    temporary = _bytes(centroid_lo, centroid_hi, *cell_at, order[1], *task, small, loop.level_counts, node_counter,
-                       *tasks[0].arrays(), *tasks[1].arrays(), *bins.arrays())
+    temporary = _bytes(centroid_lo, centroid_hi, small, loop.level_counts, node_counter, tasks[1].order,
+                       *_struct_arrays(tasks[0], exclude=("order",)), *_struct_arrays(tasks[1], exclude=("order",)),
+                       *_bin_arrays(bins))
     if node_count < n - 1:  # fewer nodes with bigger leaves: give the rest back
         children = wp.clone(children[:node_count])
         node_parent = wp.clone(node_parent[:node_count])
@@ -802,17 +797,8 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
     n = int(prim_lo.shape[0])  # with ``count``, a capacity: arrays are sized for it
     capacity = level_task_capacity(n, small_task_refs)
     level_a, level_b = _task_level(capacity, n, device), _task_level(capacity, n, device)
-    bins = LevelBins()
-    size = capacity * 3 * MAX_BINS
-    bins.count = wp.empty(size, dtype=int, device=device)
-    bins.weight = bins.count if weights.shape[0] == 0 else wp.empty(size, dtype=int, device=device)
-    bins.lo, bins.hi = wp.empty(size, dtype=wp.vec3, device=device), wp.empty(size, dtype=wp.vec3, device=device)
-    bins.left_cost = wp.empty(size, dtype=float, device=device)
-    small = SmallTasks()
-    small.count = wp.empty(1, dtype=int, device=device)
-    small_capacity = n // 2 + 1  # small nodes hold two references or more
-    small.node, small.first, small.last = (wp.empty(small_capacity, dtype=int, device=device) for _ in range(3))
-    small.cell_lo, small.cell_hi = (wp.empty(small_capacity, dtype=wp.vec3i, device=device) for _ in range(2))
+    bins = _level_bins(capacity, device, weights.shape[0] == 0)
+    small = _small_tasks(n, device)
     children = wp.empty((n - 1, 2), dtype=int, device=device)  # these three filled by the kernel
     node_parent = wp.empty(n - 1, dtype=int, device=device)
     level_counts = wp.empty(n + 1, dtype=int, device=device)  # a level per depth: at most n - 1 of them
@@ -826,7 +812,7 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
     node_count = n - 1 if max_leaf_size == 1 or count is not None else int(node_counter.numpy()[0])
     temporary = _bytes(centroid_lo, centroid_hi, small, level_counts, node_counter, level_b.order,
                        *_struct_arrays(level_a, exclude=("order",)), *_struct_arrays(level_b, exclude=("order",)),
-                       *_struct_arrays(bins, exclude=("weight",) if bins.weight is bins.count else ()))
+                       *_bin_arrays(bins))
     if node_count < n - 1:
         children = wp.clone(children[:node_count])
         node_parent = wp.clone(node_parent[:node_count])
@@ -866,40 +852,36 @@ def map_references(order: wp.array(dtype=int), ref_triangle: wp.array(dtype=int)
     out[i] = ref_triangle[order[i]]
 
 
-class _Tasks:
-    """One level's nodes to split (structure of arrays)."""
-
-    def __init__(self, capacity: int, device):
-        ints = lambda: wp.empty(capacity, dtype=int, device=device)
-        self.node, self.first, self.last = ints(), ints(), ints()
-        self.split_axis, self.split_bin, self.split_left = ints(), ints(), ints()
-        self.cell_lo = wp.empty(capacity, dtype=wp.vec3i, device=device)
-        self.cell_hi = wp.empty(capacity, dtype=wp.vec3i, device=device)
-        self.child_task = wp.empty((capacity, 2), dtype=int, device=device)
-        self.cursor = wp.empty(2 * capacity, dtype=int, device=device)  # per task: next slot left, right
-
-    def arrays(self) -> list:
-        return [self.node, self.first, self.last, self.split_axis, self.split_bin, self.split_left, self.cell_lo,
-                self.cell_hi, self.child_task, self.cursor]
-
-    def set_root(self, n: int, device) -> None:
-        self.node[:1].fill_(0)
-        self.first[:1].fill_(0)
-        self.last[:1].fill_(n - 1)
-        self.cell_lo[:1].fill_(wp.vec3i(0, 0, 0))
-        self.cell_hi[:1].fill_(wp.vec3i(GRID_CELLS - 1, GRID_CELLS - 1, GRID_CELLS - 1))
+def _set_root(level: TaskLevel, n: int) -> None:
+    """Level 0's one task: the root over all n references and the whole grid."""
+    level.node[:1].fill_(0)
+    level.first[:1].fill_(0)
+    level.last[:1].fill_(n - 1)
+    level.cell_lo[:1].fill_(wp.vec3i(0, 0, 0))
+    level.cell_hi[:1].fill_(wp.vec3i(GRID_CELLS - 1, GRID_CELLS - 1, GRID_CELLS - 1))
 
 
-class _Bins:
-    def __init__(self, capacity: int, device, unweighted: bool):
-        size = capacity * 3 * MAX_BINS
-        self.count = wp.empty(size, dtype=int, device=device)
-        # SAH weight: a cluster's primitives (HLBVH2's top levels), else the count itself
-        self.weight = self.count if unweighted else wp.empty(size, dtype=int, device=device)
-        self.lo = wp.empty(size, dtype=wp.vec3, device=device)
-        self.hi = wp.empty(size, dtype=wp.vec3, device=device)
-        self.left_cost = wp.empty(size, dtype=float, device=device)
+def _level_bins(capacity: int, device, unweighted: bool) -> LevelBins:
+    """Bins for a level of up to ``capacity`` tasks, MAX_BINS per axis each. SAH weight: a cluster's
+    primitives (HLBVH2's top levels), else the count itself (the same array)."""
+    size = capacity * 3 * MAX_BINS
+    bins = LevelBins()
+    bins.count = wp.empty(size, dtype=int, device=device)
+    bins.weight = bins.count if unweighted else wp.empty(size, dtype=int, device=device)
+    bins.lo, bins.hi = wp.empty(size, dtype=wp.vec3, device=device), wp.empty(size, dtype=wp.vec3, device=device)
+    bins.left_cost = wp.empty(size, dtype=float, device=device)
+    return bins
 
-    def arrays(self) -> list:
-        own_weight = [] if self.weight is self.count else [self.weight]
-        return [self.count, *own_weight, self.lo, self.hi, self.left_cost]
+
+def _bin_arrays(bins: LevelBins) -> list:
+    return _struct_arrays(bins, exclude=("weight",) if bins.weight is bins.count else ())
+
+
+def _small_tasks(n: int, device) -> SmallTasks:
+    """The one-thread builder's list; small nodes hold two references or more, so at most n / 2."""
+    small = SmallTasks()
+    small.count = wp.empty(1, dtype=int, device=device)
+    capacity = n // 2 + 1
+    small.node, small.first, small.last = (wp.empty(capacity, dtype=int, device=device) for _ in range(3))
+    small.cell_lo, small.cell_hi = (wp.empty(capacity, dtype=wp.vec3i, device=device) for _ in range(2))
+    return small
