@@ -21,7 +21,7 @@ import warp as wp
 
 from ..intrinsics import aggregated_grow_box, aggregated_increment, block_barrier
 from .level_loop import LEVEL, LevelLoop
-from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, half_area
+from .layout import NO_PARENT, Bvh2, buffer_bytes, check_build_inputs, encode_leaf, half_area, struct_arrays
 from .lbvh import build_lbvh, centroid_bounds
 from .refit import refit_bottom_up
 
@@ -763,15 +763,15 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     final_order = tasks[0].order
     small_threads = threads if device.is_cpu else min(threads, device.sm_count * SMALL_BUILDER_THREADS_PER_SM)
     wp.launch(build_small_subtrees, dim=small_threads, device=device,
-              inputs=[small, small_threads, final_order, tasks[0].cell, prim_lo, prim_hi, weights, max_leaf_size, children,
-                      node_parent, node_counter])
+              inputs=[small, small_threads, final_order, tasks[0].cell, prim_lo, prim_hi, weights, max_leaf_size,
+                      children, node_parent, node_counter])
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
     node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
     if n > MAX_LEVELS:
         loop.check()
-    temporary = _bytes(centroid_lo, centroid_hi, small, loop.level_counts, node_counter, tasks[1].order,
-                       *_struct_arrays(tasks[0], exclude=("order",)), *_struct_arrays(tasks[1], exclude=("order",)),
-                       *_bin_arrays(bins))
+    temporary = buffer_bytes(centroid_lo, centroid_hi, small, loop.level_counts, node_counter, tasks[1].order,
+                             *struct_arrays(tasks[0], exclude=("order",)), *struct_arrays(tasks[1], exclude=("order",)),
+                             *_bin_arrays(bins))
     if node_count < n - 1:  # fewer nodes with bigger leaves: give the rest back
         children = wp.clone(children[:node_count])
         node_parent = wp.clone(node_parent[:node_count])
@@ -810,9 +810,9 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
                       level_a, level_b, bins, level_counts, children, node_parent, node_counter, small,
                       count if count is not None else wp.empty(0, dtype=int, device=device)])
     node_count = n - 1 if max_leaf_size == 1 or count is not None else int(node_counter.numpy()[0])
-    temporary = _bytes(centroid_lo, centroid_hi, small, level_counts, node_counter, level_b.order,
-                       *_struct_arrays(level_a, exclude=("order",)), *_struct_arrays(level_b, exclude=("order",)),
-                       *_bin_arrays(bins))
+    temporary = buffer_bytes(centroid_lo, centroid_hi, small, level_counts, node_counter, level_b.order,
+                             *struct_arrays(level_a, exclude=("order",)), *struct_arrays(level_b, exclude=("order",)),
+                             *_bin_arrays(bins))
     if node_count < n - 1:
         children = wp.clone(children[:node_count])
         node_parent = wp.clone(node_parent[:node_count])
@@ -823,15 +823,6 @@ def level_task_capacity(n: int, small_task_refs: int) -> int:
     """Most nodes one level can split: the root, or disjoint nodes of more than ``small_task_refs`` references
     (smaller ones go to the one-thread builder)."""
     return n // (small_task_refs + 1) + 1
-
-
-def _struct_arrays(struct, exclude=()) -> list:
-    return [getattr(struct, name) for name in struct.cls.__annotations__ if name not in exclude]
-
-
-def _bytes(*items) -> int:
-    """Bytes of arrays and of the array fields of Warp structs."""
-    return sum(_bytes(*_struct_arrays(a)) if hasattr(a, "cls") else a.capacity for a in items)
 
 
 def _as_triangles(tree: Bvh2, ref_triangle: wp.array | None) -> Bvh2:
@@ -874,7 +865,7 @@ def _level_bins(capacity: int, device, unweighted: bool) -> LevelBins:
 
 
 def _bin_arrays(bins: LevelBins) -> list:
-    return _struct_arrays(bins, exclude=("weight",) if bins.weight is bins.count else ())
+    return struct_arrays(bins, exclude=("weight",) if bins.weight is bins.count else ())
 
 
 def _small_tasks(n: int, device) -> SmallTasks:

@@ -32,7 +32,7 @@ import warp as wp
 from ..intrinsics import aggregated_grow_box
 from .compact import compact_nodes
 from .grid_sah import CLUSTER_SMALL_TASK_REFS, grid_sah_hierarchy
-from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf, leaf_first
+from .layout import NO_PARENT, Bvh2, buffer_bytes, check_build_inputs, encode_leaf, leaf_first
 from .lbvh import SORT_PEAK_BYTES_PER_PRIM, build_lbvh, emit_hierarchy, karras_node, sorted_morton_codes
 from .climb import climb_radix_tree, move_root_to_node_zero
 from .refit import refit_bottom_up, tree_depth
@@ -190,10 +190,6 @@ def graft_into_boundaries(top_children: wp.array2d(dtype=int), top_order: wp.arr
             node_parent[child] = node * 2 + side
 
 
-def _bytes(*arrays: wp.array) -> int:
-    return sum(a.capacity for a in arrays)
-
-
 def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                  report: list | None = None, small_task_refs: int = CLUSTER_SMALL_TASK_REFS) -> Bvh2:
     """A Bvh2 over primitive boxes (vec3 [P]); appends a BuildReport to ``report`` when given one.
@@ -221,7 +217,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     cluster_hi = wp.empty(cluster_capacity, dtype=wp.vec3, device=device)
     wp.launch(record_clusters, dim=n, inputs=[heads, cluster_of, n, cluster_first, cluster_last, cluster_lo,
                                               cluster_hi], device=device)
-    clusters_phase = _bytes(keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi)
+    clusters_phase = buffer_bytes(keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi)
 
     if max_leaf_size == 1:
         climb_inputs = [keys, cluster_of]  # freed by the climb's caller as soon as the climb has run
@@ -261,9 +257,9 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                                  small_task_refs=small_task_refs, one_block=True)
         wp.launch(graft_top_levels, dim=clusters - 1, device=device,
                   inputs=[top.children, top.prim_order, roots, cluster_count, radix_nodes, children, node_parent])
-        top_phase = _bytes(roots, weights, cluster_count) + top.nbytes + top.temporary_bytes
+        top_phase = buffer_bytes(roots, weights, cluster_count) + top.nbytes + top.temporary_bytes
         del top, roots, weights
-    levels_phase = _bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, children,
+    levels_phase = buffer_bytes(keys, order, cluster_first, cluster_last, cluster_lo, cluster_hi, children,
                           node_parent) + top_phase
     del keys
     prim_order = order  # the sorted primitive ids are the leaf order
@@ -273,7 +269,8 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         parts = [children, node_parent]
         del children, node_parent
         children, node_parent = compact_nodes(parts, compact_report)
-        compact_phase = compact_report[0] + _bytes(prim_order, cluster_first, cluster_last, cluster_lo, cluster_hi)
+        compact_phase = compact_report[0] + buffer_bytes(prim_order, cluster_first, cluster_last, cluster_lo,
+                                                         cluster_hi)
     node_count = int(children.shape[0])
     bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
     name = "hlbvh2" if max_leaf_size == 1 else f"hlbvh2_{max_leaf_size}"
@@ -284,7 +281,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         # Peak over the build's phases of everything alive besides the inputs: the sort; clustering; the
         # levels; compaction; the finished tree while its boxes are propagated (one arrival counter per node).
         # (The radix sort's own temporary storage inside Warp is not counted.)
-        boxes_phase = tree.nbytes + 4 * node_count + _bytes(cluster_first, cluster_last, cluster_lo, cluster_hi)
+        boxes_phase = tree.nbytes + 4 * node_count + buffer_bytes(cluster_first, cluster_last, cluster_lo, cluster_hi)
         sort_phase = SORT_PEAK_BYTES_PER_PRIM * n
         report.append(BuildReport(max(sort_phase, clusters_phase, levels_phase, compact_phase, boxes_phase),
                                   tree.nbytes, int(cluster_count.numpy()[0]), tree_depth(tree)))
@@ -312,10 +309,10 @@ def _climb_and_graft(prim_lo: wp.array, prim_hi: wp.array, climb_inputs: list, o
     wp.launch(climb_radix_tree, dim=n, device=device,
               inputs=[keys, n, cluster_of, order, prim_lo, prim_hi, other_end, children, node_parent,
                       bounds.flatten(), roots, cluster_lo, cluster_hi])
-    held = _bytes(keys, order, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, children, node_parent,
-                  bounds, roots, cluster_count)
+    held = buffer_bytes(keys, order, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, children,
+                        node_parent, bounds, roots, cluster_count)
     climb_phase = held + other_end.capacity
-    held -= _bytes(keys, cluster_of)
+    held -= buffer_bytes(keys, cluster_of)
     del other_end, keys, cluster_of
     weights = wp.empty(cluster_capacity, dtype=int, device=device)
     wp.launch(cluster_sizes, dim=cluster_capacity, inputs=[cluster_count, cluster_first, cluster_last, weights],

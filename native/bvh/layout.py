@@ -44,6 +44,16 @@ def check_build_inputs(builder: str, prim_count: int, max_leaf_size: int) -> Non
         raise ValueError(f"{builder}: max_leaf_size {max_leaf_size} must be in [1, {MAX_LEAF_PRIMS}]")
 
 
+def struct_arrays(struct, exclude=()) -> list:
+    """The array fields of a Warp struct instance, in declaration order."""
+    return [getattr(struct, name) for name in struct.cls.__annotations__ if name not in exclude]
+
+
+def buffer_bytes(*items) -> int:
+    """Bytes of arrays and of the array fields of Warp structs (the builders' memory reports)."""
+    return sum(buffer_bytes(*struct_arrays(a)) if hasattr(a, "cls") else a.capacity for a in items)
+
+
 @wp.func
 def half_area(lo: wp.vec3, hi: wp.vec3) -> float:
     """Half the surface area of a box (the SAH's measure; an inverted box counts as empty)."""
