@@ -22,7 +22,10 @@ BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
     # Contiguous ranges of up to 4 collapsed into leaves without a cost model: measured slower on the GPU
     # (dragon camera rays 1193 vs 1387 Mrays/s on an H100, BENCHMARKS.md); kept for comparison.
     "lbvh4": lambda lo, hi: build_lbvh(lo, hi, max_leaf_size=4),
-    "hlbvh2": build_hlbvh2,  # Garanzha et al. 2011: SAH over 15-bit Morton clusters, work-queue bottom levels
+    # Garanzha et al. 2011: SAH over 15-bit Morton clusters above radix-tree bottom levels, those built by
+    # one bottom-up climb with their boxes (default) or, as in the paper, level by level from a work queue.
+    "hlbvh2": build_hlbvh2,
+    "hlbvh2_queue": lambda lo, hi: build_hlbvh2(lo, hi, bottom="queue"),
     # Leaves of up to four primitives, as the paper's trees: a third of the nodes and memory.
     "hlbvh2_4": lambda lo, hi: build_hlbvh2(lo, hi, max_leaf_size=4),
     "grid_sah": build_grid_sah,  # Garanzha et al. CGI 2011: binned SAH on a uniform grid's cell planes

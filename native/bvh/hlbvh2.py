@@ -8,8 +8,9 @@ Steps (each a named launch, see ``build_hlbvh2``):
    node of the radix tree (a shared prefix is a subtree): its root. At most 2^15 of them, so every cluster
    array is sized without reading the count back.
 3. Bottom levels: the hierarchy that splits every sorted range at its highest differing Morton bit (the
-   radix tree), instead of the paper's level-by-level queue of such splits. With one-primitive leaves, one
-   climb from the leaves builds it with its boxes up to the cluster roots and yields the cluster boxes
+   radix tree). The paper builds it top down from a work queue, one level per round (``radix_queue``,
+   builder "hlbvh2_queue"). By default, with one-primitive leaves, one climb from the leaves builds the
+   same nodes with their boxes up to the cluster roots and yields the cluster boxes, with no rounds
    (``climb.climb_radix_tree``); with bigger leaves, Karras' emit builds it all at once, leaving the nodes
    that span clusters unlinked (``lbvh.emit_hierarchy``), and the cluster boxes come from atomics.
 4. Top levels over clusters, by binned SAH as in the paper, each cluster weighted by its primitive count:
@@ -35,6 +36,7 @@ from .grid_sah import CLUSTER_SMALL_TASK_REFS, grid_sah_hierarchy
 from .layout import NO_PARENT, Bvh2, buffer_bytes, check_build_inputs, encode_leaf, leaf_first
 from .lbvh import SORT_PEAK_BYTES_PER_PRIM, build_lbvh, emit_hierarchy, karras_node, sorted_morton_codes
 from .climb import climb_radix_tree, move_root_to_node_zero
+from .radix_queue import build_bottom_levels_by_queue
 from .refit import refit_bottom_up, tree_depth
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -191,12 +193,18 @@ def graft_into_boundaries(top_children: wp.array2d(dtype=int), top_order: wp.arr
 
 
 def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                 report: list | None = None, small_task_refs: int = CLUSTER_SMALL_TASK_REFS) -> Bvh2:
+                 report: list | None = None, small_task_refs: int = CLUSTER_SMALL_TASK_REFS,
+                 bottom: str = "climb") -> Bvh2:
     """A Bvh2 over primitive boxes (vec3 [P]); appends a BuildReport to ``report`` when given one.
-    ``small_task_refs``: the top levels' hand-over to one thread per node (``grid_sah``)."""
+    ``small_task_refs``: the top levels' hand-over to one thread per node (``grid_sah``). ``bottom``: how the
+    levels below the clusters are built with one-primitive leaves, "climb" or the paper's "queue" (same tree;
+    see ``_one_primitive_leaves``)."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("build_hlbvh2", n, max_leaf_size)
+    if bottom not in ("climb", "queue") or (bottom == "queue" and max_leaf_size != 1):
+        raise ValueError(f"build_hlbvh2: bottom='{bottom}' with max_leaf_size={max_leaf_size}; "
+                         "'climb' or, with one-primitive leaves, 'queue'")
     if n <= max_leaf_size or n == 1:
         return build_lbvh(prim_lo, prim_hi, max_leaf_size)
 
@@ -220,10 +228,11 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     clusters_phase = buffer_bytes(keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi)
 
     if max_leaf_size == 1:
-        climb_inputs = [keys, cluster_of]  # freed by the climb's caller as soon as the climb has run
+        sorted_inputs = [keys, cluster_of]  # freed by the callee as soon as the bottom levels are built
         del heads, keys, cluster_of
-        tree, peak = _climb_and_graft(prim_lo, prim_hi, climb_inputs, order, cluster_capacity, cluster_count,
-                                      cluster_first, cluster_last, cluster_lo, cluster_hi, small_task_refs)
+        tree, peak = _one_primitive_leaves(prim_lo, prim_hi, sorted_inputs, order, cluster_capacity, cluster_count,
+                                           cluster_first, cluster_last, cluster_lo, cluster_hi, small_task_refs,
+                                           bottom)
         if report is not None:
             report.append(BuildReport(max(SORT_PEAK_BYTES_PER_PRIM * n, clusters_phase, peak), tree.nbytes,
                                       int(cluster_count.numpy()[0]), tree_depth(tree)))
@@ -288,32 +297,44 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     return tree
 
 
-def _climb_and_graft(prim_lo: wp.array, prim_hi: wp.array, climb_inputs: list, order: wp.array,
-                     cluster_capacity: int, cluster_count: wp.array, cluster_first: wp.array, cluster_last: wp.array,
-                     cluster_lo: wp.array, cluster_hi: wp.array, small_task_refs: int) -> tuple[Bvh2, int]:
-    """HLBVH2 with one-primitive leaves: the bottom levels with their boxes and the cluster boxes in one climb
-    (``climb.climb_radix_tree``), the top levels over the clusters in one block, grafted into the n - 1 node
-    slots (no room beyond them is needed), the root moved to node 0. No read-back. ``climb_inputs`` = [sorted
-    codes, 1-based cluster ids] is emptied after the climb, their last use. Returns the tree and the bytes
-    held at the peak of these steps (inputs and the sort's outputs included)."""
-    keys, cluster_of = climb_inputs
-    climb_inputs.clear()
+def _one_primitive_leaves(prim_lo: wp.array, prim_hi: wp.array, sorted_inputs: list, order: wp.array,
+                          cluster_capacity: int, cluster_count: wp.array, cluster_first: wp.array,
+                          cluster_last: wp.array, cluster_lo: wp.array, cluster_hi: wp.array, small_task_refs: int,
+                          bottom: str) -> tuple[Bvh2, int]:
+    """HLBVH2 with one-primitive leaves in the n - 1 node slots of the radix tree numbered by split (no room
+    beyond them is needed): the bottom levels up to the cluster roots, then the top levels over the clusters
+    in one block, grafted into the splits between clusters, the root moved to node 0. ``bottom``:
+    - "climb": the bottom levels with their boxes and the cluster boxes in one pass (``climb_radix_tree``);
+      no read-back;
+    - "queue": the paper's level-by-level work queue (``radix_queue``), cluster boxes by atomics, every box by
+      a refit at the end.
+    ``sorted_inputs`` = [sorted codes, 1-based cluster ids] is emptied once they are no longer needed. Returns
+    the tree and the bytes held at the peak of these steps (inputs and the sort's outputs included)."""
+    keys, cluster_of = sorted_inputs
+    sorted_inputs.clear()
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     children = wp.empty((n - 1, 2), dtype=int, device=device)
     node_parent = wp.full(n - 1, NO_PARENT, dtype=int, device=device)
     bounds = wp.empty((3 * (n - 1), 4), dtype=float, device=device)
     rows = bounds.view(wp.vec4)
-    other_end = wp.full(n - 1, -1, dtype=int, device=device)
     roots = wp.empty(cluster_capacity, dtype=int, device=device)
-    wp.launch(climb_radix_tree, dim=n, device=device,
-              inputs=[keys, n, cluster_of, order, prim_lo, prim_hi, other_end, children, node_parent,
-                      bounds.flatten(), roots, cluster_lo, cluster_hi])
     held = buffer_bytes(keys, order, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, children,
                         node_parent, bounds, roots, cluster_count)
-    climb_phase = held + other_end.capacity
+    if bottom == "climb":
+        other_end = wp.full(n - 1, -1, dtype=int, device=device)
+        wp.launch(climb_radix_tree, dim=n, device=device,
+                  inputs=[keys, n, cluster_of, order, prim_lo, prim_hi, other_end, children, node_parent,
+                          bounds.flatten(), roots, cluster_lo, cluster_hi])
+        bottom_phase = held + other_end.capacity
+        del other_end
+    else:
+        wp.launch(accumulate_cluster_boxes, dim=(n + CLUSTER_BOX_CHUNK - 1) // CLUSTER_BOX_CHUNK,
+                  inputs=[cluster_of, order, prim_lo, prim_hi, cluster_lo, cluster_hi], device=device)
+        bottom_phase = held + build_bottom_levels_by_queue(keys, cluster_count, cluster_first, cluster_last, children,
+                                                           node_parent, roots)
     held -= buffer_bytes(keys, cluster_of)
-    del other_end, keys, cluster_of
+    del keys, cluster_of
     weights = wp.empty(cluster_capacity, dtype=int, device=device)
     wp.launch(cluster_sizes, dim=cluster_capacity, inputs=[cluster_count, cluster_first, cluster_last, weights],
               device=device)
@@ -330,7 +351,14 @@ def _climb_and_graft(prim_lo: wp.array, prim_hi: wp.array, climb_inputs: list, o
               inputs=[roots, cluster_count, cluster_last, cluster_lo, cluster_hi, top_tree.root_box, children,
                       node_parent, rows, root_box])
     top_phase = held + weights.capacity + top.nbytes + top.temporary_bytes + top_tree.nbytes + top.node_count * 4
-    return Bvh2(bounds, children, order, node_parent, root_box, "hlbvh2", n), max(climb_phase, top_phase)
+    name = "hlbvh2" if bottom == "climb" else "hlbvh2_queue"
+    tree = Bvh2(bounds, children, order, node_parent, root_box, name, n)
+    boxes_phase = 0
+    if bottom != "climb":  # the queue built no boxes below the cluster roots
+        del top, top_tree, weights
+        refit_bottom_up(tree, prim_lo, prim_hi)
+        boxes_phase = held + 4 * tree.node_count
+    return tree, max(bottom_phase, top_phase, boxes_phase)
 
 
 @wp.kernel

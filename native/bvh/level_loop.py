@@ -62,13 +62,14 @@ def _graphs_usable(device) -> bool:
 class LevelLoop:
     """Device-side level counter and queue lengths for one build; ``run`` drives the rounds."""
 
-    def __init__(self, device, max_levels: int, name: str):
+    def __init__(self, device, max_levels: int, name: str, root_tasks: int = 1):
         self.device = device
         self.max_levels = max_levels
         self.name = name
         # [max_levels] receives the tasks beyond the budget; [max_levels + 1] stays empty (see advance_level)
         self.level_counts = wp.zeros(max_levels + 2, dtype=int, device=device)
-        self.level_counts[:1].fill_(1)  # the root is level 0's one task
+        if root_tasks:  # level 0's tasks: the root, or none where a kernel seeds them
+            self.level_counts[:1].fill_(root_tasks)
         self.state = wp.zeros(2, dtype=int, device=device)
         self.keep_going = wp.ones(1, dtype=wp.int32, device=device)
 

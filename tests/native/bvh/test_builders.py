@@ -47,7 +47,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_queue", "hlbvh2_4", "grid_sah", "grid_sah_4"])
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
     positions, triangles = CASES[case](rng)
@@ -189,6 +189,31 @@ def test_centroid_bounds_match_numpy(device, n, rng):
     centroids = np.float32(0.5) * (lo + hi)
     assert np.array_equal(c_lo.numpy()[0], centroids.min(0))
     assert np.array_equal(c_hi.numpy()[0], centroids.max(0))
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("case", sorted(set(CASES) - {"one_triangle"}) + ["clustered_40000"])
+def test_work_queue_bottom_levels_are_the_climbs_node_for_node(device, case, rng):
+    """The paper's level-by-level queue and the bottom-up climb build the same radix tree under the clusters
+    into the same slots (node s splits after sorted position s): every array equal, boxes bit for bit."""
+    if case == "clustered_40000":  # thousands of clusters, most of several primitives, a few of one
+        positions, triangles = random_soup(rng, 40_000, scale=10.0)
+    else:
+        positions, triangles = CASES[case](rng)
+    *_, climbed = build_on(device, positions, triangles, "hlbvh2")
+    *_, queued = build_on(device, positions, triangles, "hlbvh2_queue")
+    a, b = climbed.to_host(), queued.to_host()
+    for name in ("children", "prim_order", "bounds", "root_box"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.array_equal(climbed.node_parent.numpy(), queued.node_parent.numpy())
+    assert queued.builder == "hlbvh2_queue"
+
+
+def test_work_queue_bottom_levels_need_one_primitive_leaves():
+    lo = wp.zeros(4, dtype=wp.vec3, device="cpu")
+    with pytest.raises(ValueError, match="queue"):
+        from native.bvh.hlbvh2 import build_hlbvh2
+        build_hlbvh2(lo, lo, max_leaf_size=4, bottom="queue")
 
 
 @pytest.mark.parametrize("device", devices())
