@@ -288,7 +288,7 @@ def test_builders_that_read_back_are_refused_for_capture():
 
 
 @pytest.mark.gpu
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "grid_sah"])
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2_queue", "grid_sah"])
 def test_gpu_builds_at_scale_match_the_cpu(builder):
     """Hundreds of thousands of threads racing up the climb (and through the one-block top levels): a race in
     the arrival protocol shows at this scale, not in the small cases. The GPU tree must be valid in float64
