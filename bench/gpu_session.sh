@@ -25,6 +25,11 @@ if [ "${GPU_SKIP_REBUILD:-0}" != 1 ]; then
   timeout "${GPU_REBUILD_SECONDS:-90}" python3 -m bench.bench_rebuild --device cuda --out "$out" \
     --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" 2>&1 | grep -v '^{' | tee "$out/rebuild_table.txt"
 fi
+if [ "${GPU_SKIP_FRAMES:-0}" != 1 ]; then
+  # An animated mesh's per-frame update through the geometry pool: refit frames against rebuilt frames.
+  timeout "${GPU_FRAMES_SECONDS:-90}" python3 -m bench.bench_frames --device cuda --out "$out" \
+    --scenes "${GPU_FRAMES_SCENES:-dragon200k,dragon}" --frames 8 2>&1 | grep -v '^{' | tee "$out/frames_table.txt"
+fi
 if [ "${GPU_SKIP_SWEEP:-0}" != 1 ]; then
   timeout "${GPU_SWEEP_SECONDS:-120}" python3 -m bench.sweep_small_tasks --device cuda --out "$out" \
     --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" --sizes 4,8,16,32 \

@@ -1,0 +1,105 @@
+"""Per-frame geometry update of one deforming mesh, as an animation render pays it: ``GeometryPool.update``
+with new positions (upload, triangle boxes, refit, wide boxes refreshed, leaf triangles gathered, the SAH
+checked against the rebuild threshold) against the same frames rebuilt from scratch (topology marked new:
+build, wide collapse, pack), per builder, same card, same run. The mesh bends by a travelling wave whose
+amplitude grows with the frame, so later refits degrade and the pool's policy may rebuild.
+
+    python3 -m bench.bench_frames --device cuda --scenes dragon200k,dragon --frames 12
+
+Prints a table last; writes bench_frames.json under --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def wave(positions: np.ndarray, frame: int, frames: int) -> np.ndarray:
+    """Deterministic bend: y moves by a sine of x travelling with the frame, up to 5% of the extent."""
+    lo, hi = positions.min(0), positions.max(0)
+    extent = float((hi - lo).max())
+    x = (positions[:, 0] - lo[0]) / max(extent, 1e-30)
+    moved = positions.copy()
+    amplitude = 0.05 * extent * frame / frames
+    moved[:, 1] += (amplitude * np.sin(2.0 * np.pi * (2.0 * x + frame / frames))).astype(np.float32)
+    return moved
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cuda")
+    parser.add_argument("--scenes", default="dragon200k,dragon")
+    parser.add_argument("--builders", default="lbvh,hlbvh2,grid_sah")
+    parser.add_argument("--frames", type=int, default=12)
+    parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
+    args = parser.parse_args(argv)
+    import warp as wp
+
+    wp.config.quiet = True
+    from bench.bench_bvh import SCENES
+    from native.render.geometry import GeometryPool
+    from native.scene.arrays import ChangeKind
+    from native.scene.procedural import single_mesh_scene
+
+    device = wp.get_device(args.device)
+    rows = []
+    for scene_name in args.scenes.split(","):
+        positions, triangles = SCENES[scene_name]()
+        for builder in args.builders.split(","):
+            row = {"scene": scene_name, "triangles": int(len(triangles)), "builder": builder}
+            for mode, change in (("refit", ChangeKind.POSITIONS), ("rebuild", ChangeKind.TOPOLOGY)):
+                pool = GeometryPool(device, builder)
+                scene = single_mesh_scene(positions, triangles)
+                pool.update(scene)  # compiles and builds frame 0
+                seconds, rebuilt = [], 0
+                for frame in range(1, args.frames + 1):
+                    scene.meshes[0].positions = wave(positions, frame, args.frames)
+                    scene.meshes[0].change = change
+                    wp.synchronize_device(device)
+                    start = time.perf_counter()
+                    stats = pool.update(scene)  # ends with a device synchronise
+                    seconds.append(time.perf_counter() - start)
+                    rebuilt += len(stats.built)
+                slot = pool.slots[scene.meshes[0].key]
+                row[f"{mode}_median_ms"] = 1e3 * float(np.median(seconds))
+                row[f"{mode}_max_ms"] = 1e3 * float(np.max(seconds))
+                row[f"{mode}_rebuilt_frames"] = rebuilt
+                row[f"{mode}_last_sah"] = float(pool_sah(slot))
+                pool.release()
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_frames.json").write_text(json.dumps(rows, indent=1))
+    print(f"scene | triangles | builder | refit frame ms (median / max, frames rebuilt by policy of {args.frames}) | "
+          "rebuilt frame ms (median / max) | SAH after the last frame, refit / rebuilt")
+    for r in rows:
+        print(f"{r['scene']} | {r['triangles']:,} | {r['builder']} | {r['refit_median_ms']:.2f} / {r['refit_max_ms']:.2f} "
+              f"({r['refit_rebuilt_frames']}) | {r['rebuild_median_ms']:.2f} / {r['rebuild_max_ms']:.2f} | "
+              f"{r['refit_last_sah']:.2f} / {r['rebuild_last_sah']:.2f}")
+    return 0
+
+
+def pool_sah(slot) -> float:
+    """SAH of a slot's binary tree at its current boxes (the pool keeps the boxes only while it refits)."""
+    from native.bvh import refit_bottom_up, triangle_bounds
+    from native.bvh.refit import sah_cost_on_device
+    import warp as wp
+
+    lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
+    tree = slot.bvh
+    tree.bounds = wp.empty((3 * tree.node_count, 4), dtype=float, device=lo.device)
+    refit_bottom_up(tree, lo, hi)
+    cost = sah_cost_on_device(tree)
+    tree.bounds = None
+    return cost
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
