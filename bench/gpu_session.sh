@@ -54,3 +54,7 @@ if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
     --shapes "${GPU_VARIANT_SHAPES:-}" \
     2>&1 | tee "$out/traverse_table.txt"
 fi
+if [ -n "${OUT:-}" ] && [ "${GPU_PACK_OUT:-1}" = 1 ]; then
+  # The device tool brings back at most 8 files from $OUT: everything goes back as one archive.
+  tar czf /tmp/gpu_session_out.tgz -C "$out" . && rm -rf "${out:?}"/* && mv /tmp/gpu_session_out.tgz "$out/gpu_session.tgz"
+fi
