@@ -16,7 +16,7 @@ if [ "${GPU_SKIP_TESTS:-0}" != 1 ]; then
   [ "${GPU_SKIP_FILM:-0}" = 1 ] || python3 -m bench.render_film --device cuda --out "$out/film_cuda.npy" > /dev/null 2>&1
 fi
 if [ "${GPU_SKIP_PROFILE:-0}" != 1 ]; then
-  timeout "${GPU_PROFILE_SECONDS:-150}" python3 -m bench.profile_build --device cuda --out "$out" \
+  timeout "${GPU_PROFILE_SECONDS:-150}" python3 -m bench.profile_build --device cuda --warp-lbvh --out "$out" \
     --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" --builders "${GPU_PROFILE_BUILDERS:-lbvh,hlbvh2,hlbvh2_queue,hlbvh2_4,grid_sah,grid_sah_split}" \
     2>&1 | tee "$out/profile_table.txt"
 fi
