@@ -51,7 +51,7 @@ if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
   # The working tree first: a run cut short by its timeout still has the current version.
   timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions ".,${versions}" \
     --scenes "${GPU_VARIANT_SCENES:-dragon}" --builders "${GPU_VARIANT_BUILDERS:-hlbvh2,grid_sah}" --out "$out" \
-    --shapes "${GPU_VARIANT_SHAPES:-}" \
+    --shapes "${GPU_VARIANT_SHAPES:-64x128x96x1,0x128x96x1}" \
     2>&1 | tee "$out/traverse_table.txt"
 fi
 if [ -n "${OUT:-}" ] && [ "${GPU_PACK_OUT:-1}" = 1 ]; then

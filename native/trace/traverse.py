@@ -158,6 +158,14 @@ def order_pair(ta: float, ca: int, tb: float, cb: int):
     return ta, ca, tb, cb
 
 
+@wp.func
+def new_hit(t_max: float) -> Hit:
+    hit = Hit()
+    hit.t = t_max
+    hit.instance = NO_HIT
+    return hit
+
+
 def make_trace_ray(counting: bool):
     """The traversal, specialised at code generation: with ``counting`` it also tallies the nodes visited
     and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish."""
@@ -172,9 +180,7 @@ def make_trace_ray(counting: bool):
         Two nested loops share one stack (Aila and Laine's while-while shape, per level): the outer one walks
         the top level; reaching an instance, the inner one walks that mesh's tree down to the stack depth it
         started at, so the inner loop, where nearly all the time goes, carries no top-level branches."""
-        hit = Hit()
-        hit.t = t_max
-        hit.instance = NO_HIT
+        hit = new_hit(t_max)
         sp = int(0)
         world = make_ray_frame(origin, direction)
         node = int(0)
@@ -237,3 +243,107 @@ def make_trace_ray(counting: bool):
 
 trace_ray = make_trace_ray(False)
 trace_ray_counting = make_trace_ray(True)
+
+
+@wp.struct
+class RayState:
+    """One ray in flight in ``advance_ray``: where its traversal stands between two rounds."""
+
+    origin: wp.vec3
+    direction: wp.vec3
+    world: RayFrame
+    local: RayFrame  # the ray in the current instance's object space
+    node: int  # next top-level node (STACK_EMPTY: pop, or done when the stack is empty)
+    inner: int  # next node of the current mesh's tree, while in_mesh
+    in_mesh: bool
+    floor: int  # stack depth at which the current mesh's walk began
+    node_base: int
+    prim_base: int
+    instance: int
+    done: bool
+
+
+@wp.func
+def start_ray(origin: wp.vec3, direction: wp.vec3) -> RayState:
+    r = RayState()
+    r.origin = origin
+    r.direction = direction
+    r.world = make_ray_frame(origin, direction)
+    r.local = r.world
+    r.node = 0
+    r.inner = STACK_EMPTY
+    r.in_mesh = False
+    r.floor = 0
+    r.done = False
+    return r
+
+
+@wp.func
+def advance_ray(geo: SceneGeometry, r: RayState, hit: Hit, sp: int, t_min: float, any_hit: bool,
+                stack: wp.array(dtype=int)):
+    """One round of the same traversal as ``trace_ray`` (same order, same stack, so the same hit): the
+    top level until a mesh is entered, then that mesh's internal nodes down to one leaf, and that leaf.
+    A caller that starts a new ray in every thread whose ray is done, before the next round, keeps a warp's
+    threads busy while its longest ray finishes (Aila and Laine 2009's ray replacement). Returns
+    (state, hit, stack size); ``state.done`` once the ray is finished."""
+    node = r.node
+    done = r.done
+    in_mesh = r.in_mesh
+    while not in_mesh and not done:
+        if node >= 0:
+            l_lo, l_hi, r_lo, r_hi = child_boxes(geo.tlas_bounds, node)
+            pair = geo.tlas_children[node]
+            t_left = intersect_box(r.world, l_lo, l_hi, t_min, hit.t)
+            t_right = float(-1.0)
+            if pair[1] != pair[0]:
+                t_right = intersect_box(r.world, r_lo, r_hi, t_min, hit.t)
+            node, sp = descend(stack, sp, pair, t_left, t_right)
+        elif node == STACK_EMPTY:
+            if sp > 0:
+                sp -= 1
+                node = stack[sp]
+            else:
+                done = True
+        else:
+            r.instance = geo.tlas_prim_order[leaf_first(node)]
+            mesh = geo.instance_mesh[r.instance]
+            r.node_base = geo.mesh_node_base[mesh]
+            r.prim_base = geo.mesh_prim_base[mesh]
+            r.local = transform_ray_frame(geo.world_to_object[r.instance], r.origin, r.direction)
+            r.floor = sp
+            r.inner = 0
+            in_mesh = True
+    if in_mesh:
+        inner = r.inner
+        floor = r.floor
+        while inner >= 0:
+            inner, sp = visit_wide_node(geo.blas_nodes, r.node_base + inner, r.local, t_min, hit.t, stack, sp, floor)
+        if inner != STACK_EMPTY:
+            first = leaf_first(inner)
+            for k in range(leaf_count(inner)):
+                slot = r.prim_base + first + k
+                v0 = geo.leaf_vertices[3 * slot + 0]
+                v1 = geo.leaf_vertices[3 * slot + 1]
+                v2 = geo.leaf_vertices[3 * slot + 2]
+                ok, t, b1, b2 = intersect_triangle(r.local, wp.vec3(v0[0], v0[1], v0[2]), wp.vec3(v1[0], v1[1], v1[2]),
+                                                   wp.vec3(v2[0], v2[1], v2[2]), t_min, hit.t)
+                if ok:
+                    hit.t = t
+                    hit.instance = r.instance
+                    hit.triangle = geo.blas_prim_order[slot]
+                    hit.b1 = b1
+                    hit.b2 = b2
+            inner = STACK_EMPTY
+            if any_hit and hit.instance != NO_HIT:
+                done = True
+            elif sp > floor:
+                sp -= 1
+                inner = stack[sp]
+        r.inner = inner
+        if inner == STACK_EMPTY:  # this mesh is done: back to the top level's stack
+            in_mesh = False
+            node = STACK_EMPTY
+    r.node = node
+    r.done = done
+    r.in_mesh = in_mesh
+    return r, hit, sp
