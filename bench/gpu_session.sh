@@ -46,10 +46,11 @@ if [ "${GPU_SKIP_COLLAPSE:-0}" != 1 ]; then
     --builders "${GPU_COLLAPSE_BUILDERS:-grid_sah,grid_sah@greedy,hlbvh2,hlbvh2@greedy,grid_sah_4,grid_sah_4@greedy}" \
     2>&1 | tee "$out/collapse_table.txt"
 fi
-if [ -d .variants ] && [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
-  versions=$(ls -d .variants/* | paste -sd, -)
+if [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
+  versions=.
+  [ -d .variants ] && versions=".,$(ls -d .variants/* | paste -sd, -)"
   # The working tree first: a run cut short by its timeout still has the current version.
-  timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions ".,${versions}" \
+  timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions "${versions}" \
     --scenes "${GPU_VARIANT_SCENES:-dragon}" --builders "${GPU_VARIANT_BUILDERS:-hlbvh2,grid_sah}" --out "$out" \
     --shapes "${GPU_VARIANT_SHAPES:-64x128x96x1,0x128x96x1}" \
     2>&1 | tee "$out/traverse_table.txt"
