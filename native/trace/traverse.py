@@ -257,9 +257,7 @@ trace_ray_counting = make_trace_ray(True)
 class RayState:
     """One ray in flight in ``advance_ray``: where its traversal stands between two rounds."""
 
-    origin: wp.vec3
-    direction: wp.vec3
-    world: RayFrame
+    world: RayFrame  # the ray as given (its origin and direction are the world ray's)
     local: RayFrame  # the ray in the current instance's object space
     node: int  # next top-level node (STACK_EMPTY: pop, or done when the stack is empty)
     inner: int  # next node of the current mesh's tree, while in_mesh
@@ -274,8 +272,6 @@ class RayState:
 @wp.func
 def start_ray(origin: wp.vec3, direction: wp.vec3) -> RayState:
     r = RayState()
-    r.origin = origin
-    r.direction = direction
     r.world = make_ray_frame(origin, direction)
     r.local = r.world
     r.node = 0
@@ -317,7 +313,7 @@ def advance_ray(geo: SceneGeometry, r: RayState, hit: Hit, sp: int, t_min: float
             mesh = geo.instance_mesh[r.instance]
             r.node_base = geo.mesh_node_base[mesh]
             r.prim_base = geo.mesh_prim_base[mesh]
-            r.local = transform_ray_frame(geo.world_to_object[r.instance], r.origin, r.direction)
+            r.local = transform_ray_frame(geo.world_to_object[r.instance], r.world.origin, r.world.direction)
             r.floor = sp
             r.inner = 0
             in_mesh = True
