@@ -1,8 +1,6 @@
-"""Per-frame rebuild time of one mesh: a direct build against the captured, replayed build (``bvh.captured``:
-new positions copied in, one graph launch), the wide collapse without levels against level by level, next to
-Warp's ``wp.Mesh`` lbvh build, same card, same run. Each
-replayed tree is checked against a direct build of the same positions (SAH cost, and every triangle
-reachable).
+"""Per-frame rebuild time of one mesh: the build, the wide collapse without levels against level by level,
+next to Warp's ``wp.Mesh`` lbvh build, same card, same run. (Session 5's captured, replayed build was dropped
+after its first GPU run: the replayed trees were wrong, BENCHMARKS.md session 6.)
 
     python3 -m bench.bench_rebuild --device cuda --scenes dragon200k,dragon,grid12m
 
@@ -30,7 +28,6 @@ def main(argv=None) -> int:
     wp.config.quiet = True
     from bench.bench_bvh import SCENES, timed, warp_mesh_side
     from native.bvh import build_triangle_bvh, sah_cost
-    from native.bvh.captured import CapturedTriangleBuild
     from native.bvh.wide import collapse_to_wide
 
     device = wp.get_device(args.device)
@@ -42,12 +39,7 @@ def main(argv=None) -> int:
         row = {"scene": scene, "triangles": int(len(triangles))}
         for builder in args.builders.split(","):
             row[f"{builder}_direct_ms"] = 1e3 * timed(lambda: build_triangle_bvh(pos, tri, builder), device)
-            captured = CapturedTriangleBuild(tri, len(positions), builder)
-            row[f"{builder}_replayed_ms"] = 1e3 * timed(lambda: captured.build(pos), device)
-            replayed_sah = sah_cost(captured.build(pos).to_host())
-            direct_sah = sah_cost(build_triangle_bvh(pos, tri, builder).to_host())
-            row[f"{builder}_sah_direct"], row[f"{builder}_sah_replayed"] = direct_sah, replayed_sah
-            captured.release()
+            row[f"{builder}_sah"] = sah_cost(build_triangle_bvh(pos, tri, builder).to_host())
             tree = build_triangle_bvh(pos, tri, builder)
             for name, by_levels in (("levelless", False), ("levels", True)):  # the wide collapse, both ways
                 row[f"{builder}_collapse_{name}_ms"] = 1e3 * timed(lambda: collapse_to_wide(tree, by_levels=by_levels),
@@ -59,11 +51,10 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_rebuild.json").write_text(json.dumps(rows, indent=1))
     builders = args.builders.split(",")
-    print("scene | triangles | " + " | ".join(f"{b} direct / replayed ms (SAH direct / replayed), wide collapse "
-                                              f"levelless / by levels ms" for b in builders) + " | Warp wp.Mesh lbvh ms")
+    print("scene | triangles | " + " | ".join(f"{b} build ms (SAH), wide collapse levelless / by levels ms"
+                                              for b in builders) + " | Warp wp.Mesh lbvh ms")
     for r in rows:
-        cells = [f"{r[f'{b}_direct_ms']:.2f} / {r[f'{b}_replayed_ms']:.2f} "
-                 f"({r[f'{b}_sah_direct']:.1f} / {r[f'{b}_sah_replayed']:.1f}), "
+        cells = [f"{r[f'{b}_direct_ms']:.2f} ({r[f'{b}_sah']:.1f}), "
                  f"{r[f'{b}_collapse_levelless_ms']:.2f} / {r[f'{b}_collapse_levels_ms']:.2f}" for b in builders]
         print(f"{r['scene']} | {r['triangles']:,} | " + " | ".join(cells) + f" | {r['warp_lbvh_ms']:.2f}")
     return 0

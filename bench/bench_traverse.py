@@ -20,16 +20,15 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def capped_cast_kernel(max_registers: int, block_dim: int, stack_size: int, replace_finished: int = 0):
+def capped_cast_kernel(max_registers: int, block_dim: int, stack_size: int):
     """The working tree's cast kernel compiled with a register cap (``cast.capped_cast_kernel``), launched
-    with ``block_dim`` threads per block; with ``replace_finished`` the kernel that starts a thread's next
-    ray as soon as its ray is done. Returns the kernel and a launcher like ``cast_rays``."""
+    with ``block_dim`` threads per block. Returns the kernel and a launcher like ``cast_rays``."""
     import warp as wp
 
     from native.trace.cast import capped_cast_kernel as make
     from native.trace.cast import cast_threads
 
-    kernel = make(max_registers, stack_size, bool(replace_finished))
+    kernel = make(max_registers, stack_size)
 
     def cast(geo, o, d):
         n = int(o.shape[0])
@@ -79,12 +78,11 @@ def measure(version: str, scene: str, builders: list[str], device: str, shapes=(
             t, inst, tri = cast_rays(pool.geometry, wo, wd)
             row[f"{builder}_{name}_mrays"] = len(ro) / seconds / 1e6
             row[f"{builder}_{name}_hits"] = int((inst.numpy() >= 0).sum())
-            for shape in shapes:  # same rays and tree, other kernel shapes
-                kernel, cast = capped_cast_kernel(*shape)
-                max_registers, block_dim, stack_size = shape[:3]
+            for max_registers, block_dim, stack_size in shapes:  # same rays and tree, other kernel shapes
+                kernel, cast = capped_cast_kernel(max_registers, block_dim, stack_size)
                 seconds = timed(lambda: cast(pool.geometry, wo, wd), dev)
                 hits = cast(pool.geometry, wo, wd)[1]
-                tag = f"r{max_registers}b{block_dim}s{stack_size}" + ("replacing" if shape[3:] and shape[3] else "")
+                tag = f"r{max_registers}b{block_dim}s{stack_size}"
                 key = f"{builder}_{name}_{tag}"
                 row[key + "_mrays"] = len(ro) / seconds / 1e6
                 row[key + "_hits_equal"] = bool((hits.numpy() == inst.numpy()).all())
@@ -141,8 +139,7 @@ def main(argv=None) -> int:
     parser.add_argument("--builders", default="lbvh")
     parser.add_argument("--device", default="cuda")
     parser.add_argument("--shapes", default="", help="for the working tree: kernel shapes to time besides "
-                        "the default one, REGISTERSxBLOCKxSTACK[x1] (0 registers: no cap; x1: the kernel that replaces "
-                        "finished rays), e.g. 64x256x96,0x256x64,64x128x96x1")
+                        "the default one, REGISTERSxBLOCKxSTACK (0 registers: no cap), e.g. 64x256x96,0x256x64")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
     parser.add_argument("--child", nargs=2, metavar=("VERSION", "SCENE"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)

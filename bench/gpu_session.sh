@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Everything the GPU machine is needed for, in one call (after both staging calls of docs/GPU.md):
-# GPU tests, a per-kernel profile of the builds, captured rebuilds, HLBVH2's hand-over sweep, the wide collapses side by side, the
+# GPU tests, a per-kernel profile of the builds, per-frame rebuilds and collapses, HLBVH2's hand-over sweep, the wide collapses side by side, the
 # traversal versions side by side (when .variants/ was carried), the BVH/trace benchmark
 # with Embree on the machine's CPU cores, and the film dump for the CPU/GPU image comparison. Writes logs
 # and JSON under $OUT; prints the tables last.
@@ -21,7 +21,7 @@ if [ "${GPU_SKIP_PROFILE:-0}" != 1 ]; then
     2>&1 | tee "$out/profile_table.txt"
 fi
 if [ "${GPU_SKIP_REBUILD:-0}" != 1 ]; then
-  # Per-frame rebuilds: direct builds against the captured, replayed graph (bvh/captured.py), same run.
+  # Per-frame rebuilds: builds and both wide collapses next to Warp's wp.Mesh build, same run.
   timeout "${GPU_REBUILD_SECONDS:-90}" python3 -m bench.bench_rebuild --device cuda --out "$out" \
     --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" 2>&1 | grep -v '^{' | tee "$out/rebuild_table.txt"
 fi
@@ -52,7 +52,7 @@ if [ "${GPU_SKIP_VARIANTS:-0}" != 1 ]; then
   # The working tree first: a run cut short by its timeout still has the current version.
   timeout "${GPU_VARIANT_SECONDS:-200}" python3 -m bench.bench_traverse --versions "${versions}" \
     --scenes "${GPU_VARIANT_SCENES:-dragon}" --builders "${GPU_VARIANT_BUILDERS:-hlbvh2,grid_sah}" --out "$out" \
-    --shapes "${GPU_VARIANT_SHAPES:-64x128x96x1,0x128x96x1}" \
+    --shapes "${GPU_VARIANT_SHAPES:-}" \
     2>&1 | tee "$out/traverse_table.txt"
 fi
 if [ -n "${OUT:-}" ] && [ "${GPU_PACK_OUT:-1}" = 1 ]; then

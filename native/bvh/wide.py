@@ -13,18 +13,14 @@ binary node's two children and opening the internal child of largest surface are
 children or only leaves (the rule of Embree's BVH4 builders). Leaves are ranges of the binary tree's leaf
 order, so ``prim_order`` and the leaf-ordered triangle corners are shared.
 
-Layout, per wide node w (``nodes`` vec4 [NODE_ROWS * W], 64 bytes a node), child boxes quantised to eight
-bits per coordinate in the node's own frame (as Ylitie et al.'s compressed nodes), which halves what a ray
-fetches per node against float boxes (112 bytes):
-    row 0: the frame's origin (x, y, z: the node box's lower corner) and, as float bits, the three biased
-           exponents e_x | e_y << 8 | e_z << 16 of the frame's steps 2^(e - 127) (power-of-two steps make
-           ``origin + q * step`` one rounding, so decoding is the same on every device)
-    row 1: per child (one per component) its lower corner's steps qx | qy << 8 | qz << 16, rounded down
-    row 2: per child its upper corner's steps, rounded up
-    row 3: the four child codes as float bits: >= 0 a wide node, < 0 a leaf code (``encode_leaf``),
-           EMPTY_CHILD for an unused slot
-The encoder checks each decoded corner against the float box (and steps further out where rounding would
-cut into it), so a decoded box always contains its child's.
+Layout, per wide node w (``nodes`` vec4 [NODE_ROWS * W], 112 bytes a node):
+    rows 0-5: lo.x, hi.x, lo.y, hi.y, lo.z, hi.z of the four children (one child per component), float32
+              copies of the binary boxes
+    row 6:    the four child codes as float bits: >= 0 a wide node, < 0 a leaf code (``encode_leaf``),
+              EMPTY_CHILD for an unused slot
+Boxes quantised to 8 bits in each node's frame (64 bytes a node, as Ylitie et al.'s) were the layout from
+fba49ca to session 6: the same run on an H100 measured them 11% slower for diffuse and 9% for camera rays
+on the dragon (the decode costs more than the bytes it saves there), so the float boxes came back.
 ``sources`` int [4 * W]: the binary edge (node * 2 + side) each slot's box is copied from, so a refit
 of the binary tree refreshes the wide boxes with one launch (``refresh_wide_boxes``).
 """
@@ -43,9 +39,8 @@ from .wide_sah import LEAF_BIT, MAX_WIDE_LEAF, WideChoice, node_split, slots_spl
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 WIDTH = 4
-NODE_ROWS = 4
-QUANT_MAX = 255  # steps per axis in a node's frame
-EMPTY_LO = 0xFFFFFF  # an unused slot decodes to an inverted box (and its code says so)
+NODE_ROWS = 7
+CODES_ROW = 6
 EMPTY_CHILD = -2147483648  # INT_MIN: no leaf code ~(first << 4 | count - 1) reaches it
 NO_SOURCE = -1
 BIG = 1.0e30
@@ -79,92 +74,18 @@ def binary_child_box(bounds: wp.array(dtype=wp.vec4), node: int, side: int):
 
 
 @wp.func
-def frame_exponent(origin: float, top: float) -> int:
-    """Biased exponent of the smallest power-of-two step whose QUANT_MAX steps from ``origin`` reach ``top``
-    after rounding."""
-    e = int(1)
-    extent = top - origin
-    if extent > 0.0:
-        bits = float_as_int(extent / float(QUANT_MAX))
-        e = (bits >> 23) & 255
-        if (bits & 0x7FFFFF) != 0:
-            e += 1
-        e = wp.clamp(e, 1, 254)
-    while e < 254 and origin + float(QUANT_MAX) * int_as_float(e << 23) < top:
-        e += 1
-    return e
-
-
-@wp.func
-def quantize_down(value: float, origin: float, step: float) -> int:
-    q = wp.clamp(int(wp.floor((value - origin) / step)), 0, QUANT_MAX)
-    while q > 0 and origin + float(q) * step > value:
-        q -= 1
-    return q
-
-
-@wp.func
-def quantize_up(value: float, origin: float, step: float) -> int:
-    q = wp.clamp(int(wp.ceil((value - origin) / step)), 0, QUANT_MAX)
-    while q < QUANT_MAX and origin + float(q) * step < value:
-        q += 1
-    return q
-
-
-@wp.func
-def frame_steps(exponents: int) -> wp.vec3:
-    return wp.vec3(int_as_float((exponents & 255) << 23), int_as_float(((exponents >> 8) & 255) << 23),
-                   int_as_float(((exponents >> 16) & 255) << 23))
-
-
-@wp.func
-def decode_corner(origin: wp.vec3, step: wp.vec3, q: int) -> wp.vec3:
-    """A child corner from its packed steps (each product exact: fused or not, one rounding)."""
-    return wp.vec3(origin[0] + float(q & 255) * step[0], origin[1] + float((q >> 8) & 255) * step[1],
-                   origin[2] + float((q >> 16) & 255) * step[2])
-
-
-@wp.func
-def encode_corner(c: wp.vec3, origin: wp.vec3, step: wp.vec3, up: bool) -> int:
-    q = int(0)
-    for axis in range(3):
-        if up:
-            q = q | (quantize_up(c[axis], origin[axis], step[axis]) << (8 * axis))
-        else:
-            q = q | (quantize_down(c[axis], origin[axis], step[axis]) << (8 * axis))
-    return q
-
-
-@wp.func
 def write_wide_node(nodes: wp.array(dtype=wp.vec4), w: int, lo0: wp.vec3, hi0: wp.vec3, lo1: wp.vec3, hi1: wp.vec3,
                     lo2: wp.vec3, hi2: wp.vec3, lo3: wp.vec3, hi3: wp.vec3, codes: wp.vec4i):
-    """Quantise the four child boxes (slots with EMPTY_CHILD codes ignored) into node w's frame."""
-    origin = wp.vec3(BIG)
-    top = wp.vec3(-BIG)
-    for k in range(WIDTH):
-        if codes[k] != EMPTY_CHILD:
-            lo = wp.where(k == 0, lo0, wp.where(k == 1, lo1, wp.where(k == 2, lo2, lo3)))
-            hi = wp.where(k == 0, hi0, wp.where(k == 1, hi1, wp.where(k == 2, hi2, hi3)))
-            origin = wp.min(origin, lo)
-            top = wp.max(top, hi)
-    exponents = int(0)
-    for axis in range(3):
-        exponents = exponents | (frame_exponent(origin[axis], top[axis]) << (8 * axis))
-    step = frame_steps(exponents)
-    q_lo = wp.vec4i(EMPTY_LO)
-    q_hi = wp.vec4i(0)
-    for k in range(WIDTH):
-        if codes[k] != EMPTY_CHILD:
-            lo = wp.where(k == 0, lo0, wp.where(k == 1, lo1, wp.where(k == 2, lo2, lo3)))
-            hi = wp.where(k == 0, hi0, wp.where(k == 1, hi1, wp.where(k == 2, hi2, hi3)))
-            q_lo[k] = encode_corner(lo, origin, step, False)
-            q_hi[k] = encode_corner(hi, origin, step, True)
+    """Node w's rows from its four child boxes (one child per component) and codes."""
     base = NODE_ROWS * w
-    nodes[base + 0] = wp.vec4(origin[0], origin[1], origin[2], int_as_float(exponents))
-    nodes[base + 1] = wp.vec4(int_as_float(q_lo[0]), int_as_float(q_lo[1]), int_as_float(q_lo[2]), int_as_float(q_lo[3]))
-    nodes[base + 2] = wp.vec4(int_as_float(q_hi[0]), int_as_float(q_hi[1]), int_as_float(q_hi[2]), int_as_float(q_hi[3]))
-    nodes[base + 3] = wp.vec4(int_as_float(codes[0]), int_as_float(codes[1]), int_as_float(codes[2]),
-                              int_as_float(codes[3]))
+    nodes[base + 0] = wp.vec4(lo0[0], lo1[0], lo2[0], lo3[0])
+    nodes[base + 1] = wp.vec4(hi0[0], hi1[0], hi2[0], hi3[0])
+    nodes[base + 2] = wp.vec4(lo0[1], lo1[1], lo2[1], lo3[1])
+    nodes[base + 3] = wp.vec4(hi0[1], hi1[1], hi2[1], hi3[1])
+    nodes[base + 4] = wp.vec4(lo0[2], lo1[2], lo2[2], lo3[2])
+    nodes[base + 5] = wp.vec4(hi0[2], hi1[2], hi2[2], hi3[2])
+    nodes[base + CODES_ROW] = wp.vec4(int_as_float(codes[0]), int_as_float(codes[1]), int_as_float(codes[2]),
+                                      int_as_float(codes[3]))
 
 
 @wp.func
@@ -178,8 +99,8 @@ def edge_box(children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)
 @wp.func
 def write_wide_slots(nodes: wp.array(dtype=wp.vec4), w: int, children: wp.array(dtype=wp.vec2i),
                      bounds: wp.array(dtype=wp.vec4), edges: wp.vec4i, codes: wp.vec4i):
-    """Wide node w from its four slots: each slot's binary edge gives its box, quantised with the slot's
-    child code."""
+    """Wide node w from its four slots: each slot's binary edge gives its box, beside the slot's child
+    code."""
     lo0, hi0 = edge_box(children, bounds, edges[0])
     lo1, hi1 = edge_box(children, bounds, edges[1])
     lo2, hi2 = edge_box(children, bounds, edges[2])
@@ -309,10 +230,10 @@ def collapse_level(level_counts: wp.array(dtype=int), state: wp.array(dtype=int)
 @wp.kernel
 def refresh_wide_boxes(sources: wp.array(dtype=int), children: wp.array(dtype=wp.vec2i),
                        bounds: wp.array(dtype=wp.vec4), nodes: wp.array(dtype=wp.vec4)):
-    """After a refit of the binary tree: requantise each wide node from its slots' binary edges (one thread
+    """After a refit of the binary tree: rewrite each wide node from its slots' binary edges (one thread
     per wide node, which owns its rows)."""
     w = wp.tid()
-    row = nodes[NODE_ROWS * w + 3]
+    row = nodes[NODE_ROWS * w + CODES_ROW]
     codes = wp.vec4i(float_as_int(row[0]), float_as_int(row[1]), float_as_int(row[2]), float_as_int(row[3]))
     edges = wp.vec4i(sources[WIDTH * w + 0], sources[WIDTH * w + 1], sources[WIDTH * w + 2], sources[WIDTH * w + 3])
     write_wide_slots(nodes, w, children, bounds, edges, codes)
@@ -440,10 +361,11 @@ def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_L
     """The four-wide tree over ``tree``'s primitives (same ``prim_order``): ``sah`` chooses nodes and leaves
     of up to ``max_leaf`` primitives by the SAH (``wide_sah``) and fills them without levels (each binary
     node finds its place from its ancestors' choices: ``mark_wide_nodes``); ``greedy`` keeps the binary
-    leaves and opens the largest child first, level by level. ``by_levels`` collapses the SAH choice level
-    by level too, as trees deeper than MAX_PATH are (same tree, wide nodes numbered by level); by default
-    on the CPU backend, which runs threads one after another: there each node's walk up its path (n times
-    the depth) costs more than the levels' launches, which cost nothing to issue."""
+    leaves and opens the largest child first, level by level. ``by_levels`` (the default) collapses the SAH
+    choice level by level too, as trees deeper than MAX_PATH are (same tree, wide nodes numbered by level);
+    ``by_levels=False`` fills it without levels. Measured on an H100 (BENCHMARKS.md, session 6), the level
+    loop is as fast on the dragon (2.08 against 2.21 ms) and 3x faster on 12.7M triangles (9.1 against
+    26.8 ms): every node's walk up its path is n times the depth of work. On the CPU backend likewise."""
     if method not in COLLAPSE_METHODS:
         raise ValueError(f"collapse_to_wide: unknown method '{method}'; choose one of {COLLAPSE_METHODS}")
     device = tree.children.device
@@ -453,7 +375,7 @@ def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_L
     if method == "sah" and tree.node_count > 0:
         chosen = WideChoice(tree, max_leaf)
         if by_levels is None:
-            by_levels = device.is_cpu
+            by_levels = True
         wide = None if by_levels else _collapse_by_choice(tree, chosen, children, bounds)
         if wide is not None:
             return wide

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .traverse import STACK_SIZE, SceneGeometry, advance_ray, new_hit, start_ray, trace_ray, trace_ray_counting
+from .traverse import STACK_SIZE, SceneGeometry, trace_ray, trace_ray_counting
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -16,14 +16,10 @@ CAST_THREADS_PER_SM = 2048
 CAST_BLOCK_DIM = 128
 
 
-def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE, replace_finished: bool = False):
+def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE):
     """The cast kernel compiled with at most ``max_registers`` registers per thread (CUDA; 0: no cap): more
     resident warps to hide incoherent rays' memory latency, at the price of spills. Another ``stack_size``
-    is for measuring (deep trees overflow a short stack: scenes are checked against STACK_SIZE only).
-    ``replace_finished``: traverse in rounds (``advance_ray``) and start the next ray of a thread whose ray
-    is done at the next round, instead of the whole warp waiting for its longest ray; same hits."""
-    if replace_finished:
-        return _replacing_cast_kernel(max_registers, stack_size)
+    is for measuring (deep trees overflow a short stack: scenes are checked against STACK_SIZE only)."""
 
     def cast_capped(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
                     t_min: float, t_max: float, any_hit: int, threads: int, t_out: wp.array(dtype=float),
@@ -36,34 +32,6 @@ def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE, replace
             triangle_out[i] = hit.triangle
 
     return wp.kernel(cast_capped, cuda_max_registers=max_registers if max_registers > 0 else None,
-                     module="unique", enable_backward=False)
-
-
-def _replacing_cast_kernel(max_registers: int, stack_size: int):
-    def cast_replacing(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
-                       t_min: float, t_max: float, any_hit: int, threads: int, t_out: wp.array(dtype=float),
-                       instance_out: wp.array(dtype=int), triangle_out: wp.array(dtype=int)):
-        stack = wp.zeros(shape=stack_size, dtype=int)
-        n = origins.shape[0]
-        i = wp.tid()
-        if i >= n:
-            return
-        r = start_ray(origins[i], directions[i])
-        hit = new_hit(t_max)
-        sp = int(0)
-        while i < n:
-            r, hit, sp = advance_ray(geo, r, hit, sp, t_min, any_hit != 0, stack)
-            if r.done:
-                t_out[i] = hit.t
-                instance_out[i] = hit.instance
-                triangle_out[i] = hit.triangle
-                i += threads
-                if i < n:
-                    r = start_ray(origins[i], directions[i])
-                    hit = new_hit(t_max)
-                    sp = 0
-
-    return wp.kernel(cast_replacing, cuda_max_registers=max_registers if max_registers > 0 else None,
                      module="unique", enable_backward=False)
 
 

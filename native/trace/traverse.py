@@ -15,7 +15,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..bvh.layout import leaf_count, leaf_first
-from ..bvh.wide import EMPTY_CHILD, decode_corner, frame_steps
+from ..bvh.wide import CODES_ROW, EMPTY_CHILD
 from ..bvh.wide import NODE_ROWS as WIDE_ROWS
 from ..intrinsics import float_as_int
 from .intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
@@ -112,24 +112,21 @@ def visit_wide_node(nodes: wp.array(dtype=wp.vec4), node: int, f: RayFrame, t_mi
     near (a sorting network of five compare-exchanges orders the four). When none is hit, pop (not below
     ``floor``). Returns (next node or STACK_EMPTY, stack size)."""
     base = WIDE_ROWS * node
-    frame = nodes[base + 0]
-    q_lo = nodes[base + 1]
-    q_hi = nodes[base + 2]
-    codes = nodes[base + 3]
-    origin = wp.vec3(frame[0], frame[1], frame[2])
-    step = frame_steps(float_as_int(frame[3]))
+    lo_x = nodes[base + 0]
+    hi_x = nodes[base + 1]
+    lo_y = nodes[base + 2]
+    hi_y = nodes[base + 3]
+    lo_z = nodes[base + 4]
+    hi_z = nodes[base + 5]
+    codes = nodes[base + CODES_ROW]
     c0 = float_as_int(codes[0])
     c1 = float_as_int(codes[1])
     c2 = float_as_int(codes[2])
     c3 = float_as_int(codes[3])
-    t0 = wide_child_entry(f, decode_corner(origin, step, float_as_int(q_lo[0])),
-                          decode_corner(origin, step, float_as_int(q_hi[0])), t_min, t_max, c0)
-    t1 = wide_child_entry(f, decode_corner(origin, step, float_as_int(q_lo[1])),
-                          decode_corner(origin, step, float_as_int(q_hi[1])), t_min, t_max, c1)
-    t2 = wide_child_entry(f, decode_corner(origin, step, float_as_int(q_lo[2])),
-                          decode_corner(origin, step, float_as_int(q_hi[2])), t_min, t_max, c2)
-    t3 = wide_child_entry(f, decode_corner(origin, step, float_as_int(q_lo[3])),
-                          decode_corner(origin, step, float_as_int(q_hi[3])), t_min, t_max, c3)
+    t0 = wide_child_entry(f, wp.vec3(lo_x[0], lo_y[0], lo_z[0]), wp.vec3(hi_x[0], hi_y[0], hi_z[0]), t_min, t_max, c0)
+    t1 = wide_child_entry(f, wp.vec3(lo_x[1], lo_y[1], lo_z[1]), wp.vec3(hi_x[1], hi_y[1], hi_z[1]), t_min, t_max, c1)
+    t2 = wide_child_entry(f, wp.vec3(lo_x[2], lo_y[2], lo_z[2]), wp.vec3(hi_x[2], hi_y[2], hi_z[2]), t_min, t_max, c2)
+    t3 = wide_child_entry(f, wp.vec3(lo_x[3], lo_y[3], lo_z[3]), wp.vec3(hi_x[3], hi_y[3], hi_z[3]), t_min, t_max, c3)
     t0, c0, t1, c1 = order_pair(t0, c0, t1, c1)
     t2, c2, t3, c3 = order_pair(t2, c2, t3, c3)
     t0, c0, t2, c2 = order_pair(t0, c0, t2, c2)
@@ -251,90 +248,3 @@ def make_trace_ray(counting: bool):
 
 trace_ray = make_trace_ray(False)
 trace_ray_counting = make_trace_ray(True)
-
-
-@wp.struct
-class RayState:
-    """One ray in flight in ``advance_ray``: where its traversal stands between two rounds."""
-
-    world: RayFrame  # the ray as given (its origin and direction are the world ray's)
-    local: RayFrame  # the ray in the current instance's object space
-    node: int  # next top-level node (STACK_EMPTY: pop, or done when the stack is empty)
-    inner: int  # next node of the current mesh's tree, while in_mesh
-    in_mesh: bool
-    floor: int  # stack depth at which the current mesh's walk began
-    node_base: int
-    prim_base: int
-    instance: int
-    done: bool
-
-
-@wp.func
-def start_ray(origin: wp.vec3, direction: wp.vec3) -> RayState:
-    r = RayState()
-    r.world = make_ray_frame(origin, direction)
-    r.local = r.world
-    r.node = 0
-    r.inner = STACK_EMPTY
-    r.in_mesh = False
-    r.floor = 0
-    r.done = False
-    return r
-
-
-@wp.func
-def advance_ray(geo: SceneGeometry, r: RayState, hit: Hit, sp: int, t_min: float, any_hit: bool,
-                stack: wp.array(dtype=int)):
-    """One round of the same traversal as ``trace_ray`` (same order, same stack, so the same hit): the
-    top level until a mesh is entered, then that mesh's internal nodes down to one leaf, and that leaf.
-    A caller that starts a new ray in every thread whose ray is done, before the next round, keeps a warp's
-    threads busy while its longest ray finishes (Aila and Laine 2009's ray replacement). Returns
-    (state, hit, stack size); ``state.done`` once the ray is finished."""
-    node = r.node
-    done = r.done
-    in_mesh = r.in_mesh
-    while not in_mesh and not done:
-        if node >= 0:
-            l_lo, l_hi, r_lo, r_hi = child_boxes(geo.tlas_bounds, node)
-            pair = geo.tlas_children[node]
-            t_left = intersect_box(r.world, l_lo, l_hi, t_min, hit.t)
-            t_right = float(-1.0)
-            if pair[1] != pair[0]:
-                t_right = intersect_box(r.world, r_lo, r_hi, t_min, hit.t)
-            node, sp = descend(stack, sp, pair, t_left, t_right)
-        elif node == STACK_EMPTY:
-            if sp > 0:
-                sp -= 1
-                node = stack[sp]
-            else:
-                done = True
-        else:
-            r.instance = geo.tlas_prim_order[leaf_first(node)]
-            mesh = geo.instance_mesh[r.instance]
-            r.node_base = geo.mesh_node_base[mesh]
-            r.prim_base = geo.mesh_prim_base[mesh]
-            r.local = transform_ray_frame(geo.world_to_object[r.instance], r.world.origin, r.world.direction)
-            r.floor = sp
-            r.inner = 0
-            in_mesh = True
-    if in_mesh:
-        inner = r.inner
-        floor = r.floor
-        while inner >= 0:
-            inner, sp = visit_wide_node(geo.blas_nodes, r.node_base + inner, r.local, t_min, hit.t, stack, sp, floor)
-        if inner != STACK_EMPTY:
-            hit = intersect_leaf(geo, r.local, inner, r.prim_base, r.instance, t_min, hit)
-            inner = STACK_EMPTY
-            if any_hit and hit.instance != NO_HIT:
-                done = True
-            elif sp > floor:
-                sp -= 1
-                inner = stack[sp]
-        r.inner = inner
-        if inner == STACK_EMPTY:  # this mesh is done: back to the top level's stack
-            in_mesh = False
-            node = STACK_EMPTY
-    r.node = node
-    r.done = done
-    r.in_mesh = in_mesh
-    return r, hit, sp

@@ -195,18 +195,34 @@ def test_centroid_bounds_match_numpy(device, n, rng):
 @pytest.mark.parametrize("case", sorted(set(CASES) - {"one_triangle"}) + ["clustered_40000"])
 def test_work_queue_bottom_levels_are_the_climbs_node_for_node(device, case, rng):
     """The paper's level-by-level queue and the bottom-up climb build the same radix tree under the clusters
-    into the same slots (node s splits after sorted position s): every array equal, boxes bit for bit."""
+    into the same slots (node s splits after sorted position s): on the CPU every array equal, boxes bit for
+    bit. On a GPU the top levels' nodes (one-block grid SAH over the clusters) are numbered in the order
+    atomics hand them out, which differs between two builds, so there the slots inside clusters are
+    compared, and the SAH cost."""
+    from native.bvh.hlbvh2 import CLUSTER_SHIFT
+    from native.bvh.lbvh import sorted_morton_codes
+
     if case == "clustered_40000":  # thousands of clusters, most of several primitives, a few of one
         positions, triangles = random_soup(rng, 40_000, scale=10.0)
     else:
         positions, triangles = CASES[case](rng)
-    *_, climbed = build_on(device, positions, triangles, "hlbvh2")
+    _, _, lo, hi, climbed = build_on(device, positions, triangles, "hlbvh2")
     *_, queued = build_on(device, positions, triangles, "hlbvh2_queue")
     a, b = climbed.to_host(), queued.to_host()
-    for name in ("children", "prim_order", "bounds", "root_box"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    assert np.array_equal(climbed.node_parent.numpy(), queued.node_parent.numpy())
     assert queued.builder == "hlbvh2_queue"
+    assert np.array_equal(a.prim_order, b.prim_order) and np.array_equal(a.root_box, b.root_box)
+    if wp.get_device(device).is_cpu:
+        for name in ("children", "bounds"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert np.array_equal(climbed.node_parent.numpy(), queued.node_parent.numpy())
+        return
+    check_tree(b, *reference_bounds(positions, triangles))
+    assert sah_cost(b) == pytest.approx(sah_cost(a), rel=1e-6)
+    clusters = sorted_morton_codes(lo, hi)[0].numpy() >> CLUSTER_SHIFT
+    inside = np.flatnonzero(clusters[:-1] == clusters[1:])  # splits inside a cluster: the bottom levels
+    inside = inside[inside > 0]  # node 0 holds the root (a top-level node)
+    assert np.array_equal(a.children[inside], b.children[inside])
+    assert np.array_equal(a.bounds[inside], b.bounds[inside])
 
 
 def test_work_queue_bottom_levels_need_one_primitive_leaves():
@@ -238,11 +254,9 @@ def test_hlbvh2_reads_nothing_back(device, case, rng, monkeypatch):
 
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
-def test_capturable_builders_read_nothing_back(device, builder, rng, monkeypatch):
-    """What ``bvh.captured`` records must never read the device: during a capture nothing has run yet."""
-    from native.bvh.captured import CAPTURABLE_BUILDERS
-
-    assert builder in CAPTURABLE_BUILDERS
+def test_one_primitive_leaf_builds_read_nothing_back(device, builder, rng, monkeypatch):
+    """The climbing builders queue their whole build without waiting on the device (a read-back stalls the
+    host between launches)."""
     positions, triangles = CASES["random_5000"](rng)
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
@@ -253,38 +267,6 @@ def test_capturable_builders_read_nothing_back(device, builder, rng, monkeypatch
 
     monkeypatch.setattr(wp.array, "numpy", refuse)
     build_triangle_bvh(pos, tri, builder)
-
-
-@pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
-def test_a_replayed_build_is_the_build_of_the_new_positions(device, builder, rng):
-    """The captured rebuild, replayed over three different poses of one mesh, gives each time the tree a
-    direct build of that pose gives (on CUDA a graph replay; on the CPU a direct build, see ``captured``).
-    Atomics order the GPU's leaves differently from run to run, so the trees are compared by their SAH cost
-    and checked in float64, the CPU's exactly."""
-    from native.bvh.captured import CapturedTriangleBuild
-
-    positions, triangles = displaced_grid(25)
-    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
-    captured = CapturedTriangleBuild(tri, len(positions), builder)
-    for pose in range(3):
-        moved = positions + 0.05 * pose * rng.standard_normal(positions.shape).astype(np.float32)
-        pos = wp.array(moved, dtype=wp.vec3, device=device)
-        replayed = captured.build(pos).to_host()
-        direct = build_triangle_bvh(pos, tri, builder).to_host()
-        check_tree(replayed, *reference_bounds(moved, triangles))
-        assert sah_cost(replayed) == pytest.approx(sah_cost(direct), rel=1e-3)
-        if wp.get_device(device).is_cpu:
-            assert np.array_equal(replayed.children, direct.children)
-            assert np.array_equal(replayed.prim_order, direct.prim_order)
-
-
-def test_builders_that_read_back_are_refused_for_capture():
-    from native.bvh.captured import CapturedTriangleBuild
-
-    tri = wp.array(np.arange(12, dtype=np.int32).reshape(4, 3), dtype=wp.int32, device="cpu")
-    with pytest.raises(ValueError, match="hlbvh2_4"):
-        CapturedTriangleBuild(tri, 12, "hlbvh2_4")
 
 
 @pytest.mark.gpu

@@ -1,6 +1,6 @@
 """The four-wide collapse (bvh/wide.py): same leaves as the binary tree, each reached once, at most four
-children per node, quantised boxes that contain the binary children's and are at most one step looser per
-side, also after a refit's refresh. The decoder here is numpy's, in float64, independent of the kernels'."""
+children per node, each slot's box exactly its binary edge's (float32 copies), also after a refit's refresh.
+The rows are read back with numpy here, independently of the kernels."""
 
 from __future__ import annotations
 
@@ -16,19 +16,13 @@ from .test_builders import CASES, build_on
 
 
 def wide_arrays(wide):
-    """(decoded child lo [W, 4, 3], hi [W, 4, 3], frame steps [W, 3], codes [W, 4], sources [W, 4])."""
+    """(child lo [W, 4, 3], hi [W, 4, 3], codes [W, 4], sources [W, 4]) from the rows (one child per
+    component: lo.x, hi.x, lo.y, hi.y, lo.z, hi.z, codes)."""
     rows = wide.nodes.numpy().reshape(-1, NODE_ROWS, 4)
     bits = rows.copy().view(np.int32)
-    origin = rows[:, 0, :3].astype(np.float64)
-    exponents = bits[:, 0, 3]
-    step = np.stack([2.0 ** (((exponents >> (8 * a)) & 255).astype(np.float64) - 127) for a in range(3)], -1)
-
-    def corners(q):
-        steps = np.stack([(q >> (8 * a)) & 255 for a in range(3)], -1).astype(np.float64)
-        # rounded once to float32, as origin + q * step is on the device (the product is exact)
-        return (origin[:, None] + steps * step[:, None]).astype(np.float32)
-
-    return corners(bits[:, 1]), corners(bits[:, 2]), step, bits[:, 3].copy(), wide.sources.numpy().reshape(-1, WIDTH)
+    lo = np.stack([rows[:, 0], rows[:, 2], rows[:, 4]], -1)
+    hi = np.stack([rows[:, 1], rows[:, 3], rows[:, 5]], -1)
+    return lo, hi, bits[:, 6].copy(), wide.sources.numpy().reshape(-1, WIDTH)
 
 
 def binary_edge_box(tree_host, edge):
@@ -53,7 +47,7 @@ def check_wide(tree, wide, max_merged_leaf=1):
     """Every primitive slot of the binary leaves reached once, through wide nodes reached once, each slot's box
     that of its binary edge; a leaf is its edge's binary leaf or, merged (at most ``max_merged_leaf``
     primitives), exactly the contiguous slots of its edge's subtree."""
-    box_lo, box_hi, step, codes, sources = wide_arrays(wide)
+    box_lo, box_hi, codes, sources = wide_arrays(wide)
     host = tree.to_host()
     binary_slots = sorted({s for _, _, first, count in host.leaves() for s in range(first, first + count)})
     reached, stack, visits = [], [0], np.zeros(len(codes), int)
@@ -68,10 +62,7 @@ def check_wide(tree, wide, max_merged_leaf=1):
                 continue
             lo, hi = binary_edge_box(host, int(sources[w, k]))
             lo, hi = lo.astype(np.float32), hi.astype(np.float32)
-            assert (box_lo[w, k] <= lo).all() and (box_hi[w, k] >= hi).all(), (w, k)  # conservative
-            slack = 1.0 + 1e-6  # one step per side, and the rounding of the decode
-            assert (lo - box_lo[w, k] <= step[w] * slack + 1e-30).all(), (w, k)
-            assert (box_hi[w, k] - hi <= step[w] * slack + 1e-30).all(), (w, k)
+            assert np.array_equal(box_lo[w, k], lo) and np.array_equal(box_hi[w, k], hi), (w, k)
             if c >= 0:
                 depth_of[c] = depth_of[w] + 1
                 stack.append(c)
@@ -95,7 +86,7 @@ def wide_cost(tree, wide):
     lo, hi = host.child_boxes()
     half_area = lambda l, h: float(np.prod(np.maximum(h - l, 0)[[0, 1]]) + np.prod(np.maximum(h - l, 0)[[1, 2]])
                                    + np.prod(np.maximum(h - l, 0)[[2, 0]]))
-    _, _, _, codes, sources = wide_arrays(wide)
+    _, _, codes, sources = wide_arrays(wide)
     total = NODE_COST * half_area(lo[0].min(axis=0), hi[0].max(axis=0))
     for w in range(len(codes)):
         for k in range(WIDTH):

@@ -92,39 +92,6 @@ def test_any_hit_agrees_with_closest_hit(device, rng):
         assert np.array_equal(occluded >= 0, (inst >= 0) & (t < limit))
 
 
-@pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "grid_sah_4"])
-def test_ray_replacing_cast_gives_the_same_hits(device, builder, rng):
-    """The kernel that traverses in rounds and starts a thread's next ray as soon as its ray is done walks
-    the same nodes in the same order: bit-equal hits, closest and any-hit, on an instanced scene. Few
-    threads, so each walks many rays (on the CPU too)."""
-    from native.trace.cast import capped_cast_kernel, cast_rays
-
-    sphere_p, sphere_t = uv_sphere(24, 48)
-    box_p, box_t = box_mesh(np.array([1.0, 2.0, 0.5]))
-    meshes = [MeshArrays("sphere", sphere_p, sphere_t, np.zeros(len(sphere_t), np.int32)),
-              MeshArrays("box", box_p, box_t, np.zeros(len(box_t), np.int32))]
-    xfs = [np.concatenate([rng.standard_normal((3, 3)) * 0.3 + np.eye(3), rng.uniform(-2, 2, (3, 1))], 1)
-           for _ in range(5)]
-    scene = SceneArrays(meshes, np.array([0, 1, 0, 1, 0], np.int32), np.array(xfs, np.float32))
-    pool = pool_for(scene, device, builder)
-    targets = np.array(xfs)[rng.integers(0, 5, 6000), :, 3] + 0.5 * rng.standard_normal((6000, 3))
-    origins = (targets + 6.0 * rng.standard_normal((6000, 3))).astype(np.float32)
-    directions = (targets - origins) / np.linalg.norm(targets - origins, axis=1, keepdims=True)
-    directions = directions.astype(np.float32)
-    o = wp.array(origins, dtype=wp.vec3, device=device)
-    d = wp.array(directions, dtype=wp.vec3, device=device)
-    replacing = capped_cast_kernel(0, replace_finished=True)
-    for any_hit, t_max in ((False, 1.0e30), (True, 6.0)):
-        expected = [a.numpy() for a in cast_rays(pool.geometry, o, d, t_max=t_max, any_hit=any_hit)]
-        got = [a.numpy() for a in cast_rays(pool.geometry, o, d, t_max=t_max, any_hit=any_hit, kernel=replacing,
-                                            threads=37)]
-        assert (expected[1] >= 0).sum() > 1500
-        hit = expected[1] >= 0
-        assert np.array_equal(got[1], expected[1])
-        assert np.array_equal(got[0][hit], expected[0][hit]) and np.array_equal(got[2][hit], expected[2][hit])
-
-
 def edge_and_vertex_targets(positions, triangles, rng, count):
     """Points exactly on shared vertices and (rounded) on shared edges of a closed mesh."""
     edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
