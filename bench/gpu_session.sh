@@ -33,7 +33,8 @@ fi
 if [ "${GPU_SKIP_SWEEP:-0}" != 1 ]; then
   timeout "${GPU_SWEEP_SECONDS:-120}" python3 -m bench.sweep_small_tasks --device cuda --out "$out" \
     --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" --sizes 4,8,16,32 \
-    --small-threads "${GPU_SMALL_THREADS:-32,64,128,256,512,2048}" --one-block-sizes 2048,8192,32768 2>&1 | tee "$out/sweep_table.txt"
+    --small-threads "${GPU_SMALL_THREADS:-32,64,128,256,512,2048}" --one-block-sizes 2048,8192,32768 \
+    --one-block-threads 128,256,512,1024 2>&1 | tee "$out/sweep_table.txt"
 fi
 if [ "${GPU_SKIP_BENCH:-0}" != 1 ]; then
   timeout "${GPU_BENCH_SECONDS:-330}" python3 -m bench.bench_bvh --device cuda --embree --out "$out" \

@@ -26,6 +26,9 @@ def main() -> None:
     parser.add_argument("--one-block-sizes", default="",
                         help="also time grid SAH over this many random boxes as one block and by the level loop, "
                              "e.g. 2048,8192,32768 (where grid_sah.ONE_BLOCK_AUTO_REFS should lie)")
+    parser.add_argument("--one-block-threads", default="",
+                        help="hlbvh2 only: also time it with its one-block top levels launched as a block of "
+                             "this many threads (grid_sah.ONE_BLOCK_THREADS), e.g. 256,512,1024")
     parser.add_argument("--out", default="out/bench")
     args = parser.parse_args()
     import numpy as np
@@ -51,8 +54,22 @@ def main() -> None:
                 ms = 1e3 * timed(lambda: build(lo, hi, small_task_refs=size), device)
                 sah = sah_cost(build(lo, hi, small_task_refs=size).to_host())
                 rows.append({"scene": scene, "builder": builder, "small_task_refs": size, "build_ms": ms, "sah": sah})
+        import native.bvh.grid_sah as grid_sah
+
+        if "hlbvh2" in args.builders.split(","):
+            default = grid_sah.ONE_BLOCK_THREADS
+            for threads in (int(s) for s in args.one_block_threads.split(",") if s):
+                grid_sah.ONE_BLOCK_THREADS = threads
+                try:  # a block wider than the kernel's registers allow fails to launch: recorded, not fatal
+                    ms = 1e3 * timed(lambda: build_hlbvh2(lo, hi), device)
+                    sah = sah_cost(build_hlbvh2(lo, hi).to_host())
+                except Exception as error:
+                    ms, sah = float("nan"), float("nan")
+                    print(f"hlbvh2 with a {threads}-thread top-level block: {error}", flush=True)
+                rows.append({"scene": scene, "builder": f"hlbvh2, top levels in a block of {threads}",
+                             "small_task_refs": grid_sah.CLUSTER_SMALL_TASK_REFS, "build_ms": ms, "sah": sah})
+            grid_sah.ONE_BLOCK_THREADS = default
         if "grid_sah" in args.builders.split(","):
-            import native.bvh.grid_sah as grid_sah
 
             default = grid_sah.SMALL_BUILDER_THREADS_PER_SM
             for per_sm in (int(s) for s in args.small_threads.split(",") if s):
