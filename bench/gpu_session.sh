@@ -10,6 +10,10 @@ out="${OUT:-out/gpu}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 if [ "${GPU_SKIP_TESTS:-0}" != 1 ]; then
+  # The test session 6's cut log left unexplained, first and with its report.
+  timeout 60 python3 -m pytest tests/native/bvh/test_builders.py -q -m gpu -k at_scale --tb=short -p no:warnings \
+    > "$out/gpu_tests_at_scale.log" 2>&1
+  tail -3 "$out/gpu_tests_at_scale.log"
   timeout "${GPU_TEST_SECONDS:-240}" python3 -m pytest ${GPU_TESTS:-tests/native} -q -m gpu --tb=short -p no:warnings \
     > "$out/gpu_tests.log" 2>&1
   tail -3 "$out/gpu_tests.log"

@@ -281,4 +281,6 @@ def test_gpu_builds_at_scale_match_the_cpu(builder):
         *_, tree = build_on(device, positions, triangles, builder)
         trees[device] = tree.to_host()
     check_tree(trees["cuda:0"], *reference_bounds(positions, triangles))
-    assert sah_cost(trees["cuda:0"]) == pytest.approx(sah_cost(trees["cpu"]), rel=1e-4)
+    gpu, cpu = sah_cost(trees["cuda:0"]), sah_cost(trees["cpu"])
+    # (session 6's GPU run failed here or in the check above for every builder, cut before the report)
+    assert gpu == pytest.approx(cpu, rel=1e-4), f"SAH on the GPU {gpu:.6f}, on the CPU {cpu:.6f}"
