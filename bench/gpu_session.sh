@@ -36,7 +36,7 @@ if [ "${GPU_SKIP_FRAMES:-0}" != 1 ]; then
 fi
 if [ "${GPU_SKIP_SWEEP:-0}" != 1 ]; then
   timeout "${GPU_SWEEP_SECONDS:-120}" python3 -m bench.sweep_small_tasks --device cuda --out "$out" \
-    --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" --sizes 4,8,16,32 \
+    --scenes "${GPU_PROFILE_SCENES:-dragon,grid12m}" --sizes 1,2,4,8,16,32 \
     --small-threads "${GPU_SMALL_THREADS:-32,64,128,256,512,2048}" --one-block-sizes 2048,8192,32768 \
     --one-block-threads 128,256,512,1024 2>&1 | tee "$out/sweep_table.txt"
 fi
