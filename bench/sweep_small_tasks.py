@@ -1,6 +1,6 @@
 """Build time and SAH cost against the grid-SAH hand-over size (``small_task_refs``: nodes of at most that
-many references are finished by one thread each), for HLBVH2 (its top levels over clusters) and grid SAH
-itself, same card, same run.
+many references are finished by one thread each), for HLBVH2 (its top levels over clusters, in one block and
+by the level loop) and grid SAH itself, same card, same run.
 
     python3 -m bench.sweep_small_tasks --device cuda --scenes dragon,grid12m --sizes 4,8,16,32 --builders hlbvh2,grid_sah
 
@@ -50,10 +50,15 @@ def main() -> None:
                                  wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device))
         for builder in args.builders.split(","):
             build = builds[builder]
-            for size in (int(s) for s in args.sizes.split(",")):
-                ms = 1e3 * timed(lambda: build(lo, hi, small_task_refs=size), device)
-                sah = sah_cost(build(lo, hi, small_task_refs=size).to_host())
-                rows.append({"scene": scene, "builder": builder, "small_task_refs": size, "build_ms": ms, "sah": sah})
+            variants = [(builder, {})]
+            if builder == "hlbvh2":  # its top levels in one block, and by the level loop over the whole GPU
+                variants.append(("hlbvh2, top levels by the level loop", {"top_levels": "level_loop"}))
+            for name, options in variants:
+                for size in (int(s) for s in args.sizes.split(",")):
+                    ms = 1e3 * timed(lambda: build(lo, hi, small_task_refs=size, **options), device)
+                    sah = sah_cost(build(lo, hi, small_task_refs=size, **options).to_host())
+                    rows.append({"scene": scene, "builder": name, "small_task_refs": size, "build_ms": ms,
+                                 "sah": sah})
         import native.bvh.grid_sah as grid_sah
 
         if "hlbvh2" in args.builders.split(","):

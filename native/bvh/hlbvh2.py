@@ -194,17 +194,21 @@ def graft_into_boundaries(top_children: wp.array2d(dtype=int), top_order: wp.arr
 
 def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                  report: list | None = None, small_task_refs: int = CLUSTER_SMALL_TASK_REFS,
-                 bottom: str = "climb") -> Bvh2:
+                 bottom: str = "climb", top_levels: str = "one_block") -> Bvh2:
     """A Bvh2 over primitive boxes (vec3 [P]); appends a BuildReport to ``report`` when given one.
     ``small_task_refs``: the top levels' hand-over to one thread per node (``grid_sah``). ``bottom``: how the
     levels below the clusters are built with one-primitive leaves, "climb" or the paper's "queue" (same tree;
-    see ``_one_primitive_leaves``)."""
+    see ``_one_primitive_leaves``). ``top_levels``: the grid SAH over the clusters as "one_block" (one launch of
+    one thread block, nothing read back: 4.7 of the dragon's 5.1 kernel ms on an H100, session 6) or by the
+    "level_loop" over the whole GPU (the cluster count read back once); same tree."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("build_hlbvh2", n, max_leaf_size)
     if bottom not in ("climb", "queue") or (bottom == "queue" and max_leaf_size != 1):
         raise ValueError(f"build_hlbvh2: bottom='{bottom}' with max_leaf_size={max_leaf_size}; "
                          "'climb' or, with one-primitive leaves, 'queue'")
+    if top_levels not in ("one_block", "level_loop"):
+        raise ValueError(f"build_hlbvh2: top_levels='{top_levels}'; 'one_block' or 'level_loop'")
     if n <= max_leaf_size or n == 1:
         return build_lbvh(prim_lo, prim_hi, max_leaf_size)
 
@@ -232,7 +236,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         del heads, keys, cluster_of
         tree, peak = _one_primitive_leaves(prim_lo, prim_hi, sorted_inputs, order, cluster_capacity, cluster_count,
                                            cluster_first, cluster_last, cluster_lo, cluster_hi, small_task_refs,
-                                           bottom)
+                                           bottom, top_levels)
         if report is not None:
             report.append(BuildReport(max(SORT_PEAK_BYTES_PER_PRIM * n, clusters_phase, peak), tree.nbytes,
                                       int(cluster_count.numpy()[0]), tree_depth(tree)))
@@ -263,7 +267,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         wp.launch(cluster_sizes, dim=clusters, inputs=[cluster_count, cluster_first, cluster_last, weights],
                   device=device)
         top = grid_sah_hierarchy(cluster_lo[:clusters], cluster_hi[:clusters], weights=weights,
-                                 small_task_refs=small_task_refs, one_block=True)
+                                 small_task_refs=small_task_refs, one_block=top_levels == "one_block")
         wp.launch(graft_top_levels, dim=clusters - 1, device=device,
                   inputs=[top.children, top.prim_order, roots, cluster_count, radix_nodes, children, node_parent])
         top_phase = buffer_bytes(roots, weights, cluster_count) + top.nbytes + top.temporary_bytes
@@ -300,7 +304,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
 def _one_primitive_leaves(prim_lo: wp.array, prim_hi: wp.array, sorted_inputs: list, order: wp.array,
                           cluster_capacity: int, cluster_count: wp.array, cluster_first: wp.array,
                           cluster_last: wp.array, cluster_lo: wp.array, cluster_hi: wp.array, small_task_refs: int,
-                          bottom: str) -> tuple[Bvh2, int]:
+                          bottom: str, top_levels: str) -> tuple[Bvh2, int]:
     """HLBVH2 with one-primitive leaves in the n - 1 node slots of the radix tree numbered by split (no room
     beyond them is needed): the bottom levels up to the cluster roots, then the top levels over the clusters
     in one block, grafted into the splits between clusters, the root moved to node 0. ``bottom``:
@@ -338,8 +342,13 @@ def _one_primitive_leaves(prim_lo: wp.array, prim_hi: wp.array, sorted_inputs: l
     weights = wp.empty(cluster_capacity, dtype=int, device=device)
     wp.launch(cluster_sizes, dim=cluster_capacity, inputs=[cluster_count, cluster_first, cluster_last, weights],
               device=device)
-    top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs,
-                             one_block=True, count=cluster_count)
+    clusters = int(cluster_count.numpy()[0]) if top_levels == "level_loop" else 0
+    if clusters >= 2:  # the level loop sizes its launches on the host
+        top = grid_sah_hierarchy(cluster_lo[:clusters], cluster_hi[:clusters], weights=weights[:clusters],
+                                 small_task_refs=small_task_refs, one_block=False)
+    else:  # one block reads the count on the device (and leaves one cluster as a one-leaf tree)
+        top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs,
+                                 one_block=True, count=cluster_count)
     top_tree = Bvh2(wp.empty((3 * top.node_count, 4), dtype=float, device=device), top.children, top.prim_order,
                     top.node_parent, wp.empty(2, dtype=wp.vec3, device=device), "hlbvh2 top levels", cluster_capacity)
     refit_bottom_up(top_tree, cluster_lo, cluster_hi)

@@ -225,6 +225,22 @@ def test_work_queue_bottom_levels_are_the_climbs_node_for_node(device, case, rng
     assert np.array_equal(a.bounds[inside], b.bounds[inside])
 
 
+@pytest.mark.parametrize("max_leaf_size", [1, 4])
+@pytest.mark.parametrize("case", ["all_centroids_equal", "grid", "random_5000", "two_triangles", "huge_coordinates"])
+def test_top_levels_by_the_level_loop_are_the_one_blocks(case, max_leaf_size, rng):
+    """HLBVH2's grid SAH over the clusters in one block or by the level loop over the whole GPU: on the CPU
+    the same tree, array for array (the GPU numbers top-level nodes as atomics hand them out)."""
+    from native.bvh.hlbvh2 import build_hlbvh2
+
+    positions, triangles = CASES[case](rng)
+    pos, tri, lo, hi, _ = build_on("cpu", positions, triangles)
+    one_block = build_hlbvh2(lo, hi, max_leaf_size, top_levels="one_block").to_host()
+    looped = build_hlbvh2(lo, hi, max_leaf_size, top_levels="level_loop")
+    check_tree(looped.to_host(), *reference_bounds(positions, triangles))
+    for name in ("children", "prim_order", "bounds", "root_box"):
+        assert np.array_equal(getattr(one_block, name), getattr(looped.to_host(), name)), name
+
+
 def test_work_queue_bottom_levels_need_one_primitive_leaves():
     lo = wp.zeros(4, dtype=wp.vec3, device="cpu")
     with pytest.raises(ValueError, match="queue"):
