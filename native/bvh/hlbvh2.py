@@ -307,7 +307,8 @@ def _one_primitive_leaves(prim_lo: wp.array, prim_hi: wp.array, sorted_inputs: l
                           bottom: str, top_levels: str) -> tuple[Bvh2, int]:
     """HLBVH2 with one-primitive leaves in the n - 1 node slots of the radix tree numbered by split (no room
     beyond them is needed): the bottom levels up to the cluster roots, then the top levels over the clusters
-    in one block, grafted into the splits between clusters, the root moved to node 0. ``bottom``:
+    (``top_levels``, see ``build_hlbvh2``), grafted into the splits between clusters, the root moved to node 0.
+    ``bottom``:
     - "climb": the bottom levels with their boxes and the cluster boxes in one pass (``climb_radix_tree``);
       no read-back;
     - "queue": the paper's level-by-level work queue (``radix_queue``), cluster boxes by atomics, every box by

@@ -43,7 +43,6 @@ NODE_ROWS = 7
 CODES_ROW = 6
 EMPTY_CHILD = -2147483648  # INT_MIN: no leaf code ~(first << 4 | count - 1) reaches it
 NO_SOURCE = -1
-BIG = 1.0e30
 MAX_LEVELS = 4096
 LEVEL_LAUNCH_THREADS = 1 << 18
 
@@ -357,13 +356,12 @@ COLLAPSE_METHODS = ("sah", "greedy")
 
 
 def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_LEAF,
-                     by_levels: bool | None = None) -> WideBvh4:
+                     by_levels: bool = True) -> WideBvh4:
     """The four-wide tree over ``tree``'s primitives (same ``prim_order``): ``sah`` chooses nodes and leaves
-    of up to ``max_leaf`` primitives by the SAH (``wide_sah``) and fills them without levels (each binary
-    node finds its place from its ancestors' choices: ``mark_wide_nodes``); ``greedy`` keeps the binary
-    leaves and opens the largest child first, level by level. ``by_levels`` (the default) collapses the SAH
-    choice level by level too, as trees deeper than MAX_PATH are (same tree, wide nodes numbered by level);
-    ``by_levels=False`` fills it without levels. Measured on an H100 (BENCHMARKS.md, session 6), the level
+    of up to ``max_leaf`` primitives by the SAH (``wide_sah``); ``greedy`` keeps the binary leaves and opens
+    the largest child first. Both are filled level by level; ``by_levels=False`` fills the SAH choice without
+    levels instead (each binary node finds its place from its ancestors' choices: ``mark_wide_nodes``; trees
+    deeper than MAX_PATH still go by levels; same tree, wide nodes numbered otherwise). Measured on an H100 (BENCHMARKS.md, session 6), the level
     loop is as fast on the dragon (2.08 against 2.21 ms) and 3x faster on 12.7M triangles (9.1 against
     26.8 ms): every node's walk up its path is n times the depth of work. On the CPU backend likewise."""
     if method not in COLLAPSE_METHODS:
@@ -374,8 +372,6 @@ def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_L
     bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
     if method == "sah" and tree.node_count > 0:
         chosen = WideChoice(tree, max_leaf)
-        if by_levels is None:
-            by_levels = True
         wide = None if by_levels else _collapse_by_choice(tree, chosen, children, bounds)
         if wide is not None:
             return wide

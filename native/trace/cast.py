@@ -60,17 +60,15 @@ def count_traversal_steps_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.
 
 
 def cast_rays(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min: float = 0.0,
-              t_max: float = 1.0e30, any_hit: bool = False, kernel=None,
-              threads: int | None = None) -> tuple[wp.array, wp.array, wp.array]:
-    """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss. ``kernel`` (one of
-    ``capped_cast_kernel``'s) and ``threads`` (how many walk the rays) are for measuring and tests."""
+              t_max: float = 1.0e30, any_hit: bool = False) -> tuple[wp.array, wp.array, wp.array]:
+    """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss."""
     n = int(origins.shape[0])
     device = origins.device
     t = wp.empty(n, dtype=float, device=device)
     inst = wp.empty(n, dtype=int, device=device)
     tri = wp.empty(n, dtype=int, device=device)
-    threads = cast_threads(n, device) if threads is None else threads
-    wp.launch(kernel or cast_rays_kernel, dim=threads, block_dim=CAST_BLOCK_DIM, device=device,
+    threads = cast_threads(n, device)
+    wp.launch(cast_rays_kernel, dim=threads, block_dim=CAST_BLOCK_DIM, device=device,
               inputs=[geo, origins, directions, t_min, t_max, int(any_hit), threads, t, inst, tri])
     return t, inst, tri
 

@@ -155,36 +155,6 @@ def order_pair(ta: float, ca: int, tb: float, cb: int):
     return ta, ca, tb, cb
 
 
-@wp.func
-def intersect_leaf(geo: SceneGeometry, f: RayFrame, leaf: int, prim_base: int, instance: int, t_min: float,
-                   hit: Hit) -> Hit:
-    """Test a mesh leaf's triangles (their corners from ``leaf_vertices``, in leaf order); the nearest hit
-    below ``hit.t`` replaces ``hit``."""
-    first = leaf_first(leaf)
-    for k in range(leaf_count(leaf)):
-        slot = prim_base + first + k
-        v0 = geo.leaf_vertices[3 * slot + 0]
-        v1 = geo.leaf_vertices[3 * slot + 1]
-        v2 = geo.leaf_vertices[3 * slot + 2]
-        ok, t, b1, b2 = intersect_triangle(f, wp.vec3(v0[0], v0[1], v0[2]), wp.vec3(v1[0], v1[1], v1[2]),
-                                           wp.vec3(v2[0], v2[1], v2[2]), t_min, hit.t)
-        if ok:
-            hit.t = t
-            hit.instance = instance
-            hit.triangle = geo.blas_prim_order[slot]
-            hit.b1 = b1
-            hit.b2 = b2
-    return hit
-
-
-@wp.func
-def new_hit(t_max: float) -> Hit:
-    hit = Hit()
-    hit.t = t_max
-    hit.instance = NO_HIT
-    return hit
-
-
 def make_trace_ray(counting: bool):
     """The traversal, specialised at code generation: with ``counting`` it also tallies the nodes visited
     and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish."""
@@ -199,7 +169,9 @@ def make_trace_ray(counting: bool):
         Two nested loops share one stack (Aila and Laine's while-while shape, per level): the outer one walks
         the top level; reaching an instance, the inner one walks that mesh's tree down to the stack depth it
         started at, so the inner loop, where nearly all the time goes, carries no top-level branches."""
-        hit = new_hit(t_max)
+        hit = Hit()
+        hit.t = t_max
+        hit.instance = NO_HIT
         sp = int(0)
         world = make_ray_frame(origin, direction)
         node = int(0)
@@ -228,9 +200,23 @@ def make_trace_ray(counting: bool):
                         inner, sp = visit_wide_node(geo.blas_nodes, node_base + inner, f, t_min, hit.t, stack, sp,
                                                     floor)
                     else:
-                        if wp.static(counting):
-                            hit.triangles_tested += leaf_count(inner)
-                        hit = intersect_leaf(geo, f, inner, prim_base, instance, t_min, hit)
+                        first = leaf_first(inner)
+                        for k in range(leaf_count(inner)):
+                            slot = prim_base + first + k
+                            if wp.static(counting):
+                                hit.triangles_tested += 1
+                            v0 = geo.leaf_vertices[3 * slot + 0]
+                            v1 = geo.leaf_vertices[3 * slot + 1]
+                            v2 = geo.leaf_vertices[3 * slot + 2]
+                            ok, t, b1, b2 = intersect_triangle(f, wp.vec3(v0[0], v0[1], v0[2]),
+                                                               wp.vec3(v1[0], v1[1], v1[2]),
+                                                               wp.vec3(v2[0], v2[1], v2[2]), t_min, hit.t)
+                            if ok:
+                                hit.t = t
+                                hit.instance = instance
+                                hit.triangle = geo.blas_prim_order[slot]
+                                hit.b1 = b1
+                                hit.b2 = b2
                         if any_hit and hit.instance != NO_HIT:
                             return hit
                         inner = STACK_EMPTY
