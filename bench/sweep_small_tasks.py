@@ -44,6 +44,12 @@ def main() -> None:
 
     device = wp.get_device(args.device)
     rows = []
+
+    def record(row: dict) -> None:
+        """Each row printed as it comes, so a run cut by its timeout still reports what it measured."""
+        rows.append(row)
+        print(f"{row['scene']} | {row['builder']} | {row['small_task_refs']} | {row['build_ms']:.2f} | "
+              f"{row['sah']:.1f}", flush=True)
     for scene in args.scenes.split(","):
         positions, triangles = SCENES[scene]()
         lo, hi = triangle_bounds(wp.array(positions, dtype=wp.vec3, device=device),
@@ -57,7 +63,7 @@ def main() -> None:
                 for size in (int(s) for s in args.sizes.split(",")):
                     ms = 1e3 * timed(lambda: build(lo, hi, small_task_refs=size, **options), device)
                     sah = sah_cost(build(lo, hi, small_task_refs=size, **options).to_host())
-                    rows.append({"scene": scene, "builder": name, "small_task_refs": size, "build_ms": ms,
+                    record({"scene": scene, "builder": name, "small_task_refs": size, "build_ms": ms,
                                  "sah": sah})
         import native.bvh.grid_sah as grid_sah
 
@@ -71,7 +77,7 @@ def main() -> None:
                 except Exception as error:
                     ms, sah = float("nan"), float("nan")
                     print(f"hlbvh2 with a {threads}-thread top-level block: {error}", flush=True)
-                rows.append({"scene": scene, "builder": f"hlbvh2, top levels in a block of {threads}",
+                record({"scene": scene, "builder": f"hlbvh2, top levels in a block of {threads}",
                              "small_task_refs": grid_sah.CLUSTER_SMALL_TASK_REFS, "build_ms": ms, "sah": sah})
             grid_sah.ONE_BLOCK_THREADS = default
         if "grid_sah" in args.builders.split(","):
@@ -80,7 +86,7 @@ def main() -> None:
             for per_sm in (int(s) for s in args.small_threads.split(",") if s):
                 grid_sah.SMALL_BUILDER_THREADS_PER_SM = per_sm
                 ms = 1e3 * timed(lambda: build_grid_sah(lo, hi), device)
-                rows.append({"scene": scene, "builder": f"grid_sah, {per_sm} small-builder threads/SM",
+                record({"scene": scene, "builder": f"grid_sah, {per_sm} small-builder threads/SM",
                              "small_task_refs": grid_sah.SMALL_TASK_REFS, "build_ms": ms, "sah": float("nan")})
             grid_sah.SMALL_BUILDER_THREADS_PER_SM = default
     from native.bvh.grid_sah import grid_sah_hierarchy
@@ -92,13 +98,13 @@ def main() -> None:
         hi = wp.array(centers + 0.001, dtype=wp.vec3, device=device)
         for one_block in (True, False):
             ms = 1e3 * timed(lambda: grid_sah_hierarchy(lo, hi, one_block=one_block), device)
-            rows.append({"scene": f"{n} random boxes", "builder": "grid_sah " + ("one block" if one_block else
+            record({"scene": f"{n} random boxes", "builder": "grid_sah " + ("one block" if one_block else
                                                                                   "level loop"),
                          "small_task_refs": 32, "build_ms": ms, "sah": float("nan")})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep_small_tasks.json").write_text(json.dumps(rows, indent=1))
-    print("scene | builder | small_task_refs | build ms | SAH")
+    print("scene | builder | small_task_refs | build ms | SAH")  # the whole table again, last
     for r in rows:
         print(f"{r['scene']} | {r['builder']} | {r['small_task_refs']} | {r['build_ms']:.2f} | {r['sah']:.1f}")
 
