@@ -29,6 +29,9 @@ def main() -> None:
     parser.add_argument("--one-block-threads", default="",
                         help="hlbvh2 only: also time it with its one-block top levels launched as a block of "
                              "this many threads (grid_sah.ONE_BLOCK_THREADS), e.g. 256,512,1024")
+    parser.add_argument("--cluster-bits", default="",
+                        help="hlbvh2 only: also time it with clusters of this many Morton bits (the paper's 15), "
+                             "top levels in one block and by the level loop, e.g. 9,11,13,15")
     parser.add_argument("--out", default="out/bench")
     args = parser.parse_args()
     import numpy as np
@@ -67,6 +70,15 @@ def main() -> None:
                                  "sah": sah})
         import native.bvh.grid_sah as grid_sah
 
+        for bits in (int(b) for b in args.cluster_bits.split(",") if b):
+            for top_levels in ("one_block", "level_loop"):
+                options = {"cluster_bits": bits, "top_levels": top_levels}
+                ms = 1e3 * timed(lambda: build_hlbvh2(lo, hi, **options), device)
+                report = []
+                sah = sah_cost(build_hlbvh2(lo, hi, report=report, **options).to_host())
+                record({"scene": scene, "builder": f"hlbvh2, {bits}-bit clusters ({report[0].clusters}), "
+                        f"top levels {top_levels.replace('_', ' ')}", "small_task_refs": grid_sah.CLUSTER_SMALL_TASK_REFS,
+                        "build_ms": ms, "sah": sah})
         if "hlbvh2" in args.builders.split(","):
             default = grid_sah.ONE_BLOCK_THREADS
             for threads in (int(s) for s in args.one_block_threads.split(",") if s):

@@ -59,11 +59,11 @@ class BuildReport:
 
 
 @wp.kernel
-def mark_cluster_heads(keys: wp.array(dtype=int), heads: wp.array(dtype=int)):
+def mark_cluster_heads(keys: wp.array(dtype=int), shift: int, heads: wp.array(dtype=int)):
     i = wp.tid()
     head = 1
     if i > 0:
-        if (keys[i] >> CLUSTER_SHIFT) == (keys[i - 1] >> CLUSTER_SHIFT):
+        if (keys[i] >> shift) == (keys[i - 1] >> shift):
             head = 0
     heads[i] = head
 
@@ -194,13 +194,15 @@ def graft_into_boundaries(top_children: wp.array2d(dtype=int), top_order: wp.arr
 
 def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                  report: list | None = None, small_task_refs: int = CLUSTER_SMALL_TASK_REFS,
-                 bottom: str = "climb", top_levels: str = "one_block") -> Bvh2:
+                 bottom: str = "climb", top_levels: str = "one_block", cluster_bits: int = CLUSTER_BITS) -> Bvh2:
     """A Bvh2 over primitive boxes (vec3 [P]); appends a BuildReport to ``report`` when given one.
     ``small_task_refs``: the top levels' hand-over to one thread per node (``grid_sah``). ``bottom``: how the
     levels below the clusters are built with one-primitive leaves, "climb" or the paper's "queue" (same tree;
     see ``_one_primitive_leaves``). ``top_levels``: the grid SAH over the clusters as "one_block" (one launch of
     one thread block, nothing read back: 4.7 of the dragon's 5.1 kernel ms on an H100, session 6) or by the
-    "level_loop" over the whole GPU (the cluster count read back once); same tree."""
+    "level_loop" over the whole GPU (the cluster count read back once); same tree. ``cluster_bits``: the
+    Morton bits a cluster shares (the paper's 15, at most 15: the one block's limit); fewer bits, fewer
+    clusters: less SAH work on top, more of the tree by Morton splits."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("build_hlbvh2", n, max_leaf_size)
@@ -209,18 +211,21 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                          "'climb' or, with one-primitive leaves, 'queue'")
     if top_levels not in ("one_block", "level_loop"):
         raise ValueError(f"build_hlbvh2: top_levels='{top_levels}'; 'one_block' or 'level_loop'")
+    if not 1 <= cluster_bits <= CLUSTER_BITS:
+        raise ValueError(f"build_hlbvh2: cluster_bits={cluster_bits}; 1 to {CLUSTER_BITS}")
     if n <= max_leaf_size or n == 1:
         return build_lbvh(prim_lo, prim_hi, max_leaf_size)
+    shift = MORTON_BITS - cluster_bits
 
     # 1. Morton codes, sorted with primitive ids.
     keys, order = sorted_morton_codes(prim_lo, prim_hi)
 
     # 2. Clusters of equal top bits: at most 2^CLUSTER_BITS, so their arrays are sized without reading the
     # count back (it stays on the device: ``cluster_count``), and the host queues the whole build unblocked.
-    cluster_capacity = min(n, 1 << CLUSTER_BITS)
+    cluster_capacity = min(n, 1 << cluster_bits)
     heads = wp.empty(n, dtype=int, device=device)
     cluster_of = wp.empty(n, dtype=int, device=device)
-    wp.launch(mark_cluster_heads, dim=n, inputs=[keys, heads], device=device)
+    wp.launch(mark_cluster_heads, dim=n, inputs=[keys, shift, heads], device=device)
     wp.utils.array_scan(heads, cluster_of, inclusive=True)
     cluster_count = wp.clone(cluster_of[n - 1:n])
     cluster_first = wp.empty(cluster_capacity, dtype=int, device=device)
@@ -253,7 +258,7 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     capacity = radix_nodes + max(clusters - 2, 0)
     children = wp.empty((capacity, 2), dtype=int, device=device)
     node_parent = wp.full(capacity, NO_PARENT, dtype=int, device=device)
-    wp.launch(emit_hierarchy, dim=radix_nodes, inputs=[keys, n, max_leaf_size, CLUSTER_SHIFT, children, node_parent],
+    wp.launch(emit_hierarchy, dim=radix_nodes, inputs=[keys, n, max_leaf_size, shift, children, node_parent],
               device=device)
 
     # 4-5. SAH over the clusters, weighted by their sizes, grafted onto the cluster roots (one cluster: the

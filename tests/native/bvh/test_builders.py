@@ -241,6 +241,33 @@ def test_top_levels_by_the_level_loop_are_the_one_blocks(case, max_leaf_size, rn
         assert np.array_equal(getattr(one_block, name), getattr(looped.to_host(), name)), name
 
 
+@pytest.mark.parametrize("max_leaf_size", [1, 4])
+@pytest.mark.parametrize("cluster_bits", [1, 6, 12])
+@pytest.mark.parametrize("case", ["grid", "random_5000", "all_centroids_equal", "tiny_coordinates"])
+def test_hlbvh2_with_fewer_cluster_bits_builds_valid_trees(case, cluster_bits, max_leaf_size, rng):
+    """Fewer Morton bits per cluster: fewer, bigger clusters, the tree still valid and every primitive once;
+    the cluster count is the number of distinct code prefixes of that length."""
+    from native.bvh.hlbvh2 import MORTON_BITS, build_hlbvh2
+    from native.bvh.lbvh import sorted_morton_codes
+
+    positions, triangles = CASES[case](rng)
+    pos, tri, lo, hi, _ = build_on("cpu", positions, triangles)
+    report = []
+    tree = build_hlbvh2(lo, hi, max_leaf_size, report=report, cluster_bits=cluster_bits)
+    check_tree(tree.to_host(), *reference_bounds(positions, triangles))
+    prefixes = sorted_morton_codes(lo, hi)[0].numpy() >> (MORTON_BITS - cluster_bits)
+    assert report[0].clusters == len(np.unique(prefixes))
+
+
+def test_hlbvh2_cluster_bits_are_checked():
+    from native.bvh.hlbvh2 import build_hlbvh2
+
+    lo = wp.zeros(4, dtype=wp.vec3, device="cpu")
+    for bits in (0, 16):
+        with pytest.raises(ValueError, match="cluster_bits"):
+            build_hlbvh2(lo, lo, cluster_bits=bits)
+
+
 def test_work_queue_bottom_levels_need_one_primitive_leaves():
     lo = wp.zeros(4, dtype=wp.vec3, device="cpu")
     with pytest.raises(ValueError, match="queue"):
