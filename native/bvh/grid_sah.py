@@ -54,6 +54,7 @@ ONE_BLOCK_REFS = 1 << 15
 # they break even is for the GPU sweep to say (bench.sweep_small_tasks --one-block-sizes).
 ONE_BLOCK_AUTO_REFS = ONE_BLOCK_REFS
 ONE_BLOCK_THREADS = 256
+ONE_BLOCK_MAX_THREADS = 1024  # the kernel's launch bounds: registers kept low enough for a block this wide
 # Threads of the one-thread builder's launch per SM. Its bins are indexed by data (each thread its own bin),
 # so local-memory accesses do not coalesce: fewer threads whose 2.5 KB stay in L1 may beat full occupancy
 # that spills to L2. 2048 (every thread the SM can hold) until the GPU sweep (bench.sweep_small_tasks
@@ -579,7 +580,7 @@ def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp
     block_barrier()
 
 
-@wp.kernel
+@wp.kernel(launch_bounds=ONE_BLOCK_MAX_THREADS)
 def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                        ref_weight: wp.array(dtype=int), max_leaf_size: int, small_task_refs: int,
                        centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
@@ -587,8 +588,10 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
                        level_counts: wp.array(dtype=int), children: wp.array2d(dtype=int),
                        node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int), small: SmallTasks,
                        ref_count: wp.array(dtype=int)):
-    """The whole grid-SAH build of a few thousand references (HLBVH2's clusters) as one block of threads,
-    one launch: centroid bounds, cells, every level, the small nodes. Where the level loop spends a round of
+    """The grid-SAH levels over a few thousand references (HLBVH2's clusters) as one block of threads, one
+    launch: centroid bounds, cells, every level down to the small nodes, which ``build_small_subtrees``
+    then finishes over the whole GPU (in this kernel their thread-local scratch took it to 250 registers,
+    which kept the block at 256 threads: session 7's Nsight Compute). Where the level loop spends a round of
     launches per level on a handful of nodes, this spends four barriers. It fills ``children``,
     ``node_parent`` and ``level_counts`` itself (no memset launches); the order ends in ``level_a.order``.
     With ``ref_count`` ([1], on the device) only that many of the references exist (none of the arrays is
@@ -602,6 +605,7 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
         centroid_lo[0] = wp.vec3(BIG)
         centroid_hi[0] = wp.vec3(-BIG)
         level_a.order[0] = 0  # a one-reference "tree" (both slots of node 0 its leaf) reads a valid reference
+        small.count[0] = 0  # read by the small-node launch after this one, built or not
     for i in range(tid, children.shape[0], threads):  # as the level loop's fills: nodes never split read so
         children[i, 0] = -1
         children[i, 1] = -1
@@ -621,7 +625,6 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
     if tid == 0:
         level_counts[0] = 1
         node_counter[0] = 1
-        small.count[0] = 0
         level_a.node[0] = 0
         level_a.first[0] = 0
         level_a.last[0] = n - 1
@@ -644,14 +647,6 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
         for pos in range(tid, n, threads):
             level_a.order[pos] = level_b.order[pos]
             level_a.cell[pos] = level_b.cell[pos]
-        block_barrier()
-    refs, ref_cell, spill_refs, spill_cells = small_ref_scratch()
-    count, weight, b_lo, b_hi, left_cost = small_bin_scratch()
-    stack_node, stack_range, stack_lo, stack_hi = small_stack_scratch()
-    for t in range(tid, small.count[0], threads):
-        build_small_subtree(t, small, level_a.order, level_a.cell, ref_lo, ref_hi, ref_weight, max_leaf_size, children,
-                            node_parent, node_counter, refs, ref_cell, spill_refs, spill_cells, count, weight, b_lo,
-                            b_hi, left_cost, stack_node, stack_range, stack_lo, stack_hi)
 
 
 @dataclass
@@ -809,6 +804,12 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
               inputs=[threads, prim_lo, prim_hi, weights, max_leaf_size, small_task_refs, centroid_lo, centroid_hi,
                       level_a, level_b, bins, level_counts, children, node_parent, node_counter, small,
                       count if count is not None else wp.empty(0, dtype=int, device=device)])
+    # The small nodes (at most n / 2: two references or more each), one thread each over the whole GPU; the
+    # count stays on the device (a build of fewer than two references leaves it at zero).
+    small_threads = 1 if device.is_cpu else max(1, n // 2)
+    wp.launch(build_small_subtrees, dim=small_threads, device=device,
+              inputs=[small, small_threads, level_a.order, level_a.cell, prim_lo, prim_hi, weights, max_leaf_size,
+                      children, node_parent, node_counter])
     node_count = n - 1 if max_leaf_size == 1 or count is not None else int(node_counter.numpy()[0])
     temporary = buffer_bytes(centroid_lo, centroid_hi, small, level_counts, node_counter, level_b.order,
                              *struct_arrays(level_a, exclude=("order",)), *struct_arrays(level_b, exclude=("order",)),
