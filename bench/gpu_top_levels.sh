@@ -25,3 +25,8 @@ timeout "${SWEEP_SECONDS:-150}" python3 -m bench.sweep_small_tasks --device cuda
   --scenes "${SWEEP_SCENES:-dragon,grid12m}" --builders hlbvh2 --sizes 8,16,32 --one-block-threads 256,512,1024 \
   --cluster-bits 9,11,13 2>&1 | grep -v '^{' > "$out/sweep_table.txt"
 grep -v "^scene" "$out/sweep_table.txt" | awk '!seen[$0]++'
+if [ -d .variants/b7f ]; then  # the build before the small nodes left the block, same card, same run
+  echo "== before (7f7bd19 native)"
+  PYTHONPATH=".variants/b7f:$PYTHONPATH" timeout 60 python3 -m bench.sweep_small_tasks --device cuda --out /tmp/b7f \
+    --scenes dragon,grid12m --builders hlbvh2 --sizes 8 2>&1 | grep -v '^{' | grep -v "^scene" | awk '!seen[$0]++'
+fi
