@@ -13,17 +13,22 @@ timeout 70 python3 -m pytest tests/native/bvh/test_builders.py -q -m gpu -k at_s
   > "$out/gpu_tests_at_scale.log" 2>&1
 grep -E "passed|failed|assert|SAH|Error" "$out/gpu_tests_at_scale.log" | tail -6
 if command -v ncu > /dev/null; then
-  for options in "" "--option cluster_bits=11" "--option cluster_bits=9"; do
+  for options in "" "--option cluster_bits=11"; do
     timeout 60 ncu --profile-from-start off --metrics gpu__time_duration.sum --csv \
       python3 -m bench.ncu_build --scene dragon --builder hlbvh2 $options > /tmp/ncu.csv 2> /dev/null
     echo "== hlbvh2 dragon $options"
     python3 -m bench.ncu_table /tmp/ncu.csv | head -8
-    cp /tmp/ncu.csv "$out/ncu_hlbvh2${options// /_}.csv"
+    cp /tmp/ncu.csv "$out/ncu_hlbvh2${options//[ =-]/_}.csv"
   done
+  # Where the one block stalls, line by line (kept for reading, not printed).
+  timeout 90 ncu --profile-from-start off --kernel-name regex:build_in_one_block --section SourceCounters \
+    --section WarpStateStats --page source --print-source cuda --csv python3 -m bench.ncu_build --scene dragon \
+    --builder hlbvh2 --lineinfo > "$out/ncu_one_block_source.csv" 2> "$out/ncu_one_block_source.err"
+  wc -l "$out/ncu_one_block_source.csv" | head -1
 fi
 timeout "${SWEEP_SECONDS:-150}" python3 -m bench.sweep_small_tasks --device cuda --out "$out" \
-  --scenes "${SWEEP_SCENES:-dragon,grid12m}" --builders hlbvh2 --sizes 8,16,32 --one-block-threads 256,512,1024 \
-  --cluster-bits 9,11,13 2>&1 | grep -v '^{' > "$out/sweep_table.txt"
+  --scenes "${SWEEP_SCENES:-dragon,grid12m}" --builders hlbvh2 --sizes 2,4,8,16 --one-block-threads 256,512 \
+  --cluster-bits 11 2>&1 | grep -v '^{' > "$out/sweep_table.txt"
 grep -v "^scene" "$out/sweep_table.txt" | awk '!seen[$0]++'
 if [ -d .variants/b7f ]; then  # the build before the small nodes left the block, same card, same run
   echo "== before (7f7bd19 native)"

@@ -21,11 +21,14 @@ def main() -> None:
     parser.add_argument("--option", action="append", default=[],
                         help="name=int keyword for the builder, e.g. cluster_bits=9 or small_task_refs=16; "
                              "top_levels=level_loop is passed as a string")
+    parser.add_argument("--lineinfo", action="store_true",
+                        help="compile with line information, for ncu's source view (stalls per source line)")
     args = parser.parse_args()
     import numpy as np
     import warp as wp
 
     wp.config.quiet = True
+    wp.config.lineinfo = args.lineinfo
     from bench.bench_bvh import SCENES
     from native.bvh import triangle_bounds
     from native.bvh.grid_sah import build_grid_sah

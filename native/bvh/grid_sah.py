@@ -45,15 +45,16 @@ SMALL_TASK_REFS = 32
 CLUSTER_SMALL_TASK_REFS = 8
 TASK_BINS = 3 * MAX_BINS  # one node's bins: MAX_BINS per axis
 # Builds over at most this many references (HLBVH2's clusters: 2^15 at most) run as one block of
-# ONE_BLOCK_THREADS threads in one launch (``build_in_one_block``). 256 threads: a block of them launches
-# whatever registers the kernel takes (up to the 255 a thread may have), and a few thousand references
-# are a few dozen per thread and step.
+# ONE_BLOCK_THREADS threads in one launch (``build_in_one_block``), compiled for blocks of up to
+# ONE_BLOCK_MAX_THREADS. The block is latency-bound (Nsight Compute, session 7: 0.16 eligible warps per
+# scheduler at 256 threads), so the widest block wins: HLBVH2 on the dragon 3.94 ms wall with 1024
+# threads, 4.31 with 512, 5.49 with 256 (H100, same run).
 ONE_BLOCK_REFS = 1 << 15
 # Standalone builds of at most this many references take the one-block build by default (at most
 # ONE_BLOCK_REFS): one SM against the whole GPU's level loop, which costs a graph capture and launches; where
 # they break even is for the GPU sweep to say (bench.sweep_small_tasks --one-block-sizes).
 ONE_BLOCK_AUTO_REFS = ONE_BLOCK_REFS
-ONE_BLOCK_THREADS = 256
+ONE_BLOCK_THREADS = 1024
 ONE_BLOCK_MAX_THREADS = 1024  # the kernel's launch bounds: registers kept low enough for a block this wide
 # Threads of the one-thread builder's launch per SM. Its bins are indexed by data (each thread its own bin),
 # so local-memory accesses do not coalesce: fewer threads whose 2.5 KB stay in L1 may beat full occupancy
