@@ -31,7 +31,10 @@ timeout "${SWEEP_SECONDS:-150}" python3 -m bench.sweep_small_tasks --device cuda
   --cluster-bits 11 2>&1 | grep -v '^{' > "$out/sweep_table.txt"
 grep -v "^scene" "$out/sweep_table.txt" | awk '!seen[$0]++'
 if [ -d .variants/b7f ]; then  # the build before the small nodes left the block, same card, same run
+  # (run from inside the variant: ``python -m`` puts the working directory first on sys.path, so from the
+  # repository root ``native`` would be the working tree's whatever PYTHONPATH says)
   echo "== before (7f7bd19 native)"
-  PYTHONPATH=".variants/b7f:$PYTHONPATH" timeout 60 python3 -m bench.sweep_small_tasks --device cuda --out /tmp/b7f \
-    --scenes dragon,grid12m --builders hlbvh2 --sizes 8 2>&1 | grep -v '^{' | grep -v "^scene" | awk '!seen[$0]++'
+  (cd .variants/b7f && PYTHONPATH="$PYTHONPATH:$OLDPWD" timeout 60 python3 -m bench.sweep_small_tasks --device cuda \
+    --out /tmp/b7f --scenes dragon,grid12m --builders hlbvh2 --sizes 8 2>&1 | grep -v '^{' | grep -v "^scene" \
+    | awk '!seen[$0]++')
 fi
