@@ -32,6 +32,9 @@ def main() -> None:
     parser.add_argument("--cluster-bits", default="",
                         help="hlbvh2 only: also time it with clusters of this many Morton bits (the paper's 15), "
                              "top levels in one block and by the level loop, e.g. 9,11,13,15")
+    parser.add_argument("--sorted-node-refs", default="",
+                        help="also time each builder with small nodes of at most this many references swept "
+                             "sorted instead of binned (grid_sah.SORTED_NODE_REFS, 0: bins), e.g. 0,4,8")
     parser.add_argument("--out", default="out/bench")
     args = parser.parse_args()
     import numpy as np
@@ -70,6 +73,15 @@ def main() -> None:
                                  "sah": sah})
         import native.bvh.grid_sah as grid_sah
 
+        default_sorted = grid_sah.SORTED_NODE_REFS
+        for sorted_refs in (int(v) for v in args.sorted_node_refs.split(",") if v):
+            grid_sah.SORTED_NODE_REFS = sorted_refs
+            for builder in args.builders.split(","):
+                ms = 1e3 * timed(lambda: builds[builder](lo, hi), device)
+                sah = sah_cost(builds[builder](lo, hi).to_host())
+                record({"scene": scene, "builder": f"{builder}, small nodes of <= {sorted_refs} refs swept sorted",
+                        "small_task_refs": -1, "build_ms": ms, "sah": sah})
+        grid_sah.SORTED_NODE_REFS = default_sorted
         for bits in (int(b) for b in args.cluster_bits.split(",") if b):
             for top_levels in ("one_block", "level_loop"):
                 options = {"cluster_bits": bits, "top_levels": top_levels}

@@ -61,6 +61,13 @@ ONE_BLOCK_MAX_THREADS = 1024  # the kernel's launch bounds: registers kept low e
 # that spills to L2. 2048 (every thread the SM can hold) until the GPU sweep (bench.sweep_small_tasks
 # --small-threads) says otherwise.
 SMALL_BUILDER_THREADS_PER_SM = 2048
+# Small nodes of at most this many references take the sweep over their references sorted by bin
+# (``sweep_sorted_node``, the same splits bit for bit) instead of their bins; 0: bins everywhere. Read at
+# launch. On the CPU backend (this 2-core machine, noisy; runs paired in one process, BENCHMARKS.md):
+# grid_sah faster in 9 of 10 pairs, same trees. Not yet timed on a GPU (written after session 7's last
+# window): the first thing to time there (bench.sweep_small_tasks --sorted-node-refs 0,8).
+SORTED_NODE_REFS = 8
+SORTED_NODE_REFS_MAX = 8  # its scratch is the bins': positions and bins both in ``count`` (3 MAX_BINS slots)
 SMALL_STACK = SMALL_TASK_REFS // 2  # pending nodes of a small node: disjoint, of two references or more
 CELL_MASK = (1 << CELL_BITS) - 1
 
@@ -409,6 +416,73 @@ def small_stack_scratch():
 
 
 @wp.func
+def sweep_sorted_node(first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, refs: wp.array(dtype=int),
+                      ref_cell: wp.array(dtype=int), ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
+                      ref_weight: wp.array(dtype=int), count: wp.array(dtype=int), weight: wp.array(dtype=int),
+                      lo: wp.array(dtype=wp.vec3), hi: wp.array(dtype=wp.vec3), left_cost: wp.array(dtype=float)):
+    """The binned SAH sweep of a node of at most SORTED_NODE_REFS_MAX references, without bins: per axis
+    the references sorted by bin, the candidate planes only where the bin changes between neighbours. It
+    returns what ``sweep_axis`` over the node's bins returns, bit for bit: a plane between two occupied bins
+    splits the same references whichever empty bins lie between, the sweep keeps the highest of equal-cost
+    planes (it runs downwards and takes only a strictly lower cost), and unions and integer weights do not
+    depend on the order they are summed in. Where the bins cost a clear and a sweep of 3 x MAX_BINS slots
+    whatever the node's size, this costs a few operations per reference. Scratch: the bin builder's own
+    (``lo``, ``hi``: the references' boxes; ``weight``: theirs; ``count``: the sorted bins, then the sorted
+    positions from SORTED_NODE_REFS_MAX; ``left_cost``: per sorted position)."""
+    weighted = ref_weight.shape[0] > 0
+    total = last - first + 1
+    for i in range(total):
+        r = refs[first + i]
+        lo[i] = ref_lo[r]
+        hi[i] = ref_hi[r]
+        if weighted:
+            weight[i] = ref_weight[r]
+        else:
+            weight[i] = 1
+    best = float(BIG)
+    best_axis = int(-1)
+    best_bin = int(0)
+    best_left = int(total / 2)
+    for axis in range(3):
+        for i in range(total):  # insertion sort of the positions by bin (stable)
+            k = bin_of(cell_on_axis(ref_cell[first + i], axis), cl[axis], ch[axis])
+            j = i
+            while j > 0 and count[j - 1] > k:
+                count[j] = count[j - 1]
+                count[SORTED_NODE_REFS_MAX + j] = count[SORTED_NODE_REFS_MAX + j - 1]
+                j -= 1
+            count[j] = k
+            count[SORTED_NODE_REFS_MAX + j] = i
+        box_lo = wp.vec3(BIG)
+        box_hi = wp.vec3(-BIG)
+        w = int(0)
+        for s in range(total - 1):  # left of the plane after sorted position s
+            p = count[SORTED_NODE_REFS_MAX + s]
+            box_lo = wp.min(box_lo, lo[p])
+            box_hi = wp.max(box_hi, hi[p])
+            w += weight[p]
+            left_cost[s] = half_area(box_lo, box_hi) * float(w)
+        box_lo = wp.vec3(BIG)
+        box_hi = wp.vec3(-BIG)
+        w = int(0)
+        s = int(total - 1)
+        while s > 0:  # right of the plane before sorted position s, highest first, as the bins' sweep
+            p = count[SORTED_NODE_REFS_MAX + s]
+            box_lo = wp.min(box_lo, lo[p])
+            box_hi = wp.max(box_hi, hi[p])
+            w += weight[p]
+            if count[s] != count[s - 1]:
+                cost = left_cost[s - 1] + half_area(box_lo, box_hi) * float(w)
+                if cost < best:
+                    best = cost
+                    best_axis = axis
+                    best_bin = count[s] - 1
+                    best_left = s
+            s -= 1
+    return best_axis, best_bin, best_left
+
+
+@wp.func
 def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
                         ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                         ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
@@ -417,7 +491,7 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
                         spill_cells: wp.array(dtype=int), count: wp.array(dtype=int), weight: wp.array(dtype=int),
                         lo: wp.array(dtype=wp.vec3), hi: wp.array(dtype=wp.vec3), left_cost: wp.array(dtype=float),
                         stack_node: wp.array(dtype=int), stack_range: wp.array(dtype=int),
-                        stack_lo: wp.array(dtype=int), stack_hi: wp.array(dtype=int)):
+                        stack_lo: wp.array(dtype=int), stack_hi: wp.array(dtype=int), sorted_refs: int):
     """Small node t by one thread, depth first, with the levels' bins, sweep and stable partition (the same
     tree). Its references, bins and stack live in the thread's own (local) memory, kept small because a
     GPU thread's local memory is only as fast as the L1 that holds it: cells packed in one int, a stack of
@@ -444,39 +518,43 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
         cl = unpack_cell(stack_lo[sp])
         ch = unpack_cell(stack_hi[sp])
         total = last - first + 1
-        best = float(BIG)
         best_axis = int(-1)
         best_bin = int(0)
         best_left = int(total / 2)
-        for axis in range(3):  # only the bins this node has (the sweep reads no others)
-            for b in range(wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)):
-                k = axis * MAX_BINS + b
-                count[k] = 0
-                if weighted:
-                    weight[k] = 0
-                lo[k] = wp.vec3(BIG)
-                hi[k] = wp.vec3(-BIG)
-        for i in range(first, last + 1):
-            r = refs[i]
-            r_lo = ref_lo[r]
-            r_hi = ref_hi[r]
+        if total <= sorted_refs:
+            best_axis, best_bin, best_left = sweep_sorted_node(first, last, cl, ch, refs, ref_cell, ref_lo, ref_hi,
+                                                               ref_weight, count, weight, lo, hi, left_cost)
+        else:
+            best = float(BIG)
+            for axis in range(3):  # only the bins this node has (the sweep reads no others)
+                for b in range(wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)):
+                    k = axis * MAX_BINS + b
+                    count[k] = 0
+                    if weighted:
+                        weight[k] = 0
+                    lo[k] = wp.vec3(BIG)
+                    hi[k] = wp.vec3(-BIG)
+            for i in range(first, last + 1):
+                r = refs[i]
+                r_lo = ref_lo[r]
+                r_hi = ref_hi[r]
+                for axis in range(3):
+                    k = axis * MAX_BINS + bin_of(cell_on_axis(ref_cell[i], axis), cl[axis], ch[axis])
+                    count[k] = count[k] + 1
+                    if weighted:  # unweighted, the count is the weight: a quarter fewer scattered accesses
+                        weight[k] = weight[k] + ref_weight[r]
+                    lo[k] = wp.min(lo[k], r_lo)
+                    hi[k] = wp.max(hi[k], r_hi)
             for axis in range(3):
-                k = axis * MAX_BINS + bin_of(cell_on_axis(ref_cell[i], axis), cl[axis], ch[axis])
-                count[k] = count[k] + 1
-                if weighted:  # unweighted, the count is the weight: a quarter fewer scattered accesses
-                    weight[k] = weight[k] + ref_weight[r]
-                lo[k] = wp.min(lo[k], r_lo)
-                hi[k] = wp.max(hi[k], r_hi)
-        for axis in range(3):
-            bins = wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)
-            if weighted:
-                best, best_axis, best_bin, best_left = sweep_axis(axis * MAX_BINS, bins, total, count, weight, lo,
-                                                                  hi, left_cost, axis, best, best_axis, best_bin,
-                                                                  best_left)
-            else:
-                best, best_axis, best_bin, best_left = sweep_axis(axis * MAX_BINS, bins, total, count, count, lo,
-                                                                  hi, left_cost, axis, best, best_axis, best_bin,
-                                                                  best_left)
+                bins = wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)
+                if weighted:
+                    best, best_axis, best_bin, best_left = sweep_axis(axis * MAX_BINS, bins, total, count, weight, lo,
+                                                                      hi, left_cost, axis, best, best_axis, best_bin,
+                                                                      best_left)
+                else:
+                    best, best_axis, best_bin, best_left = sweep_axis(axis * MAX_BINS, bins, total, count, count, lo,
+                                                                      hi, left_cost, axis, best, best_axis, best_bin,
+                                                                      best_left)
         if best_axis >= 0:  # stable partition, as the levels' cursors do: left in place, right spilled
             w = first
             spilled = int(0)
@@ -512,14 +590,14 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
 def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
                          ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                          ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
-                         node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int)):
+                         node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int), sorted_refs: int):
     refs, ref_cell, spill_refs, spill_cells = small_ref_scratch()
     count, weight, lo, hi, left_cost = small_bin_scratch()
     stack_node, stack_range, stack_lo, stack_hi = small_stack_scratch()
     for t in range(wp.tid(), small.count[0], threads):
         build_small_subtree(t, small, order, cell_at, ref_lo, ref_hi, ref_weight, max_leaf_size, children, node_parent,
                             node_counter, refs, ref_cell, spill_refs, spill_cells, count, weight, lo, hi, left_cost,
-                            stack_node, stack_range, stack_lo, stack_hi)
+                            stack_node, stack_range, stack_lo, stack_hi, sorted_refs)
 
 
 @wp.struct
@@ -760,7 +838,7 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     small_threads = threads if device.is_cpu else min(threads, device.sm_count * SMALL_BUILDER_THREADS_PER_SM)
     wp.launch(build_small_subtrees, dim=small_threads, device=device,
               inputs=[small, small_threads, final_order, tasks[0].cell, prim_lo, prim_hi, weights, max_leaf_size,
-                      children, node_parent, node_counter])
+                      children, node_parent, node_counter, _sorted_node_refs()])
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
     node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
     if n > MAX_LEVELS:
@@ -810,7 +888,7 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
     small_threads = 1 if device.is_cpu else max(1, n // 2)
     wp.launch(build_small_subtrees, dim=small_threads, device=device,
               inputs=[small, small_threads, level_a.order, level_a.cell, prim_lo, prim_hi, weights, max_leaf_size,
-                      children, node_parent, node_counter])
+                      children, node_parent, node_counter, _sorted_node_refs()])
     node_count = n - 1 if max_leaf_size == 1 or count is not None else int(node_counter.numpy()[0])
     temporary = buffer_bytes(centroid_lo, centroid_hi, small, level_counts, node_counter, level_b.order,
                              *struct_arrays(level_a, exclude=("order",)), *struct_arrays(level_b, exclude=("order",)),
@@ -819,6 +897,12 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
         children = wp.clone(children[:node_count])
         node_parent = wp.clone(node_parent[:node_count])
     return GridSahHierarchy(children, level_a.order, node_parent, node_count, temporary)
+
+
+def _sorted_node_refs() -> int:
+    if not 0 <= SORTED_NODE_REFS <= SORTED_NODE_REFS_MAX:
+        raise ValueError(f"grid SAH: SORTED_NODE_REFS {SORTED_NODE_REFS} must be in 0..{SORTED_NODE_REFS_MAX}")
+    return SORTED_NODE_REFS
 
 
 def level_task_capacity(n: int, small_task_refs: int) -> int:

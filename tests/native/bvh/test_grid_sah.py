@@ -68,6 +68,51 @@ def test_one_thread_subtrees_split_as_the_levels_do(weighted, monkeypatch):
 
 
 @pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize("max_leaf_size,small_task_refs", [(1, 32), (1, 8), (4, 32)])
+@pytest.mark.parametrize("scene", ["grid", "equal_centroids", "far_away", "clumps"])
+def test_sorted_small_node_sweep_splits_as_the_bins_do(weighted, max_leaf_size, small_task_refs, scene,
+                                                       monkeypatch):
+    """Small nodes of a few references swept over their references sorted by bin (``sweep_sorted_node``)
+    against their bins: the same plane every time (the highest of equal-cost ones), so the same tree node
+    for node. "clumps": many references per grid cell and per bin, where equal-cost planes and empty bins
+    between occupied ones are the rule."""
+    import native.bvh.grid_sah as grid_sah
+
+    rng = np.random.default_rng(4)
+    positions, triangles = {
+        "grid": lambda: displaced_grid(30),
+        "equal_centroids": lambda: (np.tile(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), (300, 1)),
+                                    np.arange(900, dtype=np.uint32).reshape(300, 3)),
+        "far_away": lambda: slanted_strips(600, offset=1.0e6),
+        "clumps": lambda: (np.repeat(np.floor(rng.random((1500, 3)) * 6) / 6, 3, axis=0).astype(np.float32)
+                           + (0.01 * rng.random((4500, 3))).astype(np.float32),
+                           np.arange(4500, dtype=np.uint32).reshape(1500, 3)),
+    }[scene]()
+    pos, tri = arrays("cpu", positions, triangles)
+    lo, hi = triangle_bounds(pos, tri)
+    weights = None
+    if weighted:
+        weights = wp.array(np.random.default_rng(2).integers(1, 50, lo.shape[0]).astype(np.int32), device="cpu")
+    trees = []
+    for sorted_refs in (0, grid_sah.SORTED_NODE_REFS_MAX):
+        monkeypatch.setattr(grid_sah, "SORTED_NODE_REFS", sorted_refs)
+        trees.append(grid_sah_hierarchy(lo, hi, max_leaf_size, weights, small_task_refs, one_block=False))
+    bins, swept = trees
+    assert swept.node_count == bins.node_count
+    for name in ("children", "prim_order", "node_parent"):
+        assert np.array_equal(getattr(swept, name).numpy(), getattr(bins, name).numpy()), name
+
+
+def test_sorted_small_node_limit_is_checked(monkeypatch):
+    import native.bvh.grid_sah as grid_sah
+
+    monkeypatch.setattr(grid_sah, "SORTED_NODE_REFS", grid_sah.SORTED_NODE_REFS_MAX + 1)
+    lo = wp.array(np.random.default_rng(0).random((100, 3)).astype(np.float32), dtype=wp.vec3, device="cpu")
+    with pytest.raises(ValueError, match="SORTED_NODE_REFS"):
+        build_grid_sah(lo, lo)
+
+
+@pytest.mark.parametrize("weighted", [False, True])
 @pytest.mark.parametrize("max_leaf_size,small_task_refs", [(1, 32), (1, 8), (1, 1), (4, 32)])
 @pytest.mark.parametrize("scene", ["grid", "equal_centroids", "far_away"])
 def test_one_block_build_is_the_level_loop_in_one_launch(weighted, max_leaf_size, small_task_refs, scene):
