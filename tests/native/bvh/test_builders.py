@@ -316,13 +316,17 @@ def test_one_primitive_leaf_builds_read_nothing_back(device, builder, rng, monke
 @pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2_queue", "grid_sah"])
 def test_gpu_builds_at_scale_match_the_cpu(builder):
     """Hundreds of thousands of threads racing up the climb (and through the one-block top levels): a race in
-    the arrival protocol shows at this scale, not in the small cases. The GPU tree must be valid in float64
-    and cost what the CPU's tree of the same mesh costs."""
+    the arrival protocol shows at this scale, not in the small cases. The GPU tree must be valid in float64,
+    two GPU builds must cost the same (their splits are decided by integer atomics and exact unions: only
+    the numbering of nodes may differ), and both what the CPU's tree of the same mesh costs."""
     positions, triangles = displaced_grid(390)  # 302,642 triangles
     *_, gpu_tree = build_on("cuda:0", positions, triangles, builder)
+    *_, again = build_on("cuda:0", positions, triangles, builder)
     check_tree(gpu_tree.to_host(), *reference_bounds(positions, triangles))
+    gpu, gpu_again = sah_cost(gpu_tree.to_host()), sah_cost(again.to_host())
+    assert gpu_again == pytest.approx(gpu, rel=1e-6), f"SAH of two GPU builds {gpu:.6f} and {gpu_again:.6f}"
     if not wp.is_cpu_available():  # the GPU machine's Warp has no CPU compiler (session 7's finding)
-        pytest.skip("the tree is valid in float64; Warp cannot compile for the CPU here to compare its SAH")
+        pytest.skip("valid in float64 and the same SAH twice; Warp cannot compile for the CPU here to compare")
     *_, cpu_tree = build_on("cpu", positions, triangles, builder)
-    gpu, cpu = sah_cost(gpu_tree.to_host()), sah_cost(cpu_tree.to_host())
+    cpu = sah_cost(cpu_tree.to_host())
     assert gpu == pytest.approx(cpu, rel=1e-4), f"SAH on the GPU {gpu:.6f}, on the CPU {cpu:.6f}"
