@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One short GPU window for HLBVH2's top levels (after both staging calls of docs/GPU.md): the at-scale GPU
-# test, the top-level sweep (hand-over sizes, block widths, cluster bits, one block against the level loop),
+# test, the one block's phases by its own clock, the top-level sweep (hand-over sizes, block widths, cluster bits, one block against the level loop),
 # and, where Nsight Compute exists, every kernel of one warm HLBVH2 build with its GPU time.
 #   bash bench/gpu_top_levels.sh         (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md)
 set -u
@@ -12,6 +12,11 @@ git log --oneline -1 2>/dev/null
 timeout 70 python3 -m pytest tests/native/bvh/test_builders.py -q -m gpu -k at_scale -rs --tb=short -p no:warnings \
   > "$out/gpu_tests_at_scale.log" 2>&1
 grep -E "passed|failed|assert|SAH|Error" "$out/gpu_tests_at_scale.log" | tail -6
+# The one block's cycles phase by phase (its own clock after each barrier), paper's and 11-bit clusters.
+for options in "" "--option cluster_bits=11"; do
+  timeout 60 python3 -m bench.one_block_phases --scenes dragon,grid12m $options --out "$out/phases${options//[ =-]/_}" \
+    2>&1 | tail -17
+done
 if command -v ncu > /dev/null; then
   for options in "" "--option cluster_bits=11"; do
     timeout 60 ncu --profile-from-start off --metrics gpu__time_duration.sum --csv \

@@ -27,6 +27,18 @@ def count_leading_zeros(x: int) -> int:
 
 
 @wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return (wp::int64)clock64();
+#else
+return 0;
+#endif
+""")
+def device_clock() -> wp.int64:
+    """The SM's cycle counter (0 on the CPU backend): for timing phases of a one-block kernel from inside."""
+    ...
+
+
+@wp.func_native("""
 union { float f; int i; } u; u.f = x; return u.i;
 """)
 def float_as_int(x: float) -> int:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..intrinsics import aggregated_grow_box, aggregated_increment, block_barrier
+from ..intrinsics import aggregated_grow_box, aggregated_increment, block_barrier, device_clock
 from .level_loop import LEVEL, LevelLoop
 from .layout import NO_PARENT, Bvh2, buffer_bytes, check_build_inputs, encode_leaf, half_area, struct_arrays
 from .lbvh import build_lbvh, centroid_bounds
@@ -67,6 +67,14 @@ SMALL_BUILDER_THREADS_PER_SM = 2048
 # grid_sah faster in 9 of 10 pairs, same trees. Not yet timed on a GPU (written after session 7's last
 # window): the first thing to time there (bench.sweep_small_tasks --sorted-node-refs 0,8).
 SORTED_NODE_REFS = 8
+# Profiling only (bench.one_block_phases): an int64 [ONE_BLOCK_PHASES] array on the build's device into
+# which every one-block build adds its cycles per phase and its level count; None in every other build.
+ONE_BLOCK_PHASE_CYCLES = None
+(PHASE_FILLS, PHASE_CENTROID_BOUNDS, PHASE_CELLS, PHASE_CLEAR_BINS, PHASE_BIN, PHASE_CHOOSE_SPLITS, PHASE_PARTITION,
+ PHASE_LEVELS) = range(8)
+ONE_BLOCK_PHASES = 8
+ONE_BLOCK_PHASE_NAMES = ("fills", "centroid bounds", "cells", "clear bins", "bin references", "choose splits",
+                         "partition", "levels (a count)")
 SORTED_NODE_REFS_MAX = 8  # its scratch is the bins': positions and bins both in ``count`` (3 MAX_BINS slots)
 SMALL_STACK = SMALL_TASK_REFS // 2  # pending nodes of a small node: disjoint, of two references or more
 CELL_MASK = (1 << CELL_BITS) - 1
@@ -630,33 +638,51 @@ class LevelBins:
 
 
 @wp.func
+def mark_phase(phase_cycles: wp.array(dtype=wp.int64), tid: int, phase: int, since: wp.int64) -> wp.int64:
+    """Add the cycles since ``since`` to ``phase`` (thread 0, right after a barrier: the whole block's time
+    in that phase) and return the clock; nothing when ``phase_cycles`` is empty (every build but a
+    profiling one: ``ONE_BLOCK_PHASE_CYCLES``)."""
+    if phase_cycles.shape[0] == 0 or tid != 0:
+        return since
+    now = device_clock()
+    phase_cycles[phase] = phase_cycles[phase] + (now - since)
+    return now
+
+
+@wp.func
 def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp.array(dtype=int), cur: TaskLevel,
                     nxt: TaskLevel, bins: LevelBins, ref_lo: wp.array(dtype=wp.vec3),
                     ref_hi: wp.array(dtype=wp.vec3), ref_weight: wp.array(dtype=int), max_leaf_size: int,
                     children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                    node_counter: wp.array(dtype=int), small: SmallTasks, small_task_refs: int):
+                    node_counter: wp.array(dtype=int), small: SmallTasks, small_task_refs: int,
+                    phase_cycles: wp.array(dtype=wp.int64), since: wp.int64) -> wp.int64:
     """One level's round (clear bins, bin, choose splits, partition into ``nxt``) by the block's threads,
-    with a barrier after each step: the four launches of the level loop, in one launch."""
+    with a barrier after each step: the four launches of the level loop, in one launch. Returns the clock
+    of its end for ``mark_phase``."""
     tasks = level_counts[level]
     for i in range(tid, tasks * 3 * MAX_BINS, threads):
         clear_bin(i, bins.count, bins.weight, bins.lo, bins.hi)
     block_barrier()
+    since = mark_phase(phase_cycles, tid, PHASE_CLEAR_BINS, since)
     for pos in range(tid, n, threads):
         t = cur.task[pos]
         if t != NO_TASK:
             bin_reference(t, cur.order[pos], cur.cell[pos], ref_lo, ref_hi, cur.cell_lo[t], cur.cell_hi[t], ref_weight,
                           bins.count, bins.weight, bins.lo, bins.hi)
     block_barrier()
+    since = mark_phase(phase_cycles, tid, PHASE_BIN, since)
     for t in range(tid, tasks, threads):
         choose_split(t, cur.node, cur.first, cur.last, cur.cell_lo, cur.cell_hi, bins.count, bins.weight, bins.lo,
                      bins.hi, bins.left_cost, max_leaf_size, children, node_parent, node_counter, cur.split_axis,
                      cur.split_bin, cur.split_left, cur.child_task, cur.cursor, level_counts, level + 1, nxt.node,
                      nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs)
     block_barrier()
+    since = mark_phase(phase_cycles, tid, PHASE_CHOOSE_SPLITS, since)
     for pos in range(tid, n, threads):
         partition_reference(pos, cur.task, cur.order, cur.cell, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
                             cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.task, nxt.order, nxt.cell)
     block_barrier()
+    return mark_phase(phase_cycles, tid, PHASE_PARTITION, since)
 
 
 @wp.kernel(launch_bounds=ONE_BLOCK_MAX_THREADS)
@@ -666,7 +692,7 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
                        level_a: TaskLevel, level_b: TaskLevel, bins: LevelBins,
                        level_counts: wp.array(dtype=int), children: wp.array2d(dtype=int),
                        node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int), small: SmallTasks,
-                       ref_count: wp.array(dtype=int)):
+                       ref_count: wp.array(dtype=int), phase_cycles: wp.array(dtype=wp.int64)):
     """The grid-SAH levels over a few thousand references (HLBVH2's clusters) as one block of threads, one
     launch: centroid bounds, cells, every level down to the small nodes, which ``build_small_subtrees``
     then finishes over the whole GPU (in this kernel their thread-local scratch took it to 250 registers,
@@ -675,8 +701,10 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
     ``node_parent`` and ``level_counts`` itself (no memset launches); the order ends in ``level_a.order``.
     With ``ref_count`` ([1], on the device) only that many of the references exist (none of the arrays is
     read beyond it), and fewer than two build nothing: node 0 then holds the one reference's leaf twice, as a
-    one-primitive tree does."""
+    one-primitive tree does. ``phase_cycles`` (int64 [ONE_BLOCK_PHASES] or empty) accumulates the block's
+    cycles per phase (the PHASE_* slots) and the levels it ran."""
     tid = wp.tid()
+    since = device_clock()
     n = ref_lo.shape[0]
     if ref_count.shape[0] > 0:
         n = ref_count[0]
@@ -692,6 +720,7 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
     for i in range(tid, level_counts.shape[0], threads):
         level_counts[i] = 0
     block_barrier()
+    since = mark_phase(phase_cycles, tid, PHASE_FILLS, since)
     if n < 2:
         return
     lo = wp.vec3(BIG)
@@ -710,22 +739,28 @@ def build_in_one_block(threads: int, ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp
         level_a.cell_lo[0] = wp.vec3i(0, 0, 0)
         level_a.cell_hi[0] = wp.vec3i(GRID_CELLS - 1, GRID_CELLS - 1, GRID_CELLS - 1)
     block_barrier()
+    since = mark_phase(phase_cycles, tid, PHASE_CENTROID_BOUNDS, since)
     for i in range(tid, n, threads):
         assign_cell(i, ref_lo, ref_hi, centroid_lo[0], centroid_hi[0], level_a.cell, level_a.order, level_a.task)
     block_barrier()
+    since = mark_phase(phase_cycles, tid, PHASE_CELLS, since)
     level = int(0)
     while level_counts[level] > 0:  # the same value in every thread: written before the last barrier
         if level % 2 == 0:
-            one_block_level(tid, threads, n, level, level_counts, level_a, level_b, bins, ref_lo, ref_hi,
-                            ref_weight, max_leaf_size, children, node_parent, node_counter, small, small_task_refs)
+            since = one_block_level(tid, threads, n, level, level_counts, level_a, level_b, bins, ref_lo, ref_hi,
+                                    ref_weight, max_leaf_size, children, node_parent, node_counter, small,
+                                    small_task_refs, phase_cycles, since)
         else:
-            one_block_level(tid, threads, n, level, level_counts, level_b, level_a, bins, ref_lo, ref_hi,
-                            ref_weight, max_leaf_size, children, node_parent, node_counter, small, small_task_refs)
+            since = one_block_level(tid, threads, n, level, level_counts, level_b, level_a, bins, ref_lo, ref_hi,
+                                    ref_weight, max_leaf_size, children, node_parent, node_counter, small,
+                                    small_task_refs, phase_cycles, since)
         level += 1
     if level % 2 == 1:  # the last round wrote buffer b
         for pos in range(tid, n, threads):
             level_a.order[pos] = level_b.order[pos]
             level_a.cell[pos] = level_b.cell[pos]
+    if phase_cycles.shape[0] > 0 and tid == 0:
+        phase_cycles[PHASE_LEVELS] = phase_cycles[PHASE_LEVELS] + wp.int64(level)
 
 
 @dataclass
@@ -882,7 +917,9 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
     wp.launch(build_in_one_block, dim=threads, block_dim=threads, device=device,
               inputs=[threads, prim_lo, prim_hi, weights, max_leaf_size, small_task_refs, centroid_lo, centroid_hi,
                       level_a, level_b, bins, level_counts, children, node_parent, node_counter, small,
-                      count if count is not None else wp.empty(0, dtype=int, device=device)])
+                      count if count is not None else wp.empty(0, dtype=int, device=device),
+                      ONE_BLOCK_PHASE_CYCLES if ONE_BLOCK_PHASE_CYCLES is not None
+                      else wp.empty(0, dtype=wp.int64, device=device)])
     # The small nodes (at most n / 2: two references or more each), one thread each over the whole GPU; the
     # count stays on the device (a build of fewer than two references leaves it at zero).
     small_threads = 1 if device.is_cpu else max(1, n // 2)

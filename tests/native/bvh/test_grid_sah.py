@@ -103,6 +103,26 @@ def test_sorted_small_node_sweep_splits_as_the_bins_do(weighted, max_leaf_size, 
         assert np.array_equal(getattr(swept, name).numpy(), getattr(bins, name).numpy()), name
 
 
+def test_one_block_phase_clock_changes_nothing_and_counts_the_levels(monkeypatch):
+    """The profiling hook (``ONE_BLOCK_PHASE_CYCLES``) leaves the tree as it is and adds each build's level
+    count (the clock itself reads 0 on the CPU backend); unset, builds pass an empty array."""
+    import native.bvh.grid_sah as grid_sah
+
+    positions, triangles = displaced_grid(30)
+    pos, tri = arrays("cpu", positions, triangles)
+    lo, hi = triangle_bounds(pos, tri)
+    plain = grid_sah_hierarchy(lo, hi, small_task_refs=8, one_block=True)
+    cycles = wp.zeros(grid_sah.ONE_BLOCK_PHASES, dtype=wp.int64, device="cpu")
+    monkeypatch.setattr(grid_sah, "ONE_BLOCK_PHASE_CYCLES", cycles)
+    timed = [grid_sah_hierarchy(lo, hi, small_task_refs=8, one_block=True) for _ in range(2)]
+    for tree in timed:
+        for name in ("children", "prim_order", "node_parent"):
+            assert np.array_equal(getattr(tree, name).numpy(), getattr(plain, name).numpy()), name
+    levels = int(cycles.numpy()[grid_sah.PHASE_LEVELS])
+    n = lo.shape[0]
+    assert levels % 2 == 0 and np.log2(n / 9) <= levels / 2 < n  # two builds' worth, at least a balanced depth
+
+
 def test_sorted_small_node_limit_is_checked(monkeypatch):
     import native.bvh.grid_sah as grid_sah
 
