@@ -35,6 +35,9 @@ timeout "${SWEEP_SECONDS:-150}" python3 -m bench.sweep_small_tasks --device cuda
   --scenes "${SWEEP_SCENES:-dragon,grid12m}" --builders hlbvh2 --sizes 2,4,8,16 --one-block-threads 256,512 \
   --cluster-bits 11 2>&1 | grep -v '^{' > "$out/sweep_table.txt"
 grep -v "^scene" "$out/sweep_table.txt" | awk '!seen[$0]++'
+# The one block's axes swept in three threads against one (grid_sah.PARALLEL_AXIS_SWEEPS), alternated.
+timeout 60 python3 -m bench.sweep_small_tasks --device cuda --out "$out/axes" --scenes dragon,grid12m \
+  --builders hlbvh2 --sizes 8 --parallel-axes 0,1,0,1 2>&1 | grep "axes swept" | awk '!seen[$0]++'
 # Small nodes swept sorted against their bins (grid_sah.SORTED_NODE_REFS, written after session 7's window).
 timeout 120 python3 -m bench.sweep_small_tasks --device cuda --out "$out/sorted" --scenes dragon,grid12m \
   --builders hlbvh2,grid_sah --sizes 8 --sorted-node-refs 0,8,0,8 2>&1 | grep "swept sorted" | awk '!seen[$0]++'

@@ -35,6 +35,9 @@ def main() -> None:
     parser.add_argument("--sorted-node-refs", default="",
                         help="also time each builder with small nodes of at most this many references swept "
                              "sorted instead of binned (grid_sah.SORTED_NODE_REFS, 0: bins), e.g. 0,4,8")
+    parser.add_argument("--parallel-axes", default="",
+                        help="hlbvh2 only: also time it with the one block sweeping each node's axes in three "
+                             "threads or in one (grid_sah.PARALLEL_AXIS_SWEEPS), e.g. 0,1,0,1")
     parser.add_argument("--out", default="out/bench")
     args = parser.parse_args()
     import numpy as np
@@ -82,6 +85,15 @@ def main() -> None:
                 record({"scene": scene, "builder": f"{builder}, small nodes of <= {sorted_refs} refs swept sorted",
                         "small_task_refs": -1, "build_ms": ms, "sah": sah})
         grid_sah.SORTED_NODE_REFS = default_sorted
+        default_parallel = grid_sah.PARALLEL_AXIS_SWEEPS
+        for parallel in (bool(int(v)) for v in args.parallel_axes.split(",") if v):
+            grid_sah.PARALLEL_AXIS_SWEEPS = parallel
+            ms = 1e3 * timed(lambda: build_hlbvh2(lo, hi), device)
+            sah = sah_cost(build_hlbvh2(lo, hi).to_host())
+            record({"scene": scene, "builder": "hlbvh2, top-level axes swept " + ("in parallel" if parallel else
+                                                                                   "in turn"),
+                    "small_task_refs": grid_sah.CLUSTER_SMALL_TASK_REFS, "build_ms": ms, "sah": sah})
+        grid_sah.PARALLEL_AXIS_SWEEPS = default_parallel
         for bits in (int(b) for b in args.cluster_bits.split(",") if b):
             for top_levels in ("one_block", "level_loop"):
                 options = {"cluster_bits": bits, "top_levels": top_levels}

@@ -67,6 +67,10 @@ SMALL_BUILDER_THREADS_PER_SM = 2048
 # grid_sah faster in 9 of 10 pairs, same trees. Not yet timed on a GPU (written after session 7's last
 # window): the first thing to time there (bench.sweep_small_tasks --sorted-node-refs 0,8).
 SORTED_NODE_REFS = 8
+# The one block's levels sweep each node's three axes in three threads (``sweep_task_axis``), not one after
+# another in one: the same splits (CPU test). Read at launch. Off until the GPU says (the one-block phases'
+# "choose splits" share, bench.sweep_small_tasks --parallel-axes 0,1): written after session 7's last window.
+PARALLEL_AXIS_SWEEPS = False
 # Profiling only (bench.one_block_phases): an int64 [ONE_BLOCK_PHASES] array on the build's device into
 # which every one-block build adds its cycles per phase and its level count; None in every other build.
 ONE_BLOCK_PHASE_CYCLES = None
@@ -272,6 +276,29 @@ def link_child(node: int, side: int, c_first: int, size: int, max_leaf_size: int
 
 
 @wp.func
+def sweep_task_axis(k: int, task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
+                    task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                    bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+                    bin_hi: wp.array(dtype=wp.vec3), left_cost: wp.array(dtype=float), axis_cost: wp.array(dtype=float),
+                    axis_bin: wp.array(dtype=int), axis_left: wp.array(dtype=int)):
+    """One axis of one task's sweep (k = 3 task + axis), for the one block's levels: three threads per node
+    instead of one walking its three axes in turn. Its best (cost BIG when no plane of this axis separates the
+    references) goes to slot k for ``choose_split`` to combine."""
+    t = k / 3
+    axis = k - 3 * t
+    first = task_first[t]
+    total = task_last[t] - first + 1
+    cl = task_cell_lo[t]
+    ch = task_cell_hi[t]
+    best, best_axis, best_bin, best_left = sweep_axis(
+        (t * 3 + axis) * MAX_BINS, wp.min(ch[axis] - cl[axis] + 1, MAX_BINS), total, bin_count, bin_weight, bin_lo,
+        bin_hi, left_cost, axis, float(BIG), int(-1), int(0), int(total / 2))
+    axis_cost[k] = best
+    axis_bin[k] = best_bin
+    axis_left[k] = best_left
+
+
+@wp.func
 def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
                   task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
                   bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
@@ -283,17 +310,32 @@ def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dt
                   cursor: wp.array(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
                   next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
-                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks, small_task_refs: int):
+                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks, small_task_refs: int,
+                  axis_cost: wp.array(dtype=float), axis_bin: wp.array(dtype=int), axis_left: wp.array(dtype=int)):
     """SAH sweep over one node's bins; writes its split, its children and the next level's tasks (children
-    of at most ``small_task_refs`` references go to ``small`` instead, built later by one thread each)."""
+    of at most ``small_task_refs`` references go to ``small`` instead, built later by one thread each).
+    With ``axis_cost`` (not empty) the three axes were swept already, one thread each (``sweep_task_axis``):
+    their bests are combined as ``sweep_bins`` would have found them."""
     cursor[2 * t] = 0
     cursor[2 * t + 1] = 0
     first = task_first[t]
     last = task_last[t]
     cl = task_cell_lo[t]
     ch = task_cell_hi[t]
-    best_axis, best_bin, best_left = sweep_bins(t, first, last, cl, ch, bin_count, bin_weight, bin_lo, bin_hi,
-                                                left_cost)
+    best_axis = int(-1)
+    best_bin = int(0)
+    best_left = int((last - first + 1) / 2)
+    if axis_cost.shape[0] > 0:
+        best = float(BIG)
+        for axis in range(3):  # in axis order, a later one only when strictly cheaper: sweep_bins' ties
+            if axis_cost[3 * t + axis] < best:
+                best = axis_cost[3 * t + axis]
+                best_axis = axis
+                best_bin = axis_bin[3 * t + axis]
+                best_left = axis_left[3 * t + axis]
+    else:
+        best_axis, best_bin, best_left = sweep_bins(t, first, last, cl, ch, bin_count, bin_weight, bin_lo, bin_hi,
+                                                    left_cost)
     split_axis[t] = best_axis
     split_bin[t] = best_bin
     split_left[t] = best_left
@@ -339,14 +381,15 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
                   split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
                   cursor: wp.array(dtype=int), next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
                   next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
-                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks, small_task_refs: int):
+                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks, small_task_refs: int,
+                  axis_cost: wp.array(dtype=float), axis_bin: wp.array(dtype=int), axis_left: wp.array(dtype=int)):
     level = state[LEVEL]
     for t in range(wp.tid(), level_counts[level], threads):
         choose_split(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_weight, bin_lo,
                      bin_hi,
                      left_cost, max_leaf_size, children, node_parent, node_counter, split_axis,
                      split_bin, split_left, child_task, cursor, level_counts, level + 1, next_node, next_first,
-                     next_last, next_cell_lo, next_cell_hi, small, small_task_refs)
+                     next_last, next_cell_lo, next_cell_hi, small, small_task_refs, axis_cost, axis_bin, axis_left)
 
 
 @wp.func
@@ -635,6 +678,9 @@ class LevelBins:
     lo: wp.array(dtype=wp.vec3)
     hi: wp.array(dtype=wp.vec3)
     left_cost: wp.array(dtype=float)
+    axis_cost: wp.array(dtype=float)  # per (task, axis): its best, when the axes are swept in parallel (else empty)
+    axis_bin: wp.array(dtype=int)
+    axis_left: wp.array(dtype=int)
 
 
 @wp.func
@@ -671,11 +717,17 @@ def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp
                           bins.count, bins.weight, bins.lo, bins.hi)
     block_barrier()
     since = mark_phase(phase_cycles, tid, PHASE_BIN, since)
+    if bins.axis_cost.shape[0] > 0:  # the same in every thread: three sweeps per task first, then combined
+        for k in range(tid, 3 * tasks, threads):
+            sweep_task_axis(k, cur.first, cur.last, cur.cell_lo, cur.cell_hi, bins.count, bins.weight, bins.lo, bins.hi,
+                            bins.left_cost, bins.axis_cost, bins.axis_bin, bins.axis_left)
+        block_barrier()
     for t in range(tid, tasks, threads):
         choose_split(t, cur.node, cur.first, cur.last, cur.cell_lo, cur.cell_hi, bins.count, bins.weight, bins.lo,
                      bins.hi, bins.left_cost, max_leaf_size, children, node_parent, node_counter, cur.split_axis,
                      cur.split_bin, cur.split_left, cur.child_task, cur.cursor, level_counts, level + 1, nxt.node,
-                     nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs)
+                     nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs, bins.axis_cost,
+                     bins.axis_bin, bins.axis_left)
     block_barrier()
     since = mark_phase(phase_cycles, tid, PHASE_CHOOSE_SPLITS, since)
     for pos in range(tid, n, threads):
@@ -861,7 +913,8 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
                               cur.cell_hi, bins.count, bins.weight, bins.lo, bins.hi, bins.left_cost,
                               max_leaf_size, children, node_parent, node_counter, cur.split_axis,
                               cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.node, nxt.first,
-                              nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs])
+                              nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs, bins.axis_cost,
+                              bins.axis_bin, bins.axis_left])
             wp.launch(partition_references, dim=n, device=device,
                       inputs=[level_counts, loop.state, cur.task, cur.order, cur.cell, cur.first, cur.cell_lo,
                               cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task, cur.cursor,
@@ -906,7 +959,7 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
     n = int(prim_lo.shape[0])  # with ``count``, a capacity: arrays are sized for it
     capacity = level_task_capacity(n, small_task_refs)
     level_a, level_b = _task_level(capacity, n, device), _task_level(capacity, n, device)
-    bins = _level_bins(capacity, device, weights.shape[0] == 0)
+    bins = _level_bins(capacity, device, weights.shape[0] == 0, PARALLEL_AXIS_SWEEPS)
     small = _small_tasks(n, device)
     children = wp.empty((n - 1, 2), dtype=int, device=device)  # these three filled by the kernel
     node_parent = wp.empty(n - 1, dtype=int, device=device)
@@ -975,7 +1028,7 @@ def _set_root(level: TaskLevel, n: int) -> None:
     level.cell_hi[:1].fill_(wp.vec3i(GRID_CELLS - 1, GRID_CELLS - 1, GRID_CELLS - 1))
 
 
-def _level_bins(capacity: int, device, unweighted: bool) -> LevelBins:
+def _level_bins(capacity: int, device, unweighted: bool, axis_sweeps: bool = False) -> LevelBins:
     """Bins for a level of up to ``capacity`` tasks, MAX_BINS per axis each. SAH weight: a cluster's
     primitives (HLBVH2's top levels), else the count itself (the same array)."""
     size = capacity * 3 * MAX_BINS
@@ -984,6 +1037,9 @@ def _level_bins(capacity: int, device, unweighted: bool) -> LevelBins:
     bins.weight = bins.count if unweighted else wp.empty(size, dtype=int, device=device)
     bins.lo, bins.hi = wp.empty(size, dtype=wp.vec3, device=device), wp.empty(size, dtype=wp.vec3, device=device)
     bins.left_cost = wp.empty(size, dtype=float, device=device)
+    axes = 3 * capacity if axis_sweeps else 0
+    bins.axis_cost = wp.empty(axes, dtype=float, device=device)
+    bins.axis_bin, bins.axis_left = wp.empty(axes, dtype=int, device=device), wp.empty(axes, dtype=int, device=device)
     return bins
 
 

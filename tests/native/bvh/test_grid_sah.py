@@ -123,6 +123,36 @@ def test_one_block_phase_clock_changes_nothing_and_counts_the_levels(monkeypatch
     assert levels % 2 == 0 and np.log2(n / 9) <= levels / 2 < n  # two builds' worth, at least a balanced depth
 
 
+@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize("scene", ["grid", "clumps", "far_away"])
+def test_one_block_axes_swept_in_parallel_split_as_one_thread_does(weighted, scene, monkeypatch):
+    """The one block's levels with each node's three axes swept by three threads and combined
+    (``PARALLEL_AXIS_SWEEPS``) against one thread sweeping them in turn: the same tree node for node (ties
+    between axes go to the first, as in ``sweep_bins``)."""
+    import native.bvh.grid_sah as grid_sah
+
+    rng = np.random.default_rng(6)
+    positions, triangles = {
+        "grid": lambda: displaced_grid(30),
+        "clumps": lambda: (np.repeat(np.floor(rng.random((1500, 3)) * 4) / 4, 3, axis=0).astype(np.float32)
+                           + (0.01 * rng.random((4500, 3))).astype(np.float32),
+                           np.arange(4500, dtype=np.uint32).reshape(1500, 3)),
+        "far_away": lambda: slanted_strips(600, offset=1.0e6),
+    }[scene]()
+    pos, tri = arrays("cpu", positions, triangles)
+    lo, hi = triangle_bounds(pos, tri)
+    weights = None
+    if weighted:
+        weights = wp.array(np.random.default_rng(3).integers(1, 50, lo.shape[0]).astype(np.int32), device="cpu")
+    trees = []
+    for parallel in (False, True):
+        monkeypatch.setattr(grid_sah, "PARALLEL_AXIS_SWEEPS", parallel)
+        trees.append(grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=True))
+    assert trees[1].temporary_bytes > trees[0].temporary_bytes  # the per-axis bests were there
+    for name in ("children", "prim_order", "node_parent"):
+        assert np.array_equal(getattr(trees[1], name).numpy(), getattr(trees[0], name).numpy()), name
+
+
 def test_sorted_small_node_limit_is_checked(monkeypatch):
     import native.bvh.grid_sah as grid_sah
 
