@@ -18,7 +18,7 @@ nvidia-smi --query-gpu=name,clocks.max.sm --format=csv,noheader
 if [[ "$part" == *a* ]]; then
   for options in "" "--option cluster_bits=11"; do
     timeout 45 python3 -m bench.one_block_phases --scenes dragon,grid12m $options --out "$out/phases${options//[ =-]/_}" \
-      2>&1 | tail -17
+      2>&1 | tail -21
   done
   # Alternated in one process, so drift shows as disagreeing pairs.
   timeout 60 python3 -m bench.sweep_small_tasks --device cuda --out "$out/axes" --scenes dragon,grid12m \

@@ -4,7 +4,8 @@ block's barriers, so each phase's cycles are the whole block's time in it, summe
 
     python3 -m bench.one_block_phases --scenes dragon,grid12m --option cluster_bits=11
 
-Prints a table last (cycles and microseconds per build at --clock-mhz, the SM clock under load); writes
+Also the time the host takes to queue one build against the build's wall time (host-bound when they are
+close). Prints a table last (cycles and microseconds per build at --clock-mhz, the SM clock under load); writes
 one_block_phases.json under --out. On the CPU backend the clock reads 0: only the level count means anything.
 """
 
@@ -12,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
+import time
 from pathlib import Path
 
 
@@ -53,6 +56,20 @@ def main() -> None:
         finally:
             grid_sah.ONE_BLOCK_PHASE_CYCLES = None
         per_build = cycles.numpy().astype(np.float64) / args.builds
+        # Host-bound or GPU-bound: the time to queue a build (return without waiting) against its wall time.
+        queued, walls = [], []
+        for _ in range(args.builds):
+            wp.synchronize_device(device)
+            t0 = time.perf_counter()
+            build_hlbvh2(lo, hi, **options)
+            t1 = time.perf_counter()
+            wp.synchronize_device(device)
+            queued.append(t1 - t0)
+            walls.append(time.perf_counter() - t0)
+        rows.append({"scene": scene, "options": args.option, "phase": "host: queue the build (ms, median)",
+                     "per_build": 1e3 * statistics.median(queued), "us": float("nan")})
+        rows.append({"scene": scene, "options": args.option, "phase": "host: the build's wall time (ms, median)",
+                     "per_build": 1e3 * statistics.median(walls), "us": float("nan")})
         for phase, name in enumerate(grid_sah.ONE_BLOCK_PHASE_NAMES):
             value = per_build[phase]
             rows.append({"scene": scene, "options": args.option, "phase": name, "per_build": value,
@@ -62,7 +79,7 @@ def main() -> None:
     (out / "one_block_phases.json").write_text(json.dumps(rows, indent=1))
     print(f"scene | phase | per build (cycles, or levels) | us at {args.clock_mhz:.0f} MHz   options: {args.option}")
     for r in rows:
-        print(f"{r['scene']} | {r['phase']} | {r['per_build']:.0f} | {r['us']:.1f}")
+        print(f"{r['scene']} | {r['phase']} | {r['per_build']:.{3 if 'host' in r['phase'] else 0}f} | {r['us']:.1f}")
 
 
 if __name__ == "__main__":
