@@ -1,6 +1,7 @@
-"""Per-frame rebuild time of one mesh: the build, the wide collapse without levels against level by level,
-next to Warp's ``wp.Mesh`` lbvh build, same card, same run. (Session 5's captured, replayed build was dropped
-after its first GPU run: the replayed trees were wrong, BENCHMARKS.md session 6.)
+"""Per-frame rebuild time of one mesh: a direct build against the captured, replayed build (``bvh.captured``:
+new positions copied in, one graph launch; each replayed tree's SAH beside the direct one's, which session 6
+found 1836.6 against 60.8 before the host copies left the builds), the wide collapse without levels against
+level by level, next to Warp's ``wp.Mesh`` lbvh build, same card, same run.
 
     python3 -m bench.bench_rebuild --device cuda --scenes dragon200k,dragon,grid12m
 
@@ -28,6 +29,7 @@ def main(argv=None) -> int:
     wp.config.quiet = True
     from bench.bench_bvh import SCENES, timed, warp_mesh_side
     from native.bvh import build_triangle_bvh, sah_cost
+    from native.bvh.captured import CapturedTriangleBuild
     from native.bvh.wide import collapse_to_wide
 
     device = wp.get_device(args.device)
@@ -40,6 +42,10 @@ def main(argv=None) -> int:
         for builder in args.builders.split(","):
             row[f"{builder}_direct_ms"] = 1e3 * timed(lambda: build_triangle_bvh(pos, tri, builder), device)
             row[f"{builder}_sah"] = sah_cost(build_triangle_bvh(pos, tri, builder).to_host())
+            captured = CapturedTriangleBuild(tri, len(positions), builder)
+            row[f"{builder}_replayed_ms"] = 1e3 * timed(lambda: captured.build(pos), device)
+            row[f"{builder}_sah_replayed"] = sah_cost(captured.build(pos).to_host())
+            captured.release()
             tree = build_triangle_bvh(pos, tri, builder)
             for name, by_levels in (("levelless", False), ("levels", True)):  # the wide collapse, both ways
                 row[f"{builder}_collapse_{name}_ms"] = 1e3 * timed(lambda: collapse_to_wide(tree, by_levels=by_levels),
@@ -51,10 +57,12 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_rebuild.json").write_text(json.dumps(rows, indent=1))
     builders = args.builders.split(",")
-    print("scene | triangles | " + " | ".join(f"{b} build ms (SAH), wide collapse levelless / by levels ms"
-                                              for b in builders) + " | Warp wp.Mesh lbvh ms")
+    print("scene | triangles | " + " | ".join(f"{b} direct / replayed build ms (SAH direct / replayed), wide "
+                                              f"collapse levelless / by levels ms" for b in builders)
+          + " | Warp wp.Mesh lbvh ms")
     for r in rows:
-        cells = [f"{r[f'{b}_direct_ms']:.2f} ({r[f'{b}_sah']:.1f}), "
+        cells = [f"{r[f'{b}_direct_ms']:.2f} / {r[f'{b}_replayed_ms']:.2f} ({r[f'{b}_sah']:.1f} / "
+                 f"{r[f'{b}_sah_replayed']:.1f}), "
                  f"{r[f'{b}_collapse_levelless_ms']:.2f} / {r[f'{b}_collapse_levels_ms']:.2f}" for b in builders]
         print(f"{r['scene']} | {r['triangles']:,} | " + " | ".join(cells) + f" | {r['warp_lbvh_ms']:.2f}")
     return 0

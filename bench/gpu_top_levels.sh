@@ -44,6 +44,12 @@ if [[ "$part" == *b* ]]; then
   timeout 150 python3 -m bench.sweep_small_tasks --device cuda --out "$out" --scenes dragon,grid12m \
     --builders hlbvh2 --sizes 4,8,16 --cluster-bits 9,11,13 2>&1 | grep -v '^{' > "$out/sweep_table.txt"
   grep -v "^scene" "$out/sweep_table.txt" | awk '!seen[$0]++'
+  # Captured, replayed builds (bvh/captured.py) against direct ones: replayed trees right again since the
+  # builds stopped copying from host memory? (the GPU test, then the times)
+  timeout 60 python3 -m pytest tests/native/bvh/test_builders.py -q -m gpu -k replayed --tb=short -p no:warnings \
+    2>&1 | tail -4
+  timeout 90 python3 -m bench.bench_rebuild --device cuda --scenes dragon,grid12m --builders lbvh,hlbvh2 \
+    --out "$out" 2>&1 | grep -v '^{' | tail -3
   if [ -d .variants/b7f ]; then  # the build before the small nodes left the block, same card, same run
     # (run from inside the variant: ``python -m`` puts the working directory first on sys.path, so from the
     # repository root ``native`` would be the working tree's whatever PYTHONPATH says)

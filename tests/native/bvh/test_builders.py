@@ -298,18 +298,59 @@ def test_hlbvh2_reads_nothing_back(device, case, rng, monkeypatch):
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
 def test_one_primitive_leaf_builds_read_nothing_back(device, builder, rng, monkeypatch):
-    """The climbing builders queue their whole build without waiting on the device (a read-back stalls the
-    host between launches)."""
+    """The climbing builders queue their whole build without waiting on the device and without copying
+    from host memory: a read-back stalls the host between launches, a copy from pageable host memory waits
+    for the device too, and a graph captured around a build would replay such a copy from a host buffer
+    long freed (the likely cause of session 6's wrong replayed trees: their centroid bounds came from
+    two one-element host arrays)."""
     positions, triangles = CASES["random_5000"](rng)
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     build_triangle_bvh(pos, tri, builder)
 
-    def refuse(self, *args, **kwargs):
+    def refuse_read(self, *args, **kwargs):
         raise AssertionError(f"{builder} read an array back during its build")
 
-    monkeypatch.setattr(wp.array, "numpy", refuse)
+    def refuse_copy(self, *args, **kwargs):
+        raise AssertionError(f"{builder} copied host data into an array during its build")
+
+    monkeypatch.setattr(wp.array, "numpy", refuse_read)
+    monkeypatch.setattr(wp.array, "_init_from_data", refuse_copy)
+    monkeypatch.setattr(wp.array, "assign", refuse_copy)
     build_triangle_bvh(pos, tri, builder)
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
+def test_a_replayed_build_is_the_build_of_the_new_positions(device, builder, rng):
+    """The captured rebuild, replayed over three different poses of one mesh, gives each time the tree a
+    direct build of that pose gives (on CUDA a graph replay; on the CPU a direct build, see ``captured``).
+    Atomics order the GPU's leaves differently from run to run, so the trees are compared by their SAH cost
+    and checked in float64, the CPU's exactly."""
+    from native.bvh.captured import CapturedTriangleBuild
+
+    positions, triangles = displaced_grid(25)
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+    captured = CapturedTriangleBuild(tri, len(positions), builder)
+    for pose in range(3):
+        moved = positions + 0.05 * pose * rng.standard_normal(positions.shape).astype(np.float32)
+        pos = wp.array(moved, dtype=wp.vec3, device=device)
+        replayed = captured.build(pos).to_host()
+        direct = build_triangle_bvh(pos, tri, builder).to_host()
+        check_tree(replayed, *reference_bounds(moved, triangles))
+        assert sah_cost(replayed) == pytest.approx(sah_cost(direct), rel=1e-3)
+        if wp.get_device(device).is_cpu:
+            assert np.array_equal(replayed.children, direct.children)
+            assert np.array_equal(replayed.prim_order, direct.prim_order)
+    captured.release()
+
+
+def test_builders_that_read_back_are_refused_for_capture():
+    from native.bvh.captured import CapturedTriangleBuild
+
+    tri = wp.array(np.arange(12, dtype=np.int32).reshape(4, 3), dtype=wp.int32, device="cpu")
+    with pytest.raises(ValueError, match="hlbvh2_4"):
+        CapturedTriangleBuild(tri, 12, "hlbvh2_4")
 
 
 @pytest.mark.gpu

@@ -1,0 +1,70 @@
+"""Rebuilds of one mesh whose vertex and triangle counts stay, as one captured graph: the first rebuild
+records the whole build (triangle boxes to the last refit) once, later ones copy the new positions in and
+replay it.
+
+Why: a build is a dozen launches, allocations and fills, each some microseconds of Python and driver time
+before the GPU sees it, and HLBVH2's kernels on a million triangles take about as long as issuing them.
+A replayed graph is one launch; its allocations are the graph's own and keep their addresses (Warp
+instantiates with auto-free-on-launch), so each replay rewrites the same arrays.
+
+Only builders that neither read back nor copy from host memory while building can be recorded (a
+read-back during a capture would see memory nothing has written yet; a copy from a host buffer is replayed
+from that buffer's address, long after it was freed): ``CAPTURABLE_BUILDERS``, held to both by
+``tests/native/bvh/test_builders.py::test_one_primitive_leaf_builds_read_nothing_back``. Session 6's
+replays built valid but wrong trees (SAH 1836.6 against 60.8) while the centroid bounds still started from
+two one-element arrays copied from the host, which a replay re-reads from freed memory; they are device
+fills since session 7. Not yet replayed on a GPU since that fix. The first build is also run directly
+before it is recorded, so that Warp's sort and scan size their cached scratch outside the graph.
+
+On the CPU a build runs directly: the CPU backend records launches and fills but runs Warp's radix sort and
+scan at once (a test found replays there unsorted), and it has no launch overhead to save.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from .builders import build_triangle_bvh
+from .layout import Bvh2
+
+CAPTURABLE_BUILDERS = ("lbvh", "hlbvh2")
+
+
+class CapturedTriangleBuild:
+    """``build_triangle_bvh(positions, triangles, builder)`` for one mesh, recorded on its first call and
+    replayed after. The tree it returns lives in the graph's arrays: the next ``build`` overwrites it."""
+
+    def __init__(self, triangles: wp.array, vertex_count: int, builder: str):
+        if builder not in CAPTURABLE_BUILDERS:
+            raise ValueError(f"builder '{builder}' reads back while it builds and cannot be captured; "
+                             f"capturable: {CAPTURABLE_BUILDERS}")
+        if int(triangles.shape[0]) < 2:
+            raise ValueError("a captured build needs at least two triangles (one is built on the host)")
+        self.builder = builder
+        self.device = triangles.device
+        self.triangles = triangles  # read by every replay: held here
+        self.positions = wp.empty(vertex_count, dtype=wp.vec3, device=self.device)
+        self._graph = None
+        self._tree: Bvh2 | None = None
+        self.replays = 0
+
+    def build(self, positions: wp.array) -> Bvh2:
+        if positions.shape != self.positions.shape:
+            raise ValueError(f"captured build: {positions.shape[0]} vertices, recorded for "
+                             f"{self.positions.shape[0]}")
+        if self.device.is_cpu:
+            return build_triangle_bvh(positions, self.triangles, self.builder)
+        wp.copy(self.positions, positions)
+        if self._graph is None:
+            build_triangle_bvh(self.positions, self.triangles, self.builder)  # scratch caches sized outside
+            with wp.ScopedCapture(self.device) as capture:
+                self._tree = build_triangle_bvh(self.positions, self.triangles, self.builder)
+            self._graph = capture.graph
+        wp.capture_launch(self._graph)
+        self.replays += 1
+        t = self._tree
+        # a fresh object each time: callers may drop or replace its arrays (the pool drops the boxes)
+        return Bvh2(t.bounds, t.children, t.prim_order, t.node_parent, t.root_box, t.builder, t.prim_count)
+
+    def release(self) -> None:
+        self._graph = self._tree = None
