@@ -886,7 +886,7 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
     # budget raises before anything reads it).
     children = wp.full((n - 1, 2), -1, dtype=int, device=device)
     node_parent = wp.full(n - 1, NO_PARENT, dtype=int, device=device)
-    node_counter = wp.full(1, 1, dtype=int, device=device)  # a device fill: no host copy to wait on
+    node_counter = wp.full(1, 1, dtype=int, device=device)  # a device fill, not a copy from host memory (capturable)
     loop = LevelLoop(device, MAX_LEVELS, "build_grid_sah")
     level_counts = loop.level_counts
     small = _small_tasks(n, device)

@@ -173,8 +173,8 @@ def _climbed_lbvh(prim_lo: wp.array, prim_hi: wp.array) -> Bvh2:
 def centroid_bounds(prim_lo: wp.array, prim_hi: wp.array) -> tuple[wp.array, wp.array]:
     """Device vec3 [1] lo and hi of the primitive centroids."""
     device, n = prim_lo.device, int(prim_lo.shape[0])
-    # Filled on the device (a fill, not a copy from host memory): a build stays capturable as a graph, and a
-    # copy from pageable host memory would also make the host wait for the device.
+    # Filled on the device (a fill, not a copy from host memory): a build stays capturable as a graph (a
+    # graph replays a host copy from its host buffer's address), and the host never blocks on a copy.
     lo = wp.full(1, wp.vec3(np.inf), dtype=wp.vec3, device=device)
     hi = wp.full(1, wp.vec3(-np.inf), dtype=wp.vec3, device=device)
     threads = max(1, (n + CENTROID_CHUNK - 1) // CENTROID_CHUNK)

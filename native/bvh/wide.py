@@ -383,7 +383,7 @@ def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_L
     queues = [(wp.zeros(capacity, dtype=int, device=device), wp.zeros(capacity, dtype=int, device=device))
               for _ in range(2)]
     loop = LevelLoop(device, MAX_LEVELS, "collapse_to_wide")  # queue 0 holds (wide 0, binary root 0)
-    wide_counter = wp.full(1, 1, dtype=int, device=device)  # a device fill: no host copy to wait on
+    wide_counter = wp.full(1, 1, dtype=int, device=device)  # a device fill, not a copy from host memory (capturable)
     threads = 1 if device.is_cpu else min(capacity, LEVEL_LAUNCH_THREADS)
 
     def two_levels():

@@ -299,9 +299,9 @@ def test_hlbvh2_reads_nothing_back(device, case, rng, monkeypatch):
 @pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
 def test_one_primitive_leaf_builds_read_nothing_back(device, builder, rng, monkeypatch):
     """The climbing builders queue their whole build without waiting on the device and without copying
-    from host memory: a read-back stalls the host between launches, a copy from pageable host memory waits
-    for the device too, and a graph captured around a build would replay such a copy from a host buffer
-    long freed (the likely cause of session 6's wrong replayed trees: their centroid bounds came from
+    from host memory: a read-back stalls the host between launches, a copy from pageable host memory can
+    block it too, and a graph captured around a build would replay such a copy from a host buffer long
+    freed (the likely cause of session 6's wrong replayed trees: their centroid bounds came from
     two one-element host arrays)."""
     positions, triangles = CASES["random_5000"](rng)
     pos = wp.array(positions, dtype=wp.vec3, device=device)
