@@ -1,7 +1,8 @@
 """Per-frame geometry update of one deforming mesh, as an animation render pays it: ``GeometryPool.update``
 with new positions (upload, triangle boxes, refit, wide boxes refreshed, leaf triangles gathered, the SAH
 checked against the rebuild threshold) against the same frames rebuilt from scratch (topology marked new:
-build, wide collapse, pack), per builder, same card, same run. The mesh bends by a travelling wave whose
+build, wide collapse, pack), per builder, same card, same run; and the refit frames again stage by stage
+(``GeometryPool(profile_stages=True)``). The mesh bends by a travelling wave whose
 amplitude grows with the frame, so later refits degrade and the pool's policy may rebuild.
 
     python3 -m bench.bench_frames --device cuda --scenes dragon200k,dragon --frames 12
@@ -37,6 +38,9 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", default="dragon200k,dragon")
     parser.add_argument("--builders", default="lbvh,hlbvh2,grid_sah")
     parser.add_argument("--frames", type=int, default=12)
+    parser.add_argument("--pinned", default="",
+                        help="also time the refit frames with positions uploaded through a page-locked copy or "
+                             "not (geometry.PINNED_UPLOADS), alternated, e.g. 0,1,0,1")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
     args = parser.parse_args(argv)
     import warp as wp
@@ -67,6 +71,21 @@ def main(argv=None) -> int:
                     seconds.append(time.perf_counter() - start)
                     rebuilt += len(stats.built)
                 slot = pool.slots[scene.meshes[0].key]
+                if mode == "refit":  # the same frames again, each stage synchronised and timed on its own
+                    staged = GeometryPool(device, builder, profile_stages=True)
+                    staged.update(scene)
+                    staged.stage_seconds.clear()
+                    for frame in range(1, args.frames + 1):
+                        scene.meshes[0].positions = wave(positions, frame, args.frames)
+                        scene.meshes[0].change = change
+                        staged.update(scene)
+                    row["refit_stage_ms"] = {k: 1e3 * v / args.frames for k, v in staged.stage_seconds.items()}
+                    staged.release()
+                if mode == "refit":
+                    for pinned in (bool(int(v)) for v in args.pinned.split(",") if v):
+                        row.setdefault("refit_pinned_ms", []).append(
+                            [pinned, 1e3 * refit_frames_median(device, builder, positions, triangles, args.frames,
+                                                               pinned)])
                 row[f"{mode}_median_ms"] = 1e3 * float(np.median(seconds))
                 row[f"{mode}_max_ms"] = 1e3 * float(np.max(seconds))
                 row[f"{mode}_rebuilt_frames"] = rebuilt
@@ -83,7 +102,45 @@ def main(argv=None) -> int:
         print(f"{r['scene']} | {r['triangles']:,} | {r['builder']} | {r['refit_median_ms']:.2f} / {r['refit_max_ms']:.2f} "
               f"({r['refit_rebuilt_frames']}) | {r['rebuild_median_ms']:.2f} / {r['rebuild_max_ms']:.2f} | "
               f"{r['refit_last_sah']:.2f} / {r['rebuild_last_sah']:.2f}")
+    if args.pinned:
+        print("refit frame ms, positions uploaded pinned or pageable (alternated):")
+        for r in rows:
+            print(f"{r['scene']} | {r['builder']} | " + ", ".join(
+                f"{'pinned' if p else 'pageable'} {ms:.2f}" for p, ms in r["refit_pinned_ms"]))
+    print("refit frames, stage by stage (ms a frame, each synchronised):")
+    for r in rows:
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in r["refit_stage_ms"].items())
+        print(f"{r['scene']} | {r['builder']} | {stages}")
     return 0
+
+
+def refit_frames_median(device, builder: str, positions, triangles, frames: int, pinned: bool) -> float:
+    """Median seconds of a refit frame with ``geometry.PINNED_UPLOADS`` set to ``pinned``."""
+    import warp as wp
+
+    import native.render.geometry as geometry
+    from native.render.geometry import GeometryPool
+    from native.scene.arrays import ChangeKind
+    from native.scene.procedural import single_mesh_scene
+
+    default = geometry.PINNED_UPLOADS
+    geometry.PINNED_UPLOADS = pinned
+    try:
+        pool = GeometryPool(device, builder)
+        scene = single_mesh_scene(positions, triangles)
+        pool.update(scene)
+        seconds = []
+        for frame in range(1, frames + 1):
+            scene.meshes[0].positions = wave(positions, frame, frames)
+            scene.meshes[0].change = ChangeKind.POSITIONS
+            wp.synchronize_device(device)
+            start = time.perf_counter()
+            pool.update(scene)
+            seconds.append(time.perf_counter() - start)
+        pool.release()
+    finally:
+        geometry.PINNED_UPLOADS = default
+    return float(np.median(seconds))
 
 
 def pool_sah(slot) -> float:

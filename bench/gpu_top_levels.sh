@@ -6,8 +6,10 @@
 #                                         swept sorted or binned, every kernel of one warm build under Nsight
 #                                         Compute (about 5 minutes)
 #   PART=b bash bench/gpu_top_levels.sh   the at-scale GPU test, the top-level sweep (hand-over sizes, cluster
-#                                         bits, one block against the level loop), the build before session 7's
-#                                         split when .variants/b7f is carried (about 4 minutes)
+#                                         bits, one block against the level loop), captured builds and pinned
+#                                         uploads (GPU tests, then times), refit frames stage by stage, the
+#                                         build before session 7's split when .variants/b7f is carried (about
+#                                         8 minutes)
 # (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md; PART unset runs both, for a longer limit.)
 set -u
 out="${OUT:-out/gpu}"
@@ -41,15 +43,18 @@ if [[ "$part" == *b* ]]; then
   timeout 70 python3 -m pytest tests/native/bvh/test_builders.py -q -m gpu -k at_scale -rs --tb=short -p no:warnings \
     > "$out/gpu_tests_at_scale.log" 2>&1
   grep -E "passed|failed|assert|SAH|Error" "$out/gpu_tests_at_scale.log" | tail -6
-  timeout 150 python3 -m bench.sweep_small_tasks --device cuda --out "$out" --scenes dragon,grid12m \
+  timeout 120 python3 -m bench.sweep_small_tasks --device cuda --out "$out" --scenes dragon,grid12m \
     --builders hlbvh2 --sizes 4,8,16 --cluster-bits 9,11,13 2>&1 | grep -v '^{' > "$out/sweep_table.txt"
   grep -v "^scene" "$out/sweep_table.txt" | awk '!seen[$0]++'
   # Captured, replayed builds (bvh/captured.py) against direct ones: replayed trees right again since the
   # builds stopped copying from host memory? (the GPU test, then the times)
-  timeout 60 python3 -m pytest tests/native/bvh/test_builders.py -q -m gpu -k replayed --tb=short -p no:warnings \
-    2>&1 | tail -4
+  timeout 60 python3 -m pytest tests/native/bvh/test_builders.py tests/native/trace/test_traverse.py -q -m gpu \
+    -k "replayed or page_locked" --tb=short -p no:warnings 2>&1 | tail -4
   timeout 90 python3 -m bench.bench_rebuild --device cuda --scenes dragon,grid12m --builders lbvh,hlbvh2 \
     --out "$out" 2>&1 | grep -v '^{' | tail -3
+  # Refit frames stage by stage, and their positions uploaded pinned or pageable (geometry.PINNED_UPLOADS).
+  timeout 90 python3 -m bench.bench_frames --device cuda --scenes dragon200k,dragon --builders hlbvh2 --frames 6 \
+    --pinned 0,1,0,1 --out "$out" 2>&1 | grep -v '^{' | tail -6
   if [ -d .variants/b7f ]; then  # the build before the small nodes left the block, same card, same run
     # (run from inside the variant: ``python -m`` puts the working directory first on sys.path, so from the
     # repository root ``native`` would be the working tree's whatever PYTHONPATH says)

@@ -12,6 +12,8 @@ The top level is rebuilt every frame: it is small next to the meshes.
 from __future__ import annotations
 
 import time
+from collections import defaultdict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +32,11 @@ from ..trace.traverse import STACK_SIZE
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 REBUILD_SAH_GROWTH = 1.5
+# Refit frames upload new positions on a CUDA device through a page-locked host copy held by the mesh (a
+# copy from pageable memory goes through the driver's own staging, at a fraction of the bus's speed). Read
+# per update. Off until a GPU run times it (bench.bench_frames --pinned 0,1; written after session 7's last
+# GPU window, with the stage-by-stage frame profile that says what the upload costs).
+PINNED_UPLOADS = False
 
 
 @dataclass
@@ -45,6 +52,7 @@ class MeshSlot:
     sah_after_build: float
     has_normals: bool
     depth: int = 0
+    staging: wp.array | None = None  # page-locked host copy of the positions (PINNED_UPLOADS), made on first use
 
 
 @dataclass
@@ -88,8 +96,12 @@ def _sah(tree: Bvh2) -> float:
 class GeometryPool:
     """All geometry of one scene on one device. ``update`` applies a frame; ``view`` is what kernels read."""
 
-    def __init__(self, device: wp.Device, builder: str = "lbvh", collapse: str = "sah"):
+    def __init__(self, device: wp.Device, builder: str = "lbvh", collapse: str = "sah",
+                 profile_stages: bool = False):
+        """``profile_stages``: synchronise around each stage of an update and add its wall time to
+        ``stage_seconds`` (for benchmarks: the synchronisations cost what they measure, a little)."""
         self.device = device
+        self.stage_seconds: dict[str, float] | None = defaultdict(float) if profile_stages else None
         self.builder = builder
         self.collapse = collapse  # how binary trees become the tracer's wide ones (``wide.collapse_to_wide``)
         self.slots: dict[str, MeshSlot] = {}
@@ -116,15 +128,45 @@ class GeometryPool:
         tree.bounds = None
         return slot
 
+    @contextmanager
+    def _stage(self, name: str):
+        """Times the enclosed work as stage ``name`` when profiling (device synchronised on both sides)."""
+        if self.stage_seconds is None:
+            yield
+            return
+        wp.synchronize_device(self.device)
+        start = time.perf_counter()
+        yield
+        wp.synchronize_device(self.device)
+        self.stage_seconds[name] += time.perf_counter() - start
+
+    def _upload_positions(self, slot: MeshSlot, positions: np.ndarray) -> None:
+        """New vertex positions into the slot's device buffer. Through the page-locked staging copy, the
+        device copy runs asynchronously: the staging copy is rewritten only by the next update, after this
+        one's closing synchronisation."""
+        if not (PINNED_UPLOADS and self.device.is_cuda):
+            slot.positions.assign(positions)
+            return
+        if slot.staging is None:
+            slot.staging = wp.empty(slot.vertex_count, dtype=wp.vec3, device="cpu", pinned=True)
+        slot.staging.numpy()[:] = positions
+        wp.copy(slot.positions, slot.staging)
+
     def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays) -> bool:
         """Upload new positions and refit; False when the tree degraded and must be rebuilt."""
-        slot.positions.assign(mesh.positions)
-        lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
-        slot.bvh.bounds = wp.empty((3 * slot.bvh.node_count, 4), dtype=float, device=self.device)
-        refit_bottom_up(slot.bvh, lo, hi)
-        refresh_wide(slot.bvh, slot.wide)
-        _gather_leaf_vertices(slot)
-        keep = _sah(slot.bvh) <= REBUILD_SAH_GROWTH * slot.sah_after_build
+        with self._stage("refit: upload positions"):
+            self._upload_positions(slot, mesh.positions)
+        with self._stage("refit: triangle boxes"):
+            lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
+        with self._stage("refit: binary tree"):
+            slot.bvh.bounds = wp.empty((3 * slot.bvh.node_count, 4), dtype=float, device=self.device)
+            refit_bottom_up(slot.bvh, lo, hi)
+        with self._stage("refit: wide boxes"):
+            refresh_wide(slot.bvh, slot.wide)
+        with self._stage("refit: leaf triangles"):
+            _gather_leaf_vertices(slot)
+        with self._stage("refit: SAH check (read back)"):
+            keep = _sah(slot.bvh) <= REBUILD_SAH_GROWTH * slot.sah_after_build
         slot.bvh.bounds = None
         return keep
 
@@ -157,13 +199,16 @@ class GeometryPool:
                 stats.unchanged.append(mesh.key)
         if repack:
             self.order = keys
-            self._pack()
+            with self._stage("pack"):
+                self._pack()
         if not self.order or len(scene.instance_mesh) == 0:
             # Nothing to intersect: the tracer is skipped and every pixel sees the world.
             self._instances, self.shading, self._tlas, self.geometry = {}, {}, None, None
         else:
-            self._update_shading(scene, repack or any(m.change != ChangeKind.UNCHANGED for m in scene.meshes))
-            self._update_instances(scene)
+            with self._stage("shading upload"):
+                self._update_shading(scene, repack or any(m.change != ChangeKind.UNCHANGED for m in scene.meshes))
+            with self._stage("instances and top level"):
+                self._update_instances(scene)
         wp.synchronize_device(self.device)
         stats.bvh_seconds = time.perf_counter() - start
         stats.triangles = scene.triangle_count

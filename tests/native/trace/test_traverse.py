@@ -135,3 +135,53 @@ def test_hits_stay_exact_after_a_refit(device, builder, rng):
     t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
     report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
     assert report["hits"] > 2000 and report["mismatches"] == 0, report
+
+
+def test_profiled_pool_times_each_refit_stage_and_traces_the_same(rng):
+    """``profile_stages`` only adds synchronised timers: every refit stage shows up, and the moved mesh's hits
+    are those of an unprofiled pool."""
+    from native.scene import ChangeKind
+
+    p, tris = uv_sphere(16, 32)
+    moved = (p * 1.05).astype(np.float32)
+    hits = []
+    for profile in (False, True):
+        scene = single_mesh_scene(p, tris)
+        pool = GeometryPool(wp.get_device("cpu"), "lbvh", profile_stages=profile)
+        pool.update(scene)
+        scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
+        assert pool.update(scene).refit == ["mesh"]
+        origins, directions = random_rays(np.random.default_rng(3), moved, 2000)
+        hits.append(cast_rays_numpy(pool.geometry, origins, directions, "cpu"))
+        if profile:
+            stages = set(pool.stage_seconds)
+            assert {"refit: upload positions", "refit: binary tree", "refit: wide boxes",
+                    "instances and top level"} <= stages
+            assert all(v >= 0.0 for v in pool.stage_seconds.values())
+        else:
+            assert pool.stage_seconds is None
+    for plain, profiled in zip(*hits):
+        assert np.array_equal(plain, profiled)
+
+
+@pytest.mark.gpu
+def test_refits_through_page_locked_uploads_stay_exact(rng, monkeypatch):
+    """Positions uploaded through the slot's page-locked copy (``PINNED_UPLOADS``), two refit frames in a
+    row (the second rewrites the staging copy the first one's asynchronous upload read): Embree's hits on
+    each pose."""
+    import native.render.geometry as geometry
+    from native.scene import ChangeKind
+
+    monkeypatch.setattr(geometry, "PINNED_UPLOADS", True)
+    p, tris = uv_sphere(24, 48)
+    scene = single_mesh_scene(p, tris)
+    pool = pool_for(scene, "cuda:0", "lbvh")
+    for frame in (1, 2):
+        moved = (p * (1.0 + 0.05 * frame) + 0.01 * rng.standard_normal(p.shape)).astype(np.float32)
+        scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
+        assert pool.update(scene).refit == ["mesh"]
+        assert pool.slots["mesh"].staging is not None
+        origins, directions = random_rays(rng, moved, 20_000)
+        t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, "cuda:0")
+        report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
+        assert report["hits"] > 2000 and report["mismatches"] == 0, report
