@@ -29,6 +29,8 @@ class MeshRecord:
     triangle_corners: np.ndarray  # int32 [T*3] corner (loop) ids of that triangulation
     triangle_polygons: np.ndarray  # int32 [T]
     positions: np.ndarray  # float32 [V,3] as last sent
+    material_indices: np.ndarray | None = None  # int32 [T] as last sent
+    corner_normals: np.ndarray | None = None  # float32 [T,3,3] as last sent (None: flat)
 
 
 def _read(collection, attribute: str, count: int, dtype, width: int = 1) -> np.ndarray:
@@ -86,13 +88,29 @@ def export_mesh(key: str, mesh, slot_to_material: np.ndarray, record: MeshRecord
     signature, corner_vert = topology_signature(mesh)
     positions = read_positions(mesh)
     if record is not None and record.signature == signature:
-        change = ChangeKind.UNCHANGED if np.array_equal(positions, record.positions) else ChangeKind.POSITIONS
+        materials = material_indices(mesh, record.triangle_polygons, slot_to_material)
+        normals = corner_normals(mesh, record.triangle_corners, record.triangle_polygons)
+        if not np.array_equal(positions, record.positions):
+            change = ChangeKind.POSITIONS
+        elif not (_same(materials, record.material_indices) and _same(normals, record.corner_normals)):
+            # Faces given other materials, shading toggled smooth or flat, or the scene's material table
+            # numbered differently this frame: nothing for the BVH, the shading arrays again.
+            change = ChangeKind.SHADING
+        else:
+            change = ChangeKind.UNCHANGED
         record.positions = positions
     else:
         change = ChangeKind.ADDED if record is None else ChangeKind.TOPOLOGY
         triangles, corners, polygons = triangulate(mesh, corner_vert)
         record = MeshRecord(signature, triangles, corners, polygons, positions)
-    arrays = MeshArrays(key, positions, record.triangles,
-                        material_indices(mesh, record.triangle_polygons, slot_to_material),
-                        corner_normals(mesh, record.triangle_corners, record.triangle_polygons), change=change)
+        materials = material_indices(mesh, record.triangle_polygons, slot_to_material)
+        normals = corner_normals(mesh, record.triangle_corners, record.triangle_polygons)
+    record.material_indices, record.corner_normals = materials, normals
+    arrays = MeshArrays(key, positions, record.triangles, materials, normals, change=change)
     return arrays, record
+
+
+def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    return np.array_equal(a, b)

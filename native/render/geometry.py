@@ -4,8 +4,9 @@ buffers, per-mesh BVHs (bottom level), the top-level BVH over instances, and per
 This module owns every geometry buffer. Meshes live concatenated in pool arrays; each ``MeshSlot``
 holds views into them, so a refit writes straight into what the tracer reads. Per frame, each mesh's
 ``ChangeKind`` decides the work (Cycles' ``device_update_bvh`` in spirit):
-  unchanged → nothing; positions → upload + refit, or rebuild when the refit tree's SAH cost grew
-  past ``REBUILD_SAH_GROWTH`` times the cost right after its last build; topology/added → rebuild.
+  unchanged → nothing; shading → the per-triangle shading arrays again, no BVH work; positions → upload +
+  refit, or rebuild when the refit tree's SAH cost grew past ``REBUILD_SAH_GROWTH`` times the cost right
+  after its last build; topology/added → rebuild.
 The top level is rebuilt every frame: it is small next to the meshes.
 """
 

@@ -21,6 +21,7 @@ class ChangeKind(str, Enum):
 
     UNCHANGED = "unchanged"
     POSITIONS = "positions"  # same topology signature: refit or rebuild by policy
+    SHADING = "shading"  # same geometry, other per-triangle materials or corner normals: re-upload only those
     TOPOLOGY = "topology"  # new triangles: rebuild
     ADDED = "added"
 

@@ -206,6 +206,20 @@ def test_change_kinds_from_export(empty_file):
     cube.data.vertices[0].co.x += 0.1
     cube.data.update()
     assert kinds() == [ChangeKind.POSITIONS]
+    assert kinds() == [ChangeKind.UNCHANGED]
+    # Same geometry, other shading: a face given another material slot, then the mesh shaded smooth.
+    second = bpy.data.materials.new("second")
+    cube.data.materials.append(bpy.data.materials.new("first"))
+    cube.data.materials.append(second)
+    kinds()  # the new slots, numbered
+    cube.data.polygons[0].material_index = 1
+    cube.data.update()
+    assert kinds() == [ChangeKind.SHADING]
+    assert kinds() == [ChangeKind.UNCHANGED]
+    for polygon in cube.data.polygons:
+        polygon.use_smooth = True
+    cube.data.update()
+    assert kinds() == [ChangeKind.SHADING]
 
 
 def test_bulk_geometry_nodes_instances_match_the_per_instance_path(empty_file, monkeypatch):

@@ -185,3 +185,19 @@ def test_refits_through_page_locked_uploads_stay_exact(rng, monkeypatch):
         t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, "cuda:0")
         report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
         assert report["hits"] > 2000 and report["mismatches"] == 0, report
+
+
+def test_a_shading_change_reuploads_materials_without_bvh_work():
+    """ChangeKind.SHADING (faces given other materials, same geometry): no refit, no build, and the pool's
+    per-triangle material ids are the new ones."""
+    from native.scene import ChangeKind
+
+    p, tris = uv_sphere(8, 16)
+    scene = single_mesh_scene(p, tris)
+    pool = GeometryPool(wp.get_device("cpu"), "lbvh")
+    pool.update(scene)
+    materials = np.arange(len(tris), dtype=np.int32) % 3
+    scene.meshes[0] = MeshArrays("mesh", p, tris, materials, change=ChangeKind.SHADING)
+    stats = pool.update(scene)
+    assert stats.built == [] and stats.refit == [] and stats.unchanged == ["mesh"]
+    assert np.array_equal(pool.shading["triangle_material"].numpy(), materials)
