@@ -245,6 +245,13 @@ class GeometryPool:
             s.bvh.prim_order = pool["prim_order"][p:p + s.bvh.prim_order.shape[0]]
             lv = offsets["leaf_vertices"][i]
             s.leaf_vertices = pool["leaf_vertices"][lv:lv + s.leaf_vertices.shape[0]]
+        # Each mesh's root box lives in one pool array too (two vec3 a mesh, in order): refits write it in
+        # place, and the top level reads every mesh's box from there, with no read-back per mesh per frame.
+        root_boxes = wp.empty(2 * len(slots), dtype=wp.vec3, device=self.device)
+        for i, s in enumerate(slots):
+            wp.copy(root_boxes, s.bvh.root_box, dest_offset=2 * i, count=2)
+            s.bvh.root_box = root_boxes[2 * i:2 * i + 2]
+        pool["root_boxes"] = root_boxes
         self._pool = pool
         self._offsets = {
             "node": wp.array(np.array([o // WIDE_NODE_ROWS for o in offsets["wide_nodes"]], np.int32), dtype=int,
@@ -283,7 +290,6 @@ class GeometryPool:
         to_world[:, 3, 3] = 1.0
         to_world[:, :3, :] = scene.instance_to_world
         world_to_object = _affine_inverse(to_world)
-        boxes = np.stack([self.slots[k].bvh.root_box.numpy() for k in self.order])
         d = self.device
         self._instances = {
             "mesh": wp.array(remap[scene.instance_mesh], dtype=int, device=d),
@@ -293,7 +299,7 @@ class GeometryPool:
         lo = wp.empty(n, dtype=wp.vec3, device=d)
         hi = wp.empty(n, dtype=wp.vec3, device=d)
         wp.launch(compute_instance_bounds, dim=n, device=d,
-                  inputs=[wp.array(boxes, dtype=wp.vec3, device=d), self._instances["mesh"],
+                  inputs=[self._pool["root_boxes"].reshape((len(self.order), 2)), self._instances["mesh"],
                           self._instances["to_world"], lo, hi])
         self._tlas = build_bvh(lo, hi, "lbvh")  # traversal enters one instance per top-level leaf
         self._check_stack_depth()
@@ -331,8 +337,8 @@ class GeometryPool:
     @property
     def nbytes(self) -> int:
         arrays = [*self._pool.values(), *self._offsets.values(), *self._instances.values(), *self.shading.values()]
-        trees = sum(s.bvh.children.capacity + s.bvh.node_parent.capacity
-                    + s.bvh.root_box.capacity + s.wide.sources.capacity for s in self.slots.values())
+        trees = sum(s.bvh.children.capacity + s.bvh.node_parent.capacity + s.wide.sources.capacity
+                    for s in self.slots.values())  # (root boxes: in the pool arrays)
         return sum(a.capacity for a in arrays) + trees + (self._tlas.nbytes if self._tlas else 0)
 
     def release(self) -> None:

@@ -201,3 +201,33 @@ def test_a_shading_change_reuploads_materials_without_bvh_work():
     stats = pool.update(scene)
     assert stats.built == [] and stats.refit == [] and stats.unchanged == ["mesh"]
     assert np.array_equal(pool.shading["triangle_material"].numpy(), materials)
+
+
+@pytest.mark.parametrize("device", devices())
+def test_the_top_level_follows_a_refit_mesh_out_of_its_old_box(device, rng):
+    """Two meshes, one refit far beyond its old bounds: the top level reads each mesh's root box from the
+    pool (written in place by the refit), so rays towards the moved mesh still find Embree's hits there and
+    the unmoved mesh keeps its own."""
+    from native.scene import ChangeKind
+
+    sphere_p, sphere_t = uv_sphere(16, 32)
+    box_p, box_t = box_mesh(np.array([1.0, 1.0, 1.0]))
+    meshes = [MeshArrays("sphere", sphere_p, sphere_t, np.zeros(len(sphere_t), np.int32)),
+              MeshArrays("box", box_p, box_t, np.zeros(len(box_t), np.int32))]
+    identity = np.concatenate([np.eye(3), np.zeros((3, 1))], 1)
+    scene = SceneArrays(meshes, np.array([0, 1], np.int32), np.array([identity, identity + [[0, 0, 0, 5]] * 3],
+                                                                       np.float32))
+    pool = pool_for(scene, device)
+    moved = (sphere_p * 1.2 + np.array([0.0, 4.0, 0.0])).astype(np.float32)  # out of its first box
+    scene.meshes[0] = MeshArrays("sphere", moved, sphere_t, np.zeros(len(sphere_t), np.int32),
+                                 change=ChangeKind.POSITIONS)
+    scene.meshes[1].change = ChangeKind.UNCHANGED
+    stats = pool.update(scene)
+    assert stats.refit == ["sphere"] or stats.built == ["sphere"]
+    world_p = np.concatenate([moved, box_p + 5.0]).astype(np.float32)
+    world_t = np.concatenate([sphere_t, box_t + len(moved)])
+    origins, directions = random_rays(rng, world_p, 20_000)
+    t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+    flat = np.where(inst >= 0, np.where(inst == 0, tri, tri + len(sphere_t)), -1)
+    report = compare_with_embree(world_p, world_t, origins, directions, t, flat, rel_tol=1e-4)
+    assert report["hits"] > 2000 and report["mismatches"] == 0, report
