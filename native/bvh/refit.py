@@ -10,6 +10,7 @@ across SMs; each slot is one 16-byte and one 8-byte access.
 
 from __future__ import annotations
 
+import numpy as np
 import warp as wp
 
 from ..intrinsics import load_float2_from_l2, load_float4_from_l2, store_float2, store_float4, thread_fence
@@ -138,9 +139,9 @@ def box_area(lo: wp.vec3, hi: wp.vec3) -> float:
 
 @wp.kernel
 def accumulate_sah(bounds: wp.array(dtype=float), children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                   total: wp.array(dtype=wp.float64)):
-    """Each reachable internal node adds its two slots' area times their cost (node 0 and every node with a
-    parent link are reachable; nodes inside collapsed leaves keep -1)."""
+                   total: wp.array(dtype=wp.float64), index: int):
+    """Each reachable internal node adds its two slots' area times their cost into ``total[index]`` (node 0
+    and every node with a parent link are reachable; nodes inside collapsed leaves keep -1)."""
     node = wp.tid()
     if node != 0 and node_parent[node] < 0:
         return
@@ -154,19 +155,29 @@ def accumulate_sah(bounds: wp.array(dtype=float), children: wp.array2d(dtype=int
         if child < 0:
             weight = SAH_INTERSECTION_COST * float(((~child) & LEAF_COUNT_MASK) + 1)
         cost += box_area(lo, hi) * weight
-    wp.atomic_add(total, 0, wp.float64(cost))
+    wp.atomic_add(total, index, wp.float64(cost))
 
 
-def sah_cost_on_device(tree: Bvh2) -> float:
-    """``layout.sah_cost`` without copying the tree to the host: one kernel and an 8-byte read-back, for the
-    per-frame refit-or-rebuild decision."""
-    device = tree.children.device
-    total = wp.zeros(1, dtype=wp.float64, device=device)
+def queue_sah_total(tree: Bvh2, totals: wp.array, index: int) -> None:
+    """Add the tree's unnormalised SAH sum into ``totals[index]`` (float64, zeroed by the caller) without
+    waiting for it: a caller with many trees reads all of them back at once (``sah_from_total``)."""
     wp.launch(accumulate_sah, dim=tree.node_count, inputs=[tree.bounds.flatten(), tree.children, tree.node_parent,
-                                                             total], device=device)
-    root = tree.root_box.numpy().astype("float64")
+                                                             totals, index], device=tree.children.device)
+
+
+def sah_from_total(total: float, root_box, prim_count: int) -> float:
+    """The SAH cost from ``queue_sah_total``'s sum and the root box ([2, 3], host): normalised by the root's
+    area (a flat root, all primitives in one leaf's worth of cost)."""
+    root = np.asarray(root_box, dtype=np.float64)
     d = (root[1] - root[0]).clip(min=0.0)
     root_area = 2.0 * (d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
     if root_area <= 0.0:
-        return float(SAH_TRAVERSAL_COST + SAH_INTERSECTION_COST * tree.prim_count)
-    return float(SAH_TRAVERSAL_COST + float(total.numpy()[0]) / root_area)
+        return float(SAH_TRAVERSAL_COST + SAH_INTERSECTION_COST * prim_count)
+    return float(SAH_TRAVERSAL_COST + float(total) / root_area)
+
+
+def sah_cost_on_device(tree: Bvh2) -> float:
+    """``layout.sah_cost`` without copying the tree to the host: one kernel and two small read-backs."""
+    totals = wp.zeros(1, dtype=wp.float64, device=tree.children.device)
+    queue_sah_total(tree, totals, 0)
+    return sah_from_total(totals.numpy()[0], tree.root_box.numpy(), tree.prim_count)

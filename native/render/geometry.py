@@ -21,7 +21,7 @@ import numpy as np
 import warp as wp
 
 from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle_bounds
-from ..bvh.refit import sah_cost_on_device, tree_depth
+from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
 from ..bvh.wide import NODE_ROWS as WIDE_NODE_ROWS
 from ..bvh.wide import WIDTH as WIDE_WIDTH
 from ..bvh.wide import WideBvh4, collapse_to_wide, refresh_wide
@@ -153,8 +153,9 @@ class GeometryPool:
         slot.staging.numpy()[:] = positions
         wp.copy(slot.positions, slot.staging)
 
-    def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays) -> bool:
-        """Upload new positions and refit; False when the tree degraded and must be rebuilt."""
+    def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays, sah_totals: wp.array, index: int) -> None:
+        """Upload new positions and refit; the refit tree's SAH sum is queued into ``sah_totals[index]`` for
+        ``_degraded`` to read back with every other refit mesh's at once."""
         with self._stage("refit: upload positions"):
             self._upload_positions(slot, mesh.positions)
         with self._stage("refit: triangle boxes"):
@@ -166,10 +167,23 @@ class GeometryPool:
             refresh_wide(slot.bvh, slot.wide)
         with self._stage("refit: leaf triangles"):
             _gather_leaf_vertices(slot)
+        with self._stage("refit: SAH sum"):
+            queue_sah_total(slot.bvh, sah_totals, index)
+        slot.bvh.bounds = None  # (freed in stream order, after the queued sum has read it)
+
+    def _degraded(self, refit: list[tuple[MeshArrays, MeshSlot, int]], sah_totals: wp.array) -> set[str]:
+        """Keys of the refit meshes whose SAH cost grew past REBUILD_SAH_GROWTH times their cost right after
+        their last build: one read-back of every refit mesh's sum and of the pool's root boxes per frame, not
+        two per mesh (each a synchronisation on a GPU)."""
+        if not refit:
+            return set()
         with self._stage("refit: SAH check (read back)"):
-            keep = _sah(slot.bvh) <= REBUILD_SAH_GROWTH * slot.sah_after_build
-        slot.bvh.bounds = None
-        return keep
+            totals = sah_totals.numpy()
+            boxes = self._pool["root_boxes"].numpy().reshape(-1, 2, 3)
+        row = {k: i for i, k in enumerate(self.order)}  # the packed order the root boxes are in
+        return {mesh.key for mesh, slot, index in refit
+                if sah_from_total(totals[index], boxes[row[mesh.key]], slot.bvh.prim_count)
+                > REBUILD_SAH_GROWTH * slot.sah_after_build}
 
     # -- per frame -------------------------------------------------------------------------------
     def update(self, scene: SceneArrays) -> FrameStats:
@@ -181,7 +195,9 @@ class GeometryPool:
                 del self.slots[key]
                 stats.removed.append(key)
         repack = bool(stats.removed) or keys != self.order
-        for mesh in scene.meshes:
+        sah_totals = wp.zeros(len(scene.meshes), dtype=wp.float64, device=self.device)
+        refit: list[tuple[MeshArrays, MeshSlot, int]] = []
+        for index, mesh in enumerate(scene.meshes):
             slot = self.slots.get(mesh.key)
             changed_shape = slot is not None and (slot.vertex_count != len(mesh.positions)
                                                   or slot.triangle_count != mesh.triangle_count)
@@ -190,14 +206,18 @@ class GeometryPool:
                 stats.built.append(mesh.key)
                 repack = True
             elif mesh.change == ChangeKind.POSITIONS:
-                if self._refit_slot(slot, mesh):
-                    stats.refit.append(mesh.key)
-                else:
-                    self.slots[mesh.key] = self._build_slot(mesh)
-                    stats.built.append(mesh.key)
-                    repack = True
+                self._refit_slot(slot, mesh, sah_totals, index)
+                refit.append((mesh, slot, index))
             else:
                 stats.unchanged.append(mesh.key)
+        degraded = self._degraded(refit, sah_totals)
+        for mesh, slot, index in refit:  # the refit-or-rebuild policy, decided for all of them at once
+            if mesh.key in degraded:
+                self.slots[mesh.key] = self._build_slot(mesh)
+                stats.built.append(mesh.key)
+                repack = True
+            else:
+                stats.refit.append(mesh.key)
         if repack:
             self.order = keys
             with self._stage("pack"):

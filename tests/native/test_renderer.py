@@ -243,3 +243,22 @@ def test_release_after_a_cancelled_render_returns_device_memory():
     gc.collect()
     wp.synchronize_device(device)
     assert wp.get_mempool_used_mem_current(device) == baseline
+
+
+@pytest.mark.parametrize("device", devices())
+def test_the_refit_policy_decides_each_mesh_on_its_own(device):
+    """Three meshes refit in one frame, their SAH sums read back together: only the scrambled one (the
+    middle one, so a mix-up of sums or root boxes between meshes shows) is rebuilt."""
+    p, t = uv_sphere(16, 32)
+    sizes = [1.0, 2.0, 3.0]  # root boxes of different areas, so a mix-up of boxes between meshes shows too
+    meshes = [MeshArrays(k, p * sizes[i] + 8.0 * i, t, np.zeros(len(t), np.int32)) for i, k in enumerate("abc")]
+    xf = np.repeat(np.eye(4, dtype=np.float32)[None, :3], 3, axis=0)
+    scene = SceneArrays(meshes, np.arange(3, dtype=np.int32), xf)
+    r = Renderer(device)
+    r.update(scene)
+    scrambled = np.random.default_rng(0).permutation(p) * 2.0 + 8.0
+    scene.meshes = [MeshArrays("a", p * 1.01, t, np.zeros(len(t), np.int32), change=ChangeKind.POSITIONS),
+                    MeshArrays("b", scrambled, t, np.zeros(len(t), np.int32), change=ChangeKind.POSITIONS),
+                    MeshArrays("c", p * 3.03 + 16.0, t, np.zeros(len(t), np.int32), change=ChangeKind.POSITIONS)]
+    stats = r.update(scene)
+    assert stats.built == ["b"] and stats.refit == ["a", "c"]
