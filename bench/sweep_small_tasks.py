@@ -48,6 +48,7 @@ def main() -> None:
     from native.bvh import sah_cost, triangle_bounds
     from native.bvh.grid_sah import build_grid_sah
     from native.bvh.hlbvh2 import build_hlbvh2
+    import native.bvh.grid_sah as grid_sah
 
     builds = {"hlbvh2": build_hlbvh2, "grid_sah": build_grid_sah}
 
@@ -59,6 +60,18 @@ def main() -> None:
         rows.append(row)
         print(f"{row['scene']} | {row['builder']} | {row['small_task_refs']} | {row['build_ms']:.2f} | "
               f"{row['sah']:.1f}", flush=True)
+
+    def time_and_cost(build, knob: str | None = None, value=None) -> tuple[float, float]:
+        """Build ms and SAH of ``build()``, with ``grid_sah.<knob>`` set to ``value`` meanwhile."""
+        default = getattr(grid_sah, knob) if knob else None
+        if knob:
+            setattr(grid_sah, knob, value)
+        try:
+            return 1e3 * timed(build, device), sah_cost(build().to_host())
+        finally:
+            if knob:
+                setattr(grid_sah, knob, default)
+
     for scene in args.scenes.split(","):
         positions, triangles = SCENES[scene]()
         lo, hi = triangle_bounds(wp.array(positions, dtype=wp.vec3, device=device),
@@ -70,30 +83,20 @@ def main() -> None:
                 variants.append(("hlbvh2, top levels by the level loop", {"top_levels": "level_loop"}))
             for name, options in variants:
                 for size in (int(s) for s in args.sizes.split(",")):
-                    ms = 1e3 * timed(lambda: build(lo, hi, small_task_refs=size, **options), device)
-                    sah = sah_cost(build(lo, hi, small_task_refs=size, **options).to_host())
+                    ms, sah = time_and_cost(lambda: build(lo, hi, small_task_refs=size, **options))
                     record({"scene": scene, "builder": name, "small_task_refs": size, "build_ms": ms,
-                                 "sah": sah})
-        import native.bvh.grid_sah as grid_sah
+                            "sah": sah})
 
-        default_sorted = grid_sah.SORTED_NODE_REFS
         for sorted_refs in (int(v) for v in args.sorted_node_refs.split(",") if v):
-            grid_sah.SORTED_NODE_REFS = sorted_refs
             for builder in args.builders.split(","):
-                ms = 1e3 * timed(lambda: builds[builder](lo, hi), device)
-                sah = sah_cost(builds[builder](lo, hi).to_host())
+                ms, sah = time_and_cost(lambda: builds[builder](lo, hi), "SORTED_NODE_REFS", sorted_refs)
                 record({"scene": scene, "builder": f"{builder}, small nodes of <= {sorted_refs} refs swept sorted",
                         "small_task_refs": -1, "build_ms": ms, "sah": sah})
-        grid_sah.SORTED_NODE_REFS = default_sorted
-        default_parallel = grid_sah.PARALLEL_AXIS_SWEEPS
         for parallel in (bool(int(v)) for v in args.parallel_axes.split(",") if v):
-            grid_sah.PARALLEL_AXIS_SWEEPS = parallel
-            ms = 1e3 * timed(lambda: build_hlbvh2(lo, hi), device)
-            sah = sah_cost(build_hlbvh2(lo, hi).to_host())
+            ms, sah = time_and_cost(lambda: build_hlbvh2(lo, hi), "PARALLEL_AXIS_SWEEPS", parallel)
             record({"scene": scene, "builder": "hlbvh2, top-level axes swept " + ("in parallel" if parallel else
                                                                                    "in turn"),
                     "small_task_refs": grid_sah.CLUSTER_SMALL_TASK_REFS, "build_ms": ms, "sah": sah})
-        grid_sah.PARALLEL_AXIS_SWEEPS = default_parallel
         for bits in (int(b) for b in args.cluster_bits.split(",") if b):
             for top_levels in ("one_block", "level_loop"):
                 options = {"cluster_bits": bits, "top_levels": top_levels}
@@ -104,18 +107,14 @@ def main() -> None:
                         f"top levels {top_levels.replace('_', ' ')}", "small_task_refs": grid_sah.CLUSTER_SMALL_TASK_REFS,
                         "build_ms": ms, "sah": sah})
         if "hlbvh2" in args.builders.split(","):
-            default = grid_sah.ONE_BLOCK_THREADS
             for threads in (int(s) for s in args.one_block_threads.split(",") if s):
-                grid_sah.ONE_BLOCK_THREADS = threads
                 try:  # a block wider than the kernel's registers allow fails to launch: recorded, not fatal
-                    ms = 1e3 * timed(lambda: build_hlbvh2(lo, hi), device)
-                    sah = sah_cost(build_hlbvh2(lo, hi).to_host())
+                    ms, sah = time_and_cost(lambda: build_hlbvh2(lo, hi), "ONE_BLOCK_THREADS", threads)
                 except Exception as error:
                     ms, sah = float("nan"), float("nan")
                     print(f"hlbvh2 with a {threads}-thread top-level block: {error}", flush=True)
                 record({"scene": scene, "builder": f"hlbvh2, top levels in a block of {threads}",
-                             "small_task_refs": grid_sah.CLUSTER_SMALL_TASK_REFS, "build_ms": ms, "sah": sah})
-            grid_sah.ONE_BLOCK_THREADS = default
+                        "small_task_refs": grid_sah.CLUSTER_SMALL_TASK_REFS, "build_ms": ms, "sah": sah})
         if "grid_sah" in args.builders.split(","):
 
             default = grid_sah.SMALL_BUILDER_THREADS_PER_SM

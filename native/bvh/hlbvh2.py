@@ -202,9 +202,8 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     see ``_one_primitive_leaves``). ``top_levels``: the grid SAH over the clusters as "one_block" (one launch of
     one thread block, then its small nodes over the GPU, nothing read back: 2.6 of the dragon's 3.0 kernel ms
     on an H100, session 7) or by the "level_loop" over the whole GPU (the cluster count read back once);
-    same tree. ``cluster_bits``: the
-    Morton bits a cluster shares (the paper's 15, at most 15: the one block's limit); fewer bits, fewer
-    clusters: less SAH work on top, more of the tree by Morton splits."""
+    same tree. ``cluster_bits``: the Morton bits a cluster shares (the paper's 15, at most 15: the one
+    block's limit); fewer bits, fewer clusters: less SAH work on top, more of the tree by Morton splits."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("build_hlbvh2", n, max_leaf_size)

@@ -34,6 +34,35 @@ def slanted_strips(n=400, seed=3, offset=0.0):
     return p, np.arange(3 * n, dtype=np.uint32).reshape(n, 3)
 
 
+def equivalence_scene(scene: str, clump_cells: int = 6, seed: int = 4):
+    """Reference boxes (lo, hi on the CPU) of the scenes the same-tree tests build twice. "clumps": many
+    references per grid cell and per bin (``clump_cells`` per axis), where equal-cost planes and empty bins
+    between occupied ones are the rule."""
+    rng = np.random.default_rng(seed)
+    positions, triangles = {
+        "grid": lambda: displaced_grid(30),
+        "equal_centroids": lambda: (np.tile(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), (300, 1)),
+                                    np.arange(900, dtype=np.uint32).reshape(300, 3)),
+        "far_away": lambda: slanted_strips(600, offset=1.0e6),
+        "clumps": lambda: (np.repeat(np.floor(rng.random((1500, 3)) * clump_cells) / clump_cells, 3,
+                                     axis=0).astype(np.float32)
+                           + (0.01 * rng.random((4500, 3))).astype(np.float32),
+                           np.arange(4500, dtype=np.uint32).reshape(1500, 3)),
+    }[scene]()
+    return triangle_bounds(*arrays("cpu", positions, triangles))
+
+
+def cluster_like_weights(n: int, seed: int):
+    """Per-reference SAH weights as HLBVH2's clusters carry them (1 to 49 primitives)."""
+    return wp.array(np.random.default_rng(seed).integers(1, 50, n).astype(np.int32), device="cpu")
+
+
+def assert_same_hierarchy(a, b) -> None:
+    assert a.node_count == b.node_count
+    for name in ("children", "prim_order", "node_parent"):
+        assert np.array_equal(getattr(a, name).numpy(), getattr(b, name).numpy()), name
+
+
 @pytest.mark.parametrize("device", devices())
 def test_grid_sah_is_close_to_a_full_binned_sah_sweep(device):
     positions, triangles = displaced_grid(45)
@@ -74,33 +103,17 @@ def test_sorted_small_node_sweep_splits_as_the_bins_do(weighted, max_leaf_size, 
                                                        monkeypatch):
     """Small nodes of a few references swept over their references sorted by bin (``sweep_sorted_node``)
     against their bins: the same plane every time (the highest of equal-cost ones), so the same tree node
-    for node. "clumps": many references per grid cell and per bin, where equal-cost planes and empty bins
-    between occupied ones are the rule."""
+    for node."""
     import native.bvh.grid_sah as grid_sah
 
-    rng = np.random.default_rng(4)
-    positions, triangles = {
-        "grid": lambda: displaced_grid(30),
-        "equal_centroids": lambda: (np.tile(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), (300, 1)),
-                                    np.arange(900, dtype=np.uint32).reshape(300, 3)),
-        "far_away": lambda: slanted_strips(600, offset=1.0e6),
-        "clumps": lambda: (np.repeat(np.floor(rng.random((1500, 3)) * 6) / 6, 3, axis=0).astype(np.float32)
-                           + (0.01 * rng.random((4500, 3))).astype(np.float32),
-                           np.arange(4500, dtype=np.uint32).reshape(1500, 3)),
-    }[scene]()
-    pos, tri = arrays("cpu", positions, triangles)
-    lo, hi = triangle_bounds(pos, tri)
-    weights = None
-    if weighted:
-        weights = wp.array(np.random.default_rng(2).integers(1, 50, lo.shape[0]).astype(np.int32), device="cpu")
+    lo, hi = equivalence_scene(scene)
+    weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
     trees = []
     for sorted_refs in (0, grid_sah.SORTED_NODE_REFS_MAX):
         monkeypatch.setattr(grid_sah, "SORTED_NODE_REFS", sorted_refs)
         trees.append(grid_sah_hierarchy(lo, hi, max_leaf_size, weights, small_task_refs, one_block=False))
     bins, swept = trees
-    assert swept.node_count == bins.node_count
-    for name in ("children", "prim_order", "node_parent"):
-        assert np.array_equal(getattr(swept, name).numpy(), getattr(bins, name).numpy()), name
+    assert_same_hierarchy(swept, bins)
 
 
 def test_one_block_phase_clock_changes_nothing_and_counts_the_levels(monkeypatch):
@@ -131,26 +144,14 @@ def test_one_block_axes_swept_in_parallel_split_as_one_thread_does(weighted, sce
     between axes go to the first, as in ``sweep_bins``)."""
     import native.bvh.grid_sah as grid_sah
 
-    rng = np.random.default_rng(6)
-    positions, triangles = {
-        "grid": lambda: displaced_grid(30),
-        "clumps": lambda: (np.repeat(np.floor(rng.random((1500, 3)) * 4) / 4, 3, axis=0).astype(np.float32)
-                           + (0.01 * rng.random((4500, 3))).astype(np.float32),
-                           np.arange(4500, dtype=np.uint32).reshape(1500, 3)),
-        "far_away": lambda: slanted_strips(600, offset=1.0e6),
-    }[scene]()
-    pos, tri = arrays("cpu", positions, triangles)
-    lo, hi = triangle_bounds(pos, tri)
-    weights = None
-    if weighted:
-        weights = wp.array(np.random.default_rng(3).integers(1, 50, lo.shape[0]).astype(np.int32), device="cpu")
+    lo, hi = equivalence_scene(scene, clump_cells=4, seed=6)
+    weights = cluster_like_weights(lo.shape[0], 3) if weighted else None
     trees = []
     for parallel in (False, True):
         monkeypatch.setattr(grid_sah, "PARALLEL_AXIS_SWEEPS", parallel)
         trees.append(grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=True))
     assert trees[1].temporary_bytes > trees[0].temporary_bytes  # the per-axis bests were there
-    for name in ("children", "prim_order", "node_parent"):
-        assert np.array_equal(getattr(trees[1], name).numpy(), getattr(trees[0], name).numpy()), name
+    assert_same_hierarchy(trees[1], trees[0])
 
 
 def test_sorted_small_node_limit_is_checked(monkeypatch):
@@ -168,22 +169,11 @@ def test_sorted_small_node_limit_is_checked(monkeypatch):
 def test_one_block_build_is_the_level_loop_in_one_launch(weighted, max_leaf_size, small_task_refs, scene):
     """On the CPU backend both run their threads in the same order: the one-block build (every level behind
     barriers in one launch) must give the level loop's tree exactly, node for node."""
-    positions, triangles = {
-        "grid": lambda: displaced_grid(30),
-        "equal_centroids": lambda: (np.tile(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), (300, 1)),
-                                    np.arange(900, dtype=np.uint32).reshape(300, 3)),
-        "far_away": lambda: slanted_strips(600, offset=1.0e6),
-    }[scene]()
-    pos, tri = arrays("cpu", positions, triangles)
-    lo, hi = triangle_bounds(pos, tri)
-    weights = None
-    if weighted:
-        weights = wp.array(np.random.default_rng(2).integers(1, 50, lo.shape[0]).astype(np.int32), device="cpu")
+    lo, hi = equivalence_scene(scene)
+    weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
     loop, block = (grid_sah_hierarchy(lo, hi, max_leaf_size, weights, small_task_refs, one_block=b)
                    for b in (False, True))
-    assert block.node_count == loop.node_count
-    for name in ("children", "prim_order", "node_parent"):
-        assert np.array_equal(getattr(block, name).numpy(), getattr(loop, name).numpy()), name
+    assert_same_hierarchy(block, loop)
 
 
 @pytest.mark.parametrize("device", devices())
