@@ -10,13 +10,22 @@
 #                                         uploads (GPU tests, then times), refit frames stage by stage, the
 #                                         build before session 7's split when .variants/b7f is carried (about
 #                                         8 minutes)
-# (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md; PART unset runs both, for a longer limit.)
+#   PART=t bash bench/gpu_top_levels.sh   the traversal before and after its 16-byte read-only node loads
+#                                         (.variants/t0 = the commit before, .variants/t1 = loads only, the
+#                                         working tree adds the slabs picked by the ray's signs; about 2 minutes)
+# (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md; PART unset runs a and b, for a longer limit.)
 set -u
 out="${OUT:-out/gpu}"
 part="${PART:-ab}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,clocks.max.sm --format=csv,noheader
+if [[ "$part" == *t* ]]; then
+  versions=""
+  for v in .variants/t0 .variants/t1; do [ -d "$v" ] && versions="$versions$v,"; done
+  timeout 240 python3 -m bench.bench_traverse --versions "${versions}.,${versions}." --scenes dragon \
+    --builders grid_sah --out "$out" 2>&1 | grep -v '^{' | tail -12
+fi
 if [[ "$part" == *a* ]]; then
   for options in "" "--option cluster_bits=11"; do
     timeout 45 python3 -m bench.one_block_phases --scenes dragon,grid12m $options --out "$out/phases${options//[ =-]/_}" \
@@ -37,6 +46,12 @@ if [[ "$part" == *a* ]]; then
       python3 -m bench.ncu_table /tmp/ncu.csv | head -8
       cp /tmp/ncu.csv "$out/ncu_hlbvh2${options//[ =-]/_}.csv"
     done
+    # grid SAH on 12.7M triangles, ten times HLBVH2's time there: which kernels
+    timeout 90 ncu --profile-from-start off --metrics gpu__time_duration.sum --csv \
+      python3 -m bench.ncu_build --scene grid12m --builder grid_sah > /tmp/ncu.csv 2> /dev/null
+    echo "== grid_sah grid12m"
+    python3 -m bench.ncu_table /tmp/ncu.csv | head -12
+    cp /tmp/ncu.csv "$out/ncu_grid_sah_grid12m.csv"
   fi
 fi
 if [[ "$part" == *b* ]]; then

@@ -197,6 +197,21 @@ def load_float2_from_l2(a: wp.array(dtype=float), index: int) -> wp.vec2:
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
+float4 v = __ldg(reinterpret_cast<const float4*>(wp::address(a, index)));
+return wp::vec4(v.x, v.y, v.z, v.w);
+#else
+return wp::index(a, index);
+#endif
+""")
+def load_vec4_read_only(a: wp.array(dtype=wp.vec4), index: int) -> wp.vec4:
+    """a[index] in one 16-byte load through the read-only data cache (``ld.global.nc.v4``): Warp's own
+    indexing of a vec4 array compiles to four 4-byte loads, four times the load instructions of a traversal
+    that reads seven such rows a node. Only for arrays no thread of the kernel writes."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
 __syncthreads();
 #endif
 """)

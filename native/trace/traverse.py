@@ -17,8 +17,8 @@ import warp as wp
 from ..bvh.layout import leaf_count, leaf_first
 from ..bvh.wide import CODES_ROW, EMPTY_CHILD
 from ..bvh.wide import NODE_ROWS as WIDE_ROWS
-from ..intrinsics import float_as_int
-from .intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
+from ..intrinsics import float_as_int, load_vec4_read_only
+from .intersect import BOX_FAR_SCALE, RayFrame, intersect_box, intersect_triangle, make_ray_frame
 
 STACK_SIZE = 96  # entries shared by both levels: a wide level pushes up to 3 (geometry.py checks)
 NO_HIT = -1
@@ -68,9 +68,9 @@ def transform_ray_frame(m: wp.mat44, origin: wp.vec3, direction: wp.vec3) -> Ray
 
 @wp.func
 def child_boxes(bounds: wp.array(dtype=wp.vec4), node: int):
-    n0 = bounds[3 * node + 0]
-    n1 = bounds[3 * node + 1]
-    n2 = bounds[3 * node + 2]
+    n0 = load_vec4_read_only(bounds, 3 * node + 0)
+    n1 = load_vec4_read_only(bounds, 3 * node + 1)
+    n2 = load_vec4_read_only(bounds, 3 * node + 2)
     return (wp.vec3(n0[0], n0[2], n2[0]), wp.vec3(n0[1], n0[3], n2[1]),
             wp.vec3(n1[0], n1[2], n2[2]), wp.vec3(n1[1], n1[3], n2[3]))
 
@@ -97,12 +97,19 @@ def descend(stack: wp.array(dtype=int), sp: int, pair: wp.vec2i, t_left: float, 
 
 
 @wp.func
-def wide_child_entry(f: RayFrame, lo: wp.vec3, hi: wp.vec3, t_min: float, t_max: float, code: int) -> float:
-    """Entry distance into one child of a wide node, MISSED when the ray misses it or the slot is empty."""
-    t = intersect_box(f, lo, hi, t_min, t_max)
-    if t < 0.0 or code == EMPTY_CHILD:
-        return MISSED
-    return t
+def wide_child_entry(f: RayFrame, near_plane: wp.vec3, far_plane: wp.vec3, t_min: float, t_max: float,
+                     code: int) -> float:
+    """Entry distance into one child of a wide node, MISSED when the ray misses it or the slot is empty.
+    The caller picked each axis's near and far plane by the sign of the ray's direction, so the slab test
+    needs no min/max per axis; the distances, and so every decision, are bit for bit ``intersect_box``'s
+    (for a positive inverse direction (lo - o) * inv <= (hi - o) * inv after rounding, and conversely)."""
+    t_near = wp.cw_mul(near_plane - f.origin, f.inv_direction)
+    t_far = wp.cw_mul(far_plane - f.origin, f.inv_direction)
+    near = wp.max(wp.max(t_near[0], t_near[1]), wp.max(t_near[2], t_min))
+    far = wp.min(wp.min(t_far[0], t_far[1]), wp.min(t_far[2], t_max))
+    if near <= far * BOX_FAR_SCALE and code != EMPTY_CHILD:
+        return near
+    return MISSED
 
 
 @wp.func
@@ -110,23 +117,33 @@ def visit_wide_node(nodes: wp.array(dtype=wp.vec4), node: int, f: RayFrame, t_mi
                     stack: wp.array(dtype=int), sp: int, floor: int):
     """Test a wide node's four children; continue with the nearest hit child and push the others far to
     near (a sorting network of five compare-exchanges orders the four). When none is hit, pop (not below
-    ``floor``). Returns (next node or STACK_EMPTY, stack size)."""
+    ``floor``). Returns (next node or STACK_EMPTY, stack size).
+
+    The node's rows are lo/hi x, y, z of its four children (bvh/wide.py): each axis's near row is lo
+    where the ray's direction is positive there and hi where negative, read as such."""
     base = WIDE_ROWS * node
-    lo_x = nodes[base + 0]
-    hi_x = nodes[base + 1]
-    lo_y = nodes[base + 2]
-    hi_y = nodes[base + 3]
-    lo_z = nodes[base + 4]
-    hi_z = nodes[base + 5]
-    codes = nodes[base + CODES_ROW]
+    flip_x = wp.where(f.inv_direction[0] < 0.0, 1, 0)
+    flip_y = wp.where(f.inv_direction[1] < 0.0, 1, 0)
+    flip_z = wp.where(f.inv_direction[2] < 0.0, 1, 0)
+    near_x = load_vec4_read_only(nodes, base + 0 + flip_x)
+    far_x = load_vec4_read_only(nodes, base + 1 - flip_x)
+    near_y = load_vec4_read_only(nodes, base + 2 + flip_y)
+    far_y = load_vec4_read_only(nodes, base + 3 - flip_y)
+    near_z = load_vec4_read_only(nodes, base + 4 + flip_z)
+    far_z = load_vec4_read_only(nodes, base + 5 - flip_z)
+    codes = load_vec4_read_only(nodes, base + CODES_ROW)
     c0 = float_as_int(codes[0])
     c1 = float_as_int(codes[1])
     c2 = float_as_int(codes[2])
     c3 = float_as_int(codes[3])
-    t0 = wide_child_entry(f, wp.vec3(lo_x[0], lo_y[0], lo_z[0]), wp.vec3(hi_x[0], hi_y[0], hi_z[0]), t_min, t_max, c0)
-    t1 = wide_child_entry(f, wp.vec3(lo_x[1], lo_y[1], lo_z[1]), wp.vec3(hi_x[1], hi_y[1], hi_z[1]), t_min, t_max, c1)
-    t2 = wide_child_entry(f, wp.vec3(lo_x[2], lo_y[2], lo_z[2]), wp.vec3(hi_x[2], hi_y[2], hi_z[2]), t_min, t_max, c2)
-    t3 = wide_child_entry(f, wp.vec3(lo_x[3], lo_y[3], lo_z[3]), wp.vec3(hi_x[3], hi_y[3], hi_z[3]), t_min, t_max, c3)
+    t0 = wide_child_entry(f, wp.vec3(near_x[0], near_y[0], near_z[0]), wp.vec3(far_x[0], far_y[0], far_z[0]),
+                          t_min, t_max, c0)
+    t1 = wide_child_entry(f, wp.vec3(near_x[1], near_y[1], near_z[1]), wp.vec3(far_x[1], far_y[1], far_z[1]),
+                          t_min, t_max, c1)
+    t2 = wide_child_entry(f, wp.vec3(near_x[2], near_y[2], near_z[2]), wp.vec3(far_x[2], far_y[2], far_z[2]),
+                          t_min, t_max, c2)
+    t3 = wide_child_entry(f, wp.vec3(near_x[3], near_y[3], near_z[3]), wp.vec3(far_x[3], far_y[3], far_z[3]),
+                          t_min, t_max, c3)
     t0, c0, t1, c1 = order_pair(t0, c0, t1, c1)
     t2, c2, t3, c3 = order_pair(t2, c2, t3, c3)
     t0, c0, t2, c2 = order_pair(t0, c0, t2, c2)
@@ -205,9 +222,9 @@ def make_trace_ray(counting: bool):
                             slot = prim_base + first + k
                             if wp.static(counting):
                                 hit.triangles_tested += 1
-                            v0 = geo.leaf_vertices[3 * slot + 0]
-                            v1 = geo.leaf_vertices[3 * slot + 1]
-                            v2 = geo.leaf_vertices[3 * slot + 2]
+                            v0 = load_vec4_read_only(geo.leaf_vertices, 3 * slot + 0)
+                            v1 = load_vec4_read_only(geo.leaf_vertices, 3 * slot + 1)
+                            v2 = load_vec4_read_only(geo.leaf_vertices, 3 * slot + 2)
                             ok, t, b1, b2 = intersect_triangle(f, wp.vec3(v0[0], v0[1], v0[2]),
                                                                wp.vec3(v1[0], v1[1], v1[2]),
                                                                wp.vec3(v2[0], v2[1], v2[2]), t_min, hit.t)
