@@ -67,3 +67,14 @@ def test_one_block_build_synchronises_its_block(tmp_path):
     entry = ptx[ptx.index(".entry build_in_one_block"):]
     entry = entry[:entry.find(".entry", 1)] if ".entry" in entry[1:] else entry
     assert "bar.sync" in entry
+
+
+def test_traversal_reads_node_rows_in_read_only_vector_loads(tmp_path):
+    """The cast kernel's wide-node rows, leaf corners and top-level boxes are 16-byte loads through the
+    read-only cache (``intrinsics.load_vec4_read_only``); Warp's vec4 indexing would give four 4-byte loads
+    each, and only the ray's own components (and a few ints) remain scalar."""
+    from native.trace.cast import cast_rays_kernel
+
+    ptx = compile_for_cuda(cast_rays_kernel.module, tmp_path)
+    assert ptx.count("ld.global.nc.v4.f32") >= 10
+    assert ptx.count("ld.global.f32") <= 24
