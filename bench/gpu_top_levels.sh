@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # A short GPU window (after both staging calls of docs/GPU.md), in steps named by STEPS and run in that order,
 # each under its own timeout, so a call of under 600 s holds the most urgent first and what it cut is known:
-#   traverse   the traversal's 16-byte read-only loads and sign-picked slabs against .variants/t0 (before) and
-#              .variants/t1 (loads only), alternated, with Warp's mesh_query_ray (about 3 minutes)
+#   traverse   the traversal against .variants/t0 (before), t1 (16-byte read-only loads), t2 (and slabs picked by
+#              the ray's signs); the working tree adds the while-while loop; with Warp's mesh_query_ray
+#              (about 4 minutes)
 #   phases     the one block's cycles phase by phase (its own clock), host queueing against wall time
 #   axes       the one block's axes swept in three threads or one (alternated in one process)
 #   sorted     small nodes swept sorted or binned (HLBVH2's top levels, then grid SAH)
@@ -25,8 +26,8 @@ nvidia-smi --query-gpu=name,clocks.max.sm --format=csv,noheader
 
 step_traverse() {
   local versions=""
-  for v in .variants/t0 .variants/t1; do [ -d "$v" ] && versions="$versions$v,"; done
-  timeout 240 python3 -m bench.bench_traverse --versions "${versions}.,${versions}." --scenes dragon \
+  for v in .variants/t0 .variants/t1 .variants/t2 . .variants/t0 .; do [ -d "$v" ] && versions="$versions$v,"; done
+  timeout 270 python3 -m bench.bench_traverse --versions "$versions" --scenes dragon \
     --builders grid_sah --out "$out" 2>&1 | grep -v '^{' | tail -12
 }
 step_phases() {
