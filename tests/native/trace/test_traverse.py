@@ -51,6 +51,32 @@ def test_closest_hits_agree_with_embree(device, mesh_name, rays, builder, rng):
 
 
 @pytest.mark.parametrize("device", devices())
+def test_rays_with_zero_and_negative_direction_components_agree_with_embree(device, rng):
+    """Wide nodes take each axis's near plane by the sign of the ray's inverse direction: rays along the
+    axes and along face diagonals, with +0 and -0 components (whose inverse is +1e30 either way) and
+    negative ones, must hit what Embree hits (a wrong pick culls boxes the ray enters)."""
+    positions, triangles = load_mesh(shared_scene("stanford-bunny.obj"))
+    pool = pool_for(single_mesh_scene(positions, triangles), device, "grid_sah_4")
+    axes = np.eye(3, dtype=np.float32)
+    diagonals = [np.float32(np.sqrt(0.5)) * (axes[a] * sa + axes[b] * sb)
+                 for a, b in ((0, 1), (1, 2), (0, 2)) for sa in (1, -1) for sb in (1, -1)]
+    directions = np.concatenate([axes, -axes, np.array(diagonals)])
+    directions = np.where(directions == 0, np.where(rng.random(directions.shape) < 0.5, 0.0, -0.0),
+                          directions).astype(np.float32)
+    n = 3_000
+    lo, hi = positions.min(0), positions.max(0)
+    targets = lo + (hi - lo) * rng.random((n, 3))
+    d = directions[rng.integers(0, len(directions), n)]
+    origins = (targets - 2.0 * np.linalg.norm(hi - lo) * d).astype(np.float32)
+    assert (np.signbit(d) & (d == 0)).any() and ((d == 0) & ~np.signbit(d)).any()
+    t, inst, tri = cast_rays_numpy(pool.geometry, origins, d, device)
+    tri = np.where(inst >= 0, tri, -1)
+    report = compare_with_embree(positions, triangles, origins, d, t, tri)
+    assert report["hits"] > n // 4, report
+    assert report["mismatches"] == 0, report
+
+
+@pytest.mark.parametrize("device", devices())
 def test_instanced_scene_agrees_with_flattened_embree(device, rng):
     """Four transformed instances of two meshes against Embree over the flattened world triangles."""
     sphere_p, sphere_t = uv_sphere(24, 48)
