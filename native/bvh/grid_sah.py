@@ -41,7 +41,10 @@ LEVEL_LAUNCH_THREADS = 1 << 18  # fixed size of the per-task launches (grid-stri
 # launches over every reference. A build may hand over smaller nodes only (``small_task_refs``): one
 # thread's chain of splits is the build's longest path, and over a few thousand clusters (HLBVH2's top
 # levels) nothing else runs beside it.
-SMALL_TASK_REFS = 32
+SMALL_TASK_REFS = 32  # the most a build may hand over (the one-thread builder's scratch is sized for it)
+# The hand-over grid SAH builds with: on the H100 (session 8, same run) 8 references beat 4, 16 and 32 on the
+# dragon (9.39 ms against 10.59 / 10.40 / 12.01) and on grid12m (87.3 against 95.1 / 97.3 / 94.1), same trees.
+GRID_SMALL_TASK_REFS = 8
 CLUSTER_SMALL_TASK_REFS = 8
 TASK_BINS = 3 * MAX_BINS  # one node's bins: MAX_BINS per axis
 # Builds over at most this many references (HLBVH2's clusters: 2^15 at most) run as one block of
@@ -832,7 +835,7 @@ class GridSahHierarchy:
 
 def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                    ref_triangle: wp.array | None = None, weights: wp.array | None = None,
-                   small_task_refs: int = SMALL_TASK_REFS) -> Bvh2:
+                   small_task_refs: int = GRID_SMALL_TASK_REFS) -> Bvh2:
     """A Bvh2 over reference boxes (vec3 [R]). With ``ref_triangle`` (references of split triangles) the
     leaves' ``prim_order`` holds triangle ids; its later refits then use whole-triangle boxes. ``weights``
     (int [R], default 1) is what the SAH counts per reference: HLBVH2 gives each cluster its size.
@@ -850,7 +853,7 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
 
 
 def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                       weights: wp.array | None = None, small_task_refs: int = SMALL_TASK_REFS,
+                       weights: wp.array | None = None, small_task_refs: int = GRID_SMALL_TASK_REFS,
                        one_block: bool | None = None, count: wp.array | None = None) -> GridSahHierarchy:
     """The grid-SAH topology over R >= 2 reference boxes (see ``build_grid_sah``), without node boxes.
     ``one_block``: build in one launch of one thread block (``build_in_one_block``); by default for at most

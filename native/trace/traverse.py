@@ -211,14 +211,12 @@ def make_trace_ray(counting: bool):
                 floor = sp
                 inner = int(0)
                 while inner != STACK_EMPTY:
-                    # While-while (Aila and Laine 2009): internal nodes until this ray holds a leaf, then the
-                    # leaf, so a warp's rays test their triangles together rather than in turns with nodes.
-                    while inner >= 0:
+                    if inner >= 0:
                         if wp.static(counting):
                             hit.nodes_visited += 1
                         inner, sp = visit_wide_node(geo.blas_nodes, node_base + inner, f, t_min, hit.t, stack, sp,
                                                     floor)
-                    if inner != STACK_EMPTY:
+                    else:
                         first = leaf_first(inner)
                         for k in range(leaf_count(inner)):
                             slot = prim_base + first + k
