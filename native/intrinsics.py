@@ -93,6 +93,38 @@ def aggregated_increment(counter: wp.array(dtype=int), index: int) -> int:
 
 
 @wp.func_native("""
+int* c = wp::address(count, index);
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
+unsigned int lane;
+asm("mov.u32 %0, %%laneid;" : "=r"(lane));
+unsigned int peers = __match_any_sync(__activemask(), (unsigned long long)c);
+unsigned int total = weighted ? __reduce_add_sync(peers, (unsigned int)value) : 0u;
+if (lane == (unsigned int)(__ffs(peers) - 1)) {
+    atomicAdd(c, __popc(peers));  // results unused: fire-and-forget reductions (RED), no round trip
+    if (weighted)
+        atomicAdd(wp::address(weight, index), (int)total);
+}
+#elif defined(__CUDA_ARCH__)
+atomicAdd(c, 1);
+if (weighted)
+    atomicAdd(wp::address(weight, index), value);
+#else
+*c += 1;
+if (weighted)
+    *wp::address(weight, index) += value;
+#endif
+""")
+def aggregated_bin_add(count: wp.array(dtype=int), weight: wp.array(dtype=int), index: int, value: int,
+                       weighted: bool):
+    """``count[index] += 1`` and, when ``weighted``, ``weight[index] += value``, returning nothing. The threads
+    of a warp adding to the same bin do it with one reduction each (their leader's, the values summed by
+    ``__reduce_add_sync``). ``aggregated_increment`` returns the old count, which makes every add a round trip
+    to L2 that the thread waits for: three per reference and level while binning (session 8's SASS:
+    ATOMG where this is REDG). ``weighted`` must be the same in every thread of the warp."""
+    ...
+
+
+@wp.func_native("""
 wp::vec3* box_lo = wp::address(bin_lo, index);
 wp::vec3* box_hi = wp::address(bin_hi, index);
 #if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800

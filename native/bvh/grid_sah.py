@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..intrinsics import aggregated_grow_box, aggregated_increment, block_barrier, device_clock
+from ..intrinsics import aggregated_bin_add, aggregated_grow_box, aggregated_increment, block_barrier, device_clock
 from .level_loop import LEVEL, LevelLoop
 from .layout import NO_PARENT, Bvh2, buffer_bytes, check_build_inputs, encode_leaf, half_area, struct_arrays
 from .lbvh import build_lbvh, centroid_bounds
@@ -190,9 +190,10 @@ def bin_reference(t: int, r: int, cell: int, ref_lo: wp.array(dtype=wp.vec3),
     weighted = ref_weight.shape[0] > 0
     for axis in range(3):
         slot = (t * 3 + axis) * MAX_BINS + bin_of(cell_on_axis(cell, axis), cl[axis], ch[axis])
-        aggregated_increment(bin_count, slot)
+        weight = int(0)
         if weighted:
-            wp.atomic_add(bin_weight, slot, ref_weight[r])
+            weight = ref_weight[r]
+        aggregated_bin_add(bin_count, bin_weight, slot, weight, weighted)
         aggregated_grow_box(bin_lo, bin_hi, slot, lo, hi)
 
 

@@ -78,3 +78,16 @@ def test_traversal_reads_node_rows_in_read_only_vector_loads(tmp_path):
     ptx = compile_for_cuda(cast_rays_kernel.module, tmp_path)
     assert ptx.count("ld.global.nc.v4.f32") >= 10
     assert ptx.count("ld.global.f32") <= 24
+
+
+def test_binning_adds_counts_without_waiting_for_them(tmp_path):
+    """The level loop's binning adds counts and weights with warp-summed adds whose results nothing reads
+    (``intrinsics.aggregated_bin_add``: ``redux.sync.add``, which ptxas turns into fire-and-forget REDs),
+    not with ``aggregated_increment``, whose returned count is broadcast with ``shfl.sync`` and makes each
+    add a round trip (session 8: three per reference and level, ATOMG in the SASS)."""
+    importlib.import_module("native.bvh.grid_sah")
+    ptx = compile_for_cuda(wp.get_module("native.bvh.grid_sah"), tmp_path)
+    entry = ptx[ptx.index(".entry bin_references"):]
+    entry = entry[:entry.find(".entry", 1)] if ".entry" in entry[1:] else entry
+    assert "redux.sync.add" in entry
+    assert "shfl.sync" not in entry
