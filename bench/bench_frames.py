@@ -41,12 +41,17 @@ def main(argv=None) -> int:
     parser.add_argument("--pinned", default="",
                         help="also time the refit frames with positions uploaded through a page-locked copy or "
                              "not (geometry.PINNED_UPLOADS), alternated, e.g. 0,1,0,1")
+    parser.add_argument("--forced-rebuilds", action="store_true",
+                        help="also the frames with new positions that the policy is told to rebuild every time "
+                             "(geometry.REBUILD_SAH_GROWTH = 0), replaying a captured build or building directly "
+                             "(geometry.CAPTURE_REBUILDS), as a mesh that degrades every frame pays it")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
     args = parser.parse_args(argv)
     import warp as wp
 
     wp.config.quiet = True
     from bench.bench_bvh import SCENES
+    import native.render.geometry as geometry
     from native.render.geometry import GeometryPool
     from native.scene.arrays import ChangeKind
     from native.scene.procedural import single_mesh_scene
@@ -57,7 +62,13 @@ def main(argv=None) -> int:
         positions, triangles = SCENES[scene_name]()
         for builder in args.builders.split(","):
             row = {"scene": scene_name, "triangles": int(len(triangles)), "builder": builder}
-            for mode, change in (("refit", ChangeKind.POSITIONS), ("rebuild", ChangeKind.TOPOLOGY)):
+            modes = [("refit", ChangeKind.POSITIONS, None), ("rebuild", ChangeKind.TOPOLOGY, None)]
+            if args.forced_rebuilds:
+                modes += [("forced_direct", ChangeKind.POSITIONS, False), ("forced_captured", ChangeKind.POSITIONS, True)]
+            for mode, change, capture in modes:
+                saved = geometry.REBUILD_SAH_GROWTH, geometry.CAPTURE_REBUILDS
+                if capture is not None:
+                    geometry.REBUILD_SAH_GROWTH, geometry.CAPTURE_REBUILDS = 0.0, capture
                 pool = GeometryPool(device, builder)
                 scene = single_mesh_scene(positions, triangles)
                 pool.update(scene)  # compiles and builds frame 0
@@ -91,6 +102,7 @@ def main(argv=None) -> int:
                 row[f"{mode}_rebuilt_frames"] = rebuilt
                 row[f"{mode}_last_sah"] = float(pool_sah(slot))
                 pool.release()
+                geometry.REBUILD_SAH_GROWTH, geometry.CAPTURE_REBUILDS = saved
             rows.append(row)
             print(json.dumps(row), flush=True)
     out = Path(args.out)
@@ -102,6 +114,11 @@ def main(argv=None) -> int:
         print(f"{r['scene']} | {r['triangles']:,} | {r['builder']} | {r['refit_median_ms']:.2f} / {r['refit_max_ms']:.2f} "
               f"({r['refit_rebuilt_frames']}) | {r['rebuild_median_ms']:.2f} / {r['rebuild_max_ms']:.2f} | "
               f"{r['refit_last_sah']:.2f} / {r['rebuild_last_sah']:.2f}")
+    if args.forced_rebuilds:
+        print("frames rebuilt by the policy every time, ms (median / max): direct builds | replayed captured build")
+        for r in rows:
+            print(f"{r['scene']} | {r['builder']} | {r['forced_direct_median_ms']:.2f} / {r['forced_direct_max_ms']:.2f}"
+                  f" | {r['forced_captured_median_ms']:.2f} / {r['forced_captured_max_ms']:.2f}")
     if args.pinned:
         print("refit frame ms, positions uploaded pinned or pageable (alternated):")
         for r in rows:
@@ -118,6 +135,7 @@ def refit_frames_median(device, builder: str, positions, triangles, frames: int,
     """Median seconds of a refit frame with ``geometry.PINNED_UPLOADS`` set to ``pinned``."""
     import warp as wp
 
+    import native.render.geometry as geometry
     import native.render.geometry as geometry
     from native.render.geometry import GeometryPool
     from native.scene.arrays import ChangeKind

@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # A short GPU window (after both staging calls of docs/GPU.md), in steps named by STEPS and run in that order,
 # each under its own timeout, so a call of under 600 s holds the most urgent first and what it cut is known:
+#   binning    the bin adds that nothing waits for (1593350) against .variants/bin0 (6e77c55, before), HLBVH2 and
+#              grid SAH on the dragon and grid12m, same run (about 3 minutes)
+#   rebuilds   frames the policy rebuilds every time: direct builds against a replayed captured build
 #   traverse   the traversal against .variants/t0 (before), t1 (16-byte read-only loads), t2 (and slabs picked by
 #              the ray's signs); the working tree adds the while-while loop; with Warp's mesh_query_ray
 #              (about 4 minutes)
@@ -18,12 +21,27 @@
 # (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md). Everything printed also goes to $OUT/log.txt.
 set -u
 out="${OUT:-out/gpu}"
-steps="${STEPS:-traverse phases axes sorted ncu at_scale sweep replay frames before}"
+steps="${STEPS:-binning rebuilds traverse phases axes sorted ncu at_scale sweep replay frames before}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 exec > >(tee -a "$out/log.txt") 2>&1
 nvidia-smi --query-gpu=name,clocks.max.sm --format=csv,noheader
 
+step_binning() {
+  timeout 100 python3 -m bench.sweep_small_tasks --device cuda --out "$out/binning" --scenes dragon,grid12m \
+    --builders hlbvh2,grid_sah --sizes 8 2>&1 | grep -v '^{' | grep -v "^scene" | awk '!seen[$0]++'
+  [ -d .variants/bin0 ] || return
+  echo "== before (6e77c55 native)"
+  (cd .variants/bin0 && PYTHONPATH="$PYTHONPATH:$OLDPWD" timeout 100 python3 -m bench.sweep_small_tasks --device cuda \
+    --out /tmp/bin0 --scenes dragon,grid12m --builders hlbvh2,grid_sah --sizes 8 2>&1 | grep -v '^{' \
+    | grep -v "^scene" | awk '!seen[$0]++')
+}
+step_rebuilds() {
+  timeout 120 python3 -m bench.bench_frames --device cuda --scenes dragon200k,dragon --builders lbvh,hlbvh2 --frames 6 \
+    --forced-rebuilds --out "$out" 2>&1 | grep -v '^{' | grep -A3 "rebuilt by the policy every time"
+  timeout 60 python3 -m pytest tests/native/trace/test_traverse.py -q -m gpu -k "repeated_rebuilds" --tb=short \
+    -p no:warnings 2>&1 | tail -2
+}
 step_traverse() {
   local versions=""
   for v in .variants/t0 .variants/t1 .variants/t2 . .variants/t0 .; do [ -d "$v" ] && versions="$versions$v,"; done

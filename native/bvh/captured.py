@@ -13,7 +13,7 @@ from that buffer's address, long after it was freed): ``CAPTURABLE_BUILDERS``, h
 ``tests/native/bvh/test_builders.py::test_one_primitive_leaf_builds_read_nothing_back``. Session 6's
 replays built valid but wrong trees (SAH 1836.6 against 60.8) while the centroid bounds still started from
 two one-element arrays copied from the host, which a replay re-reads from freed memory; they are device
-fills since session 7. Not yet replayed on a GPU since that fix. The first build is also run directly
+fills since session 7, and session 8's H100 replayed right trees (GPU test, `bench_rebuild`). The first build is also run directly
 before it is recorded, so that Warp's sort and scan size their cached scratch outside the graph.
 
 On the CPU a build runs directly: the CPU backend records launches and fills but runs Warp's radix sort and
@@ -46,12 +46,14 @@ class CapturedTriangleBuild:
         self.positions = wp.empty(vertex_count, dtype=wp.vec3, device=self.device)
         self._graph = None
         self._tree: Bvh2 | None = None
-        self.replays = 0
+        self.builds = 0  # calls of ``build``, on any device
+        self.replays = 0  # of them, graph replays (CUDA)
 
     def build(self, positions: wp.array) -> Bvh2:
         if positions.shape != self.positions.shape:
             raise ValueError(f"captured build: {positions.shape[0]} vertices, recorded for "
                              f"{self.positions.shape[0]}")
+        self.builds += 1
         if self.device.is_cpu:
             return build_triangle_bvh(positions, self.triangles, self.builder)
         wp.copy(self.positions, positions)

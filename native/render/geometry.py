@@ -6,7 +6,8 @@ holds views into them, so a refit writes straight into what the tracer reads. Pe
 ``ChangeKind`` decides the work (Cycles' ``device_update_bvh`` in spirit):
   unchanged → nothing; shading → the per-triangle shading arrays again, no BVH work; positions → upload +
   refit, or rebuild when the refit tree's SAH cost grew past ``REBUILD_SAH_GROWTH`` times the cost right
-  after its last build; topology/added → rebuild.
+  after its last build; topology/added → rebuild. A mesh rebuilt so again and again (same vertex and
+  triangle counts) replays a captured build from its second such rebuild on (``CAPTURE_REBUILDS``).
 The top level is rebuilt every frame: it is small next to the meshes.
 """
 
@@ -21,6 +22,7 @@ import numpy as np
 import warp as wp
 
 from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle_bounds
+from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
 from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
 from ..bvh.wide import NODE_ROWS as WIDE_NODE_ROWS
 from ..bvh.wide import WIDTH as WIDE_WIDTH
@@ -37,7 +39,13 @@ REBUILD_SAH_GROWTH = 1.5
 # copy from pageable memory goes through the driver's own staging, at a fraction of the bus's speed). Read
 # per update. Off until a GPU run times it (bench.bench_frames --pinned 0,1; written after session 7's last
 # GPU window, with the stage-by-stage frame profile that says what the upload costs).
-PINNED_UPLOADS = False
+PINNED_UPLOADS = False  # H100, session 8: refit frames 3.33 / 3.13 ms pinned against 3.00 / 3.09 pageable
+# A mesh whose refits keep degrading rebuilds with the same counts every few frames: from its second such
+# rebuild on, the build is one captured graph replayed (``bvh/captured.py``) instead of a dozen launches and
+# allocations issued from Python. H100, session 8, bench_rebuild: dragon lbvh 1.09 -> 0.38 ms, hlbvh2 3.99 ->
+# 2.29; grid12m 6.32 -> 3.57 and 10.50 -> 7.47. The graph keeps the build's temporaries for the next replay,
+# so only meshes that have rebuilt so once already get one. Read per update.
+CAPTURE_REBUILDS = True
 
 
 @dataclass
@@ -54,6 +62,8 @@ class MeshSlot:
     has_normals: bool
     depth: int = 0
     staging: wp.array | None = None  # page-locked host copy of the positions (PINNED_UPLOADS), made on first use
+    rebuilds: int = 0  # rebuilt for a degraded refit, same counts, since the mesh's last topology change
+    captured: CapturedTriangleBuild | None = None  # its replayed build (CAPTURE_REBUILDS), from the second on
 
 
 @dataclass
@@ -119,9 +129,31 @@ class GeometryPool:
         positions = wp.array(mesh.positions, dtype=wp.vec3, device=self.device)
         triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.vec3i, device=self.device)
         tree = build_triangle_bvh(positions, triangles.view(wp.int32), self.builder)
+        return self._slot_for_tree(mesh, positions, triangles, tree)
+
+    def _rebuild_slot(self, slot: MeshSlot, mesh: MeshArrays) -> MeshSlot:
+        """A degraded refit mesh built again over the positions its refit uploaded (same counts): directly
+        the first time, then by replaying its captured build."""
+        capture = (CAPTURE_REBUILDS and self.builder in CAPTURABLE_BUILDERS and slot.triangle_count >= 2
+                   and slot.rebuilds >= 1)
+        if capture and slot.captured is None:
+            # Its own copy of the triangles: the pool's array is replaced by the next repack, and the graph
+            # reads the address it was recorded with.
+            slot.captured = CapturedTriangleBuild(wp.clone(slot.triangles.view(wp.int32)), slot.vertex_count,
+                                                  self.builder)
+        if capture:
+            tree = slot.captured.build(slot.positions)
+        else:
+            tree = build_triangle_bvh(slot.positions, slot.triangles.view(wp.int32), self.builder)
+        rebuilt = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree)
+        rebuilt.rebuilds, rebuilt.captured = slot.rebuilds + 1, slot.captured
+        return rebuilt
+
+    def _slot_for_tree(self, mesh: MeshArrays, positions: wp.array, triangles: wp.array, tree: Bvh2) -> MeshSlot:
         leaf_vertices = wp.empty(3 * int(tree.prim_order.shape[0]), dtype=wp.vec4, device=self.device)
         wide = collapse_to_wide(tree, self.collapse)
-        slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, wide, positions, triangles, leaf_vertices, _sah(tree), mesh.corner_normals is not None)
+        slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, wide, positions, triangles,
+                        leaf_vertices, _sah(tree), mesh.corner_normals is not None)
         _gather_leaf_vertices(slot)
         slot.depth = (WIDE_WIDTH - 1) * slot.wide.depth  # stack entries a ray can push in this mesh
         # The tracer reads the wide copy of the boxes: the binary ones (48 B per node) are rebuilt only
@@ -213,7 +245,7 @@ class GeometryPool:
         degraded = self._degraded(refit, sah_totals)
         for mesh, slot, index in refit:  # the refit-or-rebuild policy, decided for all of them at once
             if mesh.key in degraded:
-                self.slots[mesh.key] = self._build_slot(mesh)
+                self.slots[mesh.key] = self._rebuild_slot(slot, mesh)
                 stats.built.append(mesh.key)
                 repack = True
             else:
@@ -363,6 +395,9 @@ class GeometryPool:
 
     def release(self) -> None:
         """Drop every device buffer this pool owns."""
+        for slot in self.slots.values():
+            if slot.captured is not None:
+                slot.captured.release()
         self.slots.clear()
         self.order = []
         self._pool, self._offsets, self._instances, self.shading = {}, {}, {}, {}

@@ -163,6 +163,39 @@ def test_hits_stay_exact_after_a_refit(device, builder, rng):
     assert report["hits"] > 2000 and report["mismatches"] == 0, report
 
 
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
+@pytest.mark.parametrize("device", devices())
+def test_repeated_rebuilds_replay_one_captured_build_and_stay_exact(device, builder, rng, monkeypatch):
+    """A mesh rebuilt every frame (the refit policy told to find every refit degraded) is rebuilt directly
+    the first time, then through one captured build (recorded at the second, replayed after; on the CPU a
+    "replay" is a direct build). Every frame moves the vertices differently, and its hits must be
+    Embree's over that frame's positions: a replay over stale positions, or over the triangles of another
+    pool layout, shows as mismatches."""
+    import native.render.geometry as geometry
+    from native.scene import ChangeKind
+
+    monkeypatch.setattr(geometry, "REBUILD_SAH_GROWTH", 0.0)
+    p, tris = uv_sphere(24, 48)
+    scene = single_mesh_scene(p, tris)
+    pool = pool_for(scene, device, builder)
+    for frame in range(1, 5):
+        moved = (p * (1.0 + 0.2 * frame) + 0.05 * rng.standard_normal(p.shape)).astype(np.float32)
+        scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
+        stats = pool.update(scene)
+        assert stats.built == ["mesh"], f"frame {frame}: {stats}"
+        slot = pool.slots["mesh"]
+        assert slot.rebuilds == frame
+        assert (slot.captured is not None) == (frame >= 2)
+        if frame >= 2:
+            assert slot.captured.builds == frame - 1
+            assert slot.captured.replays == (frame - 1 if pool.device.is_cuda else 0)
+        origins, directions = random_rays(rng, moved, 20_000)
+        t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+        report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
+        assert report["hits"] > 2000 and report["mismatches"] == 0, (frame, report)
+    pool.release()
+
+
 def test_profiled_pool_times_each_refit_stage_and_traces_the_same(rng):
     """``profile_stages`` only adds synchronised timers: every refit stage shows up, and the moved mesh's hits
     are those of an unprofiled pool."""
