@@ -24,6 +24,7 @@ from .level_loop import LEVEL, LevelLoop
 from .layout import NO_PARENT, Bvh2, buffer_bytes, check_build_inputs, encode_leaf, half_area, struct_arrays
 from .lbvh import build_lbvh, centroid_bounds
 from .refit import refit_bottom_up
+from .scratch import scratch_for
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -962,21 +963,27 @@ def _hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size:
     device = prim_lo.device
     n = int(prim_lo.shape[0])  # with ``count``, a capacity: arrays are sized for it
     capacity = level_task_capacity(n, small_task_refs)
-    level_a, level_b = _task_level(capacity, n, device), _task_level(capacity, n, device)
-    bins = _level_bins(capacity, device, weights.shape[0] == 0, PARALLEL_AXIS_SWEEPS)
-    small = _small_tasks(n, device)
+    unweighted = weights.shape[0] == 0
+    # Every temporary here is sized by n (HLBVH2: the cluster capacity, the same for every mesh of 2^15
+    # triangles or more): kept from build to build (bvh/scratch.py), they cost no host time after the first.
+    scratch = scratch_for(device, "grid SAH one block", (n, capacity, unweighted, PARALLEL_AXIS_SWEEPS))
+    level_a = scratch.get("level a", lambda: _task_level(capacity, n, device))
+    level_a.order = wp.empty(n, dtype=int, device=device)  # the tree's leaf order: the caller keeps it
+    level_b = scratch.get("level b", lambda: _task_level(capacity, n, device))
+    bins = scratch.get("bins", lambda: _level_bins(capacity, device, unweighted, PARALLEL_AXIS_SWEEPS))
+    small = scratch.get("small", lambda: _small_tasks(n, device))
     children = wp.empty((n - 1, 2), dtype=int, device=device)  # these three filled by the kernel
     node_parent = wp.empty(n - 1, dtype=int, device=device)
-    level_counts = wp.empty(n + 1, dtype=int, device=device)  # a level per depth: at most n - 1 of them
-    node_counter = wp.empty(1, dtype=int, device=device)
-    centroid_lo, centroid_hi = wp.empty(1, dtype=wp.vec3, device=device), wp.empty(1, dtype=wp.vec3, device=device)
+    level_counts = scratch.empty("level counts", n + 1, int)  # a level per depth: at most n - 1 of them
+    node_counter = scratch.empty("node counter", 1, int)
+    centroid_lo, centroid_hi = scratch.empty("centroid lo", 1, wp.vec3), scratch.empty("centroid hi", 1, wp.vec3)
     threads = 1 if device.is_cpu else ONE_BLOCK_THREADS
     wp.launch(build_in_one_block, dim=threads, block_dim=threads, device=device,
               inputs=[threads, prim_lo, prim_hi, weights, max_leaf_size, small_task_refs, centroid_lo, centroid_hi,
                       level_a, level_b, bins, level_counts, children, node_parent, node_counter, small,
-                      count if count is not None else wp.empty(0, dtype=int, device=device),
+                      count if count is not None else scratch.empty("no count", 0, int),
                       ONE_BLOCK_PHASE_CYCLES if ONE_BLOCK_PHASE_CYCLES is not None
-                      else wp.empty(0, dtype=wp.int64, device=device)])
+                      else scratch.empty("no phase clock", 0, wp.int64)])
     # The small nodes (at most n / 2: two references or more each), one thread each over the whole GPU; the
     # count stays on the device (a build of fewer than two references leaves it at zero).
     small_threads = 1 if device.is_cpu else max(1, n // 2)

@@ -39,6 +39,7 @@ from .lbvh import SORT_PEAK_BYTES_PER_PRIM, build_lbvh, emit_hierarchy, karras_n
 from .climb import climb_radix_tree, move_root_to_node_zero
 from .radix_queue import build_bottom_levels_by_queue
 from .refit import refit_bottom_up, tree_depth
+from .scratch import scratch_for
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -229,10 +230,13 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
     wp.launch(mark_cluster_heads, dim=n, inputs=[keys, shift, heads], device=device)
     wp.utils.array_scan(heads, cluster_of, inclusive=True)
     cluster_count = wp.clone(cluster_of[n - 1:n])
-    cluster_first = wp.empty(cluster_capacity, dtype=int, device=device)
-    cluster_last = wp.empty(cluster_capacity, dtype=int, device=device)
-    cluster_lo = wp.empty(cluster_capacity, dtype=wp.vec3, device=device)
-    cluster_hi = wp.empty(cluster_capacity, dtype=wp.vec3, device=device)
+    # The cluster-sized temporaries are kept from build to build (bvh/scratch.py): the capacity is the same
+    # for every mesh of 2^cluster_bits primitives or more, and no result refers to them.
+    scratch = scratch_for(device, "hlbvh2 clusters", (cluster_capacity,))
+    cluster_first = scratch.empty("first", cluster_capacity, int)
+    cluster_last = scratch.empty("last", cluster_capacity, int)
+    cluster_lo = scratch.empty("lo", cluster_capacity, wp.vec3)
+    cluster_hi = scratch.empty("hi", cluster_capacity, wp.vec3)
     wp.launch(record_clusters, dim=n, inputs=[heads, cluster_of, n, cluster_first, cluster_last, cluster_lo,
                                               cluster_hi], device=device)
     clusters_phase = buffer_bytes(keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi)
@@ -329,7 +333,8 @@ def _one_primitive_leaves(prim_lo: wp.array, prim_hi: wp.array, sorted_inputs: l
     node_parent = wp.full(n - 1, NO_PARENT, dtype=int, device=device)
     bounds = wp.empty((3 * (n - 1), 4), dtype=float, device=device)
     rows = bounds.view(wp.vec4)
-    roots = wp.empty(cluster_capacity, dtype=int, device=device)
+    scratch = scratch_for(device, "hlbvh2 clusters", (cluster_capacity,))  # the caller's set (build_hlbvh2)
+    roots = scratch.empty("roots", cluster_capacity, int)
     held = buffer_bytes(keys, order, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi, children,
                         node_parent, bounds, roots, cluster_count)
     if bottom == "climb":
@@ -346,7 +351,7 @@ def _one_primitive_leaves(prim_lo: wp.array, prim_hi: wp.array, sorted_inputs: l
                                                            node_parent, roots)
     held -= buffer_bytes(keys, cluster_of)
     del keys, cluster_of
-    weights = wp.empty(cluster_capacity, dtype=int, device=device)
+    weights = scratch.empty("weights", cluster_capacity, int)
     wp.launch(cluster_sizes, dim=cluster_capacity, inputs=[cluster_count, cluster_first, cluster_last, weights],
               device=device)
     clusters = int(cluster_count.numpy()[0]) if top_levels == "level_loop" else 0
@@ -356,8 +361,9 @@ def _one_primitive_leaves(prim_lo: wp.array, prim_hi: wp.array, sorted_inputs: l
     else:  # one block reads the count on the device (and leaves one cluster as a one-leaf tree)
         top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs,
                                  one_block=True, count=cluster_count)
-    top_tree = Bvh2(wp.empty((3 * top.node_count, 4), dtype=float, device=device), top.children, top.prim_order,
-                    top.node_parent, wp.empty(2, dtype=wp.vec3, device=device), "hlbvh2 top levels", cluster_capacity)
+    top_tree = Bvh2(scratch.empty(f"top bounds {top.node_count}", (3 * top.node_count, 4), float), top.children,
+                    top.prim_order, top.node_parent, scratch.empty("top root box", 2, wp.vec3), "hlbvh2 top levels",
+                    cluster_capacity)
     refit_bottom_up(top_tree, cluster_lo, cluster_hi)
     wp.launch(graft_into_boundaries, dim=top.node_count, device=device,
               inputs=[top.children, top.prim_order, top_tree.bounds.view(wp.vec4), roots, cluster_count, cluster_last,

@@ -23,6 +23,7 @@ import warp as wp
 
 from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle_bounds
 from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
+from ..bvh.scratch import release_scratch
 from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
 from ..bvh.wide import NODE_ROWS as WIDE_NODE_ROWS
 from ..bvh.wide import WIDTH as WIDE_WIDTH
@@ -403,6 +404,7 @@ class GeometryPool:
         self._pool, self._offsets, self._instances, self.shading = {}, {}, {}, {}
         self._tlas = None
         self.geometry = None
+        release_scratch(self.device)  # the builders' kept temporaries (bvh/scratch.py)
 
 
 @wp.kernel

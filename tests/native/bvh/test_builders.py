@@ -353,6 +353,46 @@ def test_builders_that_read_back_are_refused_for_capture():
         CapturedTriangleBuild(tri, 12, "hlbvh2_4")
 
 
+@pytest.mark.parametrize("builder,max_leaf_size", [("hlbvh2", 1), ("hlbvh2", 4), ("grid_sah", 1), ("grid_sah", 4)])
+def test_kept_build_temporaries_never_reach_a_finished_tree(builder, max_leaf_size, rng):
+    """HLBVH2's cluster-sized temporaries and grid SAH's one-block ones (HLBVH2's top levels, and whole
+    grid-SAH builds of up to 2^15 references) are kept from build to build (bvh/scratch.py). Another mesh
+    built in between (of the same size, so the same kept arrays) must leave the first tree as it was, and
+    building the first mesh again must give the same tree: an array of a finished tree taken from the kept
+    set would be overwritten by the next build."""
+    from native.bvh.grid_sah import build_grid_sah
+    from native.bvh.hlbvh2 import build_hlbvh2
+    from native.bvh.scratch import release_scratch, scratch_bytes
+
+    def build(lo, hi):
+        if builder == "hlbvh2":
+            return build_hlbvh2(lo, hi, max_leaf_size=max_leaf_size, cluster_bits=9)
+        return build_grid_sah(lo, hi, max_leaf_size=max_leaf_size)
+
+    device = wp.get_device("cpu")
+    release_scratch(device)
+    boxes = []
+    for offset in (0.0, 5.0):
+        p, t = random_soup(rng, 3000, offset=offset)
+        boxes.append(triangle_bounds(wp.array(p, dtype=wp.vec3, device=device),
+                                     wp.array(t.astype(np.int32), dtype=wp.int32, device=device)))
+    first = build(*boxes[0])
+    kept = scratch_bytes(device)
+    assert kept > 0
+    before = first.to_host()
+    other = build(*boxes[1])
+    if max_leaf_size == 1:  # the same capacities: the same arrays, none added (multi-primitive leaves size
+        assert scratch_bytes(device) == kept  # HLBVH2's top levels by the cluster count, which differs)
+    after = first.to_host()
+    again = build(*boxes[0]).to_host()
+    for a, b, c in ((before.bounds, after.bounds, again.bounds), (before.children, after.children, again.children),
+                    (before.prim_order, after.prim_order, again.prim_order)):
+        assert np.array_equal(a, b) and np.array_equal(a, c)
+    check_tree(other.to_host(), *(x.numpy().astype(np.float64) for x in boxes[1]))
+    release_scratch(device)
+    assert scratch_bytes(device) == 0
+
+
 @pytest.mark.gpu
 @pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2_queue", "grid_sah"])
 def test_gpu_builds_at_scale_match_the_cpu(builder):
