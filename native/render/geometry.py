@@ -124,6 +124,9 @@ class GeometryPool:
         self._tlas: Bvh2 | None = None
         self._instances: dict[str, wp.array] = {}
         self.shading: dict[str, wp.array] = {}
+        self._uploaded: dict[str, tuple] = {}  # mesh key -> (material ids, corner normals) its ranges hold
+        self._triangle_first: dict[str, int] = {}  # mesh key -> its first triangle in the shading arrays
+        self._normal_first: dict[str, int] = {}  # mesh key -> its first triangle in corner_normals
 
     # -- per mesh --------------------------------------------------------------------------------
     def _build_slot(self, mesh: MeshArrays) -> MeshSlot:
@@ -260,7 +263,7 @@ class GeometryPool:
             self._instances, self.shading, self._tlas, self.geometry = {}, {}, None, None
         else:
             with self._stage("shading upload"):
-                self._update_shading(scene, repack or any(m.change != ChangeKind.UNCHANGED for m in scene.meshes))
+                self._update_shading(scene, repack)
             with self._stage("instances and top level"):
                 self._update_instances(scene)
         wp.synchronize_device(self.device)
@@ -314,18 +317,44 @@ class GeometryPool:
             "vertex": wp.array(np.array(offsets["positions"], np.int32), dtype=int, device=self.device),
         }
 
-    def _update_shading(self, scene: SceneArrays, changed: bool) -> None:
-        """Per-triangle material ids and (where a mesh has them) corner normals, concatenated like triangles."""
-        if not changed and self.shading:
-            return
+    def _update_shading(self, scene: SceneArrays, repacked: bool) -> None:
+        """Per-triangle material ids and (where a mesh has them) corner normals, concatenated like triangles.
+        All of it again only when the layout changed (a repack, a mesh gaining or losing its normals);
+        otherwise each changed mesh's own ranges, and only where its arrays differ from what was uploaded:
+        a deforming mesh's positions change every frame and its materials almost never (on the H100 the
+        whole re-upload was 1.87 of a 6.6 ms refit frame of the dragon, session 8)."""
         meshes = {m.key: m for m in scene.meshes}
         ordered = [meshes[k] for k in self.order]
+        changed = [m for m in ordered if m.change != ChangeKind.UNCHANGED]
+        if not repacked and self.shading and not changed:
+            return
+        if repacked or not self.shading or any((m.corner_normals is None) != (self._uploaded[m.key][1] is None)
+                                               for m in changed):
+            self._upload_all_shading(ordered)
+            return
+        for m in changed:
+            materials, normals = self._uploaded[m.key]
+            if not np.array_equal(m.material_indices, materials):
+                first = self._triangle_first[m.key]
+                self.shading["triangle_material"][first:first + m.triangle_count].assign(
+                    m.material_indices.astype(np.int32))
+            if m.corner_normals is not None and not np.array_equal(m.corner_normals, normals):
+                first = 3 * self._normal_first[m.key]
+                self.shading["corner_normals"][first:first + 3 * m.triangle_count].assign(
+                    m.corner_normals.reshape(-1, 3).astype(np.float32))
+            self._uploaded[m.key] = (m.material_indices, m.corner_normals)
+
+    def _upload_all_shading(self, ordered: list[MeshArrays]) -> None:
         material = np.concatenate([m.material_indices for m in ordered]).astype(np.int32)
         normal_base = np.full(len(ordered), -1, np.int32)
-        normal_parts, cursor = [], 0
+        normal_parts, cursor, triangles = [], 0, 0
+        self._triangle_first, self._normal_first = {}, {}
         for i, m in enumerate(ordered):
+            self._triangle_first[m.key] = triangles
+            triangles += m.triangle_count
             if m.corner_normals is not None:
                 normal_base[i] = cursor
+                self._normal_first[m.key] = cursor
                 normal_parts.append(m.corner_normals.reshape(-1, 3).astype(np.float32))
                 cursor += m.triangle_count
         normals = np.concatenate(normal_parts) if normal_parts else np.zeros((3, 3), np.float32)
@@ -334,6 +363,8 @@ class GeometryPool:
             "mesh_normal_base": wp.array(normal_base, dtype=int, device=self.device),
             "corner_normals": wp.array(normals, dtype=wp.vec3, device=self.device),
         }
+        # What each mesh's ranges hold now (the arrays themselves: a later frame's are new objects)
+        self._uploaded = {m.key: (m.material_indices, m.corner_normals) for m in ordered}
 
     def _update_instances(self, scene: SceneArrays) -> None:
         n = len(scene.instance_mesh)

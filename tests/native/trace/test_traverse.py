@@ -262,6 +262,65 @@ def test_a_shading_change_reuploads_materials_without_bvh_work():
     assert np.array_equal(pool.shading["triangle_material"].numpy(), materials)
 
 
+def test_changed_meshes_rewrite_only_their_own_shading_ranges(rng):
+    """A deforming mesh's positions change every frame, its materials rarely: a frame rewrites a changed
+    mesh's range of the material ids and corner normals only where they differ from what was uploaded, and
+    everything again only when the layout changes (here a mesh losing its normals). After every frame the
+    arrays must hold exactly the concatenation of every mesh's current shading."""
+    from native.scene import ChangeKind
+
+    p, tris = uv_sphere(8, 16)
+    t = len(tris)
+
+    def normals(scale):
+        n = rng.standard_normal((t, 3, 3)).astype(np.float32) * scale
+        return n / np.linalg.norm(n, axis=2, keepdims=True)
+
+    meshes = [MeshArrays("a", p, tris, np.zeros(t, np.int32)),
+              MeshArrays("b", p + 3.0, tris, np.ones(t, np.int32), corner_normals=normals(1.0)),
+              MeshArrays("c", p + 6.0, tris, np.full(t, 2, np.int32), corner_normals=normals(1.0))]
+    scene = SceneArrays(meshes, np.arange(3, dtype=np.int32), np.repeat(np.eye(4, dtype=np.float32)[None, :3], 3, 0))
+    pool = GeometryPool(wp.get_device("cpu"), "lbvh")
+    pool.update(scene)
+    for m in scene.meshes:
+        m.change = ChangeKind.UNCHANGED
+
+    def expect_current():
+        ordered = [next(m for m in scene.meshes if m.key == k) for k in pool.order]
+        assert np.array_equal(pool.shading["triangle_material"].numpy(),
+                              np.concatenate([m.material_indices for m in ordered]))
+        with_normals = [m.corner_normals.reshape(-1, 3) for m in ordered if m.corner_normals is not None]
+        if with_normals:
+            assert np.array_equal(pool.shading["corner_normals"].numpy(), np.concatenate(with_normals))
+
+    def frame(**changes):
+        before = dict(pool.shading)
+        for key, (change, fields) in changes.items():
+            i = next(i for i, m in enumerate(scene.meshes) if m.key == key)
+            old = scene.meshes[i]
+            kept = dict(positions=old.positions, triangles=old.triangles, material_indices=old.material_indices.copy(),
+                        corner_normals=None if old.corner_normals is None else old.corner_normals.copy())
+            kept.update(fields)
+            scene.meshes[i] = MeshArrays(key, kept["positions"], kept["triangles"], kept["material_indices"],
+                                         corner_normals=kept["corner_normals"], change=change)
+        pool.update(scene)
+        expect_current()
+        for m in scene.meshes:
+            m.change = ChangeKind.UNCHANGED
+        return all(pool.shading[k] is before[k] for k in before)
+
+    # a moves, same materials; b moves with new normals and one face repainted: ranges rewritten in place
+    assert frame(a=(ChangeKind.POSITIONS, dict(positions=p * 1.01)))
+    repainted = scene.meshes[1].material_indices.copy()
+    repainted[5] = 7
+    assert frame(b=(ChangeKind.POSITIONS, dict(positions=p * 1.02 + 3.0, corner_normals=normals(2.0),
+                                               material_indices=repainted)))
+    assert frame(c=(ChangeKind.SHADING, dict(material_indices=np.full(t, 4, np.int32))))
+    # c shaded flat now: where b's normals end and whose they are changed, so everything is uploaded again
+    assert not frame(c=(ChangeKind.SHADING, dict(corner_normals=None)))
+    assert frame(b=(ChangeKind.POSITIONS, dict(positions=p + 3.0, corner_normals=normals(3.0))))
+
+
 @pytest.mark.parametrize("device", devices())
 def test_the_top_level_follows_a_refit_mesh_out_of_its_old_box(device, rng):
     """Two meshes, one refit far beyond its old bounds: the top level reads each mesh's root box from the
