@@ -137,14 +137,15 @@ def box_area(lo: wp.vec3, hi: wp.vec3) -> float:
     return 2.0 * (d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
 
 
-@wp.kernel
-def accumulate_sah(bounds: wp.array(dtype=float), children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                   total: wp.array(dtype=wp.float64), index: int):
-    """Each reachable internal node adds its two slots' area times their cost into ``total[index]`` (node 0
-    and every node with a parent link are reachable; nodes inside collapsed leaves keep -1)."""
-    node = wp.tid()
-    if node != 0 and node_parent[node] < 0:
-        return
+# Threads of the SAH sum: each sums its share of the nodes (grid-stride, so neighbouring threads read
+# neighbouring nodes) and adds it with one atomic. One float64 atomic per node onto the one total serialised
+# 871K adds on the dragon: 1.60 ms of a 6.6 ms refit frame on the H100 (session 8).
+SAH_SUM_THREADS = 1 << 15
+
+
+@wp.func
+def node_sah(node: int, bounds: wp.array(dtype=float), children: wp.array2d(dtype=int)) -> float:
+    """Internal node's two slots: area times their cost (traversal, or the leaf's primitives)."""
     cost = float(0.0)
     for side in range(2):
         base = node * 12 + side * 4
@@ -155,14 +156,27 @@ def accumulate_sah(bounds: wp.array(dtype=float), children: wp.array2d(dtype=int
         if child < 0:
             weight = SAH_INTERSECTION_COST * float(((~child) & LEAF_COUNT_MASK) + 1)
         cost += box_area(lo, hi) * weight
-    wp.atomic_add(total, index, wp.float64(cost))
+    return cost
+
+
+@wp.kernel
+def accumulate_sah(bounds: wp.array(dtype=float), children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+                   total: wp.array(dtype=wp.float64), index: int, node_count: int, threads: int):
+    """Every reachable internal node's ``node_sah`` into ``total[index]`` (node 0 and every node with a
+    parent link are reachable; nodes inside collapsed leaves keep -1)."""
+    cost = wp.float64(0.0)
+    for node in range(wp.tid(), node_count, threads):
+        if node == 0 or node_parent[node] >= 0:
+            cost += wp.float64(node_sah(node, bounds, children))
+    wp.atomic_add(total, index, cost)
 
 
 def queue_sah_total(tree: Bvh2, totals: wp.array, index: int) -> None:
     """Add the tree's unnormalised SAH sum into ``totals[index]`` (float64, zeroed by the caller) without
     waiting for it: a caller with many trees reads all of them back at once (``sah_from_total``)."""
-    wp.launch(accumulate_sah, dim=tree.node_count, inputs=[tree.bounds.flatten(), tree.children, tree.node_parent,
-                                                             totals, index], device=tree.children.device)
+    threads = max(1, min(tree.node_count, SAH_SUM_THREADS))
+    wp.launch(accumulate_sah, dim=threads, device=tree.children.device,
+              inputs=[tree.bounds.flatten(), tree.children, tree.node_parent, totals, index, tree.node_count, threads])
 
 
 def sah_from_total(total: float, root_box, prim_count: int) -> float:

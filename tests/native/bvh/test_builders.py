@@ -107,9 +107,15 @@ def test_tree_depth_counts_internal_nodes_on_the_longest_path():
 
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4"])
-def test_device_sah_cost_matches_the_float64_host_cost(device, builder):
+@pytest.mark.parametrize("sum_threads", [None, 7])
+def test_device_sah_cost_matches_the_float64_host_cost(device, builder, sum_threads, monkeypatch):
+    """The device sum (each thread its grid-stride share of the nodes) against float64 on the host; with 7
+    threads every thread sums hundreds of nodes, so a stride that skips or repeats nodes shows."""
+    import native.bvh.refit as refit
     from native.bvh.refit import sah_cost_on_device
 
+    if sum_threads is not None:
+        monkeypatch.setattr(refit, "SAH_SUM_THREADS", sum_threads)
     positions, triangles = displaced_grid(40)
     *_, tree = build_on(device, positions, triangles, builder)
     assert sah_cost_on_device(tree) == pytest.approx(sah_cost(tree.to_host()), rel=1e-5)
