@@ -125,6 +125,8 @@ class GeometryPool:
         self._instances: dict[str, wp.array] = {}
         self.shading: dict[str, wp.array] = {}
         self._uploaded: dict[str, tuple] = {}  # mesh key -> (material ids, corner normals) its ranges hold
+        self._instance_key: tuple | None = None  # (packed mesh order, instance meshes, transforms) of the top level
+        self._instance_boxes: tuple | None = None  # instance world boxes (lo, hi) the top level is built over
         self._triangle_first: dict[str, int] = {}  # mesh key -> its first triangle in the shading arrays
         self._normal_first: dict[str, int] = {}  # mesh key -> its first triangle in corner_normals
 
@@ -265,7 +267,7 @@ class GeometryPool:
             with self._stage("shading upload"):
                 self._update_shading(scene, repack)
             with self._stage("instances and top level"):
-                self._update_instances(scene)
+                self._update_instances(scene, repack)
         wp.synchronize_device(self.device)
         stats.bvh_seconds = time.perf_counter() - start
         stats.triangles = scene.triangle_count
@@ -366,7 +368,25 @@ class GeometryPool:
         # What each mesh's ranges hold now (the arrays themselves: a later frame's are new objects)
         self._uploaded = {m.key: (m.material_indices, m.corner_normals) for m in ordered}
 
-    def _update_instances(self, scene: SceneArrays) -> None:
+    def _update_instances(self, scene: SceneArrays, repacked: bool) -> None:
+        """The instance arrays and the top level over them. A frame whose instances are the last frame's (same
+        meshes in the same packed order, same transforms) only refits the top level to its meshes' new root
+        boxes: no uploads, no build, no depth read-back (on the H100 this stage was 1.59 ms of a one-instance
+        refit frame of the dragon, session 8)."""
+        same = (not repacked and self.geometry is not None and self._instance_key is not None
+                and self._instance_key[0] == tuple(self.order)
+                and np.array_equal(self._instance_key[1], scene.instance_mesh)
+                and np.array_equal(self._instance_key[2], scene.instance_to_world))
+        if same:
+            lo, hi = self._instance_boxes
+            wp.launch(compute_instance_bounds, dim=len(scene.instance_mesh), device=self.device,
+                      inputs=[self._pool["root_boxes"].reshape((len(self.order), 2)), self._instances["mesh"],
+                              self._instances["to_world"], lo, hi])
+            if self._tlas.node_count > 0:
+                refit_bottom_up(self._tlas, lo, hi)
+            return
+        self._instance_key = (tuple(self.order), np.array(scene.instance_mesh, copy=True),
+                              np.array(scene.instance_to_world, copy=True))
         n = len(scene.instance_mesh)
         index = {k: i for i, k in enumerate(self.order)}
         remap = np.array([index[m.key] for m in scene.meshes], np.int32)
@@ -385,6 +405,7 @@ class GeometryPool:
         wp.launch(compute_instance_bounds, dim=n, device=d,
                   inputs=[self._pool["root_boxes"].reshape((len(self.order), 2)), self._instances["mesh"],
                           self._instances["to_world"], lo, hi])
+        self._instance_boxes = (lo, hi)
         self._tlas = build_bvh(lo, hi, "lbvh")  # traversal enters one instance per top-level leaf
         self._check_stack_depth()
         g = SceneGeometry()

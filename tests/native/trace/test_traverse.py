@@ -78,7 +78,11 @@ def test_rays_with_zero_and_negative_direction_components_agree_with_embree(devi
 
 @pytest.mark.parametrize("device", devices())
 def test_instanced_scene_agrees_with_flattened_embree(device, rng):
-    """Four transformed instances of two meshes against Embree over the flattened world triangles."""
+    """Four transformed instances of two meshes against Embree over the flattened world triangles; then the
+    next frames, same meshes: two instances moved, then one given the other mesh (the top level is built
+    anew for each, where a frame of the same instances only refits it)."""
+    from native.scene import ChangeKind
+
     sphere_p, sphere_t = uv_sphere(24, 48)
     box_p, box_t = box_mesh(np.array([1.0, 2.0, 0.5]))
     meshes = [MeshArrays("sphere", sphere_p, sphere_t, np.zeros(len(sphere_t), np.int32)),
@@ -89,22 +93,37 @@ def test_instanced_scene_agrees_with_flattened_embree(device, rng):
         xfs.append(np.concatenate([a, rng.uniform(-3, 3, (3, 1))], 1))
     scene = SceneArrays(meshes, np.array([0, 1, 0, 1], np.int32), np.array(xfs, np.float32))
     pool = pool_for(scene, device)
-    world_p, world_t, tri_base = [], [], []
-    base = 0
-    for inst, m in enumerate(scene.instance_mesh):
-        p = meshes[m].positions.astype(np.float64) @ scene.instance_to_world[inst][:, :3].T.astype(np.float64) \
-            + scene.instance_to_world[inst][:, 3]
-        tri_base.append(sum(len(w) for w in world_t))
-        world_t.append(meshes[m].triangles + base)
-        world_p.append(p)
-        base += len(p)
-    world_p, world_t = np.concatenate(world_p).astype(np.float32), np.concatenate(world_t)
-    origins, directions = random_rays(rng, world_p, 20_000)
-    t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
-    flat = np.where(inst >= 0, np.asarray(tri_base)[np.maximum(inst, 0)] + tri, -1)
-    report = compare_with_embree(world_p, world_t, origins, directions, t, flat, rel_tol=1e-4)
-    assert report["hits"] > 2000, report
-    assert report["mismatches"] == 0, report
+
+    def check_against_embree():
+        world_p, world_t, tri_base = [], [], []
+        base = 0
+        for inst, m in enumerate(scene.instance_mesh):
+            p = meshes[m].positions.astype(np.float64) @ scene.instance_to_world[inst][:, :3].T.astype(np.float64) \
+                + scene.instance_to_world[inst][:, 3]
+            tri_base.append(sum(len(w) for w in world_t))
+            world_t.append(meshes[m].triangles + base)
+            world_p.append(p)
+            base += len(p)
+        world_p, world_t = np.concatenate(world_p).astype(np.float32), np.concatenate(world_t)
+        origins, directions = random_rays(rng, world_p, 20_000)
+        t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+        flat = np.where(inst >= 0, np.asarray(tri_base)[np.maximum(inst, 0)] + tri, -1)
+        report = compare_with_embree(world_p, world_t, origins, directions, t, flat, rel_tol=1e-4)
+        assert report["hits"] > 2000, report
+        assert report["mismatches"] == 0, report
+
+    check_against_embree()
+    for m in meshes:
+        m.change = ChangeKind.UNCHANGED
+    moved = scene.instance_to_world.copy()
+    moved[0, :, 3] += 2.5
+    moved[3, :, 3] -= 1.5
+    scene.instance_to_world = moved
+    pool.update(scene)
+    check_against_embree()
+    scene.instance_mesh = np.array([0, 1, 1, 1], np.int32)
+    pool.update(scene)
+    check_against_embree()
 
 
 @pytest.mark.parametrize("device", devices())
