@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
 # A short GPU window (after both staging calls of docs/GPU.md), in steps named by STEPS and run in that order,
 # each under its own timeout, so a call of under 600 s holds the most urgent first and what it cut is known:
-#   binning    the bin adds that nothing waits for (1593350) against .variants/bin0 (6e77c55, before), HLBVH2 and
-#              grid SAH on the dragon and grid12m, same run (about 3 minutes)
+#   binning    HLBVH2 and grid SAH build times, dragon and grid12m: .variants/bin0 (6e77c55, before), bin1
+#              (1593350: bin adds nothing waits for), the working tree (and kept temporaries), same run
+#   tests      the GPU tests of session 8's changes (captured rebuilds, kept temporaries, shading ranges,
+#              instanced frames, the SAH sum), then the at-scale test
+#   frames     refit frames stage by stage, .variants/f0 (6e77c55) against the working tree (shading ranges,
+#              top level refit, SAH sum by thread shares), positions uploaded pinned or pageable
 #   rebuilds   frames the policy rebuilds every time: direct builds against a replayed captured build
 #   traverse   the traversal against .variants/t0 (before), t1 (16-byte read-only loads), t2 (and slabs picked by
 #              the ray's signs); the working tree adds the while-while loop; with Warp's mesh_query_ray
@@ -21,7 +25,7 @@
 # (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md). Everything printed also goes to $OUT/log.txt.
 set -u
 out="${OUT:-out/gpu}"
-steps="${STEPS:-binning rebuilds traverse phases axes sorted ncu at_scale sweep replay frames before}"
+steps="${STEPS:-binning tests frames rebuilds phases axes ncu traverse sorted sweep replay before}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 exec > >(tee -a "$out/log.txt") 2>&1
@@ -30,11 +34,20 @@ nvidia-smi --query-gpu=name,clocks.max.sm --format=csv,noheader
 step_binning() {
   timeout 100 python3 -m bench.sweep_small_tasks --device cuda --out "$out/binning" --scenes dragon,grid12m \
     --builders hlbvh2,grid_sah --sizes 8 2>&1 | grep -v '^{' | grep -v "^scene" | awk '!seen[$0]++'
-  [ -d .variants/bin0 ] || return
-  echo "== before (6e77c55 native)"
-  (cd .variants/bin0 && PYTHONPATH="$PYTHONPATH:$OLDPWD" timeout 100 python3 -m bench.sweep_small_tasks --device cuda \
-    --out /tmp/bin0 --scenes dragon,grid12m --builders hlbvh2,grid_sah --sizes 8 2>&1 | grep -v '^{' \
-    | grep -v "^scene" | awk '!seen[$0]++')
+  for v in bin0 bin1; do
+    [ -d ".variants/$v" ] || continue
+    echo "== .variants/$v"
+    (cd ".variants/$v" && PYTHONPATH="$PYTHONPATH:$OLDPWD" timeout 100 python3 -m bench.sweep_small_tasks \
+      --device cuda --out "/tmp/$v" --scenes dragon,grid12m --builders hlbvh2,grid_sah --sizes 8 2>&1 \
+      | grep -v '^{' | grep -v "^scene" | awk '!seen[$0]++')
+  done
+}
+step_tests() {
+  timeout 150 python3 -m pytest tests/native/trace tests/native/bvh/test_builders.py tests/native/test_renderer.py \
+    -q -m gpu -k "repeated_rebuilds or kept_build or shading_ranges or instanced or device_sah_cost or release or replayed" \
+    --tb=short -p no:warnings > "$out/gpu_tests_session8.log" 2>&1
+  grep -E "passed|failed|Error" "$out/gpu_tests_session8.log" | tail -5
+  step_at_scale
 }
 step_rebuilds() {
   timeout 120 python3 -m bench.bench_frames --device cuda --scenes dragon200k,dragon --builders lbvh,hlbvh2 --frames 6 \
@@ -98,7 +111,11 @@ step_replay() {  # replayed trees right again since the builds stopped copying f
 }
 step_frames() {
   timeout 90 python3 -m bench.bench_frames --device cuda --scenes dragon200k,dragon --builders hlbvh2 --frames 6 \
-    --pinned 0,1,0,1 --out "$out" 2>&1 | grep -v '^{' | tail -6
+    --pinned 0,1 --out "$out" 2>&1 | grep -v '^{' | tail -6
+  [ -d .variants/f0 ] || return
+  echo "== before (6e77c55 native)"
+  (cd .variants/f0 && PYTHONPATH="$PYTHONPATH:$OLDPWD" timeout 90 python3 -m bench.bench_frames --device cuda \
+    --scenes dragon200k,dragon --builders hlbvh2 --frames 6 --out /tmp/f0 2>&1 | grep -v '^{' | tail -4)
 }
 step_before() {
   [ -d .variants/b7f ] || return
