@@ -93,6 +93,39 @@ def aggregated_increment(counter: wp.array(dtype=int), index: int) -> int:
 
 
 @wp.func_native("""
+int* p = wp::address(counter, index);
+#if defined(__CUDA_ARCH__)
+unsigned int lane;
+asm("mov.u32 %0, %%laneid;" : "=r"(lane));
+unsigned int peers = __match_any_sync(__activemask(), (unsigned long long)p);
+unsigned int leader = __ffs(peers) - 1;
+int below = 0, total = 0;  // the amounts of the peers below this lane, and of all of them
+for (unsigned int rest = peers; rest != 0u; rest &= rest - 1u) {
+    unsigned int src = __ffs(rest) - 1;
+    int v = __shfl_sync(peers, amount, src);
+    total += v;
+    if (src < lane)
+        below += v;
+}
+int base = 0;
+if (lane == leader)
+    base = atomicAdd(p, total);
+base = __shfl_sync(peers, base, leader);
+return base + below;
+#else
+int old = *p;
+*p = old + amount;
+return old;
+#endif
+""")
+def aggregated_reserve(counter: wp.array(dtype=int), index: int, amount: int) -> int:
+    """``atomic_add(counter, index, amount)``: the first of ``amount`` consecutive slots, each caller its own
+    (``aggregated_increment`` for any amount). The warp's callers of one counter take theirs with one atomic
+    (their leader's), each offset by the amounts of the lanes below it."""
+    ...
+
+
+@wp.func_native("""
 int* c = wp::address(count, index);
 #if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
 unsigned int lane;

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..intrinsics import aggregated_bin_add, aggregated_grow_box, aggregated_increment, block_barrier, device_clock
+from ..intrinsics import (aggregated_bin_add, aggregated_grow_box, aggregated_increment, aggregated_reserve,
+                          block_barrier, device_clock)
 from .level_loop import LEVEL, LevelLoop
 from .layout import NO_PARENT, Bvh2, buffer_bytes, check_build_inputs, encode_leaf, half_area, struct_arrays
 from .lbvh import build_lbvh, centroid_bounds
@@ -278,6 +279,19 @@ def link_child(node: int, side: int, c_first: int, size: int, max_leaf_size: int
     children[node, side] = child
     node_parent[child] = node * 2 + side
     return child
+
+
+@wp.func
+def link_reserved_child(node: int, side: int, c_first: int, size: int, max_leaf_size: int,
+                        children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), next_id: int):
+    """``link_child`` with the new node's id taken from ids reserved beforehand (``next_id``, the next of
+    them). Returns (child or -1, the next reserved id)."""
+    if size <= max_leaf_size:
+        children[node, side] = encode_leaf(c_first, size)
+        return -1, next_id
+    children[node, side] = next_id
+    node_parent[next_id] = node * 2 + side
+    return next_id, next_id + 1
 
 
 @wp.func
@@ -556,6 +570,13 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
     weighted = ref_weight.shape[0] > 0
     base = small.first[t]
     size = small.last[t] - base + 1
+    # With one-reference leaves the subtree has exactly size - 1 internal nodes, its root given: the other
+    # size - 2 ids are taken with one atomic for the whole node, not one per node on the one counter that every
+    # small node of the build increments (handed out in the same order, so the same numbering on the CPU).
+    reserved = max_leaf_size == 1
+    next_id = int(0)
+    if reserved and size > 2:
+        next_id = aggregated_reserve(node_counter, 0, size - 2)
     # the node's references (cells: pack_cell), loaded once; positions below are relative to base
     for i in range(size):
         r = order[base + i]
@@ -629,8 +650,13 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
         for side in range(2):
             c_first = wp.where(side == 0, first, first + best_left)
             c_last = wp.where(side == 0, first + best_left - 1, last)
-            child = link_child(node, side, base + c_first, c_last - c_first + 1, max_leaf_size, children,
-                               node_parent, node_counter)
+            child = int(-1)
+            if reserved:
+                child, next_id = link_reserved_child(node, side, base + c_first, c_last - c_first + 1, max_leaf_size,
+                                                     children, node_parent, next_id)
+            else:
+                child = link_child(node, side, base + c_first, c_last - c_first + 1, max_leaf_size, children,
+                                   node_parent, node_counter)
             if child >= 0:
                 lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
                 stack_node[sp] = child
