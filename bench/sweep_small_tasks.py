@@ -38,6 +38,10 @@ def main() -> None:
     parser.add_argument("--parallel-axes", default="",
                         help="hlbvh2 only: also time it with the one block sweeping each node's axes in three "
                              "threads or in one (grid_sah.PARALLEL_AXIS_SWEEPS), e.g. 0,1,0,1")
+    parser.add_argument("--bin-run-refs", default="",
+                        help="grid_sah only: also time it with the level loop binning this many consecutive "
+                             "references a thread, runs in one bin added at once (grid_sah.BIN_RUN_REFS, 1: one "
+                             "reference a thread), e.g. 1,8,1,8")
     parser.add_argument("--out", default="out/bench")
     args = parser.parse_args()
     import numpy as np
@@ -92,6 +96,10 @@ def main() -> None:
                 ms, sah = time_and_cost(lambda: builds[builder](lo, hi), "SORTED_NODE_REFS", sorted_refs)
                 record({"scene": scene, "builder": f"{builder}, small nodes of <= {sorted_refs} refs swept sorted",
                         "small_task_refs": -1, "build_ms": ms, "sah": sah})
+        for run_refs in (int(v) for v in args.bin_run_refs.split(",") if v):
+            ms, sah = time_and_cost(lambda: build_grid_sah(lo, hi), "BIN_RUN_REFS", run_refs)
+            record({"scene": scene, "builder": f"grid_sah, {run_refs} references a binning thread",
+                    "small_task_refs": grid_sah.GRID_SMALL_TASK_REFS, "build_ms": ms, "sah": sah})
         for parallel in (bool(int(v)) for v in args.parallel_axes.split(",") if v):
             ms, sah = time_and_cost(lambda: build_hlbvh2(lo, hi), "PARALLEL_AXIS_SWEEPS", parallel)
             record({"scene": scene, "builder": "hlbvh2, top-level axes swept " + ("in parallel" if parallel else

@@ -131,29 +131,30 @@ int* c = wp::address(count, index);
 unsigned int lane;
 asm("mov.u32 %0, %%laneid;" : "=r"(lane));
 unsigned int peers = __match_any_sync(__activemask(), (unsigned long long)c);
+unsigned int counted = __reduce_add_sync(peers, (unsigned int)amount);
 unsigned int total = weighted ? __reduce_add_sync(peers, (unsigned int)value) : 0u;
 if (lane == (unsigned int)(__ffs(peers) - 1)) {
-    atomicAdd(c, __popc(peers));  // results unused: fire-and-forget reductions (RED), no round trip
+    atomicAdd(c, (int)counted);  // results unused: fire-and-forget reductions (RED), no round trip
     if (weighted)
         atomicAdd(wp::address(weight, index), (int)total);
 }
 #elif defined(__CUDA_ARCH__)
-atomicAdd(c, 1);
+atomicAdd(c, amount);
 if (weighted)
     atomicAdd(wp::address(weight, index), value);
 #else
-*c += 1;
+*c += amount;
 if (weighted)
     *wp::address(weight, index) += value;
 #endif
 """)
-def aggregated_bin_add(count: wp.array(dtype=int), weight: wp.array(dtype=int), index: int, value: int,
-                       weighted: bool):
-    """``count[index] += 1`` and, when ``weighted``, ``weight[index] += value``, returning nothing. The threads
-    of a warp adding to the same bin do it with one reduction each (their leader's, the values summed by
-    ``__reduce_add_sync``). ``aggregated_increment`` returns the old count, which makes every add a round trip
-    to L2 that the thread waits for: three per reference and level while binning (session 8's SASS:
-    ATOMG where this is REDG). ``weighted`` must be the same in every thread of the warp."""
+def aggregated_bin_add(count: wp.array(dtype=int), weight: wp.array(dtype=int), index: int, amount: int,
+                       value: int, weighted: bool):
+    """``count[index] += amount`` and, when ``weighted``, ``weight[index] += value``, returning nothing. The
+    threads of a warp adding to the same bin do it with one reduction each (their leader's, the amounts
+    summed by ``__reduce_add_sync``). ``aggregated_increment`` returns the old count, which makes every add a
+    round trip to L2 that the thread waits for: three per reference and level while binning (session 8's
+    SASS: ATOMG where this is REDG). ``weighted`` must be the same in every thread of the warp."""
     ...
 
 

@@ -165,19 +165,92 @@ def clear_bins(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), th
         clear_bin(i, bin_count, bin_weight, bin_lo, bin_hi)
 
 
+# References one thread of the level loop bins, consecutive in the level's order: a node's references
+# lie together and, within it, mostly in the partition's (spatially coherent) order, so runs of them share
+# a bin on an axis, and a run is added to its bin once. On grid12m the H100 spent 46.7 of 82.8 kernel ms
+# binning (session 8), the top levels' few hundred bins taking every reference. 1: one reference a thread.
+BIN_RUN_REFS = 8
+
+
+@wp.func
+def add_run(slot: int, count: int, weight: int, lo: wp.vec3, hi: wp.vec3, weighted: bool,
+            bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+            bin_hi: wp.array(dtype=wp.vec3)):
+    """A run of ``count`` references (their weights summed, their boxes' union) into bin ``slot``."""
+    if slot < 0:
+        return
+    aggregated_bin_add(bin_count, bin_weight, slot, count, weight, weighted)
+    aggregated_grow_box(bin_lo, bin_hi, slot, lo, hi)
+
+
 @wp.kernel
 def bin_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
                    order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
                    ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                    task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
                    ref_weight: wp.array(dtype=int), bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
-                   bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
-    pos = wp.tid()
-    t = task[pos]
-    if t == NO_TASK or level_counts[state[LEVEL]] == 0:
+                   bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3), run_refs: int):
+    """The level's references into their nodes' bins, ``run_refs`` consecutive ones a thread: on each axis
+    a run of references in one bin is added to it at once (the same sums and unions as one by one)."""
+    if level_counts[state[LEVEL]] == 0:
         return
-    bin_reference(t, order[pos], cell_at[pos], ref_lo, ref_hi, task_cell_lo[t], task_cell_hi[t], ref_weight, bin_count,
-                  bin_weight, bin_lo, bin_hi)
+    n = task.shape[0]
+    weighted = ref_weight.shape[0] > 0
+    first = wp.tid() * run_refs
+    slot_x = int(-1)
+    slot_y = int(-1)
+    slot_z = int(-1)
+    count_x = int(0)
+    count_y = int(0)
+    count_z = int(0)
+    weight_x = int(0)
+    weight_y = int(0)
+    weight_z = int(0)
+    lo_x = wp.vec3(BIG)
+    lo_y = wp.vec3(BIG)
+    lo_z = wp.vec3(BIG)
+    hi_x = wp.vec3(-BIG)
+    hi_y = wp.vec3(-BIG)
+    hi_z = wp.vec3(-BIG)
+    for pos in range(first, wp.min(first + run_refs, n)):
+        t = task[pos]
+        if t != NO_TASK:
+            r = order[pos]
+            cell = cell_at[pos]
+            cl = task_cell_lo[t]
+            ch = task_cell_hi[t]
+            r_lo = ref_lo[r]
+            r_hi = ref_hi[r]
+            w = int(1)
+            if weighted:
+                w = ref_weight[r]
+            slot = (t * 3 + 0) * MAX_BINS + bin_of(cell_on_axis(cell, 0), cl[0], ch[0])
+            if slot != slot_x:
+                add_run(slot_x, count_x, weight_x, lo_x, hi_x, weighted, bin_count, bin_weight, bin_lo, bin_hi)
+                slot_x, count_x, weight_x, lo_x, hi_x = slot, 0, 0, wp.vec3(BIG), wp.vec3(-BIG)
+            count_x += 1
+            weight_x += w
+            lo_x = wp.min(lo_x, r_lo)
+            hi_x = wp.max(hi_x, r_hi)
+            slot = (t * 3 + 1) * MAX_BINS + bin_of(cell_on_axis(cell, 1), cl[1], ch[1])
+            if slot != slot_y:
+                add_run(slot_y, count_y, weight_y, lo_y, hi_y, weighted, bin_count, bin_weight, bin_lo, bin_hi)
+                slot_y, count_y, weight_y, lo_y, hi_y = slot, 0, 0, wp.vec3(BIG), wp.vec3(-BIG)
+            count_y += 1
+            weight_y += w
+            lo_y = wp.min(lo_y, r_lo)
+            hi_y = wp.max(hi_y, r_hi)
+            slot = (t * 3 + 2) * MAX_BINS + bin_of(cell_on_axis(cell, 2), cl[2], ch[2])
+            if slot != slot_z:
+                add_run(slot_z, count_z, weight_z, lo_z, hi_z, weighted, bin_count, bin_weight, bin_lo, bin_hi)
+                slot_z, count_z, weight_z, lo_z, hi_z = slot, 0, 0, wp.vec3(BIG), wp.vec3(-BIG)
+            count_z += 1
+            weight_z += w
+            lo_z = wp.min(lo_z, r_lo)
+            hi_z = wp.max(hi_z, r_hi)
+    add_run(slot_x, count_x, weight_x, lo_x, hi_x, weighted, bin_count, bin_weight, bin_lo, bin_hi)
+    add_run(slot_y, count_y, weight_y, lo_y, hi_y, weighted, bin_count, bin_weight, bin_lo, bin_hi)
+    add_run(slot_z, count_z, weight_z, lo_z, hi_z, weighted, bin_count, bin_weight, bin_lo, bin_hi)
 
 
 @wp.func
@@ -195,7 +268,7 @@ def bin_reference(t: int, r: int, cell: int, ref_lo: wp.array(dtype=wp.vec3),
         weight = int(0)
         if weighted:
             weight = ref_weight[r]
-        aggregated_bin_add(bin_count, bin_weight, slot, weight, weighted)
+        aggregated_bin_add(bin_count, bin_weight, slot, 1, weight, weighted)
         aggregated_grow_box(bin_lo, bin_hi, slot, lo, hi)
 
 
@@ -935,10 +1008,10 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
             cur, nxt = tasks[src], tasks[dst]
             wp.launch(clear_bins, dim=threads, device=device,
                       inputs=[level_counts, loop.state, threads, bins.count, bins.weight, bins.lo, bins.hi])
-            wp.launch(bin_references, dim=n, device=device,
+            wp.launch(bin_references, dim=(n + BIN_RUN_REFS - 1) // BIN_RUN_REFS, device=device,
                       inputs=[level_counts, loop.state, cur.task, cur.order, cur.cell, prim_lo, prim_hi, cur.cell_lo,
                               cur.cell_hi, weights,
-                              bins.count, bins.weight, bins.lo, bins.hi])
+                              bins.count, bins.weight, bins.lo, bins.hi, BIN_RUN_REFS])
             wp.launch(choose_splits, dim=threads, device=device,
                       inputs=[level_counts, loop.state, threads, cur.node, cur.first, cur.last, cur.cell_lo,
                               cur.cell_hi, bins.count, bins.weight, bins.lo, bins.hi, bins.left_cost,
