@@ -518,6 +518,58 @@ def partition_reference(pos: int, task: wp.array(dtype=int), order: wp.array(dty
     out_cell[dest] = c
 
 
+# References one thread of the level loop moves into their children, consecutive in the level's order: a
+# run of them bound for the same child takes its places with one reservation (in order, so the partition
+# stays stable where threads run in order, as on the CPU), instead of one cursor increment each, which at
+# the top levels every reference made on the same two cursors (partition: 9.0 of grid12m's 82.8 kernel ms
+# on the H100, session 8). 1: one reference a thread.
+PARTITION_RUN_REFS = 8
+NOT_A_RUN = -1
+NO_TASK_RUN = -2  # a run of references in no task (finished, or in a small node built later): they stay put
+
+
+@wp.func
+def partition_key(pos: int, task: wp.array(dtype=int), cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
+                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                  split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
+                  split_left: wp.array(dtype=int)) -> int:
+    """Where the reference at ``pos`` goes: its task's cursor 2 t + side, or NO_TASK_RUN."""
+    t = task[pos]
+    if t == NO_TASK:
+        return NO_TASK_RUN
+    axis = split_axis[t]
+    side = int(0)
+    if axis < 0:
+        if pos - task_first[t] >= split_left[t]:
+            side = 1
+    else:
+        if bin_of(cell_on_axis(cell_at[pos], axis), task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
+            side = 1
+    return 2 * t + side
+
+
+@wp.func
+def move_run(start: int, stop: int, key: int, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
+             task_first: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
+             cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
+             out_cell: wp.array(dtype=int)):
+    """The references at [start, stop), all bound for cursor ``key``, into consecutive places of that child."""
+    if key == NO_TASK_RUN:
+        for pos in range(start, stop):
+            out_order[pos] = order[pos]
+            out_task[pos] = NO_TASK
+            out_cell[pos] = cell_at[pos]
+        return
+    t = key >> 1
+    side = key & 1
+    dest = task_first[t] + aggregated_reserve(cursor, key, stop - start) + side * split_left[t]
+    child = child_task[t, side]
+    for i in range(stop - start):
+        out_order[dest + i] = order[start + i]
+        out_task[dest + i] = child
+        out_cell[dest + i] = cell_at[start + i]
+
+
 @wp.kernel
 def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
                          order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
@@ -525,15 +577,31 @@ def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtyp
                          task_cell_hi: wp.array(dtype=wp.vec3i), split_axis: wp.array(dtype=int),
                          split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
                          child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
-                         out_task: wp.array(dtype=int), out_order: wp.array(dtype=int), out_cell: wp.array(dtype=int)):
-    pos = wp.tid()
+                         out_task: wp.array(dtype=int), out_order: wp.array(dtype=int), out_cell: wp.array(dtype=int),
+                         run_refs: int):
+    """The level's stable partition, ``run_refs`` consecutive references a thread, each run bound for one
+    child moved with one reservation (``partition_reference`` one by one: the same places on the CPU)."""
+    first = wp.tid() * run_refs
+    end = wp.min(first + run_refs, task.shape[0])
     if level_counts[state[LEVEL]] == 0:  # an empty round (or after an overflow): copy across
-        out_order[pos] = order[pos]
-        out_task[pos] = task[pos]
-        out_cell[pos] = cell_at[pos]
+        for pos in range(first, end):
+            out_order[pos] = order[pos]
+            out_task[pos] = task[pos]
+            out_cell[pos] = cell_at[pos]
         return
-    partition_reference(pos, task, order, cell_at, task_first, task_cell_lo, task_cell_hi, split_axis, split_bin,
-                        split_left, child_task, cursor, out_task, out_order, out_cell)
+    run_key = int(NOT_A_RUN)
+    run_start = first
+    for pos in range(first, end + 1):  # (one past the end closes the last run)
+        key = int(NOT_A_RUN)
+        if pos < end:
+            key = partition_key(pos, task, cell_at, task_first, task_cell_lo, task_cell_hi, split_axis, split_bin,
+                                split_left)
+        if key != run_key:
+            if run_key != NOT_A_RUN:
+                move_run(run_start, pos, run_key, order, cell_at, task_first, split_left, child_task, cursor,
+                         out_task, out_order, out_cell)
+            run_key = key
+            run_start = pos
 
 
 @wp.func
@@ -1019,10 +1087,10 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
                               cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.node, nxt.first,
                               nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs, bins.axis_cost,
                               bins.axis_bin, bins.axis_left])
-            wp.launch(partition_references, dim=n, device=device,
+            wp.launch(partition_references, dim=(n + PARTITION_RUN_REFS - 1) // PARTITION_RUN_REFS, device=device,
                       inputs=[level_counts, loop.state, cur.task, cur.order, cur.cell, cur.first, cur.cell_lo,
                               cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task, cur.cursor,
-                              nxt.task, nxt.order, nxt.cell])
+                              nxt.task, nxt.order, nxt.cell, PARTITION_RUN_REFS])
             loop.advance()
 
     loop.run(two_levels, modules=[__name__])
