@@ -170,6 +170,9 @@ def clear_bins(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), th
 # a bin on an axis, and a run is added to its bin once. On grid12m the H100 spent 46.7 of 82.8 kernel ms
 # binning (session 8), the top levels' few hundred bins taking every reference. 1: one reference a thread.
 BIN_RUN_REFS = 8
+# The one block's (HLBVH2's top levels: a few thousand clusters for 1024 threads, a handful each), compiled
+# in: its levels bin and partition runs of this many consecutive references a thread.
+ONE_BLOCK_RUN_REFS = 4
 
 
 @wp.func
@@ -183,20 +186,14 @@ def add_run(slot: int, count: int, weight: int, lo: wp.vec3, hi: wp.vec3, weight
     aggregated_grow_box(bin_lo, bin_hi, slot, lo, hi)
 
 
-@wp.kernel
-def bin_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
-                   order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
-                   ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
-                   task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                   ref_weight: wp.array(dtype=int), bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
-                   bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3), run_refs: int):
-    """The level's references into their nodes' bins, ``run_refs`` consecutive ones a thread: on each axis
-    a run of references in one bin is added to it at once (the same sums and unions as one by one)."""
-    if level_counts[state[LEVEL]] == 0:
-        return
-    n = task.shape[0]
+@wp.func
+def bin_run(first: int, end: int, task: wp.array(dtype=int), order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
+            ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3), task_cell_lo: wp.array(dtype=wp.vec3i),
+            task_cell_hi: wp.array(dtype=wp.vec3i), ref_weight: wp.array(dtype=int), bin_count: wp.array(dtype=int),
+            bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
+    """The references at positions [first, end) into their nodes' bins: on each axis a run of them in one
+    bin is added to it at once (the same sums and unions as one by one)."""
     weighted = ref_weight.shape[0] > 0
-    first = wp.tid() * run_refs
     slot_x = int(-1)
     slot_y = int(-1)
     slot_z = int(-1)
@@ -212,7 +209,7 @@ def bin_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int)
     hi_x = wp.vec3(-BIG)
     hi_y = wp.vec3(-BIG)
     hi_z = wp.vec3(-BIG)
-    for pos in range(first, wp.min(first + run_refs, n)):
+    for pos in range(first, end):
         t = task[pos]
         if t != NO_TASK:
             r = order[pos]
@@ -253,23 +250,20 @@ def bin_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int)
     add_run(slot_z, count_z, weight_z, lo_z, hi_z, weighted, bin_count, bin_weight, bin_lo, bin_hi)
 
 
-@wp.func
-def bin_reference(t: int, r: int, cell: int, ref_lo: wp.array(dtype=wp.vec3),
-                  ref_hi: wp.array(dtype=wp.vec3), cl: wp.vec3i, ch: wp.vec3i, ref_weight: wp.array(dtype=int),
-                  bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
-                  bin_hi: wp.array(dtype=wp.vec3)):
-    """Add reference r to task t's bins (3 axes x MAX_BINS slots from (3 t) MAX_BINS). Unweighted builds
-    pass no weights (empty ``ref_weight``) and the count array as ``bin_weight``."""
-    lo = ref_lo[r]
-    hi = ref_hi[r]
-    weighted = ref_weight.shape[0] > 0
-    for axis in range(3):
-        slot = (t * 3 + axis) * MAX_BINS + bin_of(cell_on_axis(cell, axis), cl[axis], ch[axis])
-        weight = int(0)
-        if weighted:
-            weight = ref_weight[r]
-        aggregated_bin_add(bin_count, bin_weight, slot, 1, weight, weighted)
-        aggregated_grow_box(bin_lo, bin_hi, slot, lo, hi)
+
+@wp.kernel
+def bin_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
+                   order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
+                   ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
+                   task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                   ref_weight: wp.array(dtype=int), bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
+                   bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3), run_refs: int):
+    """The level's references into their nodes' bins, ``run_refs`` consecutive ones a thread (``bin_run``)."""
+    if level_counts[state[LEVEL]] == 0:
+        return
+    first = wp.tid() * run_refs
+    bin_run(first, wp.min(first + run_refs, task.shape[0]), task, order, cell_at, ref_lo, ref_hi, task_cell_lo,
+            task_cell_hi, ref_weight, bin_count, bin_weight, bin_lo, bin_hi)
 
 
 @wp.func
@@ -484,40 +478,6 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
                      next_last, next_cell_lo, next_cell_hi, small, small_task_refs, axis_cost, axis_bin, axis_left)
 
 
-@wp.func
-def partition_reference(pos: int, task: wp.array(dtype=int), order: wp.array(dtype=int),
-                        cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
-                        task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                        split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
-                        split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
-                        cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
-                        out_cell: wp.array(dtype=int)):
-    """Move the reference at ``pos`` (and its cell) to its child's range in the other buffer (or across, when
-    it is in a leaf or a small node built later)."""
-    t = task[pos]
-    r = order[pos]
-    c = cell_at[pos]
-    if t == NO_TASK:
-        out_order[pos] = r
-        out_task[pos] = t
-        out_cell[pos] = c
-        return
-    first = task_first[t]
-    axis = split_axis[t]
-    side = int(0)
-    if axis < 0:
-        if pos - first >= split_left[t]:
-            side = 1
-    else:
-        if bin_of(cell_on_axis(c, axis), task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
-            side = 1
-    offset = aggregated_increment(cursor, 2 * t + side)
-    dest = first + offset + side * split_left[t]
-    out_order[dest] = r
-    out_task[dest] = child_task[t, side]
-    out_cell[dest] = c
-
-
 # References one thread of the level loop moves into their children, consecutive in the level's order: a
 # run of them bound for the same child takes its places with one reservation (in order, so the partition
 # stays stable where threads run in order, as on the CPU), instead of one cursor increment each, which at
@@ -570,25 +530,16 @@ def move_run(start: int, stop: int, key: int, order: wp.array(dtype=int), cell_a
         out_cell[dest + i] = cell_at[start + i]
 
 
-@wp.kernel
-def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
-                         order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
-                         task_first: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
-                         task_cell_hi: wp.array(dtype=wp.vec3i), split_axis: wp.array(dtype=int),
-                         split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
-                         child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
-                         out_task: wp.array(dtype=int), out_order: wp.array(dtype=int), out_cell: wp.array(dtype=int),
-                         run_refs: int):
-    """The level's stable partition, ``run_refs`` consecutive references a thread, each run bound for one
-    child moved with one reservation (``partition_reference`` one by one: the same places on the CPU)."""
-    first = wp.tid() * run_refs
-    end = wp.min(first + run_refs, task.shape[0])
-    if level_counts[state[LEVEL]] == 0:  # an empty round (or after an overflow): copy across
-        for pos in range(first, end):
-            out_order[pos] = order[pos]
-            out_task[pos] = task[pos]
-            out_cell[pos] = cell_at[pos]
-        return
+@wp.func
+def partition_run(first: int, end: int, task: wp.array(dtype=int), order: wp.array(dtype=int),
+                  cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
+                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                  split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
+                  child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int), out_task: wp.array(dtype=int),
+                  out_order: wp.array(dtype=int), out_cell: wp.array(dtype=int)):
+    """The references at positions [first, end) into their children's ranges of the other buffer, each run
+    bound for one child with one reservation, in order (so where threads run in order, as on the CPU, the
+    partition is stable: each child keeps its references' order)."""
     run_key = int(NOT_A_RUN)
     run_start = first
     for pos in range(first, end + 1):  # (one past the end closes the last run)
@@ -602,6 +553,28 @@ def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtyp
                          out_task, out_order, out_cell)
             run_key = key
             run_start = pos
+
+
+@wp.kernel
+def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), task: wp.array(dtype=int),
+                         order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
+                         task_first: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
+                         task_cell_hi: wp.array(dtype=wp.vec3i), split_axis: wp.array(dtype=int),
+                         split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
+                         child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
+                         out_task: wp.array(dtype=int), out_order: wp.array(dtype=int), out_cell: wp.array(dtype=int),
+                         run_refs: int):
+    """The level's stable partition, ``run_refs`` consecutive references a thread (``partition_run``)."""
+    first = wp.tid() * run_refs
+    end = wp.min(first + run_refs, task.shape[0])
+    if level_counts[state[LEVEL]] == 0:  # an empty round (or after an overflow): copy across
+        for pos in range(first, end):
+            out_order[pos] = order[pos]
+            out_task[pos] = task[pos]
+            out_cell[pos] = cell_at[pos]
+        return
+    partition_run(first, end, task, order, cell_at, task_first, task_cell_lo, task_cell_hi, split_axis, split_bin,
+                  split_left, child_task, cursor, out_task, out_order, out_cell)
 
 
 @wp.func
@@ -882,11 +855,9 @@ def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp
         clear_bin(i, bins.count, bins.weight, bins.lo, bins.hi)
     block_barrier()
     since = mark_phase(phase_cycles, tid, PHASE_CLEAR_BINS, since)
-    for pos in range(tid, n, threads):
-        t = cur.task[pos]
-        if t != NO_TASK:
-            bin_reference(t, cur.order[pos], cur.cell[pos], ref_lo, ref_hi, cur.cell_lo[t], cur.cell_hi[t], ref_weight,
-                          bins.count, bins.weight, bins.lo, bins.hi)
+    for first in range(tid * ONE_BLOCK_RUN_REFS, n, threads * ONE_BLOCK_RUN_REFS):
+        bin_run(first, wp.min(first + ONE_BLOCK_RUN_REFS, n), cur.task, cur.order, cur.cell, ref_lo, ref_hi,
+                cur.cell_lo, cur.cell_hi, ref_weight, bins.count, bins.weight, bins.lo, bins.hi)
     block_barrier()
     since = mark_phase(phase_cycles, tid, PHASE_BIN, since)
     if bins.axis_cost.shape[0] > 0:  # the same in every thread: three sweeps per task first, then combined
@@ -902,9 +873,10 @@ def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp
                      bins.axis_bin, bins.axis_left)
     block_barrier()
     since = mark_phase(phase_cycles, tid, PHASE_CHOOSE_SPLITS, since)
-    for pos in range(tid, n, threads):
-        partition_reference(pos, cur.task, cur.order, cur.cell, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
-                            cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.task, nxt.order, nxt.cell)
+    for first in range(tid * ONE_BLOCK_RUN_REFS, n, threads * ONE_BLOCK_RUN_REFS):
+        partition_run(first, wp.min(first + ONE_BLOCK_RUN_REFS, n), cur.task, cur.order, cur.cell, cur.first,
+                      cur.cell_lo, cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task,
+                      cur.cursor, nxt.task, nxt.order, nxt.cell)
     block_barrier()
     return mark_phase(phase_cycles, tid, PHASE_PARTITION, since)
 
