@@ -68,5 +68,15 @@ class CapturedTriangleBuild:
         # a fresh object each time: callers may drop or replace its arrays (the pool drops the boxes)
         return Bvh2(t.bounds, t.children, t.prim_order, t.node_parent, t.root_box, t.builder, t.prim_count)
 
+    @property
+    def held_bytes(self) -> int:
+        """Device bytes this build holds besides the tree's topology (children and parents, which the mesh
+        using the tree counts): its copies of the positions and triangles, and the boxes and leaf order the
+        graph rewrites. The graph's own temporaries come on top and are not known to Warp's Python side."""
+        arrays = [self.positions, self.triangles]
+        if self._tree is not None:
+            arrays += [self._tree.bounds, self._tree.prim_order, self._tree.root_box]
+        return sum(a.capacity for a in arrays if a is not None)
+
     def release(self) -> None:
         self._graph = self._tree = None

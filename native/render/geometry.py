@@ -23,7 +23,7 @@ import warp as wp
 
 from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle_bounds
 from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
-from ..bvh.scratch import release_scratch
+from ..bvh.scratch import release_scratch, scratch_bytes
 from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
 from ..bvh.wide import NODE_ROWS as WIDE_NODE_ROWS
 from ..bvh.wide import WIDTH as WIDE_WIDTH
@@ -444,7 +444,9 @@ class GeometryPool:
         arrays = [*self._pool.values(), *self._offsets.values(), *self._instances.values(), *self.shading.values()]
         trees = sum(s.bvh.children.capacity + s.bvh.node_parent.capacity + s.wide.sources.capacity
                     for s in self.slots.values())  # (root boxes: in the pool arrays)
-        return sum(a.capacity for a in arrays) + trees + (self._tlas.nbytes if self._tlas else 0)
+        captured = sum(s.captured.held_bytes for s in self.slots.values() if s.captured is not None)
+        return (sum(a.capacity for a in arrays) + trees + (self._tlas.nbytes if self._tlas else 0) + captured
+                + scratch_bytes(self.device))  # (and the builders' kept temporaries: bvh/scratch.py)
 
     def release(self) -> None:
         """Drop every device buffer this pool owns."""

@@ -206,6 +206,9 @@ def test_repeated_rebuilds_replay_one_captured_build_and_stay_exact(device, buil
         assert slot.rebuilds == frame
         assert (slot.captured is not None) == (frame >= 2)
         if frame >= 2:
+            copies = slot.positions.capacity + slot.triangles.capacity  # (and on a GPU the graph's tree)
+            assert pool.nbytes >= slot.captured.held_bytes >= copies
+            assert (slot.captured.held_bytes > copies) == pool.device.is_cuda
             assert slot.captured.builds == frame - 1
             assert slot.captured.replays == (frame - 1 if pool.device.is_cuda else 0)
         origins, directions = random_rays(rng, moved, 20_000)
