@@ -66,8 +66,8 @@ def main(argv=None) -> int:
             if args.forced_rebuilds:
                 modes += [("forced_direct", ChangeKind.POSITIONS, False), ("forced_captured", ChangeKind.POSITIONS, True)]
             for mode, change, capture in modes:
-                saved = geometry.REBUILD_SAH_GROWTH, geometry.CAPTURE_REBUILDS
-                if capture is not None:
+                saved = geometry.REBUILD_SAH_GROWTH, getattr(geometry, "CAPTURE_REBUILDS", None)  # (older
+                if capture is not None:  # versions, timed from their .variants folder, have no captured rebuilds)
                     geometry.REBUILD_SAH_GROWTH, geometry.CAPTURE_REBUILDS = 0.0, capture
                 pool = GeometryPool(device, builder)
                 scene = single_mesh_scene(positions, triangles)
@@ -102,7 +102,9 @@ def main(argv=None) -> int:
                 row[f"{mode}_rebuilt_frames"] = rebuilt
                 row[f"{mode}_last_sah"] = float(pool_sah(slot))
                 pool.release()
-                geometry.REBUILD_SAH_GROWTH, geometry.CAPTURE_REBUILDS = saved
+                geometry.REBUILD_SAH_GROWTH = saved[0]
+                if saved[1] is not None:
+                    geometry.CAPTURE_REBUILDS = saved[1]
             rows.append(row)
             print(json.dumps(row), flush=True)
     out = Path(args.out)
