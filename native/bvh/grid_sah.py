@@ -187,28 +187,29 @@ def add_run(slot: int, count: int, weight: int, lo: wp.vec3, hi: wp.vec3, weight
 
 
 @wp.func
+def extend_run(slot: int, run_slot: int, count: int, weight: int, lo: wp.vec3, hi: wp.vec3, w: int, r_lo: wp.vec3,
+               r_hi: wp.vec3, weighted: bool, bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
+               bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
+    """A reference (weight ``w``, box [r_lo, r_hi]) bound for bin ``slot``: it extends the run when the run
+    is in that bin, else the run is added to its bin and a new one starts with it. Returns the run (slot,
+    count, weight, lo, hi)."""
+    if slot != run_slot:
+        add_run(run_slot, count, weight, lo, hi, weighted, bin_count, bin_weight, bin_lo, bin_hi)
+        return slot, 1, w, r_lo, r_hi
+    return run_slot, count + 1, weight + w, wp.min(lo, r_lo), wp.max(hi, r_hi)
+
+
+@wp.func
 def bin_run(first: int, end: int, task: wp.array(dtype=int), order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
             ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3), task_cell_lo: wp.array(dtype=wp.vec3i),
             task_cell_hi: wp.array(dtype=wp.vec3i), ref_weight: wp.array(dtype=int), bin_count: wp.array(dtype=int),
             bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
     """The references at positions [first, end) into their nodes' bins: on each axis a run of them in one
-    bin is added to it at once (the same sums and unions as one by one)."""
+    bin is added to it at once (the same sums and unions as one by one). One run per axis, in registers."""
     weighted = ref_weight.shape[0] > 0
-    slot_x = int(-1)
-    slot_y = int(-1)
-    slot_z = int(-1)
-    count_x = int(0)
-    count_y = int(0)
-    count_z = int(0)
-    weight_x = int(0)
-    weight_y = int(0)
-    weight_z = int(0)
-    lo_x = wp.vec3(BIG)
-    lo_y = wp.vec3(BIG)
-    lo_z = wp.vec3(BIG)
-    hi_x = wp.vec3(-BIG)
-    hi_y = wp.vec3(-BIG)
-    hi_z = wp.vec3(-BIG)
+    slot_x, count_x, weight_x, lo_x, hi_x = int(-1), int(0), int(0), wp.vec3(BIG), wp.vec3(-BIG)
+    slot_y, count_y, weight_y, lo_y, hi_y = int(-1), int(0), int(0), wp.vec3(BIG), wp.vec3(-BIG)
+    slot_z, count_z, weight_z, lo_z, hi_z = int(-1), int(0), int(0), wp.vec3(BIG), wp.vec3(-BIG)
     for pos in range(first, end):
         t = task[pos]
         if t != NO_TASK:
@@ -221,34 +222,18 @@ def bin_run(first: int, end: int, task: wp.array(dtype=int), order: wp.array(dty
             w = int(1)
             if weighted:
                 w = ref_weight[r]
-            slot = (t * 3 + 0) * MAX_BINS + bin_of(cell_on_axis(cell, 0), cl[0], ch[0])
-            if slot != slot_x:
-                add_run(slot_x, count_x, weight_x, lo_x, hi_x, weighted, bin_count, bin_weight, bin_lo, bin_hi)
-                slot_x, count_x, weight_x, lo_x, hi_x = slot, 0, 0, wp.vec3(BIG), wp.vec3(-BIG)
-            count_x += 1
-            weight_x += w
-            lo_x = wp.min(lo_x, r_lo)
-            hi_x = wp.max(hi_x, r_hi)
-            slot = (t * 3 + 1) * MAX_BINS + bin_of(cell_on_axis(cell, 1), cl[1], ch[1])
-            if slot != slot_y:
-                add_run(slot_y, count_y, weight_y, lo_y, hi_y, weighted, bin_count, bin_weight, bin_lo, bin_hi)
-                slot_y, count_y, weight_y, lo_y, hi_y = slot, 0, 0, wp.vec3(BIG), wp.vec3(-BIG)
-            count_y += 1
-            weight_y += w
-            lo_y = wp.min(lo_y, r_lo)
-            hi_y = wp.max(hi_y, r_hi)
-            slot = (t * 3 + 2) * MAX_BINS + bin_of(cell_on_axis(cell, 2), cl[2], ch[2])
-            if slot != slot_z:
-                add_run(slot_z, count_z, weight_z, lo_z, hi_z, weighted, bin_count, bin_weight, bin_lo, bin_hi)
-                slot_z, count_z, weight_z, lo_z, hi_z = slot, 0, 0, wp.vec3(BIG), wp.vec3(-BIG)
-            count_z += 1
-            weight_z += w
-            lo_z = wp.min(lo_z, r_lo)
-            hi_z = wp.max(hi_z, r_hi)
+            slot_x, count_x, weight_x, lo_x, hi_x = extend_run(
+                (t * 3 + 0) * MAX_BINS + bin_of(cell_on_axis(cell, 0), cl[0], ch[0]), slot_x, count_x, weight_x, lo_x,
+                hi_x, w, r_lo, r_hi, weighted, bin_count, bin_weight, bin_lo, bin_hi)
+            slot_y, count_y, weight_y, lo_y, hi_y = extend_run(
+                (t * 3 + 1) * MAX_BINS + bin_of(cell_on_axis(cell, 1), cl[1], ch[1]), slot_y, count_y, weight_y, lo_y,
+                hi_y, w, r_lo, r_hi, weighted, bin_count, bin_weight, bin_lo, bin_hi)
+            slot_z, count_z, weight_z, lo_z, hi_z = extend_run(
+                (t * 3 + 2) * MAX_BINS + bin_of(cell_on_axis(cell, 2), cl[2], ch[2]), slot_z, count_z, weight_z, lo_z,
+                hi_z, w, r_lo, r_hi, weighted, bin_count, bin_weight, bin_lo, bin_hi)
     add_run(slot_x, count_x, weight_x, lo_x, hi_x, weighted, bin_count, bin_weight, bin_lo, bin_hi)
     add_run(slot_y, count_y, weight_y, lo_y, hi_y, weighted, bin_count, bin_weight, bin_lo, bin_hi)
     add_run(slot_z, count_z, weight_z, lo_z, hi_z, weighted, bin_count, bin_weight, bin_lo, bin_hi)
-
 
 
 @wp.kernel
