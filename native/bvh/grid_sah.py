@@ -170,9 +170,9 @@ def clear_bins(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), th
 # a bin on an axis, and a run is added to its bin once. On grid12m the H100 spent 46.7 of 82.8 kernel ms
 # binning (session 8), the top levels' few hundred bins taking every reference. 1: one reference a thread.
 BIN_RUN_REFS = 8
-# The one block's (HLBVH2's top levels: a few thousand clusters for 1024 threads, a handful each), compiled
-# in: its levels bin and partition runs of this many consecutive references a thread.
-ONE_BLOCK_RUN_REFS = 4
+# (The one block, HLBVH2's top levels, bins and partitions one reference a thread: with runs its SASS
+# spilled twice as much under the 64 registers of its 1024-thread launch bounds, 212 against 99 local
+# stores, session 8, so they were taken out again before a GPU could time them.)
 
 
 @wp.func
@@ -249,6 +249,25 @@ def bin_references(level_counts: wp.array(dtype=int), state: wp.array(dtype=int)
     first = wp.tid() * run_refs
     bin_run(first, wp.min(first + run_refs, task.shape[0]), task, order, cell_at, ref_lo, ref_hi, task_cell_lo,
             task_cell_hi, ref_weight, bin_count, bin_weight, bin_lo, bin_hi)
+
+
+@wp.func
+def bin_reference(t: int, r: int, cell: int, ref_lo: wp.array(dtype=wp.vec3),
+                  ref_hi: wp.array(dtype=wp.vec3), cl: wp.vec3i, ch: wp.vec3i, ref_weight: wp.array(dtype=int),
+                  bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+                  bin_hi: wp.array(dtype=wp.vec3)):
+    """Add reference r to task t's bins (3 axes x MAX_BINS slots from (3 t) MAX_BINS). Unweighted builds
+    pass no weights (empty ``ref_weight``) and the count array as ``bin_weight``."""
+    lo = ref_lo[r]
+    hi = ref_hi[r]
+    weighted = ref_weight.shape[0] > 0
+    for axis in range(3):
+        slot = (t * 3 + axis) * MAX_BINS + bin_of(cell_on_axis(cell, axis), cl[axis], ch[axis])
+        weight = int(0)
+        if weighted:
+            weight = ref_weight[r]
+        aggregated_bin_add(bin_count, bin_weight, slot, 1, weight, weighted)
+        aggregated_grow_box(bin_lo, bin_hi, slot, lo, hi)
 
 
 @wp.func
@@ -463,6 +482,92 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
                      next_last, next_cell_lo, next_cell_hi, small, small_task_refs, axis_cost, axis_bin, axis_left)
 
 
+@wp.func
+def partition_reference(pos: int, task: wp.array(dtype=int), order: wp.array(dtype=int),
+                        cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
+                        task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                        split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
+                        split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
+                        cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
+                        out_cell: wp.array(dtype=int)):
+    """Move the reference at ``pos`` (and its cell) to its child's range in the other buffer (or across, when
+    it is in a leaf or a small node built later)."""
+    t = task[pos]
+    r = order[pos]
+    c = cell_at[pos]
+    if t == NO_TASK:
+        out_order[pos] = r
+        out_task[pos] = t
+        out_cell[pos] = c
+        return
+    first = task_first[t]
+    axis = split_axis[t]
+    side = int(0)
+    if axis < 0:
+        if pos - first >= split_left[t]:
+            side = 1
+    else:
+        if bin_of(cell_on_axis(c, axis), task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
+            side = 1
+    offset = aggregated_increment(cursor, 2 * t + side)
+    dest = first + offset + side * split_left[t]
+    out_order[dest] = r
+    out_task[dest] = child_task[t, side]
+    out_cell[dest] = c
+
+
+# References one thread of the level loop moves into their children, consecutive in the level's order: a
+# run of them bound for the same child takes its places with one reservation (in order, so the partition
+# stays stable where threads run in order, as on the CPU), instead of one cursor increment each, which at
+# the top levels every reference made on the same two cursors (partition: 9.0 of grid12m's 82.8 kernel ms
+# on the H100, session 8). 1: one reference a thread.
+PARTITION_RUN_REFS = 8
+NOT_A_RUN = -1
+NO_TASK_RUN = -2  # a run of references in no task (finished, or in a small node built later): they stay put
+
+
+@wp.func
+def partition_key(pos: int, task: wp.array(dtype=int), cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
+                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                  split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
+                  split_left: wp.array(dtype=int)) -> int:
+    """Where the reference at ``pos`` goes: its task's cursor 2 t + side, or NO_TASK_RUN."""
+    t = task[pos]
+    if t == NO_TASK:
+        return NO_TASK_RUN
+    axis = split_axis[t]
+    side = int(0)
+    if axis < 0:
+        if pos - task_first[t] >= split_left[t]:
+            side = 1
+    else:
+        if bin_of(cell_on_axis(cell_at[pos], axis), task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
+            side = 1
+    return 2 * t + side
+
+
+@wp.func
+def move_run(start: int, stop: int, key: int, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
+             task_first: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
+             cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
+             out_cell: wp.array(dtype=int)):
+    """The references at [start, stop), all bound for cursor ``key``, into consecutive places of that child."""
+    if key == NO_TASK_RUN:
+        for pos in range(start, stop):
+            out_order[pos] = order[pos]
+            out_task[pos] = NO_TASK
+            out_cell[pos] = cell_at[pos]
+        return
+    t = key >> 1
+    side = key & 1
+    dest = task_first[t] + aggregated_reserve(cursor, key, stop - start) + side * split_left[t]
+    child = child_task[t, side]
+    for i in range(stop - start):
+        out_order[dest + i] = order[start + i]
+        out_task[dest + i] = child
+        out_cell[dest + i] = cell_at[start + i]
+
+
 # References one thread of the level loop moves into their children, consecutive in the level's order: a
 # run of them bound for the same child takes its places with one reservation (in order, so the partition
 # stays stable where threads run in order, as on the CPU), instead of one cursor increment each, which at
@@ -523,8 +628,8 @@ def partition_run(first: int, end: int, task: wp.array(dtype=int), order: wp.arr
                   child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int), out_task: wp.array(dtype=int),
                   out_order: wp.array(dtype=int), out_cell: wp.array(dtype=int)):
     """The references at positions [first, end) into their children's ranges of the other buffer, each run
-    bound for one child with one reservation, in order (so where threads run in order, as on the CPU, the
-    partition is stable: each child keeps its references' order)."""
+    bound for one child with one reservation, in order (``partition_reference`` one by one: the same places
+    where threads run in order, as on the CPU)."""
     run_key = int(NOT_A_RUN)
     run_start = first
     for pos in range(first, end + 1):  # (one past the end closes the last run)
@@ -840,9 +945,11 @@ def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp
         clear_bin(i, bins.count, bins.weight, bins.lo, bins.hi)
     block_barrier()
     since = mark_phase(phase_cycles, tid, PHASE_CLEAR_BINS, since)
-    for first in range(tid * ONE_BLOCK_RUN_REFS, n, threads * ONE_BLOCK_RUN_REFS):
-        bin_run(first, wp.min(first + ONE_BLOCK_RUN_REFS, n), cur.task, cur.order, cur.cell, ref_lo, ref_hi,
-                cur.cell_lo, cur.cell_hi, ref_weight, bins.count, bins.weight, bins.lo, bins.hi)
+    for pos in range(tid, n, threads):
+        t = cur.task[pos]
+        if t != NO_TASK:
+            bin_reference(t, cur.order[pos], cur.cell[pos], ref_lo, ref_hi, cur.cell_lo[t], cur.cell_hi[t], ref_weight,
+                          bins.count, bins.weight, bins.lo, bins.hi)
     block_barrier()
     since = mark_phase(phase_cycles, tid, PHASE_BIN, since)
     if bins.axis_cost.shape[0] > 0:  # the same in every thread: three sweeps per task first, then combined
@@ -858,10 +965,9 @@ def one_block_level(tid: int, threads: int, n: int, level: int, level_counts: wp
                      bins.axis_bin, bins.axis_left)
     block_barrier()
     since = mark_phase(phase_cycles, tid, PHASE_CHOOSE_SPLITS, since)
-    for first in range(tid * ONE_BLOCK_RUN_REFS, n, threads * ONE_BLOCK_RUN_REFS):
-        partition_run(first, wp.min(first + ONE_BLOCK_RUN_REFS, n), cur.task, cur.order, cur.cell, cur.first,
-                      cur.cell_lo, cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task,
-                      cur.cursor, nxt.task, nxt.order, nxt.cell)
+    for pos in range(tid, n, threads):
+        partition_reference(pos, cur.task, cur.order, cur.cell, cur.first, cur.cell_lo, cur.cell_hi, cur.split_axis,
+                            cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.task, nxt.order, nxt.cell)
     block_barrier()
     return mark_phase(phase_cycles, tid, PHASE_PARTITION, since)
 
