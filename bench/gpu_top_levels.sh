@@ -4,7 +4,8 @@
 #   binning    HLBVH2 and grid SAH build times, dragon and grid12m: .variants/bin0 (6e77c55, before), bin1
 #              (1593350: bin adds nothing waits for), the working tree (and kept temporaries, reserved small-node
 #              ids, runs of references binned and moved at once: BIN_RUN_REFS 1 / 8 / 32 and
-#              PARTITION_RUN_REFS 1 / 8 alternated), same run
+#              PARTITION_RUN_REFS 1 / 8 alternated; the small-node builder's threads per SM, whose 2.5 KB
+#              of local scratch each overflow L2 at 2048 a SM), same run
 #   tests      the GPU tests of session 8's changes (captured rebuilds, kept temporaries, shading ranges,
 #              instanced frames, the SAH sum), then the at-scale test
 #   frames     refit frames stage by stage, .variants/f0 (6e77c55) against the working tree (shading ranges,
@@ -35,7 +36,8 @@ nvidia-smi --query-gpu=name,clocks.max.sm --format=csv,noheader
 
 step_binning() {
   timeout 150 python3 -m bench.sweep_small_tasks --device cuda --out "$out/binning" --scenes dragon,grid12m \
-    --builders hlbvh2,grid_sah --sizes 8 --bin-run-refs 1,8,1,8,32 --partition-run-refs 1,8,1,8 2>&1 \
+    --builders hlbvh2,grid_sah --sizes 8 --bin-run-refs 1,8,1,8,32 --partition-run-refs 1,8,1,8 \
+    --small-threads 128,256,512,2048 2>&1 \
     | grep -v '^{' | grep -v "^scene" \
     | awk '!seen[$0]++'
   for v in bin0 bin1; do

@@ -138,7 +138,7 @@ def main() -> None:
                 grid_sah.SMALL_BUILDER_THREADS_PER_SM = per_sm
                 ms = 1e3 * timed(lambda: build_grid_sah(lo, hi), device)
                 record({"scene": scene, "builder": f"grid_sah, {per_sm} small-builder threads/SM",
-                             "small_task_refs": grid_sah.SMALL_TASK_REFS, "build_ms": ms, "sah": float("nan")})
+                        "small_task_refs": grid_sah.GRID_SMALL_TASK_REFS, "build_ms": ms, "sah": float("nan")})
             grid_sah.SMALL_BUILDER_THREADS_PER_SM = default
     from native.bvh.grid_sah import grid_sah_hierarchy
 
