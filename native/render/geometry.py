@@ -344,7 +344,7 @@ class GeometryPool:
                 first = 3 * self._normal_first[m.key]
                 self.shading["corner_normals"][first:first + 3 * m.triangle_count].assign(
                     m.corner_normals.reshape(-1, 3).astype(np.float32))
-            self._uploaded[m.key] = (m.material_indices, m.corner_normals)
+            self._uploaded[m.key] = _shading_copy(m)
 
     def _upload_all_shading(self, ordered: list[MeshArrays]) -> None:
         material = np.concatenate([m.material_indices for m in ordered]).astype(np.int32)
@@ -365,8 +365,7 @@ class GeometryPool:
             "mesh_normal_base": wp.array(normal_base, dtype=int, device=self.device),
             "corner_normals": wp.array(normals, dtype=wp.vec3, device=self.device),
         }
-        # What each mesh's ranges hold now (the arrays themselves: a later frame's are new objects)
-        self._uploaded = {m.key: (m.material_indices, m.corner_normals) for m in ordered}
+        self._uploaded = {m.key: _shading_copy(m) for m in ordered}
 
     def _update_instances(self, scene: SceneArrays, repacked: bool) -> None:
         """The instance arrays and the top level over them. A frame whose instances are the last frame's (same
@@ -476,6 +475,13 @@ def _gather_leaf_vertices(slot: MeshSlot) -> None:
     16-byte loads and no index indirection (Aila and Laine 2009 keep triangles in leaf order too)."""
     wp.launch(gather_leaf_vertices, dim=int(slot.bvh.prim_order.shape[0]), device=slot.positions.device,
               inputs=[slot.bvh.prim_order, slot.triangles, slot.positions, slot.leaf_vertices])
+
+
+def _shading_copy(mesh: MeshArrays) -> tuple:
+    """What a mesh's shading ranges hold once uploaded, copied: a caller may change its arrays in place
+    and mark the mesh changed, which a kept reference would not see."""
+    normals = None if mesh.corner_normals is None else np.array(mesh.corner_normals, copy=True)
+    return np.array(mesh.material_indices, copy=True), normals
 
 
 def _affine_inverse(m: np.ndarray) -> np.ndarray:

@@ -341,6 +341,11 @@ def test_changed_meshes_rewrite_only_their_own_shading_ranges(rng):
     # c shaded flat now: where b's normals end and whose they are changed, so everything is uploaded again
     assert not frame(c=(ChangeKind.SHADING, dict(corner_normals=None)))
     assert frame(b=(ChangeKind.POSITIONS, dict(positions=p + 3.0, corner_normals=normals(3.0))))
+    # a caller repainting a face in place, the same array object marked changed
+    scene.meshes[0].material_indices[3] = 9
+    scene.meshes[0].change = ChangeKind.SHADING
+    pool.update(scene)
+    expect_current()
 
 
 @pytest.mark.parametrize("device", devices())
