@@ -413,10 +413,9 @@ def test_gpu_builds_at_scale_match_the_cpu(builder):
     gpu, gpu_again = sah_cost(gpu_tree.to_host()), sah_cost(again.to_host())
     # lbvh and grid SAH cost the same to 1e-6 build after build; HLBVH2's two GPU builds differed by 3e-6 on
     # the H100 (session 8: 119.821087 against 119.821477), a slightly different top-level tree whose cause is
-    # not found yet (the CPU's one-thread build of permuted clusters costs the same to the last bit; the
-    # candidate: a node whose references share one bin on every axis is halved by position, and positions
-    # inside a node come from the GPU's atomic cursors in any order), so HLBVH2 is held to 1e-4, which a
-    # wrong split would still exceed.
+    # not found yet: not the order of references inside nodes, which the GPU's cursors leave to chance (CPU
+    # grid-SAH builds of permuted inputs, weighted clusters or this grid's 302,642 triangles, cost the same
+    # to the last bit). So HLBVH2 is held to 1e-4, which a wrong split would still exceed.
     tolerance = 1e-4 if builder.startswith("hlbvh2") else 1e-6
     assert gpu_again == pytest.approx(gpu, rel=tolerance), f"SAH of two GPU builds {gpu:.6f} and {gpu_again:.6f}"
     if not wp.is_cpu_available():  # the GPU machine's Warp has no CPU compiler (session 7's finding)
