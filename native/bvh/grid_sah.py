@@ -482,6 +482,58 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
                      next_last, next_cell_lo, next_cell_hi, small, small_task_refs, axis_cost, axis_bin, axis_left)
 
 
+# References one thread of the level loop moves into their children, consecutive in the level's order: a
+# run of them bound for the same child takes its places with one reservation (in order, so the partition
+# stays stable where threads run in order, as on the CPU), instead of one cursor increment each, which at
+# the top levels every reference made on the same two cursors (partition: 9.0 of grid12m's 82.8 kernel ms
+# on the H100, session 8). 1: one reference a thread.
+PARTITION_RUN_REFS = 8
+NOT_A_RUN = -1
+NO_TASK_RUN = -2  # a run of references in no task (finished, or in a small node built later): they stay put
+
+
+@wp.func
+def partition_key(pos: int, task: wp.array(dtype=int), cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
+                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
+                  split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
+                  split_left: wp.array(dtype=int)) -> int:
+    """Where the reference at ``pos`` goes: its task's cursor 2 t + side, or NO_TASK_RUN."""
+    t = task[pos]
+    if t == NO_TASK:
+        return NO_TASK_RUN
+    axis = split_axis[t]
+    side = int(0)
+    if axis < 0:
+        if pos - task_first[t] >= split_left[t]:
+            side = 1
+    else:
+        if bin_of(cell_on_axis(cell_at[pos], axis), task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
+            side = 1
+    return 2 * t + side
+
+
+@wp.func
+def move_run(start: int, stop: int, key: int, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
+             task_first: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
+             cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
+             out_cell: wp.array(dtype=int)):
+    """The references at [start, stop), all bound for cursor ``key``, into consecutive places of that child."""
+    if key == NO_TASK_RUN:
+        for pos in range(start, stop):
+            out_order[pos] = order[pos]
+            out_task[pos] = NO_TASK
+            out_cell[pos] = cell_at[pos]
+        return
+    t = key >> 1
+    side = key & 1
+    dest = task_first[t] + aggregated_reserve(cursor, key, stop - start) + side * split_left[t]
+    child = child_task[t, side]
+    for i in range(stop - start):
+        out_order[dest + i] = order[start + i]
+        out_task[dest + i] = child
+        out_cell[dest + i] = cell_at[start + i]
+
+
 @wp.func
 def partition_reference(pos: int, task: wp.array(dtype=int), order: wp.array(dtype=int),
                         cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
@@ -491,133 +543,20 @@ def partition_reference(pos: int, task: wp.array(dtype=int), order: wp.array(dty
                         cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
                         out_cell: wp.array(dtype=int)):
     """Move the reference at ``pos`` (and its cell) to its child's range in the other buffer (or across, when
-    it is in a leaf or a small node built later)."""
-    t = task[pos]
-    r = order[pos]
-    c = cell_at[pos]
-    if t == NO_TASK:
-        out_order[pos] = r
-        out_task[pos] = t
-        out_cell[pos] = c
+    it is in a leaf or a small node built later): the one block's partition, one reference a thread."""
+    key = partition_key(pos, task, cell_at, task_first, task_cell_lo, task_cell_hi, split_axis, split_bin,
+                        split_left)
+    if key == NO_TASK_RUN:
+        out_order[pos] = order[pos]
+        out_task[pos] = NO_TASK
+        out_cell[pos] = cell_at[pos]
         return
-    first = task_first[t]
-    axis = split_axis[t]
-    side = int(0)
-    if axis < 0:
-        if pos - first >= split_left[t]:
-            side = 1
-    else:
-        if bin_of(cell_on_axis(c, axis), task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
-            side = 1
-    offset = aggregated_increment(cursor, 2 * t + side)
-    dest = first + offset + side * split_left[t]
-    out_order[dest] = r
+    t = key >> 1
+    side = key & 1
+    dest = task_first[t] + aggregated_increment(cursor, key) + side * split_left[t]
+    out_order[dest] = order[pos]
     out_task[dest] = child_task[t, side]
-    out_cell[dest] = c
-
-
-# References one thread of the level loop moves into their children, consecutive in the level's order: a
-# run of them bound for the same child takes its places with one reservation (in order, so the partition
-# stays stable where threads run in order, as on the CPU), instead of one cursor increment each, which at
-# the top levels every reference made on the same two cursors (partition: 9.0 of grid12m's 82.8 kernel ms
-# on the H100, session 8). 1: one reference a thread.
-PARTITION_RUN_REFS = 8
-NOT_A_RUN = -1
-NO_TASK_RUN = -2  # a run of references in no task (finished, or in a small node built later): they stay put
-
-
-@wp.func
-def partition_key(pos: int, task: wp.array(dtype=int), cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
-                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                  split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
-                  split_left: wp.array(dtype=int)) -> int:
-    """Where the reference at ``pos`` goes: its task's cursor 2 t + side, or NO_TASK_RUN."""
-    t = task[pos]
-    if t == NO_TASK:
-        return NO_TASK_RUN
-    axis = split_axis[t]
-    side = int(0)
-    if axis < 0:
-        if pos - task_first[t] >= split_left[t]:
-            side = 1
-    else:
-        if bin_of(cell_on_axis(cell_at[pos], axis), task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
-            side = 1
-    return 2 * t + side
-
-
-@wp.func
-def move_run(start: int, stop: int, key: int, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
-             task_first: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
-             cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
-             out_cell: wp.array(dtype=int)):
-    """The references at [start, stop), all bound for cursor ``key``, into consecutive places of that child."""
-    if key == NO_TASK_RUN:
-        for pos in range(start, stop):
-            out_order[pos] = order[pos]
-            out_task[pos] = NO_TASK
-            out_cell[pos] = cell_at[pos]
-        return
-    t = key >> 1
-    side = key & 1
-    dest = task_first[t] + aggregated_reserve(cursor, key, stop - start) + side * split_left[t]
-    child = child_task[t, side]
-    for i in range(stop - start):
-        out_order[dest + i] = order[start + i]
-        out_task[dest + i] = child
-        out_cell[dest + i] = cell_at[start + i]
-
-
-# References one thread of the level loop moves into their children, consecutive in the level's order: a
-# run of them bound for the same child takes its places with one reservation (in order, so the partition
-# stays stable where threads run in order, as on the CPU), instead of one cursor increment each, which at
-# the top levels every reference made on the same two cursors (partition: 9.0 of grid12m's 82.8 kernel ms
-# on the H100, session 8). 1: one reference a thread.
-PARTITION_RUN_REFS = 8
-NOT_A_RUN = -1
-NO_TASK_RUN = -2  # a run of references in no task (finished, or in a small node built later): they stay put
-
-
-@wp.func
-def partition_key(pos: int, task: wp.array(dtype=int), cell_at: wp.array(dtype=int), task_first: wp.array(dtype=int),
-                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                  split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
-                  split_left: wp.array(dtype=int)) -> int:
-    """Where the reference at ``pos`` goes: its task's cursor 2 t + side, or NO_TASK_RUN."""
-    t = task[pos]
-    if t == NO_TASK:
-        return NO_TASK_RUN
-    axis = split_axis[t]
-    side = int(0)
-    if axis < 0:
-        if pos - task_first[t] >= split_left[t]:
-            side = 1
-    else:
-        if bin_of(cell_on_axis(cell_at[pos], axis), task_cell_lo[t][axis], task_cell_hi[t][axis]) > split_bin[t]:
-            side = 1
-    return 2 * t + side
-
-
-@wp.func
-def move_run(start: int, stop: int, key: int, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
-             task_first: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
-             cursor: wp.array(dtype=int), out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
-             out_cell: wp.array(dtype=int)):
-    """The references at [start, stop), all bound for cursor ``key``, into consecutive places of that child."""
-    if key == NO_TASK_RUN:
-        for pos in range(start, stop):
-            out_order[pos] = order[pos]
-            out_task[pos] = NO_TASK
-            out_cell[pos] = cell_at[pos]
-        return
-    t = key >> 1
-    side = key & 1
-    dest = task_first[t] + aggregated_reserve(cursor, key, stop - start) + side * split_left[t]
-    child = child_task[t, side]
-    for i in range(stop - start):
-        out_order[dest + i] = order[start + i]
-        out_task[dest + i] = child
-        out_cell[dest + i] = cell_at[start + i]
+    out_cell[dest] = cell_at[pos]
 
 
 @wp.func

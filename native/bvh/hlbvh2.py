@@ -361,7 +361,7 @@ def _one_primitive_leaves(prim_lo: wp.array, prim_hi: wp.array, sorted_inputs: l
     else:  # one block reads the count on the device (and leaves one cluster as a one-leaf tree)
         top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, small_task_refs=small_task_refs,
                                  one_block=True, count=cluster_count)
-    top_tree = Bvh2(scratch.empty(f"top bounds {top.node_count}", (3 * top.node_count, 4), float), top.children,
+    top_tree = Bvh2(scratch.empty("top bounds", (3 * top.node_count, 4), float), top.children,
                     top.prim_order, top.node_parent, scratch.empty("top root box", 2, wp.vec3), "hlbvh2 top levels",
                     cluster_capacity)
     refit_bottom_up(top_tree, cluster_lo, cluster_hi)

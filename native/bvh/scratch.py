@@ -28,6 +28,7 @@ class ScratchSet:
         self.device = device
         self.key = key
         self._objects: dict[str, Any] = {}
+        self._made_as: dict[str, tuple] = {}  # name -> (shape, dtype) its array was made with (``empty``)
 
     def get(self, name: str, make: Callable[[], Any]) -> Any:
         """The object kept as ``name``, made by ``make()`` the first time (an array, or a struct of them)."""
@@ -37,7 +38,12 @@ class ScratchSet:
         return obj
 
     def empty(self, name: str, shape, dtype) -> wp.array:
-        return self.get(name, lambda: wp.empty(shape, dtype=dtype, device=self.device))
+        """The array kept as ``name``, made anew (replacing it) when it has another shape or type."""
+        made_as = (tuple(shape) if isinstance(shape, (tuple, list)) else (int(shape),), dtype)
+        if self._made_as.get(name) != made_as:
+            self._objects[name] = wp.empty(made_as[0], dtype=dtype, device=self.device)
+            self._made_as[name] = made_as
+        return self._objects[name]
 
 
 _KEPT: dict[tuple[str, str], ScratchSet] = {}  # (device alias, purpose) -> its set
