@@ -203,7 +203,7 @@ def main(argv=None) -> int:
         if ordered:
             cells.append("in coherent order (Mrays/s): " + ", ".join(ordered))
         print(f"{r['scene']} | {r['version']} | " + " | ".join(cells))
-        for key in sorted(k for k in r if k.endswith("_mrays") and "_r" in k and k.count("_") >= 3):
+        for key in sorted(k for k in r if k.endswith("_mrays") and "_r" in k and k.count("_") >= 3 and "order" not in k):
             print(f"    {key}: {r[key]:.4g} Mrays/s (hits equal: {r[key[:-6] + '_hits_equal']})")
     return 0
 

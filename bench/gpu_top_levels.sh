@@ -26,9 +26,9 @@
 #   frames     refit frames stage by stage, .variants/f0 (6e77c55) against the working tree (shading ranges,
 #              top level refit, SAH sum by thread shares), positions uploaded pinned or pageable
 #   rebuilds   frames the policy rebuilds every time: direct builds against a replayed captured build
-#   traverse   the traversal against .variants/t0 (before), t1 (16-byte read-only loads), t2 (and slabs picked by
-#              the ray's signs); the working tree adds the while-while loop; with Warp's mesh_query_ray
-#              (about 4 minutes)
+#   traverse   the traversal against .variants/t0 (before), t2 (before the empty slots' boxes); the working
+#              tree also in coherent ray order (sort timed in), Warp's mesh_query_ray in batch order and in
+#              ours (sort untimed) (about 4 minutes)
 #   phases     the one block's cycles phase by phase (its own clock), host queueing against wall time
 #   axes       the one block's axes swept in three threads or one (alternated in one process)
 #   sorted     small nodes swept sorted or binned (HLBVH2's top levels, then grid SAH)
