@@ -39,8 +39,9 @@ def main(argv=None) -> int:
                         help="also time hlbvh2, direct and replayed, at these cluster bits "
                              "(hlbvh2.DEFAULT_CLUSTER_BITS, the paper's 15), e.g. 11,13")
     parser.add_argument("--top-levels", default="",
-                        help="also time hlbvh2 with its top levels built so (hlbvh2.DEFAULT_TOP_LEVELS), at "
-                             "each --cluster-bits and 15, e.g. one_block,level_loop")
+                        help="also time hlbvh2 with its top levels built so, direct and replayed "
+                             "(hlbvh2.DEFAULT_TOP_LEVELS and CAPTURED_TOP_LEVELS: the plain hlbvh2 row replays "
+                             "the level loop), at each --cluster-bits and 15, e.g. one_block,level_loop")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
     args = parser.parse_args(argv)
     import numpy as np
@@ -77,12 +78,12 @@ def main(argv=None) -> int:
                 row[f"{builder}_collapse_{name}_ms"] = 1e3 * timed(lambda: collapse_to_wide(tree, by_levels=by_levels),
                                                                    device)
         for bits, top in hlbvh2_variants(args):
-            defaults = hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS
-            hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS = bits, top
+            defaults = hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS, hlbvh2.CAPTURED_TOP_LEVELS
+            hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS, hlbvh2.CAPTURED_TOP_LEVELS = bits, top, top
             try:
                 direct_and_replayed(f"{variant_name(bits, top)} ", "hlbvh2")
             finally:
-                hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS = defaults
+                hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS, hlbvh2.CAPTURED_TOP_LEVELS = defaults
         row["warp_lbvh_ms"] = 1e3 * warp_mesh_side(device, positions, triangles, "lbvh")[0]
         rows.append(row)
         print(json.dumps(row), flush=True)

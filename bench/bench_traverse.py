@@ -11,7 +11,6 @@ none). Prints a table last; writes bench_traverse.json under --out.
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import os
 import subprocess
@@ -36,7 +35,7 @@ def capped_cast_kernel(max_registers: int, block_dim: int, stack_size: int):
         outs = (wp.empty(n, dtype=float, device=o.device), wp.empty(n, dtype=int, device=o.device),
                 wp.empty(n, dtype=int, device=o.device))
         threads = cast_threads(n, o.device)
-        wp.launch(kernel, dim=threads, inputs=[geo, o, d, None, 0.0, 1.0e30, 0, threads, *outs], device=o.device,
+        wp.launch(kernel, dim=threads, inputs=[geo, o, d, 0.0, 1.0e30, 0, threads, *outs], device=o.device,
                   block_dim=block_dim)
         return outs
 
@@ -79,12 +78,6 @@ def measure(version: str, scene: str, builders: list[str], device: str, shapes=(
             t, inst, tri = cast_rays(pool.geometry, wo, wd)
             row[f"{builder}_{name}_mrays"] = len(ro) / seconds / 1e6
             row[f"{builder}_{name}_hits"] = int((inst.numpy() >= 0).sum())
-            if "reorder" in inspect.signature(cast_rays).parameters:  # versions since ray_order.py
-                seconds = timed(lambda: cast_rays(pool.geometry, wo, wd, reorder=True), dev)
-                sorted_hits = cast_rays(pool.geometry, wo, wd, reorder=True)
-                row[f"{builder}_{name}_reordered_mrays"] = len(ro) / seconds / 1e6
-                row[f"{builder}_{name}_reordered_hits_equal"] = bool(
-                    (sorted_hits[2].numpy() == tri.numpy()).all() and (sorted_hits[0].numpy() == t.numpy()).all())
             for max_registers, block_dim, stack_size in shapes:  # same rays and tree, other kernel shapes
                 kernel, cast = capped_cast_kernel(max_registers, block_dim, stack_size)
                 seconds = timed(lambda: cast(pool.geometry, wo, wd), dev)
@@ -136,20 +129,6 @@ def warp_row(scene: str, device: str) -> dict:
     od, dd = diffuse_rays(positions, triangles, o, d, t, f)
     seconds, _, _ = trace_warp(dev, mesh, od, dd, kernel)
     row["diffuse_mrays"] = len(od) / seconds / 1e6
-    try:  # the same rays in the order ray_order gives ours (sort untimed): does Warp's traversal gain as much?
-        from native.render.geometry import GeometryPool
-        from native.scene.procedural import single_mesh_scene
-        from native.trace.ray_order import coherent_ray_order
-    except ImportError:
-        return row
-    pool = GeometryPool(dev, "lbvh")
-    pool.update(single_mesh_scene(positions, triangles))
-    for name, (ro, rd) in {"camera": (o, d), "diffuse": (od, dd)}.items():
-        order = coherent_ray_order(pool.geometry, wp.array(ro, dtype=wp.vec3, device=dev),
-                                   wp.array(rd, dtype=wp.vec3, device=dev)).numpy()
-        seconds, _, _ = trace_warp(dev, mesh, ro[order], rd[order], kernel)
-        row[f"{name}_in_our_order_mrays"] = len(ro) / seconds / 1e6
-    pool.release()
     return row
 
 
@@ -199,11 +178,8 @@ def main(argv=None) -> int:
             cells = [f"{r[f'{b}_build_ms']:.3g}, {r[f'{b}_camera_mrays']:.4g} / {r[f'{b}_diffuse_mrays']:.4g}"
                      for b in builders]
         cells.append(f"{r.get('registers', '-')}, {r.get('local_bytes', '-')}")
-        ordered = [f"{k[:-6]} {r[k]:.4g}" for k in sorted(r) if "order" in k and k.endswith("_mrays")]
-        if ordered:
-            cells.append("in coherent order (Mrays/s): " + ", ".join(ordered))
         print(f"{r['scene']} | {r['version']} | " + " | ".join(cells))
-        for key in sorted(k for k in r if k.endswith("_mrays") and "_r" in k and k.count("_") >= 3 and "order" not in k):
+        for key in sorted(k for k in r if k.endswith("_mrays") and "_r" in k and k.count("_") >= 3):
             print(f"    {key}: {r[key]:.4g} Mrays/s (hits equal: {r[key[:-6] + '_hits_equal']})")
     return 0
 

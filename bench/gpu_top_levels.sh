@@ -26,9 +26,8 @@
 #   frames     refit frames stage by stage, .variants/f0 (6e77c55) against the working tree (shading ranges,
 #              top level refit, SAH sum by thread shares), positions uploaded pinned or pageable
 #   rebuilds   frames the policy rebuilds every time: direct builds against a replayed captured build
-#   traverse   the traversal against .variants/t0 (before), t2 (before the empty slots' boxes); the working
-#              tree also in coherent ray order (sort timed in), Warp's mesh_query_ray in batch order and in
-#              ours (sort untimed) (about 4 minutes)
+#   traverse   the traversal against .variants/t0 (before), t2 (before the empty slots' boxes), with Warp's
+#              mesh_query_ray (about 4 minutes)
 #   phases     the one block's cycles phase by phase (its own clock), host queueing against wall time
 #   axes       the one block's axes swept in three threads or one (alternated in one process)
 #   sorted     small nodes swept sorted or binned (HLBVH2's top levels, then grid SAH)
@@ -36,9 +35,10 @@
 #              on grid12m
 #   at_scale   the at-scale GPU test (302,642 triangles, every builder)
 #   sweep      HLBVH2's hand-over sizes against cluster bits
-#   replay     captured, replayed builds and page-locked uploads: GPU tests (HLBVH2's level-loop top levels
-#              nested in a captured build too), then bench_rebuild (HLBVH2 at 15, 11 and 13 cluster bits, top
-#              levels in one block or by the level loop, direct and replayed, beside Warp's wp.Mesh build)
+#   replay     captured, replayed builds and page-locked uploads: GPU tests (HLBVH2's level-loop top levels,
+#              a captured build's default since session 10, and the one block captured), then bench_rebuild
+#              (HLBVH2 at 15, 11 and 13 cluster bits, top levels in one block or by the level loop, direct and
+#              replayed, beside Warp's wp.Mesh build)
 #   frames     refit frames stage by stage, uploads pinned or pageable (geometry.PINNED_UPLOADS)
 #   before     the build before session 7's split (.variants/b7f), same card, same run
 #   STEPS="traverse phases sorted ncu" bash bench/gpu_top_levels.sh

@@ -37,22 +37,23 @@ SPLITTING_BUILDERS = ("grid_sah_split",)
 DEFAULT_SPLIT_BUDGET = 1.3
 
 
-def build_bvh(prim_lo: wp.array, prim_hi: wp.array, builder: str = "lbvh") -> Bvh2:
+def build_bvh(prim_lo: wp.array, prim_hi: wp.array, builder: str = "lbvh", **options) -> Bvh2:
+    """``options``: keyword arguments of the builder's own function (e.g. hlbvh2's ``top_levels``)."""
     try:
         build = BUILDERS[builder]
     except KeyError:
         raise ValueError(f"unknown BVH builder '{builder}'; choose one of {sorted(BUILDERS)}") from None
-    return build(prim_lo, prim_hi)
+    return build(prim_lo, prim_hi, **options)
 
 
 def build_triangle_bvh(positions: wp.array, triangles: wp.array, builder: str = "lbvh",
-                       split_budget: float = DEFAULT_SPLIT_BUDGET) -> Bvh2:
-    """A Bvh2 over a mesh's triangles: by box (every builder), or grid SAH over split references
-    (``grid_sah_split``: at most ``split_budget`` references per triangle on average)."""
+                       split_budget: float = DEFAULT_SPLIT_BUDGET, **options) -> Bvh2:
+    """A Bvh2 over a mesh's triangles: by box (every builder; ``options`` as ``build_bvh``'s), or grid SAH
+    over split references (``grid_sah_split``: at most ``split_budget`` references per triangle on average)."""
     if builder == "grid_sah_split":
         ref_lo, ref_hi, ref_triangle = split_triangles(positions, triangles, split_budget)
-        return build_grid_sah(ref_lo, ref_hi, ref_triangle=ref_triangle)
-    return build_bvh(*triangle_bounds(positions, triangles), builder)
+        return build_grid_sah(ref_lo, ref_hi, ref_triangle=ref_triangle, **options)
+    return build_bvh(*triangle_bounds(positions, triangles), builder, **options)
 
 
 def triangle_bounds(positions: wp.array, triangles: wp.array) -> tuple[wp.array, wp.array]:

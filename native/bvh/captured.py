@@ -16,6 +16,9 @@ two one-element arrays copied from the host, which a replay re-reads from freed 
 fills since session 7, and session 8's H100 replayed right trees (GPU test, `bench_rebuild`). The first build is also run directly
 before it is recorded, so that Warp's sort and scan size their cached scratch outside the graph.
 
+A recorded HLBVH2 builds its top levels by the level loop (``captured_build_options``): its rounds nest
+in the graph as a conditional loop, so a replay runs them over every SM without the host.
+
 On the CPU a build runs directly: the CPU backend records launches and fills but runs Warp's radix sort and
 scan at once (a test found replays there unsorted), and it has no launch overhead to save.
 """
@@ -24,10 +27,18 @@ from __future__ import annotations
 
 import warp as wp
 
+from . import hlbvh2
 from .builders import build_triangle_bvh
 from .layout import Bvh2
 
 CAPTURABLE_BUILDERS = ("lbvh", "hlbvh2")
+
+
+def captured_build_options(builder: str) -> dict:
+    """What a recorded build of ``builder`` is built with, where it differs from a direct build: HLBVH2's
+    top levels by the level loop (``hlbvh2.CAPTURED_TOP_LEVELS``), whose rounds a replay runs without the
+    host, where a direct build is faster with the one block."""
+    return {"top_levels": hlbvh2.CAPTURED_TOP_LEVELS} if builder == "hlbvh2" else {}
 
 
 class CapturedTriangleBuild:
@@ -58,9 +69,10 @@ class CapturedTriangleBuild:
             return build_triangle_bvh(positions, self.triangles, self.builder)
         wp.copy(self.positions, positions)
         if self._graph is None:
-            build_triangle_bvh(self.positions, self.triangles, self.builder)  # scratch caches sized outside
+            options = captured_build_options(self.builder)
+            build_triangle_bvh(self.positions, self.triangles, self.builder, **options)  # scratch sized outside
             with wp.ScopedCapture(self.device) as capture:
-                self._tree = build_triangle_bvh(self.positions, self.triangles, self.builder)
+                self._tree = build_triangle_bvh(self.positions, self.triangles, self.builder, **options)
             self._graph = capture.graph
         wp.capture_launch(self._graph)
         self.replays += 1

@@ -53,6 +53,11 @@ DEFAULT_CLUSTER_BITS = CLUSTER_BITS
 # cluster bits): "one_block" (one SM, one launch) or "level_loop" (every SM, a round of launches per level,
 # which a captured build replays without the host). Direct builds with the level loop record a graph each.
 DEFAULT_TOP_LEVELS = "one_block"
+# ... and in a captured build (bvh/captured.py), which replays the level loop's rounds without the host:
+# there the level loop is the faster (H200, session 10, replayed: dragon 1.49 against 2.52 ms, 12.7M
+# triangles 4.58 against 7.45; a frame rebuilt every time 8.54 against 11.30 ms), while direct builds keep
+# the one block (dragon 3.55 against 6.34 ms direct: the loop's rounds cost the host). Read at the capture.
+CAPTURED_TOP_LEVELS = "level_loop"
 CLUSTER_SHIFT = MORTON_BITS - CLUSTER_BITS
 CLUSTER_BOX_CHUNK = 16  # sorted primitives per thread when boxing the clusters
 BIG = 1.0e30

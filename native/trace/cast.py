@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .ray_order import coherent_ray_order
 from .traverse import STACK_SIZE, SceneGeometry, trace_ray, trace_ray_counting
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -17,26 +16,20 @@ CAST_THREADS_PER_SM = 2048
 CAST_BLOCK_DIM = 128
 
 
-def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE, ordered: bool = False):
+def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE):
     """The cast kernel compiled with at most ``max_registers`` registers per thread (CUDA; 0: no cap): more
     resident warps to hide incoherent rays' memory latency, at the price of spills. Another ``stack_size``
-    is for measuring (deep trees overflow a short stack: scenes are checked against STACK_SIZE only).
-    ``ordered``: thread slot i traces ray ``order[i]`` (``ray_order.coherent_ray_order``), results stored
-    at the ray's own index; unordered kernels take no order array (``None``)."""
+    is for measuring (deep trees overflow a short stack: scenes are checked against STACK_SIZE only)."""
 
     def cast_capped(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
-                    order: wp.array(dtype=int), t_min: float, t_max: float, any_hit: int, threads: int,
-                    t_out: wp.array(dtype=float), instance_out: wp.array(dtype=int),
-                    triangle_out: wp.array(dtype=int)):
+                    t_min: float, t_max: float, any_hit: int, threads: int, t_out: wp.array(dtype=float),
+                    instance_out: wp.array(dtype=int), triangle_out: wp.array(dtype=int)):
         stack = wp.zeros(shape=stack_size, dtype=int)
         for i in range(wp.tid(), origins.shape[0], threads):
-            ray = i
-            if wp.static(ordered):
-                ray = order[i]
-            hit = trace_ray(geo, origins[ray], directions[ray], t_min, t_max, any_hit != 0, stack)
-            t_out[ray] = hit.t
-            instance_out[ray] = hit.instance
-            triangle_out[ray] = hit.triangle
+            hit = trace_ray(geo, origins[i], directions[i], t_min, t_max, any_hit != 0, stack)
+            t_out[i] = hit.t
+            instance_out[i] = hit.instance
+            triangle_out[i] = hit.triangle
 
     return wp.kernel(cast_capped, cuda_max_registers=max_registers if max_registers > 0 else None,
                      module="unique", enable_backward=False)
@@ -46,7 +39,6 @@ def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE, ordered
 # vs 2070, persistent 128-thread blocks both.
 CAST_MAX_REGISTERS = 64
 cast_rays_kernel = capped_cast_kernel(CAST_MAX_REGISTERS)
-cast_ordered_rays_kernel = capped_cast_kernel(CAST_MAX_REGISTERS, ordered=True)
 
 
 def cast_threads(n: int, device) -> int:
@@ -68,22 +60,16 @@ def count_traversal_steps_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.
 
 
 def cast_rays(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min: float = 0.0,
-              t_max: float = 1.0e30, any_hit: bool = False,
-              reorder: bool = False) -> tuple[wp.array, wp.array, wp.array]:
-    """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss. ``reorder`` traces
-    the rays in a coherent order (``ray_order``: a sort of 16 bytes a ray first), for large batches of
-    incoherent rays; the results are the same, ray by ray, and stored in the batch's order either way."""
+              t_max: float = 1.0e30, any_hit: bool = False) -> tuple[wp.array, wp.array, wp.array]:
+    """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss."""
     n = int(origins.shape[0])
     device = origins.device
     t = wp.empty(n, dtype=float, device=device)
     inst = wp.empty(n, dtype=int, device=device)
     tri = wp.empty(n, dtype=int, device=device)
     threads = cast_threads(n, device)
-    kernel, order = cast_rays_kernel, None
-    if reorder:
-        kernel, order = cast_ordered_rays_kernel, coherent_ray_order(geo, origins, directions)
-    wp.launch(kernel, dim=threads, block_dim=CAST_BLOCK_DIM, device=device,
-              inputs=[geo, origins, directions, order, t_min, t_max, int(any_hit), threads, t, inst, tri])
+    wp.launch(cast_rays_kernel, dim=threads, block_dim=CAST_BLOCK_DIM, device=device,
+              inputs=[geo, origins, directions, t_min, t_max, int(any_hit), threads, t, inst, tri])
     return t, inst, tri
 
 

@@ -42,13 +42,12 @@ def test_kernel_module_compiles_for_cuda(name, tmp_path):
 
 
 def test_generated_kernels_compile_for_cuda(tmp_path):
-    """The per-scene path tracer (all features on) and the register-capped cast kernels (batch order and
-    coherent order) live in modules of
+    """The per-scene path tracer (all features on) and the register-capped cast kernel live in modules of
     their own."""
     from native.integrator.pathtracer import SceneFeatures, path_trace_kernel
-    from native.trace.cast import cast_ordered_rays_kernel, cast_rays_kernel
+    from native.trace.cast import cast_rays_kernel
 
-    for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel, cast_ordered_rays_kernel):
+    for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel):
         assert ".entry" in compile_for_cuda(kernel.module, tmp_path)
 
 

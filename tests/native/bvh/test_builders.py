@@ -320,11 +320,14 @@ def test_hlbvh2_reads_nothing_back(device, case, rng, monkeypatch):
 
 
 def builder_with_top_levels(builder: str, monkeypatch) -> str:
-    """"hlbvh2 level loop": HLBVH2 with its top levels by the level loop (``DEFAULT_TOP_LEVELS``)."""
-    if builder == "hlbvh2 level loop":
+    """"hlbvh2 level loop" / "hlbvh2 one block": HLBVH2 with its top levels so, built directly and captured
+    (``DEFAULT_TOP_LEVELS``, ``CAPTURED_TOP_LEVELS``; plain "hlbvh2" takes each its default)."""
+    top = {"hlbvh2 level loop": "level_loop", "hlbvh2 one block": "one_block"}.get(builder)
+    if top is not None:
         import native.bvh.hlbvh2 as hlbvh2
 
-        monkeypatch.setattr(hlbvh2, "DEFAULT_TOP_LEVELS", "level_loop")
+        monkeypatch.setattr(hlbvh2, "DEFAULT_TOP_LEVELS", top)
+        monkeypatch.setattr(hlbvh2, "CAPTURED_TOP_LEVELS", top)
         return "hlbvh2"
     return builder
 
@@ -359,7 +362,7 @@ def test_one_primitive_leaf_builds_read_nothing_back(device, builder, rng, monke
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2 level loop"])
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2 level loop", "hlbvh2 one block"])
 def test_a_replayed_build_is_the_build_of_the_new_positions(device, builder, rng, monkeypatch):
     """The captured rebuild, replayed over three different poses of one mesh, gives each time the tree a
     direct build of that pose gives (on CUDA a graph replay; on the CPU a direct build, see ``captured``).
@@ -382,6 +385,24 @@ def test_a_replayed_build_is_the_build_of_the_new_positions(device, builder, rng
             assert np.array_equal(replayed.children, direct.children)
             assert np.array_equal(replayed.prim_order, direct.prim_order)
     captured.release()
+
+
+def test_captured_hlbvh2_builds_its_top_levels_by_the_level_loop(rng):
+    """A recorded HLBVH2 takes the level loop (its rounds replay without the host), a direct one the one
+    block; the option reaches the builder through build_triangle_bvh (a wrong name is refused by it)."""
+    import native.bvh.hlbvh2 as hlbvh2
+    from native.bvh.captured import captured_build_options
+
+    assert captured_build_options("hlbvh2") == {"top_levels": hlbvh2.CAPTURED_TOP_LEVELS} == {"top_levels": "level_loop"}
+    assert hlbvh2.DEFAULT_TOP_LEVELS == "one_block" and captured_build_options("lbvh") == {}
+    positions, triangles = displaced_grid(20)
+    pos = wp.array(positions, dtype=wp.vec3, device="cpu")
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device="cpu")
+    with pytest.raises(ValueError, match="top_levels='sideways'"):
+        build_triangle_bvh(pos, tri, "hlbvh2", top_levels="sideways")
+    looped = build_triangle_bvh(pos, tri, "hlbvh2", **captured_build_options("hlbvh2")).to_host()
+    direct = build_triangle_bvh(pos, tri, "hlbvh2").to_host()
+    assert np.array_equal(looped.children, direct.children) and np.array_equal(looped.prim_order, direct.prim_order)
 
 
 def test_builders_that_read_back_are_refused_for_capture():
