@@ -16,18 +16,21 @@ import os
 from pathlib import Path
 
 
-def hlbvh2_variants(args) -> list[tuple[int, str]]:
-    """(cluster bits, top levels) of the extra HLBVH2 rows: every pair of the options' values but the
-    default build's (15 bits, one block), which the builders' rows time already."""
+def hlbvh2_variants(args) -> list[tuple[int, str, int | None]]:
+    """(cluster bits, top levels, hand-over) of the extra HLBVH2 rows: every triple of the options' values
+    but the default build's (15 bits, one block, default hand-over), which the builders' rows time already."""
     bits = [int(v) for v in args.cluster_bits.split(",") if v]
     tops = [v for v in args.top_levels.split(",") if v]
-    if tops:
+    hand_overs = [int(v) for v in args.hand_over.split(",") if v] or [None]
+    if tops or hand_overs != [None]:
         bits = sorted(set(bits) | {15})
-    return [(b, t) for b in bits for t in (tops or ["one_block"]) if (b, t) != (15, "one_block")]
+    return [(b, t, h) for b in bits for t in (tops or ["one_block"]) for h in hand_overs
+            if (b, t, h) != (15, "one_block", None)]
 
 
-def variant_name(bits: int, top: str) -> str:
-    return f"hlbvh2 at {bits} cluster bits" + (", top levels by the level loop" if top == "level_loop" else "")
+def variant_name(bits: int, top: str, hand_over: int | None = None) -> str:
+    return (f"hlbvh2 at {bits} cluster bits" + (", top levels by the level loop" if top == "level_loop" else "")
+            + (f", hand-over {hand_over}" if hand_over else ""))
 
 
 def main(argv=None) -> int:
@@ -42,6 +45,9 @@ def main(argv=None) -> int:
                         help="also time hlbvh2 with its top levels built so, direct and replayed "
                              "(hlbvh2.DEFAULT_TOP_LEVELS and CAPTURED_TOP_LEVELS: the plain hlbvh2 row replays "
                              "the level loop), at each --cluster-bits and 15, e.g. one_block,level_loop")
+    parser.add_argument("--hand-over", default="",
+                        help="also time hlbvh2 with its top levels handing nodes of at most this many clusters "
+                             "to one thread each (grid_sah.CLUSTER_SMALL_TASK_REFS, 8), e.g. 4,16,32")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
     args = parser.parse_args(argv)
     import numpy as np
@@ -52,6 +58,7 @@ def main(argv=None) -> int:
     from native.bvh import build_triangle_bvh, sah_cost
     from native.bvh.captured import CapturedTriangleBuild
     from native.bvh.wide import collapse_to_wide
+    import native.bvh.grid_sah as grid_sah
     import native.bvh.hlbvh2 as hlbvh2
 
     device = wp.get_device(args.device)
@@ -77,13 +84,16 @@ def main(argv=None) -> int:
             for name, by_levels in (("levelless", False), ("levels", True)):  # the wide collapse, both ways
                 row[f"{builder}_collapse_{name}_ms"] = 1e3 * timed(lambda: collapse_to_wide(tree, by_levels=by_levels),
                                                                    device)
-        for bits, top in hlbvh2_variants(args):
-            defaults = hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS, hlbvh2.CAPTURED_TOP_LEVELS
+        for bits, top, hand_over in hlbvh2_variants(args):
+            defaults = (hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS, hlbvh2.CAPTURED_TOP_LEVELS,
+                        grid_sah.CLUSTER_SMALL_TASK_REFS)
             hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS, hlbvh2.CAPTURED_TOP_LEVELS = bits, top, top
+            grid_sah.CLUSTER_SMALL_TASK_REFS = hand_over or defaults[3]
             try:
-                direct_and_replayed(f"{variant_name(bits, top)} ", "hlbvh2")
+                direct_and_replayed(f"{variant_name(bits, top, hand_over)} ", "hlbvh2")
             finally:
-                hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS, hlbvh2.CAPTURED_TOP_LEVELS = defaults
+                (hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS, hlbvh2.CAPTURED_TOP_LEVELS,
+                 grid_sah.CLUSTER_SMALL_TASK_REFS) = defaults
         row["warp_lbvh_ms"] = 1e3 * warp_mesh_side(device, positions, triangles, "lbvh")[0]
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -100,8 +110,8 @@ def main(argv=None) -> int:
                  f"{r[f'{b}_collapse_levelless_ms']:.2f} / {r[f'{b}_collapse_levels_ms']:.2f}" for b in builders]
         print(f"{r['scene']} | {r['triangles']:,} | " + " | ".join(cells) + f" | {r['warp_lbvh_ms']:.2f}")
     for r in rows:
-        for bits, top in hlbvh2_variants(args):
-            name = variant_name(bits, top)
+        for variant in hlbvh2_variants(args):
+            name = variant_name(*variant)
             print(f"{r['scene']} | {name}: direct / replayed ms {r[f'{name} direct_ms']:.2f} / "
                   f"{r[f'{name} replayed_ms']:.2f} (SAH {r[f'{name} sah']:.1f} / {r[f'{name} sah_replayed']:.1f}) | "
                   f"Warp wp.Mesh lbvh {r['warp_lbvh_ms']:.2f}")

@@ -6,6 +6,9 @@
 #              ids, runs of references binned and moved at once: BIN_RUN_REFS 1 / 8 / 32 and
 #              PARTITION_RUN_REFS 1 / 8 alternated; the small-node builder's threads per SM, whose 2.5 KB
 #              of local scratch each overflow L2 at 2048 a SM), same run
+#   handover   captured HLBVH2 builds (level-loop top levels, session 10's default) handing nodes of 4 / 8 / 16
+#              / 32 clusters to one thread each, replayed and direct, dragon and grid12m (fewer rounds of the
+#              replayed loop against longer one-thread chains)
 #   host       where a build's host time goes (bench/profile_host.py: Python's profiler over queued builds):
 #              HLBVH2 on the dragon at 15 and 11 cluster bits, lbvh for comparison
 #   copies     grid SAH's level loop binning into copies of each level's bins (BIN_COPIES 1 / 16 / 64 / 256,
@@ -45,7 +48,7 @@
 # (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md). Everything printed also goes to $OUT/log.txt.
 set -u
 out="${OUT:-out/gpu}"
-steps="${STEPS:-replay host copies pairs small compare determinism tests frames rebuilds phases axes ncu traverse sorted sweep before}"
+steps="${STEPS:-handover host copies pairs small compare determinism tests frames rebuilds phases axes ncu traverse sorted sweep replay before}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 exec > >(tee -a "$out/log.txt") 2>&1
@@ -168,6 +171,10 @@ step_sweep() {
   timeout 120 python3 -m bench.sweep_small_tasks --device cuda --out "$out" --scenes dragon,grid12m \
     --builders hlbvh2 --sizes 4,8,16 --cluster-bits 9,11,13 2>&1 | grep -v '^{' > "$out/sweep_table.txt"
   grep -v "^scene" "$out/sweep_table.txt" | awk '!seen[$0]++'
+}
+step_handover() {
+  timeout 200 python3 -m bench.bench_rebuild --device cuda --scenes dragon,grid12m --builders hlbvh2 \
+    --top-levels level_loop --hand-over 4,16,32 --out "$out/handover" 2>&1 | grep -v '^{' | tail -9
 }
 step_replay() {  # replayed trees right again since the builds stopped copying from host memory?
   timeout 60 python3 -m pytest tests/native/bvh/test_builders.py tests/native/trace/test_traverse.py -q -m gpu \

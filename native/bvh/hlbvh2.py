@@ -33,7 +33,8 @@ import warp as wp
 
 from ..intrinsics import aggregated_grow_box
 from .compact import compact_nodes
-from .grid_sah import CLUSTER_SMALL_TASK_REFS, grid_sah_hierarchy
+from . import grid_sah
+from .grid_sah import grid_sah_hierarchy
 from .layout import NO_PARENT, Bvh2, buffer_bytes, check_build_inputs, encode_leaf, leaf_first
 from .lbvh import SORT_PEAK_BYTES_PER_PRIM, build_lbvh, emit_hierarchy, karras_node, sorted_morton_codes
 from .climb import climb_radix_tree, move_root_to_node_zero
@@ -208,10 +209,11 @@ def graft_into_boundaries(top_children: wp.array2d(dtype=int), top_order: wp.arr
 
 
 def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                 report: list | None = None, small_task_refs: int = CLUSTER_SMALL_TASK_REFS,
+                 report: list | None = None, small_task_refs: int | None = None,
                  bottom: str = "climb", top_levels: str | None = None, cluster_bits: int | None = None) -> Bvh2:
     """A Bvh2 over primitive boxes (vec3 [P]); appends a BuildReport to ``report`` when given one.
-    ``small_task_refs``: the top levels' hand-over to one thread per node (``grid_sah``). ``bottom``: how the
+    ``small_task_refs``: the top levels' hand-over to one thread per node (None:
+    ``grid_sah.CLUSTER_SMALL_TASK_REFS``, read at the call). ``bottom``: how the
     levels below the clusters are built with one-primitive leaves, "climb" or the paper's "queue" (same tree;
     see ``_one_primitive_leaves``). ``top_levels``: the grid SAH over the clusters as "one_block" (one launch of
     one thread block, then its small nodes over the GPU, nothing read back: 2.6 of the dragon's 3.0 kernel ms
@@ -226,6 +228,8 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
         cluster_bits = DEFAULT_CLUSTER_BITS
     if top_levels is None:
         top_levels = DEFAULT_TOP_LEVELS
+    if small_task_refs is None:
+        small_task_refs = grid_sah.CLUSTER_SMALL_TASK_REFS
     if bottom not in ("climb", "queue") or (bottom == "queue" and max_leaf_size != 1):
         raise ValueError(f"build_hlbvh2: bottom='{bottom}' with max_leaf_size={max_leaf_size}; "
                          "'climb' or, with one-primitive leaves, 'queue'")
