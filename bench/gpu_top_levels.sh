@@ -9,6 +9,8 @@
 #   handover   captured HLBVH2 builds (level-loop top levels, session 10's default) handing nodes of 4 / 8 / 16
 #              / 32 clusters to one thread each, replayed and direct, dragon and grid12m (fewer rounds of the
 #              replayed loop against longer one-thread chains)
+#   grid_replay  grid SAH recorded and replayed (session 10: its overflow check deferred; the pool does not
+#              capture it until this says right and faster): GPU tests, then bench_rebuild, dragon and grid12m
 #   host       where a build's host time goes (bench/profile_host.py: Python's profiler over queued builds):
 #              HLBVH2 on the dragon at 15 and 11 cluster bits, lbvh for comparison
 #   copies     grid SAH's level loop binning into copies of each level's bins (BIN_COPIES 1 / 16 / 64 / 256,
@@ -48,7 +50,7 @@
 # (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md). Everything printed also goes to $OUT/log.txt.
 set -u
 out="${OUT:-out/gpu}"
-steps="${STEPS:-handover host copies pairs small compare determinism tests frames rebuilds phases axes ncu traverse sorted sweep replay before}"
+steps="${STEPS:-handover grid_replay host copies pairs small compare determinism tests frames rebuilds phases axes ncu traverse sorted sweep replay before}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 exec > >(tee -a "$out/log.txt") 2>&1
@@ -175,6 +177,12 @@ step_sweep() {
 step_handover() {
   timeout 200 python3 -m bench.bench_rebuild --device cuda --scenes dragon,grid12m --builders hlbvh2 \
     --top-levels level_loop --hand-over 4,16,32 --out "$out/handover" 2>&1 | grep -v '^{' | tail -9
+}
+step_grid_replay() {
+  timeout 90 python3 -m pytest tests/native/bvh/test_builders.py -q -m gpu \
+    -k "grid_sah and (replayed or read_nothing_back or out_of_levels)" --tb=short -p no:warnings 2>&1 | tail -4
+  timeout 200 python3 -m bench.bench_rebuild --device cuda --scenes dragon,grid12m --builders grid_sah,hlbvh2 \
+    --out "$out/grid_replay" 2>&1 | grep -v '^{' | tail -3
 }
 step_replay() {  # replayed trees right again since the builds stopped copying from host memory?
   timeout 60 python3 -m pytest tests/native/bvh/test_builders.py tests/native/trace/test_traverse.py -q -m gpu \

@@ -16,6 +16,10 @@ two one-element arrays copied from the host, which a replay re-reads from freed 
 fills since session 7, and session 8's H100 replayed right trees (GPU test, `bench_rebuild`). The first build is also run directly
 before it is recorded, so that Warp's sort and scan size their cached scratch outside the graph.
 
+Grid SAH can be recorded as well (``UNMEASURED_CAPTURABLE_BUILDERS``: its level loop's overflow check is
+deferred to after each replay, ``level_loop.deferring_checks``), but the pool does not capture its rebuilds
+until a GPU has replayed it right and faster.
+
 A recorded HLBVH2 builds its top levels by the level loop (``captured_build_options``): its rounds nest
 in the graph as a conditional loop, so a replay runs them over every SM without the host.
 
@@ -30,8 +34,12 @@ import warp as wp
 from . import hlbvh2
 from .builders import build_triangle_bvh
 from .layout import Bvh2
+from .level_loop import deferring_checks
 
 CAPTURABLE_BUILDERS = ("lbvh", "hlbvh2")
+# Recordable too, but not yet replayed on a GPU (so the geometry pool does not capture its rebuilds): grid
+# SAH, whose only read-back, the level loop's overflow check, is deferred to after each replay.
+UNMEASURED_CAPTURABLE_BUILDERS = ("grid_sah",)
 
 
 def captured_build_options(builder: str) -> dict:
@@ -46,9 +54,9 @@ class CapturedTriangleBuild:
     replayed after. The tree it returns lives in the graph's arrays: the next ``build`` overwrites it."""
 
     def __init__(self, triangles: wp.array, vertex_count: int, builder: str):
-        if builder not in CAPTURABLE_BUILDERS:
+        if builder not in CAPTURABLE_BUILDERS + UNMEASURED_CAPTURABLE_BUILDERS:
             raise ValueError(f"builder '{builder}' reads back while it builds and cannot be captured; "
-                             f"capturable: {CAPTURABLE_BUILDERS}")
+                             f"capturable: {CAPTURABLE_BUILDERS + UNMEASURED_CAPTURABLE_BUILDERS}")
         if int(triangles.shape[0]) < 2:
             raise ValueError("a captured build needs at least two triangles (one is built on the host)")
         self.builder = builder
@@ -57,6 +65,7 @@ class CapturedTriangleBuild:
         self.positions = wp.empty(vertex_count, dtype=wp.vec3, device=self.device)
         self._graph = None
         self._tree: Bvh2 | None = None
+        self._checks: list = []  # level loops whose overflow check the recorded build deferred
         self.builds = 0  # calls of ``build``, on any device
         self.replays = 0  # of them, graph replays (CUDA)
 
@@ -71,11 +80,13 @@ class CapturedTriangleBuild:
         if self._graph is None:
             options = captured_build_options(self.builder)
             build_triangle_bvh(self.positions, self.triangles, self.builder, **options)  # scratch sized outside
-            with wp.ScopedCapture(self.device) as capture:
+            with wp.ScopedCapture(self.device) as capture, deferring_checks() as checks:
                 self._tree = build_triangle_bvh(self.positions, self.triangles, self.builder, **options)
-            self._graph = capture.graph
+            self._graph, self._checks = capture.graph, checks
         wp.capture_launch(self._graph)
         self.replays += 1
+        for loop in self._checks:  # (each reads one int back: grid SAH over more than MAX_LEVELS references)
+            loop.check()
         t = self._tree
         # a fresh object each time: callers may drop or replace its arrays (the pool drops the boxes)
         return Bvh2(t.bounds, t.children, t.prim_order, t.node_parent, t.root_box, t.builder, t.prim_count)
@@ -92,3 +103,4 @@ class CapturedTriangleBuild:
 
     def release(self) -> None:
         self._graph = self._tree = None
+        self._checks = []

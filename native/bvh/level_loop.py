@@ -19,6 +19,7 @@ from __future__ import annotations
 import os
 import sys
 import warnings
+from contextlib import contextmanager
 from typing import Callable
 
 import warp as wp
@@ -110,6 +111,27 @@ class LevelLoop:
                   inputs=[self.level_counts, self.max_levels, self.state, self.keep_going])
 
     def check(self) -> None:
-        """Raise if the loop stopped for lack of levels (reads the device: call it once the result is needed)."""
+        """Raise if the loop stopped for lack of levels (reads the device: call it once the result is needed).
+        While a caller records a graph (``deferring_checks``), the check is kept for after each replay
+        instead: reading back during a capture would read memory nothing has written yet."""
+        if self.device.is_cuda and self.device.is_capturing and _deferred is not None:
+            _deferred.append(self)
+            return
         if int(self.state.numpy()[OVERFLOW]) != 0:
             raise RuntimeError(f"{self.name}: more than {self.max_levels} levels")
+
+
+_deferred: list | None = None  # the checks of the loops recorded inside ``deferring_checks``
+
+
+@contextmanager
+def deferring_checks():
+    """While a whole build is recorded (``bvh.captured``): yields the list of level loops whose overflow
+    check the build deferred, for the recorder to run after each replay. Outside it, a check during a
+    capture is refused by the read-back itself."""
+    global _deferred
+    outer, _deferred = _deferred, []
+    try:
+        yield _deferred
+    finally:
+        _deferred = outer

@@ -321,7 +321,13 @@ def test_hlbvh2_reads_nothing_back(device, case, rng, monkeypatch):
 
 def builder_with_top_levels(builder: str, monkeypatch) -> str:
     """"hlbvh2 level loop" / "hlbvh2 one block": HLBVH2 with its top levels so, built directly and captured
-    (``DEFAULT_TOP_LEVELS``, ``CAPTURED_TOP_LEVELS``; plain "hlbvh2" takes each its default)."""
+    (``DEFAULT_TOP_LEVELS``, ``CAPTURED_TOP_LEVELS``; plain "hlbvh2" takes each its default). "grid_sah level
+    loop": grid SAH by its level loop even over a few references (``ONE_BLOCK_AUTO_REFS``)."""
+    if builder == "grid_sah level loop":
+        import native.bvh.grid_sah as grid_sah
+
+        monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 64)
+        return "grid_sah"
     top = {"hlbvh2 level loop": "level_loop", "hlbvh2 one block": "one_block"}.get(builder)
     if top is not None:
         import native.bvh.hlbvh2 as hlbvh2
@@ -333,15 +339,16 @@ def builder_with_top_levels(builder: str, monkeypatch) -> str:
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2 level loop"])
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2 level loop", "grid_sah", "grid_sah level loop"])
 def test_one_primitive_leaf_builds_read_nothing_back(device, builder, rng, monkeypatch):
     """The climbing builders queue their whole build without waiting on the device and without copying
     from host memory: a read-back stalls the host between launches, a copy from pageable host memory can
     block it too, and a graph captured around a build would replay such a copy from a host buffer long
     freed (the likely cause of session 6's wrong replayed trees: their centroid bounds came from
     two one-element host arrays). HLBVH2's top levels by the level loop count on the device too; on CUDA
-    the loop is a graph (the CPU's host loop reads its flag, so only CUDA is held to it there)."""
-    if builder == "hlbvh2 level loop" and wp.get_device(device).is_cpu:
+    the loop is a graph (the CPU's host loop reads its flag, so only CUDA is held to it there). Grid SAH's
+    level loop reads back only its overflow check, and only over more than MAX_LEVELS references."""
+    if builder.endswith("level loop") and wp.get_device(device).is_cpu:
         pytest.skip("the CPU backend drives the level loop from the host")
     builder = builder_with_top_levels(builder, monkeypatch)
     positions, triangles = CASES["random_5000"](rng)
@@ -362,7 +369,8 @@ def test_one_primitive_leaf_builds_read_nothing_back(device, builder, rng, monke
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2 level loop", "hlbvh2 one block"])
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2 level loop", "hlbvh2 one block", "grid_sah",
+                                     "grid_sah level loop"])
 def test_a_replayed_build_is_the_build_of_the_new_positions(device, builder, rng, monkeypatch):
     """The captured rebuild, replayed over three different poses of one mesh, gives each time the tree a
     direct build of that pose gives (on CUDA a graph replay; on the CPU a direct build, see ``captured``).
@@ -403,6 +411,31 @@ def test_captured_hlbvh2_builds_its_top_levels_by_the_level_loop(rng):
     looped = build_triangle_bvh(pos, tri, "hlbvh2", **captured_build_options("hlbvh2")).to_host()
     direct = build_triangle_bvh(pos, tri, "hlbvh2").to_host()
     assert np.array_equal(looped.children, direct.children) and np.array_equal(looped.prim_order, direct.prim_order)
+
+
+@pytest.mark.parametrize("device", devices())
+def test_grid_sah_out_of_levels_is_reported_directly_and_after_a_replay(device, monkeypatch):
+    """Grid SAH's one read-back, whether its level loop ran out of levels, raises in a direct build; while
+    a build is recorded (``deferring_checks``) it is kept instead, and checking after the replay raises
+    (CUDA: the CPU cannot record)."""
+    import native.bvh.grid_sah as grid_sah
+    from native.bvh.level_loop import deferring_checks
+
+    monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 64)
+    monkeypatch.setattr(grid_sah, "MAX_LEVELS", 3)  # (and the check runs over more than 3 references)
+    positions, triangles = displaced_grid(25)
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+    pos = wp.array(positions, dtype=wp.vec3, device=device)
+    with pytest.raises(RuntimeError, match="more than 3 levels"):
+        build_triangle_bvh(pos, tri, "grid_sah")
+    if wp.get_device(device).is_cpu:
+        return
+    with wp.ScopedCapture(device) as capture, deferring_checks() as checks:
+        build_triangle_bvh(pos, tri, "grid_sah")  # recorded, not run: nothing to check yet
+    assert len(checks) == 1
+    wp.capture_launch(capture.graph)
+    with pytest.raises(RuntimeError, match="more than 3 levels"):
+        checks[0].check()
 
 
 def test_builders_that_read_back_are_refused_for_capture():
