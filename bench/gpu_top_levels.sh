@@ -36,8 +36,8 @@
 #   phases     the one block's cycles phase by phase (its own clock), host queueing against wall time
 #   axes       the one block's axes swept in three threads or one (alternated in one process)
 #   sorted     small nodes swept sorted or binned (HLBVH2's top levels, then grid SAH)
-#   ncu        every kernel of one warm build under Nsight Compute: HLBVH2 dragon at 15 and 11 bits, grid SAH
-#              on grid12m
+#   ncu        every kernel of one warm build under Nsight Compute: HLBVH2 dragon at 15 and 11 bits, direct
+#              and replayed (the captured build's kernel nodes), grid SAH on grid12m
 #   at_scale   the at-scale GPU test (302,642 triangles, every builder)
 #   sweep      HLBVH2's hand-over sizes against cluster bits
 #   replay     captured, replayed builds and page-locked uploads: GPU tests (HLBVH2's level-loop top levels,
@@ -50,7 +50,7 @@
 # (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md). Everything printed also goes to $OUT/log.txt.
 set -u
 out="${OUT:-out/gpu}"
-steps="${STEPS:-handover grid_replay host copies pairs small compare determinism tests frames rebuilds phases axes ncu traverse sorted sweep replay before}"
+steps="${STEPS:-handover grid_replay ncu host copies pairs small compare determinism tests frames rebuilds phases axes traverse sorted sweep replay before}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 exec > >(tee -a "$out/log.txt") 2>&1
@@ -156,6 +156,14 @@ step_ncu() {
     echo "== hlbvh2 dragon $options"
     python3 -m bench.ncu_table /tmp/ncu.csv | head -8
     cp /tmp/ncu.csv "$out/ncu_hlbvh2${options//[ =-]/_}.csv"
+  done
+  # the captured build the engine replays (level-loop top levels): which kernel nodes take its 1.5 ms
+  for options in "" "--option cluster_bits=11"; do
+    timeout 50 ncu --profile-from-start off --metrics gpu__time_duration.sum --csv \
+      python3 -m bench.ncu_build --scene dragon --builder hlbvh2 --replayed $options > /tmp/ncu.csv 2> /dev/null
+    echo "== hlbvh2 dragon replayed $options"
+    python3 -m bench.ncu_table /tmp/ncu.csv | head -12
+    cp /tmp/ncu.csv "$out/ncu_hlbvh2_replayed${options//[ =-]/_}.csv"
   done
   # grid SAH on 12.7M triangles, ten times HLBVH2's time there: which kernels
   timeout 90 ncu --profile-from-start off --metrics gpu__time_duration.sum --csv \
