@@ -40,6 +40,7 @@ CAPTURABLE_BUILDERS = ("lbvh", "hlbvh2")
 # Recordable too, but not yet replayed on a GPU (so the geometry pool does not capture its rebuilds): grid
 # SAH, whose only read-back, the level loop's overflow check, is deferred to after each replay.
 UNMEASURED_CAPTURABLE_BUILDERS = ("grid_sah",)
+RECORDABLE_BUILDERS = CAPTURABLE_BUILDERS + UNMEASURED_CAPTURABLE_BUILDERS
 
 
 def captured_build_options(builder: str) -> dict:
@@ -54,9 +55,9 @@ class CapturedTriangleBuild:
     replayed after. The tree it returns lives in the graph's arrays: the next ``build`` overwrites it."""
 
     def __init__(self, triangles: wp.array, vertex_count: int, builder: str):
-        if builder not in CAPTURABLE_BUILDERS + UNMEASURED_CAPTURABLE_BUILDERS:
+        if builder not in RECORDABLE_BUILDERS:
             raise ValueError(f"builder '{builder}' reads back while it builds and cannot be captured; "
-                             f"capturable: {CAPTURABLE_BUILDERS + UNMEASURED_CAPTURABLE_BUILDERS}")
+                             f"capturable: {RECORDABLE_BUILDERS}")
         if int(triangles.shape[0]) < 2:
             raise ValueError("a captured build needs at least two triangles (one is built on the host)")
         self.builder = builder
