@@ -189,7 +189,7 @@ step_sweep() {
 }
 step_clustered() {  # grid SAH with its top levels over coarse cells (grid_clusters.py): how fast, and right
   timeout 240 python3 -m bench.bench_rebuild --device cuda --scenes dragon,grid12m \
-    --builders grid_sah,grid_sah_clustered,hlbvh2 --out "$out/clustered" 2>&1 | grep -v '^{' | tail -3
+    --builders grid_sah,grid_sah_clustered,hlbvh2 --out "$out/clustered" 2>&1 | grep -v "^{" | tail -14
   timeout 120 python3 -m pytest tests/native/bvh/test_grid_clusters.py tests/native/bvh/test_builders.py -q -m gpu \
     -k "clustered" --tb=short -p no:warnings 2>&1 | tail -4
   timeout 90 ncu --profile-from-start off --metrics gpu__time_duration.sum --csv \
