@@ -28,6 +28,14 @@ def hlbvh2_variants(args) -> list[tuple[int, str, int | None]]:
             if (b, t, h) != (15, "one_block", None)]
 
 
+def clustered_bits(args) -> list[int]:
+    return [int(v) for v in args.clustered_bits.split(",") if v]
+
+
+def clustered_name(bits: int) -> str:
+    return f"grid_sah_clustered at {bits} cluster bits"
+
+
 def variant_name(bits: int, top: str, hand_over: int | None = None) -> str:
     return (f"hlbvh2 at {bits} cluster bits" + (", top levels by the level loop" if top == "level_loop" else "")
             + (f", hand-over {hand_over}" if hand_over else ""))
@@ -48,6 +56,10 @@ def main(argv=None) -> int:
     parser.add_argument("--hand-over", default="",
                         help="also time hlbvh2 with its top levels handing nodes of at most this many clusters "
                              "to one thread each (grid_sah.CLUSTER_SMALL_TASK_REFS, 8), e.g. 4,16,32")
+    parser.add_argument("--clustered-bits", default="",
+                        help="also time grid_sah_clustered, direct and replayed, at these coarse cluster bits "
+                             "(grid_clusters.DEFAULT_CLUSTER_BITS, 15; past 15 its top tree is built by the "
+                             "level loop), e.g. 18,21")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
     args = parser.parse_args(argv)
     import numpy as np
@@ -58,6 +70,7 @@ def main(argv=None) -> int:
     from native.bvh import build_triangle_bvh, sah_cost
     from native.bvh.captured import CapturedTriangleBuild
     from native.bvh.wide import collapse_to_wide
+    import native.bvh.grid_clusters as grid_clusters
     import native.bvh.grid_sah as grid_sah
     import native.bvh.hlbvh2 as hlbvh2
 
@@ -94,6 +107,13 @@ def main(argv=None) -> int:
             finally:
                 (hlbvh2.DEFAULT_CLUSTER_BITS, hlbvh2.DEFAULT_TOP_LEVELS, hlbvh2.CAPTURED_TOP_LEVELS,
                  grid_sah.CLUSTER_SMALL_TASK_REFS) = defaults
+        for bits in clustered_bits(args):
+            default = grid_clusters.DEFAULT_CLUSTER_BITS
+            grid_clusters.DEFAULT_CLUSTER_BITS = bits
+            try:
+                direct_and_replayed(f"{clustered_name(bits)} ", "grid_sah_clustered")
+            finally:
+                grid_clusters.DEFAULT_CLUSTER_BITS = default
         row["warp_lbvh_ms"] = 1e3 * warp_mesh_side(device, positions, triangles, "lbvh")[0]
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -110,8 +130,7 @@ def main(argv=None) -> int:
                  f"{r[f'{b}_collapse_levelless_ms']:.2f} / {r[f'{b}_collapse_levels_ms']:.2f}" for b in builders]
         print(f"{r['scene']} | {r['triangles']:,} | " + " | ".join(cells) + f" | {r['warp_lbvh_ms']:.2f}")
     for r in rows:
-        for variant in hlbvh2_variants(args):
-            name = variant_name(*variant)
+        for name in [variant_name(*v) for v in hlbvh2_variants(args)] + [clustered_name(b) for b in clustered_bits(args)]:
             print(f"{r['scene']} | {name}: direct / replayed ms {r[f'{name} direct_ms']:.2f} / "
                   f"{r[f'{name} replayed_ms']:.2f} (SAH {r[f'{name} sah']:.1f} / {r[f'{name} sah_replayed']:.1f}) | "
                   f"Warp wp.Mesh lbvh {r['warp_lbvh_ms']:.2f}")

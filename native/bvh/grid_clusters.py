@@ -36,7 +36,10 @@ from ..intrinsics import aggregated_increment
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 KEY_BITS = 3 * CELL_BITS
-DEFAULT_CLUSTER_BITS = 15  # the one block's limit (2^15 references), and HLBVH2's clusters
+# Coarse bits at the default: the one block's limit (2^15 clusters), and HLBVH2's clusters. Up to 27 (3 fine
+# bits left to split inside a cluster); past 15 the top tree is built by its own level loop.
+DEFAULT_CLUSTER_BITS = 15
+MAX_CLUSTER_BITS = KEY_BITS - 3
 # Clusters a leaf of the top tree holds at most: the level loop starts at each leaf, and splits inside it on
 # the fine grid's planes wherever the SAH says, so no cluster boundary is forced on the tree below.
 DEFAULT_TOP_LEAF_CLUSTERS = 16
@@ -223,18 +226,21 @@ def clustered_references(values: wp.array(dtype=int), cells: wp.array(dtype=int)
 
 
 def clustered_grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                                 cluster_bits: int = DEFAULT_CLUSTER_BITS,
+                                 cluster_bits: int | None = None,
                                  small_task_refs: int = grid_sah.GRID_SMALL_TASK_REFS,
-                                 top_leaf_clusters: int = DEFAULT_TOP_LEAF_CLUSTERS) -> GridSahHierarchy:
-    """The grid-SAH topology over R >= 2 reference boxes, its top levels over coarse grid cells."""
+                                 top_leaf_clusters: int | None = None) -> GridSahHierarchy:
+    """The grid-SAH topology over R >= 2 reference boxes, its top levels over coarse grid cells.
+    ``cluster_bits`` and ``top_leaf_clusters``: DEFAULT_CLUSTER_BITS and DEFAULT_TOP_LEAF_CLUSTERS unless
+    given (read at the call, so a benchmark can set them for builds it does not call itself)."""
+    cluster_bits = DEFAULT_CLUSTER_BITS if cluster_bits is None else cluster_bits
+    top_leaf_clusters = DEFAULT_TOP_LEAF_CLUSTERS if top_leaf_clusters is None else top_leaf_clusters
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     check_build_inputs("clustered_grid_sah_hierarchy", n, max_leaf_size)
     if n < 2:
         raise ValueError(f"clustered_grid_sah_hierarchy: needs at least two references, got {n}")
-    if not 1 <= cluster_bits <= DEFAULT_CLUSTER_BITS:
-        raise ValueError(f"clustered grid SAH: cluster_bits={cluster_bits}; 1 to {DEFAULT_CLUSTER_BITS} "
-                         "(the top levels are built in one block)")
+    if not 1 <= cluster_bits <= MAX_CLUSTER_BITS:
+        raise ValueError(f"clustered grid SAH: cluster_bits={cluster_bits}; 1 to {MAX_CLUSTER_BITS}")
     if not 1 <= top_leaf_clusters <= MAX_LEAF_PRIMS:
         raise ValueError(f"clustered grid SAH: top_leaf_clusters={top_leaf_clusters}; 1 to {MAX_LEAF_PRIMS} "
                          "(a leaf code's count)")
@@ -302,9 +308,9 @@ def clustered_grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_
 
 
 def build_clustered_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                             ref_triangle: wp.array | None = None, cluster_bits: int = DEFAULT_CLUSTER_BITS,
+                             ref_triangle: wp.array | None = None, cluster_bits: int | None = None,
                              small_task_refs: int = grid_sah.GRID_SMALL_TASK_REFS,
-                             top_leaf_clusters: int = DEFAULT_TOP_LEAF_CLUSTERS) -> Bvh2:
+                             top_leaf_clusters: int | None = None) -> Bvh2:
     """A Bvh2 over reference boxes (vec3 [R]) by grid SAH whose top levels are built over coarse cells;
     ``ref_triangle`` as ``grid_sah.build_grid_sah``'s (references of split triangles)."""
     device = prim_lo.device

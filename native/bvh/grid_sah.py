@@ -1368,16 +1368,18 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
                               level.cell_hi])
             return [centroid_lo, centroid_hi]
     return level_loop_hierarchy(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs, seed,
-                                root_tasks=1 if count is None else 0)
+                                root_tasks=1 if count is None else 0, counted=count is not None)
 
 
 def level_loop_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int, weights: wp.array,
-                         small_task_refs: int, seed, root_tasks: int) -> GridSahHierarchy:
+                         small_task_refs: int, seed, root_tasks: int, counted: bool = False) -> GridSahHierarchy:
     """The level loop over R references from level 0's tasks, which ``seed(level, loop, small, node_counter,
     children, node_parent)`` writes (each reference's position, cell and task; level 0's tasks or their
     count at ``loop.level_counts[0]``; nodes and small tasks it made itself), returning its temporaries.
     ``root_tasks``: level 0's task count when the seed leaves it to the loop (1), else 0. ``node_counter``
-    starts at 1 (node 0 is the root) unless the seed sets it."""
+    starts at 1 (node 0 is the root) unless the seed sets it. ``counted``: only the device knows how many of
+    the R references exist (``grid_sah_hierarchy``'s ``count``), so the node count is not read back: the
+    result keeps R - 1 node slots and the caller reads ``node_counter`` on the device."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
     unweighted = weights.shape[0] == 0
@@ -1442,7 +1444,7 @@ def level_loop_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: in
               inputs=[small, small_threads, final_order, tasks[0].cell, prim_lo, prim_hi, weights, max_leaf_size,
                       children, node_parent, node_counter, _sorted_node_refs()])
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
-    node_count = n - 1 if max_leaf_size == 1 else int(node_counter.numpy()[0])
+    node_count = n - 1 if max_leaf_size == 1 or counted else int(node_counter.numpy()[0])
     if n > MAX_LEVELS:
         loop.check()
     temporary = buffer_bytes(*seed_temporaries, small, loop.level_counts, node_counter, tasks[1].order,

@@ -9,6 +9,7 @@ import warp as wp
 
 from native.bvh import build_bvh, sah_cost, triangle_bounds
 from native.bvh.grid_clusters import build_clustered_grid_sah, coarse_cell_bits
+import native.bvh.grid_sah as grid_sah
 from native.bvh.grid_sah import build_grid_sah
 from native.scene.procedural import displaced_grid
 from tests.conftest import devices
@@ -61,6 +62,22 @@ def test_clustered_trees_are_valid_and_as_good_as_the_plain_grid_sah(device, clu
 
 
 @pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("cluster_bits, top_leaf_clusters", [(18, 16), (27, 4), (16, 1)])
+def test_top_trees_over_more_clusters_than_one_block_takes(device, cluster_bits, top_leaf_clusters, monkeypatch):
+    """Past 15 bits the top tree is built by its own level loop over a cluster count only the device knows
+    (no read-back); with the one block's threshold lowered, 7,200 triangles in up to 2^27 coarse cells take
+    that path here: valid in float64, within 3% of the plain build (12% with one-cluster top leaves)."""
+    monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 64)
+    positions, triangles = displaced_grid(60)
+    lo, hi, tree = built(device, positions, triangles, cluster_bits=cluster_bits,
+                         top_leaf_clusters=top_leaf_clusters)
+    host = tree.to_host()
+    check_tree(host, *reference_bounds(positions, triangles))
+    limit = 1.03 if top_leaf_clusters > 1 else 1.12
+    assert sah_cost(host) <= limit * sah_cost(build_grid_sah(lo, hi).to_host())
+
+
+@pytest.mark.parametrize("device", devices())
 def test_clustered_grid_sah_is_close_to_a_full_binned_sah_sweep(device):
     positions, triangles = displaced_grid(45)
     lo, hi, tree = built(device, positions, triangles, cluster_bits=9)
@@ -97,7 +114,9 @@ def test_bad_options_are_refused():
     positions, triangles = displaced_grid(5)
     pos, tri = arrays("cpu", positions, triangles)
     lo, hi = triangle_bounds(pos, tri)
-    with pytest.raises(ValueError, match="cluster_bits=16"):
-        build_clustered_grid_sah(lo, hi, cluster_bits=16)
+    with pytest.raises(ValueError, match="cluster_bits=28"):
+        build_clustered_grid_sah(lo, hi, cluster_bits=28)
+    with pytest.raises(ValueError, match="cluster_bits=0"):
+        build_clustered_grid_sah(lo, hi, cluster_bits=0)
     with pytest.raises(ValueError, match="top_leaf_clusters=17"):
         build_clustered_grid_sah(lo, hi, top_leaf_clusters=17)
