@@ -58,8 +58,8 @@ def main(argv=None) -> int:
                              "to one thread each (grid_sah.CLUSTER_SMALL_TASK_REFS, 8), e.g. 4,16,32")
     parser.add_argument("--clustered-bits", default="",
                         help="also time grid_sah_clustered, direct and replayed, at these coarse cluster bits "
-                             "(grid_clusters.DEFAULT_CLUSTER_BITS, 15; past 15 its top tree is built by the "
-                             "level loop), e.g. 18,21")
+                             "(the default grows with the triangle count, grid_clusters.cluster_bits_for: "
+                             "15 to 21; past 15 its top tree is built by the level loop), e.g. 15,18,21")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
     args = parser.parse_args(argv)
     import numpy as np

@@ -3,12 +3,13 @@
 Why: ``grid_sah``'s level loop bins every reference at every level, and at the top levels all of them into
 the same few hundred bins (grid12m, 12.7M triangles: binning was 46.7 of 82.8 kernel ms over 32 levels on
 an H100, session 8). Garanzha et al. (CGI 2011) build the upper levels from the grid's cells instead of its
-primitives. Here the cells of the top ``cluster_bits`` bits of the references' Morton codes (5 bits an axis
-at the default 15: 32^3 coarse cells of 32^3 fine cells each, the fine cells being ``grid_sah``'s) are the
-clusters, found as HLBVH2 finds its own (one radix sort, a head flag and a prefix sum); the occupied ones,
-weighted by their reference counts, get a grid-SAH tree of their own (one block, as HLBVH2's top levels), and
-the level loop starts with every cluster as a level-0 node at once, so its first level already has thousands
-of nodes to bin into, and the references pass through some fifteen levels fewer.
+primitives. Here the cells of the top ``cluster_bits`` bits of the references' Morton codes (at 15 bits, 5 an
+axis for a cube: 32^3 coarse cells of 32^3 fine cells each, the fine cells being ``grid_sah``'s; by default
+15 to 21 bits by the reference count, ``cluster_bits_for``) are the clusters, found as HLBVH2 finds its own
+(one radix sort, a head flag and a prefix sum); the occupied ones, weighted by their reference counts, get a
+grid-SAH tree of their own (one block as HLBVH2's top levels up to 15 bits, the level loop above), and the
+level loop starts with every cluster as a level-0 node at once, so its first level already has thousands of
+nodes to bin into, and the references pass through ten to fifteen levels fewer.
 
 Split planes above the clusters are the clusters' (the top tree's own grid over their boxes); inside a
 cluster they are the fine grid's planes, as in ``build_grid_sah``. Nothing is read back with one-reference
@@ -36,13 +37,25 @@ from ..intrinsics import aggregated_increment
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 KEY_BITS = 3 * CELL_BITS
-# Coarse bits at the default: the one block's limit (2^15 clusters), and HLBVH2's clusters. Up to 27 (3 fine
-# bits left to split inside a cluster); past 15 the top tree is built by its own level loop.
-DEFAULT_CLUSTER_BITS = 15
+# Coarse bits: up to 27 (3 fine bits left to split inside a cluster); past 15 (the one block's 2^15) the top
+# tree is built by its own level loop. None: by the reference count (``cluster_bits_for``).
+DEFAULT_CLUSTER_BITS = None
 MAX_CLUSTER_BITS = KEY_BITS - 3
+MIN_AUTO_CLUSTER_BITS = 15  # HLBVH2's (the paper's) cluster width
+MAX_AUTO_CLUSTER_BITS = 21
+AUTO_CLUSTER_SHIFT = 3  # ceil(log2 R) minus this: some 8 to 16 references a coarse cell
 # Clusters a leaf of the top tree holds at most: the level loop starts at each leaf, and splits inside it on
 # the fine grid's planes wherever the SAH says, so no cluster boundary is forced on the tree below.
 DEFAULT_TOP_LEAF_CLUSTERS = 16
+
+
+def cluster_bits_for(n: int) -> int:
+    """Coarse bits for R references: ceil(log2 R) - 3, within [15, 21]. Each level of the references' loop
+    passes over all R of them and each of the top tree's over the clusters only, so wider cells pay as R
+    grows; on the CPU backend (session 12, one process) 12.7M triangles built in 18.3 / 15.2 / 14.5 s at 15 /
+    18 / 21 bits, SAH 368.7 / 366.4 / 365.3 (plain grid SAH 23.8 s, 376.8), the 871K dragon in 1096 / 997 /
+    1090 ms (SAH within 0.7%), 202K triangles alike at 15 and 18. Untimed on a GPU so far."""
+    return min(max((max(n, 2) - 1).bit_length() - AUTO_CLUSTER_SHIFT, MIN_AUTO_CLUSTER_BITS), MAX_AUTO_CLUSTER_BITS)
 
 
 @wp.kernel
@@ -230,12 +243,14 @@ def clustered_grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_
                                  small_task_refs: int = grid_sah.GRID_SMALL_TASK_REFS,
                                  top_leaf_clusters: int | None = None) -> GridSahHierarchy:
     """The grid-SAH topology over R >= 2 reference boxes, its top levels over coarse grid cells.
-    ``cluster_bits`` and ``top_leaf_clusters``: DEFAULT_CLUSTER_BITS and DEFAULT_TOP_LEAF_CLUSTERS unless
-    given (read at the call, so a benchmark can set them for builds it does not call itself)."""
+    ``cluster_bits`` and ``top_leaf_clusters``: DEFAULT_CLUSTER_BITS (None: ``cluster_bits_for(R)``) and
+    DEFAULT_TOP_LEAF_CLUSTERS unless given (read at the call, so a benchmark can set them for builds it does
+    not call itself)."""
+    n = int(prim_lo.shape[0])
     cluster_bits = DEFAULT_CLUSTER_BITS if cluster_bits is None else cluster_bits
+    cluster_bits = cluster_bits_for(n) if cluster_bits is None else cluster_bits
     top_leaf_clusters = DEFAULT_TOP_LEAF_CLUSTERS if top_leaf_clusters is None else top_leaf_clusters
     device = prim_lo.device
-    n = int(prim_lo.shape[0])
     check_build_inputs("clustered_grid_sah_hierarchy", n, max_leaf_size)
     if n < 2:
         raise ValueError(f"clustered_grid_sah_hierarchy: needs at least two references, got {n}")

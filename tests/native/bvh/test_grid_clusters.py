@@ -8,7 +8,7 @@ import pytest
 import warp as wp
 
 from native.bvh import build_bvh, sah_cost, triangle_bounds
-from native.bvh.grid_clusters import build_clustered_grid_sah, coarse_cell_bits
+from native.bvh.grid_clusters import build_clustered_grid_sah, cluster_bits_for, coarse_cell_bits
 import native.bvh.grid_sah as grid_sah
 from native.bvh.grid_sah import build_grid_sah
 from native.scene.procedural import displaced_grid
@@ -37,6 +37,13 @@ def test_coarse_cells_are_near_cubes_in_space():
     assert bits_for((2.0, 2.0, 0.0), 15) == (8, 7, 0)
     assert bits_for((1.0, 0.0, 0.0), 15) == (10, 0, 0)
     assert bits_for((3.0, 1.0, 1.0), 1) == (1, 0, 0)
+
+
+def test_coarse_bits_grow_with_the_reference_count():
+    """ceil(log2 R) - 3 within [15, 21]: the paper's 15 up to 2^18 references, 21 from 2^23 on (12.7M)."""
+    assert [cluster_bits_for(n) for n in (2, 7_200, 202_520, 1 << 18, (1 << 18) + 1, 871_414, 999_698)] == \
+        [15, 15, 15, 15, 16, 17, 17]
+    assert [cluster_bits_for(n) for n in (1 << 23, 12_690_722, 1 << 30)] == [20, 21, 21]
 
 
 def built(device, positions, triangles, **options):
