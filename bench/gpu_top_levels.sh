@@ -10,6 +10,8 @@
 #              coarse bits by size since session 12, and at 15, 18 and 21, the top tree past 15 by its own level loop): GPU
 #              tests, then direct and replayed against grid_sah and hlbvh2 (dragon, grid12m), then its
 #              kernels on grid12m under Nsight Compute
+#   clustered_min  only grid12m's row of the step above (grid_sah, grid_sah_clustered by size and at 15 bits,
+#              hlbvh2), for a window too short for the rest
 #   sweeps     the SAH sweeps' left costs kept in the thread (working tree) against stored to global memory
 #              between the bins' loads (.variants/c0 = 989403d's native/): bench_rebuild, hlbvh2 and grid_sah
 #   handover   captured HLBVH2 builds (level-loop top levels, session 10's default) handing nodes of 4 / 8 / 16
@@ -198,6 +200,11 @@ step_clustered() {  # grid SAH with its top levels over coarse cells (grid_clust
   echo "== grid_sah_clustered grid12m"
   python3 -m bench.ncu_table /tmp/ncu.csv | head -14
   cp /tmp/ncu.csv "$out/ncu_grid_sah_clustered_grid12m.csv"
+}
+step_clustered_min() {  # the one number a short window must bring: grid SAH, plain and clustered, on 12.7M
+  timeout 200 python3 -m bench.bench_rebuild --device cuda --scenes grid12m \
+    --builders grid_sah,grid_sah_clustered,hlbvh2 --clustered-bits 15 --out "$out/clustered_min" 2>&1 \
+    | grep -v "^{" | tail -4
 }
 step_sweeps() {  # SAH sweeps with the left costs in the thread (working tree) or stored between loads (c0)
   for v in . .variants/c0; do
