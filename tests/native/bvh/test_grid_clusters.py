@@ -97,13 +97,18 @@ def test_clustered_grid_sah_is_close_to_a_full_binned_sah_sweep(device):
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("case", ["all_centroids_equal", "two_triangles", "zero_area", "huge_coordinates"])
 @pytest.mark.parametrize("max_leaf_size", [1, 4])
-def test_degenerate_inputs_build_valid_clustered_trees(device, case, max_leaf_size, rng):
+@pytest.mark.parametrize("top_tree", ["one_block", "level_loop"])
+def test_degenerate_inputs_build_valid_clustered_trees(device, case, max_leaf_size, top_tree, rng, monkeypatch):
     """One cluster (every centroid equal: no top tree, the root over everything), two references, zero-area
-    triangles, coordinates near 1e6; leaves of up to four (the node count read back then)."""
+    triangles, coordinates near 1e6; leaves of up to four (the node count read back then); the top tree in
+    one block (9 bits) or by the level loop (21 bits, the one block's threshold lowered below any count)."""
+    if top_tree == "level_loop":
+        monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 1)
     positions, triangles = CASES[case](rng)
     pos, tri = arrays(device, positions, triangles)
     lo, hi = triangle_bounds(pos, tri)
-    tree = build_clustered_grid_sah(lo, hi, max_leaf_size=max_leaf_size, cluster_bits=9, top_leaf_clusters=4)
+    tree = build_clustered_grid_sah(lo, hi, max_leaf_size=max_leaf_size,
+                                    cluster_bits=9 if top_tree == "one_block" else 21, top_leaf_clusters=4)
     check_tree(tree.to_host(), *reference_bounds(positions, triangles))
 
 
