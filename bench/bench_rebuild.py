@@ -130,7 +130,8 @@ def main(argv=None) -> int:
                  f"{r[f'{b}_collapse_levelless_ms']:.2f} / {r[f'{b}_collapse_levels_ms']:.2f}" for b in builders]
         print(f"{r['scene']} | {r['triangles']:,} | " + " | ".join(cells) + f" | {r['warp_lbvh_ms']:.2f}")
     for r in rows:
-        for name in [variant_name(*v) for v in hlbvh2_variants(args)] + [clustered_name(b) for b in clustered_bits(args)]:
+        names = [variant_name(*v) for v in hlbvh2_variants(args)] + [clustered_name(b) for b in clustered_bits(args)]
+        for name in names:
             print(f"{r['scene']} | {name}: direct / replayed ms {r[f'{name} direct_ms']:.2f} / "
                   f"{r[f'{name} replayed_ms']:.2f} (SAH {r[f'{name} sah']:.1f} / {r[f'{name} sah_replayed']:.1f}) | "
                   f"Warp wp.Mesh lbvh {r['warp_lbvh_ms']:.2f}")

@@ -7,9 +7,9 @@
 #              PARTITION_RUN_REFS 1 / 8 alternated; the small-node builder's threads per SM, whose 2.5 KB
 #              of local scratch each overflow L2 at 2048 a SM), same run
 #   clustered  grid SAH with its top levels over coarse grid cells (grid_sah_clustered, session 11; its
-#              coarse bits by size since session 12, and at 15, 18 and 21, the top tree past 15 by its own level loop): GPU
-#              tests, then direct and replayed against grid_sah and hlbvh2 (dragon, grid12m), then its
-#              kernels on grid12m under Nsight Compute
+#              coarse bits by size since session 12, and at 15, 18 and 21, the top tree past 15 by its own
+#              level loop): GPU tests, then direct and replayed against grid_sah and hlbvh2 (dragon,
+#              grid12m), then its kernels on grid12m under Nsight Compute
 #   clustered_min  only grid12m's row of the step above (grid_sah, grid_sah_clustered by size and at 15 bits,
 #              hlbvh2), for a window too short for the rest
 #   sweeps     the SAH sweeps' left costs kept in the thread (working tree) against stored to global memory
@@ -192,7 +192,8 @@ step_sweep() {
 }
 step_clustered() {  # grid SAH with its top levels over coarse cells (grid_clusters.py): how fast, and right
   timeout 240 python3 -m bench.bench_rebuild --device cuda --scenes dragon,grid12m \
-    --builders grid_sah,grid_sah_clustered,hlbvh2 --clustered-bits 15,18,21 --out "$out/clustered" 2>&1 | grep -v "^{" | tail -14
+    --builders grid_sah,grid_sah_clustered,hlbvh2 --clustered-bits 15,18,21 --out "$out/clustered" 2>&1 \
+    | grep -v "^{" | tail -14
   timeout 120 python3 -m pytest tests/native/bvh/test_grid_clusters.py tests/native/bvh/test_builders.py -q -m gpu \
     -k "clustered" --tb=short -p no:warnings 2>&1 | tail -4
   timeout 90 ncu --profile-from-start off --metrics gpu__time_duration.sum --csv \

@@ -247,8 +247,8 @@ def clustered_grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_
     DEFAULT_TOP_LEAF_CLUSTERS unless given (read at the call, so a benchmark can set them for builds it does
     not call itself)."""
     n = int(prim_lo.shape[0])
-    cluster_bits = DEFAULT_CLUSTER_BITS if cluster_bits is None else cluster_bits
-    cluster_bits = cluster_bits_for(n) if cluster_bits is None else cluster_bits
+    if cluster_bits is None:
+        cluster_bits = cluster_bits_for(n) if DEFAULT_CLUSTER_BITS is None else DEFAULT_CLUSTER_BITS
     top_leaf_clusters = DEFAULT_TOP_LEAF_CLUSTERS if top_leaf_clusters is None else top_leaf_clusters
     device = prim_lo.device
     check_build_inputs("clustered_grid_sah_hierarchy", n, max_leaf_size)
