@@ -35,6 +35,8 @@ SCENES = {
     "grid1m": lambda: _grid(708),
     "grid10m": lambda: _grid(2300),
     "grid12m": lambda: _grid(2520),  # 12.69M triangles: the size of the HLBVH paper's Power Plant (12.7M)
+    "rooms": lambda: _rooms(6, 300),  # big slanted walls among small boxes: what triangle splitting is for
+    "rooms100k": lambda: _rooms(20, 8000),
 }
 
 
@@ -45,6 +47,12 @@ def _load(*names):
         if (SHARED / name).exists():
             return load_mesh(SHARED / name)
     raise FileNotFoundError(f"none of {names} in {SHARED}")
+
+
+def _rooms(rooms, clutter):
+    from native.scene.procedural import rotated_rooms
+
+    return rotated_rooms(rooms, clutter)
 
 
 def _grid(n):

@@ -2,7 +2,7 @@
 axis at every node, tests/native/bvh/sah_reference.py), on real meshes. Build times here are the Warp CPU
 backend's (one core), not the GPU's.
 
-    python3 -m bench.bench_quality [--scenes teapot,dragon11k,bunny]
+    python3 -m bench.bench_quality [--scenes teapot,dragon11k,bunny,rooms]
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from native.device import pick_device
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
 MESHES = {"teapot": "teapot.obj", "dragon11k": "dragon_vrip_res4.ply.gz", "dragon48k": "dragon_vrip_res3.ply.gz",
           "bunny": "stanford-bunny.obj"}
+GENERATED = ("rooms",)  # native.scene.procedural.rotated_rooms: big slanted triangles among small ones
 BUILDERS = ("lbvh", "hlbvh2", "grid_sah", "grid_sah_clustered", "grid_sah_split")
 
 
@@ -28,16 +29,20 @@ def main(argv=None) -> int:
 
     from native.bvh import build_triangle_bvh, sah_cost, triangle_bounds
     from native.meshio import load_mesh
+    from native.scene.procedural import rotated_rooms
     from tests.native.bvh.sah_reference import binned_sah_reference_cost
 
     parser = argparse.ArgumentParser()
-    parser.add_argument("--scenes", default="teapot,dragon11k,dragon48k,bunny")
+    parser.add_argument("--scenes", default="teapot,dragon11k,dragon48k,bunny,rooms")
     parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
     args = parser.parse_args(argv)
     device = pick_device("cpu")
     rows = []
     for name in args.scenes.split(","):
-        positions, triangles = load_mesh(SHARED / MESHES[name])
+        if name in GENERATED:
+            positions, triangles = rotated_rooms()
+        else:
+            positions, triangles = load_mesh(SHARED / MESHES[name])
         pos = wp.array(positions, dtype=wp.vec3, device=device)
         tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
         lo, hi = triangle_bounds(pos, tri)

@@ -1,13 +1,20 @@
 """Triangle splitting under a fixed reference budget, before a top-down SAH build.
 
-Long thin or diagonal triangles have boxes that are mostly empty space. The extra references are shared
-out in proportion to ``priority_i``, the box's surface area beyond that of the triangle itself (twice its
-area), by rounding a running sum: triangle i gets ``floor(C_i) - floor(C_{i-1})`` with
-``C_i = extra * prefix_sum(priority)_i / sum(priority)`` clamped to ``extra``, so the shares telescope to at
-most the budget fixed before the build (``budget * triangles`` references in all) and small shares are not
-all rounded away. A triangle with k shares is cut into k + 1
-equal slabs across its box's longest axis; each reference's box is the box of the triangle clipped to its
-slab, so the references of a triangle cover exactly that triangle.
+Long thin or diagonal triangles have boxes that are mostly empty space; a big one inflates every node
+above it. The budget (``budget * triangles`` references in all, fixed before the build) is a cap, not a
+target: a triangle is split only where its box's empty area (its surface area beyond that of the triangle
+itself, twice its area) exceeds m > 1 cells of a uniform subdivision of the scene's box into as many cells
+as triangles (cells of ``PIECE_AREA_SCALE * A_scene / T^(2/3)``), into ceil(sqrt(m)) pieces (at most
+``MAX_PIECES``). Why not spend the whole budget: a duplicate reference costs a leaf test and a node wherever
+its box is already no larger than its neighbours', and on scanned meshes (every triangle small, none thin)
+the budget spent in full raised grid SAH's cost by 4-6% (teapot, dragon11k, bunny); and why the square
+root: m pieces (one cell each) made small rotated-room scenes up to 4.6% worse than no splits, where
+sqrt(m) gains 0.6-8% on every one (BENCHMARKS.md, session 13). Where the wanted pieces exceed the
+budget, the extra references are shared out in proportion to them by rounding a running sum: triangle i gets ``floor(C_i) - floor(C_{i-1})`` with
+``C_i = extra * prefix_sum(wanted)_i / sum(wanted)``, so the shares telescope to at most the budget and small
+shares are not all rounded away. A triangle with k pieces is cut into k equal slabs across its box's
+longest axis; each reference's box is the box of the triangle clipped to its slab, so the references of a
+triangle cover exactly that triangle.
 """
 
 from __future__ import annotations
@@ -15,17 +22,49 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from ..intrinsics import aggregated_grow_box
+
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 MAX_PIECES = 16  # per triangle, to keep one triangle from taking the whole budget
+# The cell of the module docstring, in units of A_scene / T^(2/3). Chosen on the CPU (float64 SAH of grid SAH
+# over the references, budget 1.3; session 13): at 1.0 scanned meshes stay unsplit (0.5 split 3% of the
+# teapot's triangles, +0.7% SAH) and every rotated-room scene and the slanted strips gain (2.0 leaves the
+# walls of 10 x 10 rooms unsplit).
+PIECE_AREA_SCALE = 1.0
+MAX_TRIANGLES = (1 << 31) // MAX_PIECES  # the wanted pieces' prefix sum is int32
+SCENE_CHUNK = 256  # triangles folded per thread into the scene's box
 OPEN_PLANE = 1.0e30
 FLOAT_EPSILON = 1.1920929e-07  # float32 spacing at 1
 CLIP_PAD_ULPS = 4.0  # a clipped point's rounding is within about two ulps per coordinate
 
 
+@wp.func
+def triangle_box(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dtype=wp.int32), t: int):
+    a = positions[triangles[t, 0]]
+    b = positions[triangles[t, 1]]
+    c = positions[triangles[t, 2]]
+    return wp.min(wp.min(a, b), c), wp.max(wp.max(a, b), c)
+
+
 @wp.kernel
-def compute_split_priority(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dtype=wp.int32),
-                           priority: wp.array(dtype=float)):
+def reduce_scene_box(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dtype=wp.int32), count: int,
+                     threads: int, scene_lo: wp.array(dtype=wp.vec3), scene_hi: wp.array(dtype=wp.vec3)):
+    """The triangles' box (unreferenced vertices play no part), as ``lbvh.reduce_centroid_bounds``."""
+    lo = wp.vec3(OPEN_PLANE)
+    hi = wp.vec3(-OPEN_PLANE)
+    for t in range(wp.tid(), count, threads):
+        t_lo, t_hi = triangle_box(positions, triangles, t)
+        lo = wp.min(lo, t_lo)
+        hi = wp.max(hi, t_hi)
+    aggregated_grow_box(scene_lo, scene_hi, 0, lo, hi)
+
+
+@wp.kernel
+def compute_wanted_pieces(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dtype=wp.int32),
+                          scene_lo: wp.array(dtype=wp.vec3), scene_hi: wp.array(dtype=wp.vec3),
+                          cells: float, piece_area_scale: float, wanted: wp.array(dtype=int)):
+    """Extra pieces triangle t wants: ceil(sqrt(m)) - 1 for an empty area of m > 1 cells (module docstring)."""
     t = wp.tid()
     a = positions[triangles[t, 0]]
     b = positions[triangles[t, 1]]
@@ -33,22 +72,30 @@ def compute_split_priority(positions: wp.array(dtype=wp.vec3), triangles: wp.arr
     d = wp.max(wp.max(a, b), c) - wp.min(wp.min(a, b), c)
     box_area = 2.0 * (d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
     tri_area = wp.length(wp.cross(b - a, c - a))  # twice the triangle's area: both sides
-    p = wp.max(box_area - tri_area, 0.0)
-    priority[t] = p
+    s = scene_hi[0] - scene_lo[0]
+    cell_area = piece_area_scale * 2.0 * (s[0] * s[1] + s[1] * s[2] + s[2] * s[0]) / cells
+    extra = 0
+    empty = box_area - tri_area
+    if cell_area > 0.0 and empty > cell_area:
+        extra = int(wp.min(wp.ceil(wp.sqrt(empty / cell_area)) - 1.0, float(MAX_PIECES - 1)))
+    wanted[t] = extra
 
 
 @wp.func
-def running_share(cumulative: wp.array(dtype=float), i: int, extra: float) -> float:
+def running_share(cumulative: wp.array(dtype=int), i: int, extra: int) -> int:
+    """floor(C_i) of the module's running sum; every wanted piece while the budget holds them all."""
     total = cumulative[cumulative.shape[0] - 1]
-    if i < 0 or total <= 0.0:
-        return 0.0
-    return wp.floor(wp.min(extra * (cumulative[i] / total), extra))
+    if i < 0 or total <= 0:
+        return 0
+    if total <= extra:
+        return cumulative[i]
+    return int(wp.floor(wp.float64(extra) * wp.float64(cumulative[i]) / wp.float64(total)))
 
 
 @wp.kernel
-def assign_pieces(cumulative: wp.array(dtype=float), extra: float, pieces: wp.array(dtype=int)):
+def assign_pieces(cumulative: wp.array(dtype=int), extra: int, pieces: wp.array(dtype=int)):
     t = wp.tid()
-    share = int(running_share(cumulative, t, extra) - running_share(cumulative, t - 1, extra))
+    share = running_share(cumulative, t, extra) - running_share(cumulative, t - 1, extra)
     pieces[t] = 1 + wp.clamp(share, 0, MAX_PIECES - 1)
 
 
@@ -127,18 +174,43 @@ def emit_references(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dt
 
 def split_triangles(positions: wp.array, triangles: wp.array, budget: float):
     """(ref_lo, ref_hi, ref_triangle) with at most floor(budget * T) references (budget >= 1)."""
+    return split_references(positions, triangles, split_pieces(positions, triangles, budget))
+
+
+def split_pieces(positions: wp.array, triangles: wp.array, budget: float,
+                 piece_area_scale: float | None = None) -> wp.array:
+    """How many references each triangle becomes (int [T], each 1..MAX_PIECES, at most floor(budget * T) in
+    all): as many as it wants (module docstring) while the budget holds them. ``piece_area_scale``: the
+    empty area a piece may keep, in cells (default ``PIECE_AREA_SCALE``, read at the call)."""
+    if piece_area_scale is None:
+        piece_area_scale = PIECE_AREA_SCALE
     if budget < 1.0:
         raise ValueError(f"split budget {budget} must be at least 1 (one reference per triangle)")
     device = positions.device
     n = int(triangles.shape[0])
-    priority = wp.empty(n, dtype=float, device=device)
-    cumulative = wp.empty(n, dtype=float, device=device)
+    if n > MAX_TRIANGLES:
+        raise ValueError(f"triangle splitting: {n} triangles, at most {MAX_TRIANGLES}")
+    scene_lo = wp.full(1, wp.vec3(np.inf), dtype=wp.vec3, device=device)
+    scene_hi = wp.full(1, wp.vec3(-np.inf), dtype=wp.vec3, device=device)
+    threads = max(1, (n + SCENE_CHUNK - 1) // SCENE_CHUNK)
+    wp.launch(reduce_scene_box, dim=threads, inputs=[positions, triangles, n, threads, scene_lo, scene_hi],
+              device=device)
+    wanted = wp.empty(n, dtype=int, device=device)
+    wp.launch(compute_wanted_pieces, dim=n, device=device,
+              inputs=[positions, triangles, scene_lo, scene_hi, float(n) ** (2.0 / 3.0), piece_area_scale, wanted])
+    cumulative = wp.empty(n, dtype=int, device=device)
+    wp.utils.array_scan(wanted, cumulative, inclusive=True)
     pieces = wp.empty(n, dtype=int, device=device)
-    offsets = wp.empty(n, dtype=int, device=device)
-    extra = float(np.floor((budget - 1.0) * n))
-    wp.launch(compute_split_priority, dim=n, inputs=[positions, triangles, priority], device=device)
-    wp.utils.array_scan(priority, cumulative, inclusive=True)
+    extra = int(np.floor(budget * n)) - n  # not floor((budget - 1) * n): 0.2 * 500 rounds below 100
     wp.launch(assign_pieces, dim=n, inputs=[cumulative, extra, pieces], device=device)
+    return pieces
+
+
+def split_references(positions: wp.array, triangles: wp.array, pieces: wp.array):
+    """(ref_lo, ref_hi, ref_triangle): triangle t cut into ``pieces[t]`` slabs (``emit_references``)."""
+    device = positions.device
+    n = int(triangles.shape[0])
+    offsets = wp.empty(n, dtype=int, device=device)
     wp.utils.array_scan(pieces, offsets, inclusive=False)
     refs = int(offsets[n - 1:n].numpy()[0] + pieces[n - 1:n].numpy()[0])
     ref_lo = wp.empty(refs, dtype=wp.vec3, device=device)

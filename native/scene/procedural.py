@@ -123,3 +123,24 @@ def single_mesh_scene(positions: np.ndarray, triangles: np.ndarray, key: str = "
     """One mesh, one identity instance, default material: for ray-casting tests and benchmarks."""
     mesh = MeshArrays(key, positions, triangles, np.zeros(len(triangles), np.int32), change=ChangeKind.ADDED)
     return SceneArrays([mesh], np.zeros(1, np.int32), np.eye(4, dtype=np.float32)[None, :3])
+
+
+def rotated_rooms(rooms: int = 6, clutter: int = 300, seed: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """Archviz-like geometry turned off the axes: a rooms x rooms block of 4 x 4 x 3 rooms (walls, floors and
+    ceilings of two triangles each) around ``clutter`` small boxes, rotated 30 degrees about z and 20 about
+    x, so the big triangles' boxes are mostly empty: the case triangle splitting is for."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    for i in range(rooms):
+        for j in range(rooms):
+            p, t = box_mesh(np.array([4.0, 4.0, 3.0]))
+            parts.append((p + np.array([4.0 * i, 4.0 * j, 1.5], np.float32), t, 0))
+    for _ in range(clutter):
+        p, t = box_mesh(rng.uniform(0.05, 0.6, 3))
+        centre = [rng.uniform(0.0, 4.0 * rooms - 4.0), rng.uniform(0.0, 4.0 * rooms - 4.0), rng.uniform(0.0, 2.0)]
+        parts.append((p + np.array(centre, np.float32), t, 0))
+    positions, triangles, _ = merge(parts)
+    a, b = np.radians(30.0), np.radians(20.0)
+    turn_z = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    turn_x = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(b), -np.sin(b)], [0.0, np.sin(b), np.cos(b)]])
+    return (positions.astype(np.float64) @ (turn_x @ turn_z).T).astype(np.float32), triangles

@@ -8,8 +8,8 @@ import warp as wp
 
 from native.bvh import build_bvh, build_triangle_bvh, sah_cost, triangle_bounds
 from native.bvh.grid_sah import build_grid_sah, grid_sah_hierarchy
-from native.bvh.triangle_split import split_triangles
-from native.scene.procedural import displaced_grid, uv_sphere
+from native.bvh.triangle_split import MAX_PIECES, PIECE_AREA_SCALE, split_pieces, split_references, split_triangles
+from native.scene.procedural import displaced_grid, rotated_rooms, uv_sphere
 from tests.conftest import devices
 
 from .checks import check_tree
@@ -358,7 +358,8 @@ def test_split_pieces_keep_the_corners_on_the_outer_planes(device):
                         [-0.0360573, 0.179775, -0.000287496]], np.float32)
     triangles = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1]], np.uint32)  # every corner in every role
     pos, tri = arrays(device, corners, triangles)
-    ref_lo, ref_hi, owner = (x.numpy() for x in split_triangles(pos, tri, 2.0))
+    pieces = wp.array([2, 2, 2], dtype=int, device=device)
+    ref_lo, ref_hi, owner = (x.numpy() for x in split_references(pos, tri, pieces))
     assert np.bincount(owner).tolist() == [2, 2, 2]
     edge = np.linspace(0.0, 1.0, 1025)[:, None]
     c = corners.astype(np.float64)
@@ -377,6 +378,52 @@ def test_splitting_lowers_the_sah_cost_of_slanted_triangles(device):
     ref_lo, ref_hi, _ = split_triangles(pos, tri, 1.5)
     split = sah_cost(build_grid_sah(ref_lo, ref_hi).to_host())
     assert split < plain
+
+
+@pytest.mark.parametrize("device", devices())
+def test_splitting_lowers_the_sah_cost_of_rotated_rooms(device):
+    """Big slanted walls among small boxes: the splits go to the walls (the CPU measured -5.3% SAH)."""
+    positions, triangles = rotated_rooms()
+    pos, tri = arrays(device, positions, triangles)
+    plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah").to_host())
+    pieces = split_pieces(pos, tri, 1.3).numpy()
+    split = sah_cost(build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.3).to_host())
+    walls = 6 * 6 * 12  # the rooms' triangles come first
+    assert pieces[:walls].sum() - walls > 0.9 * (pieces.sum() - len(pieces)) > 0
+    assert split < 0.97 * plain, (split, plain)
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("mesh", ["sphere", "height_field"])
+def test_well_shaped_small_triangles_are_not_split(device, mesh):
+    """A budget is a cap: where no triangle's box is much emptier than a cell of the scene, no reference
+    is added (forced splits cost scanned meshes 4-6% SAH), and the tree is grid SAH's own."""
+    positions, triangles = uv_sphere(40, 80) if mesh == "sphere" else displaced_grid(60)
+    pos, tri = arrays(device, positions, triangles)
+    ref_lo, _, owner = split_triangles(pos, tri, 1.5)
+    assert np.array_equal(owner.numpy(), np.arange(len(triangles)))
+    plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah").to_host())
+    assert sah_cost(build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.5).to_host()) == plain
+
+
+@pytest.mark.parametrize("device", devices())
+def test_every_wanted_piece_is_given_while_the_budget_holds_them(device):
+    """Slanted strips at a budget above their wants get exactly the pieces the float64 formula of the
+    module's docstring asks for (but at a few triangles whose empty area lies on a cell boundary), and at a
+    budget below them exactly the budget's references."""
+    positions, triangles = slanted_strips(500)
+    pos, tri = arrays(device, positions, triangles)
+    corners = positions.astype(np.float64)[triangles]
+    d = corners.max(1) - corners.min(1)
+    box_area = 2.0 * (d[:, 0] * d[:, 1] + d[:, 1] * d[:, 2] + d[:, 2] * d[:, 0])
+    empty = box_area - np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    s = corners.reshape(-1, 3).max(0) - corners.reshape(-1, 3).min(0)
+    cell = PIECE_AREA_SCALE * 2.0 * (s[0] * s[1] + s[1] * s[2] + s[2] * s[0]) / len(triangles) ** (2.0 / 3.0)
+    wanted = np.clip(np.ceil(np.sqrt(empty / cell)), 1, MAX_PIECES)
+    pieces = split_pieces(pos, tri, 16.0).numpy()
+    assert np.mean(pieces == wanted) > 0.99 and np.abs(pieces - wanted).max() <= 1
+    assert wanted.sum() > 1.3 * len(triangles)  # strips want many pieces: the lower budget binds
+    assert split_pieces(pos, tri, 1.2).numpy().sum() == int(np.floor(1.2 * len(triangles)))
 
 
 @pytest.mark.parametrize("device", devices())
