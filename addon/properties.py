@@ -9,7 +9,8 @@ BVH_BUILDER_ITEMS = [
     ("HLBVH2", "Balanced", "HLBVH2: SAH over Morton clusters, radix trees below them"),
     ("GRID_SAH", "Best Rays", "Grid-binned SAH: the slowest build, the fastest rays"),
     ("GRID_SAH_SPLIT", "Best Rays, Thin Triangles",
-     "Grid-binned SAH over long thin triangles split into tighter pieces (a budget of 1.3 references each)"),
+     "Grid-binned SAH with big slanted triangles split into tighter pieces (at most 1.3 references a "
+     "triangle on average; well-shaped small triangles stay whole)"),
 ]
 BVH_BUILDER_NAMES = {"LBVH": "lbvh", "HLBVH2": "hlbvh2", "GRID_SAH": "grid_sah", "GRID_SAH_SPLIT": "grid_sah_split"}
 

@@ -30,6 +30,7 @@ DIFFUSE_RAYS = 1 << 21  # about a 1080p frame's worth
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
 SCENES = {
     "bunny": lambda: _load("stanford-bunny.obj"),
+    "teapot": lambda: _load("teapot.obj"),
     "dragon200k": lambda: _load("dragon_vrip_res2.ply.gz"),
     "dragon": lambda: _load("dragon_vrip.ply.gz", "dragon_vrip_binary.ply"),
     "grid1m": lambda: _grid(708),

@@ -5,6 +5,7 @@ where no GPU is at hand.
     python3 -m bench.count_traversal --device cpu --scenes dragon200k --builders lbvh,grid_sah@greedy --every 16
 
 A builder may name the wide collapse after an @ (``sah``, the default, or ``greedy``: ``wide.collapse_to_wide``).
+``--piece-area-scales 0.5,1,2`` runs grid_sah_split at each ``triangle_split.PIECE_AREA_SCALE``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ def main() -> None:
     parser.add_argument("--scenes", default="dragon200k")
     parser.add_argument("--builders", default="lbvh,grid_sah")
     parser.add_argument("--every", type=int, default=16, help="keep every n-th ray of each set")
+    parser.add_argument("--piece-area-scales", default="", help="grid_sah_split at these split cell scales")
     args = parser.parse_args()
     import numpy as np
     import warp as wp
@@ -26,6 +28,7 @@ def main() -> None:
     from bench.bench_bvh import SCENES, camera_rays, diffuse_rays
     from native.render.geometry import GeometryPool
     from native.scene.procedural import single_mesh_scene
+    from native.bvh import triangle_split
     from native.trace.cast import cast_rays, traversal_steps
 
     device = wp.get_device(args.device)
@@ -35,8 +38,17 @@ def main() -> None:
         o, d = camera_rays(positions)
         o, d = o[::args.every], d[::args.every]
         rays = None
+        runs = []
         for builder in args.builders.split(","):
+            scales = args.piece_area_scales.split(",") if args.piece_area_scales else []
+            if builder.startswith("grid_sah_split") and scales:
+                runs += [(builder, float(x), f"{builder} (cells x{x})") for x in scales]
+            else:
+                runs.append((builder, triangle_split.PIECE_AREA_SCALE, builder))
+        default_scale = triangle_split.PIECE_AREA_SCALE
+        for builder, scale, label in runs:
             name, _, collapse = builder.partition("@")
+            triangle_split.PIECE_AREA_SCALE = scale
             pool = GeometryPool(device, name, collapse or "sah")
             pool.update(single_mesh_scene(positions, triangles))
             if rays is None:
@@ -50,7 +62,8 @@ def main() -> None:
                 nodes, tris = traversal_steps(pool.geometry, wp.array(ro, dtype=wp.vec3, device=device),
                                               wp.array(rd, dtype=wp.vec3, device=device))
                 cells.append(f"{nodes:.2f} / {tris:.2f}")
-            print(f"{scene} | {builder} | {len(o)} | {cells[0]} | {cells[1]}")
+            print(f"{scene} | {label} | {len(o)} | {cells[0]} | {cells[1]}", flush=True)
+        triangle_split.PIECE_AREA_SCALE = default_scale
 
 
 if __name__ == "__main__":

@@ -1,20 +1,21 @@
 """Triangle splitting under a fixed reference budget, before a top-down SAH build.
 
-Long thin or diagonal triangles have boxes that are mostly empty space; a big one inflates every node
-above it. The budget (``budget * triangles`` references in all, fixed before the build) is a cap, not a
-target: a triangle is split only where its box's empty area (its surface area beyond that of the triangle
-itself, twice its area) exceeds m > 1 cells of a uniform subdivision of the scene's box into as many cells
-as triangles (cells of ``PIECE_AREA_SCALE * A_scene / T^(2/3)``), into ceil(sqrt(m)) pieces (at most
-``MAX_PIECES``). Why not spend the whole budget: a duplicate reference costs a leaf test and a node wherever
-its box is already no larger than its neighbours', and on scanned meshes (every triangle small, none thin)
-the budget spent in full raised grid SAH's cost by 4-6% (teapot, dragon11k, bunny); and why the square
-root: m pieces (one cell each) made small rotated-room scenes up to 4.6% worse than no splits, where
-sqrt(m) gains 0.6-8% on every one (BENCHMARKS.md, session 13). Where the wanted pieces exceed the
-budget, the extra references are shared out in proportion to them by rounding a running sum: triangle i gets ``floor(C_i) - floor(C_{i-1})`` with
-``C_i = extra * prefix_sum(wanted)_i / sum(wanted)``, so the shares telescope to at most the budget and small
-shares are not all rounded away. A triangle with k pieces is cut into k equal slabs across its box's
-longest axis; each reference's box is the box of the triangle clipped to its slab, so the references of a
-triangle cover exactly that triangle.
+Long thin or diagonal triangles have boxes that are mostly empty space; a big one inflates every node above
+it. The budget (``budget * triangles`` references in all, fixed before the build) is a cap, not a target: a
+triangle is split only where its box's empty area (its surface area beyond that of the triangle itself, twice
+its area) exceeds m > 1 cells of a uniform subdivision of the scene's box into as many cells as triangles
+(cells of ``PIECE_AREA_SCALE * A_scene / T^(2/3)``), into ceil(sqrt(m)) pieces (at most ``MAX_PIECES``). Why
+not spend the whole budget: a duplicate reference costs a leaf test and a node wherever its box is already no
+larger than its neighbours', and on scanned meshes (every triangle small, none thin) the budget spent in full
+raised grid SAH's cost by 4-6% (teapot, dragon11k, bunny) and the teapot's steps per ray by up to 3.8%, while
+taking 30% more leaf memory; and why the square root: m pieces (one cell each) made small rotated-room scenes
+up to 4.6% worse by the SAH than no splits, where sqrt(m) gains 1.3-9.9% on every one (BENCHMARKS.md, session
+13). Where the wanted pieces exceed the budget, the extra references are shared out in proportion to them by
+rounding a running sum: triangle i gets ``floor(C_i) - floor(C_{i-1})`` with ``C_i = extra *
+prefix_sum(wanted)_i / sum(wanted)``, so the shares telescope to at most the budget and small shares are not
+all rounded away. A triangle with k pieces is cut into k equal slabs across its box's longest axis; each
+reference's box is the box of the triangle clipped to its slab, so the references of a triangle cover exactly
+that triangle.
 """
 
 from __future__ import annotations
@@ -27,11 +28,12 @@ from ..intrinsics import aggregated_grow_box
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 MAX_PIECES = 16  # per triangle, to keep one triangle from taking the whole budget
-# The cell of the module docstring, in units of A_scene / T^(2/3). Chosen on the CPU (float64 SAH of grid SAH
-# over the references, budget 1.3; session 13): at 1.0 scanned meshes stay unsplit (0.5 split 3% of the
-# teapot's triangles, +0.7% SAH) and every rotated-room scene and the slanted strips gain (2.0 leaves the
-# walls of 10 x 10 rooms unsplit).
-PIECE_AREA_SCALE = 1.0
+# The cell of the module docstring, in units of A_scene / T^(2/3). Chosen on the CPU (budget 1.3; session 13;
+# nodes visited plus triangles tested per ray, four-wide trees, camera / diffuse rays): at 0.5 the rotated
+# rooms (4,032 and 100,800 triangles) take 15% / 15% and 19% / 20% fewer steps than unsplit (1.0: 9% / 10%,
+# 13% / 16%; the whole budget spent, as before: 12% / 11%, 19% / 21%), scanned meshes stay unsplit but for
+# 2.5% of the teapot's triangles (+0.3% steps; the whole budget: +1.5% / +3.8%).
+PIECE_AREA_SCALE = 0.5
 MAX_TRIANGLES = (1 << 31) // MAX_PIECES  # the wanted pieces' prefix sum is int32
 SCENE_CHUNK = 256  # triangles folded per thread into the scene's box
 OPEN_PLANE = 1.0e30

@@ -382,7 +382,7 @@ def test_splitting_lowers_the_sah_cost_of_slanted_triangles(device):
 
 @pytest.mark.parametrize("device", devices())
 def test_splitting_lowers_the_sah_cost_of_rotated_rooms(device):
-    """Big slanted walls among small boxes: the splits go to the walls (the CPU measured -5.3% SAH)."""
+    """Big slanted walls among small boxes: the splits go to the walls (the CPU measured -6.1% SAH)."""
     positions, triangles = rotated_rooms()
     pos, tri = arrays(device, positions, triangles)
     plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah").to_host())

@@ -10,7 +10,7 @@ from native.bvh.wide import EMPTY_SLOT_BOUND
 from native.meshio import load_mesh
 from native.render.geometry import GeometryPool
 from native.scene import MeshArrays, SceneArrays
-from native.scene.procedural import box_mesh, single_mesh_scene, uv_sphere
+from native.scene.procedural import box_mesh, rotated_rooms, single_mesh_scene, uv_sphere
 from native.trace.cast import cast_rays_numpy
 from native.trace.intersect import make_ray_frame
 from native.trace.traverse import MISSED, wide_child_entry
@@ -231,6 +231,33 @@ def test_hits_stay_exact_after_a_refit(device, builder, rng):
     t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
     report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
     assert report["hits"] > 2000 and report["mismatches"] == 0, report
+
+
+@pytest.mark.parametrize("device", devices())
+def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device, rng, monkeypatch):
+    """Meshes of small well-shaped triangles are no longer split (bvh/triangle_split.py), so the split tree
+    is held to Embree's hits here, on rotated rooms whose walls are split, built and then refit (with
+    whole-triangle boxes, which the policy would soon rebuild: told not to here) after the vertices moved."""
+    import native.render.geometry as geometry
+    from native.bvh.triangle_split import split_pieces
+    from native.scene import ChangeKind
+
+    monkeypatch.setattr(geometry, "REBUILD_SAH_GROWTH", 1.0e9)
+    p, tris = rotated_rooms(4, 60)
+    pieces = split_pieces(wp.array(p, dtype=wp.vec3, device=device),
+                          wp.array(tris.astype(np.int32), dtype=wp.int32, device=device), 1.3).numpy()
+    assert pieces.sum() > 1.2 * len(tris)
+    scene = single_mesh_scene(p, tris)
+    pool = pool_for(scene, device, "grid_sah_split")
+    for step in range(2):
+        if step == 1:
+            p = (p * 1.02 + 0.002 * rng.standard_normal(p.shape)).astype(np.float32)
+            scene.meshes[0] = MeshArrays("mesh", p, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
+            assert pool.update(scene).refit == ["mesh"]
+        origins, directions = random_rays(rng, p, 20_000)
+        t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+        report = compare_with_embree(p, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
+        assert report["hits"] > 5000 and report["mismatches"] == 0, (step, report)
 
 
 @pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
