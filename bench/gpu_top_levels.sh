@@ -10,6 +10,8 @@
 #              coarse bits by size since session 12, and at 15, 18 and 21, the top tree past 15 by its own
 #              level loop): GPU tests, then direct and replayed against grid_sah and hlbvh2 (dragon,
 #              grid12m), then its kernels on grid12m under Nsight Compute
+#   splits     bench_bvh on the rotated rooms (4K and 100K triangles) and dragon200k: grid_sah_split's splits
+#              where they pay (session 13) against plain grid SAH, then .variants/s0 (a75dda7: the whole budget)
 #   clustered_min  only grid12m's row of the step above (grid_sah, grid_sah_clustered by size and at 15 bits,
 #              hlbvh2), for a window too short for the rest
 #   sweeps     the SAH sweeps' left costs kept in the thread (working tree) against stored to global memory
@@ -58,7 +60,7 @@
 # (PYTHONPATH and LANTERN_SHARED_SCENES set as in docs/GPU.md). Everything printed also goes to $OUT/log.txt.
 set -u
 out="${OUT:-out/gpu}"
-steps="${STEPS:-clustered sweeps handover grid_replay ncu host copies pairs small compare determinism tests frames rebuilds phases axes traverse sorted sweep replay before}"
+steps="${STEPS:-clustered splits sweeps handover grid_replay ncu host copies pairs small compare determinism tests frames rebuilds phases axes traverse sorted sweep replay before}"
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 exec > >(tee -a "$out/log.txt") 2>&1
@@ -206,6 +208,14 @@ step_clustered_min() {  # the one number a short window must bring: grid SAH, pl
   timeout 200 python3 -m bench.bench_rebuild --device cuda --scenes grid12m \
     --builders grid_sah,grid_sah_clustered,hlbvh2 --clustered-bits 15 --out "$out/clustered_min" 2>&1 \
     | grep -v "^{" | tail -4
+}
+step_splits() {  # grid SAH with splits where they pay (session 13) against plain and .variants/s0's (a75dda7)
+  timeout 150 python3 -m bench.bench_bvh --device cuda --scenes rooms,rooms100k,dragon200k --out "$out/splits" 2>&1 \
+    | grep -v '^{' | grep "==\|grid_sah\|Warp"
+  [ -d .variants/s0 ] || return
+  echo "== .variants/s0 (the whole budget spent)"
+  (cd .variants/s0 && PYTHONPATH="$PYTHONPATH:$OLDPWD" timeout 100 python3 -m bench.bench_bvh --device cuda \
+    --scenes rooms100k,dragon200k --out /tmp/splits_s0 2>&1 | grep -v '^{' | grep "==\|grid_sah")
 }
 step_sweeps() {  # SAH sweeps with the left costs in the thread (working tree) or stored between loads (c0)
   for v in . .variants/c0; do
