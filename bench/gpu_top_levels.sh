@@ -211,7 +211,7 @@ step_clustered_min() {  # the one number a short window must bring: grid SAH, pl
 }
 step_splits() {  # grid SAH with splits where they pay (session 13) against plain and .variants/s0's (a75dda7)
   timeout 150 python3 -m bench.bench_bvh --device cuda --scenes rooms,rooms100k,dragon200k --out "$out/splits" 2>&1 \
-    | grep -v '^{' | grep "==\|grid_sah\|Warp"
+    | grep -v '^{' | grep -i "==\|grid_sah\|warp wp"
   [ -d .variants/s0 ] || return
   echo "== .variants/s0 (the whole budget spent)"
   (cd .variants/s0 && PYTHONPATH="$PYTHONPATH:$OLDPWD" timeout 100 python3 -m bench.bench_bvh --device cuda \
