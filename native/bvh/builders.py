@@ -10,13 +10,13 @@ from typing import Callable
 import warp as wp
 
 from .grid_clusters import build_clustered_grid_sah
-from .grid_sah import build_grid_sah
+from .grid_sah import as_triangles, build_grid_sah
 from .hlbvh2 import build_hlbvh2
 from .layout import Bvh2
 from .leaves import collapse_leaves
 from .lbvh import build_lbvh
 from .refit import compute_triangle_bounds
-from .triangle_split import split_triangles
+from .triangle_split import SplitReferences, split_pieces, split_references
 
 BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
     "lbvh": build_lbvh,  # one primitive per leaf (Karras as published)
@@ -53,10 +53,19 @@ def build_bvh(prim_lo: wp.array, prim_hi: wp.array, builder: str = "lbvh", **opt
 def build_triangle_bvh(positions: wp.array, triangles: wp.array, builder: str = "lbvh",
                        split_budget: float = DEFAULT_SPLIT_BUDGET, **options) -> Bvh2:
     """A Bvh2 over a mesh's triangles: by box (every builder; ``options`` as ``build_bvh``'s), or grid SAH
-    over split references (``grid_sah_split``: at most ``split_budget`` references per triangle on average)."""
+    over split references (``grid_sah_split``: at most ``split_budget`` references per triangle on average;
+    a mesh none of whose triangles is worth splitting gets grid SAH's own tree)."""
     if builder == "grid_sah_split":
-        ref_lo, ref_hi, ref_triangle = split_triangles(positions, triangles, split_budget)
-        return build_grid_sah(ref_lo, ref_hi, ref_triangle=ref_triangle, **options)
+        pieces = split_pieces(positions, triangles, split_budget)
+        ref_lo, ref_hi, ref_triangle, offsets = split_references(positions, triangles, pieces)
+        count = int(ref_lo.shape[0])
+        if count == int(triangles.shape[0]):  # one reference a triangle, each the triangle's own box
+            return build_grid_sah(ref_lo, ref_hi, **options)
+        tree = build_grid_sah(ref_lo, ref_hi, **options)
+        leaf_references = tree.prim_order
+        tree = as_triangles(tree, ref_triangle)
+        tree.split_references = SplitReferences(pieces, offsets, leaf_references, count)
+        return tree
     return build_bvh(*triangle_bounds(positions, triangles), builder, **options)
 
 

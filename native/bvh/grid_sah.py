@@ -1303,7 +1303,7 @@ def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
                    ref_triangle: wp.array | None = None, weights: wp.array | None = None,
                    small_task_refs: int = GRID_SMALL_TASK_REFS) -> Bvh2:
     """A Bvh2 over reference boxes (vec3 [R]). With ``ref_triangle`` (references of split triangles) the
-    leaves' ``prim_order`` holds triangle ids; its later refits then use whole-triangle boxes. ``weights``
+    leaves' ``prim_order`` holds triangle ids (``build_triangle_bvh`` keeps the references for refits). ``weights``
     (int [R], default 1) is what the SAH counts per reference: HLBVH2 gives each cluster its size.
     Nodes of at most ``small_task_refs`` (<= SMALL_TASK_REFS) references are finished by one thread each."""
     device = prim_lo.device

@@ -87,6 +87,9 @@ class Bvh2:
     root_box: wp.array  # float32 [2, 3]: lo, hi of the whole tree
     builder: str
     prim_count: int
+    # Trees over split triangles (``triangle_split.SplitReferences``): how to cut the triangles again at a
+    # refit, so refit leaves keep their pieces' boxes. None for trees over whole primitives.
+    split_references: object | None = None
 
     @property
     def node_count(self) -> int:
@@ -94,8 +97,9 @@ class Bvh2:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.capacity for a in (self.bounds, self.children, self.prim_order, self.node_parent,
-                                        self.root_box) if a is not None)
+        held = sum(a.capacity for a in (self.bounds, self.children, self.prim_order, self.node_parent,
+                                         self.root_box) if a is not None)
+        return held + (self.split_references.nbytes if self.split_references is not None else 0)
 
     def release(self) -> None:
         for name in ("bounds", "children", "prim_order", "node_parent", "root_box"):

@@ -95,15 +95,19 @@ def compute_triangle_bounds(positions: wp.array(dtype=wp.vec3), triangles: wp.ar
     prim_hi[t] = wp.max(wp.max(a, b), c)
 
 
-def refit_bottom_up(tree: Bvh2, prim_lo: wp.array, prim_hi: wp.array, arrivals: wp.array | None = None) -> None:
-    """Recompute every box of ``tree`` from primitive boxes; topology and prim_order stay."""
+def refit_bottom_up(tree: Bvh2, prim_lo: wp.array, prim_hi: wp.array, arrivals: wp.array | None = None,
+                    leaf_order: wp.array | None = None) -> None:
+    """Recompute every box of ``tree`` from primitive boxes; topology and prim_order stay. ``leaf_order``
+    (default ``prim_order``): which box each leaf slot takes (a split tree's references, not its triangles)."""
     device = tree.children.device
+    if leaf_order is None:
+        leaf_order = tree.prim_order
     if arrivals is None:
         arrivals = wp.zeros(tree.node_count, dtype=int, device=device)
     else:
         arrivals.zero_()
     wp.launch(propagate_bounds, dim=2 * tree.node_count, device=device,
-              inputs=[tree.children, tree.prim_order, prim_lo, prim_hi, tree.node_parent, arrivals,
+              inputs=[tree.children, leaf_order, prim_lo, prim_hi, tree.node_parent, arrivals,
                       tree.bounds.flatten(), tree.root_box])
 
 

@@ -20,6 +20,8 @@ that triangle.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import warp as wp
 
@@ -176,7 +178,7 @@ def emit_references(positions: wp.array(dtype=wp.vec3), triangles: wp.array2d(dt
 
 def split_triangles(positions: wp.array, triangles: wp.array, budget: float):
     """(ref_lo, ref_hi, ref_triangle) with at most floor(budget * T) references (budget >= 1)."""
-    return split_references(positions, triangles, split_pieces(positions, triangles, budget))
+    return split_references(positions, triangles, split_pieces(positions, triangles, budget))[:3]
 
 
 def split_pieces(positions: wp.array, triangles: wp.array, budget: float,
@@ -208,16 +210,44 @@ def split_pieces(positions: wp.array, triangles: wp.array, budget: float,
     return pieces
 
 
+@dataclass
+class SplitReferences:
+    """How a tree's triangles were cut: kept by trees over split triangles, so a refit cuts the moved
+    triangles into the same pieces (slabs across each one's current longest axis: any slabs cover it) and
+    its leaves keep the pieces' boxes, not the whole triangles' ones, which would overlap every sibling."""
+
+    pieces: wp.array  # int [T]: references of each triangle
+    offsets: wp.array  # int [T]: each triangle's first reference
+    leaf_references: wp.array  # int [R]: the reference each leaf slot holds (the tree's prim_order names triangles)
+    count: int  # R
+
+    @property
+    def nbytes(self) -> int:
+        return self.pieces.capacity + self.offsets.capacity + self.leaf_references.capacity
+
+
 def split_references(positions: wp.array, triangles: wp.array, pieces: wp.array):
-    """(ref_lo, ref_hi, ref_triangle): triangle t cut into ``pieces[t]`` slabs (``emit_references``)."""
+    """(ref_lo, ref_hi, ref_triangle, offsets): triangle t cut into ``pieces[t]`` slabs (``emit_references``),
+    its first reference at ``offsets[t]``."""
     device = positions.device
     n = int(triangles.shape[0])
     offsets = wp.empty(n, dtype=int, device=device)
     wp.utils.array_scan(pieces, offsets, inclusive=False)
     refs = int(offsets[n - 1:n].numpy()[0] + pieces[n - 1:n].numpy()[0])
+    return (*emit(positions, triangles, pieces, offsets, refs), offsets)
+
+
+def reference_boxes(positions: wp.array, triangles: wp.array, references: SplitReferences):
+    """(ref_lo, ref_hi) of the triangles at ``positions`` cut as before (a refit's leaf boxes)."""
+    lo, hi, _ = emit(positions, triangles, references.pieces, references.offsets, references.count)
+    return lo, hi
+
+
+def emit(positions: wp.array, triangles: wp.array, pieces: wp.array, offsets: wp.array, refs: int):
+    device = positions.device
     ref_lo = wp.empty(refs, dtype=wp.vec3, device=device)
     ref_hi = wp.empty(refs, dtype=wp.vec3, device=device)
     ref_triangle = wp.empty(refs, dtype=int, device=device)
-    wp.launch(emit_references, dim=n, inputs=[positions, triangles, pieces, offsets, ref_lo, ref_hi, ref_triangle],
-              device=device)
+    wp.launch(emit_references, dim=int(triangles.shape[0]), device=device,
+              inputs=[positions, triangles, pieces, offsets, ref_lo, ref_hi, ref_triangle])
     return ref_lo, ref_hi, ref_triangle

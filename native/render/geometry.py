@@ -24,6 +24,7 @@ import warp as wp
 from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle_bounds
 from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
 from ..bvh.scratch import release_scratch, scratch_bytes
+from ..bvh.triangle_split import reference_boxes
 from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
 from ..bvh.wide import NODE_ROWS as WIDE_NODE_ROWS
 from ..bvh.wide import WIDTH as WIDE_WIDTH
@@ -196,11 +197,15 @@ class GeometryPool:
         ``_degraded`` to read back with every other refit mesh's at once."""
         with self._stage("refit: upload positions"):
             self._upload_positions(slot, mesh.positions)
+        split = slot.bvh.split_references
         with self._stage("refit: triangle boxes"):
-            lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
+            if split is None:
+                lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
+            else:  # the moved triangles cut into the pieces the build made (bvh/triangle_split.py)
+                lo, hi = reference_boxes(slot.positions, slot.triangles.view(wp.int32), split)
         with self._stage("refit: binary tree"):
             slot.bvh.bounds = wp.empty((3 * slot.bvh.node_count, 4), dtype=float, device=self.device)
-            refit_bottom_up(slot.bvh, lo, hi)
+            refit_bottom_up(slot.bvh, lo, hi, leaf_order=None if split is None else split.leaf_references)
         with self._stage("refit: wide boxes"):
             refresh_wide(slot.bvh, slot.wide)
         with self._stage("refit: leaf triangles"):
@@ -442,6 +447,7 @@ class GeometryPool:
     def nbytes(self) -> int:
         arrays = [*self._pool.values(), *self._offsets.values(), *self._instances.values(), *self.shading.values()]
         trees = sum(s.bvh.children.capacity + s.bvh.node_parent.capacity + s.wide.sources.capacity
+                    + (s.bvh.split_references.nbytes if s.bvh.split_references is not None else 0)
                     for s in self.slots.values())  # (root boxes: in the pool arrays)
         captured = sum(s.captured.held_bytes for s in self.slots.values() if s.captured is not None)
         return (sum(a.capacity for a in arrays) + trees + (self._tlas.nbytes if self._tlas else 0) + captured

@@ -359,7 +359,7 @@ def test_split_pieces_keep_the_corners_on_the_outer_planes(device):
     triangles = np.array([[0, 1, 2], [1, 2, 0], [2, 0, 1]], np.uint32)  # every corner in every role
     pos, tri = arrays(device, corners, triangles)
     pieces = wp.array([2, 2, 2], dtype=int, device=device)
-    ref_lo, ref_hi, owner = (x.numpy() for x in split_references(pos, tri, pieces))
+    ref_lo, ref_hi, owner = (x.numpy() for x in split_references(pos, tri, pieces)[:3])
     assert np.bincount(owner).tolist() == [2, 2, 2]
     edge = np.linspace(0.0, 1.0, 1025)[:, None]
     c = corners.astype(np.float64)
@@ -424,6 +424,53 @@ def test_every_wanted_piece_is_given_while_the_budget_holds_them(device):
     assert np.mean(pieces == wanted) > 0.99 and np.abs(pieces - wanted).max() <= 1
     assert wanted.sum() > 1.3 * len(triangles)  # strips want many pieces: the lower budget binds
     assert split_pieces(pos, tri, 1.2).numpy().sum() == int(np.floor(1.2 * len(triangles)))
+
+
+@pytest.mark.parametrize("device", devices())
+def test_split_trees_refit_with_their_pieces_boxes(device):
+    """A refit of a split tree cuts the moved triangles into the build's pieces again: every leaf slot's box
+    holds its reference's piece (checked in float64, each piece once), the pieces still cover their
+    triangles, and the tree keeps the split build's quality where whole-triangle boxes would lose it."""
+    from native.bvh import refit_bottom_up
+    from native.bvh.triangle_split import reference_boxes
+
+    positions, triangles = rotated_rooms(4, 60)
+    pos, tri = arrays(device, positions, triangles)
+    tree = build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.3)
+    split = tree.split_references
+    assert split is not None and split.count > 1.2 * len(triangles)
+    rng = np.random.default_rng(2)
+    moved = (positions * 1.05 + 0.003 * rng.standard_normal(positions.shape)).astype(np.float32)
+    pos.assign(moved)
+    costs = {}
+    for boxes in ("whole triangles", "pieces", "rebuilt"):
+        if boxes == "rebuilt":
+            costs[boxes] = sah_cost(build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.3).to_host())
+            continue
+        if boxes == "pieces":
+            lo, hi = reference_boxes(pos, tri, split)
+            refit_bottom_up(tree, lo, hi, leaf_order=split.leaf_references)
+            host = tree.to_host()
+            host.prim_order = split.leaf_references.numpy()
+            check_tree(host, lo.numpy().astype(np.float64), hi.numpy().astype(np.float64))
+        else:
+            lo, hi = triangle_bounds(pos, tri)
+            refit_bottom_up(tree, lo, hi)
+        costs[boxes] = sah_cost(tree.to_host())
+    assert costs["pieces"] < 0.7 * costs["whole triangles"], costs  # (CPU: 23.6 against 55.9)
+    assert costs["pieces"] < 1.03 * costs["rebuilt"], costs
+
+
+@pytest.mark.parametrize("device", devices())
+def test_meshes_with_nothing_to_split_get_grid_sahs_own_tree(device):
+    """No references to keep and no leaf order of references: the split builder hands back grid SAH's tree."""
+    positions, triangles = uv_sphere(30, 60)
+    pos, tri = arrays(device, positions, triangles)
+    split = build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.5)
+    plain = build_triangle_bvh(pos, tri, "grid_sah")
+    assert split.split_references is None
+    assert np.array_equal(split.prim_order.numpy(), plain.prim_order.numpy())
+    assert np.array_equal(split.children.numpy(), plain.children.numpy())
 
 
 @pytest.mark.parametrize("device", devices())

@@ -216,8 +216,8 @@ def test_watertight_on_shared_edges_and_vertices(device, rng):
 @pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4", "grid_sah_split",
                                      "grid_sah_clustered"])
 def test_hits_stay_exact_after_a_refit(device, builder, rng):
-    """Moved vertices, same topology: the refit tree (split trees refit with whole-triangle boxes) must
-    still find exactly Embree's hits on the moved mesh."""
+    """Moved vertices, same topology: the refit tree must still find exactly Embree's hits on the moved
+    mesh."""
     from native.scene import ChangeKind
 
     p, tris = uv_sphere(24, 48)
@@ -234,15 +234,14 @@ def test_hits_stay_exact_after_a_refit(device, builder, rng):
 
 
 @pytest.mark.parametrize("device", devices())
-def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device, rng, monkeypatch):
+def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device, rng):
     """Meshes of small well-shaped triangles are no longer split (bvh/triangle_split.py), so the split tree
-    is held to Embree's hits here, on rotated rooms whose walls are split, built and then refit (with
-    whole-triangle boxes, which the policy would soon rebuild: told not to here) after the vertices moved."""
-    import native.render.geometry as geometry
+    is held to Embree's hits here, on rotated rooms whose walls are split, built and then refit after the
+    vertices moved: the refit cuts the moved triangles into the build's pieces, so the policy keeps it
+    (with whole-triangle boxes its SAH grew 2.4x, and the policy rebuilt the mesh every frame)."""
     from native.bvh.triangle_split import split_pieces
     from native.scene import ChangeKind
 
-    monkeypatch.setattr(geometry, "REBUILD_SAH_GROWTH", 1.0e9)
     p, tris = rotated_rooms(4, 60)
     pieces = split_pieces(wp.array(p, dtype=wp.vec3, device=device),
                           wp.array(tris.astype(np.int32), dtype=wp.int32, device=device), 1.3).numpy()
