@@ -7,8 +7,10 @@ import bpy
 BVH_BUILDER_ITEMS = [
     ("LBVH", "Fastest Build", "Morton-code radix tree (LBVH): the quickest build, the slowest rays"),
     ("HLBVH2", "Balanced", "HLBVH2: SAH over Morton clusters, radix trees below them"),
-    ("GRID_SAH", "Best Rays", "Grid-binned SAH: the slowest build, the fastest rays"),
-    ("GRID_SAH_SPLIT", "Best Rays, Thin Triangles",
+    ("GRID_SAH", "Best Rays, No Splits", "Grid-binned SAH over whole triangles"),
+    # The final renders' default: on meshes of small well-shaped triangles it builds grid SAH's own tree, and
+    # on rotated archviz-like rooms its trees take 15-20% fewer steps per ray (BENCHMARKS.md, session 13).
+    ("GRID_SAH_SPLIT", "Best Rays",
      "Grid-binned SAH with big slanted triangles split into tighter pieces (at most 1.3 references a "
      "triangle on average; well-shaped small triangles stay whole)"),
 ]
@@ -29,7 +31,7 @@ class LanternSceneSettings(bpy.types.PropertyGroup):
                                           ("CPU", "CPU", "Warp's CPU backend")], default="AUTO")
     bvh_builder: bpy.props.EnumProperty(
         name="BVH", description="How final renders build a mesh's BVH when it cannot be refit in place",
-        items=BVH_BUILDER_ITEMS, default="GRID_SAH")
+        items=BVH_BUILDER_ITEMS, default="GRID_SAH_SPLIT")
     viewport_bvh_builder: bpy.props.EnumProperty(
         name="Viewport BVH", description="How the rendered viewport builds a mesh's BVH when it cannot be refit "
                                          "in place (while scrubbing an animation, every such frame)",
