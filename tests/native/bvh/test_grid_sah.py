@@ -13,6 +13,7 @@ from native.scene.procedural import displaced_grid, rotated_rooms, uv_sphere
 from tests.conftest import devices
 
 from .checks import check_tree
+from .test_builders import CASES
 from .sah_reference import binned_sah_reference_cost
 
 
@@ -459,6 +460,33 @@ def test_split_trees_refit_with_their_pieces_boxes(device):
         costs[boxes] = sah_cost(tree.to_host())
     assert costs["pieces"] < 0.7 * costs["whole triangles"], costs  # (CPU: 23.6 against 55.9)
     assert costs["pieces"] < 1.03 * costs["rebuilt"], costs
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("case", sorted(CASES) + ["slanted_strips"])
+def test_split_builds_of_degenerate_inputs_are_valid(device, case, rng):
+    """The builders' degenerate inputs (one triangle, all centroids equal, zero area, huge and tiny
+    coordinates...) through the split builder: a valid tree over its references (each once, float64
+    boxes), every triangle behind at least one of them, within the budget."""
+    from native.bvh.triangle_split import reference_boxes
+
+    positions, triangles = slanted_strips(300) if case == "slanted_strips" else CASES[case](rng)
+    pos, tri = arrays(device, positions, triangles)
+    tree = build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.5)
+    host = tree.to_host()
+    split = tree.split_references
+    owner = host.prim_order.copy()
+    if split is None:
+        corners = positions.astype(np.float64)[triangles]
+        lo, hi = corners.min(1), corners.max(1)
+    else:
+        lo, hi = (b.numpy().astype(np.float64) for b in reference_boxes(pos, tri, split))
+        host.prim_order = split.leaf_references.numpy()
+        assert split.count <= int(np.floor(1.5 * len(triangles)))
+    check_tree(host, lo, hi)
+    assert np.array_equal(np.unique(owner), np.arange(len(triangles)))
+    if case == "slanted_strips":
+        assert split is not None
 
 
 @pytest.mark.parametrize("device", devices())
