@@ -15,7 +15,7 @@ CUDA_ARCH = 90
 KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.triangle_split",
                   "native.bvh.refit", "native.bvh.compact", "native.bvh.leaves", "native.bvh.wide",
                   "native.bvh.wide_sah", "native.bvh.climb", "native.bvh.radix_queue",
-                  "native.bvh.level_loop", "native.render.geometry"]
+                  "native.bvh.level_loop", "native.bvh.grid_clusters", "native.render.geometry"]
 
 
 def compile_for_cuda(module: wp.context.Module, tmp_path) -> str:
