@@ -38,6 +38,7 @@ SCENES = {
     "grid12m": lambda: _grid(2520),  # 12.69M triangles: the size of the HLBVH paper's Power Plant (12.7M)
     "rooms": lambda: _rooms(6, 300),  # big slanted walls among small boxes: what triangle splitting is for
     "rooms100k": lambda: _rooms(20, 8000),
+    "rooms12m": lambda: _rooms(100, 1_050_000),  # 12.72M triangles, the splits' row of the largest size
 }
 
 

@@ -128,19 +128,20 @@ def single_mesh_scene(positions: np.ndarray, triangles: np.ndarray, key: str = "
 def rotated_rooms(rooms: int = 6, clutter: int = 300, seed: int = 5) -> tuple[np.ndarray, np.ndarray]:
     """Archviz-like geometry turned off the axes: a rooms x rooms block of 4 x 4 x 3 rooms (walls, floors and
     ceilings of two triangles each) around ``clutter`` small boxes, rotated 30 degrees about z and 20 about
-    x, so the big triangles' boxes are mostly empty: the case triangle splitting is for."""
-    rng = np.random.default_rng(seed)
-    parts = []
-    for i in range(rooms):
-        for j in range(rooms):
-            p, t = box_mesh(np.array([4.0, 4.0, 3.0]))
-            parts.append((p + np.array([4.0 * i, 4.0 * j, 1.5], np.float32), t, 0))
-    for _ in range(clutter):
-        p, t = box_mesh(rng.uniform(0.05, 0.6, 3))
-        centre = [rng.uniform(0.0, 4.0 * rooms - 4.0), rng.uniform(0.0, 4.0 * rooms - 4.0), rng.uniform(0.0, 2.0)]
-        parts.append((p + np.array(centre, np.float32), t, 0))
-    positions, triangles, _ = merge(parts)
+    x, so the big triangles' boxes are mostly empty: the case triangle splitting is for. Every box is
+    ``box_mesh``'s, scaled and moved (vectorised: 12.7M triangles take seconds)."""
+    u = np.random.default_rng(seed).random((clutter, 6))  # per box: size x, y, z, then centre x, y, z
+    i, j = np.meshgrid(np.arange(rooms), np.arange(rooms), indexing="ij")
+    room_centres = np.stack([4.0 * i.ravel(), 4.0 * j.ravel(), np.full(rooms * rooms, 1.5)], 1)
+    sizes = np.concatenate([np.tile([4.0, 4.0, 3.0], (rooms * rooms, 1)), 0.05 + 0.55 * u[:, :3]])
+    span = 4.0 * rooms - 4.0
+    centres = np.concatenate([room_centres, np.stack([span * u[:, 3], span * u[:, 4], 2.0 * u[:, 5]], 1)])
+    corners, faces = box_mesh(np.ones(3))
+    boxes = len(sizes)
+    positions = (corners[None].astype(np.float64) * sizes[:, None].astype(np.float32)).astype(np.float32)
+    positions = (positions + centres[:, None].astype(np.float32)).reshape(-1, 3)
+    triangles = (faces[None] + (len(corners) * np.arange(boxes, dtype=np.uint32))[:, None, None]).reshape(-1, 3)
     a, b = np.radians(30.0), np.radians(20.0)
     turn_z = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
     turn_x = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(b), -np.sin(b)], [0.0, np.sin(b), np.cos(b)]])
-    return (positions.astype(np.float64) @ (turn_x @ turn_z).T).astype(np.float32), triangles
+    return (positions.astype(np.float64) @ (turn_x @ turn_z).T).astype(np.float32), triangles.astype(np.uint32)
