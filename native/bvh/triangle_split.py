@@ -33,8 +33,8 @@ MAX_PIECES = 16  # per triangle, to keep one triangle from taking the whole budg
 # The cell of the module docstring, in units of A_scene / T^(2/3). Chosen on the CPU (budget 1.3; session 13;
 # nodes visited plus triangles tested per ray, four-wide trees, camera / diffuse rays): at 0.5 the rotated
 # rooms (4,032 and 100,800 triangles) take 15% / 15% and 19% / 20% fewer steps than unsplit (1.0: 9% / 10%,
-# 13% / 16%; the whole budget spent, as before: 12% / 11%, 19% / 21%), scanned meshes stay unsplit but for
-# 2.5% of the teapot's triangles (+0.3% steps; the whole budget: +1.5% / +3.8%).
+# 13% / 16%; the whole budget spent, as before: 12% / 11%, 19% / 21%), scanned meshes stay unsplit but the teapot
+# (2.5% more references, +0.3% steps; the whole budget: +1.5% / +3.8%).
 PIECE_AREA_SCALE = 0.5
 MAX_TRIANGLES = (1 << 31) // MAX_PIECES  # the wanted pieces' prefix sum is int32
 SCENE_CHUNK = 256  # triangles folded per thread into the scene's box
