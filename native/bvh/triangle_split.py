@@ -234,16 +234,17 @@ def split_references(positions: wp.array, triangles: wp.array, pieces: wp.array)
     offsets = wp.empty(n, dtype=int, device=device)
     wp.utils.array_scan(pieces, offsets, inclusive=False)
     refs = int(offsets[n - 1:n].numpy()[0] + pieces[n - 1:n].numpy()[0])
-    return (*emit(positions, triangles, pieces, offsets, refs), offsets)
+    return (*cut_triangles(positions, triangles, pieces, offsets, refs), offsets)
 
 
 def reference_boxes(positions: wp.array, triangles: wp.array, references: SplitReferences):
     """(ref_lo, ref_hi) of the triangles at ``positions`` cut as before (a refit's leaf boxes)."""
-    lo, hi, _ = emit(positions, triangles, references.pieces, references.offsets, references.count)
+    lo, hi, _ = cut_triangles(positions, triangles, references.pieces, references.offsets, references.count)
     return lo, hi
 
 
-def emit(positions: wp.array, triangles: wp.array, pieces: wp.array, offsets: wp.array, refs: int):
+def cut_triangles(positions: wp.array, triangles: wp.array, pieces: wp.array, offsets: wp.array, refs: int):
+    """(ref_lo, ref_hi, ref_triangle) [refs]: triangle t's ``pieces[t]`` slab boxes from ``offsets[t]`` on."""
     device = positions.device
     ref_lo = wp.empty(refs, dtype=wp.vec3, device=device)
     ref_hi = wp.empty(refs, dtype=wp.vec3, device=device)
