@@ -16,7 +16,7 @@ from .layout import Bvh2
 from .leaves import collapse_leaves
 from .lbvh import build_lbvh
 from .refit import compute_triangle_bounds
-from .triangle_split import SplitReferences, split_pieces, split_references
+from .triangle_split import MAX_TRIANGLES, SplitReferences, split_pieces, split_references
 
 BUILDERS: dict[str, Callable[[wp.array, wp.array], Bvh2]] = {
     "lbvh": build_lbvh,  # one primitive per leaf (Karras as published)
@@ -55,6 +55,8 @@ def build_triangle_bvh(positions: wp.array, triangles: wp.array, builder: str = 
     """A Bvh2 over a mesh's triangles: by box (every builder; ``options`` as ``build_bvh``'s), or grid SAH
     over split references (``grid_sah_split``: at most ``split_budget`` references per triangle on average;
     a mesh none of whose triangles is worth splitting gets grid SAH's own tree)."""
+    if builder == "grid_sah_split" and int(triangles.shape[0]) > MAX_TRIANGLES:
+        builder = "grid_sah"  # too many triangles for the wanted pieces' int32 prefix sum: no splits
     if builder == "grid_sah_split":
         pieces = split_pieces(positions, triangles, split_budget)
         ref_lo, ref_hi, ref_triangle, offsets = split_references(positions, triangles, pieces)

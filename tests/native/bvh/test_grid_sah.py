@@ -489,6 +489,23 @@ def test_split_builds_of_degenerate_inputs_are_valid(device, case, rng):
         assert split is not None
 
 
+def test_meshes_beyond_the_splitting_limit_build_without_splits(monkeypatch):
+    """More triangles than the wanted pieces' int32 prefix sum holds: the split builder builds grid SAH's
+    tree rather than refuse the mesh (``split_pieces`` itself refuses it, by name)."""
+    import native.bvh.builders as builders
+    import native.bvh.triangle_split as triangle_split
+
+    positions, triangles = slanted_strips(200)
+    pos, tri = arrays("cpu", positions, triangles)
+    monkeypatch.setattr(builders, "MAX_TRIANGLES", 100)
+    monkeypatch.setattr(triangle_split, "MAX_TRIANGLES", 100)
+    tree = build_triangle_bvh(pos, tri, "grid_sah_split")
+    assert tree.split_references is None
+    assert np.array_equal(tree.children.numpy(), build_triangle_bvh(pos, tri, "grid_sah").children.numpy())
+    with pytest.raises(ValueError, match="200 triangles, at most 100"):
+        split_pieces(pos, tri, 1.3)
+
+
 @pytest.mark.parametrize("device", devices())
 def test_meshes_with_nothing_to_split_get_grid_sahs_own_tree(device):
     """No references to keep and no leaf order of references: the split builder hands back grid SAH's tree."""
