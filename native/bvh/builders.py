@@ -60,13 +60,12 @@ def build_triangle_bvh(positions: wp.array, triangles: wp.array, builder: str = 
     if builder == "grid_sah_split":
         pieces = split_pieces(positions, triangles, split_budget)
         ref_lo, ref_hi, ref_triangle, offsets = split_references(positions, triangles, pieces)
-        count = int(ref_lo.shape[0])
-        if count == int(triangles.shape[0]):  # one reference a triangle, each the triangle's own box
-            return build_grid_sah(ref_lo, ref_hi, **options)
         tree = build_grid_sah(ref_lo, ref_hi, **options)
+        if ref_lo.shape[0] == triangles.shape[0]:  # one reference a triangle, each the triangle's own box
+            return tree
         leaf_references = tree.prim_order
         tree = as_triangles(tree, ref_triangle)
-        tree.split_references = SplitReferences(pieces, offsets, leaf_references, count)
+        tree.split_references = SplitReferences(pieces, offsets, leaf_references)
         return tree
     return build_bvh(*triangle_bounds(positions, triangles), builder, **options)
 

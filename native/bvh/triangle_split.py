@@ -219,7 +219,10 @@ class SplitReferences:
     pieces: wp.array  # int [T]: references of each triangle
     offsets: wp.array  # int [T]: each triangle's first reference
     leaf_references: wp.array  # int [R]: the reference each leaf slot holds (the tree's prim_order names triangles)
-    count: int  # R
+
+    @property
+    def count(self) -> int:  # R
+        return int(self.leaf_references.shape[0])
 
     @property
     def nbytes(self) -> int:
