@@ -1,5 +1,5 @@
 """Where grid SAH's one block (HLBVH2's top levels over its clusters) spends its time, phase by phase, from
-the SM's own cycle counter (``grid_sah.ONE_BLOCK_PHASE_CYCLES``): thread 0 reads the clock after each of the
+the SM's own cycle counter (``grid_one_block.ONE_BLOCK_PHASE_CYCLES``): thread 0 reads the clock after each of the
 block's barriers, so each phase's cycles are the whole block's time in it, summed over the levels.
 
     python3 -m bench.one_block_phases --scenes dragon,grid12m --option cluster_bits=11
@@ -32,7 +32,7 @@ def main() -> None:
     import warp as wp
 
     wp.config.quiet = True
-    import native.bvh.grid_sah as grid_sah
+    import native.bvh.grid_one_block as grid_one_block
     from bench.bench_bvh import SCENES, keyword_options
     from native.bvh import triangle_bounds
     from native.bvh.hlbvh2 import build_hlbvh2
@@ -45,13 +45,13 @@ def main() -> None:
         lo, hi = triangle_bounds(wp.array(positions, dtype=wp.vec3, device=device),
                                  wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device))
         build_hlbvh2(lo, hi, **options)  # compiled and warm before the clock counts
-        cycles = wp.zeros(grid_sah.ONE_BLOCK_PHASES, dtype=wp.int64, device=device)
-        grid_sah.ONE_BLOCK_PHASE_CYCLES = cycles
+        cycles = wp.zeros(grid_one_block.ONE_BLOCK_PHASES, dtype=wp.int64, device=device)
+        grid_one_block.ONE_BLOCK_PHASE_CYCLES = cycles
         try:
             for _ in range(args.builds):
                 build_hlbvh2(lo, hi, **options)
         finally:
-            grid_sah.ONE_BLOCK_PHASE_CYCLES = None
+            grid_one_block.ONE_BLOCK_PHASE_CYCLES = None
         per_build = cycles.numpy().astype(np.float64) / args.builds
         # Host-bound or GPU-bound: the time to queue a build (return without waiting) against its wall time.
         queued, walls = [], []
@@ -67,10 +67,10 @@ def main() -> None:
                      "per_build": 1e3 * statistics.median(queued), "us": float("nan")})
         rows.append({"scene": scene, "options": args.option, "phase": "host: the build's wall time (ms, median)",
                      "per_build": 1e3 * statistics.median(walls), "us": float("nan")})
-        for phase, name in enumerate(grid_sah.ONE_BLOCK_PHASE_NAMES):
+        for phase, name in enumerate(grid_one_block.ONE_BLOCK_PHASE_NAMES):
             value = per_build[phase]
             rows.append({"scene": scene, "options": args.option, "phase": name, "per_build": value,
-                         "us": value / args.clock_mhz if phase != grid_sah.PHASE_LEVELS else float("nan")})
+                         "us": value / args.clock_mhz if phase != grid_one_block.PHASE_LEVELS else float("nan")})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "one_block_phases.json").write_text(json.dumps(rows, indent=1))

@@ -14,6 +14,22 @@ import json
 from pathlib import Path
 
 
+def knob_module(knob: str):
+    """The grid-SAH module that reads ``knob`` (since session 14 split across ``grid_levels``,
+    ``grid_small_nodes`` and ``grid_one_block``; older versions, run from ``.variants``, kept every knob in
+    ``grid_sah``). Raises for a knob none of them has: setting it would change nothing."""
+    import importlib
+
+    for name in ("grid_levels", "grid_small_nodes", "grid_one_block", "grid_sah"):
+        try:
+            module = importlib.import_module(f"native.bvh.{name}")
+        except ImportError:
+            continue
+        if hasattr(module, knob):
+            return module
+    raise AttributeError(f"no grid-SAH module has the knob {knob}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cuda")
@@ -22,46 +38,46 @@ def main() -> None:
     parser.add_argument("--builders", default="hlbvh2,grid_sah")
     parser.add_argument("--small-threads", default="",
                         help="grid_sah only: also time the one-thread builder's launch with these threads per SM "
-                             "(grid_sah.SMALL_BUILDER_THREADS_PER_SM), e.g. 64,128,256,512,2048")
+                             "(SMALL_BUILDER_THREADS_PER_SM), e.g. 64,128,256,512,2048")
     parser.add_argument("--one-block-sizes", default="",
                         help="also time grid SAH over this many random boxes as one block and by the level loop, "
                              "e.g. 2048,8192,32768 (where grid_sah.ONE_BLOCK_AUTO_REFS should lie)")
     parser.add_argument("--one-block-threads", default="",
                         help="hlbvh2 only: also time it with its one-block top levels launched as a block of "
-                             "this many threads (grid_sah.ONE_BLOCK_THREADS), e.g. 256,512,1024")
+                             "this many threads (ONE_BLOCK_THREADS), e.g. 256,512,1024")
     parser.add_argument("--cluster-bits", default="",
                         help="hlbvh2 only: also time it with clusters of this many Morton bits (the paper's 15), "
                              "top levels in one block and by the level loop, e.g. 9,11,13,15")
     parser.add_argument("--sorted-node-refs", default="",
                         help="also time each builder with small nodes of at most this many references swept "
-                             "sorted instead of binned (grid_sah.SORTED_NODE_REFS, 0: bins), e.g. 0,4,8")
+                             "sorted instead of binned (SORTED_NODE_REFS, 0: bins), e.g. 0,4,8")
     parser.add_argument("--parallel-axes", default="",
                         help="hlbvh2 only: also time it with the one block sweeping each node's axes in three "
-                             "threads or in one (grid_sah.PARALLEL_AXIS_SWEEPS), e.g. 0,1,0,1")
+                             "threads or in one (PARALLEL_AXIS_SWEEPS), e.g. 0,1,0,1")
     parser.add_argument("--bin-run-refs", default="",
                         help="grid_sah only: also time it with the level loop binning this many consecutive "
-                             "references a thread, runs in one bin added at once (grid_sah.BIN_RUN_REFS, 1: one "
+                             "references a thread, runs in one bin added at once (BIN_RUN_REFS, 1: one "
                              "reference a thread), e.g. 1,8,1,8")
     parser.add_argument("--partition-run-refs", default="",
                         help="grid_sah only: also time it with the level loop moving this many consecutive "
                              "references a thread into their children, one reservation a run "
-                             "(grid_sah.PARTITION_RUN_REFS, 1: one reference a thread), e.g. 1,8,1,8")
+                             "(PARTITION_RUN_REFS, 1: one reference a thread), e.g. 1,8,1,8")
     parser.add_argument("--bin-copies", default="",
                         help="grid_sah only: also time it with the level loop's references binned into up to this "
-                             "many copies of each level's bins, merged before the splits (grid_sah.BIN_COPIES, "
+                             "many copies of each level's bins, merged before the splits (BIN_COPIES, "
                              "1: none), e.g. 1,16,64,256,1")
     parser.add_argument("--one-block-pairs", default="",
                         help="hlbvh2 only: also time it with the one block binning two references a thread at a "
-                             "time or one (grid_sah.ONE_BLOCK_BIN_PAIRS), e.g. 0,1,0,1")
+                             "time or one (ONE_BLOCK_BIN_PAIRS), e.g. 0,1,0,1")
     parser.add_argument("--one-block-direct-bins", default="",
                         help="hlbvh2 only: also time it with the one block's bin adds each thread's own or "
-                             "warp-aggregated (grid_sah.ONE_BLOCK_DIRECT_BINS), e.g. 0,1,0,1")
+                             "warp-aggregated (ONE_BLOCK_DIRECT_BINS), e.g. 0,1,0,1")
     parser.add_argument("--direct-bins", default="",
                         help="grid_sah only: also time it with the level loop's bin adds each thread's own "
-                             "(grid_sah.LEVEL_DIRECT_BINS), without and with BIN_COPIES 64, e.g. 0,1,0,1")
+                             "(LEVEL_DIRECT_BINS), without and with BIN_COPIES 64, e.g. 0,1,0,1")
     parser.add_argument("--fitted-small-scratch", default="",
                         help="also time each builder with its small nodes built with scratch fitted to sorted "
-                             "sweeps or the general one (grid_sah.FITTED_SMALL_SCRATCH), e.g. 0,1,0,1")
+                             "sweeps or the general one (FITTED_SMALL_SCRATCH), e.g. 0,1,0,1")
     parser.add_argument("--out", default="out/bench")
     args = parser.parse_args()
     import numpy as np
@@ -86,16 +102,16 @@ def main() -> None:
               f"{row['sah']:.1f}", flush=True)
 
     def time_and_cost(build, knobs: dict | None = None) -> tuple[float, float]:
-        """Build ms and SAH of ``build()``, with each ``grid_sah.<knob>`` of ``knobs`` set meanwhile."""
+        """Build ms and SAH of ``build()``, with each knob of ``knobs`` set meanwhile in its module."""
         knobs = knobs or {}
-        defaults = {knob: getattr(grid_sah, knob) for knob in knobs}
+        defaults = {knob: getattr(knob_module(knob), knob) for knob in knobs}
         for knob, value in knobs.items():
-            setattr(grid_sah, knob, value)
+            setattr(knob_module(knob), knob, value)
         try:
             return 1e3 * timed(build, device), sah_cost(build().to_host())
         finally:
             for knob, value in defaults.items():
-                setattr(grid_sah, knob, value)
+                setattr(knob_module(knob), knob, value)
 
     flag = lambda v: bool(int(v))
     grid_refs, cluster_refs = grid_sah.GRID_SMALL_TASK_REFS, grid_sah.CLUSTER_SMALL_TASK_REFS
@@ -166,13 +182,10 @@ def main() -> None:
                         "small_task_refs": grid_sah.CLUSTER_SMALL_TASK_REFS, "build_ms": ms, "sah": sah})
         if "grid_sah" in args.builders.split(","):
 
-            default = grid_sah.SMALL_BUILDER_THREADS_PER_SM
             for per_sm in (int(s) for s in args.small_threads.split(",") if s):
-                grid_sah.SMALL_BUILDER_THREADS_PER_SM = per_sm
-                ms = 1e3 * timed(lambda: build_grid_sah(lo, hi), device)
+                ms, _ = time_and_cost(lambda: build_grid_sah(lo, hi), {"SMALL_BUILDER_THREADS_PER_SM": per_sm})
                 record({"scene": scene, "builder": f"grid_sah, {per_sm} small-builder threads/SM",
                         "small_task_refs": grid_sah.GRID_SMALL_TASK_REFS, "build_ms": ms, "sah": float("nan")})
-            grid_sah.SMALL_BUILDER_THREADS_PER_SM = default
     from native.bvh.grid_sah import grid_sah_hierarchy
 
     rng = np.random.default_rng(5)

@@ -25,8 +25,10 @@ from __future__ import annotations
 import warp as wp
 
 from . import grid_sah
-from .grid_sah import (CELL_BITS, GRID_CELLS, NO_TASK, SmallTasks, TaskLevel, GridSahHierarchy, centroid_cell,
-                       grid_sah_hierarchy, level_loop_hierarchy, pack_cell, queue_node, unpack_cell)
+from .grid_cells import CELL_BITS, GRID_CELLS, NO_TASK, centroid_cell, pack_cell, unpack_cell
+from .grid_levels import level_loop_hierarchy
+from .grid_node_steps import SMALL_TASK_REFS, GridSahHierarchy, SmallTasks, TaskLevel, queue_node
+from .grid_sah import grid_sah_hierarchy
 from .hlbvh2 import accumulate_cluster_boxes, cluster_sizes, mark_cluster_heads, record_clusters, CLUSTER_BOX_CHUNK
 from .layout import MAX_LEAF_PRIMS, Bvh2, check_build_inputs, encode_leaf, leaf_count, leaf_first
 from .lbvh import build_lbvh, centroid_bounds
@@ -99,7 +101,7 @@ def coarse_cell_keys(prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=w
                      centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
                      bits: wp.array(dtype=int), keys: wp.array(dtype=int), values: wp.array(dtype=int),
                      cells: wp.array(dtype=int)):
-    """Each reference's fine cell (``grid_sah.centroid_cell``, packed) and sort key: its coarse cell's
+    """Each reference's fine cell (``grid_cells.centroid_cell``, packed) and sort key: its coarse cell's
     interleaved bits above its fine cell's inside the coarse one (CELL_BITS - bits an axis), 30 bits in all."""
     i = wp.tid()
     fine = centroid_cell(0.5 * (prim_lo[i] + prim_hi[i]), centroid_lo[0], centroid_hi[0])
@@ -142,7 +144,7 @@ def seed_subtree(first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, max_leaf_siz
                  small: SmallTasks):
     """The subtree over references [first, last] (sorted places) of cells [cl, ch]: a leaf when small enough,
     else a new node built by the level loop (a level-0 task) or by one thread (a small node), as
-    ``grid_sah.choose_split`` hands over children. Returns (its child code, its task or NO_TASK)."""
+    ``grid_node_steps.choose_split`` hands over children. Returns (its child code, its task or NO_TASK)."""
     size = last - first + 1
     if size <= max_leaf_size:
         return encode_leaf(first, size), int(NO_TASK)
@@ -259,8 +261,8 @@ def clustered_grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_
     if not 1 <= top_leaf_clusters <= MAX_LEAF_PRIMS:
         raise ValueError(f"clustered grid SAH: top_leaf_clusters={top_leaf_clusters}; 1 to {MAX_LEAF_PRIMS} "
                          "(a leaf code's count)")
-    if not 1 <= small_task_refs <= grid_sah.SMALL_TASK_REFS:
-        raise ValueError(f"grid SAH: small_task_refs {small_task_refs} must be in 1..{grid_sah.SMALL_TASK_REFS}")
+    if not 1 <= small_task_refs <= SMALL_TASK_REFS:
+        raise ValueError(f"grid SAH: small_task_refs {small_task_refs} must be in 1..{SMALL_TASK_REFS}")
     cluster_capacity = min(n, 1 << cluster_bits)
 
     def seed(level: TaskLevel, loop: LevelLoop, small: SmallTasks, node_counter: wp.array, children: wp.array,

@@ -15,7 +15,7 @@ Steps (each a named launch, see ``build_hlbvh2``):
    that span clusters unlinked (``lbvh.emit_hierarchy``), and the cluster boxes come from atomics.
 4. Top levels over clusters, by binned SAH as in the paper, each cluster weighted by its primitive count:
    the grid-binned SAH builder over the cluster boxes as one launch of one 1024-thread block
-   (``grid_sah.build_in_one_block``) down to nodes of a few clusters, which a second launch finishes one
+   (``grid_one_block.build_in_one_block``) down to nodes of a few clusters, which a second launch finishes one
    thread each; both read the cluster count on the device: nothing in a build with one-primitive leaves
    waits for a read-back.
 5. Graft: the top tree's leaves point at the cluster roots. One-primitive leaves: the top tree, boxed on its

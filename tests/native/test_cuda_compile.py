@@ -12,7 +12,9 @@ import pytest
 import warp as wp
 
 CUDA_ARCH = 90
-KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.triangle_split",
+KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.grid_cells",
+                  "native.bvh.grid_levels", "native.bvh.grid_small_nodes", "native.bvh.grid_one_block",
+                  "native.bvh.triangle_split",
                   "native.bvh.refit", "native.bvh.compact", "native.bvh.leaves", "native.bvh.wide",
                   "native.bvh.wide_sah", "native.bvh.climb", "native.bvh.radix_queue",
                   "native.bvh.level_loop", "native.bvh.grid_clusters", "native.render.geometry"]
@@ -37,7 +39,7 @@ def test_kernel_module_compiles_for_cuda(name, tmp_path):
     importlib.import_module(name)
     ptx = compile_for_cuda(wp.get_module(name), tmp_path)
     assert ".entry" in ptx
-    if name == "native.bvh.grid_sah":  # the warp-aggregated bins: match and reduce, integer atomics
+    if name == "native.bvh.grid_levels":  # the warp-aggregated bins: match and reduce, integer atomics
         assert "match.any" in ptx and "redux.sync" in ptx
 
 
@@ -62,8 +64,8 @@ def test_refit_reads_sibling_boxes_through_l2_in_vector_loads(tmp_path):
 
 def test_one_block_build_synchronises_its_block(tmp_path):
     """The one-block grid-SAH build's barriers reach the PTX (``__syncthreads`` is ``bar.sync``)."""
-    importlib.import_module("native.bvh.grid_sah")
-    ptx = compile_for_cuda(wp.get_module("native.bvh.grid_sah"), tmp_path)
+    importlib.import_module("native.bvh.grid_one_block")
+    ptx = compile_for_cuda(wp.get_module("native.bvh.grid_one_block"), tmp_path)
     entry = ptx[ptx.index(".entry build_in_one_block"):]
     entry = entry[:entry.find(".entry", 1)] if ".entry" in entry[1:] else entry
     assert "bar.sync" in entry
@@ -85,8 +87,8 @@ def test_binning_adds_counts_without_waiting_for_them(tmp_path):
     (``intrinsics.aggregated_bin_add``: ``redux.sync.add``, which ptxas turns into fire-and-forget REDs),
     not with ``aggregated_increment``, whose returned count is broadcast with ``shfl.sync`` and makes each
     add a round trip (session 8: three per reference and level, ATOMG in the SASS)."""
-    importlib.import_module("native.bvh.grid_sah")
-    ptx = compile_for_cuda(wp.get_module("native.bvh.grid_sah"), tmp_path)
+    importlib.import_module("native.bvh.grid_levels")
+    ptx = compile_for_cuda(wp.get_module("native.bvh.grid_levels"), tmp_path)
     entry = ptx[ptx.index(".entry bin_references"):]
     entry = entry[:entry.find(".entry", 1)] if ".entry" in entry[1:] else entry
     assert "redux.sync.add" in entry

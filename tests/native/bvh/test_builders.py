@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+from native.bvh import grid_levels, grid_one_block, grid_sah
 from native.bvh import build_bvh, build_triangle_bvh, refit_bottom_up, sah_cost, triangle_bounds
 from native.scene.procedural import displaced_grid
 from tests.conftest import devices
@@ -325,8 +326,6 @@ def builder_with_top_levels(builder: str, monkeypatch) -> str:
     (``DEFAULT_TOP_LEVELS``, ``CAPTURED_TOP_LEVELS``; plain "hlbvh2" takes each its default). "grid_sah level
     loop": grid SAH by its level loop even over a few references (``ONE_BLOCK_AUTO_REFS``)."""
     if builder == "grid_sah level loop":
-        import native.bvh.grid_sah as grid_sah
-
         monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 64)
         return "grid_sah"
     top = {"hlbvh2 level loop": "level_loop", "hlbvh2 one block": "one_block"}.get(builder)
@@ -420,11 +419,10 @@ def test_grid_sah_out_of_levels_is_reported_directly_and_after_a_replay(device, 
     """Grid SAH's one read-back, whether its level loop ran out of levels, raises in a direct build; while
     a build is recorded (``deferring_checks``) it is kept instead, and checking after the replay raises
     (CUDA: the CPU cannot record)."""
-    import native.bvh.grid_sah as grid_sah
     from native.bvh.level_loop import deferring_checks
 
     monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 64)
-    monkeypatch.setattr(grid_sah, "MAX_LEVELS", 3)  # (and the check runs over more than 3 references)
+    monkeypatch.setattr(grid_levels, "MAX_LEVELS", 3)  # (and the check runs over more than 3 references)
     positions, triangles = displaced_grid(25)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     pos = wp.array(positions, dtype=wp.vec3, device=device)
@@ -492,13 +490,12 @@ def test_kept_build_temporaries_never_reach_a_finished_tree(builder, max_leaf_si
 def test_level_loop_direct_bins_build_the_same_tree_on_the_gpu(monkeypatch):
     """Grid SAH's level loop with each thread's bin adds its own (``LEVEL_DIRECT_BINS``, CUDA-only atomics),
     with and without copies of the bins, against the default: valid trees of the same SAH."""
-    import native.bvh.grid_sah as grid_sah
 
     positions, triangles = displaced_grid(390)
     costs = []
     for direct, copies in ((False, 1), (True, 1), (True, 64), (False, 64)):
-        monkeypatch.setattr(grid_sah, "LEVEL_DIRECT_BINS", direct)
-        monkeypatch.setattr(grid_sah, "BIN_COPIES", copies)
+        monkeypatch.setattr(grid_levels, "LEVEL_DIRECT_BINS", direct)
+        monkeypatch.setattr(grid_levels, "BIN_COPIES", copies)
         *_, tree = build_on("cuda:0", positions, triangles, "grid_sah")
         check_tree(tree.to_host(), *reference_bounds(positions, triangles))
         costs.append(sah_cost(tree.to_host()))
@@ -511,13 +508,12 @@ def test_one_block_direct_bins_build_the_same_tree_on_the_gpu(pairs, monkeypatch
     """HLBVH2's one block with each thread's bin adds its own (``ONE_BLOCK_DIRECT_BINS``: CUDA-only integer
     atomics, which the CPU never runs) against the warp-aggregated ones: a valid tree in float64 of the same
     SAH (to HLBVH2's GPU-to-GPU tolerance, see ``test_gpu_builds_at_scale_match_the_cpu``)."""
-    import native.bvh.grid_sah as grid_sah
 
     positions, triangles = displaced_grid(390)
-    monkeypatch.setattr(grid_sah, "ONE_BLOCK_BIN_PAIRS", pairs)
+    monkeypatch.setattr(grid_one_block, "ONE_BLOCK_BIN_PAIRS", pairs)
     costs = []
     for direct in (False, True):
-        monkeypatch.setattr(grid_sah, "ONE_BLOCK_DIRECT_BINS", direct)
+        monkeypatch.setattr(grid_one_block, "ONE_BLOCK_DIRECT_BINS", direct)
         *_, tree = build_on("cuda:0", positions, triangles, "hlbvh2")
         check_tree(tree.to_host(), *reference_bounds(positions, triangles))
         costs.append(sah_cost(tree.to_host()))

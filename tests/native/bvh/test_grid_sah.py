@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+from native.bvh import grid_levels, grid_node_steps, grid_one_block, grid_sah, grid_small_nodes
 from native.bvh import build_bvh, build_triangle_bvh, sah_cost, triangle_bounds
 from native.bvh.grid_sah import build_grid_sah, grid_sah_hierarchy
 from native.bvh.triangle_split import MAX_PIECES, PIECE_AREA_SCALE, split_pieces, split_references, split_triangles
@@ -80,7 +81,6 @@ def test_grid_sah_is_close_to_a_full_binned_sah_sweep(device):
 def test_one_thread_subtrees_split_as_the_levels_do(weighted, monkeypatch):
     """The small nodes' one-thread builder (thread-local bins) against the level loop doing every level: on the
     CPU backend the levels' partition is stable too, so both must give the same leaf order and SAH cost."""
-    import native.bvh.grid_sah as grid_sah
 
     monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 0)  # the level loop, not the one-block build
     positions, triangles = displaced_grid(30)
@@ -105,13 +105,12 @@ def test_sorted_small_node_sweep_splits_as_the_bins_do(weighted, max_leaf_size, 
     """Small nodes of a few references swept over their references sorted by bin (``sweep_sorted_node``)
     against their bins: the same plane every time (the highest of equal-cost ones), so the same tree node
     for node."""
-    import native.bvh.grid_sah as grid_sah
 
     lo, hi = equivalence_scene(scene)
     weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
     trees = []
-    for sorted_refs in (0, grid_sah.SORTED_NODE_REFS_MAX):
-        monkeypatch.setattr(grid_sah, "SORTED_NODE_REFS", sorted_refs)
+    for sorted_refs in (0, grid_small_nodes.SORTED_NODE_REFS_MAX):
+        monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", sorted_refs)
         trees.append(grid_sah_hierarchy(lo, hi, max_leaf_size, weights, small_task_refs, one_block=False))
     bins, swept = trees
     assert_same_hierarchy(swept, bins)
@@ -123,14 +122,13 @@ def test_level_loop_runs_of_references_bin_and_move_as_one_by_one(weighted, scen
     """The level loop binning and partitioning runs of consecutive references a thread (``bin_references``,
     ``partition_references``) against one reference a thread (``bin_each_reference``,
     ``partition_each_reference``): the same sums, unions and stable places, so the same tree node for node."""
-    import native.bvh.grid_sah as grid_sah
 
     lo, hi = equivalence_scene(scene)
     weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
     trees = []
     for bin_refs, partition_refs in ((1, 1), (8, 8), (3, 1), (1, 5)):
-        monkeypatch.setattr(grid_sah, "BIN_RUN_REFS", bin_refs)
-        monkeypatch.setattr(grid_sah, "PARTITION_RUN_REFS", partition_refs)
+        monkeypatch.setattr(grid_levels, "BIN_RUN_REFS", bin_refs)
+        monkeypatch.setattr(grid_levels, "PARTITION_RUN_REFS", partition_refs)
         trees.append(grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=False))
     for tree in trees[1:]:
         assert_same_hierarchy(tree, trees[0])
@@ -143,17 +141,16 @@ def test_level_loop_bins_spread_over_copies_build_the_same_tree(weighted, scene,
     chosen, against one set: integer sums and box minima and maxima, so the same tree node for node. A copy
     budget small enough that deeper levels get fewer copies, then one, is tried too; with 2 lanes a copy the
     CPU's one-after-another threads spread over every copy."""
-    import native.bvh.grid_sah as grid_sah
 
     lo, hi = equivalence_scene(scene)
     weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
-    monkeypatch.setattr(grid_sah, "BIN_COPY_LANES", 2)
+    monkeypatch.setattr(grid_levels, "BIN_COPY_LANES", 2)
     reference = grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=False)
-    for copies, slots in ((4, 1 << 18), (64, 1 << 18), (64, 3 * grid_sah.MAX_BINS * 8)):
+    for copies, slots in ((4, 1 << 18), (64, 1 << 18), (64, 3 * grid_node_steps.MAX_BINS * 8)):
         for direct in (False, True):  # (the level loop's adds direct: the same on the CPU, the plumbing tested)
-            monkeypatch.setattr(grid_sah, "BIN_COPIES", copies)
-            monkeypatch.setattr(grid_sah, "BIN_COPY_SLOTS", slots)
-            monkeypatch.setattr(grid_sah, "LEVEL_DIRECT_BINS", direct)
+            monkeypatch.setattr(grid_levels, "BIN_COPIES", copies)
+            monkeypatch.setattr(grid_levels, "BIN_COPY_SLOTS", slots)
+            monkeypatch.setattr(grid_levels, "LEVEL_DIRECT_BINS", direct)
             assert_same_hierarchy(grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=False), reference)
 
 
@@ -164,15 +161,14 @@ def test_one_block_binning_in_pairs_or_directly_builds_the_same_tree(weighted, s
     against one at a time, each with the warp's adds aggregated or direct (``ONE_BLOCK_DIRECT_BINS``; the
     CPU runs the same adds either way, the GPU test ``test_one_block_direct_bins_build_the_same_tree_on_the_gpu``
     the CUDA ones): the same bins, so the same tree node for node (an odd count leaves a pair half empty)."""
-    import native.bvh.grid_sah as grid_sah
 
     lo, hi = equivalence_scene(scene)
     weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
     trees = {}
     for pairs in (False, True):
         for direct in (False, True):
-            monkeypatch.setattr(grid_sah, "ONE_BLOCK_BIN_PAIRS", pairs)
-            monkeypatch.setattr(grid_sah, "ONE_BLOCK_DIRECT_BINS", direct)
+            monkeypatch.setattr(grid_one_block, "ONE_BLOCK_BIN_PAIRS", pairs)
+            monkeypatch.setattr(grid_one_block, "ONE_BLOCK_DIRECT_BINS", direct)
             trees[pairs, direct] = (grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=True),
                                     grid_sah_hierarchy(lo[:-1], hi[:-1], 1, weights[:-1] if weighted else None, 8,
                                                        one_block=True))
@@ -216,47 +212,43 @@ def test_small_nodes_with_fitted_scratch_build_the_same_tree(weighted, max_leaf_
                                                              one_block, monkeypatch):
     """The one-thread builder with scratch for SORTED_NODE_REFS_MAX references (``build_sorted_small_subtrees``,
     taken where every small node is swept sorted) against the general one: the same tree node for node."""
-    import native.bvh.grid_sah as grid_sah
 
     lo, hi = equivalence_scene(scene)
     weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
     trees = []
     for fitted in (False, True):
-        monkeypatch.setattr(grid_sah, "FITTED_SMALL_SCRATCH", fitted)
-        assert (grid_sah.small_builder(small_task_refs) is grid_sah.build_sorted_small_subtrees) == fitted
+        monkeypatch.setattr(grid_small_nodes, "FITTED_SMALL_SCRATCH", fitted)
+        assert (grid_small_nodes.small_builder(small_task_refs) is grid_small_nodes.build_sorted_small_subtrees) == fitted
         trees.append(grid_sah_hierarchy(lo, hi, max_leaf_size, weights, small_task_refs, one_block=one_block))
     assert_same_hierarchy(trees[1], trees[0])
 
 
 def test_the_fitted_small_builder_only_where_every_small_node_is_swept_sorted(monkeypatch):
-    import native.bvh.grid_sah as grid_sah
-
-    monkeypatch.setattr(grid_sah, "FITTED_SMALL_SCRATCH", True)
-    monkeypatch.setattr(grid_sah, "SORTED_NODE_REFS", 8)
-    assert grid_sah.small_builder(8) is grid_sah.build_sorted_small_subtrees
-    assert grid_sah.small_builder(9) is grid_sah.build_small_subtrees
-    monkeypatch.setattr(grid_sah, "SORTED_NODE_REFS", 4)
-    assert grid_sah.small_builder(8) is grid_sah.build_small_subtrees
-    monkeypatch.setattr(grid_sah, "SORTED_NODE_REFS", 0)
-    assert grid_sah.small_builder(1) is grid_sah.build_small_subtrees
+    monkeypatch.setattr(grid_small_nodes, "FITTED_SMALL_SCRATCH", True)
+    monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", 8)
+    assert grid_small_nodes.small_builder(8) is grid_small_nodes.build_sorted_small_subtrees
+    assert grid_small_nodes.small_builder(9) is grid_small_nodes.build_small_subtrees
+    monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", 4)
+    assert grid_small_nodes.small_builder(8) is grid_small_nodes.build_small_subtrees
+    monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", 0)
+    assert grid_small_nodes.small_builder(1) is grid_small_nodes.build_small_subtrees
 
 
 def test_bin_copies_fit_the_budget_and_the_bins():
     """How many copies a level gets: at most BIN_COPIES, within BIN_COPY_SLOTS and the bin arrays, never 0."""
-    import native.bvh.grid_sah as grid_sah
 
-    per_task = 3 * grid_sah.MAX_BINS
+    per_task = 3 * grid_node_steps.MAX_BINS
 
     @wp.kernel
     def copies_of(tasks: wp.array(dtype=int), slots: int, most: int, out: wp.array(dtype=int)):
         i = wp.tid()
-        out[i] = grid_sah.bin_copies(tasks[i], slots, most)
+        out[i] = grid_levels.bin_copies(tasks[i], slots, most)
 
     levels = np.array([0, 1, 2, 5, 100, 1000, 6000], np.int32)
     out = wp.empty(len(levels), dtype=int, device="cpu")
     wp.launch(copies_of, dim=len(levels), inputs=[wp.array(levels, device="cpu"), 200 * per_task, 64, out],
               device="cpu")
-    expected = [1] + [max(1, min(64, grid_sah.BIN_COPY_SLOTS // (t * per_task), 200 // t)) for t in levels[1:]]
+    expected = [1] + [max(1, min(64, grid_levels.BIN_COPY_SLOTS // (t * per_task), 200 // t)) for t in levels[1:]]
     assert out.numpy().tolist() == expected
     assert expected[1:4] == [64, 64, 40] and expected[-1] == 1
 
@@ -264,19 +256,18 @@ def test_bin_copies_fit_the_budget_and_the_bins():
 def test_one_block_phase_clock_changes_nothing_and_counts_the_levels(monkeypatch):
     """The profiling hook (``ONE_BLOCK_PHASE_CYCLES``) leaves the tree as it is and adds each build's level
     count (the clock itself reads 0 on the CPU backend); unset, builds pass an empty array."""
-    import native.bvh.grid_sah as grid_sah
 
     positions, triangles = displaced_grid(30)
     pos, tri = arrays("cpu", positions, triangles)
     lo, hi = triangle_bounds(pos, tri)
     plain = grid_sah_hierarchy(lo, hi, small_task_refs=8, one_block=True)
-    cycles = wp.zeros(grid_sah.ONE_BLOCK_PHASES, dtype=wp.int64, device="cpu")
-    monkeypatch.setattr(grid_sah, "ONE_BLOCK_PHASE_CYCLES", cycles)
+    cycles = wp.zeros(grid_one_block.ONE_BLOCK_PHASES, dtype=wp.int64, device="cpu")
+    monkeypatch.setattr(grid_one_block, "ONE_BLOCK_PHASE_CYCLES", cycles)
     timed = [grid_sah_hierarchy(lo, hi, small_task_refs=8, one_block=True) for _ in range(2)]
     for tree in timed:
         for name in ("children", "prim_order", "node_parent"):
             assert np.array_equal(getattr(tree, name).numpy(), getattr(plain, name).numpy()), name
-    levels = int(cycles.numpy()[grid_sah.PHASE_LEVELS])
+    levels = int(cycles.numpy()[grid_one_block.PHASE_LEVELS])
     n = lo.shape[0]
     assert levels % 2 == 0 and np.log2(n / 9) <= levels / 2 < n  # two builds' worth, at least a balanced depth
 
@@ -287,22 +278,19 @@ def test_one_block_axes_swept_in_parallel_split_as_one_thread_does(weighted, sce
     """The one block's levels with each node's three axes swept by three threads and combined
     (``PARALLEL_AXIS_SWEEPS``) against one thread sweeping them in turn: the same tree node for node (ties
     between axes go to the first, as in ``sweep_bins``)."""
-    import native.bvh.grid_sah as grid_sah
 
     lo, hi = equivalence_scene(scene, clump_cells=4, seed=6)
     weights = cluster_like_weights(lo.shape[0], 3) if weighted else None
     trees = []
     for parallel in (False, True):
-        monkeypatch.setattr(grid_sah, "PARALLEL_AXIS_SWEEPS", parallel)
+        monkeypatch.setattr(grid_one_block, "PARALLEL_AXIS_SWEEPS", parallel)
         trees.append(grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=True))
     assert trees[1].temporary_bytes > trees[0].temporary_bytes  # the per-axis bests were there
     assert_same_hierarchy(trees[1], trees[0])
 
 
 def test_sorted_small_node_limit_is_checked(monkeypatch):
-    import native.bvh.grid_sah as grid_sah
-
-    monkeypatch.setattr(grid_sah, "SORTED_NODE_REFS", grid_sah.SORTED_NODE_REFS_MAX + 1)
+    monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", grid_small_nodes.SORTED_NODE_REFS_MAX + 1)
     lo = wp.array(np.random.default_rng(0).random((100, 3)).astype(np.float32), dtype=wp.vec3, device="cpu")
     with pytest.raises(ValueError, match="SORTED_NODE_REFS"):
         build_grid_sah(lo, lo)
@@ -537,10 +525,9 @@ def test_split_tree_refits_conservatively(device):
 @pytest.mark.parametrize("device", devices())
 def test_a_build_deeper_than_its_level_budget_raises(device, monkeypatch):
     """The device-driven level loop stops at its level budget and says so (no silently partial tree)."""
-    import native.bvh.grid_sah as grid_sah
 
     lo = wp.array(np.arange(300, dtype=np.float32).repeat(3).reshape(-1, 3), dtype=wp.vec3, device=device)
-    monkeypatch.setattr(grid_sah, "MAX_LEVELS", 3)  # and 300 references: checked
+    monkeypatch.setattr(grid_levels, "MAX_LEVELS", 3)  # and 300 references: checked
     monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 0)  # the level loop, not the one-block build
     with pytest.raises(RuntimeError, match="more than 3 levels"):
         build_grid_sah(lo, lo)
@@ -553,7 +540,7 @@ def test_a_build_deeper_than_its_level_budget_raises(device, monkeypatch):
 def test_builds_at_the_one_block_limit_are_valid(device, extra, rng):
     """The largest one-block build (ONE_BLOCK_REFS references: every thread of the block walks many) and the
     smallest level-loop build beyond it both give valid trees, better by the SAH than LBVH's."""
-    from native.bvh.grid_sah import ONE_BLOCK_REFS
+    from native.bvh.grid_one_block import ONE_BLOCK_REFS
 
     n = ONE_BLOCK_REFS + extra
     centers = rng.random((n, 3)).astype(np.float32)
