@@ -59,7 +59,8 @@ def test_lbvh_builds_a_valid_tree(device, builder, case, rng):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4",
+                                     "grid_sah_clustered"])
 def test_refit_matches_a_fresh_bound_computation(device, builder, rng):
     """After vertices move, refit boxes must contain the moved triangles and be tight at the root."""
     positions, triangles = displaced_grid(30)
@@ -108,7 +109,8 @@ def test_tree_depth_counts_internal_nodes_on_the_longest_path():
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4"])
+@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4",
+                                     "grid_sah_clustered"])
 @pytest.mark.parametrize("sum_threads", [None, 7])
 def test_device_sah_cost_matches_the_float64_host_cost(device, builder, sum_threads, monkeypatch):
     """The device sum (each thread its grid-stride share of the nodes) against float64 on the host; with 7
