@@ -399,9 +399,9 @@ def level_loop_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: in
             wp.launch(choose_splits, dim=threads, device=device,
                       inputs=[level_counts, loop.state, threads, cur.node, cur.first, cur.last, cur.cell_lo,
                               cur.cell_hi, bins.count, bins.weight, bins.lo, bins.hi, max_leaf_size, children,
-                              node_parent, node_counter, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task, cur.cursor, nxt.node, nxt.first,
-                              nxt.last, nxt.cell_lo, nxt.cell_hi, small, small_task_refs, bins.axis_cost,
-                              bins.axis_bin, bins.axis_left])
+                              node_parent, node_counter, cur.split_axis, cur.split_bin, cur.split_left,
+                              cur.child_task, cur.cursor, nxt.node, nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi,
+                              small, small_task_refs, bins.axis_cost, bins.axis_bin, bins.axis_left])
             partition_inputs = [level_counts, loop.state, cur.task, cur.order, cur.cell, cur.first, cur.cell_lo,
                                 cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task,
                                 cur.cursor, nxt.task, nxt.order, nxt.cell]

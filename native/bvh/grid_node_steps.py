@@ -286,18 +286,18 @@ def queue_node(node: int, first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, sma
 
 
 @wp.func
-def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
-                  task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                  bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
-                  bin_hi: wp.array(dtype=wp.vec3), max_leaf_size: int, children: wp.array2d(dtype=int),
-                  node_parent: wp.array(dtype=int),
-                  node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int),
-                  split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int),
-                  cursor: wp.array(dtype=int), level_counts: wp.array(dtype=int), next_level: int,
-                  next_node: wp.array(dtype=int), next_first: wp.array(dtype=int),
-                  next_last: wp.array(dtype=int), next_cell_lo: wp.array(dtype=wp.vec3i),
-                  next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks, small_task_refs: int,
-                  axis_cost: wp.array(dtype=float), axis_bin: wp.array(dtype=int), axis_left: wp.array(dtype=int)):
+def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int),
+                 task_last: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
+                 task_cell_hi: wp.array(dtype=wp.vec3i), bin_count: wp.array(dtype=int),
+                 bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
+                 max_leaf_size: int, children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+                 node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
+                 split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
+                 level_counts: wp.array(dtype=int), next_level: int, next_node: wp.array(dtype=int),
+                 next_first: wp.array(dtype=int), next_last: wp.array(dtype=int),
+                 next_cell_lo: wp.array(dtype=wp.vec3i), next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks,
+                 small_task_refs: int, axis_cost: wp.array(dtype=float), axis_bin: wp.array(dtype=int),
+                 axis_left: wp.array(dtype=int)):
     """SAH sweep over one node's bins; writes its split, its children and the next level's tasks (children
     of at most ``small_task_refs`` references go to ``small`` instead, built later by one thread each).
     With ``axis_cost`` (not empty) the three axes were swept already, one thread each (``sweep_task_axis``):

@@ -84,7 +84,8 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
         one_block = n <= ONE_BLOCK_AUTO_REFS
     if one_block:
         if n > ONE_BLOCK_REFS:
-            raise ValueError(f"grid_sah_hierarchy: a one-block build takes at most {ONE_BLOCK_REFS} references, got {n}")
+            raise ValueError(f"grid_sah_hierarchy: a one-block build takes at most {ONE_BLOCK_REFS} references, "
+                             f"got {n}")
         return hierarchy_in_one_block(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs, count)
     if count is None:
         def seed(level: TaskLevel, loop: LevelLoop, small: SmallTasks, node_counter: wp.array, children: wp.array,

@@ -159,10 +159,11 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
                         stack_node: wp.array(dtype=int), stack_range: wp.array(dtype=int),
                         stack_lo: wp.array(dtype=int), stack_hi: wp.array(dtype=int), sorted_refs: int):
     """Small node t by one thread, depth first, with the levels' bins, sweep and stable partition (the same
-    tree; nodes of at most ``sorted_refs`` references swept without bins, ``sweep_sorted_node``). Its references, bins and stack live in the thread's own (local) memory, kept small because a
-    GPU thread's local memory is only as fast as the L1 that holds it: cells packed in one int, a stack of
-    half the references (each pending node holds at least two), one buffer for the partition (2.4 KB a
-    thread, was 4 KB, made once per thread by the caller: ``small_scratch``)."""
+    tree; nodes of at most ``sorted_refs`` references swept without bins, ``sweep_sorted_node``). Its
+    references, bins and stack live in the thread's own (local) memory, kept small because a GPU thread's
+    local memory is only as fast as the L1 that holds it: cells packed in one int, a stack of half the
+    references (each pending node holds at least two), one buffer for the partition (2.4 KB a thread, was
+    4 KB, made once per thread by the caller: ``small_ref_scratch`` and the others)."""
     weighted = ref_weight.shape[0] > 0
     base = small.first[t]
     size = small.last[t] - base + 1
