@@ -4,8 +4,8 @@ its own process so its kernels are its own. Next to them, Warp's ``wp.mesh_query
 
     python3 -m bench.bench_traverse --versions .variants/base,.variants/nested,. --scenes dragon --builders lbvh
 
-A builder may name the working tree's wide collapse after an @ (``grid_sah@greedy``; older versions take
-none). Prints a table last; writes bench_traverse.json under --out.
+A builder may name the working tree's wide collapse after an @ (``grid_sah@greedy``, ``grid_sah@wide8`` for the
+eight-wide trees; older versions take none). Prints a table last; writes bench_traverse.json under --out.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def capped_cast_kernel(max_registers: int, block_dim: int, stack_size: int):
+def capped_cast_kernel(max_registers: int, block_dim: int, stack_size: int, width: dict):
     """The working tree's cast kernel compiled with a register cap (``cast.capped_cast_kernel``), launched
     with ``block_dim`` threads per block. Returns the kernel and a launcher like ``cast_rays``."""
     import warp as wp
@@ -28,7 +28,7 @@ def capped_cast_kernel(max_registers: int, block_dim: int, stack_size: int):
     from native.trace.cast import capped_cast_kernel as make
     from native.trace.cast import cast_threads
 
-    kernel = make(max_registers, stack_size)
+    kernel = make(max_registers, stack_size, **width)  # (width: {} for four-wide trees, as older versions)
 
     def cast(geo, o, d):
         n = int(o.shape[0])
@@ -67,19 +67,20 @@ def measure(version: str, scene: str, builders: list[str], device: str, shapes=(
         row[f"{builder}_build_ms"] = 1e3 * timed(lambda: build_triangle_bvh(mesh_positions, mesh_triangles, name), dev)
         pool = GeometryPool(dev, name, collapse) if collapse else GeometryPool(dev, name)
         pool.update(single_mesh_scene(positions, triangles))
+        width = {"width": pool.width} if getattr(pool, "width", 4) != 4 else {}  # (older versions: four-wide only)
         if rays is None:
             wo, wd = wp.array(o, dtype=wp.vec3, device=dev), wp.array(d, dtype=wp.vec3, device=dev)
-            t, inst, tri = cast_rays(pool.geometry, wo, wd)
+            t, inst, tri = cast_rays(pool.geometry, wo, wd, **width)
             hit_tri = np.where(inst.numpy() >= 0, tri.numpy(), -1)
             rays = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, t.numpy(), hit_tri)}
         for name, (ro, rd) in rays.items():
             wo, wd = wp.array(ro, dtype=wp.vec3, device=dev), wp.array(rd, dtype=wp.vec3, device=dev)
-            seconds = timed(lambda: cast_rays(pool.geometry, wo, wd), dev)
-            t, inst, tri = cast_rays(pool.geometry, wo, wd)
+            seconds = timed(lambda: cast_rays(pool.geometry, wo, wd, **width), dev)
+            t, inst, tri = cast_rays(pool.geometry, wo, wd, **width)
             row[f"{builder}_{name}_mrays"] = len(ro) / seconds / 1e6
             row[f"{builder}_{name}_hits"] = int((inst.numpy() >= 0).sum())
             for max_registers, block_dim, stack_size in shapes:  # same rays and tree, other kernel shapes
-                kernel, cast = capped_cast_kernel(max_registers, block_dim, stack_size)
+                kernel, cast = capped_cast_kernel(max_registers, block_dim, stack_size, width)
                 seconds = timed(lambda: cast(pool.geometry, wo, wd), dev)
                 hits = cast(pool.geometry, wo, wd)[1]
                 tag = f"r{max_registers}b{block_dim}s{stack_size}"
@@ -89,9 +90,11 @@ def measure(version: str, scene: str, builders: list[str], device: str, shapes=(
                 row.update({f"{tag}_{k}": v
                             for k, v in kernel_resources(kernel, dev).items()})
         pool.release()
-    from native.trace.cast import cast_rays_kernel
+    from native.trace import cast
 
-    row.update(kernel_resources(cast_rays_kernel, dev))
+    row.update(kernel_resources(cast.cast_rays_kernel, dev))
+    if hasattr(cast, "cast_rays_kernel_wide8") and any(b.endswith("@wide8") for b in builders):
+        row.update({f"wide8_{k}": v for k, v in kernel_resources(cast.cast_rays_kernel_wide8, dev).items()})
     return row
 
 

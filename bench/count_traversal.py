@@ -4,7 +4,8 @@ where no GPU is at hand.
 
     python3 -m bench.count_traversal --device cpu --scenes dragon200k --builders lbvh,grid_sah@greedy --every 16
 
-A builder may name the wide collapse after an @ (``sah``, the default, or ``greedy``: ``wide.collapse_to_wide``).
+A builder may name the wide collapse after an @ (``sah``, the default, or ``greedy``: ``wide.collapse_to_wide``;
+``wide8`` or ``wide8_greedy``: the eight-wide trees of ``bvh/wide8.py``).
 ``--piece-area-scales 0.5,1,2`` runs grid_sah_split at each ``triangle_split.PIECE_AREA_SCALE``.
 """
 
@@ -53,14 +54,14 @@ def main() -> None:
             pool.update(single_mesh_scene(positions, triangles))
             if rays is None:
                 wo, wd = wp.array(o, dtype=wp.vec3, device=device), wp.array(d, dtype=wp.vec3, device=device)
-                t, inst, tri = cast_rays(pool.geometry, wo, wd)
+                t, inst, tri = cast_rays(pool.geometry, wo, wd, width=pool.width)
                 hit_tri = np.where(inst.numpy() >= 0, tri.numpy(), -1)
                 rays = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, t.numpy(), hit_tri,
                                                                     count=len(o))}
             cells = []
             for name, (ro, rd) in rays.items():
                 nodes, tris = traversal_steps(pool.geometry, wp.array(ro, dtype=wp.vec3, device=device),
-                                              wp.array(rd, dtype=wp.vec3, device=device))
+                                              wp.array(rd, dtype=wp.vec3, device=device), width=pool.width)
                 cells.append(f"{nodes:.2f} / {tris:.2f}")
             print(f"{scene} | {label} | {len(o)} | {cells[0]} | {cells[1]}", flush=True)
         triangle_split.PIECE_AREA_SCALE = default_scale

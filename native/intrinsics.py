@@ -28,6 +28,18 @@ def count_leading_zeros(x: int) -> int:
 
 @wp.func_native("""
 #if defined(__CUDA_ARCH__)
+return __ffs(x) - 1;
+#else
+return x == 0 ? -1 : __builtin_ctz((unsigned int)x);
+#endif
+""")
+def lowest_set_bit(x: int) -> int:
+    """Index of the lowest set bit of a 32-bit word; -1 for zero."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
 return (wp::int64)clock64();
 #else
 return 0;

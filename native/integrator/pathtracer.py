@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..trace import NO_HIT, SceneGeometry, offset_ray_origin, trace_ray
+from ..trace import NO_HIT, SceneGeometry, offset_ray_origin
+from ..trace.traverse import trace_function
 from ..trace.traverse import STACK_SIZE
 from .lights import LIGHT_POINT
 from .sampling import hash_pixel, luminance, sample_cosine_hemisphere, sample_filter
@@ -38,6 +39,7 @@ class SceneFeatures:
     delta_lights: bool
     emitters: bool
     smooth_normals: bool
+    tree_width: int = 4  # the mesh trees the traversal walks (``GeometryPool.width``)
 
 
 @wp.struct
@@ -116,6 +118,7 @@ def make_path_trace_kernel(features: SceneFeatures):
     HAS_DELTA_LIGHTS = features.delta_lights
     HAS_EMITTERS = features.emitters
     HAS_NORMALS = features.smooth_normals
+    trace_ray = trace_function(features.tree_width)
 
     @wp.func
     def surface_at(geo: SceneGeometry, sh: Shading, instance: int, triangle: int, b1: float, b2: float,

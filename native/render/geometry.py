@@ -26,9 +26,9 @@ from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
 from ..bvh.scratch import release_scratch, scratch_bytes
 from ..bvh.triangle_split import reference_boxes
 from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
-from ..bvh.wide import NODE_ROWS as WIDE_NODE_ROWS
-from ..bvh.wide import WIDTH as WIDE_WIDTH
-from ..bvh.wide import WideBvh4, collapse_to_wide, refresh_wide
+from ..bvh import wide, wide8
+from ..bvh.wide import COLLAPSE_METHODS, WideBvh4, collapse_to_wide, refresh_wide
+from ..bvh.wide8 import WideBvh8, collapse_to_wide8, refresh_wide8
 from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
@@ -37,6 +37,8 @@ from ..trace.traverse import STACK_SIZE
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 REBUILD_SAH_GROWTH = 1.5
+# Pool collapse names of the eight-wide trees (``bvh/wide8.py``) and the method each stands for.
+WIDE8_COLLAPSES = {"wide8": "sah", "wide8_greedy": "greedy"}
 # Refit frames upload new positions on a CUDA device through a page-locked host copy held by the mesh (a
 # copy from pageable memory goes through the driver's own staging, at a fraction of the bus's speed). Read
 # per update. Off until a GPU run times it (bench.bench_frames --pinned 0,1; written after session 7's last
@@ -56,7 +58,7 @@ class MeshSlot:
     vertex_count: int
     triangle_count: int
     bvh: Bvh2
-    wide: WideBvh4  # what the tracer walks; collapsed from bvh, boxes refreshed after each refit
+    wide: WideBvh4 | WideBvh8  # what the tracer walks; collapsed from bvh, boxes refreshed after each refit
     positions: wp.array  # vec3 [V], view into the pool once packed
     triangles: wp.array  # vec3i [T]
     leaf_vertices: wp.array  # vec4 [3 * leaf slots]: each slot's triangle corners, in leaf order
@@ -116,7 +118,14 @@ class GeometryPool:
         self.device = device
         self.stage_seconds: dict[str, float] | None = defaultdict(float) if profile_stages else None
         self.builder = builder
-        self.collapse = collapse  # how binary trees become the tracer's wide ones (``wide.collapse_to_wide``)
+        # How binary trees become the tracer's wide ones: a four-wide collapse (``wide.collapse_to_wide``'s
+        # methods) or an eight-wide octant-ordered one (``WIDE8_COLLAPSES``, ``bvh/wide8.py``), which the
+        # tracer walks with its eight-wide traversal (kernels pass ``width``).
+        if collapse not in (*COLLAPSE_METHODS, *WIDE8_COLLAPSES):
+            raise ValueError(f"GeometryPool: unknown collapse '{collapse}'; choose one of "
+                             f"{(*COLLAPSE_METHODS, *WIDE8_COLLAPSES)}")
+        self.collapse = collapse
+        self.width = 8 if collapse in WIDE8_COLLAPSES else 4
         self.slots: dict[str, MeshSlot] = {}
         self.order: list[str] = []
         self.geometry: SceneGeometry | None = None
@@ -158,11 +167,16 @@ class GeometryPool:
 
     def _slot_for_tree(self, mesh: MeshArrays, positions: wp.array, triangles: wp.array, tree: Bvh2) -> MeshSlot:
         leaf_vertices = wp.empty(3 * int(tree.prim_order.shape[0]), dtype=wp.vec4, device=self.device)
-        wide = collapse_to_wide(tree, self.collapse)
-        slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, wide, positions, triangles,
+        if self.width == 8:
+            wide_tree = collapse_to_wide8(tree, WIDE8_COLLAPSES[self.collapse])
+            pushes = 2  # a node group (node, mask) per level
+        else:
+            wide_tree = collapse_to_wide(tree, self.collapse)
+            pushes = wide.WIDTH - 1  # the children not visited first
+        slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, wide_tree, positions, triangles,
                         leaf_vertices, _sah(tree), mesh.corner_normals is not None)
         _gather_leaf_vertices(slot)
-        slot.depth = (WIDE_WIDTH - 1) * slot.wide.depth  # stack entries a ray can push in this mesh
+        slot.depth = pushes * slot.wide.depth  # stack entries a ray can push in this mesh
         # The tracer reads the wide copy of the boxes: the binary ones (48 B per node) are rebuilt only
         # while a refit needs them.
         tree.bounds = None
@@ -207,7 +221,10 @@ class GeometryPool:
             slot.bvh.bounds = wp.empty((3 * slot.bvh.node_count, 4), dtype=float, device=self.device)
             refit_bottom_up(slot.bvh, lo, hi, leaf_order=None if split is None else split.leaf_references)
         with self._stage("refit: wide boxes"):
-            refresh_wide(slot.bvh, slot.wide)
+            if self.width == 8:
+                refresh_wide8(slot.bvh, slot.wide)
+            else:
+                refresh_wide(slot.bvh, slot.wide)
         with self._stage("refit: leaf triangles"):
             _gather_leaf_vertices(slot)
         with self._stage("refit: SAH sum"):
@@ -317,7 +334,7 @@ class GeometryPool:
         pool["root_boxes"] = root_boxes
         self._pool = pool
         self._offsets = {
-            "node": wp.array(np.array([o // WIDE_NODE_ROWS for o in offsets["wide_nodes"]], np.int32), dtype=int,
+            "node": wp.array(np.array([o // self.node_rows for o in offsets["wide_nodes"]], np.int32), dtype=int,
                              device=self.device),
             "prim": wp.array(np.array(offsets["prim_order"], np.int32), dtype=int, device=self.device),
             "triangle": wp.array(np.array(offsets["triangles"], np.int32), dtype=int, device=self.device),
@@ -438,6 +455,11 @@ class GeometryPool:
             key = max(self.order, key=lambda k: self.slots[k].depth)
             raise SceneError("scene", f"BVH stack need {depth} (mesh '{key}': {deepest}) exceeds the traversal stack "
                                       f"of {STACK_SIZE}; try another BVH builder such as grid_sah")
+
+    @property
+    def node_rows(self) -> int:
+        """vec4 rows of one of the tracer's mesh-tree nodes."""
+        return wide8.NODE_ROWS if self.width == 8 else wide.NODE_ROWS
 
     @property
     def instance_to_world(self) -> wp.array:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .traverse import STACK_SIZE, SceneGeometry, trace_ray, trace_ray_counting
+from .traverse import STACK_SIZE, SceneGeometry, trace_function
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -16,10 +16,12 @@ CAST_THREADS_PER_SM = 2048
 CAST_BLOCK_DIM = 128
 
 
-def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE):
+def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE, width: int = 4):
     """The cast kernel compiled with at most ``max_registers`` registers per thread (CUDA; 0: no cap): more
     resident warps to hide incoherent rays' memory latency, at the price of spills. Another ``stack_size``
-    is for measuring (deep trees overflow a short stack: scenes are checked against STACK_SIZE only)."""
+    is for measuring (deep trees overflow a short stack: scenes are checked against STACK_SIZE only).
+    ``width``: the mesh trees' (the geometry pool's ``width``)."""
+    trace_ray = trace_function(width)
 
     def cast_capped(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
                     t_min: float, t_max: float, any_hit: int, threads: int, t_out: wp.array(dtype=float),
@@ -39,6 +41,8 @@ def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE):
 # vs 2070, persistent 128-thread blocks both.
 CAST_MAX_REGISTERS = 64
 cast_rays_kernel = capped_cast_kernel(CAST_MAX_REGISTERS)
+cast_rays_kernel_wide8 = capped_cast_kernel(CAST_MAX_REGISTERS, width=8)
+CAST_KERNELS = {4: cast_rays_kernel, 8: cast_rays_kernel_wide8}
 
 
 def cast_threads(n: int, device) -> int:
@@ -48,44 +52,53 @@ def cast_threads(n: int, device) -> int:
     return max(1, min(n, device.sm_count * CAST_THREADS_PER_SM))
 
 
-@wp.kernel
-def count_traversal_steps_kernel(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3),
-                                 directions: wp.array(dtype=wp.vec3), t_min: float, t_max: float, any_hit: int,
-                                 nodes_out: wp.array(dtype=int), triangles_out: wp.array(dtype=int)):
-    i = wp.tid()
-    stack = wp.zeros(shape=STACK_SIZE, dtype=int)
-    hit = trace_ray_counting(geo, origins[i], directions[i], t_min, t_max, any_hit != 0, stack)
-    nodes_out[i] = hit.nodes_visited
-    triangles_out[i] = hit.triangles_tested
+def make_count_kernel(width: int):
+    trace_ray_counting = trace_function(width, counting=True)
+
+    def count_traversal_steps(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3),
+                              directions: wp.array(dtype=wp.vec3), t_min: float, t_max: float, any_hit: int,
+                              nodes_out: wp.array(dtype=int), triangles_out: wp.array(dtype=int)):
+        i = wp.tid()
+        stack = wp.zeros(shape=STACK_SIZE, dtype=int)
+        hit = trace_ray_counting(geo, origins[i], directions[i], t_min, t_max, any_hit != 0, stack)
+        nodes_out[i] = hit.nodes_visited
+        triangles_out[i] = hit.triangles_tested
+
+    return wp.kernel(count_traversal_steps, module="unique", enable_backward=False)
+
+
+COUNT_KERNELS = {4: make_count_kernel(4), 8: make_count_kernel(8)}
 
 
 def cast_rays(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min: float = 0.0,
-              t_max: float = 1.0e30, any_hit: bool = False) -> tuple[wp.array, wp.array, wp.array]:
-    """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss."""
+              t_max: float = 1.0e30, any_hit: bool = False, width: int = 4) -> tuple[wp.array, wp.array, wp.array]:
+    """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss. ``width``: the mesh
+    trees' (``GeometryPool.width``)."""
     n = int(origins.shape[0])
     device = origins.device
     t = wp.empty(n, dtype=float, device=device)
     inst = wp.empty(n, dtype=int, device=device)
     tri = wp.empty(n, dtype=int, device=device)
     threads = cast_threads(n, device)
-    wp.launch(cast_rays_kernel, dim=threads, block_dim=CAST_BLOCK_DIM, device=device,
+    wp.launch(CAST_KERNELS[width], dim=threads, block_dim=CAST_BLOCK_DIM, device=device,
               inputs=[geo, origins, directions, t_min, t_max, int(any_hit), threads, t, inst, tri])
     return t, inst, tri
 
 
 def traversal_steps(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min: float = 0.0,
-                    t_max: float = 1.0e30, any_hit: bool = False) -> tuple[float, float]:
+                    t_max: float = 1.0e30, any_hit: bool = False, width: int = 4) -> tuple[float, float]:
     """Mean internal nodes visited and triangles tested per ray, by the same traversal ``cast_rays`` runs."""
     n = int(origins.shape[0])
     device = origins.device
     nodes = wp.empty(n, dtype=int, device=device)
     triangles = wp.empty(n, dtype=int, device=device)
-    wp.launch(count_traversal_steps_kernel, dim=n, device=device,
+    wp.launch(COUNT_KERNELS[width], dim=n, device=device,
               inputs=[geo, origins, directions, t_min, t_max, int(any_hit), nodes, triangles])
     return float(nodes.numpy().mean()), float(triangles.numpy().mean())
 
 
 def cast_rays_numpy(geo: SceneGeometry, origins: np.ndarray, directions: np.ndarray, device, **kw):
+    """``cast_rays`` on numpy rays (keywords as ``cast_rays``'s), numpy results."""
     o = wp.array(origins.astype(np.float32), dtype=wp.vec3, device=device)
     d = wp.array(directions.astype(np.float32), dtype=wp.vec3, device=device)
     t, inst, tri = cast_rays(geo, o, d, **kw)

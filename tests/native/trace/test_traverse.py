@@ -20,10 +20,18 @@ from tests.embree_reference import compare_with_embree
 import warp as wp
 
 
-def pool_for(scene: SceneArrays, device, builder: str = "lbvh") -> GeometryPool:
-    pool = GeometryPool(wp.get_device(device), builder)
+def pool_for(scene: SceneArrays, device, builder: str = "lbvh", collapse: str = "sah") -> GeometryPool:
+    pool = GeometryPool(wp.get_device(device), builder, collapse)
     pool.update(scene)
     return pool
+
+
+def cast(pool: GeometryPool, origins, directions, device, **kw):
+    """``cast_rays_numpy`` with the traversal of the pool's tree width."""
+    return cast_rays_numpy(pool.geometry, origins, directions, device, width=pool.width, **kw)
+
+
+COLLAPSES = ["sah", "wide8"]  # the four-wide trees (SAH collapse) and the eight-wide ones (bvh/wide8.py)
 
 
 def random_rays(rng, positions, n):
@@ -47,20 +55,47 @@ def test_closest_hits_agree_with_embree(device, mesh_name, rays, builder, rng):
     positions, triangles = load_mesh(shared_scene(mesh_name))
     pool = pool_for(single_mesh_scene(positions, triangles), device, builder)
     origins, directions = random_rays(rng, positions, rays)
-    t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+    t, inst, tri = cast(pool, origins, directions, device)
     tri = np.where(inst >= 0, tri, -1)
     report = compare_with_embree(positions, triangles, origins, directions, t, tri)
     assert report["hits"] > rays // 10, report
     assert report["mismatches"] == 0, report
 
 
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2_4", "grid_sah", "grid_sah_split"])
+@pytest.mark.parametrize("device,mesh_name,rays", [
+    pytest.param("cpu", "stanford-bunny.obj", 40_000, id="cpu-bunny"),
+    pytest.param("cuda:0", "dragon_vrip.ply.gz", 1_000_000, id="cuda-dragon", marks=pytest.mark.gpu),
+])
+def test_eight_wide_closest_hits_agree_with_embree(device, mesh_name, rays, builder, rng):
+    """The eight-wide traversal (nearest hit child first, the others in octant order, node groups on the
+    stack) over each builder's tree, against Embree; and it visits fewer nodes than the four-wide one."""
+    from native.trace.cast import traversal_steps
+
+    positions, triangles = load_mesh(shared_scene(mesh_name))
+    scene = single_mesh_scene(positions, triangles)
+    pool = pool_for(scene, device, builder, "wide8")
+    origins, directions = random_rays(rng, positions, rays)
+    t, inst, tri = cast(pool, origins, directions, device)
+    report = compare_with_embree(positions, triangles, origins, directions, t, np.where(inst >= 0, tri, -1))
+    assert report["hits"] > rays // 10, report
+    assert report["mismatches"] == 0, report
+    four = pool_for(scene, device, builder)
+    o = wp.array(origins, dtype=wp.vec3, device=device)
+    d = wp.array(directions, dtype=wp.vec3, device=device)
+    nodes8, _ = traversal_steps(pool.geometry, o, d, width=8)
+    nodes4, _ = traversal_steps(four.geometry, o, d)
+    assert nodes8 < 0.9 * nodes4, (nodes8, nodes4)
+
+
 @pytest.mark.parametrize("device", devices())
-def test_rays_with_zero_and_negative_direction_components_agree_with_embree(device, rng):
+@pytest.mark.parametrize("collapse", COLLAPSES)
+def test_rays_with_zero_and_negative_direction_components_agree_with_embree(device, rng, collapse):
     """Wide nodes take each axis's near plane by the sign of the ray's inverse direction: rays along the
     axes and along face diagonals, with +0 and -0 components (whose inverse is +1e30 either way) and
     negative ones, must hit what Embree hits (a wrong pick culls boxes the ray enters)."""
     positions, triangles = load_mesh(shared_scene("stanford-bunny.obj"))
-    pool = pool_for(single_mesh_scene(positions, triangles), device, "grid_sah_4")
+    pool = pool_for(single_mesh_scene(positions, triangles), device, "grid_sah_4", collapse)
     axes = np.eye(3, dtype=np.float32)
     diagonals = [np.float32(np.sqrt(0.5)) * (axes[a] * sa + axes[b] * sb)
                  for a, b in ((0, 1), (1, 2), (0, 2)) for sa in (1, -1) for sb in (1, -1)]
@@ -73,7 +108,7 @@ def test_rays_with_zero_and_negative_direction_components_agree_with_embree(devi
     d = directions[rng.integers(0, len(directions), n)]
     origins = (targets - 2.0 * np.linalg.norm(hi - lo) * d).astype(np.float32)
     assert (np.signbit(d) & (d == 0)).any() and ((d == 0) & ~np.signbit(d)).any()
-    t, inst, tri = cast_rays_numpy(pool.geometry, origins, d, device)
+    t, inst, tri = cast(pool, origins, d, device)
     tri = np.where(inst >= 0, tri, -1)
     report = compare_with_embree(positions, triangles, origins, d, t, tri)
     assert report["hits"] > n // 4, report
@@ -126,8 +161,9 @@ def test_every_ray_misses_an_empty_wide_slot(rng):
     assert (entries == np.float32(MISSED)).all(), f"{int((entries != np.float32(MISSED)).sum())} rays enter it"
 
 
+@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
-def test_instanced_scene_agrees_with_flattened_embree(device, rng):
+def test_instanced_scene_agrees_with_flattened_embree(device, rng, collapse):
     """Four transformed instances of two meshes against Embree over the flattened world triangles; then the
     next frames, same meshes: two instances moved, then one given the other mesh (the top level is built
     anew for each, where a frame of the same instances only refits it)."""
@@ -142,7 +178,7 @@ def test_instanced_scene_agrees_with_flattened_embree(device, rng):
         a = rng.standard_normal((3, 3)) * 0.3 + np.eye(3) * (0.5 + 0.3 * k)
         xfs.append(np.concatenate([a, rng.uniform(-3, 3, (3, 1))], 1))
     scene = SceneArrays(meshes, np.array([0, 1, 0, 1], np.int32), np.array(xfs, np.float32))
-    pool = pool_for(scene, device)
+    pool = pool_for(scene, device, collapse=collapse)
 
     def check_against_embree():
         world_p, world_t, tri_base = [], [], []
@@ -156,7 +192,7 @@ def test_instanced_scene_agrees_with_flattened_embree(device, rng):
             base += len(p)
         world_p, world_t = np.concatenate(world_p).astype(np.float32), np.concatenate(world_t)
         origins, directions = random_rays(rng, world_p, 20_000)
-        t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+        t, inst, tri = cast(pool, origins, directions, device)
         flat = np.where(inst >= 0, np.asarray(tri_base)[np.maximum(inst, 0)] + tri, -1)
         report = compare_with_embree(world_p, world_t, origins, directions, t, flat, rel_tol=1e-4)
         assert report["hits"] > 2000, report
@@ -176,14 +212,15 @@ def test_instanced_scene_agrees_with_flattened_embree(device, rng):
     check_against_embree()
 
 
+@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
-def test_any_hit_agrees_with_closest_hit(device, rng):
+def test_any_hit_agrees_with_closest_hit(device, rng, collapse):
     p, tris = uv_sphere(16, 32)
-    pool = pool_for(single_mesh_scene(p, tris), device)
+    pool = pool_for(single_mesh_scene(p, tris), device, collapse=collapse)
     origins, directions = random_rays(rng, p, 5000)
-    t, inst, _ = cast_rays_numpy(pool.geometry, origins, directions, device)
+    t, inst, _ = cast(pool, origins, directions, device)
     for limit in (0.5, 2.0, 10.0):
-        _, occluded, _ = cast_rays_numpy(pool.geometry, origins, directions, device, t_max=limit, any_hit=True)
+        _, occluded, _ = cast(pool, origins, directions, device, t_max=limit, any_hit=True)
         assert np.array_equal(occluded >= 0, (inst >= 0) & (t < limit))
 
 
@@ -197,44 +234,47 @@ def edge_and_vertex_targets(positions, triangles, rng, count):
     return targets[rng.permutation(len(targets))[:count]]
 
 
+@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
-def test_watertight_on_shared_edges_and_vertices(device, rng):
+def test_watertight_on_shared_edges_and_vertices(device, rng, collapse):
     """Rays from inside a closed mesh through its vertices and edges must all hit (no leaks)."""
     p, tris = uv_sphere(120, 240)
-    pool = pool_for(single_mesh_scene(p, tris), device)
+    pool = pool_for(single_mesh_scene(p, tris), device, collapse=collapse)
     targets = edge_and_vertex_targets(p, tris, rng, 100_000)
     assert len(targets) >= 100_000
     for origin in ([0.0, 0.0, 0.0], [0.1, -0.2, 0.05], [0.31, 0.27, -0.4]):
         o = np.tile(np.float32(origin), (len(targets), 1))
         d = targets - o
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        _, inst, _ = cast_rays_numpy(pool.geometry, o, d, device)
+        _, inst, _ = cast(pool, o, d, device)
         assert int((inst < 0).sum()) == 0, f"{int((inst < 0).sum())} leaks from {origin}"
 
 
+@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4", "grid_sah_split",
                                      "grid_sah_clustered"])
-def test_hits_stay_exact_after_a_refit(device, builder, rng):
+def test_hits_stay_exact_after_a_refit(device, builder, rng, collapse):
     """Moved vertices, same topology: the refit tree must still find exactly Embree's hits on the moved
     mesh."""
     from native.scene import ChangeKind
 
     p, tris = uv_sphere(24, 48)
     scene = single_mesh_scene(p, tris)
-    pool = pool_for(scene, device, builder)
+    pool = pool_for(scene, device, builder, collapse)
     moved = (p * 1.1 + 0.01 * rng.standard_normal(p.shape)).astype(np.float32)  # mild: the policy keeps the refit
     scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
     stats = pool.update(scene)
     assert stats.refit == ["mesh"]
     origins, directions = random_rays(rng, moved, 20_000)
-    t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+    t, inst, tri = cast(pool, origins, directions, device)
     report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
     assert report["hits"] > 2000 and report["mismatches"] == 0, report
 
 
+@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
-def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device, rng):
+def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device, rng, collapse):
     """Meshes of small well-shaped triangles are no longer split (bvh/triangle_split.py), so the split tree
     is held to Embree's hits here, on rotated rooms whose walls are split, built and then refit after the
     vertices moved: the refit cuts the moved triangles into the build's pieces, so the policy keeps it
@@ -247,14 +287,14 @@ def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device
                           wp.array(tris.astype(np.int32), dtype=wp.int32, device=device), 1.3).numpy()
     assert pieces.sum() > 1.2 * len(tris)
     scene = single_mesh_scene(p, tris)
-    pool = pool_for(scene, device, "grid_sah_split")
+    pool = pool_for(scene, device, "grid_sah_split", collapse)
     for step in range(2):
         if step == 1:
             p = (p * 1.02 + 0.002 * rng.standard_normal(p.shape)).astype(np.float32)
             scene.meshes[0] = MeshArrays("mesh", p, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
             assert pool.update(scene).refit == ["mesh"]
         origins, directions = random_rays(rng, p, 20_000)
-        t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+        t, inst, tri = cast(pool, origins, directions, device)
         report = compare_with_embree(p, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
         assert report["hits"] > 5000 and report["mismatches"] == 0, (step, report)
 
@@ -289,7 +329,7 @@ def test_repeated_rebuilds_replay_one_captured_build_and_stay_exact(device, buil
             assert slot.captured.builds == frame - 1
             assert slot.captured.replays == (frame - 1 if pool.device.is_cuda else 0)
         origins, directions = random_rays(rng, moved, 20_000)
-        t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+        t, inst, tri = cast(pool, origins, directions, device)
         report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
         assert report["hits"] > 2000 and report["mismatches"] == 0, (frame, report)
     pool.release()
@@ -310,7 +350,7 @@ def test_profiled_pool_times_each_refit_stage_and_traces_the_same(rng):
         scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
         assert pool.update(scene).refit == ["mesh"]
         origins, directions = random_rays(np.random.default_rng(3), moved, 2000)
-        hits.append(cast_rays_numpy(pool.geometry, origins, directions, "cpu"))
+        hits.append(cast(pool, origins, directions, "cpu"))
         if profile:
             stages = set(pool.stage_seconds)
             assert {"refit: upload positions", "refit: binary tree", "refit: wide boxes",
@@ -340,7 +380,7 @@ def test_refits_through_page_locked_uploads_stay_exact(rng, monkeypatch):
         assert pool.update(scene).refit == ["mesh"]
         assert pool.slots["mesh"].staging is not None
         origins, directions = random_rays(rng, moved, 20_000)
-        t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, "cuda:0")
+        t, inst, tri = cast(pool, origins, directions, "cuda:0")
         report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
         assert report["hits"] > 2000 and report["mismatches"] == 0, report
 
@@ -449,7 +489,7 @@ def test_the_top_level_follows_a_refit_mesh_out_of_its_old_box(device, rng):
     world_p = np.concatenate([moved, box_p + 5.0]).astype(np.float32)
     world_t = np.concatenate([sphere_t, box_t + len(moved)])
     origins, directions = random_rays(rng, world_p, 20_000)
-    t, inst, tri = cast_rays_numpy(pool.geometry, origins, directions, device)
+    t, inst, tri = cast(pool, origins, directions, device)
     flat = np.where(inst >= 0, np.where(inst == 0, tri, tri + len(sphere_t)), -1)
     report = compare_with_embree(world_p, world_t, origins, directions, t, flat, rel_tol=1e-4)
     assert report["hits"] > 2000 and report["mismatches"] == 0, report

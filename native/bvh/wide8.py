@@ -1,0 +1,455 @@
+"""Eight-wide BVH for the tracer, its children in octant order (Ylitie, Karras and Laine, "Efficient
+Incoherent Ray Traversal on GPUs Through Compressed Wide BVHs", HPG 2017, sec. 3.2 and 4), collapsed from any
+builder's binary tree (``Bvh2``).
+
+Why: the four-wide traversal is latency-bound (BENCHMARKS.md: about 260 SM cycles a diffuse ray on the
+dragon, seven times what its instructions issue in; quantised nodes that halved its bytes were slower): a
+ray waits for one node fetch after another. Eight children a node take a ray down in fewer dependent
+steps. Ordering them costs no sort: each child's slot is chosen when the tree is built so that walking the
+slots in the order ``i ^ octant`` (the ray's direction signs) visits them roughly near to far, and a node's
+hit children are one 8-bit mask, pushed once with the node (a "node group") instead of one stack entry a
+child. Boxes stay float32 (quantised ones cost more to decode than they save, session 6).
+
+Collapse (top down, one launch per wide level in ``level_loop``, as ``wide.collapse_to_wide``): greedily, a
+wide node starting from a binary node's two children and opening the internal child of largest surface
+area until it has eight children or only leaves (Embree's rule); binary leaves stay as they are, so
+``prim_order`` and the leaf-ordered triangle corners are shared with the binary tree. Slots: the children
+are placed by the greedy auction of Ylitie et al.: cost(child c, slot s) = dot(centre(c) - centre(node),
+d(s)), d(s) the diagonal of octant s (-1 where bit k of s is set, else +1, on axis k), the cheapest free
+pair taken first, so slot s holds the child rays of octant s meet first.
+
+Layout, per wide node w (``nodes`` vec4 [NODE_ROWS * W], 224 bytes a node): for axis a (x, y, z) rows
+4a + 0, 4a + 1 hold lo.a of slots 0-3 and 4-7, rows 4a + 2, 4a + 3 hi.a of slots 0-3 and 4-7; rows 12, 13 the
+child codes of slots 0-3 and 4-7 as float bits (>= 0 a wide node, < 0 a leaf code, EMPTY_CHILD an unused
+slot, whose box is ``wide.EMPTY_SLOT_BOUND``'s inverted one that every ray misses). ``sources`` int [8 W]:
+each slot's binary edge (node * 2 + side), so a refit of the binary tree refreshes the boxes in one launch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import warp as wp
+
+from ..intrinsics import aggregated_increment, int_as_float, load_float4_from_l2, store_float4, thread_fence
+from .layout import Bvh2, encode_leaf, half_area, leaf_count, leaf_first
+from .leaves import node_area, slot_area
+from .level_loop import LEVEL, LevelLoop
+from .refit import reachable_leaf_slot
+from .wide import EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, binary_child_box, edge_box
+from .wide_sah import NODE_COST, NOT_CONTIGUOUS, PRIM_COST
+
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
+WIDTH = 8
+NODE_ROWS = 14
+CODES_ROW = 12  # rows 12 and 13: slots 0-3 and 4-7
+MAX_LEVELS = 4096
+LEVEL_LAUNCH_THREADS = 1 << 18
+vec8i = wp.types.vector(length=WIDTH, dtype=int)
+vec8f = wp.types.vector(length=WIDTH, dtype=float)
+SlotCosts = wp.types.vector(length=WIDTH * WIDTH, dtype=float)  # the auction's table, child-major
+TAKEN = 3.0e38  # a table entry of a placed child or a filled slot
+BIG = 1.0e30
+# Triangles a merged leaf may hold (the binary tree's own leaves stay whatever size): Ylitie et al.'s 3.
+MAX_WIDE8_LEAF = 3
+COLLAPSE_METHODS = ("sah", "greedy")
+# ``choice`` bits per binary node (as ``wide_sah``'s, for eight slots): bit 0, cost(n, 1) is the leaf; three
+# bits from 1 + 3 (i - 2) for i = 2..8, the k of dist(n, i) that cost(n, i) takes (0: it takes cost(n, i - 1));
+# three bits from NODE_SPLIT_SHIFT, the k of dist(n, 8) for the wide node n becomes.
+LEAF_BIT = 1
+NODE_SPLIT_SHIFT = 22
+
+
+@dataclass
+class WideBvh8:
+    nodes: wp.array  # vec4 [NODE_ROWS * W]
+    sources: wp.array  # int32 [8 * W]
+    depth: int  # wide levels from the root to the deepest wide node
+
+    @property
+    def node_count(self) -> int:
+        return int(self.sources.shape[0]) // WIDTH
+
+    @property
+    def nbytes(self) -> int:
+        return self.nodes.capacity + self.sources.capacity
+
+
+@wp.func
+def octant_diagonal(s: int) -> wp.vec3:
+    """d(s): -1 on axis k where bit k of s is set, else +1 (the direction signs of octant s's rays)."""
+    return wp.vec3(wp.where((s & 1) != 0, -1.0, 1.0), wp.where((s & 2) != 0, -1.0, 1.0),
+                   wp.where((s & 4) != 0, -1.0, 1.0))
+
+
+@wp.func
+def greedy_children(binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)):
+    """The binary edges under ``binary_node`` that fill a wide node when the internal child of largest area
+    is opened until eight children (or only leaves) remain: (edges, codes, count)."""
+    edges = vec8i(NO_SOURCE)
+    edges[0] = binary_node * 2
+    edges[1] = binary_node * 2 + 1
+    pair = children[binary_node]
+    count = int(2)
+    if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
+        edges[1] = NO_SOURCE
+        count = 1
+    for _round in range(WIDTH - 2):
+        best = int(-1)
+        best_area = float(-1.0)
+        for k in range(WIDTH):
+            if k < count:
+                e = edges[k]
+                if children[e / 2][e % 2] >= 0:
+                    lo, hi = binary_child_box(bounds, e / 2, e % 2)
+                    a = half_area(lo, hi)
+                    if a > best_area:
+                        best_area = a
+                        best = k
+        if best >= 0:
+            opened = children[edges[best] / 2][edges[best] % 2]
+            edges[best] = opened * 2
+            edges[count] = opened * 2 + 1
+            count += 1
+    codes = vec8i(EMPTY_CHILD)
+    for k in range(WIDTH):
+        if k < count:
+            codes[k] = children[edges[k] / 2][edges[k] % 2]
+    return edges, codes, count
+
+
+@wp.func
+def slots_split(choice: int, slots: int) -> int:
+    """The k (left child's share) with which cost(n, slots) spreads n, or 0 when it takes cost(n, slots - 1)."""
+    return (choice >> (1 + 3 * (slots - 2))) & 7
+
+
+@wp.func
+def node_split(choice: int) -> int:
+    """The left child's share of the eight children of the wide node made from n."""
+    return (choice >> NODE_SPLIT_SHIFT) & 7
+
+
+@wp.func
+def child_costs(children: wp.array2d(dtype=int), bounds: wp.array(dtype=wp.vec4), cost: wp.array(dtype=float),
+                span: wp.array(dtype=int), node: int, side: int, prim_cost: float):
+    """cost(child, 1..8), first primitive slot and count (NOT_CONTIGUOUS or the count) of a node's child;
+    an internal child's figures were written by another thread: read through L2."""
+    c = children[node, side]
+    if c < 0:
+        v = slot_area(bounds, node, side) * prim_cost * float(leaf_count(c))
+        return vec8f(v), leaf_first(c), leaf_count(c)
+    lo = load_float4_from_l2(cost, 8 * c)
+    hi = load_float4_from_l2(cost, 8 * c + 4)
+    return (vec8f(lo[0], lo[1], lo[2], lo[3], hi[0], hi[1], hi[2], hi[3]), wp.atomic_add(span, 2 * c, 0),
+            wp.atomic_add(span, 2 * c + 1, 0))
+
+
+@wp.kernel
+def choose_wide8_nodes(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+                       bounds: wp.array(dtype=wp.vec4), max_leaf: int, node_cost: float, prim_cost: float,
+                       arrivals: wp.array(dtype=int), cost: wp.array(dtype=float), span: wp.array(dtype=int),
+                       choice: wp.array(dtype=int), root_cost: wp.array(dtype=float)):
+    """``wide_sah.choose_wide_nodes`` for eight slots: one thread per child slot holding a leaf; the second
+    thread to reach a node evaluates it and climbs on. For binary subtree n (half areas A):
+        cost(n, 1) = min(leaf(n), A(n) NODE_COST + dist(n, 8)),  cost(n, i) = min(cost(n, i - 1), dist(n, i)),
+        dist(n, i) = min over k = 1..i-1 of cost(left, k) + cost(right, i - k)."""
+    slot = wp.tid()
+    if not reachable_leaf_slot(children, node_parent, slot):
+        return
+    node = slot >> 1
+    while True:
+        thread_fence()
+        if wp.atomic_add(arrivals, node, 1) == 0:
+            return
+        thread_fence()
+        l, l_first, l_count = child_costs(children, bounds, cost, span, node, 0, prim_cost)
+        r, r_first, r_count = child_costs(children, bounds, cost, span, node, 1, prim_cost)
+        dist = vec8f(BIG)  # dist[i - 1] = dist(n, i)
+        dist_k = vec8i(0)
+        for i in range(2, WIDTH + 1):
+            for k in range(1, WIDTH):
+                if k < i:
+                    c = l[k - 1] + r[i - k - 1]
+                    if c < dist[i - 1]:  # strictly: ties keep the smaller k
+                        dist[i - 1] = c
+                        dist_k[i - 1] = k
+        area = node_area(bounds, node)
+        as_node = area * node_cost + dist[WIDTH - 1]
+        count = NOT_CONTIGUOUS
+        if l_count > 0 and r_count > 0 and (l_first + l_count == r_first or r_first + r_count == l_first):
+            count = l_count + r_count
+        as_leaf = float(BIG)
+        if count > 0 and count <= max_leaf:
+            as_leaf = area * prim_cost * float(count)
+        bits = dist_k[WIDTH - 1] << NODE_SPLIT_SHIFT
+        best = as_node
+        if as_leaf <= as_node:
+            best = as_leaf
+            bits = bits | LEAF_BIT
+        costs = vec8f(best)
+        for i in range(2, WIDTH + 1):
+            if dist[i - 1] < best:
+                best = dist[i - 1]
+                bits = bits | (dist_k[i - 1] << (1 + 3 * (i - 2)))
+            costs[i - 1] = best
+        choice[node] = bits
+        span[2 * node] = wp.min(l_first, r_first)
+        span[2 * node + 1] = count
+        store_float4(cost, 8 * node, wp.vec4(costs[0], costs[1], costs[2], costs[3]))
+        store_float4(cost, 8 * node + 4, wp.vec4(costs[4], costs[5], costs[6], costs[7]))
+        link = node_parent[node]
+        if link < 0:
+            root_cost[0] = as_node
+            return
+        node = link >> 1
+
+
+class Wide8Choice:
+    """``choose_wide8_nodes``' result for one tree: per binary node its choice bits and primitive range, and
+    the optimum's cost (un-normalised half areas) for tests."""
+
+    def __init__(self, tree: Bvh2, max_leaf: int = MAX_WIDE8_LEAF, node_cost: float = NODE_COST,
+                 prim_cost: float = PRIM_COST):
+        device = tree.children.device
+        count = tree.node_count
+        bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
+        children = tree.children.reshape((count, 2)) if tree.children.ndim == 1 else tree.children
+        self.choice = wp.zeros(count, dtype=int, device=device)
+        self.span = wp.zeros(2 * count, dtype=int, device=device)
+        self.root_cost = wp.zeros(1, dtype=float, device=device)
+        arrivals = wp.zeros(count, dtype=int, device=device)
+        cost = wp.zeros(8 * count, dtype=float, device=device)
+        wp.launch(choose_wide8_nodes, dim=2 * count, device=device,
+                  inputs=[children, tree.node_parent, bounds, max_leaf, node_cost, prim_cost, arrivals, cost,
+                          self.span, self.choice, self.root_cost])
+
+
+@wp.func
+def sah_children(binary_node: int, children: wp.array(dtype=wp.vec2i), choice: wp.array(dtype=int),
+                 span: wp.array(dtype=int)):
+    """The children of the wide node made from ``binary_node`` as ``choose_wide8_nodes`` chose them: each
+    binary child spread over its share of the eight slots, down the argmins (a stack of at most eight (edge,
+    share) pairs); subtrees chosen as leaves get leaf codes of their primitive range. (edges, codes, count)."""
+    edges = vec8i(NO_SOURCE)
+    codes = vec8i(EMPTY_CHILD)
+    pair = children[binary_node]
+    if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
+        edges[0] = binary_node * 2
+        codes[0] = pair[0]
+        return edges, codes, 1
+    k = node_split(choice[binary_node])
+    stack_edge = vec8i(0)
+    stack_share = vec8i(0)
+    stack_edge[0] = binary_node * 2 + 1  # popped from the end: left first
+    stack_share[0] = WIDTH - k
+    stack_edge[1] = binary_node * 2
+    stack_share[1] = k
+    sp = int(2)
+    count = int(0)
+    while sp > 0:
+        sp -= 1
+        e = stack_edge[sp]
+        share = stack_share[sp]
+        code = children[e / 2][e % 2]
+        if code < 0 or share == 1:
+            if code >= 0 and (choice[code] & LEAF_BIT) != 0:
+                code = encode_leaf(span[2 * code], span[2 * code + 1])
+            edges[count] = e
+            codes[count] = code
+            count += 1
+        else:
+            split = slots_split(choice[code], share)
+            if split == 0:
+                stack_share[sp] = share - 1
+                sp += 1
+            else:
+                stack_edge[sp] = code * 2 + 1
+                stack_share[sp] = share - split
+                stack_edge[sp + 1] = code * 2
+                stack_share[sp + 1] = split
+                sp += 2
+    return edges, codes, count
+
+
+@wp.func
+def octant_slots(edges: vec8i, count: int, bounds: wp.array(dtype=wp.vec4)) -> vec8i:
+    """Each of the ``count`` children's slot by the greedy auction (the cheapest child-slot pair of the
+    table first, ties to the lower child, then the lower slot): slot s gets the child that rays of octant s
+    reach first. Returns the child in each slot (its index in ``edges``, -1 where empty)."""
+    node_lo = wp.vec3(EMPTY_SLOT_BOUND)
+    node_hi = wp.vec3(-EMPTY_SLOT_BOUND)
+    for c in range(WIDTH):
+        if c < count:
+            lo, hi = binary_child_box(bounds, edges[c] / 2, edges[c] % 2)
+            node_lo = wp.min(node_lo, lo)
+            node_hi = wp.max(node_hi, hi)
+    centre = 0.5 * (node_lo + node_hi)
+    cost = SlotCosts()
+    for c in range(WIDTH):
+        for s in range(WIDTH):
+            cost[WIDTH * c + s] = TAKEN
+        if c < count:
+            lo, hi = binary_child_box(bounds, edges[c] / 2, edges[c] % 2)
+            offset = 0.5 * (lo + hi) - centre
+            for s in range(WIDTH):
+                cost[WIDTH * c + s] = wp.dot(offset, octant_diagonal(s))
+    slot_child = vec8i(-1)
+    placed = vec8i(0)
+    for pick in range(WIDTH):
+        if pick < count:
+            best = float(TAKEN)
+            best_c = int(-1)
+            best_s = int(-1)
+            for c in range(WIDTH):
+                for s in range(WIDTH):
+                    if cost[WIDTH * c + s] < best:
+                        best = cost[WIDTH * c + s]
+                        best_c = c
+                        best_s = s
+            if best_c < 0:  # no finite cost left (a NaN box): the first child and slot still free
+                for c in range(WIDTH):
+                    if best_c < 0 and c < count and placed[c] == 0:
+                        best_c = c
+                for s in range(WIDTH):
+                    if best_s < 0 and slot_child[s] < 0:
+                        best_s = s
+            slot_child[best_s] = best_c
+            placed[best_c] = 1
+            for k in range(WIDTH):
+                cost[WIDTH * best_c + k] = TAKEN
+                cost[WIDTH * k + best_s] = TAKEN
+    return slot_child
+
+
+@wp.func
+def write_boxes(nodes: wp.array(dtype=wp.vec4), w: int, children: wp.array(dtype=wp.vec2i),
+                bounds: wp.array(dtype=wp.vec4), slot_edge: vec8i):
+    """Node w's twelve box rows from its slots' binary edges (``edge_box``: the empty box for NO_SOURCE)."""
+    lo = vec8f()
+    hi = vec8f()
+    base = NODE_ROWS * w
+    for axis in range(3):
+        for s in range(WIDTH):
+            b_lo, b_hi = edge_box(children, bounds, slot_edge[s])
+            lo[s] = b_lo[axis]
+            hi[s] = b_hi[axis]
+        nodes[base + 4 * axis + 0] = wp.vec4(lo[0], lo[1], lo[2], lo[3])
+        nodes[base + 4 * axis + 1] = wp.vec4(lo[4], lo[5], lo[6], lo[7])
+        nodes[base + 4 * axis + 2] = wp.vec4(hi[0], hi[1], hi[2], hi[3])
+        nodes[base + 4 * axis + 3] = wp.vec4(hi[4], hi[5], hi[6], hi[7])
+
+
+@wp.func
+def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4),
+                 choice: wp.array(dtype=int), span: wp.array(dtype=int), nodes: wp.array(dtype=wp.vec4),
+                 sources: wp.array(dtype=int), wide_counter: wp.array(dtype=int), out_wide: wp.array(dtype=int),
+                 out_binary: wp.array(dtype=int), level_counts: wp.array(dtype=int), out_level: int):
+    """Fill wide node w from binary node ``binary_node`` (by the SAH choice, or greedily when ``choice`` is
+    empty), its children in octant order; queue its internal children for the next level."""
+    edges = vec8i(NO_SOURCE)
+    child_codes = vec8i(EMPTY_CHILD)
+    count = int(0)
+    if choice.shape[0] > 0:
+        edges, child_codes, count = sah_children(binary_node, children, choice, span)
+    else:
+        edges, child_codes, count = greedy_children(binary_node, children, bounds)
+    slot_child = octant_slots(edges, count, bounds)
+    slot_edge = vec8i(NO_SOURCE)
+    codes = vec8i(EMPTY_CHILD)
+    for s in range(WIDTH):
+        c = slot_child[s]
+        if c >= 0:
+            slot_edge[s] = edges[c]
+            code = child_codes[c]
+            if code >= 0:
+                child = aggregated_increment(wide_counter, 0)
+                task = aggregated_increment(level_counts, out_level)
+                out_wide[task] = child
+                out_binary[task] = code
+                code = child
+            codes[s] = code
+        sources[WIDTH * w + s] = slot_edge[s]
+    write_boxes(nodes, w, children, bounds, slot_edge)
+    base = NODE_ROWS * w
+    nodes[base + CODES_ROW] = wp.vec4(int_as_float(codes[0]), int_as_float(codes[1]), int_as_float(codes[2]),
+                                      int_as_float(codes[3]))
+    nodes[base + CODES_ROW + 1] = wp.vec4(int_as_float(codes[4]), int_as_float(codes[5]), int_as_float(codes[6]),
+                                          int_as_float(codes[7]))
+
+
+@wp.kernel
+def collapse_level(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), threads: int,
+                   in_wide: wp.array(dtype=int), in_binary: wp.array(dtype=int), children: wp.array(dtype=wp.vec2i),
+                   bounds: wp.array(dtype=wp.vec4), choice: wp.array(dtype=int), span: wp.array(dtype=int),
+                   nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int), wide_counter: wp.array(dtype=int),
+                   out_wide: wp.array(dtype=int), out_binary: wp.array(dtype=int)):
+    level = state[LEVEL]
+    for task in range(wp.tid(), level_counts[level], threads):
+        collapse_one(in_wide[task], in_binary[task], children, bounds, choice, span, nodes, sources, wide_counter,
+                     out_wide, out_binary, level_counts, level + 1)
+
+
+@wp.kernel
+def refresh_boxes(sources: wp.array(dtype=int), children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4),
+                  nodes: wp.array(dtype=wp.vec4)):
+    """After a refit of the binary tree: rewrite each wide node's boxes from its slots' binary edges (one
+    thread per wide node, which owns its rows; the codes stay)."""
+    w = wp.tid()
+    slot_edge = vec8i()
+    for s in range(WIDTH):
+        slot_edge[s] = sources[WIDTH * w + s]
+    write_boxes(nodes, w, children, bounds, slot_edge)
+
+
+def collapse_to_wide8(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE8_LEAF) -> WideBvh8:
+    """The eight-wide tree over ``tree``'s primitives (same ``prim_order``), filled level by level: ``sah``
+    chooses nodes and leaves of up to ``max_leaf`` primitives by the SAH (``choose_wide8_nodes``);
+    ``greedy`` keeps the binary leaves and opens the largest child first."""
+    if method not in COLLAPSE_METHODS:
+        raise ValueError(f"collapse_to_wide8: unknown method '{method}'; choose one of {COLLAPSE_METHODS}")
+    device = tree.children.device
+    capacity = max(tree.node_count, 1)
+    children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children
+    bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
+    if method == "sah" and tree.node_count > 0:
+        chosen = Wide8Choice(tree, max_leaf)
+        choice, span = chosen.choice, chosen.span
+    else:
+        choice = span = wp.empty(0, dtype=int, device=device)
+    nodes = wp.empty(NODE_ROWS * capacity, dtype=wp.vec4, device=device)
+    sources = wp.empty(WIDTH * capacity, dtype=int, device=device)
+    queues = [(wp.zeros(capacity, dtype=int, device=device), wp.zeros(capacity, dtype=int, device=device))
+              for _ in range(2)]
+    loop = LevelLoop(device, MAX_LEVELS, "collapse_to_wide8")  # queue 0 holds (wide 0, binary root 0)
+    wide_counter = wp.full(1, 1, dtype=int, device=device)
+    threads = 1 if device.is_cpu else min(capacity, LEVEL_LAUNCH_THREADS)
+
+    def two_levels():
+        for p in range(2):
+            wp.launch(collapse_level, dim=threads, device=device,
+                      inputs=[loop.level_counts, loop.state, threads, queues[p][0], queues[p][1], children, bounds,
+                              choice, span, nodes, sources, wide_counter, queues[1 - p][0], queues[1 - p][1]])
+            loop.advance()
+
+    loop.run(two_levels, modules=[__name__])
+    loop.check()
+    depth = int(loop.state.numpy()[LEVEL])
+    count = int(wide_counter.numpy()[0])
+    return WideBvh8(wp.clone(nodes[:NODE_ROWS * count]), wp.clone(sources[:WIDTH * count]), depth)
+
+
+def refresh_wide8(tree: Bvh2, wide: WideBvh8) -> None:
+    """Copy refit boxes of ``tree`` into the eight-wide tree collapsed from it (same topology)."""
+    bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
+    children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children
+    wp.launch(refresh_boxes, dim=wide.node_count, inputs=[wide.sources, children, bounds, wide.nodes],
+              device=wide.nodes.device)
+
+
+def wide8_child_codes(wide: WideBvh8):
+    """Per wide node its eight child codes (numpy int32 [W, 8]): for tests and host-side checks."""
+    rows = wide.nodes.numpy().reshape(-1, NODE_ROWS, 4)
+    return rows[:, CODES_ROW:CODES_ROW + 2, :].reshape(-1, WIDTH).view("int32").copy()
+
