@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # A short GPU window (after both staging calls of docs/GPU.md), in steps named by STEPS and run in that order,
 # each under its own timeout, so a call of under 600 s holds the most urgent first and what it cut is known:
+#   wide8      the eight-wide octant-ordered traversal (session 14) against the four-wide one, same rays, same run
+#              (bench_traverse, dragon and dragon200k, grid_sah and hlbvh2 trees, with Warp's mesh_query_ray and a
+#              register-cap sweep of the eight-wide kernel), then the GPU test of its hits against Embree
 #   binning    HLBVH2 and grid SAH build times, dragon and grid12m: .variants/bin0 (6e77c55, before), bin1
 #              (1593350: bin adds nothing waits for), the working tree (and kept temporaries, reserved small-node
 #              ids, runs of references binned and moved at once: BIN_RUN_REFS 1 / 8 / 32 and
@@ -203,6 +206,12 @@ step_clustered() {  # grid SAH with its top levels over coarse cells (grid_clust
   echo "== grid_sah_clustered grid12m"
   python3 -m bench.ncu_table /tmp/ncu.csv | head -14
   cp /tmp/ncu.csv "$out/ncu_grid_sah_clustered_grid12m.csv"
+}
+step_wide8() {  # the eight-wide traversal against the four-wide one and Warp (the 1.5x diffuse goal)
+  timeout 240 python3 -m bench.bench_traverse --device cuda --scenes dragon,dragon200k \
+    --builders grid_sah,grid_sah@wide8,hlbvh2@wide8 --out "$out/wide8" 2>&1 | grep -v "^ROW" | tail -8
+  timeout 120 python3 -m pytest tests/native/trace/test_traverse.py -q -m gpu -k "eight_wide or wide8" --tb=short \
+    -p no:warnings 2>&1 | tail -3
 }
 step_clustered_min() {  # the one number a short window must bring: grid SAH, plain and clustered, on 12.7M
   timeout 200 python3 -m bench.bench_rebuild --device cuda --scenes grid12m \

@@ -329,20 +329,15 @@ def make_trace_ray(counting: bool, width: int = 4):
                 floor = sp
                 if wp.static(width == 8):
                     octant = ray_octant(f)
-                    if wp.static(counting):
-                        hit.nodes_visited += 1
                     group_node = int(0)
-                    group_mask, next_slot, codes_lo, codes_hi = visit_wide8_node(geo.blas_nodes, node_base, f, t_min,
-                                                                                 hit.t, octant)
-                    while group_mask != 0 or next_slot >= 0:
-                        s = next_slot
-                        if s < 0:
-                            s = lowest_set_bit(group_mask) ^ octant
-                            group_mask = group_mask & (group_mask - 1)
-                        next_slot = -1
-                        code = wide8_slot_code(codes_lo, codes_hi, s)
-                        if code >= 0:
-                            if group_mask != 0:
+                    group_mask = int(0)
+                    next_slot = int(-1)
+                    codes_lo = wp.vec4()
+                    codes_hi = wp.vec4()
+                    code = int(0)  # the mesh's root first
+                    while True:
+                        if code >= 0:  # a wide node: the rest of this group waits on the stack
+                            if group_mask != 0 or next_slot >= 0:
                                 stack[sp] = group_node
                                 stack[sp + 1] = group_mask
                                 sp += 2
@@ -355,13 +350,21 @@ def make_trace_ray(counting: bool, width: int = 4):
                             hit = intersect_leaf(geo, code, prim_base, instance, f, t_min, hit)
                             if any_hit and hit.instance != NO_HIT:
                                 return hit
-                        if group_mask == 0 and next_slot < 0 and sp > floor:
+                        if group_mask == 0 and next_slot < 0:
+                            if sp <= floor:
+                                break
                             sp -= 2
                             group_node = stack[sp]
                             group_mask = stack[sp + 1]
                             row = WIDE8_ROWS * (node_base + group_node) + WIDE8_CODES_ROW
                             codes_lo = load_vec4_read_only(geo.blas_nodes, row)
                             codes_hi = load_vec4_read_only(geo.blas_nodes, row + 1)
+                        s = next_slot
+                        if s < 0:
+                            s = lowest_set_bit(group_mask) ^ octant
+                            group_mask = group_mask & (group_mask - 1)
+                        next_slot = -1
+                        code = wide8_slot_code(codes_lo, codes_hi, s)
                 else:
                     inner = int(0)
                     while inner != STACK_EMPTY:

@@ -16,7 +16,7 @@ KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah",
                   "native.bvh.grid_levels", "native.bvh.grid_small_nodes", "native.bvh.grid_one_block",
                   "native.bvh.triangle_split",
                   "native.bvh.refit", "native.bvh.compact", "native.bvh.leaves", "native.bvh.wide",
-                  "native.bvh.wide_sah", "native.bvh.climb", "native.bvh.radix_queue",
+                  "native.bvh.wide_sah", "native.bvh.wide8", "native.bvh.climb", "native.bvh.radix_queue",
                   "native.bvh.level_loop", "native.bvh.grid_clusters", "native.render.geometry"]
 
 
@@ -47,9 +47,10 @@ def test_generated_kernels_compile_for_cuda(tmp_path):
     """The per-scene path tracer (all features on) and the register-capped cast kernel live in modules of
     their own."""
     from native.integrator.pathtracer import SceneFeatures, path_trace_kernel
-    from native.trace.cast import cast_rays_kernel
+    from native.trace.cast import cast_rays_kernel, cast_rays_kernel_wide8
 
-    for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel):
+    for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel, cast_rays_kernel_wide8,
+                   path_trace_kernel(SceneFeatures(True, True, True, tree_width=8))):
         assert ".entry" in compile_for_cuda(kernel.module, tmp_path)
 
 
