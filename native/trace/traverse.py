@@ -24,7 +24,9 @@ from .intersect import BOX_FAR_SCALE, RayFrame, intersect_box, intersect_triangl
 STACK_SIZE = 96  # entries shared by both levels: a four-wide level pushes up to 3, an eight-wide one 2 (geometry.py checks)
 NO_HIT = -1
 WIDE8_ROWS = wide8.NODE_ROWS
-NEAREST_FIRST = True  # experiment: the nearest hit child first (bit 8 + its position), the rest by octant
+# The eight-wide traversal takes the nearest hit child first, the rest in octant order: on the dragon (CPU counts,
+# bench.count_traversal) 6.44 / 11.66 nodes per camera / diffuse ray against 7.05 / 12.01 by octant order alone.
+NEAREST_FIRST = True
 WIDE8_CODES_ROW = wide8.CODES_ROW
 STACK_EMPTY = -2147483648  # no node or leaf encodes to INT_MIN: leaf codes are ~(first << 4 | count-1)
 MISSED = 3.0e38  # entry distance of a child the ray misses (sorts last)
