@@ -181,10 +181,12 @@ def ray_octant(f: RayFrame) -> int:
 @wp.func
 def visit_wide8_node(nodes: wp.array(dtype=wp.vec4), node: int, f: RayFrame, t_min: float, t_max: float,
                      octant: int):
-    """Test an eight-wide node's children (bvh/wide8.py layout): (hit mask in visiting order, its child codes
-    of slots 0-3 and 4-7 as float bits). Bit i stands for slot i ^ ``octant``, so taking the lowest bit first
-    walks the children roughly near to far; no distances are kept (children hit before a closer hit was
-    found are still visited, and their own children tested against it)."""
+    """Test an eight-wide node's children (bvh/wide8.py layout): (mask of the hit children in visiting
+    order, the nearest hit child's slot or -1, the child codes of slots 0-3 and 4-7 as float bits). With
+    NEAREST_FIRST the nearest is left out of the mask, to be visited first. Mask bit i stands for slot
+    i ^ ``octant``, so taking the lowest bit first walks the others roughly near to far; no distances are
+    kept (children hit before a closer hit was found are still visited, their own children tested
+    against it)."""
     base = WIDE8_ROWS * node
     flip_x = wp.where(f.inv_direction[0] < 0.0, 2, 0)
     flip_y = wp.where(f.inv_direction[1] < 0.0, 2, 0)
