@@ -213,7 +213,7 @@ step_wide8() {  # the eight-wide traversal against the four-wide one and Warp (t
   timeout 120 python3 -m pytest tests/native/trace/test_traverse.py -q -m gpu -k "eight_wide or wide8" --tb=short \
     -p no:warnings 2>&1 | tail -3
   timeout 150 python3 -m bench.bench_traverse --device cuda --scenes dragon --builders grid_sah@wide8 \
-    --shapes 0x128x96,80x128x96,96x128x96 --out "$out/wide8_shapes" 2>&1 | grep -v "^ROW" | tail -6
+    --shapes 0x128x96,64x128x96,96x128x96 --out "$out/wide8_shapes" 2>&1 | grep -v "^ROW" | tail -6
 }
 step_clustered_min() {  # the one number a short window must bring: grid SAH, plain and clustered, on 12.7M
   timeout 200 python3 -m bench.bench_rebuild --device cuda --scenes grid12m \

@@ -41,7 +41,11 @@ def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE, width: 
 # vs 2070, persistent 128-thread blocks both.
 CAST_MAX_REGISTERS = 64
 cast_rays_kernel = capped_cast_kernel(CAST_MAX_REGISTERS)
-cast_rays_kernel_wide8 = capped_cast_kernel(CAST_MAX_REGISTERS, width=8)
+# The eight-wide traversal holds a node's fourteen rows (56 registers) at once: under 64 registers its SASS
+# spills 176 bytes a thread, 112 under 80, 56 under 96, none uncapped (117 registers; sm_90 cubins from NVRTC,
+# session 14). 80 until the GPU sweep (step wide8: caps 0, 64, 96 beside it) says which occupancy pays.
+CAST_MAX_REGISTERS_WIDE8 = 80
+cast_rays_kernel_wide8 = capped_cast_kernel(CAST_MAX_REGISTERS_WIDE8, width=8)
 CAST_KERNELS = {4: cast_rays_kernel, 8: cast_rays_kernel_wide8}
 
 

@@ -94,3 +94,18 @@ def test_binning_adds_counts_without_waiting_for_them(tmp_path):
     entry = entry[:entry.find(".entry", 1)] if ".entry" in entry[1:] else entry
     assert "redux.sync.add" in entry
     assert "shfl.sync" not in entry
+
+
+def test_cubin_attributes_give_registers_within_the_cap():
+    """``bench.kernel_registers`` reads a cast kernel's registers and local frame from its sm_90 cubin: under
+    a 64-register cap at most 64 registers, and a frame that holds at least the traversal stack."""
+    import tempfile
+
+    from bench.kernel_registers import cubin_for, kernel_attributes
+    from native.trace.cast import capped_cast_kernel
+    from native.trace.traverse import STACK_SIZE
+
+    with tempfile.TemporaryDirectory() as directory:
+        found = kernel_attributes(cubin_for(capped_cast_kernel(64, width=8).module, directory))
+    assert 0 < found["registers"] <= 64
+    assert found["frame_bytes"] >= 4 * STACK_SIZE
