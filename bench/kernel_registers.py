@@ -19,19 +19,25 @@ EIATTR_REGCOUNT = 0x2F
 CUDA_ARCH = 90
 
 
-def cubin_for(module, directory: str) -> bytes:
+def nvrtc_compile(module, directory: str, extension: str = "cubin") -> bytes:
+    """A Warp module's CUDA source for sm_90 through the NVRTC Warp ships (``ptx`` or ``cubin``, by the output's
+    extension), on any machine."""
     import warp as wp
 
     options = dict(module.options)
     options.setdefault("block_dim", 256)
     options["output_arch"] = CUDA_ARCH
     source = module._run_codegen(options, is_cpu=False)[0]
-    cu, out = os.path.join(directory, "module.cu"), os.path.join(directory, "module.cubin")
+    cu, out = os.path.join(directory, "module.cu"), os.path.join(directory, f"module.{extension}")
     with open(cu, "w") as f:
         f.write(source)
     wp._src.build.build_cuda(cu, CUDA_ARCH, out, pch_dir=None, use_precompiled_headers=False, config="release")
     with open(out, "rb") as f:
         return f.read()
+
+
+def cubin_for(module, directory: str) -> bytes:
+    return nvrtc_compile(module, directory, "cubin")
 
 
 def kernel_attributes(cubin: bytes) -> dict[str, int]:

@@ -37,7 +37,7 @@ from .leaves import node_area, slot_area
 from .level_loop import LEVEL, LevelLoop
 from .refit import reachable_leaf_slot
 from .wide import EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, binary_child_box, edge_box
-from .wide_sah import NODE_COST, NOT_CONTIGUOUS, PRIM_COST
+from .wide_sah import NOT_CONTIGUOUS, WideChoice
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -206,24 +206,12 @@ def choose_wide8_nodes(children: wp.array2d(dtype=int), node_parent: wp.array(dt
         node = link >> 1
 
 
-class Wide8Choice:
-    """``choose_wide8_nodes``' result for one tree: per binary node its choice bits and primitive range, and
-    the optimum's cost (un-normalised half areas) for tests."""
+class Wide8Choice(WideChoice):
+    """``choose_wide8_nodes``' result for one tree (as ``wide_sah.WideChoice``'s, eight costs a node)."""
 
-    def __init__(self, tree: Bvh2, max_leaf: int = MAX_WIDE8_LEAF, node_cost: float = NODE_COST,
-                 prim_cost: float = PRIM_COST):
-        device = tree.children.device
-        count = tree.node_count
-        bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
-        children = tree.children.reshape((count, 2)) if tree.children.ndim == 1 else tree.children
-        self.choice = wp.zeros(count, dtype=int, device=device)
-        self.span = wp.zeros(2 * count, dtype=int, device=device)
-        self.root_cost = wp.zeros(1, dtype=float, device=device)
-        arrivals = wp.zeros(count, dtype=int, device=device)
-        cost = wp.zeros(8 * count, dtype=float, device=device)
-        wp.launch(choose_wide8_nodes, dim=2 * count, device=device,
-                  inputs=[children, tree.node_parent, bounds, max_leaf, node_cost, prim_cost, arrivals, cost,
-                          self.span, self.choice, self.root_cost])
+    kernel = choose_wide8_nodes
+    slots = WIDTH
+    default_max_leaf = MAX_WIDE8_LEAF
 
 
 @wp.func

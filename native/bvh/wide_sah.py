@@ -127,10 +127,16 @@ def choose_wide_nodes(children: wp.array2d(dtype=int), node_parent: wp.array(dty
 
 class WideChoice:
     """``choose_wide_nodes``' result for one tree: per binary node its choice bits and primitive range
-    (``span``: first, count), and the optimum's cost (un-normalised half areas) for tests."""
+    (``span``: first, count), and the optimum's cost (un-normalised half areas) for tests. A subclass names
+    another width's kernel (``wide8.Wide8Choice``)."""
 
-    def __init__(self, tree, max_leaf: int = MAX_WIDE_LEAF, node_cost: float = NODE_COST,
+    kernel = choose_wide_nodes
+    slots = 4  # costs kept per binary node: cost(n, 1..slots)
+    default_max_leaf = MAX_WIDE_LEAF
+
+    def __init__(self, tree, max_leaf: int | None = None, node_cost: float = NODE_COST,
                  prim_cost: float = PRIM_COST):
+        max_leaf = self.default_max_leaf if max_leaf is None else max_leaf
         device = tree.children.device
         count = tree.node_count
         bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
@@ -139,7 +145,7 @@ class WideChoice:
         self.span = wp.zeros(2 * count, dtype=int, device=device)
         self.root_cost = wp.zeros(1, dtype=float, device=device)
         arrivals = wp.zeros(count, dtype=int, device=device)
-        cost = wp.zeros(4 * count, dtype=float, device=device)
-        wp.launch(choose_wide_nodes, dim=2 * count, device=device,
+        cost = wp.zeros(self.slots * count, dtype=float, device=device)
+        wp.launch(self.kernel, dim=2 * count, device=device,
                   inputs=[children, tree.node_parent, bounds, max_leaf, node_cost, prim_cost, arrivals, cost,
                           self.span, self.choice, self.root_cost])

@@ -6,12 +6,10 @@ directly (``warp-lang`` is pinned)."""
 from __future__ import annotations
 
 import importlib
-import os
 
 import pytest
 import warp as wp
 
-CUDA_ARCH = 90
 KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.grid_cells",
                   "native.bvh.grid_levels", "native.bvh.grid_small_nodes", "native.bvh.grid_one_block",
                   "native.bvh.triangle_split",
@@ -22,16 +20,9 @@ KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah",
 
 def compile_for_cuda(module: wp.context.Module, tmp_path) -> str:
     """The module's CUDA source through NVRTC; returns the PTX."""
-    options = dict(module.options)
-    options.setdefault("block_dim", 256)
-    options["output_arch"] = CUDA_ARCH
-    source = module._run_codegen(options, is_cpu=False)[0]
-    cu, ptx = os.path.join(tmp_path, "module.cu"), os.path.join(tmp_path, "module.ptx")
-    with open(cu, "w") as f:
-        f.write(source)
-    wp._src.build.build_cuda(cu, CUDA_ARCH, ptx, pch_dir=None, use_precompiled_headers=False, config="release")
-    with open(ptx) as f:
-        return f.read()
+    from bench.kernel_registers import nvrtc_compile
+
+    return nvrtc_compile(module, str(tmp_path), "ptx").decode()
 
 
 @pytest.mark.parametrize("name", KERNEL_MODULES)
