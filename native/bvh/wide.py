@@ -33,9 +33,9 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..intrinsics import aggregated_increment, float_as_int, int_as_float
-from .layout import Bvh2, encode_leaf, half_area
+from .layout import Bvh2, half_area
 from .level_loop import LEVEL, LevelLoop
-from .wide_sah import LEAF_BIT, MAX_WIDE_LEAF, WideChoice, node_split, slots_split
+from .wide_sah import LEAF_BIT, MAX_WIDE_LEAF, WideChoice, make_sah_slots, node_split, slots_split
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -148,47 +148,7 @@ def greedy_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: w
     return edges, codes, count
 
 
-@wp.func
-def sah_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), choice: wp.array(dtype=int),
-              span: wp.array(dtype=int)):
-    """The children of the wide node made from ``binary_node`` as ``wide_sah`` chose them: each binary
-    child spread over its share of the four slots, down the argmins (a stack of at most four (edge,
-    share) pairs). Subtrees chosen as leaves get leaf codes of their primitive range."""
-    edges = wp.vec4i(NO_SOURCE)
-    codes = wp.vec4i(EMPTY_CHILD)
-    pair = children[binary_node]
-    if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
-        edges[0] = binary_node * 2
-        codes[0] = pair[0]
-        return edges, codes, 1
-    k = node_split(choice[binary_node])
-    stack_edge = wp.vec4i(binary_node * 2 + 1, binary_node * 2, 0, 0)  # popped from the end: left first
-    stack_share = wp.vec4i(WIDTH - k, k, 0, 0)
-    sp = int(2)
-    count = int(0)
-    while sp > 0:
-        sp -= 1
-        e = stack_edge[sp]
-        share = stack_share[sp]
-        code = children[e / 2][e % 2]
-        if code < 0 or share == 1:
-            if code >= 0 and (choice[code] & LEAF_BIT) != 0:
-                code = encode_leaf(span[2 * code], span[2 * code + 1])
-            edges[count] = e
-            codes[count] = code
-            count += 1
-        else:
-            split = slots_split(choice[code], share)
-            if split == 0:
-                stack_share[sp] = share - 1
-                sp += 1
-            else:
-                stack_edge[sp] = code * 2 + 1
-                stack_share[sp] = share - split
-                stack_edge[sp + 1] = code * 2
-                stack_share[sp + 1] = split
-                sp += 2
-    return edges, codes, count
+sah_slots = make_sah_slots(WIDTH, wp.vec4i, node_split, slots_split, NO_SOURCE, EMPTY_CHILD)
 
 
 @wp.func

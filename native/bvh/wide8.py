@@ -32,12 +32,12 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..intrinsics import aggregated_increment, int_as_float, load_float4_from_l2, store_float4, thread_fence
-from .layout import Bvh2, encode_leaf, half_area, leaf_count, leaf_first
+from .layout import Bvh2, half_area, leaf_count, leaf_first
 from .leaves import node_area, slot_area
 from .level_loop import LEVEL, LevelLoop
 from .refit import reachable_leaf_slot
 from .wide import EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, binary_child_box, edge_box
-from .wide_sah import NOT_CONTIGUOUS, WideChoice
+from .wide_sah import NOT_CONTIGUOUS, WideChoice, make_sah_slots
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -214,51 +214,7 @@ class Wide8Choice(WideChoice):
     default_max_leaf = MAX_WIDE8_LEAF
 
 
-@wp.func
-def sah_children(binary_node: int, children: wp.array(dtype=wp.vec2i), choice: wp.array(dtype=int),
-                 span: wp.array(dtype=int)):
-    """The children of the wide node made from ``binary_node`` as ``choose_wide8_nodes`` chose them: each
-    binary child spread over its share of the eight slots, down the argmins (a stack of at most eight (edge,
-    share) pairs); subtrees chosen as leaves get leaf codes of their primitive range. (edges, codes, count)."""
-    edges = vec8i(NO_SOURCE)
-    codes = vec8i(EMPTY_CHILD)
-    pair = children[binary_node]
-    if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
-        edges[0] = binary_node * 2
-        codes[0] = pair[0]
-        return edges, codes, 1
-    k = node_split(choice[binary_node])
-    stack_edge = vec8i(0)
-    stack_share = vec8i(0)
-    stack_edge[0] = binary_node * 2 + 1  # popped from the end: left first
-    stack_share[0] = WIDTH - k
-    stack_edge[1] = binary_node * 2
-    stack_share[1] = k
-    sp = int(2)
-    count = int(0)
-    while sp > 0:
-        sp -= 1
-        e = stack_edge[sp]
-        share = stack_share[sp]
-        code = children[e / 2][e % 2]
-        if code < 0 or share == 1:
-            if code >= 0 and (choice[code] & LEAF_BIT) != 0:
-                code = encode_leaf(span[2 * code], span[2 * code + 1])
-            edges[count] = e
-            codes[count] = code
-            count += 1
-        else:
-            split = slots_split(choice[code], share)
-            if split == 0:
-                stack_share[sp] = share - 1
-                sp += 1
-            else:
-                stack_edge[sp] = code * 2 + 1
-                stack_share[sp] = share - split
-                stack_edge[sp + 1] = code * 2
-                stack_share[sp + 1] = split
-                sp += 2
-    return edges, codes, count
+sah_children = make_sah_slots(WIDTH, vec8i, node_split, slots_split, NO_SOURCE, EMPTY_CHILD)
 
 
 @wp.func

@@ -26,7 +26,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..intrinsics import load_float4_from_l2, store_float4, thread_fence
-from .layout import leaf_count, leaf_first
+from .layout import encode_leaf, leaf_count, leaf_first
 from .leaves import node_area, slot_area
 from .refit import reachable_leaf_slot
 
@@ -149,3 +149,57 @@ class WideChoice:
         wp.launch(self.kernel, dim=2 * count, device=device,
                   inputs=[children, tree.node_parent, bounds, max_leaf, node_cost, prim_cost, arrivals, cost,
                           self.span, self.choice, self.root_cost])
+
+
+def make_sah_slots(width: int, vector, node_split, slots_split, no_source: int, empty_child: int):
+    """The read-back of a wide SAH choice for ``width`` slots (``vector``: the int vector of that length;
+    ``node_split`` and ``slots_split``: that width's choice bits; ``no_source`` and ``empty_child``: what an
+    unused slot holds), one function for the four- and the eight-wide trees."""
+
+    @wp.func
+    def sah_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), choice: wp.array(dtype=int),
+                  span: wp.array(dtype=int)):
+        """The children of the wide node made from ``binary_node`` as the SAH chose them: each binary child
+        spread over its share of the slots, down the argmins (a stack of at most ``width`` (edge, share)
+        pairs). Subtrees chosen as leaves get leaf codes of their primitive range. (edges, codes, count)."""
+        edges = vector(no_source)
+        codes = vector(empty_child)
+        pair = children[binary_node]
+        if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
+            edges[0] = binary_node * 2
+            codes[0] = pair[0]
+            return edges, codes, 1
+        k = node_split(choice[binary_node])
+        stack_edge = vector(0)
+        stack_share = vector(0)
+        stack_edge[0] = binary_node * 2 + 1  # popped from the end: left first
+        stack_share[0] = width - k
+        stack_edge[1] = binary_node * 2
+        stack_share[1] = k
+        sp = int(2)
+        count = int(0)
+        while sp > 0:
+            sp -= 1
+            e = stack_edge[sp]
+            share = stack_share[sp]
+            code = children[e / 2][e % 2]
+            if code < 0 or share == 1:
+                if code >= 0 and (choice[code] & LEAF_BIT) != 0:
+                    code = encode_leaf(span[2 * code], span[2 * code + 1])
+                edges[count] = e
+                codes[count] = code
+                count += 1
+            else:
+                split = slots_split(choice[code], share)
+                if split == 0:
+                    stack_share[sp] = share - 1
+                    sp += 1
+                else:
+                    stack_edge[sp] = code * 2 + 1
+                    stack_share[sp] = share - split
+                    stack_edge[sp + 1] = code * 2
+                    stack_share[sp + 1] = split
+                    sp += 2
+        return edges, codes, count
+
+    return sah_slots
