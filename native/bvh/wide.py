@@ -29,6 +29,7 @@ of the binary tree refreshes the wide boxes with one launch (``refresh_wide_boxe
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import warp as wp
 
@@ -56,12 +57,13 @@ LEVEL_LAUNCH_THREADS = 1 << 18
 @dataclass
 class WideBvh4:
     nodes: wp.array  # vec4 [NODE_ROWS * W]
-    sources: wp.array  # int32 [4 * W]
+    sources: wp.array  # int32 [width * W]: each slot's binary edge
     depth: int  # wide levels from the root to the deepest wide node
+    width: ClassVar[int] = WIDTH
 
     @property
     def node_count(self) -> int:
-        return int(self.sources.shape[0]) // WIDTH
+        return int(self.sources.shape[0]) // self.width
 
     @property
     def nbytes(self) -> int:

@@ -28,6 +28,7 @@ each slot's binary edge (node * 2 + side), so a refit of the binary tree refresh
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import warp as wp
 
@@ -36,7 +37,7 @@ from .layout import Bvh2, half_area, leaf_count, leaf_first
 from .leaves import node_area, slot_area
 from .level_loop import LEVEL, LevelLoop
 from .refit import reachable_leaf_slot
-from .wide import EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, binary_child_box, edge_box
+from .wide import EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, WideBvh4, binary_child_box, edge_box
 from .wide_sah import NOT_CONTIGUOUS, WideChoice, make_sah_slots
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -62,18 +63,10 @@ NODE_SPLIT_SHIFT = 22
 
 
 @dataclass
-class WideBvh8:
-    nodes: wp.array  # vec4 [NODE_ROWS * W]
-    sources: wp.array  # int32 [8 * W]
-    depth: int  # wide levels from the root to the deepest wide node
+class WideBvh8(WideBvh4):
+    """The eight-wide tree: nodes vec4 [NODE_ROWS * W] (this module's layout), sources int32 [8 * W]."""
 
-    @property
-    def node_count(self) -> int:
-        return int(self.sources.shape[0]) // WIDTH
-
-    @property
-    def nbytes(self) -> int:
-        return self.nodes.capacity + self.sources.capacity
+    width: ClassVar[int] = WIDTH
 
 
 @wp.func
