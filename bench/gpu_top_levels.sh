@@ -4,6 +4,7 @@
 #   wide8      the eight-wide octant-ordered traversal (session 14) against the four-wide one, same rays, same run
 #              (bench_traverse, dragon and dragon200k, grid_sah and hlbvh2 trees, with Warp's mesh_query_ray and a
 #              register-cap sweep of the eight-wide kernel), then the GPU test of its hits against Embree
+#   wide8_min  only the dragon's rows of the step above (grid_sah four- and eight-wide, Warp, caps 0 and 96 too)
 #   binning    HLBVH2 and grid SAH build times, dragon and grid12m: .variants/bin0 (6e77c55, before), bin1
 #              (1593350: bin adds nothing waits for), the working tree (and kept temporaries, reserved small-node
 #              ids, runs of references binned and moved at once: BIN_RUN_REFS 1 / 8 / 32 and
@@ -214,6 +215,10 @@ step_wide8() {  # the eight-wide traversal against the four-wide one and Warp (t
     -p no:warnings 2>&1 | tail -3
   timeout 150 python3 -m bench.bench_traverse --device cuda --scenes dragon --builders grid_sah@wide8 \
     --shapes 0x128x96,64x128x96,96x128x96 --out "$out/wide8_shapes" 2>&1 | grep -v "^ROW" | tail -6
+}
+step_wide8_min() {  # the one traversal number a short window must bring: both widths and Warp on the dragon
+  timeout 300 python3 -m bench.bench_traverse --device cuda --scenes dragon --builders grid_sah,grid_sah@wide8 \
+    --shapes 0x128x96,96x128x96 --out "$out/wide8_min" 2>&1 | grep -v "^ROW" | tail -8
 }
 step_clustered_min() {  # the one number a short window must bring: grid SAH, plain and clustered, on 12.7M
   timeout 200 python3 -m bench.bench_rebuild --device cuda --scenes grid12m \
