@@ -339,7 +339,6 @@ def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_L
     if method not in COLLAPSE_METHODS:
         raise ValueError(f"collapse_to_wide: unknown method '{method}'; choose one of {COLLAPSE_METHODS}")
     device = tree.children.device
-    capacity = max(tree.node_count, 1)
     children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children
     bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
     if method == "sah" and tree.node_count > 0:
@@ -350,26 +349,40 @@ def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_L
         choice, span = chosen.choice, chosen.span  # a tree deeper than MAX_PATH: level by level below
     else:
         choice = span = wp.empty(0, dtype=int, device=device)
-    nodes = wp.empty(NODE_ROWS * capacity, dtype=wp.vec4, device=device)
-    sources = wp.empty(WIDTH * capacity, dtype=int, device=device)
+    nodes, sources, depth = collapse_by_levels(tree, collapse_level, __name__, NODE_ROWS, WIDTH, choice, span,
+                                               "collapse_to_wide")
+    return WideBvh4(nodes, sources, depth)
+
+
+def collapse_by_levels(tree: Bvh2, level_kernel: wp.Kernel, module: str, node_rows: int, width: int,
+                       choice: wp.array, span: wp.array, name: str):
+    """Wide nodes filled top down from (wide node 0, binary root 0), one launch of ``level_kernel`` (this
+    module's ``collapse_level`` signature, in Warp module ``module``) per level in ``level_loop``: the
+    four- and eight-wide collapses' driver. Returns (nodes, sources, depth), trimmed to the nodes made."""
+    device = tree.children.device
+    capacity = max(tree.node_count, 1)
+    children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children
+    bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
+    nodes = wp.empty(node_rows * capacity, dtype=wp.vec4, device=device)
+    sources = wp.empty(width * capacity, dtype=int, device=device)
     queues = [(wp.zeros(capacity, dtype=int, device=device), wp.zeros(capacity, dtype=int, device=device))
               for _ in range(2)]
-    loop = LevelLoop(device, MAX_LEVELS, "collapse_to_wide")  # queue 0 holds (wide 0, binary root 0)
+    loop = LevelLoop(device, MAX_LEVELS, name)  # queue 0 holds (wide 0, binary root 0)
     wide_counter = wp.full(1, 1, dtype=int, device=device)  # a device fill, not a copy from host memory (capturable)
     threads = 1 if device.is_cpu else min(capacity, LEVEL_LAUNCH_THREADS)
 
     def two_levels():
         for p in range(2):
-            wp.launch(collapse_level, dim=threads, device=device,
+            wp.launch(level_kernel, dim=threads, device=device,
                       inputs=[loop.level_counts, loop.state, threads, queues[p][0], queues[p][1], children, bounds,
                               choice, span, nodes, sources, wide_counter, queues[1 - p][0], queues[1 - p][1]])
             loop.advance()
 
-    loop.run(two_levels, modules=[__name__])
+    loop.run(two_levels, modules=[module])
     loop.check()
     depth = int(loop.state.numpy()[LEVEL])  # the first level without tasks
     count = int(wide_counter.numpy()[0])
-    return WideBvh4(wp.clone(nodes[:NODE_ROWS * count]), wp.clone(sources[:WIDTH * count]), depth)
+    return wp.clone(nodes[:node_rows * count]), wp.clone(sources[:width * count]), depth
 
 
 def refresh_wide(tree: Bvh2, wide: WideBvh4) -> None:

@@ -35,9 +35,9 @@ import warp as wp
 from ..intrinsics import aggregated_increment, int_as_float, load_float4_from_l2, store_float4, thread_fence
 from .layout import Bvh2, half_area, leaf_count, leaf_first
 from .leaves import node_area, slot_area
-from .level_loop import LEVEL, LevelLoop
+from .level_loop import LEVEL
 from .refit import reachable_leaf_slot
-from .wide import EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, WideBvh4, binary_child_box, edge_box
+from .wide import EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, WideBvh4, binary_child_box, collapse_by_levels, edge_box
 from .wide_sah import NOT_CONTIGUOUS, WideChoice, make_sah_slots
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -45,8 +45,6 @@ wp.set_module_options({"enable_backward": False})  # forward kernels only: no ad
 WIDTH = 8
 NODE_ROWS = 14
 CODES_ROW = 12  # rows 12 and 13: slots 0-3 and 4-7
-MAX_LEVELS = 4096
-LEVEL_LAUNCH_THREADS = 1 << 18
 vec8i = wp.types.vector(length=WIDTH, dtype=int)
 vec8f = wp.types.vector(length=WIDTH, dtype=float)
 SlotCosts = wp.types.vector(length=WIDTH * WIDTH, dtype=float)  # the auction's table, child-major
@@ -347,34 +345,13 @@ def collapse_to_wide8(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE8
     if method not in COLLAPSE_METHODS:
         raise ValueError(f"collapse_to_wide8: unknown method '{method}'; choose one of {COLLAPSE_METHODS}")
     device = tree.children.device
-    capacity = max(tree.node_count, 1)
-    children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children
-    bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
     if method == "sah" and tree.node_count > 0:
         chosen = Wide8Choice(tree, max_leaf)
         choice, span = chosen.choice, chosen.span
     else:
         choice = span = wp.empty(0, dtype=int, device=device)
-    nodes = wp.empty(NODE_ROWS * capacity, dtype=wp.vec4, device=device)
-    sources = wp.empty(WIDTH * capacity, dtype=int, device=device)
-    queues = [(wp.zeros(capacity, dtype=int, device=device), wp.zeros(capacity, dtype=int, device=device))
-              for _ in range(2)]
-    loop = LevelLoop(device, MAX_LEVELS, "collapse_to_wide8")  # queue 0 holds (wide 0, binary root 0)
-    wide_counter = wp.full(1, 1, dtype=int, device=device)
-    threads = 1 if device.is_cpu else min(capacity, LEVEL_LAUNCH_THREADS)
-
-    def two_levels():
-        for p in range(2):
-            wp.launch(collapse_level, dim=threads, device=device,
-                      inputs=[loop.level_counts, loop.state, threads, queues[p][0], queues[p][1], children, bounds,
-                              choice, span, nodes, sources, wide_counter, queues[1 - p][0], queues[1 - p][1]])
-            loop.advance()
-
-    loop.run(two_levels, modules=[__name__])
-    loop.check()
-    depth = int(loop.state.numpy()[LEVEL])
-    count = int(wide_counter.numpy()[0])
-    return WideBvh8(wp.clone(nodes[:NODE_ROWS * count]), wp.clone(sources[:WIDTH * count]), depth)
+    return WideBvh8(*collapse_by_levels(tree, collapse_level, __name__, NODE_ROWS, WIDTH, choice, span,
+                                        "collapse_to_wide8"))
 
 
 def refresh_wide8(tree: Bvh2, wide: WideBvh8) -> None:
