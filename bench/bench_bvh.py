@@ -24,7 +24,10 @@ from native.device import describe, pick_device
 
 REPEATS = 5
 EMBREE_CHUNK = 1 << 16  # rays per embreex call when tracing from a thread pool
-LANTERN_BUILDERS = ("lbvh", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4", "grid_sah_split", "grid_sah_clustered")
+# Builders, one row each; after an @ the geometry pool's collapse (``grid_sah@wide8``: the eight-wide trees and
+# their traversal, bvh/wide8.py), else the four-wide SAH collapse.
+LANTERN_BUILDERS = ("lbvh", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4", "grid_sah_split", "grid_sah_clustered",
+                    "grid_sah@wide8")
 CAMERA_WIDTH, CAMERA_HEIGHT = 1920, 1080
 DIFFUSE_RAYS = 1 << 21  # about a 1080p frame's worth
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
@@ -143,20 +146,26 @@ def diffuse_rays(positions, triangles, o, d, t, tri, seed=7, count=DIFFUSE_RAYS)
 
 
 def lantern_side(device, positions, triangles, builder="lbvh"):
+    """Build and collapse seconds, the geometry pool, the binary tree's SAH of ``builder`` (``name@collapse``)."""
     import warp as wp
 
     from native.bvh import build_triangle_bvh
-    from native.render.geometry import GeometryPool
+    from native.render.geometry import WIDE8_COLLAPSES, GeometryPool
     from native.scene.procedural import single_mesh_scene
 
+    builder, _, collapse = builder.partition("@")
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     build_s = timed(lambda: build_triangle_bvh(pos, tri, builder), device)
     from native.bvh.wide import collapse_to_wide
+    from native.bvh.wide8 import collapse_to_wide8
 
     tree = build_triangle_bvh(pos, tri, builder)
-    collapse_s = timed(lambda: collapse_to_wide(tree), device)
-    pool = GeometryPool(device, builder)
+    if collapse in WIDE8_COLLAPSES:
+        collapse_s = timed(lambda: collapse_to_wide8(tree, WIDE8_COLLAPSES[collapse]), device)
+    else:
+        collapse_s = timed(lambda: collapse_to_wide(tree, collapse or "sah"), device)
+    pool = GeometryPool(device, builder, collapse or "sah")
     pool.update(single_mesh_scene(positions, triangles))
     from native.bvh import sah_cost
 
@@ -190,9 +199,10 @@ def trace_lantern(device, pool, o, d):
 
     wo = wp.array(o, dtype=wp.vec3, device=device)
     wd = wp.array(d, dtype=wp.vec3, device=device)
-    seconds = timed(lambda: cast_rays(pool.geometry, wo, wd), device)
-    t, inst, tri = cast_rays(pool.geometry, wo, wd)
-    return seconds, t.numpy(), np.where(inst.numpy() >= 0, tri.numpy(), -1), traversal_steps(pool.geometry, wo, wd)
+    seconds = timed(lambda: cast_rays(pool.geometry, wo, wd, width=pool.width), device)
+    t, inst, tri = cast_rays(pool.geometry, wo, wd, width=pool.width)
+    return (seconds, t.numpy(), np.where(inst.numpy() >= 0, tri.numpy(), -1),
+            traversal_steps(pool.geometry, wo, wd, width=pool.width))
 
 
 def warp_mesh_side(device, positions, triangles, constructor):
@@ -314,7 +324,7 @@ def bench_scene(name, device, kernel, with_embree):
         build_s, collapse_s, pool, sah = lantern_side(device, positions, triangles, builder)
         row[f"lantern_{builder}_build_ms"], row[f"lantern_{builder}_sah"] = 1e3 * build_s, sah
         row[f"lantern_{builder}_wide_collapse_ms"] = 1e3 * collapse_s
-        if builder.startswith("hlbvh2"):
+        if builder in ("hlbvh2", "hlbvh2_4"):
             row.update(hlbvh2_memory(device, positions, triangles, 4 if builder == "hlbvh2_4" else 1))
         cam = trace_lantern(device, pool, o, d)
         if ray_sets is None:
