@@ -145,12 +145,21 @@ def diffuse_rays(positions, triangles, o, d, t, tri, seed=7, count=DIFFUSE_RAYS)
     return origin.astype(np.float32), (w / np.linalg.norm(w, axis=1, keepdims=True)).astype(np.float32)
 
 
+def builders_of_this_version() -> tuple:
+    """LANTERN_BUILDERS that the ``native`` being measured has: an older version run from ``.variants``
+    (the working tree's benchmark over its ``native/``) has no eight-wide trees."""
+    import importlib.util
+
+    return tuple(b for b in LANTERN_BUILDERS
+                 if not b.endswith("@wide8") or importlib.util.find_spec("native.bvh.wide8") is not None)
+
+
 def lantern_side(device, positions, triangles, builder="lbvh"):
     """Build and collapse seconds, the geometry pool, the binary tree's SAH of ``builder`` (``name@collapse``)."""
     import warp as wp
 
     from native.bvh import build_triangle_bvh
-    from native.render.geometry import WIDE8_COLLAPSES, GeometryPool
+    from native.render.geometry import GeometryPool
     from native.scene.procedural import single_mesh_scene
 
     builder, _, collapse = builder.partition("@")
@@ -158,10 +167,12 @@ def lantern_side(device, positions, triangles, builder="lbvh"):
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     build_s = timed(lambda: build_triangle_bvh(pos, tri, builder), device)
     from native.bvh.wide import collapse_to_wide
-    from native.bvh.wide8 import collapse_to_wide8
 
     tree = build_triangle_bvh(pos, tri, builder)
-    if collapse in WIDE8_COLLAPSES:
+    if collapse.startswith("wide8"):
+        from native.bvh.wide8 import collapse_to_wide8
+        from native.render.geometry import WIDE8_COLLAPSES
+
         collapse_s = timed(lambda: collapse_to_wide8(tree, WIDE8_COLLAPSES[collapse]), device)
     else:
         collapse_s = timed(lambda: collapse_to_wide(tree, collapse or "sah"), device)
@@ -199,10 +210,11 @@ def trace_lantern(device, pool, o, d):
 
     wo = wp.array(o, dtype=wp.vec3, device=device)
     wd = wp.array(d, dtype=wp.vec3, device=device)
-    seconds = timed(lambda: cast_rays(pool.geometry, wo, wd, width=pool.width), device)
-    t, inst, tri = cast_rays(pool.geometry, wo, wd, width=pool.width)
+    width = {"width": pool.width} if getattr(pool, "width", 4) != 4 else {}  # (older versions: four-wide only)
+    seconds = timed(lambda: cast_rays(pool.geometry, wo, wd, **width), device)
+    t, inst, tri = cast_rays(pool.geometry, wo, wd, **width)
     return (seconds, t.numpy(), np.where(inst.numpy() >= 0, tri.numpy(), -1),
-            traversal_steps(pool.geometry, wo, wd, width=pool.width))
+            traversal_steps(pool.geometry, wo, wd, **width))
 
 
 def warp_mesh_side(device, positions, triangles, constructor):
@@ -320,7 +332,7 @@ def bench_scene(name, device, kernel, with_embree):
     row = {"scene": name, "triangles": int(len(triangles)), "device": describe(device)}
     o, d = camera_rays(positions)
     ours, ray_sets = {}, None
-    for builder in LANTERN_BUILDERS:
+    for builder in builders_of_this_version():
         build_s, collapse_s, pool, sah = lantern_side(device, positions, triangles, builder)
         row[f"lantern_{builder}_build_ms"], row[f"lantern_{builder}_sah"] = 1e3 * build_s, sah
         row[f"lantern_{builder}_wide_collapse_ms"] = 1e3 * collapse_s
