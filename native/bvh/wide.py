@@ -115,39 +115,49 @@ def write_wide_slots(nodes: wp.array(dtype=wp.vec4), w: int, children: wp.array(
     write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
 
 
-@wp.func
-def greedy_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)):
-    """The binary edges under ``binary_node`` that fill a wide node when the internal child of largest area
-    is opened until four children (or only leaves) remain: (edges, their child codes, count)."""
-    edges = wp.vec4i(binary_node * 2, binary_node * 2 + 1, NO_SOURCE, NO_SOURCE)
-    pair = children[binary_node]
-    count = int(2)
-    if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
-        edges[1] = NO_SOURCE
-        count = 1
-    for _round in range(WIDTH - 2):
-        best = int(-1)
-        best_area = float(-1.0)
-        for k in range(WIDTH):
+def make_greedy_slots(width: int, vector):
+    """The greedy collapse's choice of children for ``width`` slots (``vector``: the int vector of that length),
+    one function for the four- and the eight-wide trees."""
+
+    @wp.func
+    def greedy_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)):
+        """The binary edges under ``binary_node`` that fill a wide node when the internal child of largest area
+        is opened until ``width`` children (or only leaves) remain: (edges, their child codes, count)."""
+        edges = vector(NO_SOURCE)
+        edges[0] = binary_node * 2
+        edges[1] = binary_node * 2 + 1
+        pair = children[binary_node]
+        count = int(2)
+        if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
+            edges[1] = NO_SOURCE
+            count = 1
+        for _round in range(width - 2):
+            best = int(-1)
+            best_area = float(-1.0)
+            for k in range(width):
+                if k < count:
+                    e = edges[k]
+                    if children[e / 2][e % 2] >= 0:
+                        lo, hi = binary_child_box(bounds, e / 2, e % 2)
+                        a = half_area(lo, hi)
+                        if a > best_area:
+                            best_area = a
+                            best = k
+            if best >= 0:
+                opened = children[edges[best] / 2][edges[best] % 2]
+                edges[best] = opened * 2
+                edges[count] = opened * 2 + 1
+                count += 1
+        codes = vector(EMPTY_CHILD)
+        for k in range(width):
             if k < count:
-                e = edges[k]
-                code = children[e / 2][e % 2]
-                if code >= 0:
-                    lo, hi = binary_child_box(bounds, e / 2, e % 2)
-                    a = half_area(lo, hi)
-                    if a > best_area:
-                        best_area = a
-                        best = k
-        if best >= 0:
-            opened = children[edges[best] / 2][edges[best] % 2]
-            edges[best] = opened * 2
-            edges[count] = opened * 2 + 1
-            count += 1
-    codes = wp.vec4i(EMPTY_CHILD)
-    for k in range(WIDTH):
-        if k < count:
-            codes[k] = children[edges[k] / 2][edges[k] % 2]
-    return edges, codes, count
+                codes[k] = children[edges[k] / 2][edges[k] % 2]
+        return edges, codes, count
+
+    return greedy_slots
+
+
+greedy_slots = make_greedy_slots(WIDTH, wp.vec4i)
 
 
 sah_slots = make_sah_slots(WIDTH, wp.vec4i, node_split, slots_split, NO_SOURCE, EMPTY_CHILD)

@@ -33,11 +33,12 @@ from typing import ClassVar
 import warp as wp
 
 from ..intrinsics import aggregated_increment, int_as_float, load_float4_from_l2, store_float4, thread_fence
-from .layout import Bvh2, half_area, leaf_count, leaf_first
+from .layout import Bvh2, leaf_count, leaf_first
 from .leaves import node_area, slot_area
 from .level_loop import LEVEL
 from .refit import reachable_leaf_slot
-from .wide import EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, WideBvh4, binary_child_box, collapse_by_levels, edge_box
+from .wide import (COLLAPSE_METHODS, EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, WideBvh4, binary_child_box,
+                   collapse_by_levels, edge_box, make_greedy_slots)
 from .wide_sah import NOT_CONTIGUOUS, WideChoice, make_sah_slots
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -52,7 +53,6 @@ TAKEN = 3.0e38  # a table entry of a placed child or a filled slot
 BIG = 1.0e30
 # Triangles a merged leaf may hold (the binary tree's own leaves stay whatever size): Ylitie et al.'s 3.
 MAX_WIDE8_LEAF = 3
-COLLAPSE_METHODS = ("sah", "greedy")
 # ``choice`` bits per binary node (as ``wide_sah``'s, for eight slots): bit 0, cost(n, 1) is the leaf; three
 # bits from 1 + 3 (i - 2) for i = 2..8, the k of dist(n, i) that cost(n, i) takes (0: it takes cost(n, i - 1));
 # three bits from NODE_SPLIT_SHIFT, the k of dist(n, 8) for the wide node n becomes.
@@ -74,40 +74,7 @@ def octant_diagonal(s: int) -> wp.vec3:
                    wp.where((s & 4) != 0, -1.0, 1.0))
 
 
-@wp.func
-def greedy_children(binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)):
-    """The binary edges under ``binary_node`` that fill a wide node when the internal child of largest area
-    is opened until eight children (or only leaves) remain: (edges, codes, count)."""
-    edges = vec8i(NO_SOURCE)
-    edges[0] = binary_node * 2
-    edges[1] = binary_node * 2 + 1
-    pair = children[binary_node]
-    count = int(2)
-    if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
-        edges[1] = NO_SOURCE
-        count = 1
-    for _round in range(WIDTH - 2):
-        best = int(-1)
-        best_area = float(-1.0)
-        for k in range(WIDTH):
-            if k < count:
-                e = edges[k]
-                if children[e / 2][e % 2] >= 0:
-                    lo, hi = binary_child_box(bounds, e / 2, e % 2)
-                    a = half_area(lo, hi)
-                    if a > best_area:
-                        best_area = a
-                        best = k
-        if best >= 0:
-            opened = children[edges[best] / 2][edges[best] % 2]
-            edges[best] = opened * 2
-            edges[count] = opened * 2 + 1
-            count += 1
-    codes = vec8i(EMPTY_CHILD)
-    for k in range(WIDTH):
-        if k < count:
-            codes[k] = children[edges[k] / 2][edges[k] % 2]
-    return edges, codes, count
+greedy_children = make_greedy_slots(WIDTH, vec8i)
 
 
 @wp.func
