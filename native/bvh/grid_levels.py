@@ -414,8 +414,8 @@ def level_loop_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: in
 
     loop.run(two_levels, modules=[__name__])
     final_order = tasks[0].order
-    build_small_nodes(small, small_builder_threads(device, threads), final_order, tasks[0].cell, prim_lo, prim_hi,
-                      weights, max_leaf_size, children, node_parent, node_counter, small_task_refs)
+    build_small_nodes(small, small_builder_threads(device, n, max_leaf_size), final_order, tasks[0].cell, prim_lo,
+                      prim_hi, weights, max_leaf_size, children, node_parent, node_counter, small_task_refs)
     # One primitive per leaf: a binary tree over n leaves has n - 1 nodes (no read-back needed).
     node_count = n - 1 if max_leaf_size == 1 or counted else int(node_counter.numpy()[0])
     if n > MAX_LEVELS:

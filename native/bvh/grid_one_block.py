@@ -12,7 +12,7 @@ from .grid_cells import BIG, GRID_CELLS, NO_TASK, assign_cell
 from .grid_node_steps import (MAX_BINS, GridSahHierarchy, LevelBins, SmallTasks, TaskLevel, bin_arrays,
                               level_bins, small_tasks, task_level, add_to_bins, choose_split, clear_bin,
                               level_task_capacity, partition_reference, sweep_task_axis)
-from .grid_small_nodes import build_small_nodes
+from .grid_small_nodes import build_small_nodes, small_builder_threads
 from .layout import NO_PARENT, buffer_bytes, struct_arrays
 from .scratch import scratch_for
 
@@ -260,10 +260,10 @@ def hierarchy_in_one_block(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: 
                       count if count is not None else scratch.empty("no count", 0, int),
                       ONE_BLOCK_PHASE_CYCLES if ONE_BLOCK_PHASE_CYCLES is not None
                       else scratch.empty("no phase clock", 0, wp.int64), one_block_bin_options()])
-    # The small nodes (at most n / 2: two references or more each), one thread each over the whole GPU; the
-    # count stays on the device (a build of fewer than two references leaves it at zero).
-    build_small_nodes(small, 1 if device.is_cpu else max(1, n // 2), level_a.order, level_a.cell, prim_lo, prim_hi,
-                      weights, max_leaf_size, children, node_parent, node_counter, small_task_refs)
+    # The small nodes, one thread each over the whole GPU; the count stays on the device (a build of fewer
+    # than two references leaves it at zero).
+    build_small_nodes(small, small_builder_threads(device, n, max_leaf_size), level_a.order, level_a.cell, prim_lo,
+                      prim_hi, weights, max_leaf_size, children, node_parent, node_counter, small_task_refs)
     node_count = n - 1 if max_leaf_size == 1 or count is not None else int(node_counter.numpy()[0])
     temporary = buffer_bytes(centroid_lo, centroid_hi, small, level_counts, node_counter, level_b.order,
                              *struct_arrays(level_a, exclude=("order",)), *struct_arrays(level_b, exclude=("order",)),

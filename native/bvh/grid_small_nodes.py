@@ -301,10 +301,17 @@ def small_builder(small_task_refs: int) -> wp.Kernel:
     return build_small_subtrees
 
 
-def small_builder_threads(device, threads: int) -> int:
-    """Threads of the level loop's small-node launch (grid-stride over the nodes): at most
-    SMALL_BUILDER_THREADS_PER_SM a SM, read at the call."""
-    return threads if device.is_cpu else min(threads, device.sm_count * SMALL_BUILDER_THREADS_PER_SM)
+def small_builder_threads(device, n: int, max_leaf_size: int) -> int:
+    """Threads of the small-node launch over n references (grid-stride over the nodes, whose count only the
+    device knows): one for each small node there can be (each holds more than ``max_leaf_size`` references),
+    at most SMALL_BUILDER_THREADS_PER_SM a SM, read at the call. No more: every thread writes its whole
+    local scratch before it looks for a node (Warp value-initialises a kernel's local arrays at its top;
+    2.6 KB a thread, 336 local stores in the sorted builder's sm_90 SASS), so HLBVH2's top levels over
+    2^15 cluster slots, launched as wide as the level loop's 174,768 threads, wrote some 450 MB of scratch
+    for the dragon's few hundred small nodes; 16,384 threads write 43 MB."""
+    if device.is_cpu:
+        return 1
+    return max(1, min(n // (max_leaf_size + 1), device.sm_count * SMALL_BUILDER_THREADS_PER_SM))
 
 
 def build_small_nodes(small: SmallTasks, threads: int, order: wp.array, cell_at: wp.array, prim_lo: wp.array,
