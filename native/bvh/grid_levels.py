@@ -374,6 +374,9 @@ def level_loop_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: in
     # Per-task launches are of a fixed size and walk their level's tasks grid-stride, the count read on the
     # device. The CPU backend runs threads one after another: one thread walks a level's tasks there.
     threads = 1 if device.is_cpu else min(capacity * 3 * MAX_BINS, LEVEL_LAUNCH_THREADS)
+    # The split choice takes one thread a task: as many as a level can hold, not one a bin (HLBVH2's top
+    # levels over 2^15 cluster slots: 3,641 threads a level instead of 174,768).
+    split_threads = 1 if device.is_cpu else min(capacity, LEVEL_LAUNCH_THREADS)
 
     def two_levels():
         """Rounds from buffers 0 to 1 and back, so the order ends in buffer 0 (a round over an empty level
@@ -396,8 +399,8 @@ def level_loop_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: in
                 wp.launch(merge_bin_copies, dim=threads, device=device,
                           inputs=[level_counts, loop.state, threads, int(not unweighted), bins.count,
                                   bins.weight, bins.lo, bins.hi, BIN_COPIES])
-            wp.launch(choose_splits, dim=threads, device=device,
-                      inputs=[level_counts, loop.state, threads, cur.node, cur.first, cur.last, cur.cell_lo,
+            wp.launch(choose_splits, dim=split_threads, device=device,
+                      inputs=[level_counts, loop.state, split_threads, cur.node, cur.first, cur.last, cur.cell_lo,
                               cur.cell_hi, bins.count, bins.weight, bins.lo, bins.hi, max_leaf_size, children,
                               node_parent, node_counter, cur.split_axis, cur.split_bin, cur.split_left,
                               cur.child_task, cur.cursor, nxt.node, nxt.first, nxt.last, nxt.cell_lo, nxt.cell_hi,
