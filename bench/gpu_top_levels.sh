@@ -5,6 +5,9 @@
 #              (bench_traverse, dragon and dragon200k, grid_sah and hlbvh2 trees, with Warp's mesh_query_ray and a
 #              register-cap sweep of the eight-wide kernel), then the GPU test of its hits against Embree
 #   wide8_min  only the dragon's rows of the step above (grid_sah four- and eight-wide, Warp, caps 0 and 96 too)
+#   widths     the small-node and split-choice launches no wider than their work (session 15) against
+#              .variants/w0 (a320761's native/: as wide as the level loop's bins), alternated twice: HLBVH2 on
+#              the dragon at 15 and 11 cluster bits, direct and replayed (the replay's top levels by the level loop)
 #   binning    HLBVH2 and grid SAH build times, dragon and grid12m: .variants/bin0 (6e77c55, before), bin1
 #              (1593350: bin adds nothing waits for), the working tree (and kept temporaries, reserved small-node
 #              ids, runs of references binned and moved at once: BIN_RUN_REFS 1 / 8 / 32 and
@@ -215,6 +218,17 @@ step_wide8() {  # the eight-wide traversal against the four-wide one and Warp (t
     -p no:warnings 2>&1 | tail -3
   timeout 150 python3 -m bench.bench_traverse --device cuda --scenes dragon --builders grid_sah@wide8 \
     --shapes 0x128x96,64x128x96,96x128x96 --out "$out/wide8_shapes" 2>&1 | grep -v "^ROW" | tail -6
+}
+step_widths() {  # launches as wide as their work (working tree) against as wide as the level's bins (w0)
+  for round in 1 2; do
+    for v in . .variants/w0; do
+      [ -d "$v" ] || continue
+      echo "== $v (round $round)"
+      (cd "$v" && PYTHONPATH="$PYTHONPATH:$OLDPWD" timeout 100 python3 -m bench.bench_rebuild --device cuda \
+        --scenes dragon --builders hlbvh2 --cluster-bits 11 --out "/tmp/widths_${round}_${v//[.\/]/_}" 2>&1 \
+        | grep -v '^{' | tail -3)
+    done
+  done
 }
 step_wide8_min() {  # the one traversal number a short window must bring: both widths and Warp on the dragon
   timeout 300 python3 -m bench.bench_traverse --device cuda --scenes dragon --builders grid_sah,grid_sah@wide8 \
