@@ -11,8 +11,8 @@ import warp as wp
 from ..intrinsics import aggregated_bin_add, aggregated_grow_box, aggregated_reserve
 from .grid_cells import BIG, GRID_CELLS, NO_TASK, cell_on_axis
 from .grid_node_steps import (MAX_BINS, NO_TASK_RUN, GridSahHierarchy, SmallTasks, TaskLevel, bin_arrays, bin_of,
-                              bin_reference, choose_split, clear_bin, level_bins, level_task_capacity, partition_key,
-                              partition_reference, small_tasks, task_level)
+                              bin_reference, choose_split_unrolled, clear_bin, level_bins, level_task_capacity,
+                              partition_key, partition_reference, small_tasks, task_level)
 from .grid_small_nodes import build_small_nodes, small_builder_threads
 from .layout import NO_PARENT, buffer_bytes, struct_arrays
 from .level_loop import LEVEL, LevelLoop
@@ -251,10 +251,11 @@ def choose_splits(level_counts: wp.array(dtype=int), state: wp.array(dtype=int),
                   axis_cost: wp.array(dtype=float), axis_bin: wp.array(dtype=int), axis_left: wp.array(dtype=int)):
     level = state[LEVEL]
     for t in range(wp.tid(), level_counts[level], threads):
-        choose_split(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_weight, bin_lo,
-                     bin_hi, max_leaf_size, children, node_parent, node_counter, split_axis,
-                     split_bin, split_left, child_task, cursor, level_counts, level + 1, next_node, next_first,
-                     next_last, next_cell_lo, next_cell_hi, small, small_task_refs, axis_cost, axis_bin, axis_left)
+        choose_split_unrolled(t, task_node, task_first, task_last, task_cell_lo, task_cell_hi, bin_count, bin_weight,
+                              bin_lo, bin_hi, max_leaf_size, children, node_parent, node_counter, split_axis,
+                              split_bin, split_left, child_task, cursor, level_counts, level + 1, next_node,
+                              next_first, next_last, next_cell_lo, next_cell_hi, small, small_task_refs, axis_cost,
+                              axis_bin, axis_left)
 
 
 @wp.func

@@ -178,20 +178,46 @@ def sweep_axis(base: int, bins: int, total: int, bin_count: wp.array(dtype=int),
 
 
 @wp.func
-def sweep_bins(t: int, first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, bin_count: wp.array(dtype=int),
-               bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
-    """SAH sweep over task t's bins: (axis, last bin of the left side, references on the left); axis -1
-    when no plane separates the references (split at the middle reference)."""
-    total = last - first + 1
-    best = float(BIG)
-    best_axis = int(-1)
-    best_bin = int(0)
-    best_left = int(total / 2)
-    for axis in range(3):
-        best, best_axis, best_bin, best_left = sweep_axis(
-            (t * 3 + axis) * MAX_BINS, wp.min(ch[axis] - cl[axis] + 1, MAX_BINS), total, bin_count, bin_weight,
-            bin_lo, bin_hi, axis, best, best_axis, best_bin, best_left)
-    return best_axis, best_bin, best_left
+def sweep_axis_unrolled(base: int, bins: int, total: int, bin_count: wp.array(dtype=int),
+                        bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+                        bin_hi: wp.array(dtype=wp.vec3), axis: int, best: float, best_axis: int, best_bin: int,
+                        best_left: int):
+    """``sweep_axis``, the same result bit for bit, for the level loop's split choice (one thread a node, few
+    threads a level at the top): both passes run all MAX_BINS - 1 steps, unrolled, and read every bin slot of
+    the axis (a task's 3 MAX_BINS slots always exist), the bins past ``bins`` masked out by selects, so no load
+    waits for another. The rolled loop issues them two bins at a time (sm_90 SASS), some 48 dependent round
+    trips to L2 a node, which HLBVH2's replayed top levels pay once a level; unrolled, NVRTC hoists them all
+    (255 registers: too many for the one block's 1024-thread launch, which keeps ``sweep_axis``). The left
+    sides' costs stay in registers (``BinCosts``, indexed by the unrolled constants)."""
+    left = BinCosts()
+    lo = wp.vec3(BIG)
+    hi = wp.vec3(-BIG)
+    weight = int(0)
+    for b in range(MAX_BINS - 1):  # left of the plane after bin b
+        inside = b < bins - 1
+        lo = wp.where(inside, wp.min(lo, bin_lo[base + b]), lo)
+        hi = wp.where(inside, wp.max(hi, bin_hi[base + b]), hi)
+        weight = wp.where(inside, weight + bin_weight[base + b], weight)
+        left[b] = half_area(lo, hi) * float(weight)
+    lo = wp.vec3(BIG)
+    hi = wp.vec3(-BIG)
+    count = int(0)
+    weight = int(0)
+    for step in range(MAX_BINS - 1):  # right of the plane before bin b, highest b first
+        b = MAX_BINS - 1 - step
+        inside = b < bins
+        lo = wp.where(inside, wp.min(lo, bin_lo[base + b]), lo)
+        hi = wp.where(inside, wp.max(hi, bin_hi[base + b]), hi)
+        count = wp.where(inside, count + bin_count[base + b], count)
+        weight = wp.where(inside, weight + bin_weight[base + b], weight)
+        if inside and count > 0 and count < total:
+            cost = left[b - 1] + half_area(lo, hi) * float(weight)
+            if cost < best:
+                best = cost
+                best_axis = axis
+                best_bin = b - 1
+                best_left = total - count
+    return best, best_axis, best_bin, best_left
 
 
 @wp.func
@@ -285,58 +311,84 @@ def queue_node(node: int, first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, sma
     return slot
 
 
-@wp.func
-def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int),
-                 task_last: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
-                 task_cell_hi: wp.array(dtype=wp.vec3i), bin_count: wp.array(dtype=int),
-                 bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
-                 max_leaf_size: int, children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                 node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
-                 split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
-                 level_counts: wp.array(dtype=int), next_level: int, next_node: wp.array(dtype=int),
-                 next_first: wp.array(dtype=int), next_last: wp.array(dtype=int),
-                 next_cell_lo: wp.array(dtype=wp.vec3i), next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks,
-                 small_task_refs: int, axis_cost: wp.array(dtype=float), axis_bin: wp.array(dtype=int),
-                 axis_left: wp.array(dtype=int)):
-    """SAH sweep over one node's bins; writes its split, its children and the next level's tasks (children
-    of at most ``small_task_refs`` references go to ``small`` instead, built later by one thread each).
-    With ``axis_cost`` (not empty) the three axes were swept already, one thread each (``sweep_task_axis``):
-    their bests are combined as ``sweep_bins`` would have found them."""
-    cursor[2 * t] = 0
-    cursor[2 * t + 1] = 0
-    first = task_first[t]
-    last = task_last[t]
-    cl = task_cell_lo[t]
-    ch = task_cell_hi[t]
-    best_axis = int(-1)
-    best_bin = int(0)
-    best_left = int((last - first + 1) / 2)
-    if axis_cost.shape[0] > 0:
+def make_choose_split(axis_sweep):
+    """``choose_split`` with each axis swept by ``axis_sweep`` (``sweep_axis`` or ``sweep_axis_unrolled``,
+    the same splits)."""
+
+    @wp.func
+    def sweep_bins(t: int, first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, bin_count: wp.array(dtype=int),
+                   bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
+        """SAH sweep over task t's bins: (axis, last bin of the left side, references on the left); axis -1
+        when no plane separates the references (split at the middle reference)."""
+        total = last - first + 1
         best = float(BIG)
-        for axis in range(3):  # in axis order, a later one only when strictly cheaper: sweep_bins' ties
-            if axis_cost[3 * t + axis] < best:
-                best = axis_cost[3 * t + axis]
-                best_axis = axis
-                best_bin = axis_bin[3 * t + axis]
-                best_left = axis_left[3 * t + axis]
-    else:
-        best_axis, best_bin, best_left = sweep_bins(t, first, last, cl, ch, bin_count, bin_weight, bin_lo, bin_hi)
-    split_axis[t] = best_axis
-    split_bin[t] = best_bin
-    split_left[t] = best_left
-    node = task_node[t]
-    for side in range(2):
-        c_first = wp.where(side == 0, first, first + best_left)
-        c_last = wp.where(side == 0, first + best_left - 1, last)
-        size = c_last - c_first + 1
-        child = link_child(node, side, c_first, size, max_leaf_size, children, node_parent,
-                           node_counter)
-        child_task[t, side] = NO_TASK
-        if child >= 0:
-            lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
-            child_task[t, side] = queue_node(child, c_first, c_last, lo_cells, hi_cells, small_task_refs,
-                                             level_counts, next_level, next_node, next_first, next_last,
-                                             next_cell_lo, next_cell_hi, small)
+        best_axis = int(-1)
+        best_bin = int(0)
+        best_left = int(total / 2)
+        for axis in range(3):
+            best, best_axis, best_bin, best_left = axis_sweep(
+                (t * 3 + axis) * MAX_BINS, wp.min(ch[axis] - cl[axis] + 1, MAX_BINS), total, bin_count, bin_weight,
+                bin_lo, bin_hi, axis, best, best_axis, best_bin, best_left)
+        return best_axis, best_bin, best_left
+
+    @wp.func
+    def choose_split(t: int, task_node: wp.array(dtype=int), task_first: wp.array(dtype=int),
+                     task_last: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
+                     task_cell_hi: wp.array(dtype=wp.vec3i), bin_count: wp.array(dtype=int),
+                     bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
+                     max_leaf_size: int, children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+                     node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
+                     split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
+                     level_counts: wp.array(dtype=int), next_level: int, next_node: wp.array(dtype=int),
+                     next_first: wp.array(dtype=int), next_last: wp.array(dtype=int),
+                     next_cell_lo: wp.array(dtype=wp.vec3i), next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks,
+                     small_task_refs: int, axis_cost: wp.array(dtype=float), axis_bin: wp.array(dtype=int),
+                     axis_left: wp.array(dtype=int)):
+        """SAH sweep over one node's bins; writes its split, its children and the next level's tasks (children
+        of at most ``small_task_refs`` references go to ``small`` instead, built later by one thread each).
+        With ``axis_cost`` (not empty) the three axes were swept already, one thread each (``sweep_task_axis``):
+        their bests are combined as ``sweep_bins`` would have found them."""
+        cursor[2 * t] = 0
+        cursor[2 * t + 1] = 0
+        first = task_first[t]
+        last = task_last[t]
+        cl = task_cell_lo[t]
+        ch = task_cell_hi[t]
+        best_axis = int(-1)
+        best_bin = int(0)
+        best_left = int((last - first + 1) / 2)
+        if axis_cost.shape[0] > 0:
+            best = float(BIG)
+            for axis in range(3):  # in axis order, a later one only when strictly cheaper: sweep_bins' ties
+                if axis_cost[3 * t + axis] < best:
+                    best = axis_cost[3 * t + axis]
+                    best_axis = axis
+                    best_bin = axis_bin[3 * t + axis]
+                    best_left = axis_left[3 * t + axis]
+        else:
+            best_axis, best_bin, best_left = sweep_bins(t, first, last, cl, ch, bin_count, bin_weight, bin_lo, bin_hi)
+        split_axis[t] = best_axis
+        split_bin[t] = best_bin
+        split_left[t] = best_left
+        node = task_node[t]
+        for side in range(2):
+            c_first = wp.where(side == 0, first, first + best_left)
+            c_last = wp.where(side == 0, first + best_left - 1, last)
+            size = c_last - c_first + 1
+            child = link_child(node, side, c_first, size, max_leaf_size, children, node_parent,
+                               node_counter)
+            child_task[t, side] = NO_TASK
+            if child >= 0:
+                lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
+                child_task[t, side] = queue_node(child, c_first, c_last, lo_cells, hi_cells, small_task_refs,
+                                                 level_counts, next_level, next_node, next_first, next_last,
+                                                 next_cell_lo, next_cell_hi, small)
+
+    return choose_split
+
+
+choose_split = make_choose_split(sweep_axis)  # the one block's (its 1024 threads: 64 registers each)
+choose_split_unrolled = make_choose_split(sweep_axis_unrolled)  # the level loop's
 
 
 @wp.func

@@ -551,3 +551,55 @@ def test_builds_at_the_one_block_limit_are_valid(device, extra, rng):
     check_tree(host, lo.astype(np.float64), hi.astype(np.float64))
     lbvh = build_bvh(wp.array(lo, dtype=wp.vec3, device=device), wp.array(hi, dtype=wp.vec3, device=device))
     assert sah_cost(host) < sah_cost(lbvh.to_host())
+
+
+@wp.kernel
+def _sweep_both_ways(bins: wp.array(dtype=int), totals: wp.array(dtype=int), count: wp.array(dtype=int),
+                     weight: wp.array(dtype=int), lo: wp.array(dtype=wp.vec3), hi: wp.array(dtype=wp.vec3),
+                     rolled: wp.array(dtype=wp.vec4), unrolled: wp.array(dtype=wp.vec4)):
+    t = wp.tid()
+    base = t * grid_node_steps.MAX_BINS
+    c, a, b, left = grid_node_steps.sweep_axis(base, bins[t], totals[t], count, weight, lo, hi, 1, float(1.0e30),
+                                               int(-1), int(0), int(-7))
+    rolled[t] = wp.vec4(c, float(a), float(b), float(left))
+    c, a, b, left = grid_node_steps.sweep_axis_unrolled(base, bins[t], totals[t], count, weight, lo, hi, 1,
+                                                        float(1.0e30), int(-1), int(0), int(-7))
+    unrolled[t] = wp.vec4(c, float(a), float(b), float(left))
+
+
+def test_unrolled_axis_sweep_is_the_rolled_one_bit_for_bit():
+    """The level loop's unrolled sweep reads every bin slot of the axis: it must pick what the rolled sweep over
+    ``bins`` picks (ties to the highest plane, empty bins, a single bin, one occupied bin) whatever the slots
+    past ``bins`` hold (here NaN boxes and huge counts, as the small builder's uncleared local bins may)."""
+    rng = np.random.default_rng(11)
+    m = grid_node_steps.MAX_BINS
+    tasks = 600
+    bins = rng.integers(1, m + 1, tasks)
+    count = rng.integers(0, 4, (tasks, m)) * (rng.random((tasks, m)) < 0.7)
+    count[::7] = 0
+    count[::7, rng.integers(0, m)] = 3  # one occupied bin: no plane separates
+    weight = count * rng.integers(1, 3, (tasks, m))
+    centre = rng.random((tasks, m, 3)).astype(np.float32)
+    half = (rng.random((tasks, m, 3)) * 0.3).astype(np.float32)
+    half[::5] = 0.25  # equal boxes everywhere: equal costs, ties between planes
+    centre[::5] = 0.5
+    lo, hi = centre - half, centre + half
+    empty = count == 0
+    lo[empty], hi[empty] = 1.0e30, -1.0e30
+    beyond = np.arange(m)[None, :] >= bins[:, None]
+    count[beyond], weight[beyond] = 1 << 20, 1 << 20
+    lo[beyond], hi[beyond] = np.nan, np.nan
+    totals = np.where(beyond, 0, count).sum(1)
+    d = wp.get_device("cpu")
+    rolled = wp.zeros(tasks, dtype=wp.vec4, device=d)
+    unrolled = wp.zeros(tasks, dtype=wp.vec4, device=d)
+    wp.launch(_sweep_both_ways, dim=tasks, device=d,
+              inputs=[wp.array(bins.astype(np.int32), dtype=int, device=d),
+                      wp.array(totals.astype(np.int32), dtype=int, device=d),
+                      wp.array(count.reshape(-1).astype(np.int32), dtype=int, device=d),
+                      wp.array(weight.reshape(-1).astype(np.int32), dtype=int, device=d),
+                      wp.array(lo.reshape(-1, 3), dtype=wp.vec3, device=d),
+                      wp.array(hi.reshape(-1, 3), dtype=wp.vec3, device=d), rolled, unrolled])
+    r, u = rolled.numpy(), unrolled.numpy()
+    assert (r[:, 1] == 1).sum() > tasks // 2 and (r[:, 1] == -1).sum() > 10  # splits found, and none
+    np.testing.assert_array_equal(u, r)
