@@ -140,6 +140,16 @@ def add_to_bins(t: int, cell: int, lo: wp.vec3, hi: wp.vec3, weight: int, cl: wp
 
 
 @wp.func
+def cheaper_plane(cost: float, axis: int, last_left_bin: int, left_count: int, best: float, best_axis: int,
+                  best_bin: int, best_left: int):
+    """The sweep's best (cost, axis, last bin of the left side, references on the left), replaced by this plane
+    only where it is strictly cheaper (so the first of equal-cost planes found stays)."""
+    if cost < best:
+        return cost, axis, last_left_bin, left_count
+    return best, best_axis, best_bin, best_left
+
+
+@wp.func
 def sweep_axis(base: int, bins: int, total: int, bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
                bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3), axis: int, best: float,
                best_axis: int, best_bin: int, best_left: int):
@@ -167,12 +177,9 @@ def sweep_axis(base: int, bins: int, total: int, bin_count: wp.array(dtype=int),
         count += bin_count[base + b]
         weight += bin_weight[base + b]
         if count > 0 and count < total:
-            cost = left[b - 1] + half_area(lo, hi) * float(weight)
-            if cost < best:
-                best = cost
-                best_axis = axis
-                best_bin = b - 1
-                best_left = total - count
+            best, best_axis, best_bin, best_left = cheaper_plane(
+                left[b - 1] + half_area(lo, hi) * float(weight), axis, b - 1, total - count, best, best_axis,
+                best_bin, best_left)
         b -= 1
     return best, best_axis, best_bin, best_left
 
@@ -211,12 +218,9 @@ def sweep_axis_unrolled(base: int, bins: int, total: int, bin_count: wp.array(dt
         count = wp.where(inside, count + bin_count[base + b], count)
         weight = wp.where(inside, weight + bin_weight[base + b], weight)
         if inside and count > 0 and count < total:
-            cost = left[b - 1] + half_area(lo, hi) * float(weight)
-            if cost < best:
-                best = cost
-                best_axis = axis
-                best_bin = b - 1
-                best_left = total - count
+            best, best_axis, best_bin, best_left = cheaper_plane(
+                left[b - 1] + half_area(lo, hi) * float(weight), axis, b - 1, total - count, best, best_axis,
+                best_bin, best_left)
     return best, best_axis, best_bin, best_left
 
 
