@@ -5,6 +5,9 @@
 #              (bench_traverse, dragon and dragon200k, grid_sah and hlbvh2 trees, with Warp's mesh_query_ray and a
 #              register-cap sweep of the eight-wide kernel), then the GPU test of its hits against Embree
 #   wide8_min  only the dragon's rows of the step above (grid_sah four- and eight-wide, Warp, caps 0 and 96 too)
+#   render     the renderer's own path-tracing speed (bench_render: dragon, 1280x720, 4 spp passes, two bounces)
+#              with four- and eight-wide trees, the path-tracing kernel uncapped (168 / 205 registers) and
+#              capped at 128, each image's relMSE against the first; the first compile of each takes ~25 s
 #   widths     the small-node and split-choice launches no wider than their work (session 15) against
 #              .variants/w0 (a320761's native/: as wide as the level loop's bins), alternated twice: HLBVH2 on
 #              the dragon at 15 and 11 cluster bits, direct and replayed (the replay's top levels by the level loop)
@@ -218,6 +221,10 @@ step_wide8() {  # the eight-wide traversal against the four-wide one and Warp (t
     -p no:warnings 2>&1 | tail -3
   timeout 150 python3 -m bench.bench_traverse --device cuda --scenes dragon --builders grid_sah@wide8 \
     --shapes 0x128x96,64x128x96,96x128x96 --out "$out/wide8_shapes" 2>&1 | grep -v "^ROW" | tail -6
+}
+step_render() {  # what a render pays per sample, by tree width and the path tracer's register cap
+  timeout 330 python3 -m bench.bench_render --device cuda --scenes dragon --collapses sah,wide8 --caps 0,128 \
+    --out "$out/render" 2>&1 | grep -v '^{' | tail -6
 }
 step_widths() {  # launches as wide as their work (working tree) against as wide as the level's bins (w0)
   for round in 1 2; do

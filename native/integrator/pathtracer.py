@@ -113,8 +113,9 @@ def camera_ray(cam: CameraParams, u: float, v: float):
     return o, wp.normalize(d), cam.clip_start * scale, cam.clip_end * scale
 
 
-def make_path_trace_kernel(features: SceneFeatures):
-    """The path-tracing kernel for scenes with ``features``; each combination compiles once."""
+def make_path_trace_kernel(features: SceneFeatures, max_registers: int = 0):
+    """The path-tracing kernel for scenes with ``features``, compiled under ``max_registers`` on CUDA (0: no
+    cap); each combination compiles once."""
     HAS_DELTA_LIGHTS = features.delta_lights
     HAS_EMITTERS = features.emitters
     HAS_NORMALS = features.smooth_normals
@@ -256,7 +257,6 @@ def make_path_trace_kernel(features: SceneFeatures):
             bounce += 1
         return radiance, state
 
-    @wp.kernel(module="unique")
     def trace_paths(geo: SceneGeometry, sh: Shading, lights: Lights, cam: CameraParams,
                     filter_table: wp.array(dtype=float), width: int, height: int, pixel_start: int,
                     sample_start: int, samples: int, max_bounces: int, seed: int,
@@ -280,10 +280,24 @@ def make_path_trace_kernel(features: SceneFeatures):
             total += radiance
         film[pixel] = film[pixel] + total
 
-    return trace_paths
+    return wp.kernel(trace_paths, module="unique", enable_backward=False,
+                     cuda_max_registers=max_registers if max_registers > 0 else None)
+
+
+# Registers per thread the path-tracing kernel is compiled under on CUDA (0: as many as NVRTC takes). Uncapped
+# it takes 168 with four-wide trees and 205 with eight-wide ones (sm_90 cubins, session 15), 12 and 8 warps an
+# SM, where the cast kernel's traversal gained 23% on the dragon's diffuse rays from a cap of 64 (H100,
+# session 4); capped at 96 / 128 the path tracer spills 256 / 128 bytes a thread. Read when a kernel is made;
+# the GPU's answer is bench.bench_render's cap sweep.
+PATH_TRACE_MAX_REGISTERS = 0
+
+
+def path_trace_kernel(features: SceneFeatures) -> wp.Kernel:
+    """Kernels by feature set (and register cap), generated once per process (Cycles reloads kernels only when
+    features change)."""
+    return _path_trace_kernel(features, PATH_TRACE_MAX_REGISTERS)
 
 
 @functools.lru_cache(maxsize=None)
-def path_trace_kernel(features: SceneFeatures) -> wp.Kernel:
-    """Kernels by feature set, generated once per process (Cycles reloads kernels only when features change)."""
-    return make_path_trace_kernel(features)
+def _path_trace_kernel(features: SceneFeatures, max_registers: int) -> wp.Kernel:
+    return make_path_trace_kernel(features, max_registers)

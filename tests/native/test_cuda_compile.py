@@ -100,3 +100,23 @@ def test_cubin_attributes_give_registers_within_the_cap():
         found = kernel_attributes(cubin_for(capped_cast_kernel(64, width=8).module, directory))
     assert 0 < found["registers"] <= 64
     assert found["frame_bytes"] >= 4 * STACK_SIZE
+
+
+def test_path_tracer_compiles_under_its_register_cap(monkeypatch):
+    """``pathtracer.PATH_TRACE_MAX_REGISTERS`` reaches the path-tracing kernel's sm_90 code (a kernel of its own
+    per cap): capped at 128 it takes at most 128 registers, uncapped more (168 with four-wide trees)."""
+    import tempfile
+
+    import native.integrator.pathtracer as pathtracer
+    from bench.kernel_registers import cubin_for, kernel_attributes
+
+    features = pathtracer.SceneFeatures(True, True, True)
+    registers = {}
+    for cap in (0, 128):
+        monkeypatch.setattr(pathtracer, "PATH_TRACE_MAX_REGISTERS", cap)
+        with tempfile.TemporaryDirectory() as directory:
+            registers[cap] = kernel_attributes(cubin_for(pathtracer.path_trace_kernel(features).module,
+                                                         directory))["registers"]
+    assert 0 < registers[128] <= 128 < registers[0]
+    monkeypatch.setattr(pathtracer, "PATH_TRACE_MAX_REGISTERS", 0)
+    assert pathtracer.path_trace_kernel(features) is pathtracer.path_trace_kernel(features)  # made once per cap
