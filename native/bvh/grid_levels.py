@@ -87,14 +87,25 @@ def bin_copies(level_tasks: int, bin_slots: int, max_copies: int) -> int:
     return wp.max(1, wp.min(max_copies, wp.min(BIN_COPY_SLOTS // per_copy, bin_slots // per_copy)))
 
 
+@wp.func
+def clear_level_bins(tid: int, threads: int, level: int, level_counts: wp.array(dtype=int),
+                     bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+                     bin_hi: wp.array(dtype=wp.vec3), max_copies: int):
+    """Thread ``tid`` of ``threads`` clears its share of the bins (every copy) of ``level``'s tasks."""
+    if level >= level_counts.shape[0]:  # past the parking level of an overflowed loop: no tasks
+        return
+    tasks = level_counts[level]
+    copies = bin_copies(tasks, bin_count.shape[0], max_copies)
+    for i in range(tid, copies * tasks * 3 * MAX_BINS, threads):
+        clear_bin(i, bin_count, bin_weight, bin_lo, bin_hi)
+
+
 @wp.kernel
 def clear_bins(level_counts: wp.array(dtype=int), state: wp.array(dtype=int), threads: int,
                bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
                bin_hi: wp.array(dtype=wp.vec3), max_copies: int):
-    tasks = level_counts[state[LEVEL]]
-    copies = bin_copies(tasks, bin_count.shape[0], max_copies)
-    for i in range(wp.tid(), copies * tasks * 3 * MAX_BINS, threads):
-        clear_bin(i, bin_count, bin_weight, bin_lo, bin_hi)
+    """The first level's bins, before the loop: each round's partition clears the next level's."""
+    clear_level_bins(wp.tid(), threads, state[LEVEL], level_counts, bin_count, bin_weight, bin_lo, bin_hi, max_copies)
 
 
 @wp.kernel
@@ -313,8 +324,13 @@ def partition_references(level_counts: wp.array(dtype=int), state: wp.array(dtyp
                          split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
                          child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
                          out_task: wp.array(dtype=int), out_order: wp.array(dtype=int), out_cell: wp.array(dtype=int),
+                         bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
+                         bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3), max_copies: int,
                          run_refs: int):
-    """The level's stable partition, ``run_refs`` consecutive references a thread (``partition_run``)."""
+    """The level's stable partition, ``run_refs`` consecutive references a thread (``partition_run``); and
+    the next level's bins cleared (``partition_each_reference``)."""
+    clear_level_bins(wp.tid(), (task.shape[0] + run_refs - 1) // run_refs, state[LEVEL] + 1, level_counts,
+                     bin_count, bin_weight, bin_lo, bin_hi, max_copies)
     first = wp.tid() * run_refs
     end = wp.min(first + run_refs, task.shape[0])
     if level_counts[state[LEVEL]] == 0:  # an empty round (or after an overflow): copy across
@@ -335,9 +351,15 @@ def partition_each_reference(level_counts: wp.array(dtype=int), state: wp.array(
                              split_bin: wp.array(dtype=int), split_left: wp.array(dtype=int),
                              child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
                              out_task: wp.array(dtype=int), out_order: wp.array(dtype=int),
-                             out_cell: wp.array(dtype=int)):
-    """The level's stable partition, one reference a thread (PARTITION_RUN_REFS 1)."""
+                             out_cell: wp.array(dtype=int), bin_count: wp.array(dtype=int),
+                             bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
+                             bin_hi: wp.array(dtype=wp.vec3), max_copies: int):
+    """The level's stable partition, one reference a thread (PARTITION_RUN_REFS 1); and the next level's bins
+    cleared, which the split choice before it has read its last: a round's launch fewer than a kernel of its
+    own (its count is known since the split choice appended the next level's tasks)."""
     pos = wp.tid()
+    clear_level_bins(pos, task.shape[0], state[LEVEL] + 1, level_counts, bin_count, bin_weight, bin_lo, bin_hi,
+                     max_copies)
     if level_counts[state[LEVEL]] == 0:  # an empty round (or after an overflow): copy across
         out_order[pos] = order[pos]
         out_task[pos] = task[pos]
@@ -385,9 +407,6 @@ def level_loop_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: in
         for src in range(2):
             dst = 1 - src
             cur, nxt = tasks[src], tasks[dst]
-            wp.launch(clear_bins, dim=threads, device=device,
-                      inputs=[level_counts, loop.state, threads, bins.count, bins.weight, bins.lo, bins.hi,
-                              BIN_COPIES])
             bin_inputs = [level_counts, loop.state, cur.task, cur.order, cur.cell, prim_lo, prim_hi, cur.cell_lo,
                           cur.cell_hi, weights, bins.count, bins.weight, bins.lo, bins.hi, BIN_COPIES]
             if BIN_RUN_REFS == 1:
@@ -408,7 +427,8 @@ def level_loop_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: in
                               small, small_task_refs, bins.axis_cost, bins.axis_bin, bins.axis_left])
             partition_inputs = [level_counts, loop.state, cur.task, cur.order, cur.cell, cur.first, cur.cell_lo,
                                 cur.cell_hi, cur.split_axis, cur.split_bin, cur.split_left, cur.child_task,
-                                cur.cursor, nxt.task, nxt.order, nxt.cell]
+                                cur.cursor, nxt.task, nxt.order, nxt.cell, bins.count, bins.weight, bins.lo,
+                                bins.hi, BIN_COPIES]
             if PARTITION_RUN_REFS == 1:
                 wp.launch(partition_each_reference, dim=n, device=device, inputs=partition_inputs)
             else:
@@ -416,6 +436,8 @@ def level_loop_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: in
                           device=device, inputs=partition_inputs + [PARTITION_RUN_REFS])
             loop.advance()
 
+    wp.launch(clear_bins, dim=threads, device=device,
+              inputs=[level_counts, loop.state, threads, bins.count, bins.weight, bins.lo, bins.hi, BIN_COPIES])
     loop.run(two_levels, modules=[__name__])
     final_order = tasks[0].order
     build_small_nodes(small, small_builder_threads(device, n, max_leaf_size), final_order, tasks[0].cell, prim_lo,
