@@ -39,6 +39,10 @@ wp.set_module_options({"enable_backward": False})  # forward kernels only: no ad
 REBUILD_SAH_GROWTH = 1.5
 # Pool collapse names of the eight-wide trees (``bvh/wide8.py``) and the method each stands for.
 WIDE8_COLLAPSES = {"wide8": "sah", "wide8_greedy": "greedy"}
+# The collapse a pool (and a renderer) takes when its caller names none: four-wide by the SAH until a GPU
+# times the eight-wide traversal (32% fewer node visits a diffuse ray on the dragon, 37% more bytes; steps
+# ``wide8`` and ``render`` of bench/gpu_top_levels.sh). Read at construction.
+DEFAULT_COLLAPSE = "sah"
 # Refit frames upload new positions on a CUDA device through a page-locked host copy held by the mesh (a
 # copy from pageable memory goes through the driver's own staging, at a fraction of the bus's speed). Read
 # per update. Off until a GPU run times it (bench.bench_frames --pinned 0,1; written after session 7's last
@@ -111,7 +115,7 @@ def _sah(tree: Bvh2) -> float:
 class GeometryPool:
     """All geometry of one scene on one device. ``update`` applies a frame; ``view`` is what kernels read."""
 
-    def __init__(self, device: wp.Device, builder: str = "lbvh", collapse: str = "sah",
+    def __init__(self, device: wp.Device, builder: str = "lbvh", collapse: str | None = None,
                  profile_stages: bool = False):
         """``profile_stages``: synchronise around each stage of an update and add its wall time to
         ``stage_seconds`` (for benchmarks: the synchronisations cost what they measure, a little)."""
@@ -121,6 +125,7 @@ class GeometryPool:
         # How binary trees become the tracer's wide ones: a four-wide collapse (``wide.collapse_to_wide``'s
         # methods) or an eight-wide octant-ordered one (``WIDE8_COLLAPSES``, ``bvh/wide8.py``), which the
         # tracer walks with its eight-wide traversal (kernels pass ``width``).
+        collapse = DEFAULT_COLLAPSE if collapse is None else collapse
         if collapse not in (*COLLAPSE_METHODS, *WIDE8_COLLAPSES):
             raise ValueError(f"GeometryPool: unknown collapse '{collapse}'; choose one of "
                              f"{(*COLLAPSE_METHODS, *WIDE8_COLLAPSES)}")

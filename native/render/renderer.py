@@ -51,9 +51,9 @@ def progressive_pass_sizes(total: int) -> list[int]:
 
 
 class Renderer:
-    def __init__(self, device: str | wp.Device = "auto", builder: str = "lbvh", collapse: str = "sah"):
+    def __init__(self, device: str | wp.Device = "auto", builder: str = "lbvh", collapse: str | None = None):
         """``builder``: the mesh trees' BVH builder (``bvh.builders``); ``collapse``: how they become the
-        tracer's wide trees (``GeometryPool``)."""
+        tracer's wide trees (``GeometryPool``; None: ``geometry.DEFAULT_COLLAPSE``)."""
         self.device = device if isinstance(device, wp.Device) else pick_device(device)
         self.pool = GeometryPool(self.device, builder, collapse)
         self.scene: SceneArrays | None = None
