@@ -8,9 +8,10 @@
 #   render     the renderer's own path-tracing speed (bench_render: dragon, 1280x720, 4 spp passes, two bounces)
 #              with four- and eight-wide trees, the path-tracing kernel uncapped (168 / 205 registers) and
 #              capped at 128, each image's relMSE against the first; the first compile of each takes ~25 s
-#   widths     the small-node and split-choice launches no wider than their work (session 15) against
-#              .variants/w0 (a320761's native/: as wide as the level loop's bins), alternated twice: HLBVH2 on
-#              the dragon at 15 and 11 cluster bits, direct and replayed (the replay's top levels by the level loop)
+#   widths     session 15's level loop (small-node and split-choice launches no wider than their work, the split
+#              sweep unrolled, the partition clearing the next level's bins) against .variants/w0 (a320761's
+#              native/), alternated twice: HLBVH2 on the dragon at 15 and 11 cluster bits, direct and replayed
+#              (the replay's top levels by the level loop)
 #   binning    HLBVH2 and grid SAH build times, dragon and grid12m: .variants/bin0 (6e77c55, before), bin1
 #              (1593350: bin adds nothing waits for), the working tree (and kept temporaries, reserved small-node
 #              ids, runs of references binned and moved at once: BIN_RUN_REFS 1 / 8 / 32 and
@@ -226,7 +227,7 @@ step_render() {  # what a render pays per sample, by tree width and the path tra
   timeout 330 python3 -m bench.bench_render --device cuda --scenes dragon --collapses sah,wide8 --caps 0,128 \
     --out "$out/render" 2>&1 | grep -v '^{' | tail -6
 }
-step_widths() {  # launches as wide as their work (working tree) against as wide as the level's bins (w0)
+step_widths() {  # session 15's level loop (working tree) against the one before it (w0)
   for round in 1 2; do
     for v in . .variants/w0; do
       [ -d "$v" ] || continue
