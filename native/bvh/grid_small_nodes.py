@@ -268,6 +268,8 @@ def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=
                          ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                          ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
                          node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int), sorted_refs: int):
+    if wp.tid() >= small.count[0]:  # no node for this thread: gone before most of its scratch is written (SASS)
+        return
     refs, ref_cell, spill_refs, spill_cells = small_ref_scratch()
     count, weight, lo, hi, left_cost = small_bin_scratch()
     stack_node, stack_range, stack_lo, stack_hi = small_stack_scratch()
@@ -285,6 +287,8 @@ def build_sorted_small_subtrees(small: SmallTasks, threads: int, order: wp.array
                                 node_counter: wp.array(dtype=int), sorted_refs: int):
     """``build_small_subtrees`` where every small node has at most ``sorted_refs`` <= SORTED_NODE_REFS_MAX
     references (``small_builder``), so every node of theirs is swept sorted: scratch for that many only."""
+    if wp.tid() >= small.count[0]:  # no node for this thread: gone before most of its scratch is written (SASS)
+        return
     refs, ref_cell, spill_refs, spill_cells, count, weight, lo, hi, left_cost = sorted_small_scratch()
     stack_node, stack_range, stack_lo, stack_hi = sorted_small_stack_scratch()
     for t in range(wp.tid(), small.count[0], threads):
