@@ -164,6 +164,20 @@ sah_slots = make_sah_slots(WIDTH, wp.vec4i, node_split, slots_split, NO_SOURCE, 
 
 
 @wp.func
+def queue_wide_child(code: int, wide_counter: wp.array(dtype=int), level_counts: wp.array(dtype=int),
+                     out_level: int, out_wide: wp.array(dtype=int), out_binary: wp.array(dtype=int)) -> int:
+    """A wide node's child slot code: a leaf's as it is; an internal binary node's becomes a new wide node,
+    queued (with the binary node it is filled from) for the next level. Both widths' collapses."""
+    if code < 0:
+        return code
+    child = aggregated_increment(wide_counter, 0)
+    task = aggregated_increment(level_counts, out_level)
+    out_wide[task] = child
+    out_binary[task] = code
+    return child
+
+
+@wp.func
 def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4),
                  choice: wp.array(dtype=int), span: wp.array(dtype=int),
                  nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int), wide_counter: wp.array(dtype=int),
@@ -180,13 +194,7 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
         edges, codes, count = greedy_slots(binary_node, children, bounds)
     for k in range(WIDTH):
         sources[WIDTH * w + k] = edges[k]
-        code = codes[k]
-        if code >= 0:
-            child = aggregated_increment(wide_counter, 0)
-            slot = aggregated_increment(level_counts, out_level)
-            out_wide[slot] = child
-            out_binary[slot] = code
-            codes[k] = child
+        codes[k] = queue_wide_child(codes[k], wide_counter, level_counts, out_level, out_wide, out_binary)
     write_wide_slots(nodes, w, children, bounds, edges, codes)
 
 

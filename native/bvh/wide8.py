@@ -32,14 +32,14 @@ from typing import ClassVar
 
 import warp as wp
 
-from ..intrinsics import aggregated_increment, int_as_float, load_float4_from_l2, store_float4, thread_fence
+from ..intrinsics import int_as_float, load_float4_from_l2, store_float4, thread_fence
 from .layout import Bvh2, leaf_count, leaf_first
-from .leaves import node_area, slot_area
+from .leaves import slot_area
 from .level_loop import LEVEL
 from .refit import reachable_leaf_slot
 from .wide import (COLLAPSE_METHODS, EMPTY_CHILD, EMPTY_SLOT_BOUND, NO_SOURCE, WideBvh4, binary_child_box,
-                   collapse_by_levels, edge_box, make_greedy_slots)
-from .wide_sah import NOT_CONTIGUOUS, WideChoice, make_sah_slots
+                   collapse_by_levels, edge_box, make_greedy_slots, queue_wide_child)
+from .wide_sah import WideChoice, make_sah_slots, node_or_leaf
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -133,14 +133,8 @@ def choose_wide8_nodes(children: wp.array2d(dtype=int), node_parent: wp.array(dt
                     if c < dist[i - 1]:  # strictly: ties keep the smaller k
                         dist[i - 1] = c
                         dist_k[i - 1] = k
-        area = node_area(bounds, node)
-        as_node = area * node_cost + dist[WIDTH - 1]
-        count = NOT_CONTIGUOUS
-        if l_count > 0 and r_count > 0 and (l_first + l_count == r_first or r_first + r_count == l_first):
-            count = l_count + r_count
-        as_leaf = float(BIG)
-        if count > 0 and count <= max_leaf:
-            as_leaf = area * prim_cost * float(count)
+        as_node, as_leaf, count = node_or_leaf(bounds, node, dist[WIDTH - 1], node_cost, prim_cost, max_leaf,
+                                               l_first, l_count, r_first, r_count)
         bits = dist_k[WIDTH - 1] << NODE_SPLIT_SHIFT
         best = as_node
         if as_leaf <= as_node:
@@ -264,14 +258,7 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
         c = slot_child[s]
         if c >= 0:
             slot_edge[s] = edges[c]
-            code = child_codes[c]
-            if code >= 0:
-                child = aggregated_increment(wide_counter, 0)
-                task = aggregated_increment(level_counts, out_level)
-                out_wide[task] = child
-                out_binary[task] = code
-                code = child
-            codes[s] = code
+            codes[s] = queue_wide_child(child_codes[c], wide_counter, level_counts, out_level, out_wide, out_binary)
         sources[WIDTH * w + s] = slot_edge[s]
     write_boxes(nodes, w, children, bounds, slot_edge)
     base = NODE_ROWS * w

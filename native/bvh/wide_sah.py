@@ -76,6 +76,22 @@ def pick(best: float, best_k: int, candidate: float, k: int):
     return best, best_k
 
 
+@wp.func
+def node_or_leaf(bounds: wp.array(dtype=wp.vec4), node: int, children_cost: float, node_cost: float,
+                 prim_cost: float, max_leaf: int, l_first: int, l_count: int, r_first: int, r_count: int):
+    """Binary subtree ``node`` as a wide node over its best ``children_cost`` or as one leaf (BIG where its
+    primitives are no range of prim_order or more than ``max_leaf``): (as node, as leaf, its count or
+    NOT_CONTIGUOUS). Both widths' choices."""
+    area = node_area(bounds, node)
+    count = NOT_CONTIGUOUS
+    if l_count > 0 and r_count > 0 and (l_first + l_count == r_first or r_first + r_count == l_first):
+        count = l_count + r_count
+    as_leaf = float(BIG)
+    if count > 0 and count <= max_leaf:
+        as_leaf = area * prim_cost * float(count)
+    return area * node_cost + children_cost, as_leaf, count
+
+
 @wp.kernel
 def choose_wide_nodes(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
                       bounds: wp.array(dtype=wp.vec4), max_leaf: int, node_cost: float, prim_cost: float,
@@ -98,14 +114,8 @@ def choose_wide_nodes(children: wp.array2d(dtype=int), node_parent: wp.array(dty
         d3, k3 = pick(l[0] + r[1], 1, l[1] + r[0], 2)
         d4, k4 = pick(l[0] + r[2], 1, l[1] + r[1], 2)
         d4, k4 = pick(d4, k4, l[2] + r[0], 3)
-        area = node_area(bounds, node)
-        as_node = area * node_cost + d4
-        count = NOT_CONTIGUOUS
-        if l_count > 0 and r_count > 0 and (l_first + l_count == r_first or r_first + r_count == l_first):
-            count = l_count + r_count
-        as_leaf = float(BIG)
-        if count > 0 and count <= max_leaf:
-            as_leaf = area * prim_cost * float(count)
+        as_node, as_leaf, count = node_or_leaf(bounds, node, d4, node_cost, prim_cost, max_leaf, l_first, l_count,
+                                               r_first, r_count)
         bits = k4 << NODE_SPLIT_SHIFT
         c1 = as_node
         if as_leaf <= as_node:
