@@ -4,7 +4,7 @@
     python3 build.py setup     create .venv with the pinned packages (requirements.txt)
     python3 build.py demo      set up, then render the bundled animated scene through the add-on into out/
     python3 build.py test      set up, then run the test suite (CPU; GPU tests run where Warp sees CUDA)
-    python3 build.py bench     BVH/trace benchmarks (bench/), table + JSON under out/bench/
+    python3 build.py bench     the benchmarks BENCHMARKS.md shows (bench/suite.py; --gpu on CUDA), tables + JSON
     python3 build.py package   Blender extension zips per platform under dist/
 
 Every command but setup re-executes itself inside .venv, so it works from a fresh clone.
@@ -68,7 +68,7 @@ def test(args: list[str]) -> int:
 
 
 def bench(args: list[str]) -> int:
-    from bench.bench_bvh import main as bench_main
+    from bench.suite import main as bench_main
 
     return bench_main(args)
 

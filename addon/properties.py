@@ -3,18 +3,17 @@
 import bpy
 
 
-# The core's builders by name (native/bvh/builders.py), fastest build first.
+# The core's mesh builders by name (native/bvh/builders.py), fastest build first.
 BVH_BUILDER_ITEMS = [
-    ("LBVH", "Fastest Build", "Morton-code radix tree (LBVH): the quickest build, the slowest rays"),
-    ("HLBVH2", "Balanced", "HLBVH2: SAH over Morton clusters, radix trees below them"),
-    ("GRID_SAH", "Best Rays, No Splits", "Grid-binned SAH over whole triangles"),
+    ("HLBVH2", "Fast Build", "HLBVH2: SAH over Morton clusters, radix trees below them (dragon, 871K triangles: "
+                             "a few ms on a GPU)"),
     # The final renders' default: on meshes of small well-shaped triangles it builds grid SAH's own tree, and
-    # on rotated archviz-like rooms its trees take 15-20% fewer steps per ray (BENCHMARKS.md, session 13).
-    ("GRID_SAH_SPLIT", "Best Rays",
+    # on rotated archviz-like rooms its trees take 15-22% fewer steps per ray (BENCHMARKS.md).
+    ("GRID_SAH", "Best Rays",
      "Grid-binned SAH with big slanted triangles split into tighter pieces (at most 1.3 references a "
      "triangle on average; well-shaped small triangles stay whole)"),
 ]
-BVH_BUILDER_NAMES = {"LBVH": "lbvh", "HLBVH2": "hlbvh2", "GRID_SAH": "grid_sah", "GRID_SAH_SPLIT": "grid_sah_split"}
+BVH_BUILDER_NAMES = {"HLBVH2": "hlbvh2", "GRID_SAH": "grid_sah"}
 
 
 class LanternSceneSettings(bpy.types.PropertyGroup):
@@ -31,7 +30,7 @@ class LanternSceneSettings(bpy.types.PropertyGroup):
                                           ("CPU", "CPU", "Warp's CPU backend")], default="AUTO")
     bvh_builder: bpy.props.EnumProperty(
         name="BVH", description="How final renders build a mesh's BVH when it cannot be refit in place",
-        items=BVH_BUILDER_ITEMS, default="GRID_SAH_SPLIT")
+        items=BVH_BUILDER_ITEMS, default="GRID_SAH")
     viewport_bvh_builder: bpy.props.EnumProperty(
         name="Viewport BVH", description="How the rendered viewport builds a mesh's BVH when it cannot be refit "
                                          "in place (while scrubbing an animation, every such frame)",

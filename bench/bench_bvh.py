@@ -1,33 +1,27 @@
-"""BVH build time and closest-hit trace speed: Lantern's builders and traversal next to Warp's own
-``wp.Mesh`` (constructors lbvh and sah) with ``wp.mesh_query_ray``, and Embree on the CPU; plus the
-viewport's first-pass latency after a camera move. Every figure comes with the rays' agreement with a
-reference (Warp's SAH tree on the GPU, Embree on the CPU).
+"""BVH build time against closest-hit trace speed: Lantern's builders and traversal next to Warp's own
+``wp.Mesh`` (constructors lbvh and sah) with ``wp.mesh_query_ray``, and Embree on the CPU; plus the viewport's
+first-pass latency after a camera move. Every figure comes with the rays' agreement with a reference (Warp's
+SAH tree on the GPU, Embree where it runs), the tree's SAH cost and nodes and triangles visited per ray.
 
-    python3 build.py bench [--device cuda|cpu] [--scenes dragon,grid10m] [--out DIR]
-
-Prints a table last; writes bench_bvh.json under --out (default out/bench, or $OUT on the GPU machine).
+    python3 build.py bench --sections build [--gpu] [--scenes dragon,grid10m]
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import statistics
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 
-from native.device import describe, pick_device
+from native.device import describe
 
 REPEATS = 5
 EMBREE_CHUNK = 1 << 16  # rays per embreex call when tracing from a thread pool
-# Builders, one row each; after an @ the geometry pool's collapse (``grid_sah@wide8``: the eight-wide trees and
-# their traversal, bvh/wide8.py), else the four-wide SAH collapse.
-LANTERN_BUILDERS = ("lbvh", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4", "grid_sah_split", "grid_sah_clustered",
-                    "grid_sah@wide8")
+# Builders, one row each: the mesh builders (bvh/builders.py; grid_sah with its splits) and lbvh, the top
+# level's and the tests' reference.
+LANTERN_BUILDERS = ("lbvh", "hlbvh2", "grid_sah")
 CAMERA_WIDTH, CAMERA_HEIGHT = 1920, 1080
 DIFFUSE_RAYS = 1 << 21  # about a 1080p frame's worth
 SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
@@ -64,15 +58,6 @@ def _grid(n):
     from native.scene.procedural import displaced_grid
 
     return displaced_grid(n)
-
-
-def keyword_options(items: list[str]) -> dict:
-    """``--option name=value`` arguments as keywords (integers where they read as integers)."""
-    options = {}
-    for item in items:
-        name, value = item.split("=", 1)
-        options[name] = int(value) if value.lstrip("-").isdigit() else value
-    return options
 
 
 def timed(fn, device, repeats=REPEATS):
@@ -145,48 +130,27 @@ def diffuse_rays(positions, triangles, o, d, t, tri, seed=7, count=DIFFUSE_RAYS)
     return origin.astype(np.float32), (w / np.linalg.norm(w, axis=1, keepdims=True)).astype(np.float32)
 
 
-def builders_of_this_version() -> tuple:
-    """LANTERN_BUILDERS that the ``native`` being measured has: an older version run from ``.variants``
-    (the working tree's benchmark over its ``native/``) has no eight-wide trees."""
-    import importlib.util
-
-    return tuple(b for b in LANTERN_BUILDERS
-                 if not b.endswith("@wide8") or importlib.util.find_spec("native.bvh.wide8") is not None)
-
-
-def lantern_side(device, positions, triangles, builder="lbvh"):
-    """Build and collapse seconds, the geometry pool, the binary tree's SAH of ``builder`` (``name@collapse``)."""
+def lantern_side(device, positions, triangles, builder):
+    """Build and wide-collapse seconds, the geometry pool, the binary tree's SAH of ``builder``."""
     import warp as wp
 
-    from native.bvh import build_triangle_bvh
+    from native.bvh import build_triangle_bvh, sah_cost
+    from native.bvh.wide import collapse_to_wide
     from native.render.geometry import GeometryPool
     from native.scene.procedural import single_mesh_scene
 
-    builder, _, collapse = builder.partition("@")
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     build_s = timed(lambda: build_triangle_bvh(pos, tri, builder), device)
-    from native.bvh.wide import collapse_to_wide
-
     tree = build_triangle_bvh(pos, tri, builder)
-    if collapse.startswith("wide8"):
-        from native.bvh.wide8 import collapse_to_wide8
-        from native.render.geometry import WIDE8_COLLAPSES
-
-        collapse_s = timed(lambda: collapse_to_wide8(tree, WIDE8_COLLAPSES[collapse]), device)
-    else:
-        collapse_s = timed(lambda: collapse_to_wide(tree, collapse or "sah"), device)
-    pool = GeometryPool(device, builder, collapse or "sah")
+    collapse_s = timed(lambda: collapse_to_wide(tree), device)
+    pool = GeometryPool(device, builder)
     pool.update(single_mesh_scene(positions, triangles))
-    from native.bvh import sah_cost
-
-    sah = sah_cost(tree.to_host())
-    return build_s, collapse_s, pool, sah
+    return build_s, collapse_s, pool, sah_cost(tree.to_host())
 
 
-def hlbvh2_memory(device, positions, triangles, max_leaf_size=1):
-    """Peak temporary and finished-tree megabytes of one HLBVH2 build, as the paper's Table 1 reports; the
-    tree also without the parent links kept for refits (what traversal reads: boxes, children, order)."""
+def hlbvh2_memory(device, positions, triangles):
+    """Peak temporary and finished-tree megabytes of one HLBVH2 build, as the paper's Table 1 reports them."""
     import warp as wp
 
     from native.bvh import triangle_bounds
@@ -195,12 +159,8 @@ def hlbvh2_memory(device, positions, triangles, max_leaf_size=1):
     pos = wp.array(positions, dtype=wp.vec3, device=device)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     report = []
-    tree = build_hlbvh2(*triangle_bounds(pos, tri), max_leaf_size=max_leaf_size, report=report)
-    r = report[0]
-    name = "hlbvh2" if max_leaf_size == 1 else f"hlbvh2_{max_leaf_size}"
-    traversed = tree.bounds.capacity + tree.children.capacity + tree.prim_order.capacity
-    return {f"{name}_peak_temp_mb": r.peak_temporary_bytes / 1e6, f"{name}_tree_mb": r.tree_bytes / 1e6,
-            f"{name}_traversed_tree_mb": traversed / 1e6, f"{name}_clusters": r.clusters, f"{name}_levels": r.levels}
+    build_hlbvh2(*triangle_bounds(pos, tri), report=report)
+    return {"hlbvh2_peak_temp_mb": report[0].peak_temporary_bytes / 1e6, "hlbvh2_tree_mb": report[0].tree_bytes / 1e6}
 
 
 def trace_lantern(device, pool, o, d):
@@ -210,11 +170,9 @@ def trace_lantern(device, pool, o, d):
 
     wo = wp.array(o, dtype=wp.vec3, device=device)
     wd = wp.array(d, dtype=wp.vec3, device=device)
-    width = {"width": pool.width} if getattr(pool, "width", 4) != 4 else {}  # (older versions: four-wide only)
-    seconds = timed(lambda: cast_rays(pool.geometry, wo, wd, **width), device)
-    t, inst, tri = cast_rays(pool.geometry, wo, wd, **width)
-    return (seconds, t.numpy(), np.where(inst.numpy() >= 0, tri.numpy(), -1),
-            traversal_steps(pool.geometry, wo, wd, **width))
+    seconds = timed(lambda: cast_rays(pool.geometry, wo, wd), device)
+    t, inst, tri = cast_rays(pool.geometry, wo, wd)
+    return seconds, t.numpy(), np.where(inst.numpy() >= 0, tri.numpy(), -1), traversal_steps(pool.geometry, wo, wd)
 
 
 def warp_mesh_side(device, positions, triangles, constructor):
@@ -327,17 +285,18 @@ def embree_side(positions, triangles, ray_sets):
     return out
 
 
-def bench_scene(name, device, kernel, with_embree):
+def bench_scene(name, device, with_embree):
     positions, triangles = SCENES[name]()
     row = {"scene": name, "triangles": int(len(triangles)), "device": describe(device)}
     o, d = camera_rays(positions)
     ours, ray_sets = {}, None
-    for builder in builders_of_this_version():
+    kernel = _warp_trace_kernel()
+    for builder in LANTERN_BUILDERS:
         build_s, collapse_s, pool, sah = lantern_side(device, positions, triangles, builder)
         row[f"lantern_{builder}_build_ms"], row[f"lantern_{builder}_sah"] = 1e3 * build_s, sah
         row[f"lantern_{builder}_wide_collapse_ms"] = 1e3 * collapse_s
-        if builder in ("hlbvh2", "hlbvh2_4"):
-            row.update(hlbvh2_memory(device, positions, triangles, 4 if builder == "hlbvh2_4" else 1))
+        if builder == "hlbvh2":
+            row.update(hlbvh2_memory(device, positions, triangles))
         cam = trace_lantern(device, pool, o, d)
         if ray_sets is None:
             ray_sets = {"camera": (o, d), "diffuse": diffuse_rays(positions, triangles, o, d, cam[1], cam[2])}
@@ -375,28 +334,6 @@ def bench_scene(name, device, kernel, with_embree):
     return row
 
 
-def print_table(rows):
-    cols = [("scene", "{}"), ("triangles", "{:,}")]
-    for b in LANTERN_BUILDERS:
-        cols += [(f"lantern_{b}_build_ms", "{:.2f}"), (f"lantern_{b}_wide_collapse_ms", "{:.2f}"),
-                 (f"lantern_{b}_sah", "{:.1f}"),
-                 (f"lantern_{b}_camera_mrays", "{:.1f}"), (f"lantern_{b}_diffuse_mrays", "{:.1f}"),
-                 (f"lantern_{b}_camera_nodes_per_ray", "{:.1f}"), (f"lantern_{b}_camera_triangles_per_ray", "{:.2f}"),
-                 (f"lantern_{b}_diffuse_nodes_per_ray", "{:.1f}"), (f"lantern_{b}_diffuse_triangles_per_ray", "{:.2f}")]
-    cols += [("warp_lbvh_build_ms", "{:.2f}"), ("warp_sah_build_ms", "{:.1f}"), ("warp_lbvh_camera_mrays", "{:.1f}"),
-             ("warp_sah_camera_mrays", "{:.1f}"), ("warp_lbvh_diffuse_mrays", "{:.1f}"),
-             ("warp_sah_diffuse_mrays", "{:.1f}"), ("hlbvh2_peak_temp_mb", "{:.1f}"), ("hlbvh2_tree_mb", "{:.1f}"),
-             ("hlbvh2_4_peak_temp_mb", "{:.1f}"), ("hlbvh2_4_tree_mb", "{:.1f}"), ("hlbvh2_4_traversed_tree_mb", "{:.1f}"),
-             ("embree_build_ms", "{:.0f}"), ("embree_camera_mrays", "{:.1f}"), ("embree_diffuse_mrays", "{:.1f}"),
-             ("viewport_first_pass_ms", "{:.1f}")]
-    cols = [c for c in cols if any(c[0] in r for r in rows)]
-    for r in rows:  # one block per scene: the columns are too many for one line
-        print(f"== {r['scene']} ({r['triangles']:,} triangles, {r['device']})")
-        for c, f in cols[2:]:
-            if c in r:
-                print(f"   {c:32s} {f.format(r[c])}")
-
-
 def print_build_vs_trace(rows):
     """The issue's table: per scene and builder, build time against closest-hit trace speed."""
     print("\nscene | triangles | builder | build ms | SAH | camera Mrays/s | diffuse Mrays/s | diffuse nodes / "
@@ -419,30 +356,8 @@ def print_build_vs_trace(rows):
             print(f"{lead} | embree ({r['embree_threads']} CPU threads) | {r['embree_build_ms']:.0f} | - | "
                   f"{r['embree_camera_mrays']:.4g} | {r['embree_diffuse_mrays']:.4g} | - | reference")
 
-
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="build.py bench")
-    parser.add_argument("--device", default="auto")
-    parser.add_argument("--scenes", default="bunny,dragon200k,dragon,grid10m")
-    parser.add_argument("--embree", action="store_true", help="also time Embree on this machine's CPU")
-    parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
-    args = parser.parse_args(argv)
-    device = pick_device(args.device)
-    kernel = _warp_trace_kernel()
-    rows = []
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for name in args.scenes.split(","):
-        rows.append(bench_scene(name, device, kernel, args.embree))
-        print(json.dumps(rows[-1]), flush=True)
-        # Written after every scene, so a run cut short keeps what it measured.
-        (out / "bench_bvh.json").write_text(json.dumps({"commit": commit, "device": describe(device),
-                                                        "date": time.strftime("%Y-%m-%d"), "rows": rows}, indent=1))
-    print_table(rows)
-    print_build_vs_trace(rows)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    for r in rows:
+        extras = [f"{k} {r[k]:.1f}" for k in ("hlbvh2_peak_temp_mb", "hlbvh2_tree_mb", "viewport_first_pass_ms")
+                  if k in r]
+        if extras:
+            print(f"{r['scene']}: " + ", ".join(extras))

@@ -1,14 +1,12 @@
 """Export speed in headless Blender: a 1M-vertex mesh (first frame: signature + triangulation; then an
 unchanged frame; then moved vertices) and 1M geometry-nodes instances of one mesh.
 
-    .venv/bin/python -m bench.bench_export
+    python3 build.py bench --sections export
 """
 
 from __future__ import annotations
 
-import json
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -19,7 +17,7 @@ def timed(fn):
     return out, time.perf_counter() - t0
 
 
-def main() -> int:
+def export_row() -> dict:
     import bpy
 
     from addon.export_scene import ExportCache, ExportMessages, export_depsgraph
@@ -57,11 +55,13 @@ def main() -> int:
     arrays, rows["instances_frame_s"] = timed(lambda: export_depsgraph(
         bpy.context.evaluated_depsgraph_get(), ExportCache(), RenderSettings(), ExportMessages()))
     rows["instances"], rows["instanced_meshes"] = len(arrays.instance_mesh), len(arrays.meshes)
-    print(json.dumps(rows, indent=1))
-    Path("out/bench").mkdir(parents=True, exist_ok=True)
-    Path("out/bench/bench_export.json").write_text(json.dumps(rows, indent=1))
-    return 0
+    return rows
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def print_export(row: dict) -> None:
+    print(f"\nexport (headless bpy, this CPU): {row['mesh_vertices']:,}-vertex mesh ({row['mesh_triangles']:,} "
+          f"triangles): first frame {1e3 * row['mesh_first_frame_s']:.0f} ms, unchanged "
+          f"{1e3 * row['mesh_unchanged_frame_s']:.0f} ms, moved vertices {1e3 * row['mesh_moved_frame_s']:.0f} ms "
+          f"(positions through the position attribute {1e3 * row['position_attribute_foreach_get_s']:.1f} ms, "
+          f"vertices.co {1e3 * row['vertices_co_foreach_get_s']:.1f} ms); {row['instances']:,} instances of "
+          f"{row['instanced_meshes']} mesh: {1e3 * row['instances_frame_s']:.0f} ms a frame")

@@ -1,48 +1,34 @@
-"""BVH quality on the CPU: SAH cost of every builder next to a full float64 binned-SAH sweep (32 bins per
-axis at every node, tests/native/bvh/sah_reference.py), on real meshes. Build times here are the Warp CPU
-backend's (one core), not the GPU's.
+"""BVH quality: SAH cost of every builder next to a full float64 binned-SAH sweep (32 bins per axis at every
+node, tests/native/bvh/sah_reference.py), on real meshes and rotated rooms; build times beside it are the
+Warp CPU backend's (one core), not the GPU's.
 
-    python3 -m bench.bench_quality [--scenes teapot,dragon11k,bunny,rooms]
+    python3 build.py bench --sections quality
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
 import time
-from pathlib import Path
 
 import numpy as np
 
-from native.device import pick_device
-
-SHARED = Path(os.environ.get("LANTERN_SHARED_SCENES", Path(__file__).resolve().parents[2] / "shared" / "scenes"))
 MESHES = {"teapot": "teapot.obj", "dragon11k": "dragon_vrip_res4.ply.gz", "dragon48k": "dragon_vrip_res3.ply.gz",
           "bunny": "stanford-bunny.obj"}
-GENERATED = ("rooms",)  # native.scene.procedural.rotated_rooms: big slanted triangles among small ones
-BUILDERS = ("lbvh", "hlbvh2", "grid_sah", "grid_sah_clustered", "grid_sah_split")
+BUILDERS = ("lbvh", "hlbvh2", "grid_sah")
 
 
-def main(argv=None) -> int:
+def quality_rows(scenes) -> list[dict]:
     import warp as wp
 
+    from bench.bench_bvh import SHARED
     from native.bvh import build_triangle_bvh, sah_cost, triangle_bounds
     from native.meshio import load_mesh
     from native.scene.procedural import rotated_rooms
     from tests.native.bvh.sah_reference import binned_sah_reference_cost
 
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--scenes", default="teapot,dragon11k,dragon48k,bunny,rooms")
-    parser.add_argument("--out", default=os.environ.get("OUT", "out/bench"))
-    args = parser.parse_args(argv)
-    device = pick_device("cpu")
+    device = wp.get_device("cpu")
     rows = []
-    for name in args.scenes.split(","):
-        if name in GENERATED:
-            positions, triangles = rotated_rooms()
-        else:
-            positions, triangles = load_mesh(SHARED / MESHES[name])
+    for name in scenes:
+        positions, triangles = rotated_rooms() if name == "rooms" else load_mesh(SHARED / MESHES[name])
         pos = wp.array(positions, dtype=wp.vec3, device=device)
         tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
         lo, hi = triangle_bounds(pos, tri)
@@ -54,17 +40,14 @@ def main(argv=None) -> int:
             tree = build_triangle_bvh(pos, tri, builder)
             row[f"{builder}_cpu_ms"] = 1e3 * (time.perf_counter() - t0)
             row[f"{builder}_sah"] = sah_cost(tree.to_host())
-            row[f"{builder}_references"] = tree.prim_count
         rows.append(row)
-        print(json.dumps(row), flush=True)
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    (Path(args.out) / "bench_quality.json").write_text(json.dumps(rows, indent=1))
-    print("scene | triangles | reference SAH | " + " | ".join(f"{b} SAH (x ref)" for b in BUILDERS))
+    return rows
+
+
+def print_quality(rows: list[dict]) -> None:
+    print("\nscene | triangles | float64 binned sweep SAH | " + " | ".join(f"{b} SAH (x sweep), CPU ms"
+                                                                     for b in BUILDERS))
     for r in rows:
-        cells = [f"{r[f'{b}_sah']:.2f} ({r[f'{b}_sah'] / r['reference_sah']:.3f})" for b in BUILDERS]
+        cells = [f"{r[f'{b}_sah']:.2f} ({r[f'{b}_sah'] / r['reference_sah']:.3f}), {r[f'{b}_cpu_ms']:.0f}"
+                 for b in BUILDERS]
         print(f"{r['scene']} | {r['triangles']:,} | {r['reference_sah']:.2f} | " + " | ".join(cells))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -16,12 +16,10 @@ two one-element arrays copied from the host, which a replay re-reads from freed 
 fills since session 7, and session 8's H100 replayed right trees (GPU test, `bench_rebuild`). The first build is also run directly
 before it is recorded, so that Warp's sort and scan size their cached scratch outside the graph.
 
-Grid SAH can be recorded as well (``UNMEASURED_CAPTURABLE_BUILDERS``: its level loop's overflow check is
-deferred to after each replay, ``level_loop.deferring_checks``), but the pool does not capture its rebuilds
-until a GPU has replayed it right and faster.
-
-A recorded HLBVH2 builds its top levels by the level loop (``captured_build_options``): its rounds nest
-in the graph as a conditional loop, so a replay runs them over every SM without the host.
+A recorded HLBVH2 builds its top levels by the level loop (``grid_sah.grid_sah_hierarchy`` sees the
+capture): its rounds nest in the graph as a conditional loop, so a replay runs them over every SM without
+the host. Grid SAH is not recorded: final renders build each mesh once, and its level loop reads its
+overflow check back for meshes of more than 2^16 references.
 
 On the CPU a build runs directly: the CPU backend records launches and fills but runs Warp's radix sort and
 scan at once (a test found replays there unsorted), and it has no launch overhead to save.
@@ -31,42 +29,30 @@ from __future__ import annotations
 
 import warp as wp
 
-from . import hlbvh2
 from .builders import build_triangle_bvh
 from .layout import Bvh2
-from .level_loop import deferring_checks
 
 CAPTURABLE_BUILDERS = ("lbvh", "hlbvh2")
-# Recordable too, but not yet replayed on a GPU (so the geometry pool does not capture its rebuilds): grid
-# SAH, whose only read-back, the level loop's overflow check, is deferred to after each replay.
-UNMEASURED_CAPTURABLE_BUILDERS = ("grid_sah", "grid_sah_clustered")
-RECORDABLE_BUILDERS = CAPTURABLE_BUILDERS + UNMEASURED_CAPTURABLE_BUILDERS
-
-
-def captured_build_options(builder: str) -> dict:
-    """What a recorded build of ``builder`` is built with, where it differs from a direct build: HLBVH2's
-    top levels by the level loop (``hlbvh2.CAPTURED_TOP_LEVELS``), whose rounds a replay runs without the
-    host, where a direct build is faster with the one block."""
-    return {"top_levels": hlbvh2.CAPTURED_TOP_LEVELS} if builder == "hlbvh2" else {}
 
 
 class CapturedTriangleBuild:
     """``build_triangle_bvh(positions, triangles, builder)`` for one mesh, recorded on its first call and
     replayed after. The tree it returns lives in the graph's arrays: the next ``build`` overwrites it."""
 
-    def __init__(self, triangles: wp.array, vertex_count: int, builder: str):
-        if builder not in RECORDABLE_BUILDERS:
+    def __init__(self, triangles: wp.array, vertex_count: int, builder: str, **options):
+        """``options``: the builder's keyword options (``build_triangle_bvh``'s), recorded with it."""
+        if builder not in CAPTURABLE_BUILDERS:
             raise ValueError(f"builder '{builder}' reads back while it builds and cannot be captured; "
-                             f"capturable: {RECORDABLE_BUILDERS}")
+                             f"capturable: {CAPTURABLE_BUILDERS}")
         if int(triangles.shape[0]) < 2:
             raise ValueError("a captured build needs at least two triangles (one is built on the host)")
         self.builder = builder
+        self.options = options
         self.device = triangles.device
         self.triangles = triangles  # read by every replay: held here
         self.positions = wp.empty(vertex_count, dtype=wp.vec3, device=self.device)
         self._graph = None
         self._tree: Bvh2 | None = None
-        self._checks: list = []  # level loops whose overflow check the recorded build deferred
         self.builds = 0  # calls of ``build``, on any device
         self.replays = 0  # of them, graph replays (CUDA)
 
@@ -76,18 +62,16 @@ class CapturedTriangleBuild:
                              f"{self.positions.shape[0]}")
         self.builds += 1
         if self.device.is_cpu:
-            return build_triangle_bvh(positions, self.triangles, self.builder)
+            return build_triangle_bvh(positions, self.triangles, self.builder, **self.options)
         wp.copy(self.positions, positions)
         if self._graph is None:
-            options = captured_build_options(self.builder)
-            build_triangle_bvh(self.positions, self.triangles, self.builder, **options)  # scratch sized outside
-            with wp.ScopedCapture(self.device) as capture, deferring_checks() as checks:
-                self._tree = build_triangle_bvh(self.positions, self.triangles, self.builder, **options)
-            self._graph, self._checks = capture.graph, checks
+            # first directly: Warp's sort and scan size their cached scratch outside the graph
+            build_triangle_bvh(self.positions, self.triangles, self.builder, **self.options)
+            with wp.ScopedCapture(self.device) as capture:
+                self._tree = build_triangle_bvh(self.positions, self.triangles, self.builder, **self.options)
+            self._graph = capture.graph
         wp.capture_launch(self._graph)
         self.replays += 1
-        for loop in self._checks:  # (each reads one int back: grid SAH over more than MAX_LEVELS references)
-            loop.check()
         t = self._tree
         # a fresh object each time: callers may drop or replace its arrays (the pool drops the boxes)
         return Bvh2(t.bounds, t.children, t.prim_order, t.node_parent, t.root_box, t.builder, t.prim_count)
@@ -104,4 +88,3 @@ class CapturedTriangleBuild:
 
     def release(self) -> None:
         self._graph = self._tree = None
-        self._checks = []

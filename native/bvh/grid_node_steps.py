@@ -11,23 +11,22 @@ from dataclasses import dataclass
 
 import warp as wp
 
-from ..intrinsics import (aggregated_bin_add, aggregated_grow_box, aggregated_increment, direct_bin_add,
-                          direct_grow_box)
+from ..intrinsics import aggregated_bin_add, aggregated_grow_box, aggregated_increment
 from .grid_cells import BIG, NO_TASK, cell_on_axis
 from .layout import encode_leaf, half_area, struct_arrays
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 MAX_BINS = 16
-# A node of at most this many references is built by one thread, depth first, with the same bins, sweep and
-# (stable) partition as the levels: the deep levels of few references each no longer cost a round of
-# launches over every reference. A build may hand over smaller nodes only (``small_task_refs``): one
-# thread's chain of splits is the build's longest path, and over a few thousand clusters (HLBVH2's top
-# levels) nothing else runs beside it.
-SMALL_TASK_REFS = 32  # the most a build may hand over (the one-thread builder's scratch is sized for it)
-TASK_BINS = 3 * MAX_BINS  # one node's bins: MAX_BINS per axis
+# A node of at most this many references is built by one thread, depth first, with the same split choice
+# and (stable) partition as the levels (``grid_small_nodes``): the deep levels of few references each no
+# longer cost a round of launches over every reference. The hand-over (``grid_sah.HAND_OVER_REFS``): on the
+# H100 (session 8, same run) 8 references beat 4, 16 and 32 on the dragon (9.39 ms against 10.59 / 10.40 /
+# 12.01) and on grid12m (87.3 against 95.1 / 97.3 / 94.1), same trees; the one-thread builder's scratch is
+# sized for it (512 bytes a thread; 2.4 KB for 32).
+SMALL_TASK_REFS = 8
 BinCosts = wp.types.vector(length=MAX_BINS, dtype=float)  # one axis's left-side costs, in the sweeping thread
-NO_TASK_RUN = -2  # a run of references in no task (finished, or in a small node built later): they stay put
+NO_TASK_RUN = -2  # a reference in no task (finished, or in a small node built later): it stays put
 
 
 @wp.struct
@@ -68,9 +67,6 @@ class LevelBins:
     weight: wp.array(dtype=int)
     lo: wp.array(dtype=wp.vec3)
     hi: wp.array(dtype=wp.vec3)
-    axis_cost: wp.array(dtype=float)  # per (task, axis): its best, when the axes are swept in parallel (else empty)
-    axis_bin: wp.array(dtype=int)
-    axis_left: wp.array(dtype=int)
 
 
 @dataclass
@@ -82,10 +78,6 @@ class GridSahHierarchy:
     node_parent: wp.array  # int [node_count]
     node_count: int
     temporary_bytes: int  # what the build held besides these and its inputs, at its peak (all of it at once)
-    # int [1] on the device: the nodes the tree has, which callers of a counted build with bigger leaves
-    # (``count``, ``max_leaf_size`` > 1) read there, its node slots being the capacity's; valid until the next
-    # build of the same size (the one block's is kept scratch)
-    node_counter: wp.array | None = None
 
     @property
     def nbytes(self) -> int:
@@ -111,7 +103,7 @@ def clear_bin(i: int, bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype
 @wp.func
 def bin_reference(t: int, r: int, cell: int, ref_lo: wp.array(dtype=wp.vec3),
                   ref_hi: wp.array(dtype=wp.vec3), cl: wp.vec3i, ch: wp.vec3i, ref_weight: wp.array(dtype=int),
-                  aggregated: bool, bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
+                  bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
                   bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
     """Add reference r to task t's bins (3 axes x MAX_BINS slots from (3 t) MAX_BINS). Unweighted builds
     pass no weights (empty ``ref_weight``) and the count array as ``bin_weight``."""
@@ -119,24 +111,19 @@ def bin_reference(t: int, r: int, cell: int, ref_lo: wp.array(dtype=wp.vec3),
     weight = int(0)
     if weighted:
         weight = ref_weight[r]
-    add_to_bins(t, cell, ref_lo[r], ref_hi[r], weight, cl, ch, weighted, aggregated, bin_count, bin_weight, bin_lo,
-                bin_hi)
+    add_to_bins(t, cell, ref_lo[r], ref_hi[r], weight, cl, ch, weighted, bin_count, bin_weight, bin_lo, bin_hi)
 
 
 @wp.func
 def add_to_bins(t: int, cell: int, lo: wp.vec3, hi: wp.vec3, weight: int, cl: wp.vec3i, ch: wp.vec3i,
-                weighted: bool, aggregated: bool, bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
+                weighted: bool, bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int),
                 bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3)):
-    """A reference already read (its cell, box and weight; its task's cells) into task t's bins, the warp's
-    adds to one bin ``aggregated`` or each thread's directly (``ONE_BLOCK_DIRECT_BINS``)."""
+    """A reference already read (its cell, box and weight; its task's cells) into task t's bins, the adds of a
+    warp's threads to one bin merged first (warp-aggregated atomics)."""
     for axis in range(3):
         slot = (t * 3 + axis) * MAX_BINS + bin_of(cell_on_axis(cell, axis), cl[axis], ch[axis])
-        if aggregated:
-            aggregated_bin_add(bin_count, bin_weight, slot, 1, weight, weighted)
-            aggregated_grow_box(bin_lo, bin_hi, slot, lo, hi)
-        else:
-            direct_bin_add(bin_count, bin_weight, slot, 1, weight, weighted)
-            direct_grow_box(bin_lo, bin_hi, slot, lo, hi)
+        aggregated_bin_add(bin_count, bin_weight, slot, 1, weight, weighted)
+        aggregated_grow_box(bin_lo, bin_hi, slot, lo, hi)
 
 
 @wp.func
@@ -241,10 +228,11 @@ def child_cells(cl: wp.vec3i, ch: wp.vec3i, best_axis: int, best_bin: int, side:
 
 
 @wp.func
-def link_child(node: int, side: int, c_first: int, size: int, max_leaf_size: int, children: wp.array2d(dtype=int),
+def link_child(node: int, side: int, c_first: int, size: int, children: wp.array2d(dtype=int),
                node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int)) -> int:
-    """Hang a child range under (node, side): a leaf when small enough (returns -1), else a new node (its id)."""
-    if size <= max_leaf_size:
+    """Hang a child range under (node, side): a leaf when it holds one reference (returns -1), else a new node
+    (its id)."""
+    if size == 1:
         children[node, side] = encode_leaf(c_first, size)
         return -1
     child = aggregated_increment(node_counter, 0)
@@ -254,39 +242,16 @@ def link_child(node: int, side: int, c_first: int, size: int, max_leaf_size: int
 
 
 @wp.func
-def link_reserved_child(node: int, side: int, c_first: int, size: int, max_leaf_size: int,
-                        children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), next_id: int):
+def link_reserved_child(node: int, side: int, c_first: int, size: int, children: wp.array2d(dtype=int),
+                        node_parent: wp.array(dtype=int), next_id: int):
     """``link_child`` with the new node's id taken from ids reserved beforehand (``next_id``, the next of
     them). Returns (child or -1, the next reserved id)."""
-    if size <= max_leaf_size:
+    if size == 1:
         children[node, side] = encode_leaf(c_first, size)
         return -1, next_id
     children[node, side] = next_id
     node_parent[next_id] = node * 2 + side
     return next_id, next_id + 1
-
-
-@wp.func
-def sweep_task_axis(k: int, task_first: wp.array(dtype=int), task_last: wp.array(dtype=int),
-                    task_cell_lo: wp.array(dtype=wp.vec3i), task_cell_hi: wp.array(dtype=wp.vec3i),
-                    bin_count: wp.array(dtype=int), bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3),
-                    bin_hi: wp.array(dtype=wp.vec3), axis_cost: wp.array(dtype=float), axis_bin: wp.array(dtype=int),
-                    axis_left: wp.array(dtype=int)):
-    """One axis of one task's sweep (k = 3 task + axis), for the one block's levels: three threads per node
-    instead of one walking its three axes in turn. Its best (cost BIG when no plane of this axis separates the
-    references) goes to slot k for ``choose_split`` to combine."""
-    t = k / 3
-    axis = k - 3 * t
-    first = task_first[t]
-    total = task_last[t] - first + 1
-    cl = task_cell_lo[t]
-    ch = task_cell_hi[t]
-    best, best_axis, best_bin, best_left = sweep_axis(
-        (t * 3 + axis) * MAX_BINS, wp.min(ch[axis] - cl[axis] + 1, MAX_BINS), total, bin_count, bin_weight, bin_lo,
-        bin_hi, axis, float(BIG), int(-1), int(0), int(total / 2))
-    axis_cost[k] = best
-    axis_bin[k] = best_bin
-    axis_left[k] = best_left
 
 
 @wp.func
@@ -340,37 +305,22 @@ def make_choose_split(axis_sweep):
                      task_last: wp.array(dtype=int), task_cell_lo: wp.array(dtype=wp.vec3i),
                      task_cell_hi: wp.array(dtype=wp.vec3i), bin_count: wp.array(dtype=int),
                      bin_weight: wp.array(dtype=int), bin_lo: wp.array(dtype=wp.vec3), bin_hi: wp.array(dtype=wp.vec3),
-                     max_leaf_size: int, children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+                     children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
                      node_counter: wp.array(dtype=int), split_axis: wp.array(dtype=int), split_bin: wp.array(dtype=int),
                      split_left: wp.array(dtype=int), child_task: wp.array2d(dtype=int), cursor: wp.array(dtype=int),
                      level_counts: wp.array(dtype=int), next_level: int, next_node: wp.array(dtype=int),
                      next_first: wp.array(dtype=int), next_last: wp.array(dtype=int),
                      next_cell_lo: wp.array(dtype=wp.vec3i), next_cell_hi: wp.array(dtype=wp.vec3i), small: SmallTasks,
-                     small_task_refs: int, axis_cost: wp.array(dtype=float), axis_bin: wp.array(dtype=int),
-                     axis_left: wp.array(dtype=int)):
+                     small_task_refs: int):
         """SAH sweep over one node's bins; writes its split, its children and the next level's tasks (children
-        of at most ``small_task_refs`` references go to ``small`` instead, built later by one thread each).
-        With ``axis_cost`` (not empty) the three axes were swept already, one thread each (``sweep_task_axis``):
-        their bests are combined as ``sweep_bins`` would have found them."""
+        of at most ``small_task_refs`` references go to ``small`` instead, built later by one thread each)."""
         cursor[2 * t] = 0
         cursor[2 * t + 1] = 0
         first = task_first[t]
         last = task_last[t]
         cl = task_cell_lo[t]
         ch = task_cell_hi[t]
-        best_axis = int(-1)
-        best_bin = int(0)
-        best_left = int((last - first + 1) / 2)
-        if axis_cost.shape[0] > 0:
-            best = float(BIG)
-            for axis in range(3):  # in axis order, a later one only when strictly cheaper: sweep_bins' ties
-                if axis_cost[3 * t + axis] < best:
-                    best = axis_cost[3 * t + axis]
-                    best_axis = axis
-                    best_bin = axis_bin[3 * t + axis]
-                    best_left = axis_left[3 * t + axis]
-        else:
-            best_axis, best_bin, best_left = sweep_bins(t, first, last, cl, ch, bin_count, bin_weight, bin_lo, bin_hi)
+        best_axis, best_bin, best_left = sweep_bins(t, first, last, cl, ch, bin_count, bin_weight, bin_lo, bin_hi)
         split_axis[t] = best_axis
         split_bin[t] = best_bin
         split_left[t] = best_left
@@ -379,8 +329,7 @@ def make_choose_split(axis_sweep):
             c_first = wp.where(side == 0, first, first + best_left)
             c_last = wp.where(side == 0, first + best_left - 1, last)
             size = c_last - c_first + 1
-            child = link_child(node, side, c_first, size, max_leaf_size, children, node_parent,
-                               node_counter)
+            child = link_child(node, side, c_first, size, children, node_parent, node_counter)
             child_task[t, side] = NO_TASK
             if child >= 0:
                 lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
@@ -459,7 +408,7 @@ def task_level(capacity: int, n: int, device) -> TaskLevel:
     return level
 
 
-def level_bins(capacity: int, device, unweighted: bool, axis_sweeps: bool = False) -> LevelBins:
+def level_bins(capacity: int, device, unweighted: bool) -> LevelBins:
     """Bins for a level of up to ``capacity`` tasks, MAX_BINS per axis each. SAH weight: a cluster's
     primitives (HLBVH2's top levels), else the count itself (the same array)."""
     size = capacity * 3 * MAX_BINS
@@ -467,9 +416,6 @@ def level_bins(capacity: int, device, unweighted: bool, axis_sweeps: bool = Fals
     bins.count = wp.empty(size, dtype=int, device=device)
     bins.weight = bins.count if unweighted else wp.empty(size, dtype=int, device=device)
     bins.lo, bins.hi = wp.empty(size, dtype=wp.vec3, device=device), wp.empty(size, dtype=wp.vec3, device=device)
-    axes = 3 * capacity if axis_sweeps else 0
-    bins.axis_cost = wp.empty(axes, dtype=float, device=device)
-    bins.axis_bin, bins.axis_left = wp.empty(axes, dtype=int, device=device), wp.empty(axes, dtype=int, device=device)
     return bins
 
 

@@ -14,7 +14,10 @@ A node whose references share one bin on every axis is split at its middle refer
 valid). References that reach a leaf are final; the rounds repeat while nodes remain, driven on the device
 (``level_loop``: one CUDA graph for the whole loop where the driver allows). Nodes of a few references are
 finished by one thread each (``grid_small_nodes``); builds over a few thousand references (HLBVH2's
-clusters) run as one thread block instead of the level loop (``grid_one_block``).
+clusters, small meshes) run as one thread block instead of the level loop (``grid_one_block``).
+
+Final renders build with it (``builders``: over split references where splitting pays): the best trees here
+(dragon SAH 51.9 against HLBVH2's 56.7 and LBVH's 60.8) for a few times HLBVH2's build time.
 """
 
 from __future__ import annotations
@@ -32,61 +35,50 @@ from .refit import refit_bottom_up
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
-# The hand-over grid SAH builds with: on the H100 (session 8, same run) 8 references beat 4, 16 and 32 on the
-# dragon (9.39 ms against 10.59 / 10.40 / 12.01) and on grid12m (87.3 against 95.1 / 97.3 / 94.1), same trees.
-GRID_SMALL_TASK_REFS = 8
-CLUSTER_SMALL_TASK_REFS = 8
-# Standalone builds of at most this many references take the one-block build by default (at most
-# ONE_BLOCK_REFS): one SM against the whole GPU's level loop, which costs a graph capture and launches; where
-# they break even is for the GPU sweep to say (bench.sweep_small_tasks --one-block-sizes).
-ONE_BLOCK_AUTO_REFS = ONE_BLOCK_REFS
+HAND_OVER_REFS = SMALL_TASK_REFS  # nodes of this many references or fewer go to one thread each
 
 
-def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                   ref_triangle: wp.array | None = None, weights: wp.array | None = None,
-                   small_task_refs: int = GRID_SMALL_TASK_REFS) -> Bvh2:
+def build_grid_sah(prim_lo: wp.array, prim_hi: wp.array, ref_triangle: wp.array | None = None) -> Bvh2:
     """A Bvh2 over reference boxes (vec3 [R]). With ``ref_triangle`` (references of split triangles) the
-    leaves' ``prim_order`` holds triangle ids (``build_triangle_bvh`` keeps the references for refits). ``weights``
-    (int [R], default 1) is what the SAH counts per reference: HLBVH2 gives each cluster its size.
-    Nodes of at most ``small_task_refs`` (<= SMALL_TASK_REFS) references are finished by one thread each."""
+    leaves' ``prim_order`` holds triangle ids (``build_triangle_bvh`` keeps the references for refits)."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
-    check_build_inputs("build_grid_sah", n, max_leaf_size)
+    check_build_inputs("build_grid_sah", n)
     if n < 2:
         return as_triangles(build_lbvh(prim_lo, prim_hi), ref_triangle)
-    h = grid_sah_hierarchy(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs)
+    h = grid_sah_hierarchy(prim_lo, prim_hi)
     tree = Bvh2(wp.empty((3 * h.node_count, 4), dtype=float, device=device), h.children, h.prim_order,
                 h.node_parent, wp.empty(2, dtype=wp.vec3, device=device), "grid_sah", n)
     refit_bottom_up(tree, prim_lo, prim_hi)
     return as_triangles(tree, ref_triangle)
 
 
-def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = 1,
-                       weights: wp.array | None = None, small_task_refs: int = GRID_SMALL_TASK_REFS,
-                       one_block: bool | None = None, count: wp.array | None = None) -> GridSahHierarchy:
-    """The grid-SAH topology over R >= 2 reference boxes (see ``build_grid_sah``), without node boxes.
-    ``one_block``: build in one launch of one thread block (``build_in_one_block``); by default for at most
-    ONE_BLOCK_AUTO_REFS references, the level loop above. ``count`` (int [1] on the device): how many of the
-    R references exist, for callers that know it only on the device (HLBVH2's clusters); the result then
-    has R - 1 node slots, of which the first count - 1 are the tree's, and nothing is read back (with
-    one-reference leaves), so the build can be recorded in a CUDA graph either way."""
+def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, weights: wp.array | None = None,
+                       count: wp.array | None = None, small_task_refs: int = HAND_OVER_REFS) -> GridSahHierarchy:
+    """The grid-SAH topology over R >= 2 reference boxes (see ``build_grid_sah``), without node boxes, one
+    reference per leaf. ``weights`` (int [R], default 1) is what the SAH counts per reference: HLBVH2 gives
+    each cluster its size. ``count`` (int [1] on the device): how many of the R references exist, for callers
+    that know it only on the device (HLBVH2's clusters); the result then has R - 1 node slots, of which the
+    first count - 1 are the tree's. Nothing is read back, so the build can be recorded in a CUDA graph.
+    Nodes of at most ``small_task_refs`` (<= SMALL_TASK_REFS; tests vary it) references are finished by one
+    thread each.
+
+    The driver: builds of at most ONE_BLOCK_REFS references run as one launch of one thread block
+    (``grid_one_block``: four barriers a level where the level loop spends a round of launches), except while
+    a graph is being recorded, whose replays run the level loop's rounds over every SM without the host
+    (HLBVH2's top levels, H200 session 10: dragon 1.49 against 2.52 ms replayed); larger ones by the level
+    loop (``grid_levels``)."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
-    check_build_inputs("grid_sah_hierarchy", n, max_leaf_size)
+    check_build_inputs("grid_sah_hierarchy", n)
     if n < 2:
         raise ValueError(f"grid_sah_hierarchy: needs at least two references, got {n}")
     if not 1 <= small_task_refs <= SMALL_TASK_REFS:
         raise ValueError(f"grid SAH: small_task_refs {small_task_refs} must be in 1..{SMALL_TASK_REFS}")
-    unweighted = weights is None
-    if unweighted:
+    if weights is None:
         weights = wp.empty(0, dtype=int, device=device)
-    if one_block is None:
-        one_block = n <= ONE_BLOCK_AUTO_REFS
-    if one_block:
-        if n > ONE_BLOCK_REFS:
-            raise ValueError(f"grid_sah_hierarchy: a one-block build takes at most {ONE_BLOCK_REFS} references, "
-                             f"got {n}")
-        return hierarchy_in_one_block(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs, count)
+    if n <= ONE_BLOCK_REFS and not device.is_capturing:
+        return hierarchy_in_one_block(prim_lo, prim_hi, weights, small_task_refs, count)
     if count is None:
         def seed(level: TaskLevel, loop: LevelLoop, small: SmallTasks, node_counter: wp.array, children: wp.array,
                  node_parent: wp.array) -> list:
@@ -111,8 +103,8 @@ def grid_sah_hierarchy(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int 
                       inputs=[count, loop.level_counts, level.node, level.first, level.last, level.cell_lo,
                               level.cell_hi])
             return [centroid_lo, centroid_hi]
-    return level_loop_hierarchy(prim_lo, prim_hi, max_leaf_size, weights, small_task_refs, seed,
-                                root_tasks=1 if count is None else 0, counted=count is not None)
+    return level_loop_hierarchy(prim_lo, prim_hi, weights, small_task_refs, seed,
+                                root_tasks=1 if count is None else 0)
 
 
 def as_triangles(tree: Bvh2, ref_triangle: wp.array | None) -> Bvh2:

@@ -1,7 +1,8 @@
 """The one-thread builder of a grid-SAH build's small nodes (at most ``SMALL_TASK_REFS`` references): each
-thread finishes one node depth first in its own local memory, with the levels' bins, sweep and stable
-partition (so the same tree), after the level loop or the one block handed those nodes over; the deep
-levels of a few references each then cost no round of launches over every reference.
+thread finishes one node depth first in its own local memory, with the levels' split choice (the binned
+SAH sweep, here over the references sorted by bin: the same splits bit for bit) and stable partition, so
+the same tree, after the level loop or the one block handed those nodes over; the deep levels of a few
+references each then cost no round of launches over every reference.
 """
 
 from __future__ import annotations
@@ -10,68 +11,28 @@ import warp as wp
 
 from ..intrinsics import aggregated_reserve
 from .grid_cells import BIG, cell_on_axis, pack_cell, unpack_cell
-from .grid_node_steps import (MAX_BINS, SMALL_TASK_REFS, TASK_BINS, SmallTasks, bin_of, child_cells, link_child,
-                              link_reserved_child, sweep_axis)
+from .grid_node_steps import SMALL_TASK_REFS, SmallTasks, bin_of, child_cells, link_reserved_child
 from .layout import half_area
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
-# Threads of the one-thread builder's launch per SM. Its bins are indexed by data (each thread its own bin),
-# so local-memory accesses do not coalesce: fewer threads whose 2.5 KB stay in L1 may beat full occupancy
-# that spills to L2. 2048 (every thread the SM can hold) until the GPU sweep (bench.sweep_small_tasks
-# --small-threads) says otherwise.
+# Threads of the one-thread builder's launch per SM. Its scratch is indexed by data, so local-memory accesses
+# do not coalesce; 2048 (every thread the SM can hold): 512 bytes a thread stay within L1 and L2.
 SMALL_BUILDER_THREADS_PER_SM = 2048
-# Small nodes of at most this many references take the sweep over their references sorted by bin
-# (``sweep_sorted_node``, the same splits bit for bit) instead of their bins; 0: bins everywhere. Read at
-# launch. On the CPU backend (this 2-core machine, noisy; runs paired in one process, BENCHMARKS.md):
-# grid_sah faster in 9 of 10 pairs, same trees. Not yet timed on a GPU (written after session 7's last
-# window): the first thing to time there (bench.sweep_small_tasks --sorted-node-refs 0,8).
-SORTED_NODE_REFS = 8
-SORTED_NODE_REFS_MAX = 8  # its scratch is the bins': positions and bins both in ``count`` (3 MAX_BINS slots)
 SMALL_STACK = SMALL_TASK_REFS // 2  # pending nodes of a small node: disjoint, of two references or more
-# Where every small node is swept sorted (hand-over <= SORTED_NODE_REFS: the defaults, 8 and 8), the
-# one-thread builder runs with scratch for that many references only (``build_sorted_small_subtrees``): 512
-# bytes a thread instead of 2.4 KB. Warp zero-fills a kernel's local arrays when they are made, so the whole
-# scratch is written whatever a node uses: at 2048 threads an SM the general one is 650 MB over the H100's
-# SMs against a 50 MB L2 (grid12m's small nodes took 16.0 of 82.8 kernel ms, session 8). Read at launch. Not
-# yet timed on a GPU (bench.sweep_small_tasks --fitted-small-scratch 0,1).
-FITTED_SMALL_SCRATCH = True
-SORTED_SMALL_STACK = SORTED_NODE_REFS_MAX // 2
-SORTED_SWEEP_SLOTS = 2 * SORTED_NODE_REFS_MAX  # ``sweep_sorted_node``'s bins, then positions, in ``count``
+SWEEP_SLOTS = 2 * SMALL_TASK_REFS  # ``sweep_sorted_node``'s bins, then positions, in ``count``
 
 
 @wp.func
-def small_ref_scratch():
-    """A small node's references, their packed cells and the partition's spill buffer (thread-local)."""
+def small_scratch():
+    """A small node's references, their packed cells, the partition's spill buffer, and the sweep's sorted
+    bins and positions, boxes, weights and left costs (thread-local: 512 bytes; Warp zero-fills a kernel's
+    local arrays where they are made, so every thread writes all of it)."""
     return (wp.zeros(shape=SMALL_TASK_REFS, dtype=int), wp.zeros(shape=SMALL_TASK_REFS, dtype=int),
-            wp.zeros(shape=SMALL_TASK_REFS, dtype=int), wp.zeros(shape=SMALL_TASK_REFS, dtype=int))
-
-
-@wp.func
-def small_bin_scratch():
-    """One node's bins, MAX_BINS per axis (thread-local)."""
-    return (wp.zeros(shape=TASK_BINS, dtype=int), wp.zeros(shape=TASK_BINS, dtype=int),
-            wp.zeros(shape=TASK_BINS, dtype=wp.vec3), wp.zeros(shape=TASK_BINS, dtype=wp.vec3),
-            wp.zeros(shape=TASK_BINS, dtype=float))
-
-
-@wp.func
-def sorted_small_scratch():
-    """``small_ref_scratch`` and ``small_bin_scratch`` for nodes of at most SORTED_NODE_REFS_MAX references,
-    all swept sorted (``sweep_sorted_node`` reads 2 SORTED_NODE_REFS_MAX slots of ``count``, as many
-    references' boxes, weights and left costs)."""
-    return (wp.zeros(shape=SORTED_NODE_REFS_MAX, dtype=int), wp.zeros(shape=SORTED_NODE_REFS_MAX, dtype=int),
-            wp.zeros(shape=SORTED_NODE_REFS_MAX, dtype=int), wp.zeros(shape=SORTED_NODE_REFS_MAX, dtype=int),
-            wp.zeros(shape=SORTED_SWEEP_SLOTS, dtype=int), wp.zeros(shape=SORTED_NODE_REFS_MAX, dtype=int),
-            wp.zeros(shape=SORTED_NODE_REFS_MAX, dtype=wp.vec3), wp.zeros(shape=SORTED_NODE_REFS_MAX, dtype=wp.vec3),
-            wp.zeros(shape=SORTED_NODE_REFS_MAX, dtype=float))
-
-
-@wp.func
-def sorted_small_stack_scratch():
-    """The depth-first stack of a node of at most SORTED_NODE_REFS_MAX references."""
-    return (wp.zeros(shape=SORTED_SMALL_STACK, dtype=int), wp.zeros(shape=SORTED_SMALL_STACK, dtype=int),
-            wp.zeros(shape=SORTED_SMALL_STACK, dtype=int), wp.zeros(shape=SORTED_SMALL_STACK, dtype=int))
+            wp.zeros(shape=SMALL_TASK_REFS, dtype=int), wp.zeros(shape=SMALL_TASK_REFS, dtype=int),
+            wp.zeros(shape=SWEEP_SLOTS, dtype=int), wp.zeros(shape=SMALL_TASK_REFS, dtype=int),
+            wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3), wp.zeros(shape=SMALL_TASK_REFS, dtype=wp.vec3),
+            wp.zeros(shape=SMALL_TASK_REFS, dtype=float))
 
 
 @wp.func
@@ -86,15 +47,16 @@ def sweep_sorted_node(first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, refs: w
                       ref_cell: wp.array(dtype=int), ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
                       ref_weight: wp.array(dtype=int), count: wp.array(dtype=int), weight: wp.array(dtype=int),
                       lo: wp.array(dtype=wp.vec3), hi: wp.array(dtype=wp.vec3), left_cost: wp.array(dtype=float)):
-    """The binned SAH sweep of a node of at most SORTED_NODE_REFS_MAX references, without bins: per axis
+    """The binned SAH sweep of a small node (at most SMALL_TASK_REFS references), without bins: per axis
     the references sorted by bin, the candidate planes only where the bin changes between neighbours. It
     returns what ``sweep_axis`` over the node's bins returns, bit for bit: a plane between two occupied bins
     splits the same references whichever empty bins lie between, the sweep keeps the highest of equal-cost
     planes (it runs downwards and takes only a strictly lower cost), and unions and integer weights do not
     depend on the order they are summed in. Where the bins cost a clear and a sweep of 3 x MAX_BINS slots
-    whatever the node's size, this costs a few operations per reference. Scratch: the bin builder's own
-    (``lo``, ``hi``: the references' boxes; ``weight``: theirs; ``count``: the sorted bins, then the sorted
-    positions from SORTED_NODE_REFS_MAX; ``left_cost``: per sorted position)."""
+    whatever the node's size, this costs a few operations per reference (on the CPU backend grid SAH built
+    faster in 9 of 10 pairs against binning the small nodes, same trees). Scratch (``small_scratch``):
+    ``lo``, ``hi``: the references' boxes; ``weight``: theirs; ``count``: the sorted bins, then the sorted
+    positions from SMALL_TASK_REFS; ``left_cost``: per sorted position."""
     weighted = ref_weight.shape[0] > 0
     total = last - first + 1
     for i in range(total):
@@ -115,15 +77,15 @@ def sweep_sorted_node(first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, refs: w
             j = i
             while j > 0 and count[j - 1] > k:
                 count[j] = count[j - 1]
-                count[SORTED_NODE_REFS_MAX + j] = count[SORTED_NODE_REFS_MAX + j - 1]
+                count[SMALL_TASK_REFS + j] = count[SMALL_TASK_REFS + j - 1]
                 j -= 1
             count[j] = k
-            count[SORTED_NODE_REFS_MAX + j] = i
+            count[SMALL_TASK_REFS + j] = i
         box_lo = wp.vec3(BIG)
         box_hi = wp.vec3(-BIG)
         w = int(0)
         for s in range(total - 1):  # left of the plane after sorted position s
-            p = count[SORTED_NODE_REFS_MAX + s]
+            p = count[SMALL_TASK_REFS + s]
             box_lo = wp.min(box_lo, lo[p])
             box_hi = wp.max(box_hi, hi[p])
             w += weight[p]
@@ -133,7 +95,7 @@ def sweep_sorted_node(first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, refs: w
         w = int(0)
         s = int(total - 1)
         while s > 0:  # right of the plane before sorted position s, highest first, as the bins' sweep
-            p = count[SORTED_NODE_REFS_MAX + s]
+            p = count[SMALL_TASK_REFS + s]
             box_lo = wp.min(box_lo, lo[p])
             box_hi = wp.max(box_hi, hi[p])
             w += weight[p]
@@ -151,28 +113,24 @@ def sweep_sorted_node(first: int, last: int, cl: wp.vec3i, ch: wp.vec3i, refs: w
 @wp.func
 def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
                         ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
-                        ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
+                        ref_weight: wp.array(dtype=int), children: wp.array2d(dtype=int),
                         node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int),
                         refs: wp.array(dtype=int), ref_cell: wp.array(dtype=int), spill_refs: wp.array(dtype=int),
                         spill_cells: wp.array(dtype=int), count: wp.array(dtype=int), weight: wp.array(dtype=int),
                         lo: wp.array(dtype=wp.vec3), hi: wp.array(dtype=wp.vec3), left_cost: wp.array(dtype=float),
                         stack_node: wp.array(dtype=int), stack_range: wp.array(dtype=int),
-                        stack_lo: wp.array(dtype=int), stack_hi: wp.array(dtype=int), sorted_refs: int):
-    """Small node t by one thread, depth first, with the levels' bins, sweep and stable partition (the same
-    tree; nodes of at most ``sorted_refs`` references swept without bins, ``sweep_sorted_node``). Its
-    references, bins and stack live in the thread's own (local) memory, kept small because a GPU thread's
-    local memory is only as fast as the L1 that holds it: cells packed in one int, a stack of half the
-    references (each pending node holds at least two), one buffer for the partition (2.4 KB a thread, was
-    4 KB, made once per thread by the caller: ``small_ref_scratch`` and the others)."""
-    weighted = ref_weight.shape[0] > 0
+                        stack_lo: wp.array(dtype=int), stack_hi: wp.array(dtype=int)):
+    """Small node t by one thread, depth first, with the levels' sweep (``sweep_sorted_node``) and stable
+    partition (the same tree). Its references and stack live in the thread's own (local) memory, kept small
+    because a GPU thread's local memory is only as fast as the L1 that holds it: cells packed in one int, a
+    stack of half the references (each pending node holds at least two), one buffer for the partition."""
     base = small.first[t]
     size = small.last[t] - base + 1
     # With one-reference leaves the subtree has exactly size - 1 internal nodes, its root given: the other
     # size - 2 ids are taken with one atomic for the whole node, not one per node on the one counter that every
     # small node of the build increments (handed out in the same order, so the same numbering on the CPU).
-    reserved = max_leaf_size == 1
     next_id = int(0)
-    if reserved and size > 2:
+    if size > 2:
         next_id = aggregated_reserve(node_counter, 0, size - 2)
     # the node's references (cells: pack_cell), loaded once; positions below are relative to base
     for i in range(size):
@@ -191,42 +149,8 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
         last = stack_range[sp] >> 8
         cl = unpack_cell(stack_lo[sp])
         ch = unpack_cell(stack_hi[sp])
-        total = last - first + 1
-        best_axis = int(-1)
-        best_bin = int(0)
-        best_left = int(total / 2)
-        if total <= sorted_refs:
-            best_axis, best_bin, best_left = sweep_sorted_node(first, last, cl, ch, refs, ref_cell, ref_lo, ref_hi,
-                                                               ref_weight, count, weight, lo, hi, left_cost)
-        else:
-            best = float(BIG)
-            for axis in range(3):  # only the bins this node has (the sweep reads no others)
-                for b in range(wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)):
-                    k = axis * MAX_BINS + b
-                    count[k] = 0
-                    if weighted:
-                        weight[k] = 0
-                    lo[k] = wp.vec3(BIG)
-                    hi[k] = wp.vec3(-BIG)
-            for i in range(first, last + 1):
-                r = refs[i]
-                r_lo = ref_lo[r]
-                r_hi = ref_hi[r]
-                for axis in range(3):
-                    k = axis * MAX_BINS + bin_of(cell_on_axis(ref_cell[i], axis), cl[axis], ch[axis])
-                    count[k] = count[k] + 1
-                    if weighted:  # unweighted, the count is the weight: a quarter fewer scattered accesses
-                        weight[k] = weight[k] + ref_weight[r]
-                    lo[k] = wp.min(lo[k], r_lo)
-                    hi[k] = wp.max(hi[k], r_hi)
-            for axis in range(3):
-                bins = wp.min(ch[axis] - cl[axis] + 1, MAX_BINS)
-                if weighted:
-                    best, best_axis, best_bin, best_left = sweep_axis(axis * MAX_BINS, bins, total, count, weight, lo,
-                                                                      hi, axis, best, best_axis, best_bin, best_left)
-                else:
-                    best, best_axis, best_bin, best_left = sweep_axis(axis * MAX_BINS, bins, total, count, count, lo,
-                                                                      hi, axis, best, best_axis, best_bin, best_left)
+        best_axis, best_bin, best_left = sweep_sorted_node(first, last, cl, ch, refs, ref_cell, ref_lo, ref_hi,
+                                                           ref_weight, count, weight, lo, hi, left_cost)
         if best_axis >= 0:  # stable partition, as the levels' cursors do: left in place, right spilled
             w = first
             spilled = int(0)
@@ -245,13 +169,8 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
         for side in range(2):
             c_first = wp.where(side == 0, first, first + best_left)
             c_last = wp.where(side == 0, first + best_left - 1, last)
-            child = int(-1)
-            if reserved:
-                child, next_id = link_reserved_child(node, side, base + c_first, c_last - c_first + 1, max_leaf_size,
-                                                     children, node_parent, next_id)
-            else:
-                child = link_child(node, side, base + c_first, c_last - c_first + 1, max_leaf_size, children,
-                                   node_parent, node_counter)
+            child, next_id = link_reserved_child(node, side, base + c_first, c_last - c_first + 1, children,
+                                                 node_parent, next_id)
             if child >= 0:
                 lo_cells, hi_cells = child_cells(cl, ch, best_axis, best_bin, side)
                 stack_node[sp] = child
@@ -266,69 +185,37 @@ def build_small_subtree(t: int, small: SmallTasks, order: wp.array(dtype=int), c
 @wp.kernel
 def build_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=int), cell_at: wp.array(dtype=int),
                          ref_lo: wp.array(dtype=wp.vec3), ref_hi: wp.array(dtype=wp.vec3),
-                         ref_weight: wp.array(dtype=int), max_leaf_size: int, children: wp.array2d(dtype=int),
-                         node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int), sorted_refs: int):
+                         ref_weight: wp.array(dtype=int), children: wp.array2d(dtype=int),
+                         node_parent: wp.array(dtype=int), node_counter: wp.array(dtype=int)):
     if wp.tid() >= small.count[0]:  # no node for this thread: gone before most of its scratch is written (SASS)
         return
-    refs, ref_cell, spill_refs, spill_cells = small_ref_scratch()
-    count, weight, lo, hi, left_cost = small_bin_scratch()
+    refs, ref_cell, spill_refs, spill_cells, count, weight, lo, hi, left_cost = small_scratch()
     stack_node, stack_range, stack_lo, stack_hi = small_stack_scratch()
     for t in range(wp.tid(), small.count[0], threads):
-        build_small_subtree(t, small, order, cell_at, ref_lo, ref_hi, ref_weight, max_leaf_size, children, node_parent,
+        build_small_subtree(t, small, order, cell_at, ref_lo, ref_hi, ref_weight, children, node_parent,
                             node_counter, refs, ref_cell, spill_refs, spill_cells, count, weight, lo, hi, left_cost,
-                            stack_node, stack_range, stack_lo, stack_hi, sorted_refs)
+                            stack_node, stack_range, stack_lo, stack_hi)
 
 
-@wp.kernel
-def build_sorted_small_subtrees(small: SmallTasks, threads: int, order: wp.array(dtype=int),
-                                cell_at: wp.array(dtype=int), ref_lo: wp.array(dtype=wp.vec3),
-                                ref_hi: wp.array(dtype=wp.vec3), ref_weight: wp.array(dtype=int), max_leaf_size: int,
-                                children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                                node_counter: wp.array(dtype=int), sorted_refs: int):
-    """``build_small_subtrees`` where every small node has at most ``sorted_refs`` <= SORTED_NODE_REFS_MAX
-    references (``small_builder``), so every node of theirs is swept sorted: scratch for that many only."""
-    if wp.tid() >= small.count[0]:  # no node for this thread: gone before most of its scratch is written (SASS)
-        return
-    refs, ref_cell, spill_refs, spill_cells, count, weight, lo, hi, left_cost = sorted_small_scratch()
-    stack_node, stack_range, stack_lo, stack_hi = sorted_small_stack_scratch()
-    for t in range(wp.tid(), small.count[0], threads):
-        build_small_subtree(t, small, order, cell_at, ref_lo, ref_hi, ref_weight, max_leaf_size, children, node_parent,
-                            node_counter, refs, ref_cell, spill_refs, spill_cells, count, weight, lo, hi, left_cost,
-                            stack_node, stack_range, stack_lo, stack_hi, sorted_refs)
-
-
-def small_builder(small_task_refs: int) -> wp.Kernel:
-    """The one-thread builder for small nodes of at most ``small_task_refs`` references: the one with fitted
-    scratch when all of them are swept sorted (``FITTED_SMALL_SCRATCH``), else the general one."""
-    if FITTED_SMALL_SCRATCH and small_task_refs <= sorted_node_refs():
-        return build_sorted_small_subtrees
-    return build_small_subtrees
-
-
-def small_builder_threads(device, n: int, max_leaf_size: int) -> int:
+def small_builder_threads(device, n: int) -> int:
     """Threads of the small-node launch over n references (grid-stride over the nodes, whose count only the
-    device knows): one for each small node there can be (each holds more than ``max_leaf_size`` references),
-    at most SMALL_BUILDER_THREADS_PER_SM a SM, read at the call. No more: every thread writes its whole
-    local scratch before it looks for a node (Warp value-initialises a kernel's local arrays at its top;
-    2.6 KB a thread, 336 local stores in the sorted builder's sm_90 SASS), so HLBVH2's top levels over
-    2^15 cluster slots, launched as wide as the level loop's 174,768 threads, wrote some 450 MB of scratch
-    for the dragon's few hundred small nodes; 16,384 threads write 43 MB."""
+    device knows): one for each small node there can be (each holds two references or more), at most
+    SMALL_BUILDER_THREADS_PER_SM a SM. No more: every thread writes its whole local scratch before it looks
+    for a node (Warp value-initialises a kernel's local arrays at its top), so HLBVH2's top levels over 2^15
+    cluster slots, launched as wide as the level loop's 174,768 threads, wrote some 90 MB of scratch for the
+    dragon's few hundred small nodes."""
     if device.is_cpu:
         return 1
-    return max(1, min(n // (max_leaf_size + 1), device.sm_count * SMALL_BUILDER_THREADS_PER_SM))
+    return max(1, min(n // 2, device.sm_count * SMALL_BUILDER_THREADS_PER_SM))
 
 
 def build_small_nodes(small: SmallTasks, threads: int, order: wp.array, cell_at: wp.array, prim_lo: wp.array,
-                      prim_hi: wp.array, weights: wp.array, max_leaf_size: int, children: wp.array,
-                      node_parent: wp.array, node_counter: wp.array, small_task_refs: int) -> None:
+                      prim_hi: wp.array, weights: wp.array, children: wp.array, node_parent: wp.array,
+                      node_counter: wp.array, small_task_refs: int) -> None:
     """Every node of ``small`` (its count read on the device) finished by one of ``threads`` threads, the
     references' ``order`` and cells ``cell_at`` as the levels left them."""
-    wp.launch(small_builder(small_task_refs), dim=threads, device=order.device,
-              inputs=[small, threads, order, cell_at, prim_lo, prim_hi, weights, max_leaf_size, children,
-                      node_parent, node_counter, sorted_node_refs()])
-
-
-def sorted_node_refs() -> int:
-    if not 0 <= SORTED_NODE_REFS <= SORTED_NODE_REFS_MAX:
-        raise ValueError(f"grid SAH: SORTED_NODE_REFS {SORTED_NODE_REFS} must be in 0..{SORTED_NODE_REFS_MAX}")
-    return SORTED_NODE_REFS
+    if not 1 <= small_task_refs <= SMALL_TASK_REFS:
+        raise ValueError(f"grid SAH: small nodes of {small_task_refs} references; at most {SMALL_TASK_REFS}")
+    wp.launch(build_small_subtrees, dim=threads, device=order.device,
+              inputs=[small, threads, order, cell_at, prim_lo, prim_hi, weights, children, node_parent,
+                      node_counter])

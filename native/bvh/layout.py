@@ -14,8 +14,9 @@ Node 0 is the root; a one-primitive tree's root holds that primitive's leaf in b
 
 For updates every tree keeps ``node_parent`` [I], each ``parent*2 + side`` (-1 at the root and at nodes no
 ray reaches), which with the child slots is all the bottom-up refit needs: it starts from the slots that hold
-leaves, so no per-leaf parent links are stored. A builder may leave unreachable nodes in the arrays (HLBVH2's
-radix nodes above its clusters; multi-primitive leaves are compacted, ``compact``); metrics walk from the root.
+leaves, so no per-leaf parent links are stored. Builders emit one primitive per leaf (the tracer's wide collapse
+merges them where the SAH says so, ``wide_sah``); a builder may leave unreachable nodes in the arrays, and
+metrics walk from the root.
 """
 
 from __future__ import annotations
@@ -36,12 +37,10 @@ SAH_TRAVERSAL_COST = 1.0
 SAH_INTERSECTION_COST = 1.0
 
 
-def check_build_inputs(builder: str, prim_count: int, max_leaf_size: int) -> None:
+def check_build_inputs(builder: str, prim_count: int) -> None:
     """Every builder's entry check, naming the builder and the bad value."""
     if prim_count < 1:
         raise ValueError(f"{builder} needs at least one primitive")
-    if not 1 <= max_leaf_size <= MAX_LEAF_PRIMS:
-        raise ValueError(f"{builder}: max_leaf_size {max_leaf_size} must be in [1, {MAX_LEAF_PRIMS}]")
 
 
 def struct_arrays(struct, exclude=()) -> list:

@@ -1,11 +1,12 @@
 """BVH v1: a linear BVH from Morton codes (Karras, "Maximizing Parallelism in the Construction of
 BVHs, Octrees, and k-d Trees", HPG 2012), as Warp kernels for CPU and CUDA.
 
-Steps: centroid bounds → 30-bit Morton codes → one radix sort (code, primitive id) → every internal
-node finds its range and split independently → boxes bottom-up (``refit.propagate_bounds``).
-Every node covers a contiguous range of the sorted primitives, so a child whose range holds at most
-``max_leaf_size`` primitives becomes a leaf in place (the nodes inside it stay in the arrays, unreached).
-Later builders (HLBVH2, grid SAH) emit the same ``Bvh2`` layout.
+Steps: centroid bounds → 30-bit Morton codes → one radix sort (code, primitive id) → the radix tree and
+its boxes in one climb from the leaves (``climb``) → the root moved to node 0. One primitive per leaf, as
+every builder here: the tracer's wide collapse (``wide_sah``) chooses the multi-primitive leaves by the SAH.
+
+Lantern builds its top level over instances with it (a few to a few thousand boxes, rebuilt every frame),
+and the tests take it as the simplest valid tree. Meshes use HLBVH2 (fast) or grid SAH (best rays).
 """
 
 from __future__ import annotations
@@ -14,9 +15,8 @@ import numpy as np
 import warp as wp
 
 from ..intrinsics import aggregated_grow_box
-from .climb import common_prefix, climb_radix_tree, move_root_to_node_zero
-from .compact import compact_nodes
-from .layout import NO_PARENT, Bvh2, check_build_inputs, encode_leaf
+from .climb import climb_radix_tree, move_root_to_node_zero
+from .layout import NO_PARENT, Bvh2, check_build_inputs
 from .refit import refit_bottom_up
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -77,76 +77,6 @@ def compute_morton_codes(prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dty
     values[i] = i
 
 
-@wp.func
-def karras_node(keys: wp.array(dtype=int), n: int, i: int):
-    """Internal node i of Karras' radix tree: (first, last, gamma), its sorted range [first, last] and the
-    last slot of its left child (Karras 2012, Fig. 4)."""
-    d = 1
-    if common_prefix(keys, n, i, i + 1) < common_prefix(keys, n, i, i - 1):
-        d = -1
-    delta_min = common_prefix(keys, n, i, i - d)
-    l_max = int(2)
-    while common_prefix(keys, n, i, i + l_max * d) > delta_min:
-        l_max *= 2
-    length = int(0)
-    t = l_max // 2
-    while t >= 1:
-        if common_prefix(keys, n, i, i + (length + t) * d) > delta_min:
-            length += t
-        t = t // 2
-    j = i + length * d
-    delta_node = common_prefix(keys, n, i, j)
-    split = int(0)
-    step = length
-    while step > 1:
-        step = (step + 1) // 2
-        if common_prefix(keys, n, i, i + (split + step) * d) > delta_node:
-            split += step
-    gamma = i + split * d + wp.min(d, 0)
-    return wp.min(i, j), wp.max(i, j), gamma
-
-
-@wp.func
-def spans_clusters(keys: wp.array(dtype=int), first: int, last: int, cluster_shift: int) -> bool:
-    """The sorted range [first, last] holds codes of more than one cluster (top bits above cluster_shift);
-    never when cluster_shift < 0 (no clusters)."""
-    if cluster_shift < 0:
-        return False
-    return (keys[first] >> cluster_shift) != (keys[last] >> cluster_shift)
-
-
-@wp.kernel
-def emit_hierarchy(keys: wp.array(dtype=int), n: int, max_leaf_size: int, cluster_shift: int,
-                   children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int)):
-    """Internal node i covers the sorted range [first, last] and splits after gamma (``karras_node``).
-    A child range of at most max_leaf_size primitives is emitted as a leaf; a node whose own range is that
-    small lies inside such a leaf and writes nothing. With clusters (``cluster_shift`` >= 0, HLBVH2) a child
-    whose range spans several is left unlinked (parent -1): the SAH top levels replace it."""
-    i = wp.tid()
-    first, last, gamma = karras_node(keys, n, i)
-    if i != 0 and last - first + 1 <= max_leaf_size:
-        return
-    left_size = gamma - first + 1
-    if left_size <= max_leaf_size:
-        children[i, 0] = encode_leaf(first, left_size)
-    else:
-        children[i, 0] = gamma
-        if not spans_clusters(keys, first, gamma, cluster_shift):
-            node_parent[gamma] = i * 2
-    right_size = last - gamma
-    if right_size <= max_leaf_size:
-        children[i, 1] = encode_leaf(gamma + 1, right_size)
-    else:
-        children[i, 1] = gamma + 1
-        if not spans_clusters(keys, gamma + 1, last, cluster_shift):
-            node_parent[gamma + 1] = i * 2 + 1
-    if i == 0:
-        node_parent[0] = NO_PARENT
-
-
-DEFAULT_MAX_LEAF_SIZE = 1
-
-
 def _climbed_lbvh(prim_lo: wp.array, prim_hi: wp.array) -> Bvh2:
     """One-primitive leaves: the radix tree and its boxes in one climb from the leaves (``climb``), its root
     then moved to node 0 (Karras' emit and a separate refit pass do the same in two)."""
@@ -198,35 +128,18 @@ def sorted_morton_codes(prim_lo: wp.array, prim_hi: wp.array) -> tuple[wp.array,
     return keys, wp.clone(values[:n])
 
 
-def build_lbvh(prim_lo: wp.array, prim_hi: wp.array, max_leaf_size: int = DEFAULT_MAX_LEAF_SIZE) -> Bvh2:
+def build_lbvh(prim_lo: wp.array, prim_hi: wp.array) -> Bvh2:
     """A Bvh2 over primitive boxes ``prim_lo``/``prim_hi`` (vec3 [P], P >= 1) on their device."""
     device = prim_lo.device
     n = int(prim_lo.shape[0])
-    check_build_inputs("build_lbvh", n, max_leaf_size)
-    if max_leaf_size == 1 and n > 1:
+    check_build_inputs("build_lbvh", n)
+    if n > 1:
         return _climbed_lbvh(prim_lo, prim_hi)
-    node_count = max(n - 1, 1)
-    children = wp.empty((node_count, 2), dtype=int, device=device)
-    node_parent = wp.full(node_count, NO_PARENT, dtype=int, device=device)  # stays -1 inside collapsed leaves
-    bounds = wp.empty((3 * node_count, 4), dtype=float, device=device)
-    root_box = wp.empty(2, dtype=wp.vec3, device=device)
-
-    keys, values = sorted_morton_codes(prim_lo, prim_hi)
-    if n == 1:
-        # One internal node whose two slots are both the one primitive's leaf (first 0, count 1).
-        children.assign(np.array([[~0, ~0]], dtype=np.int32))
-        node_parent.fill_(NO_PARENT)
-    else:
-        wp.launch(emit_hierarchy, dim=n - 1, inputs=[keys, n, max_leaf_size, -1, children, node_parent],
-                  device=device)
-    prim_order = values
-    if max_leaf_size > 1 and n > 1:  # most nodes lie inside leaves: keep only the reachable ones
-        del keys, values, bounds
-        parts = [children, node_parent]
-        del children, node_parent
-        children, node_parent = compact_nodes(parts)
-        bounds = wp.empty((3 * int(children.shape[0]), 4), dtype=float, device=device)
-    name = "lbvh" if max_leaf_size == 1 else f"lbvh{max_leaf_size}"
-    tree = Bvh2(bounds, children, prim_order, node_parent, root_box, name, n)
+    # One internal node whose two slots are both the one primitive's leaf (first 0, count 1).
+    children = wp.array(np.array([[~0, ~0]], dtype=np.int32), dtype=int, device=device)
+    node_parent = wp.full(1, NO_PARENT, dtype=int, device=device)
+    bounds = wp.empty((3, 4), dtype=float, device=device)
+    tree = Bvh2(bounds, children, wp.zeros(1, dtype=int, device=device), node_parent,
+                wp.empty(2, dtype=wp.vec3, device=device), "lbvh", 1)
     refit_bottom_up(tree, prim_lo, prim_hi)
     return tree

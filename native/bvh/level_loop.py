@@ -16,10 +16,8 @@ that count is zero (after an overflow, references still name tasks that will nev
 
 from __future__ import annotations
 
-import os
 import sys
 import warnings
-from contextlib import contextmanager
 from typing import Callable
 
 import warp as wp
@@ -51,13 +49,10 @@ _loaded: set = set()  # (module name, device) loaded before a capture
 _graphs_failed: dict = {}  # device alias → the error of a capture that failed there (not tried again)
 
 
-# "graph" (default) or "host": how CUDA builds drive their levels; host-driven is kept for measuring the
-# two against each other (LANTERN_LEVEL_LOOP=host) and for drivers without conditional graph nodes.
-LOOP_MODE = os.environ.get("LANTERN_LEVEL_LOOP", "graph")
-
-
 def _graphs_usable(device) -> bool:
-    return LOOP_MODE == "graph" and device.alias not in _graphs_failed and wp.is_conditional_graph_supported()
+    """Conditional graph nodes (CUDA 12.4+ drivers) and no failed capture on this device so far; else the
+    host drives the rounds (H100, session 4: hlbvh2 16.2 against 17.3 ms wall, the graph saving ~80 launches)."""
+    return device.alias not in _graphs_failed and wp.is_conditional_graph_supported()
 
 
 class LevelLoop:
@@ -84,7 +79,7 @@ class LevelLoop:
         if device.is_cuda and device.is_capturing:  # inside a caller's graph (a captured build): nest the loop
             if not _graphs_usable(device):
                 raise RuntimeError(f"{self.name}: a host-driven level loop cannot be recorded in a CUDA graph "
-                                   "(conditional graph nodes unavailable or LANTERN_LEVEL_LOOP=host)")
+                                   "(conditional graph nodes unavailable)")
             wp.capture_while(self.keep_going, rounds)
             return
         if device.is_cuda and _graphs_usable(device):
@@ -111,27 +106,7 @@ class LevelLoop:
                   inputs=[self.level_counts, self.max_levels, self.state, self.keep_going])
 
     def check(self) -> None:
-        """Raise if the loop stopped for lack of levels (reads the device: call it once the result is needed).
-        While a caller records a graph (``deferring_checks``), the check is kept for after each replay
-        instead: reading back during a capture would read memory nothing has written yet."""
-        if self.device.is_cuda and self.device.is_capturing and _deferred is not None:
-            _deferred.append(self)
-            return
+        """Raise if the loop stopped for lack of levels (reads the device: call it once the result is needed,
+        and never while recording a graph, where nothing has been written yet)."""
         if int(self.state.numpy()[OVERFLOW]) != 0:
             raise RuntimeError(f"{self.name}: more than {self.max_levels} levels")
-
-
-_deferred: list | None = None  # the checks of the loops recorded inside ``deferring_checks``
-
-
-@contextmanager
-def deferring_checks():
-    """While a whole build is recorded (``bvh.captured``): yields the list of level loops whose overflow
-    check the build deferred, for the recorder to run after each replay. Outside it, a check during a
-    capture is refused by the read-back itself."""
-    global _deferred
-    outer, _deferred = _deferred, []
-    try:
-        yield _deferred
-    finally:
-        _deferred = outer

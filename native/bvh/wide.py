@@ -6,12 +6,11 @@ independent work in each (Wald et al., "Getting Rid of Packets", 2008; Ylitie et
 Incoherent Ray Traversal on GPUs Through Compressed Wide BVHs", HPG 2017, go to eight with quantised
 boxes).
 
-Collapse (top down, one launch per wide level, as the binary builders' work queues, in ``level_loop``): by
-default the SAH-optimal choice of wide nodes and leaves over the binary tree (``wide_sah``: binary
-subtrees of a few contiguous primitives may become one leaf); or greedily, a wide node starting from a
-binary node's two children and opening the internal child of largest surface area until it has four
-children or only leaves (the rule of Embree's BVH4 builders). Leaves are ranges of the binary tree's leaf
-order, so ``prim_order`` and the leaf-ordered triangle corners are shared.
+Collapse (top down, one launch per wide level, as the binary builders' work queues, in ``level_loop``): the
+SAH-optimal choice of wide nodes and leaves over the binary tree (``wide_sah``: binary subtrees of up to
+four contiguous primitives may become one leaf, where the builders leave one primitive a leaf). Leaves are
+ranges of the binary tree's leaf order, so ``prim_order`` and the leaf-ordered triangle corners are shared.
+(Embree's greedy rule, opening the largest child until four, keeps every binary leaf and costs more.)
 
 Layout, per wide node w (``nodes`` vec4 [NODE_ROWS * W], 112 bytes a node):
     rows 0-5: lo.x, hi.x, lo.y, hi.y, lo.z, hi.z of the four children (one child per component), float32
@@ -115,51 +114,6 @@ def write_wide_slots(nodes: wp.array(dtype=wp.vec4), w: int, children: wp.array(
     write_wide_node(nodes, w, lo0, hi0, lo1, hi1, lo2, hi2, lo3, hi3, codes)
 
 
-def make_greedy_slots(width: int, vector):
-    """The greedy collapse's choice of children for ``width`` slots (``vector``: the int vector of that length),
-    one function for the four- and the eight-wide trees."""
-
-    @wp.func
-    def greedy_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), bounds: wp.array(dtype=wp.vec4)):
-        """The binary edges under ``binary_node`` that fill a wide node when the internal child of largest area
-        is opened until ``width`` children (or only leaves) remain: (edges, their child codes, count)."""
-        edges = vector(NO_SOURCE)
-        edges[0] = binary_node * 2
-        edges[1] = binary_node * 2 + 1
-        pair = children[binary_node]
-        count = int(2)
-        if pair[0] == pair[1]:  # a one-primitive tree repeats its leaf in both slots
-            edges[1] = NO_SOURCE
-            count = 1
-        for _round in range(width - 2):
-            best = int(-1)
-            best_area = float(-1.0)
-            for k in range(width):
-                if k < count:
-                    e = edges[k]
-                    if children[e / 2][e % 2] >= 0:
-                        lo, hi = binary_child_box(bounds, e / 2, e % 2)
-                        a = half_area(lo, hi)
-                        if a > best_area:
-                            best_area = a
-                            best = k
-            if best >= 0:
-                opened = children[edges[best] / 2][edges[best] % 2]
-                edges[best] = opened * 2
-                edges[count] = opened * 2 + 1
-                count += 1
-        codes = vector(EMPTY_CHILD)
-        for k in range(width):
-            if k < count:
-                codes[k] = children[edges[k] / 2][edges[k] % 2]
-        return edges, codes, count
-
-    return greedy_slots
-
-
-greedy_slots = make_greedy_slots(WIDTH, wp.vec4i)
-
-
 sah_slots = make_sah_slots(WIDTH, wp.vec4i, node_split, slots_split, NO_SOURCE, EMPTY_CHILD)
 
 
@@ -167,7 +121,7 @@ sah_slots = make_sah_slots(WIDTH, wp.vec4i, node_split, slots_split, NO_SOURCE, 
 def queue_wide_child(code: int, wide_counter: wp.array(dtype=int), level_counts: wp.array(dtype=int),
                      out_level: int, out_wide: wp.array(dtype=int), out_binary: wp.array(dtype=int)) -> int:
     """A wide node's child slot code: a leaf's as it is; an internal binary node's becomes a new wide node,
-    queued (with the binary node it is filled from) for the next level. Both widths' collapses."""
+    queued (with the binary node it is filled from) for the next level."""
     if code < 0:
         return code
     child = aggregated_increment(wide_counter, 0)
@@ -183,15 +137,9 @@ def collapse_one(w: int, binary_node: int, children: wp.array(dtype=wp.vec2i), b
                  nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int), wide_counter: wp.array(dtype=int),
                  out_wide: wp.array(dtype=int), out_binary: wp.array(dtype=int), level_counts: wp.array(dtype=int),
                  out_level: int):
-    """Fill wide node w from binary node ``binary_node`` (by ``wide_sah``'s choice, or greedily when
-    ``choice`` is empty); queue its internal children for the next level."""
-    edges = wp.vec4i(NO_SOURCE)
-    codes = wp.vec4i(EMPTY_CHILD)
-    count = int(0)
-    if choice.shape[0] > 0:
-        edges, codes, count = sah_slots(binary_node, children, choice, span)
-    else:
-        edges, codes, count = greedy_slots(binary_node, children, bounds)
+    """Fill wide node w from binary node ``binary_node`` by ``wide_sah``'s choice; queue its internal children
+    for the next level."""
+    edges, codes, count = sah_slots(binary_node, children, choice, span)
     for k in range(WIDTH):
         sources[WIDTH * w + k] = edges[k]
         codes[k] = queue_wide_child(codes[k], wide_counter, level_counts, out_level, out_wide, out_binary)
@@ -224,159 +172,22 @@ def refresh_wide_boxes(sources: wp.array(dtype=int), children: wp.array(dtype=wp
     write_wide_slots(nodes, w, children, bounds, edges, codes)
 
 
-MAX_PATH = 256  # binary depth the levelless collapse walks; deeper trees collapse level by level
-# The path is kept as its sides, a bit a step (each step down reads the child anyway): 32 bytes a thread that
-# Warp zero-fills when the kernel makes them, where the links themselves were 1 KB a thread, 871 MB
-# written on the dragon's 871K threads before any work (session 9).
-PATH_WORDS = MAX_PATH // 32
-
-
-@wp.func
-def resolved_share(node: int, share: int, choice: wp.array(dtype=int)) -> int:
-    """The children a binary node spread over ``share`` slots really fills: cost(n, j) may take
-    cost(n, j - 1) (``slots_split`` 0), down to 1 (the node is one slot: a wide node or a merged leaf)."""
-    j = share
-    while j > 1 and slots_split(choice[node], j) == 0:
-        j -= 1
-    return j
-
-
-@wp.kernel
-def mark_wide_nodes(children: wp.array(dtype=wp.vec2i), node_parent: wp.array(dtype=int), choice: wp.array(dtype=int),
-                    is_wide: wp.array(dtype=int), wide_depth: wp.array(dtype=int), too_deep: wp.array(dtype=int)):
-    """Whether binary node x becomes a wide node under ``wide_sah``'s choice, and at which wide depth: its
-    share of slots is decided by its ancestors only, so x walks up to the root and replays their choices
-    down its path (no level-by-level queue). The root is a wide node; a node whose resolved share is one
-    slot is one too unless it was chosen as a leaf; inside a merged leaf nothing is."""
-    x = wp.tid()
-    is_wide[x] = 0
-    if x != 0 and node_parent[x] < 0:
-        return  # unreachable
-    sides = wp.zeros(shape=PATH_WORDS, dtype=wp.uint32)  # bit k: the side of the k-th link from x up
-    length = int(0)
-    node = x
-    while node != 0:
-        if length == MAX_PATH:
-            too_deep[0] = 1
-            return
-        link = node_parent[node]
-        sides[length >> 5] = sides[length >> 5] | (wp.uint32(link & 1) << wp.uint32(length & 31))
-        length += 1
-        node = link >> 1
-    depth = int(1)  # the root: wide level 1
-    share = int(1)  # the root is a wide node whatever its share
-    wide = bool(True)
-    k = length - 1
-    parent = int(0)  # the root; each step's child is the next step's parent
-    while k >= 0:
-        side = int((sides[k >> 5] >> wp.uint32(k & 31)) & wp.uint32(1))
-        j = share
-        if not wide:
-            j = resolved_share(parent, share, choice)
-        if j == 1 and not wide:  # a one-slot node that is no wide node: a merged leaf
-            return
-        split = int(0)
-        if wide:
-            split = node_split(choice[parent])
-            j = WIDTH
-        else:
-            split = slots_split(choice[parent], j)
-        share = wp.where(side == 0, split, j - split)
-        c = children[parent][side]
-        wide = bool(False)
-        if resolved_share(c, share, choice) == 1 and (choice[c] & LEAF_BIT) == 0:
-            wide = bool(True)
-            depth += 1
-        parent = c
-        k -= 1
-    if x == 0 or wide:
-        is_wide[x] = 1
-        wp.atomic_max(wide_depth, 0, depth)
-
-
-@wp.kernel
-def fill_wide_nodes(is_wide: wp.array(dtype=int), wide_index: wp.array(dtype=int), children: wp.array(dtype=wp.vec2i),
-                    bounds: wp.array(dtype=wp.vec4), choice: wp.array(dtype=int), span: wp.array(dtype=int),
-                    nodes: wp.array(dtype=wp.vec4), sources: wp.array(dtype=int)):
-    """Each binary node that is a wide node fills its wide node (index: exclusive prefix sum of the flags,
-    so the root is wide node 0) from its slots; internal slots name their wide nodes' indices."""
-    x = wp.tid()
-    if is_wide[x] == 0:
-        return
-    w = wide_index[x]
-    edges, codes, count = sah_slots(x, children, choice, span)
-    for k in range(WIDTH):
-        sources[WIDTH * w + k] = edges[k]
-        if codes[k] >= 0:
-            codes[k] = wide_index[codes[k]]
-    write_wide_slots(nodes, w, children, bounds, edges, codes)
-
-
-@wp.kernel
-def count_wide_nodes(is_wide: wp.array(dtype=int), wide_index: wp.array(dtype=int), summary: wp.array(dtype=int)):
-    """The wide node count into summary[0], beside the depth and the too-deep flag ``mark_wide_nodes`` left in
-    summary[1] and [2]: one read-back for the host."""
-    last = is_wide.shape[0] - 1
-    summary[0] = wide_index[last] + is_wide[last]
-
-
-def _collapse_by_choice(tree: Bvh2, chosen, children: wp.array, bounds: wp.array):
-    """The SAH collapse without levels (``mark_wide_nodes``, a scan, ``fill_wide_nodes``); None when the tree
-    is deeper than MAX_PATH (the caller collapses level by level)."""
-    device = tree.children.device
-    count = tree.node_count
-    is_wide = wp.empty(count, dtype=int, device=device)
-    summary = wp.zeros(3, dtype=int, device=device)  # wide nodes, depth, too deep
-    wp.launch(mark_wide_nodes, dim=count, device=device,
-              inputs=[children, tree.node_parent, chosen.choice, is_wide, summary[1:2], summary[2:3]])
-    wide_index = wp.empty(count, dtype=int, device=device)
-    wp.utils.array_scan(is_wide, wide_index, inclusive=False)
-    wp.launch(count_wide_nodes, dim=1, inputs=[is_wide, wide_index, summary], device=device)
-    wide_count, depth, too_deep = (int(v) for v in summary.numpy())
-    if too_deep:
-        return None
-    nodes = wp.empty(NODE_ROWS * wide_count, dtype=wp.vec4, device=device)
-    sources = wp.empty(WIDTH * wide_count, dtype=int, device=device)
-    wp.launch(fill_wide_nodes, dim=count, device=device,
-              inputs=[is_wide, wide_index, children, bounds, chosen.choice, chosen.span, nodes, sources])
-    return WideBvh4(nodes, sources, depth)
-
-
-COLLAPSE_METHODS = ("sah", "greedy")
-
-
-def collapse_to_wide(tree: Bvh2, method: str = "sah", max_leaf: int = MAX_WIDE_LEAF,
-                     by_levels: bool = True) -> WideBvh4:
-    """The four-wide tree over ``tree``'s primitives (same ``prim_order``): ``sah`` chooses nodes and leaves
-    of up to ``max_leaf`` primitives by the SAH (``wide_sah``); ``greedy`` keeps the binary leaves and opens
-    the largest child first. Both are filled level by level; ``by_levels=False`` fills the SAH choice without
-    levels instead (each binary node finds its place from its ancestors' choices: ``mark_wide_nodes``; trees
-    deeper than MAX_PATH still go by levels; same tree, wide nodes numbered otherwise). Measured on an H100 (BENCHMARKS.md, session 6), the level
-    loop is as fast on the dragon (2.08 against 2.21 ms) and 3x faster on 12.7M triangles (9.1 against
-    26.8 ms): every node's walk up its path is n times the depth of work. On the CPU backend likewise."""
-    if method not in COLLAPSE_METHODS:
-        raise ValueError(f"collapse_to_wide: unknown method '{method}'; choose one of {COLLAPSE_METHODS}")
-    device = tree.children.device
-    children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children
-    bounds = tree.bounds.view(wp.vec4) if tree.bounds.ndim == 2 else tree.bounds
-    if method == "sah" and tree.node_count > 0:
-        chosen = WideChoice(tree, max_leaf)
-        wide = None if by_levels else _collapse_by_choice(tree, chosen, children, bounds)
-        if wide is not None:
-            return wide
-        choice, span = chosen.choice, chosen.span  # a tree deeper than MAX_PATH: level by level below
-    else:
-        choice = span = wp.empty(0, dtype=int, device=device)
-    nodes, sources, depth = collapse_by_levels(tree, collapse_level, __name__, NODE_ROWS, WIDTH, choice, span,
-                                               "collapse_to_wide")
+def collapse_to_wide(tree: Bvh2, max_leaf: int = MAX_WIDE_LEAF) -> WideBvh4:
+    """The four-wide tree over ``tree``'s primitives (same ``prim_order``): wide nodes and leaves of up to
+    ``max_leaf`` primitives chosen by the SAH (``wide_sah``), filled level by level. (Filled without levels,
+    each binary node finding its place from its ancestors' choices, it was as fast on the dragon and 3x slower
+    on 12.7M triangles, H100 session 6: 2.21 against 2.08 ms, 26.8 against 9.1.)"""
+    chosen = WideChoice(tree, max_leaf)
+    nodes, sources, depth = collapse_by_levels(tree, collapse_level, __name__, NODE_ROWS, WIDTH, chosen.choice,
+                                               chosen.span, "collapse_to_wide")
     return WideBvh4(nodes, sources, depth)
 
 
 def collapse_by_levels(tree: Bvh2, level_kernel: wp.Kernel, module: str, node_rows: int, width: int,
                        choice: wp.array, span: wp.array, name: str):
     """Wide nodes filled top down from (wide node 0, binary root 0), one launch of ``level_kernel`` (this
-    module's ``collapse_level`` signature, in Warp module ``module``) per level in ``level_loop``: the
-    four- and eight-wide collapses' driver. Returns (nodes, sources, depth), trimmed to the nodes made."""
+    module's ``collapse_level`` signature, in Warp module ``module``) per level in ``level_loop``. Returns
+    (nodes, sources, depth), trimmed to the nodes made."""
     device = tree.children.device
     capacity = max(tree.node_count, 1)
     children = tree.children.view(wp.vec2i) if tree.children.ndim == 2 else tree.children

@@ -26,8 +26,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..intrinsics import load_float4_from_l2, store_float4, thread_fence
-from .layout import encode_leaf, leaf_count, leaf_first
-from .leaves import node_area, slot_area
+from .layout import encode_leaf, half_area, leaf_count, leaf_first
 from .refit import reachable_leaf_slot
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -43,6 +42,25 @@ NOT_CONTIGUOUS = -1  # a subtree's count when its primitives are no range of pri
 # wide node n becomes.
 LEAF_BIT = 1
 NODE_SPLIT_SHIFT = 7
+
+
+@wp.func
+def slot_area(bounds: wp.array(dtype=wp.vec4), node: int, side: int) -> float:
+    """Half the area of the box in child slot ``side`` of binary node ``node`` (``layout``'s rows)."""
+    row = bounds[3 * node + side]
+    z = bounds[3 * node + 2]
+    return half_area(wp.vec3(row[0], row[2], z[2 * side]), wp.vec3(row[1], row[3], z[2 * side + 1]))
+
+
+@wp.func
+def node_area(bounds: wp.array(dtype=wp.vec4), node: int) -> float:
+    """Half the area of binary node ``node``'s box: the union of its two child slots."""
+    l = bounds[3 * node + 0]
+    r = bounds[3 * node + 1]
+    z = bounds[3 * node + 2]
+    lo = wp.vec3(wp.min(l[0], r[0]), wp.min(l[2], r[2]), wp.min(z[0], z[2]))
+    hi = wp.vec3(wp.max(l[1], r[1]), wp.max(l[3], r[3]), wp.max(z[1], z[3]))
+    return half_area(lo, hi)
 
 
 @wp.func
@@ -137,8 +155,7 @@ def choose_wide_nodes(children: wp.array2d(dtype=int), node_parent: wp.array(dty
 
 class WideChoice:
     """``choose_wide_nodes``' result for one tree: per binary node its choice bits and primitive range
-    (``span``: first, count), and the optimum's cost (un-normalised half areas) for tests. A subclass names
-    another width's kernel (``wide8.Wide8Choice``)."""
+    (``span``: first, count), and the optimum's cost (un-normalised half areas) for tests."""
 
     kernel = choose_wide_nodes
     slots = 4  # costs kept per binary node: cost(n, 1..slots)
@@ -164,7 +181,7 @@ class WideChoice:
 def make_sah_slots(width: int, vector, node_split, slots_split, no_source: int, empty_child: int):
     """The read-back of a wide SAH choice for ``width`` slots (``vector``: the int vector of that length;
     ``node_split`` and ``slots_split``: that width's choice bits; ``no_source`` and ``empty_child``: what an
-    unused slot holds), one function for the four- and the eight-wide trees."""
+    unused slot holds)."""
 
     @wp.func
     def sah_slots(binary_node: int, children: wp.array(dtype=wp.vec2i), choice: wp.array(dtype=int),

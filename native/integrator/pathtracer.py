@@ -39,7 +39,6 @@ class SceneFeatures:
     delta_lights: bool
     emitters: bool
     smooth_normals: bool
-    tree_width: int = 4  # the mesh trees the traversal walks (``GeometryPool.width``)
 
 
 @wp.struct
@@ -113,13 +112,12 @@ def camera_ray(cam: CameraParams, u: float, v: float):
     return o, wp.normalize(d), cam.clip_start * scale, cam.clip_end * scale
 
 
-def make_path_trace_kernel(features: SceneFeatures, max_registers: int = 0):
-    """The path-tracing kernel for scenes with ``features``, compiled under ``max_registers`` on CUDA (0: no
-    cap); each combination compiles once."""
+def make_path_trace_kernel(features: SceneFeatures):
+    """The path-tracing kernel for scenes with ``features``; each combination compiles once."""
     HAS_DELTA_LIGHTS = features.delta_lights
     HAS_EMITTERS = features.emitters
     HAS_NORMALS = features.smooth_normals
-    trace_ray = trace_function(features.tree_width)
+    trace_ray = trace_function()
 
     @wp.func
     def surface_at(geo: SceneGeometry, sh: Shading, instance: int, triangle: int, b1: float, b2: float,
@@ -280,24 +278,11 @@ def make_path_trace_kernel(features: SceneFeatures, max_registers: int = 0):
             total += radiance
         film[pixel] = film[pixel] + total
 
-    return wp.kernel(trace_paths, module="unique", enable_backward=False,
-                     cuda_max_registers=max_registers if max_registers > 0 else None)
-
-
-# Registers per thread the path-tracing kernel is compiled under on CUDA (0: as many as NVRTC takes). Uncapped
-# it takes 168 with four-wide trees and 205 with eight-wide ones (sm_90 cubins, session 15), 12 and 8 warps an
-# SM, where the cast kernel's traversal gained 23% on the dragon's diffuse rays from a cap of 64 (H100,
-# session 4); capped at 96 / 128 the path tracer spills 256 / 128 bytes a thread. Read when a kernel is made;
-# the GPU's answer is bench.bench_render's cap sweep.
-PATH_TRACE_MAX_REGISTERS = 0
-
-
-def path_trace_kernel(features: SceneFeatures) -> wp.Kernel:
-    """Kernels by feature set (and register cap), generated once per process (Cycles reloads kernels only when
-    features change)."""
-    return _path_trace_kernel(features, PATH_TRACE_MAX_REGISTERS)
+    return wp.kernel(trace_paths, module="unique", enable_backward=False)
 
 
 @functools.lru_cache(maxsize=None)
-def _path_trace_kernel(features: SceneFeatures, max_registers: int) -> wp.Kernel:
-    return make_path_trace_kernel(features, max_registers)
+def path_trace_kernel(features: SceneFeatures) -> wp.Kernel:
+    """Kernels by feature set, generated once per process (Cycles reloads kernels only when features change).
+    Compiled uncapped (168 registers on sm_90): a register cap is untimed on a GPU (BENCHMARKS.md)."""
+    return make_path_trace_kernel(features)

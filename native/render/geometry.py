@@ -22,13 +22,13 @@ import numpy as np
 import warp as wp
 
 from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle_bounds
+from ..bvh.builders import check_builder
 from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
 from ..bvh.scratch import release_scratch, scratch_bytes
 from ..bvh.triangle_split import reference_boxes
 from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
-from ..bvh import wide, wide8
-from ..bvh.wide import COLLAPSE_METHODS, WideBvh4, collapse_to_wide, refresh_wide
-from ..bvh.wide8 import WideBvh8, collapse_to_wide8, refresh_wide8
+from ..bvh import wide
+from ..bvh.wide import WideBvh4, collapse_to_wide, refresh_wide
 from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
@@ -37,23 +37,12 @@ from ..trace.traverse import STACK_SIZE
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 REBUILD_SAH_GROWTH = 1.5
-# Pool collapse names of the eight-wide trees (``bvh/wide8.py``) and the method each stands for.
-WIDE8_COLLAPSES = {"wide8": "sah", "wide8_greedy": "greedy"}
-# The collapse a pool (and a renderer) takes when its caller names none: four-wide by the SAH until a GPU
-# times the eight-wide traversal (32% fewer node visits a diffuse ray on the dragon, 37% more bytes; steps
-# ``wide8`` and ``render`` of bench/gpu_top_levels.sh). Read at construction.
-DEFAULT_COLLAPSE = "sah"
-# Refit frames upload new positions on a CUDA device through a page-locked host copy held by the mesh (a
-# copy from pageable memory goes through the driver's own staging, at a fraction of the bus's speed). Read
-# per update. Off until a GPU run times it (bench.bench_frames --pinned 0,1; written after session 7's last
-# GPU window, with the stage-by-stage frame profile that says what the upload costs).
-PINNED_UPLOADS = False  # H100, session 8: refit frames 3.33 / 3.13 ms pinned against 3.00 / 3.09 pageable
 # A mesh whose refits keep degrading rebuilds with the same counts every few frames: from its second such
 # rebuild on, the build is one captured graph replayed (``bvh/captured.py``) instead of a dozen launches and
-# allocations issued from Python. H100, session 8, bench_rebuild: dragon lbvh 1.09 -> 0.38 ms, hlbvh2 3.99 ->
-# 2.29; grid12m 6.32 -> 3.57 and 10.50 -> 7.47. The graph keeps the build's temporaries for the next replay,
-# so only meshes that have rebuilt so once already get one. Read per update.
-CAPTURE_REBUILDS = True
+# allocations issued from Python. H100, session 8: dragon lbvh 1.09 -> 0.38 ms, hlbvh2 3.99 -> 2.29; grid12m
+# 6.32 -> 3.57 and 10.50 -> 7.47. The graph keeps the build's temporaries for the next replay, so only meshes
+# that have rebuilt so once already get one. (New positions are uploaded from pageable memory: a page-locked
+# staging copy measured no faster, H100 session 8: refit frames 3.33 / 3.13 ms pinned, 3.00 / 3.09 pageable.)
 
 
 @dataclass
@@ -62,14 +51,13 @@ class MeshSlot:
     vertex_count: int
     triangle_count: int
     bvh: Bvh2
-    wide: WideBvh4 | WideBvh8  # what the tracer walks; collapsed from bvh, boxes refreshed after each refit
+    wide: WideBvh4  # what the tracer walks; collapsed from bvh, boxes refreshed after each refit
     positions: wp.array  # vec3 [V], view into the pool once packed
     triangles: wp.array  # vec3i [T]
     leaf_vertices: wp.array  # vec4 [3 * leaf slots]: each slot's triangle corners, in leaf order
     sah_after_build: float
     has_normals: bool
     depth: int = 0
-    staging: wp.array | None = None  # page-locked host copy of the positions (PINNED_UPLOADS), made on first use
     rebuilds: int = 0  # rebuilt for a degraded refit, same counts, since the mesh's last topology change
     captured: CapturedTriangleBuild | None = None  # its replayed build (CAPTURE_REBUILDS), from the second on
 
@@ -115,22 +103,13 @@ def _sah(tree: Bvh2) -> float:
 class GeometryPool:
     """All geometry of one scene on one device. ``update`` applies a frame; ``view`` is what kernels read."""
 
-    def __init__(self, device: wp.Device, builder: str = "lbvh", collapse: str | None = None,
-                 profile_stages: bool = False):
+    def __init__(self, device: wp.Device, builder: str = "hlbvh2", profile_stages: bool = False):
         """``profile_stages``: synchronise around each stage of an update and add its wall time to
         ``stage_seconds`` (for benchmarks: the synchronisations cost what they measure, a little)."""
         self.device = device
         self.stage_seconds: dict[str, float] | None = defaultdict(float) if profile_stages else None
+        check_builder(builder)
         self.builder = builder
-        # How binary trees become the tracer's wide ones: a four-wide collapse (``wide.collapse_to_wide``'s
-        # methods) or an eight-wide octant-ordered one (``WIDE8_COLLAPSES``, ``bvh/wide8.py``), which the
-        # tracer walks with its eight-wide traversal (kernels pass ``width``).
-        collapse = DEFAULT_COLLAPSE if collapse is None else collapse
-        if collapse not in (*COLLAPSE_METHODS, *WIDE8_COLLAPSES):
-            raise ValueError(f"GeometryPool: unknown collapse '{collapse}'; choose one of "
-                             f"{(*COLLAPSE_METHODS, *WIDE8_COLLAPSES)}")
-        self.collapse = collapse
-        self.width = 8 if collapse in WIDE8_COLLAPSES else 4
         self.slots: dict[str, MeshSlot] = {}
         self.order: list[str] = []
         self.geometry: SceneGeometry | None = None
@@ -155,8 +134,7 @@ class GeometryPool:
     def _rebuild_slot(self, slot: MeshSlot, mesh: MeshArrays) -> MeshSlot:
         """A degraded refit mesh built again over the positions its refit uploaded (same counts): directly
         the first time, then by replaying its captured build."""
-        capture = (CAPTURE_REBUILDS and self.builder in CAPTURABLE_BUILDERS and slot.triangle_count >= 2
-                   and slot.rebuilds >= 1)
+        capture = self.builder in CAPTURABLE_BUILDERS and slot.triangle_count >= 2 and slot.rebuilds >= 1
         if capture and slot.captured is None:
             # Its own copy of the triangles: the pool's array is replaced by the next repack, and the graph
             # reads the address it was recorded with.
@@ -172,12 +150,8 @@ class GeometryPool:
 
     def _slot_for_tree(self, mesh: MeshArrays, positions: wp.array, triangles: wp.array, tree: Bvh2) -> MeshSlot:
         leaf_vertices = wp.empty(3 * int(tree.prim_order.shape[0]), dtype=wp.vec4, device=self.device)
-        if self.width == 8:
-            wide_tree = collapse_to_wide8(tree, WIDE8_COLLAPSES[self.collapse])
-            pushes = 2  # a node group (node, mask) per level
-        else:
-            wide_tree = collapse_to_wide(tree, self.collapse)
-            pushes = wide.WIDTH - 1  # the children not visited first
+        wide_tree = collapse_to_wide(tree)
+        pushes = wide.WIDTH - 1  # the children not visited first
         slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, wide_tree, positions, triangles,
                         leaf_vertices, _sah(tree), mesh.corner_normals is not None)
         _gather_leaf_vertices(slot)
@@ -199,23 +173,11 @@ class GeometryPool:
         wp.synchronize_device(self.device)
         self.stage_seconds[name] += time.perf_counter() - start
 
-    def _upload_positions(self, slot: MeshSlot, positions: np.ndarray) -> None:
-        """New vertex positions into the slot's device buffer. Through the page-locked staging copy, the
-        device copy runs asynchronously: the staging copy is rewritten only by the next update, after this
-        one's closing synchronisation."""
-        if not (PINNED_UPLOADS and self.device.is_cuda):
-            slot.positions.assign(positions)
-            return
-        if slot.staging is None:
-            slot.staging = wp.empty(slot.vertex_count, dtype=wp.vec3, device="cpu", pinned=True)
-        slot.staging.numpy()[:] = positions
-        wp.copy(slot.positions, slot.staging)
-
     def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays, sah_totals: wp.array, index: int) -> None:
         """Upload new positions and refit; the refit tree's SAH sum is queued into ``sah_totals[index]`` for
         ``_degraded`` to read back with every other refit mesh's at once."""
         with self._stage("refit: upload positions"):
-            self._upload_positions(slot, mesh.positions)
+            slot.positions.assign(mesh.positions)
         split = slot.bvh.split_references
         with self._stage("refit: triangle boxes"):
             if split is None:
@@ -226,10 +188,7 @@ class GeometryPool:
             slot.bvh.bounds = wp.empty((3 * slot.bvh.node_count, 4), dtype=float, device=self.device)
             refit_bottom_up(slot.bvh, lo, hi, leaf_order=None if split is None else split.leaf_references)
         with self._stage("refit: wide boxes"):
-            if self.width == 8:
-                refresh_wide8(slot.bvh, slot.wide)
-            else:
-                refresh_wide(slot.bvh, slot.wide)
+            refresh_wide(slot.bvh, slot.wide)
         with self._stage("refit: leaf triangles"):
             _gather_leaf_vertices(slot)
         with self._stage("refit: SAH sum"):
@@ -464,7 +423,7 @@ class GeometryPool:
     @property
     def node_rows(self) -> int:
         """vec4 rows of one of the tracer's mesh-tree nodes."""
-        return wide8.NODE_ROWS if self.width == 8 else wide.NODE_ROWS
+        return wide.NODE_ROWS
 
     @property
     def instance_to_world(self) -> wp.array:

@@ -51,11 +51,10 @@ def progressive_pass_sizes(total: int) -> list[int]:
 
 
 class Renderer:
-    def __init__(self, device: str | wp.Device = "auto", builder: str = "lbvh", collapse: str | None = None):
-        """``builder``: the mesh trees' BVH builder (``bvh.builders``); ``collapse``: how they become the
-        tracer's wide trees (``GeometryPool``; None: ``geometry.DEFAULT_COLLAPSE``)."""
+    def __init__(self, device: str | wp.Device = "auto", builder: str = "hlbvh2"):
+        """``builder``: the mesh trees' BVH builder (``bvh.builders``)."""
         self.device = device if isinstance(device, wp.Device) else pick_device(device)
-        self.pool = GeometryPool(self.device, builder, collapse)
+        self.pool = GeometryPool(self.device, builder)
         self.scene: SceneArrays | None = None
         self.film: Film | None = None
         self._lights: LightArrays | None = None
@@ -123,8 +122,7 @@ class Renderer:
 
     def features(self) -> SceneFeatures:
         has_lights, has_emitters = self._lights.feature_flags
-        return SceneFeatures(has_lights, has_emitters, any(m.corner_normals is not None for m in self.scene.meshes),
-                             self.pool.width)
+        return SceneFeatures(has_lights, has_emitters, any(m.corner_normals is not None for m in self.scene.meshes))
 
     # -- rendering -------------------------------------------------------------------------------
     def render(self, on_pass: Callable[[int], None] | None = None,

@@ -16,17 +16,15 @@ CAST_THREADS_PER_SM = 2048
 CAST_BLOCK_DIM = 128
 
 
-def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE, width: int = 4):
+def capped_cast_kernel(max_registers: int):
     """The cast kernel compiled with at most ``max_registers`` registers per thread (CUDA; 0: no cap): more
-    resident warps to hide incoherent rays' memory latency, at the price of spills. Another ``stack_size``
-    is for measuring (deep trees overflow a short stack: scenes are checked against STACK_SIZE only).
-    ``width``: the mesh trees' (the geometry pool's ``width``)."""
-    trace_ray = trace_function(width)
+    resident warps to hide incoherent rays' memory latency, at the price of spills."""
+    trace_ray = trace_function()
 
     def cast_capped(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
                     t_min: float, t_max: float, any_hit: int, threads: int, t_out: wp.array(dtype=float),
                     instance_out: wp.array(dtype=int), triangle_out: wp.array(dtype=int)):
-        stack = wp.zeros(shape=stack_size, dtype=int)
+        stack = wp.zeros(shape=STACK_SIZE, dtype=int)
         for i in range(wp.tid(), origins.shape[0], threads):
             hit = trace_ray(geo, origins[i], directions[i], t_min, t_max, any_hit != 0, stack)
             t_out[i] = hit.t
@@ -41,12 +39,6 @@ def capped_cast_kernel(max_registers: int, stack_size: int = STACK_SIZE, width: 
 # vs 2070, persistent 128-thread blocks both.
 CAST_MAX_REGISTERS = 64
 cast_rays_kernel = capped_cast_kernel(CAST_MAX_REGISTERS)
-# The eight-wide traversal holds a node's fourteen rows (56 registers) at once: under 64 registers its SASS
-# spills 176 bytes a thread, 112 under 80, 56 under 96, none uncapped (117 registers; sm_90 cubins from NVRTC,
-# session 14). 80 until the GPU sweep (step wide8: caps 0, 64, 96 beside it) says which occupancy pays.
-CAST_MAX_REGISTERS_WIDE8 = 80
-cast_rays_kernel_wide8 = capped_cast_kernel(CAST_MAX_REGISTERS_WIDE8, width=8)
-CAST_KERNELS = {4: cast_rays_kernel, 8: cast_rays_kernel_wide8}
 
 
 def cast_threads(n: int, device) -> int:
@@ -56,8 +48,8 @@ def cast_threads(n: int, device) -> int:
     return max(1, min(n, device.sm_count * CAST_THREADS_PER_SM))
 
 
-def make_count_kernel(width: int):
-    trace_ray_counting = trace_function(width, counting=True)
+def make_count_kernel():
+    trace_ray_counting = trace_function(counting=True)
 
     def count_traversal_steps(geo: SceneGeometry, origins: wp.array(dtype=wp.vec3),
                               directions: wp.array(dtype=wp.vec3), t_min: float, t_max: float, any_hit: int,
@@ -71,32 +63,31 @@ def make_count_kernel(width: int):
     return wp.kernel(count_traversal_steps, module="unique", enable_backward=False)
 
 
-COUNT_KERNELS = {4: make_count_kernel(4), 8: make_count_kernel(8)}
+count_traversal_kernel = make_count_kernel()
 
 
 def cast_rays(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min: float = 0.0,
-              t_max: float = 1.0e30, any_hit: bool = False, width: int = 4) -> tuple[wp.array, wp.array, wp.array]:
-    """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss. ``width``: the mesh
-    trees' (``GeometryPool.width``)."""
+              t_max: float = 1.0e30, any_hit: bool = False) -> tuple[wp.array, wp.array, wp.array]:
+    """(t, instance, triangle) per ray on the rays' device; instance is -1 for a miss."""
     n = int(origins.shape[0])
     device = origins.device
     t = wp.empty(n, dtype=float, device=device)
     inst = wp.empty(n, dtype=int, device=device)
     tri = wp.empty(n, dtype=int, device=device)
     threads = cast_threads(n, device)
-    wp.launch(CAST_KERNELS[width], dim=threads, block_dim=CAST_BLOCK_DIM, device=device,
+    wp.launch(cast_rays_kernel, dim=threads, block_dim=CAST_BLOCK_DIM, device=device,
               inputs=[geo, origins, directions, t_min, t_max, int(any_hit), threads, t, inst, tri])
     return t, inst, tri
 
 
 def traversal_steps(geo: SceneGeometry, origins: wp.array, directions: wp.array, t_min: float = 0.0,
-                    t_max: float = 1.0e30, any_hit: bool = False, width: int = 4) -> tuple[float, float]:
+                    t_max: float = 1.0e30, any_hit: bool = False) -> tuple[float, float]:
     """Mean internal nodes visited and triangles tested per ray, by the same traversal ``cast_rays`` runs."""
     n = int(origins.shape[0])
     device = origins.device
     nodes = wp.empty(n, dtype=int, device=device)
     triangles = wp.empty(n, dtype=int, device=device)
-    wp.launch(COUNT_KERNELS[width], dim=n, device=device,
+    wp.launch(count_traversal_kernel, dim=n, device=device,
               inputs=[geo, origins, directions, t_min, t_max, int(any_hit), nodes, triangles])
     return float(nodes.numpy().mean()), float(triangles.numpy().mean())
 

@@ -15,19 +15,13 @@ from __future__ import annotations
 import warp as wp
 
 from ..bvh.layout import leaf_count, leaf_first
-from ..bvh import wide8
 from ..bvh.wide import CODES_ROW
 from ..bvh.wide import NODE_ROWS as WIDE_ROWS
 from ..intrinsics import float_as_int, load_vec4_read_only, lowest_set_bit
 from .intersect import BOX_FAR_SCALE, RayFrame, intersect_box, intersect_triangle, make_ray_frame
 
-STACK_SIZE = 96  # entries shared by both levels: a four-wide level pushes up to 3, an eight-wide one 2 (geometry.py checks)
+STACK_SIZE = 96  # entries shared by both levels: a four-wide level pushes up to 3 a node (geometry.py checks)
 NO_HIT = -1
-WIDE8_ROWS = wide8.NODE_ROWS
-# The eight-wide traversal takes the nearest hit child first, the rest in octant order: on the dragon (CPU counts,
-# bench.count_traversal) 6.44 / 11.66 nodes per camera / diffuse ray against 7.05 / 12.01 by octant order alone.
-NEAREST_FIRST = True
-WIDE8_CODES_ROW = wide8.CODES_ROW
 STACK_EMPTY = -2147483648  # no node or leaf encodes to INT_MIN: leaf codes are ~(first << 4 | count-1)
 MISSED = 3.0e38  # entry distance of a child the ray misses (sorts last)
 
@@ -172,87 +166,6 @@ def visit_wide_node(nodes: wp.array(dtype=wp.vec4), node: int, f: RayFrame, t_mi
 
 
 @wp.func
-def ray_octant(f: RayFrame) -> int:
-    """Bit k set where the ray's direction is negative on axis k: the eight-wide trees' slot order."""
-    return (wp.where(f.inv_direction[0] < 0.0, 1, 0) | wp.where(f.inv_direction[1] < 0.0, 2, 0)
-            | wp.where(f.inv_direction[2] < 0.0, 4, 0))
-
-
-@wp.func
-def visit_wide8_node(nodes: wp.array(dtype=wp.vec4), node: int, f: RayFrame, t_min: float, t_max: float,
-                     octant: int):
-    """Test an eight-wide node's children (bvh/wide8.py layout): (mask of the hit children in visiting
-    order, the nearest hit child's slot or -1, the child codes of slots 0-3 and 4-7 as float bits). With
-    NEAREST_FIRST the nearest is left out of the mask, to be visited first. Mask bit i stands for slot
-    i ^ ``octant``, so taking the lowest bit first walks the others roughly near to far; no distances are
-    kept (children hit before a closer hit was found are still visited, their own children tested
-    against it)."""
-    base = WIDE8_ROWS * node
-    flip_x = wp.where(f.inv_direction[0] < 0.0, 2, 0)
-    flip_y = wp.where(f.inv_direction[1] < 0.0, 2, 0)
-    flip_z = wp.where(f.inv_direction[2] < 0.0, 2, 0)
-    near_x0 = load_vec4_read_only(nodes, base + 0 + flip_x)
-    near_x1 = load_vec4_read_only(nodes, base + 1 + flip_x)
-    far_x0 = load_vec4_read_only(nodes, base + 2 - flip_x)
-    far_x1 = load_vec4_read_only(nodes, base + 3 - flip_x)
-    near_y0 = load_vec4_read_only(nodes, base + 4 + flip_y)
-    near_y1 = load_vec4_read_only(nodes, base + 5 + flip_y)
-    far_y0 = load_vec4_read_only(nodes, base + 6 - flip_y)
-    far_y1 = load_vec4_read_only(nodes, base + 7 - flip_y)
-    near_z0 = load_vec4_read_only(nodes, base + 8 + flip_z)
-    near_z1 = load_vec4_read_only(nodes, base + 9 + flip_z)
-    far_z0 = load_vec4_read_only(nodes, base + 10 - flip_z)
-    far_z1 = load_vec4_read_only(nodes, base + 11 - flip_z)
-    codes_lo = load_vec4_read_only(nodes, base + WIDE8_CODES_ROW)
-    codes_hi = load_vec4_read_only(nodes, base + WIDE8_CODES_ROW + 1)
-    mask = int(0)
-    nearest = int(-1)
-    nearest_t = float(MISSED)
-    for k in range(4):
-        ta = wide_child_entry(f, wp.vec3(near_x0[k], near_y0[k], near_z0[k]), wp.vec3(far_x0[k], far_y0[k], far_z0[k]),
-                              t_min, t_max)
-        if ta != MISSED:
-            mask = mask | (1 << k)
-            if ta < nearest_t:
-                nearest_t = ta
-                nearest = k
-        tb = wide_child_entry(f, wp.vec3(near_x1[k], near_y1[k], near_z1[k]), wp.vec3(far_x1[k], far_y1[k], far_z1[k]),
-                              t_min, t_max)
-        if tb != MISSED:
-            mask = mask | (16 << k)
-            if tb < nearest_t:
-                nearest_t = tb
-                nearest = k + 4
-    if wp.static(NEAREST_FIRST):
-        if nearest >= 0:
-            mask = mask & ~(1 << nearest)
-        return slots_in_visiting_order(mask, octant), nearest, codes_lo, codes_hi
-    return slots_in_visiting_order(mask, octant), int(-1), codes_lo, codes_hi
-
-
-@wp.func
-def slots_in_visiting_order(mask: int, octant: int) -> int:
-    """A mask over slots s as a mask over visiting positions i = s ^ octant (bit-swaps by each set bit of
-    the octant: neighbours, pairs, halves)."""
-    if (octant & 1) != 0:
-        mask = ((mask & 0x55) << 1) | ((mask >> 1) & 0x55)
-    if (octant & 2) != 0:
-        mask = ((mask & 0x33) << 2) | ((mask >> 2) & 0x33)
-    if (octant & 4) != 0:
-        mask = ((mask & 0x0F) << 4) | ((mask >> 4) & 0x0F)
-    return mask
-
-
-@wp.func
-def wide8_slot_code(codes_lo: wp.vec4, codes_hi: wp.vec4, s: int) -> int:
-    """The child code of slot s from a node's two code rows (selects, not dynamic vector indexing)."""
-    k = s & 3
-    lo = wp.where(k == 0, codes_lo[0], wp.where(k == 1, codes_lo[1], wp.where(k == 2, codes_lo[2], codes_lo[3])))
-    hi = wp.where(k == 0, codes_hi[0], wp.where(k == 1, codes_hi[1], wp.where(k == 2, codes_hi[2], codes_hi[3])))
-    return float_as_int(wp.where(s >= 4, hi, lo))
-
-
-@wp.func
 def order_pair(ta: float, ca: int, tb: float, cb: int):
     if tb < ta:
         return tb, cb, ta, ca
@@ -288,12 +201,9 @@ def make_intersect_leaf(counting: bool):
     return intersect_leaf
 
 
-def make_trace_ray(counting: bool, width: int = 4):
+def make_trace_ray(counting: bool):
     """The traversal, specialised at code generation: with ``counting`` it also tallies the nodes visited
-    and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish.
-    ``width``: the mesh trees' layout, four-wide (``bvh/wide.py``) or eight-wide (``bvh/wide8.py``)."""
-    if width not in (4, 8):
-        raise ValueError(f"make_trace_ray: width {width}; the tracer walks four- or eight-wide trees")
+    and triangles tested per ray (the quality figures of the benchmarks); without, those lines vanish."""
     intersect_leaf = make_intersect_leaf(counting)
 
     @wp.func
@@ -305,9 +215,7 @@ def make_trace_ray(counting: bool, width: int = 4):
 
         Two nested loops share one stack (Aila and Laine's while-while shape, per level): the outer one walks
         the top level; reaching an instance, the inner one walks that mesh's tree down to the stack depth it
-        started at, so the inner loop, where nearly all the time goes, carries no top-level branches. An
-        eight-wide mesh tree pushes node groups (the node, the mask of its children still to visit: two
-        entries) instead of children."""
+        started at, so the inner loop, where nearly all the time goes, carries no top-level branches."""
         hit = Hit()
         hit.t = t_max
         hit.instance = NO_HIT
@@ -331,60 +239,21 @@ def make_trace_ray(counting: bool, width: int = 4):
                 prim_base = geo.mesh_prim_base[mesh]
                 f = transform_ray_frame(geo.world_to_object[instance], origin, direction)
                 floor = sp
-                if wp.static(width == 8):
-                    octant = ray_octant(f)
-                    group_node = int(0)
-                    group_mask = int(0)
-                    next_slot = int(-1)
-                    codes_lo = wp.vec4()
-                    codes_hi = wp.vec4()
-                    code = int(0)  # the mesh's root first
-                    while True:
-                        if code >= 0:  # a wide node: the rest of this group waits on the stack
-                            if group_mask != 0 or next_slot >= 0:
-                                stack[sp] = group_node
-                                stack[sp + 1] = group_mask
-                                sp += 2
-                            if wp.static(counting):
-                                hit.nodes_visited += 1
-                            group_node = code
-                            group_mask, next_slot, codes_lo, codes_hi = visit_wide8_node(
-                                geo.blas_nodes, node_base + code, f, t_min, hit.t, octant)
-                        else:
-                            hit = intersect_leaf(geo, code, prim_base, instance, f, t_min, hit)
-                            if any_hit and hit.instance != NO_HIT:
-                                return hit
-                        if group_mask == 0 and next_slot < 0:
-                            if sp <= floor:
-                                break
-                            sp -= 2
-                            group_node = stack[sp]
-                            group_mask = stack[sp + 1]
-                            row = WIDE8_ROWS * (node_base + group_node) + WIDE8_CODES_ROW
-                            codes_lo = load_vec4_read_only(geo.blas_nodes, row)
-                            codes_hi = load_vec4_read_only(geo.blas_nodes, row + 1)
-                        s = next_slot
-                        if s < 0:
-                            s = lowest_set_bit(group_mask) ^ octant
-                            group_mask = group_mask & (group_mask - 1)
-                        next_slot = -1
-                        code = wide8_slot_code(codes_lo, codes_hi, s)
-                else:
-                    inner = int(0)
-                    while inner != STACK_EMPTY:
-                        if inner >= 0:
-                            if wp.static(counting):
-                                hit.nodes_visited += 1
-                            inner, sp = visit_wide_node(geo.blas_nodes, node_base + inner, f, t_min, hit.t, stack,
-                                                        sp, floor)
-                        else:
-                            hit = intersect_leaf(geo, inner, prim_base, instance, f, t_min, hit)
-                            if any_hit and hit.instance != NO_HIT:
-                                return hit
-                            inner = STACK_EMPTY
-                            if sp > floor:
-                                sp -= 1
-                                inner = stack[sp]
+                inner = int(0)
+                while inner != STACK_EMPTY:
+                    if inner >= 0:
+                        if wp.static(counting):
+                            hit.nodes_visited += 1
+                        inner, sp = visit_wide_node(geo.blas_nodes, node_base + inner, f, t_min, hit.t, stack,
+                                                    sp, floor)
+                    else:
+                        hit = intersect_leaf(geo, inner, prim_base, instance, f, t_min, hit)
+                        if any_hit and hit.instance != NO_HIT:
+                            return hit
+                        inner = STACK_EMPTY
+                        if sp > floor:
+                            sp -= 1
+                            inner = stack[sp]
                 node = STACK_EMPTY
             if node == STACK_EMPTY and sp > 0:
                 sp -= 1
@@ -396,11 +265,8 @@ def make_trace_ray(counting: bool, width: int = 4):
 
 trace_ray = make_trace_ray(False)
 trace_ray_counting = make_trace_ray(True)
-trace_ray_wide8 = make_trace_ray(False, 8)
-trace_ray_wide8_counting = make_trace_ray(True, 8)
 
 
-def trace_function(width: int, counting: bool = False):
-    """The traversal for mesh trees of ``width`` (the geometry pool's ``width``)."""
-    return {(4, False): trace_ray, (4, True): trace_ray_counting, (8, False): trace_ray_wide8,
-            (8, True): trace_ray_wide8_counting}[(width, counting)]
+def trace_function(counting: bool = False):
+    """The traversal, or with ``counting`` its copy that tallies nodes and triangles per ray."""
+    return trace_ray_counting if counting else trace_ray

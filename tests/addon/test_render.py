@@ -137,6 +137,6 @@ def test_each_bvh_builder_renders_and_a_new_choice_rebuilds(lantern_addon, tmp_p
         session = final_session(scene)
         assert session.renderer.pool.builder == name
         assert session.renderer.last_stats.built, f"{choice}: the BVHs were not rebuilt"
-    reference = images["LBVH"]
+    reference = images["HLBVH2"]
     for choice, image in images.items():
         assert np.abs(image - reference).mean() <= 1e-3 * np.abs(reference).mean(), choice

@@ -12,15 +12,13 @@ import warp as wp
 
 KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.grid_cells",
                   "native.bvh.grid_levels", "native.bvh.grid_small_nodes", "native.bvh.grid_one_block",
-                  "native.bvh.triangle_split",
-                  "native.bvh.refit", "native.bvh.compact", "native.bvh.leaves", "native.bvh.wide",
-                  "native.bvh.wide_sah", "native.bvh.wide8", "native.bvh.climb", "native.bvh.radix_queue",
-                  "native.bvh.level_loop", "native.bvh.grid_clusters", "native.render.geometry"]
+                  "native.bvh.triangle_split", "native.bvh.refit", "native.bvh.wide", "native.bvh.wide_sah",
+                  "native.bvh.climb", "native.bvh.level_loop", "native.render.geometry"]
 
 
 def compile_for_cuda(module: wp.context.Module, tmp_path) -> str:
     """The module's CUDA source through NVRTC; returns the PTX."""
-    from bench.kernel_registers import nvrtc_compile
+    from tests.native.nvrtc import nvrtc_compile
 
     return nvrtc_compile(module, str(tmp_path), "ptx").decode()
 
@@ -38,10 +36,9 @@ def test_generated_kernels_compile_for_cuda(tmp_path):
     """The per-scene path tracer (all features on) and the register-capped cast kernel live in modules of
     their own."""
     from native.integrator.pathtracer import SceneFeatures, path_trace_kernel
-    from native.trace.cast import cast_rays_kernel, cast_rays_kernel_wide8
+    from native.trace.cast import cast_rays_kernel
 
-    for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel, cast_rays_kernel_wide8,
-                   path_trace_kernel(SceneFeatures(True, True, True, tree_width=8))):
+    for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel):
         assert ".entry" in compile_for_cuda(kernel.module, tmp_path)
 
 
@@ -87,36 +84,16 @@ def test_binning_adds_counts_without_waiting_for_them(tmp_path):
     assert "shfl.sync" not in entry
 
 
-def test_cubin_attributes_give_registers_within_the_cap():
-    """``bench.kernel_registers`` reads a cast kernel's registers and local frame from its sm_90 cubin: under
-    a 64-register cap at most 64 registers, and a frame that holds at least the traversal stack."""
+def test_cast_kernel_stays_within_its_register_cap():
+    """The cast kernel's sm_90 cubin (``tests.native.nvrtc`` reads its attributes): at most its 64-register cap,
+    and a frame that holds at least the traversal stack."""
     import tempfile
 
-    from bench.kernel_registers import cubin_for, kernel_attributes
-    from native.trace.cast import capped_cast_kernel
+    from native.trace.cast import CAST_MAX_REGISTERS, cast_rays_kernel
     from native.trace.traverse import STACK_SIZE
+    from tests.native.nvrtc import cubin_for, kernel_attributes
 
     with tempfile.TemporaryDirectory() as directory:
-        found = kernel_attributes(cubin_for(capped_cast_kernel(64, width=8).module, directory))
-    assert 0 < found["registers"] <= 64
+        found = kernel_attributes(cubin_for(cast_rays_kernel.module, directory))
+    assert 0 < found["registers"] <= CAST_MAX_REGISTERS
     assert found["frame_bytes"] >= 4 * STACK_SIZE
-
-
-def test_path_tracer_compiles_under_its_register_cap(monkeypatch):
-    """``pathtracer.PATH_TRACE_MAX_REGISTERS`` reaches the path-tracing kernel's sm_90 code (a kernel of its own
-    per cap): capped at 128 it takes at most 128 registers, uncapped more (168 with four-wide trees)."""
-    import tempfile
-
-    import native.integrator.pathtracer as pathtracer
-    from bench.kernel_registers import cubin_for, kernel_attributes
-
-    features = pathtracer.SceneFeatures(True, True, True)
-    registers = {}
-    for cap in (0, 128):
-        monkeypatch.setattr(pathtracer, "PATH_TRACE_MAX_REGISTERS", cap)
-        with tempfile.TemporaryDirectory() as directory:
-            registers[cap] = kernel_attributes(cubin_for(pathtracer.path_trace_kernel(features).module,
-                                                         directory))["registers"]
-    assert 0 < registers[128] <= 128 < registers[0]
-    monkeypatch.setattr(pathtracer, "PATH_TRACE_MAX_REGISTERS", 0)
-    assert pathtracer.path_trace_kernel(features) is pathtracer.path_trace_kernel(features)  # made once per cap

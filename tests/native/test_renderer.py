@@ -273,23 +273,3 @@ def test_the_refit_policy_decides_each_mesh_on_its_own(device):
                     MeshArrays("c", p * 3.03 + 16.0, t, np.zeros(len(t), np.int32), change=ChangeKind.POSITIONS)]
     stats = r.update(scene)
     assert stats.built == ["b"] and stats.refit == ["a", "c"]
-
-
-@pytest.mark.parametrize("device", devices())
-def test_eight_wide_trees_render_the_four_wide_image(device):
-    """The path tracer over the eight-wide trees (``collapse="wide8"``, its own traversal) finds the same
-    hits, so the same image, up to rays through shared edges that may take the other triangle."""
-    scene = cornell_box(24, 18, 4)
-    images = []
-    for collapse in ("sah", "wide8"):
-        r = Renderer(device, collapse=collapse)
-        r.update(scene)
-        assert r.pool.width == (8 if collapse == "wide8" else 4)
-        r.render()
-        images.append(r.image())
-        r.release()
-    four, eight = images
-    assert np.isfinite(eight).all() and eight.mean() > 0
-    same = np.isclose(four, eight, rtol=1e-5, atol=1e-7).all(axis=-1)
-    assert same.mean() > 0.99, same.mean()
-    assert np.abs(four - eight).mean() < 1e-3 * four.mean()

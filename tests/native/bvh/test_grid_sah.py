@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from native.bvh import grid_levels, grid_node_steps, grid_one_block, grid_sah, grid_small_nodes
+from native.bvh import grid_levels, grid_node_steps, grid_one_block, grid_sah
 from native.bvh import build_bvh, build_triangle_bvh, sah_cost, triangle_bounds
 from native.bvh.grid_sah import build_grid_sah, grid_sah_hierarchy
 from native.bvh.triangle_split import MAX_PIECES, PIECE_AREA_SCALE, split_pieces, split_references, split_triangles
@@ -77,104 +77,40 @@ def test_grid_sah_is_close_to_a_full_binned_sah_sweep(device):
     assert ours < lbvh
 
 
-@pytest.mark.parametrize("weighted", [False, True])
-def test_one_thread_subtrees_split_as_the_levels_do(weighted, monkeypatch):
-    """The small nodes' one-thread builder (thread-local bins) against the level loop doing every level: on the
-    CPU backend the levels' partition is stable too, so both must give the same leaf order and SAH cost."""
+def hierarchy_sah(h, lo, hi) -> float:
+    """The SAH cost of a grid-SAH hierarchy with its boxes refit from the references'."""
+    from native.bvh import Bvh2, refit_bottom_up
 
-    monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 0)  # the level loop, not the one-block build
-    positions, triangles = displaced_grid(30)
-    pos, tri = arrays("cpu", positions, triangles)
-    lo, hi = triangle_bounds(pos, tri)
-    weights = None
-    if weighted:  # as HLBVH2's clusters
-        weights = wp.array(np.random.default_rng(1).integers(1, 50, lo.shape[0]).astype(np.int32), device="cpu")
-    trees = [build_grid_sah(lo, hi, weights=weights, small_task_refs=k) for k in (1, 8, 32)]
-    order = trees[0].prim_order.numpy()
-    for tree in trees[1:]:
-        check_tree(tree.to_host(), lo.numpy(), hi.numpy())
-        assert np.array_equal(tree.prim_order.numpy(), order)
-        assert sah_cost(tree.to_host()) == pytest.approx(sah_cost(trees[0].to_host()), rel=1e-6)
+    tree = Bvh2(wp.empty((3 * h.node_count, 4), dtype=float, device="cpu"), h.children, h.prim_order, h.node_parent,
+                wp.empty(2, dtype=wp.vec3, device="cpu"), "grid_sah", int(lo.shape[0]))
+    refit_bottom_up(tree, lo, hi)
+    check_tree(tree.to_host(), lo.numpy(), hi.numpy())
+    return sah_cost(tree.to_host())
 
 
-@pytest.mark.parametrize("weighted", [False, True])
-@pytest.mark.parametrize("max_leaf_size,small_task_refs", [(1, 32), (1, 8), (4, 32)])
-@pytest.mark.parametrize("scene", ["grid", "equal_centroids", "far_away", "clumps"])
-def test_sorted_small_node_sweep_splits_as_the_bins_do(weighted, max_leaf_size, small_task_refs, scene,
-                                                       monkeypatch):
-    """Small nodes of a few references swept over their references sorted by bin (``sweep_sorted_node``)
-    against their bins: the same plane every time (the highest of equal-cost ones), so the same tree node
-    for node."""
-
-    lo, hi = equivalence_scene(scene)
-    weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
-    trees = []
-    for sorted_refs in (0, grid_small_nodes.SORTED_NODE_REFS_MAX):
-        monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", sorted_refs)
-        trees.append(grid_sah_hierarchy(lo, hi, max_leaf_size, weights, small_task_refs, one_block=False))
-    bins, swept = trees
-    assert_same_hierarchy(swept, bins)
+def hierarchy(lo, hi, weights, small_task_refs, one_block, count=None):
+    """``grid_sah_hierarchy`` by the driver named: the one block, or the level loop (the one-block limit set
+    to 0 references for the call)."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(grid_sah, "ONE_BLOCK_REFS", grid_one_block.ONE_BLOCK_REFS if one_block else 0)
+        return grid_sah_hierarchy(lo, hi, weights, count, small_task_refs)
 
 
 @pytest.mark.parametrize("weighted", [False, True])
 @pytest.mark.parametrize("scene", ["grid", "equal_centroids", "far_away", "clumps"])
-def test_level_loop_runs_of_references_bin_and_move_as_one_by_one(weighted, scene, monkeypatch):
-    """The level loop binning and partitioning runs of consecutive references a thread (``bin_references``,
-    ``partition_references``) against one reference a thread (``bin_each_reference``,
-    ``partition_each_reference``): the same sums, unions and stable places, so the same tree node for node."""
-
+def test_one_thread_subtrees_split_as_the_levels_do(weighted, scene):
+    """The small nodes' one-thread builder (its sweep over references sorted by bin, ``sweep_sorted_node``)
+    against the level loop doing every level with bins (a hand-over of 1): the same plane every time (the
+    highest of equal-cost ones; empty bins between occupied ones and equal centroids are the rule in these
+    scenes), and on the CPU backend the levels' partition is stable too, so the same leaf order and the same
+    SAH cost (nodes are numbered otherwise: the one-thread builder reserves its ids at once)."""
     lo, hi = equivalence_scene(scene)
     weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
-    trees = []
-    for bin_refs, partition_refs in ((1, 1), (8, 8), (3, 1), (1, 5)):
-        monkeypatch.setattr(grid_levels, "BIN_RUN_REFS", bin_refs)
-        monkeypatch.setattr(grid_levels, "PARTITION_RUN_REFS", partition_refs)
-        trees.append(grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=False))
-    for tree in trees[1:]:
-        assert_same_hierarchy(tree, trees[0])
-
-
-@pytest.mark.parametrize("weighted", [False, True])
-@pytest.mark.parametrize("scene", ["grid", "equal_centroids", "far_away", "clumps"])
-def test_level_loop_bins_spread_over_copies_build_the_same_tree(weighted, scene, monkeypatch):
-    """References binned into copies of their level's bins (``BIN_COPIES``), merged before the splits are
-    chosen, against one set: integer sums and box minima and maxima, so the same tree node for node. A copy
-    budget small enough that deeper levels get fewer copies, then one, is tried too; with 2 lanes a copy the
-    CPU's one-after-another threads spread over every copy."""
-
-    lo, hi = equivalence_scene(scene)
-    weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
-    monkeypatch.setattr(grid_levels, "BIN_COPY_LANES", 2)
-    reference = grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=False)
-    for copies, slots in ((4, 1 << 18), (64, 1 << 18), (64, 3 * grid_node_steps.MAX_BINS * 8)):
-        for direct in (False, True):  # (the level loop's adds direct: the same on the CPU, the plumbing tested)
-            monkeypatch.setattr(grid_levels, "BIN_COPIES", copies)
-            monkeypatch.setattr(grid_levels, "BIN_COPY_SLOTS", slots)
-            monkeypatch.setattr(grid_levels, "LEVEL_DIRECT_BINS", direct)
-            assert_same_hierarchy(grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=False), reference)
-
-
-@pytest.mark.parametrize("weighted", [False, True])
-@pytest.mark.parametrize("scene", ["grid", "equal_centroids", "far_away", "clumps"])
-def test_one_block_binning_in_pairs_or_directly_builds_the_same_tree(weighted, scene, monkeypatch):
-    """The one block binning two references a thread at a time, both read first (``ONE_BLOCK_BIN_PAIRS``),
-    against one at a time, each with the warp's adds aggregated or direct (``ONE_BLOCK_DIRECT_BINS``; the
-    CPU runs the same adds either way, the GPU test ``test_one_block_direct_bins_build_the_same_tree_on_the_gpu``
-    the CUDA ones): the same bins, so the same tree node for node (an odd count leaves a pair half empty)."""
-
-    lo, hi = equivalence_scene(scene)
-    weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
-    trees = {}
-    for pairs in (False, True):
-        for direct in (False, True):
-            monkeypatch.setattr(grid_one_block, "ONE_BLOCK_BIN_PAIRS", pairs)
-            monkeypatch.setattr(grid_one_block, "ONE_BLOCK_DIRECT_BINS", direct)
-            trees[pairs, direct] = (grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=True),
-                                    grid_sah_hierarchy(lo[:-1], hi[:-1], 1, weights[:-1] if weighted else None, 8,
-                                                       one_block=True))
-    for key in trees:
-        assert_same_hierarchy(trees[key][0], trees[False, False][0])
-        assert_same_hierarchy(trees[key][1], trees[False, False][1])
+    levels = hierarchy(lo, hi, weights, 1, one_block=False)
+    for k in (2, 4, grid_node_steps.SMALL_TASK_REFS):
+        tree = hierarchy(lo, hi, weights, k, one_block=False)
+        assert np.array_equal(tree.prim_order.numpy(), levels.prim_order.numpy())
+        assert hierarchy_sah(tree, lo, hi) == pytest.approx(hierarchy_sah(levels, lo, hi), rel=1e-6)
 
 
 @pytest.mark.parametrize("weighted", [False, True])
@@ -194,8 +130,8 @@ def test_level_loop_with_a_device_count_builds_the_one_blocks_tree(weighted, sce
     lo, hi = wp.array(lo_np, dtype=wp.vec3, device="cpu"), wp.array(hi_np, dtype=wp.vec3, device="cpu")
     weights = cluster_like_weights(n, 2) if weighted else None
     on_device = wp.array([count], dtype=int, device="cpu")
-    one_block = grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=True, count=on_device)
-    looped = grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=False, count=on_device)
+    one_block = hierarchy(lo, hi, weights, 8, one_block=True, count=on_device)
+    looped = hierarchy(lo, hi, weights, 8, one_block=False, count=on_device)
     assert looped.node_count == one_block.node_count == n - 1
     for name in ("children", "node_parent"):
         assert np.array_equal(getattr(looped, name).numpy(), getattr(one_block, name).numpy()), name
@@ -204,109 +140,25 @@ def test_level_loop_with_a_device_count_builds_the_one_blocks_tree(weighted, sce
         assert (looped.children.numpy() == -1).all() and looped.prim_order.numpy()[0] == 0
 
 
-@pytest.mark.parametrize("weighted", [False, True])
-@pytest.mark.parametrize("max_leaf_size,small_task_refs", [(1, 8), (1, 4), (4, 8), (1, 2)])
-@pytest.mark.parametrize("scene", ["grid", "equal_centroids", "far_away", "clumps"])
-@pytest.mark.parametrize("one_block", [False, True])
-def test_small_nodes_with_fitted_scratch_build_the_same_tree(weighted, max_leaf_size, small_task_refs, scene,
-                                                             one_block, monkeypatch):
-    """The one-thread builder with scratch for SORTED_NODE_REFS_MAX references (``build_sorted_small_subtrees``,
-    taken where every small node is swept sorted) against the general one: the same tree node for node."""
-
-    lo, hi = equivalence_scene(scene)
-    weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
-    trees = []
-    for fitted in (False, True):
-        monkeypatch.setattr(grid_small_nodes, "FITTED_SMALL_SCRATCH", fitted)
-        assert (grid_small_nodes.small_builder(small_task_refs) is grid_small_nodes.build_sorted_small_subtrees) == fitted
-        trees.append(grid_sah_hierarchy(lo, hi, max_leaf_size, weights, small_task_refs, one_block=one_block))
-    assert_same_hierarchy(trees[1], trees[0])
-
-
-def test_the_fitted_small_builder_only_where_every_small_node_is_swept_sorted(monkeypatch):
-    monkeypatch.setattr(grid_small_nodes, "FITTED_SMALL_SCRATCH", True)
-    monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", 8)
-    assert grid_small_nodes.small_builder(8) is grid_small_nodes.build_sorted_small_subtrees
-    assert grid_small_nodes.small_builder(9) is grid_small_nodes.build_small_subtrees
-    monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", 4)
-    assert grid_small_nodes.small_builder(8) is grid_small_nodes.build_small_subtrees
-    monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", 0)
-    assert grid_small_nodes.small_builder(1) is grid_small_nodes.build_small_subtrees
-
-
-def test_bin_copies_fit_the_budget_and_the_bins():
-    """How many copies a level gets: at most BIN_COPIES, within BIN_COPY_SLOTS and the bin arrays, never 0."""
-
-    per_task = 3 * grid_node_steps.MAX_BINS
-
-    @wp.kernel
-    def copies_of(tasks: wp.array(dtype=int), slots: int, most: int, out: wp.array(dtype=int)):
-        i = wp.tid()
-        out[i] = grid_levels.bin_copies(tasks[i], slots, most)
-
-    levels = np.array([0, 1, 2, 5, 100, 1000, 6000], np.int32)
-    out = wp.empty(len(levels), dtype=int, device="cpu")
-    wp.launch(copies_of, dim=len(levels), inputs=[wp.array(levels, device="cpu"), 200 * per_task, 64, out],
-              device="cpu")
-    expected = [1] + [max(1, min(64, grid_levels.BIN_COPY_SLOTS // (t * per_task), 200 // t)) for t in levels[1:]]
-    assert out.numpy().tolist() == expected
-    assert expected[1:4] == [64, 64, 40] and expected[-1] == 1
-
-
-def test_one_block_phase_clock_changes_nothing_and_counts_the_levels(monkeypatch):
-    """The profiling hook (``ONE_BLOCK_PHASE_CYCLES``) leaves the tree as it is and adds each build's level
-    count (the clock itself reads 0 on the CPU backend); unset, builds pass an empty array."""
-
-    positions, triangles = displaced_grid(30)
-    pos, tri = arrays("cpu", positions, triangles)
-    lo, hi = triangle_bounds(pos, tri)
-    plain = grid_sah_hierarchy(lo, hi, small_task_refs=8, one_block=True)
-    cycles = wp.zeros(grid_one_block.ONE_BLOCK_PHASES, dtype=wp.int64, device="cpu")
-    monkeypatch.setattr(grid_one_block, "ONE_BLOCK_PHASE_CYCLES", cycles)
-    timed = [grid_sah_hierarchy(lo, hi, small_task_refs=8, one_block=True) for _ in range(2)]
-    for tree in timed:
-        for name in ("children", "prim_order", "node_parent"):
-            assert np.array_equal(getattr(tree, name).numpy(), getattr(plain, name).numpy()), name
-    levels = int(cycles.numpy()[grid_one_block.PHASE_LEVELS])
-    n = lo.shape[0]
-    assert levels % 2 == 0 and np.log2(n / 9) <= levels / 2 < n  # two builds' worth, at least a balanced depth
-
-
-@pytest.mark.parametrize("weighted", [False, True])
-@pytest.mark.parametrize("scene", ["grid", "clumps", "far_away"])
-def test_one_block_axes_swept_in_parallel_split_as_one_thread_does(weighted, scene, monkeypatch):
-    """The one block's levels with each node's three axes swept by three threads and combined
-    (``PARALLEL_AXIS_SWEEPS``) against one thread sweeping them in turn: the same tree node for node (ties
-    between axes go to the first, as in ``sweep_bins``)."""
-
-    lo, hi = equivalence_scene(scene, clump_cells=4, seed=6)
-    weights = cluster_like_weights(lo.shape[0], 3) if weighted else None
-    trees = []
-    for parallel in (False, True):
-        monkeypatch.setattr(grid_one_block, "PARALLEL_AXIS_SWEEPS", parallel)
-        trees.append(grid_sah_hierarchy(lo, hi, 1, weights, 8, one_block=True))
-    assert trees[1].temporary_bytes > trees[0].temporary_bytes  # the per-axis bests were there
-    assert_same_hierarchy(trees[1], trees[0])
-
-
-def test_sorted_small_node_limit_is_checked(monkeypatch):
-    monkeypatch.setattr(grid_small_nodes, "SORTED_NODE_REFS", grid_small_nodes.SORTED_NODE_REFS_MAX + 1)
+def test_small_node_hand_over_is_checked():
     lo = wp.array(np.random.default_rng(0).random((100, 3)).astype(np.float32), dtype=wp.vec3, device="cpu")
-    with pytest.raises(ValueError, match="SORTED_NODE_REFS"):
-        build_grid_sah(lo, lo)
+    with pytest.raises(ValueError, match="small_task_refs"):
+        grid_sah_hierarchy(lo, lo, small_task_refs=grid_node_steps.SMALL_TASK_REFS + 1)
 
 
 @pytest.mark.parametrize("weighted", [False, True])
-@pytest.mark.parametrize("max_leaf_size,small_task_refs", [(1, 32), (1, 8), (1, 1), (4, 32)])
+@pytest.mark.parametrize("small_task_refs", [8, 4, 1])
 @pytest.mark.parametrize("scene", ["grid", "equal_centroids", "far_away"])
-def test_one_block_build_is_the_level_loop_in_one_launch(weighted, max_leaf_size, small_task_refs, scene):
+def test_one_block_build_is_the_level_loop_in_one_launch(weighted, small_task_refs, scene):
     """On the CPU backend both run their threads in the same order: the one-block build (every level behind
-    barriers in one launch) must give the level loop's tree exactly, node for node."""
+    barriers in one launch, two references binned a thread at a time) must give the level loop's tree
+    exactly, node for node (an odd count leaves a pair half empty)."""
     lo, hi = equivalence_scene(scene)
     weights = cluster_like_weights(lo.shape[0], 2) if weighted else None
-    loop, block = (grid_sah_hierarchy(lo, hi, max_leaf_size, weights, small_task_refs, one_block=b)
-                   for b in (False, True))
-    assert_same_hierarchy(block, loop)
+    for end in (lo.shape[0], lo.shape[0] - 1):
+        w = None if weights is None else weights[:end]
+        loop, block = (hierarchy(lo[:end], hi[:end], w, small_task_refs, one_block=b) for b in (False, True))
+        assert_same_hierarchy(block, loop)
 
 
 @pytest.mark.parametrize("device", devices())
@@ -363,7 +215,7 @@ def test_split_pieces_keep_the_corners_on_the_outer_planes(device):
 def test_splitting_lowers_the_sah_cost_of_slanted_triangles(device):
     positions, triangles = slanted_strips(2000)
     pos, tri = arrays(device, positions, triangles)
-    plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah").to_host())
+    plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.0).to_host())
     ref_lo, ref_hi, _ = split_triangles(pos, tri, 1.5)
     split = sah_cost(build_grid_sah(ref_lo, ref_hi).to_host())
     assert split < plain
@@ -374,9 +226,9 @@ def test_splitting_lowers_the_sah_cost_of_rotated_rooms(device):
     """Big slanted walls among small boxes: the splits go to the walls (the CPU measured -6.1% SAH)."""
     positions, triangles = rotated_rooms()
     pos, tri = arrays(device, positions, triangles)
-    plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah").to_host())
+    plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.0).to_host())
     pieces = split_pieces(pos, tri, 1.3).numpy()
-    split = sah_cost(build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.3).to_host())
+    split = sah_cost(build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.3).to_host())
     walls = 6 * 6 * 12  # the rooms' triangles come first
     assert pieces[:walls].sum() - walls > 0.9 * (pieces.sum() - len(pieces)) > 0
     assert split < 0.97 * plain, (split, plain)
@@ -391,8 +243,8 @@ def test_well_shaped_small_triangles_are_not_split(device, mesh):
     pos, tri = arrays(device, positions, triangles)
     ref_lo, _, owner = split_triangles(pos, tri, 1.5)
     assert np.array_equal(owner.numpy(), np.arange(len(triangles)))
-    plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah").to_host())
-    assert sah_cost(build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.5).to_host()) == plain
+    plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.0).to_host())
+    assert sah_cost(build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.5).to_host()) == plain
 
 
 @pytest.mark.parametrize("device", devices())
@@ -425,7 +277,7 @@ def test_split_trees_refit_with_their_pieces_boxes(device):
 
     positions, triangles = rotated_rooms(4, 60)
     pos, tri = arrays(device, positions, triangles)
-    tree = build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.3)
+    tree = build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.3)
     split = tree.split_references
     assert split is not None and split.count > 1.2 * len(triangles)
     rng = np.random.default_rng(2)
@@ -434,7 +286,7 @@ def test_split_trees_refit_with_their_pieces_boxes(device):
     costs = {}
     for boxes in ("whole triangles", "pieces", "rebuilt"):
         if boxes == "rebuilt":
-            costs[boxes] = sah_cost(build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.3).to_host())
+            costs[boxes] = sah_cost(build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.3).to_host())
             continue
         if boxes == "pieces":
             lo, hi = reference_boxes(pos, tri, split)
@@ -460,7 +312,7 @@ def test_split_builds_of_degenerate_inputs_are_valid(device, case, rng):
 
     positions, triangles = slanted_strips(300) if case == "slanted_strips" else CASES[case](rng)
     pos, tri = arrays(device, positions, triangles)
-    tree = build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.5)
+    tree = build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.5)
     host = tree.to_host()
     split = tree.split_references
     owner = host.prim_order.copy()
@@ -487,9 +339,9 @@ def test_meshes_beyond_the_splitting_limit_build_without_splits(monkeypatch):
     pos, tri = arrays("cpu", positions, triangles)
     monkeypatch.setattr(builders, "MAX_TRIANGLES", 100)
     monkeypatch.setattr(triangle_split, "MAX_TRIANGLES", 100)
-    tree = build_triangle_bvh(pos, tri, "grid_sah_split")
+    tree = build_triangle_bvh(pos, tri, "grid_sah")
     assert tree.split_references is None
-    assert np.array_equal(tree.children.numpy(), build_triangle_bvh(pos, tri, "grid_sah").children.numpy())
+    assert np.array_equal(tree.children.numpy(), build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.0).children.numpy())
     with pytest.raises(ValueError, match="200 triangles, at most 100"):
         split_pieces(pos, tri, 1.3)
 
@@ -499,8 +351,8 @@ def test_meshes_with_nothing_to_split_get_grid_sahs_own_tree(device):
     """No references to keep and no leaf order of references: the split builder hands back grid SAH's tree."""
     positions, triangles = uv_sphere(30, 60)
     pos, tri = arrays(device, positions, triangles)
-    split = build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.5)
-    plain = build_triangle_bvh(pos, tri, "grid_sah")
+    split = build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.5)
+    plain = build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.0)
     assert split.split_references is None
     assert np.array_equal(split.prim_order.numpy(), plain.prim_order.numpy())
     assert np.array_equal(split.children.numpy(), plain.children.numpy())
@@ -510,7 +362,7 @@ def test_meshes_with_nothing_to_split_get_grid_sahs_own_tree(device):
 def test_split_tree_refits_conservatively(device):
     positions, triangles = uv_sphere(12, 24)
     pos, tri = arrays(device, positions, triangles)
-    tree = build_triangle_bvh(pos, tri, "grid_sah_split", split_budget=1.5)
+    tree = build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.5)
     lo, hi = triangle_bounds(pos, tri)
     from native.bvh import refit_bottom_up
 
@@ -528,7 +380,7 @@ def test_a_build_deeper_than_its_level_budget_raises(device, monkeypatch):
 
     lo = wp.array(np.arange(300, dtype=np.float32).repeat(3).reshape(-1, 3), dtype=wp.vec3, device=device)
     monkeypatch.setattr(grid_levels, "MAX_LEVELS", 3)  # and 300 references: checked
-    monkeypatch.setattr(grid_sah, "ONE_BLOCK_AUTO_REFS", 0)  # the level loop, not the one-block build
+    monkeypatch.setattr(grid_sah, "ONE_BLOCK_REFS", 0)  # the level loop, not the one-block build
     with pytest.raises(RuntimeError, match="more than 3 levels"):
         build_grid_sah(lo, lo)
     monkeypatch.undo()

@@ -139,48 +139,31 @@ def optimal_cost(tree, max_leaf):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "lbvh4", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4"])
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "grid_sah"])
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_wide_tree_reaches_every_leaf_once_with_the_binary_boxes(device, builder, case, rng):
     positions, triangles = CASES[case](rng)
     *_, tree = build_on(device, positions, triangles, builder)
-    check_wide(tree, collapse_to_wide(tree, "greedy"))
-    check_wide(tree, collapse_to_wide(tree, by_levels=True), MAX_WIDE_LEAF)
-    check_wide(tree, collapse_to_wide(tree, by_levels=False), MAX_WIDE_LEAF)
+    check_wide(tree, collapse_to_wide(tree), MAX_WIDE_LEAF)
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2_4", "grid_sah_4"])
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "grid_sah"])
 @pytest.mark.parametrize("case", ["random_5000", "grid", "huge_coordinates", "two_triangles", "zero_area"])
 @pytest.mark.parametrize("max_leaf", [1, 4, 8])
 def test_sah_collapse_finds_the_optimum_of_its_cost_model(device, builder, case, max_leaf, rng):
-    """The kernels' optimum equals the float64 recurrence's, the tree built from their choices costs that
-    much, and the greedy collapse (one of the trees the optimum ranges over) costs no less."""
+    """The kernels' optimum equals the float64 recurrence's, and the tree built from their choices costs that
+    much."""
     positions, triangles = CASES[case](rng)
     *_, tree = build_on(device, positions, triangles, builder)
     reference = optimal_cost(tree, max_leaf)
     found = float(WideChoice(tree, max_leaf).root_cost.numpy()[0])
-    wide = collapse_to_wide(tree, "sah", max_leaf, by_levels=False)
+    wide = collapse_to_wide(tree, max_leaf)
     check_wide(tree, wide, max_leaf)
     built = wide_cost(tree, wide)
     tol = 1e-5 * max(reference, 1e-30)
     assert abs(found - reference) <= 10 * tol, (found, reference)
     assert abs(built - reference) <= 10 * tol, (built, reference)
-    assert wide_cost(tree, collapse_to_wide(tree, "greedy")) >= reference - tol
-
-
-@pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "grid_sah_4"])
-def test_the_levelless_collapse_builds_the_level_by_level_tree(device, builder, rng):
-    """The SAH choice filled without levels and level by level (what trees deeper than MAX_PATH get): the
-    same wide tree up to numbering, so the same cost and depth and the same number of nodes."""
-    positions, triangles = CASES["random_5000"](rng)
-    *_, tree = build_on(device, positions, triangles, builder)
-    levelless, levels = collapse_to_wide(tree, by_levels=False), collapse_to_wide(tree, by_levels=True)
-    check_wide(tree, levelless, MAX_WIDE_LEAF)
-    check_wide(tree, levels, MAX_WIDE_LEAF)
-    assert levelless.node_count == levels.node_count and levelless.depth == levels.depth
-    assert wide_cost(tree, levelless) == pytest.approx(wide_cost(tree, levels), rel=1e-12)
 
 
 def comb_tree(device, leaves: int):
@@ -207,20 +190,15 @@ def comb_tree(device, leaves: int):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("leaves", [40, 100, 250])
-def test_the_levelless_collapse_walks_deep_paths(device, leaves):
-    """Paths longer than one word of the levelless collapse's side bits (32), up to MAX_PATH: the same wide
-    tree as level by level."""
+@pytest.mark.parametrize("leaves", [40, 250])
+def test_deep_chains_collapse_to_the_optimum(device, leaves):
+    """A comb of ``leaves`` - 1 binary levels (one leaf beside one subtree at every node): a level a launch,
+    the wide tree valid and as cheap as the float64 optimum."""
     tree = comb_tree(device, leaves)
-    levelless, levels = collapse_to_wide(tree, by_levels=False), collapse_to_wide(tree, by_levels=True)
-    check_wide(tree, levelless, MAX_WIDE_LEAF)
-    assert levelless.node_count == levels.node_count and levelless.depth == levels.depth
-    assert wide_cost(tree, levelless) == pytest.approx(wide_cost(tree, levels), rel=1e-12)
-
-
-def test_unknown_collapse_method_is_named():
-    with pytest.raises(ValueError, match="unknown method 'best'"):
-        collapse_to_wide(None, "best")
+    wide = collapse_to_wide(tree)
+    check_wide(tree, wide, MAX_WIDE_LEAF)
+    reference = optimal_cost(tree, MAX_WIDE_LEAF)
+    assert wide_cost(tree, wide) == pytest.approx(reference, rel=1e-5)
 
 
 @pytest.mark.parametrize("device", devices())

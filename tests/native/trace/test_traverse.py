@@ -20,18 +20,14 @@ from tests.embree_reference import compare_with_embree
 import warp as wp
 
 
-def pool_for(scene: SceneArrays, device, builder: str = "lbvh", collapse: str = "sah") -> GeometryPool:
-    pool = GeometryPool(wp.get_device(device), builder, collapse)
+def pool_for(scene: SceneArrays, device, builder: str = "lbvh") -> GeometryPool:
+    pool = GeometryPool(wp.get_device(device), builder)
     pool.update(scene)
     return pool
 
 
 def cast(pool: GeometryPool, origins, directions, device, **kw):
-    """``cast_rays_numpy`` with the traversal of the pool's tree width."""
-    return cast_rays_numpy(pool.geometry, origins, directions, device, width=pool.width, **kw)
-
-
-COLLAPSES = ["sah", "wide8"]  # the four-wide trees (SAH collapse) and the eight-wide ones (bvh/wide8.py)
+    return cast_rays_numpy(pool.geometry, origins, directions, device, **kw)
 
 
 def random_rays(rng, positions, n):
@@ -44,8 +40,7 @@ def random_rays(rng, positions, n):
     return origins.astype(np.float32), (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
 
 
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4", "grid_sah_split",
-                                     "grid_sah_clustered"])
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "grid_sah"])
 @pytest.mark.parametrize("device,mesh_name,rays", [
     pytest.param("cpu", "stanford-bunny.obj", 40_000, id="cpu-bunny"),
     pytest.param("cuda:0", "dragon_vrip.ply.gz", 1_000_000, id="cuda-dragon", marks=pytest.mark.gpu),
@@ -62,40 +57,13 @@ def test_closest_hits_agree_with_embree(device, mesh_name, rays, builder, rng):
     assert report["mismatches"] == 0, report
 
 
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2_4", "grid_sah", "grid_sah_split"])
-@pytest.mark.parametrize("device,mesh_name,rays", [
-    pytest.param("cpu", "stanford-bunny.obj", 40_000, id="cpu-bunny"),
-    pytest.param("cuda:0", "dragon_vrip.ply.gz", 1_000_000, id="cuda-dragon", marks=pytest.mark.gpu),
-])
-def test_eight_wide_closest_hits_agree_with_embree(device, mesh_name, rays, builder, rng):
-    """The eight-wide traversal (nearest hit child first, the others in octant order, node groups on the
-    stack) over each builder's tree, against Embree; and it visits fewer nodes than the four-wide one."""
-    from native.trace.cast import traversal_steps
-
-    positions, triangles = load_mesh(shared_scene(mesh_name))
-    scene = single_mesh_scene(positions, triangles)
-    pool = pool_for(scene, device, builder, "wide8")
-    origins, directions = random_rays(rng, positions, rays)
-    t, inst, tri = cast(pool, origins, directions, device)
-    report = compare_with_embree(positions, triangles, origins, directions, t, np.where(inst >= 0, tri, -1))
-    assert report["hits"] > rays // 10, report
-    assert report["mismatches"] == 0, report
-    four = pool_for(scene, device, builder)
-    o = wp.array(origins, dtype=wp.vec3, device=device)
-    d = wp.array(directions, dtype=wp.vec3, device=device)
-    nodes8, _ = traversal_steps(pool.geometry, o, d, width=8)
-    nodes4, _ = traversal_steps(four.geometry, o, d)
-    assert nodes8 < 0.9 * nodes4, (nodes8, nodes4)
-
-
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("collapse", COLLAPSES)
-def test_rays_with_zero_and_negative_direction_components_agree_with_embree(device, rng, collapse):
+def test_rays_with_zero_and_negative_direction_components_agree_with_embree(device, rng):
     """Wide nodes take each axis's near plane by the sign of the ray's inverse direction: rays along the
     axes and along face diagonals, with +0 and -0 components (whose inverse is +1e30 either way) and
     negative ones, must hit what Embree hits (a wrong pick culls boxes the ray enters)."""
     positions, triangles = load_mesh(shared_scene("stanford-bunny.obj"))
-    pool = pool_for(single_mesh_scene(positions, triangles), device, "grid_sah_4", collapse)
+    pool = pool_for(single_mesh_scene(positions, triangles), device, "grid_sah")
     axes = np.eye(3, dtype=np.float32)
     diagonals = [np.float32(np.sqrt(0.5)) * (axes[a] * sa + axes[b] * sb)
                  for a, b in ((0, 1), (1, 2), (0, 2)) for sa in (1, -1) for sb in (1, -1)]
@@ -161,9 +129,8 @@ def test_every_ray_misses_an_empty_wide_slot(rng):
     assert (entries == np.float32(MISSED)).all(), f"{int((entries != np.float32(MISSED)).sum())} rays enter it"
 
 
-@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
-def test_instanced_scene_agrees_with_flattened_embree(device, rng, collapse):
+def test_instanced_scene_agrees_with_flattened_embree(device, rng):
     """Four transformed instances of two meshes against Embree over the flattened world triangles; then the
     next frames, same meshes: two instances moved, then one given the other mesh (the top level is built
     anew for each, where a frame of the same instances only refits it)."""
@@ -178,7 +145,7 @@ def test_instanced_scene_agrees_with_flattened_embree(device, rng, collapse):
         a = rng.standard_normal((3, 3)) * 0.3 + np.eye(3) * (0.5 + 0.3 * k)
         xfs.append(np.concatenate([a, rng.uniform(-3, 3, (3, 1))], 1))
     scene = SceneArrays(meshes, np.array([0, 1, 0, 1], np.int32), np.array(xfs, np.float32))
-    pool = pool_for(scene, device, collapse=collapse)
+    pool = pool_for(scene, device)
 
     def check_against_embree():
         world_p, world_t, tri_base = [], [], []
@@ -212,11 +179,10 @@ def test_instanced_scene_agrees_with_flattened_embree(device, rng, collapse):
     check_against_embree()
 
 
-@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
-def test_any_hit_agrees_with_closest_hit(device, rng, collapse):
+def test_any_hit_agrees_with_closest_hit(device, rng):
     p, tris = uv_sphere(16, 32)
-    pool = pool_for(single_mesh_scene(p, tris), device, collapse=collapse)
+    pool = pool_for(single_mesh_scene(p, tris), device)
     origins, directions = random_rays(rng, p, 5000)
     t, inst, _ = cast(pool, origins, directions, device)
     for limit in (0.5, 2.0, 10.0):
@@ -234,12 +200,11 @@ def edge_and_vertex_targets(positions, triangles, rng, count):
     return targets[rng.permutation(len(targets))[:count]]
 
 
-@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
-def test_watertight_on_shared_edges_and_vertices(device, rng, collapse):
+def test_watertight_on_shared_edges_and_vertices(device, rng):
     """Rays from inside a closed mesh through its vertices and edges must all hit (no leaks)."""
     p, tris = uv_sphere(120, 240)
-    pool = pool_for(single_mesh_scene(p, tris), device, collapse=collapse)
+    pool = pool_for(single_mesh_scene(p, tris), device)
     targets = edge_and_vertex_targets(p, tris, rng, 100_000)
     assert len(targets) >= 100_000
     for origin in ([0.0, 0.0, 0.0], [0.1, -0.2, 0.05], [0.31, 0.27, -0.4]):
@@ -250,18 +215,16 @@ def test_watertight_on_shared_edges_and_vertices(device, rng, collapse):
         assert int((inst < 0).sum()) == 0, f"{int((inst < 0).sum())} leaks from {origin}"
 
 
-@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "hlbvh2_4", "grid_sah", "grid_sah_4", "grid_sah_split",
-                                     "grid_sah_clustered"])
-def test_hits_stay_exact_after_a_refit(device, builder, rng, collapse):
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "grid_sah"])
+def test_hits_stay_exact_after_a_refit(device, builder, rng):
     """Moved vertices, same topology: the refit tree must still find exactly Embree's hits on the moved
     mesh."""
     from native.scene import ChangeKind
 
     p, tris = uv_sphere(24, 48)
     scene = single_mesh_scene(p, tris)
-    pool = pool_for(scene, device, builder, collapse)
+    pool = pool_for(scene, device, builder)
     moved = (p * 1.1 + 0.01 * rng.standard_normal(p.shape)).astype(np.float32)  # mild: the policy keeps the refit
     scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
     stats = pool.update(scene)
@@ -272,9 +235,8 @@ def test_hits_stay_exact_after_a_refit(device, builder, rng, collapse):
     assert report["hits"] > 2000 and report["mismatches"] == 0, report
 
 
-@pytest.mark.parametrize("collapse", COLLAPSES)
 @pytest.mark.parametrize("device", devices())
-def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device, rng, collapse):
+def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device, rng):
     """Meshes of small well-shaped triangles are no longer split (bvh/triangle_split.py), so the split tree
     is held to Embree's hits here, on rotated rooms whose walls are split, built and then refit after the
     vertices moved: the refit cuts the moved triangles into the build's pieces, so the policy keeps it
@@ -287,7 +249,7 @@ def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device
                           wp.array(tris.astype(np.int32), dtype=wp.int32, device=device), 1.3).numpy()
     assert pieces.sum() > 1.2 * len(tris)
     scene = single_mesh_scene(p, tris)
-    pool = pool_for(scene, device, "grid_sah_split", collapse)
+    pool = pool_for(scene, device, "grid_sah")
     for step in range(2):
         if step == 1:
             p = (p * 1.02 + 0.002 * rng.standard_normal(p.shape)).astype(np.float32)
@@ -360,29 +322,6 @@ def test_profiled_pool_times_each_refit_stage_and_traces_the_same(rng):
             assert pool.stage_seconds is None
     for plain, profiled in zip(*hits):
         assert np.array_equal(plain, profiled)
-
-
-@pytest.mark.gpu
-def test_refits_through_page_locked_uploads_stay_exact(rng, monkeypatch):
-    """Positions uploaded through the slot's page-locked copy (``PINNED_UPLOADS``), two refit frames in a
-    row (the second rewrites the staging copy the first one's asynchronous upload read): Embree's hits on
-    each pose."""
-    import native.render.geometry as geometry
-    from native.scene import ChangeKind
-
-    monkeypatch.setattr(geometry, "PINNED_UPLOADS", True)
-    p, tris = uv_sphere(24, 48)
-    scene = single_mesh_scene(p, tris)
-    pool = pool_for(scene, "cuda:0", "lbvh")
-    for frame in (1, 2):
-        moved = (p * (1.0 + 0.05 * frame) + 0.01 * rng.standard_normal(p.shape)).astype(np.float32)
-        scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
-        assert pool.update(scene).refit == ["mesh"]
-        assert pool.slots["mesh"].staging is not None
-        origins, directions = random_rays(rng, moved, 20_000)
-        t, inst, tri = cast(pool, origins, directions, "cuda:0")
-        report = compare_with_embree(moved, tris, origins, directions, t, np.where(inst >= 0, tri, -1))
-        assert report["hits"] > 2000 and report["mismatches"] == 0, report
 
 
 def test_a_shading_change_reuploads_materials_without_bvh_work():

@@ -1,18 +1,11 @@
-"""Registers and local-memory frame (stack plus spills) per thread of the cast kernels, from sm_90 cubins that
-Warp's NVRTC compiles on any machine: what a register cap costs in spills, without a GPU.
-
-    python3 -m bench.kernel_registers --caps 0,64,80,96 --widths 4,8
-
-Reads the cubin's ELF ``.nv.info`` attributes EIATTR_REGCOUNT (0x2f) and EIATTR_FRAME_SIZE (0x11). Prints a
-table last.
-"""
+"""sm_90 code of Warp modules through the NVRTC Warp ships, on any machine (no GPU): PTX for the compile tests,
+and registers and local-memory frame (stack plus spills) per thread from a cubin's ELF ``.nv.info``
+attributes EIATTR_REGCOUNT (0x2f) and EIATTR_FRAME_SIZE (0x11)."""
 
 from __future__ import annotations
 
-import argparse
 import os
 import struct
-import tempfile
 
 EIATTR_FRAME_SIZE = 0x11
 EIATTR_REGCOUNT = 0x2F
@@ -63,30 +56,3 @@ def kernel_attributes(cubin: bytes) -> dict[str, int]:
                 found["frame_bytes"] = max(found.get("frame_bytes", 0), struct.unpack_from("<I", cubin, p + 8)[0])
             p += 4 + length
     return found
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--caps", default="0,64,80,96", help="register caps (0: none)")
-    parser.add_argument("--widths", default="4,8", help="mesh tree widths of the traversal")
-    args = parser.parse_args()
-    import warp as wp
-
-    wp.config.quiet = True
-    wp.init()
-    from native.trace.cast import capped_cast_kernel
-
-    rows = []
-    for width in (int(w) for w in args.widths.split(",")):
-        for cap in (int(c) for c in args.caps.split(",")):
-            with tempfile.TemporaryDirectory() as directory:
-                found = kernel_attributes(cubin_for(capped_cast_kernel(cap, width=width).module, directory))
-            rows.append((width, cap, found.get("registers", -1), found.get("frame_bytes", -1)))
-            print(f"width {width}, cap {cap}: {rows[-1][2]} registers, {rows[-1][3]} frame bytes", flush=True)
-    print("width | register cap | registers | local frame bytes (stack + spills)")
-    for width, cap, registers, frame in rows:
-        print(f"{width} | {cap or 'none'} | {registers} | {frame}")
-
-
-if __name__ == "__main__":
-    main()
