@@ -13,6 +13,7 @@ import numpy as np
 
 from .core import scene as core_scene
 from .export_instances import bulk_instances
+from .export_materials import convert_material
 from .export_mesh import MeshRecord, export_mesh
 
 S = core_scene
@@ -68,47 +69,6 @@ class MaterialTable:
         return np.array(slots or [0], np.int32)
 
 
-def _socket_color(node, name: str, messages: ExportMessages, owner: str) -> tuple[float, float, float]:
-    socket = node.inputs.get(name)
-    if socket is None:
-        return (0.0, 0.0, 0.0)
-    if socket.is_linked:
-        messages.infos.append(f"Material '{owner}': '{name}' is linked to nodes Lantern does not evaluate; "
-                              "its unlinked value is used")
-    return tuple(float(c) for c in socket.default_value[:3])
-
-
-def _socket_float(node, name: str, default: float) -> float:
-    socket = node.inputs.get(name)
-    return float(socket.default_value) if socket is not None else default
-
-
-def convert_material(material, messages: ExportMessages):
-    """Principled BSDF (base color, emission), Diffuse BSDF and Emission nodes; else the viewport color."""
-    name = material.name_full
-    surface = None
-    if material.use_nodes and material.node_tree is not None:
-        output = next((n for n in material.node_tree.nodes if n.type == "OUTPUT_MATERIAL" and n.is_active_output),
-                      None)
-        if output is not None and output.inputs["Surface"].is_linked:
-            surface = output.inputs["Surface"].links[0].from_node
-    if surface is None:
-        return S.Material(name, tuple(material.diffuse_color[:3]))
-    if surface.type == "BSDF_PRINCIPLED":
-        strength = _socket_float(surface, "Emission Strength", 0.0)
-        emission = tuple(c * strength for c in _socket_color(surface, "Emission Color", messages, name))
-        return S.Material(name, _socket_color(surface, "Base Color", messages, name), emission)
-    if surface.type == "BSDF_DIFFUSE":
-        return S.Material(name, _socket_color(surface, "Color", messages, name))
-    if surface.type == "EMISSION":
-        strength = _socket_float(surface, "Strength", 1.0)
-        return S.Material(name, (0.0, 0.0, 0.0),
-                          tuple(c * strength for c in _socket_color(surface, "Color", messages, name)))
-    messages.warnings.append(f"Material '{name}': shader '{surface.bl_label}' is not supported; "
-                             "rendered as diffuse with its viewport color")
-    return S.Material(name, tuple(material.diffuse_color[:3]))
-
-
 def convert_light(obj, matrix, messages: ExportMessages):
     light = obj.data
     color = np.asarray(light.color[:3], np.float64) * float(light.energy)
@@ -153,7 +113,11 @@ def render_settings(scene, lantern, viewport: bool = False) -> "S.RenderSettings
     return S.RenderSettings(width=max(1, int(r.resolution_x * scale)), height=max(1, int(r.resolution_y * scale)),
                             samples=lantern.preview_samples if viewport else lantern.samples,
                             max_bounces=lantern.max_bounces, seed=lantern.seed, filter_width=lantern.filter_width,
-                            pixel_aspect=r.pixel_aspect_x / r.pixel_aspect_y)
+                            pixel_aspect=r.pixel_aspect_x / r.pixel_aspect_y,
+                            diffuse_bounces=lantern.diffuse_bounces, glossy_bounces=lantern.glossy_bounces,
+                            transmission_bounces=lantern.transmission_bounces,
+                            transparent_bounces=lantern.transparent_bounces, clamp_direct=lantern.clamp_direct,
+                            clamp_indirect=lantern.clamp_indirect, film_transparent=bool(r.film_transparent))
 
 
 class _FrameMeshes:

@@ -24,6 +24,22 @@ class LanternSceneSettings(bpy.types.PropertyGroup):
                                            default=256, min=0, max=1 << 20)
     max_bounces: bpy.props.IntProperty(name="Max Bounces", description="Bounces of a path; 0 is direct light only",
                                        default=8, min=0, max=1024)
+    # Per-kind limits and clamps with Cycles' meanings and defaults (Light Paths panel).
+    diffuse_bounces: bpy.props.IntProperty(name="Diffuse", description="Diffuse reflections a path may make",
+                                           default=4, min=0, max=1024)
+    glossy_bounces: bpy.props.IntProperty(name="Glossy", description="Glossy reflections a path may make",
+                                          default=4, min=0, max=1024)
+    transmission_bounces: bpy.props.IntProperty(name="Transmission", description="Refractions a path may make",
+                                                default=12, min=0, max=1024)
+    transparent_bounces: bpy.props.IntProperty(name="Transparent",
+                                               description="Transparent surfaces a path (or shadow ray) passes",
+                                               default=8, min=0, max=1024)
+    clamp_direct: bpy.props.FloatProperty(name="Clamp Direct",
+                                          description="Largest channel of a sample's direct light (0: off)",
+                                          default=0.0, min=0.0)
+    clamp_indirect: bpy.props.FloatProperty(name="Clamp Indirect",
+                                            description="Largest channel of a sample's indirect light (0: off)",
+                                            default=10.0, min=0.0)
     device: bpy.props.EnumProperty(name="Device", description="Where Lantern renders",
                                    items=[("AUTO", "Automatic", "The GPU when Warp sees one, else the CPU"),
                                           ("GPU", "GPU", "CUDA through Warp"),

@@ -26,6 +26,13 @@ class LANTERN_PT_sampling(bpy.types.Panel):
         layout.prop(settings, "samples")
         layout.prop(settings, "preview_samples")
         layout.prop(settings, "max_bounces")
+        column = layout.column(align=True)
+        for name in ("diffuse_bounces", "glossy_bounces", "transmission_bounces", "transparent_bounces"):
+            column.prop(settings, name)
+        column = layout.column(align=True)
+        column.prop(settings, "clamp_direct")
+        column.prop(settings, "clamp_indirect")
+        layout.prop(context.scene.render, "film_transparent")
         layout.prop(settings, "bvh_builder")
         layout.prop(settings, "viewport_bvh_builder")
         layout.prop(settings, "seed")

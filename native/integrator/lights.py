@@ -71,7 +71,7 @@ def build_light_arrays(scene: SceneArrays, device) -> LightArrays:
 
 def _emissive_triangles(scene: SceneArrays) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(instance, triangle, area * luminance) of every emissive triangle instance with positive power."""
-    emission_lum = np.array([float(_LUMINANCE @ np.asarray(m.emission)) for m in scene.materials])
+    emission_lum = np.array([float(_LUMINANCE @ m.total_emission) for m in scene.materials])
     insts, tris, powers = [], [], []
     for mesh_index, mesh in enumerate(scene.meshes):
         lum = emission_lum[mesh.material_indices]

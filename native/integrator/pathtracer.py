@@ -1,16 +1,21 @@
-"""Unidirectional path tracing with next-event estimation, one pixel per thread.
+"""Unidirectional path tracing with next-event estimation, one pixel per thread, in Cycles' conventions.
 
-Per path vertex: emission found by the BSDF-sampled ray (weighted by MIS against emitter sampling),
-next-event estimation to every point and sun light and to one emissive triangle drawn by power, a
-cosine-sampled diffuse bounce, Russian roulette after ``ROULETTE_START_BOUNCE``. ``max_bounces`` follows
-Cycles: 0 is direct lighting only; NEE runs at vertices 0..max_bounces and the last vertex still traces
-its BSDF ray, to weight light hits of the same path length.
+Per path vertex: the emission found by the scattered ray (weighted by MIS, power heuristic, against emitter
+sampling), next-event estimation to every point and sun light and to one emissive triangle drawn by power,
+then one scattered direction sampled from the material's BSDF (``surface``: Cycles' closures and lobes), and
+Russian roulette after ``ROULETTE_START_BOUNCE``. Bounce limits follow Cycles (``path_state.h``, with its
+internal +1): a path scatters at most ``max_bounces`` times, and at most as many times of each kind
+(diffuse, glossy, transmission) as that kind allows; the surface it reaches after its last scatter still
+adds its emission. Transparent surfaces pass the ray on without counting a bounce, up to
+``transparent_bounces``, and shadow rays through them are tinted by their transparency. Contributions are
+clamped by their largest channel (direct: first vertex; indirect: the rest) where the scene sets a clamp.
 
 Light units follow Cycles: a point light of power P (W) has intensity P/(4*pi) W/sr; a sun of strength S
 gives irradiance S (W/m^2) on a surface facing it; emission and world colors are radiance.
 
-The kernel is specialised by ``SceneFeatures`` (Cycles' kernel features): code for delta lights,
-emitters or smooth normals is compiled only into kernels for scenes that have them.
+The kernel is specialised by ``SceneFeatures`` (Cycles' kernel features): code for delta lights, emitters,
+smooth normals, GGX lobes, refraction, transparency or several closures is compiled only into kernels for
+scenes that have them; a scene of diffuse surfaces gets the diffuse-only kernel it always had.
 """
 
 from __future__ import annotations
@@ -21,10 +26,13 @@ from dataclasses import dataclass
 import warp as wp
 
 from ..trace import NO_HIT, SceneGeometry, offset_ray_origin
-from ..trace.traverse import trace_function
-from ..trace.traverse import STACK_SIZE
+from ..trace.traverse import STACK_SIZE, trace_function
+from .energy_tables import EnergyTables
 from .lights import LIGHT_POINT
+from .materials import MaterialFeatures
 from .sampling import hash_pixel, luminance, sample_cosine_hemisphere, sample_filter
+from .surface import LABEL_DIFFUSE, LABEL_REFLECT, LABEL_SINGULAR, LABEL_TRANSPARENT, Bsdf, Closures, bsdf_eval, \
+    bsdf_sample, closure_bsdf
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -32,6 +40,7 @@ ROULETTE_START_BOUNCE = 3
 SHADOW_RAY_SHORTEN = 1.0 - 1.0e-4  # shadow rays to emitters stop short of the emitter itself
 RAY_T_MAX = 1.0e30
 INV_FOUR_PI = 0.25 / 3.141592653589793
+DIFFUSE_ONLY = MaterialFeatures(False, False, False, False)
 
 
 @dataclass(frozen=True)
@@ -39,6 +48,7 @@ class SceneFeatures:
     delta_lights: bool
     emitters: bool
     smooth_normals: bool
+    materials: MaterialFeatures = DIFFUSE_ONLY
 
 
 @wp.struct
@@ -59,9 +69,26 @@ class Shading:
     triangle_material: wp.array(dtype=int)
     mesh_normal_base: wp.array(dtype=int)
     corner_normals: wp.array(dtype=wp.vec3)
-    base_color: wp.array(dtype=wp.vec3)
-    emission: wp.array(dtype=wp.vec3)
+    base_color: wp.array(dtype=wp.vec3)  # per material: the diffuse-only kernel's albedo
+    emission: wp.array(dtype=wp.vec3)  # per material: its emission summed over closures (light sampling)
+    transparency: wp.array(dtype=wp.vec3)  # per material: what a shadow ray keeps passing through it
     world_color: wp.vec3
+    closures: Closures
+    tables: EnergyTables
+
+
+@wp.struct
+class PathSettings:
+    """Cycles' light-path limits (``RenderSettings``) as the kernel reads them."""
+
+    max_bounces: int
+    diffuse_bounces: int
+    glossy_bounces: int
+    transmission_bounces: int
+    transparent_bounces: int
+    clamp_direct: float
+    clamp_indirect: float
+    film_transparent: int
 
 
 @wp.struct
@@ -84,6 +111,7 @@ class SurfacePoint:
     geometric_normal: wp.vec3  # faces the incoming ray
     shading_normal: wp.vec3  # in the geometric normal's hemisphere
     material: int
+    backfacing: int  # the ray arrived at the triangle's back (its winding's -normal side)
 
 
 @wp.func
@@ -112,11 +140,51 @@ def camera_ray(cam: CameraParams, u: float, v: float):
     return o, wp.normalize(d), cam.clip_start * scale, cam.clip_end * scale
 
 
+@wp.func
+def clamp_contribution(c: wp.vec3, bounce: int, path: PathSettings) -> wp.vec3:
+    """Cycles' sample clamp: a contribution whose largest channel exceeds the limit is scaled down to it."""
+    limit = wp.where(bounce == 0, path.clamp_direct, path.clamp_indirect)
+    largest = wp.max(c[0], wp.max(c[1], c[2]))
+    if limit > 0.0 and largest > limit:
+        return c * (limit / largest)
+    return c
+
+
+@wp.func
+def power_heuristic(a: float, b: float) -> float:
+    return a * a / (a * a + b * b)
+
+
+@wp.func
+def pick_closure(c: Closures, material: int, u: float):
+    """(closure index, weight scale): one of the material's closures drawn by mix weight, its weight scaled
+    by the inverse of its probability (-1 when the material has none)."""
+    first = c.first[material]
+    count = c.count[material]
+    if count <= 0:
+        return int(-1), 0.0
+    if count == 1:
+        return first, 1.0
+    total = float(0.0)
+    for i in range(count):
+        total += c.weight[first + i]
+    r = u * total
+    chosen = first + count - 1
+    running = float(0.0)
+    for i in range(count):
+        running += c.weight[first + i]
+        if r < running and chosen == first + count - 1:
+            chosen = first + i
+    return chosen, total / c.weight[chosen]
+
+
 def make_path_trace_kernel(features: SceneFeatures):
     """The path-tracing kernel for scenes with ``features``; each combination compiles once."""
     HAS_DELTA_LIGHTS = features.delta_lights
     HAS_EMITTERS = features.emitters
     HAS_NORMALS = features.smooth_normals
+    HAS_BSDF = not features.materials.diffuse_only
+    HAS_TRANSPARENCY = features.materials.transparency
     trace_ray = trace_function()
 
     @wp.func
@@ -126,8 +194,10 @@ def make_path_trace_kernel(features: SceneFeatures):
         sp = SurfacePoint()
         sp.position = w0 * (1.0 - b1 - b2) + w1 * b1 + w2 * b2
         ng = wp.normalize(wp.cross(w1 - w0, w2 - w0))
+        sp.backfacing = 0
         if wp.dot(ng, direction) > 0.0:
             ng = -ng
+            sp.backfacing = 1
         ns = ng
         mesh = geo.instance_mesh[instance]
         if wp.static(HAS_NORMALS):
@@ -147,11 +217,57 @@ def make_path_trace_kernel(features: SceneFeatures):
         return sp
 
     @wp.func
-    def direct_light(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, albedo: wp.vec3,
-                     state: wp.uint32, stack: wp.array(dtype=int)):
-        """NEE: every delta light, plus one emitter sample weighted by MIS against the diffuse BSDF.
-        One shadow-ray call site for all of them keeps the kernel (and its compile time) small.
-        Returns (radiance, advanced random state): Warp passes the state by value."""
+    def shadow_transmittance(geo: SceneGeometry, sh: Shading, origin: wp.vec3, direction: wp.vec3, distance: float,
+                             transparent_bounces: int, stack: wp.array(dtype=int)) -> wp.vec3:
+        """What reaches ``distance`` along the ray: 0 when something opaque is in the way; through
+        transparent surfaces (up to ``transparent_bounces`` of them) their transparency's product."""
+        if wp.static(not HAS_TRANSPARENCY):
+            blocked = trace_ray(geo, origin, direction, 0.0, distance, True, stack)
+            return wp.where(blocked.instance == NO_HIT, wp.vec3(1.0), wp.vec3(0.0))
+        through = wp.vec3(1.0)
+        o = origin
+        left = distance
+        for _hop in range(transparent_bounces + 1):
+            hit = trace_ray(geo, o, direction, 0.0, left, False, stack)
+            if hit.instance == NO_HIT:
+                return through
+            sp = surface_at(geo, sh, hit.instance, hit.triangle, hit.b1, hit.b2, direction)
+            through = wp.cw_mul(through, sh.transparency[sp.material])
+            if through[0] <= 0.0 and through[1] <= 0.0 and through[2] <= 0.0:
+                return wp.vec3(0.0)
+            o = offset_ray_origin(sp.position, -sp.geometric_normal)
+            left = left - hit.t
+        return wp.vec3(0.0)
+
+    @wp.func
+    def sample_emitter(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, state: wp.uint32):
+        """One point on one emissive triangle, by power: (direction, distance, emission, area pdf as solid
+        angle, cosine at the light), distance 0 when it faces away."""
+        e = wp.min(wp.lower_bound(lights.emitter_cdf, 0, lights.emitter_count, wp.randf(state)),
+                   lights.emitter_count - 1)
+        instance = lights.emitter_instance[e]
+        triangle = lights.emitter_triangle[e]
+        w0, w1, w2 = world_triangle(geo, sh, instance, triangle)
+        su = wp.sqrt(wp.randf(state))
+        r2 = wp.randf(state)
+        q = w0 * (1.0 - su) + w1 * (su * (1.0 - r2)) + w2 * (su * r2)
+        n_light = wp.normalize(wp.cross(w1 - w0, w2 - w0))
+        to_light = q - origin
+        distance = wp.length(to_light)
+        to_light = to_light / distance
+        cos_l = wp.abs(wp.dot(n_light, to_light))
+        mesh = geo.instance_mesh[instance]
+        emission = sh.emission[sh.triangle_material[geo.mesh_triangle_base[mesh] + triangle]]
+        pdf_light = float(0.0)
+        if cos_l > 0.0:
+            pdf_light = luminance(emission) / lights.emitter_total_power * distance * distance / cos_l
+        return to_light, distance, emission, pdf_light, state
+
+    @wp.func
+    def direct_light_diffuse(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, albedo: wp.vec3,
+                             state: wp.uint32, stack: wp.array(dtype=int)):
+        """NEE for the diffuse-only kernel: every delta light, plus one emitter sample weighted by MIS
+        against the Lambertian BSDF. Returns (radiance, advanced random state)."""
         out = wp.vec3(0.0)
         origin = offset_ray_origin(sp.position, sp.geometric_normal)
         f = albedo / wp.pi
@@ -178,26 +294,10 @@ def make_path_trace_kernel(features: SceneFeatures):
                 if cos_s > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
                     unshadowed = wp.cw_mul(f, lights.color[k]) * (cos_s * falloff)
             else:
-                e = wp.min(wp.lower_bound(lights.emitter_cdf, 0, lights.emitter_count, wp.randf(state)),
-                           lights.emitter_count - 1)
-                instance = lights.emitter_instance[e]
-                triangle = lights.emitter_triangle[e]
-                w0, w1, w2 = world_triangle(geo, sh, instance, triangle)
-                su = wp.sqrt(wp.randf(state))
-                r2 = wp.randf(state)
-                q = w0 * (1.0 - su) + w1 * (su * (1.0 - r2)) + w2 * (su * r2)
-                n_light = wp.normalize(wp.cross(w1 - w0, w2 - w0))
-                to_light = q - origin
-                distance = wp.length(to_light)
-                to_light = to_light / distance
+                to_light, distance, emission, pdf_light, state = sample_emitter(geo, sh, lights, origin, state)
                 cos_s = wp.dot(sp.shading_normal, to_light)
-                cos_l = wp.abs(wp.dot(n_light, to_light))
-                if cos_s > 0.0 and cos_l > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
-                    mesh = geo.instance_mesh[instance]
-                    emission = sh.emission[sh.triangle_material[geo.mesh_triangle_base[mesh] + triangle]]
-                    pdf_light = luminance(emission) / lights.emitter_total_power * distance * distance / cos_l
-                    pdf_bsdf = cos_s / wp.pi
-                    weight = pdf_light * pdf_light / (pdf_light * pdf_light + pdf_bsdf * pdf_bsdf)
+                if cos_s > 0.0 and pdf_light > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
+                    weight = power_heuristic(pdf_light, cos_s / wp.pi)
                     unshadowed = wp.cw_mul(f, emission) * (cos_s * weight / pdf_light)
                 distance = distance * SHADOW_RAY_SHORTEN
             if unshadowed[0] > 0.0 or unshadowed[1] > 0.0 or unshadowed[2] > 0.0:
@@ -207,12 +307,76 @@ def make_path_trace_kernel(features: SceneFeatures):
         return out, state
 
     @wp.func
+    def direct_light_bsdf(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, b: Bsdf, wi: wp.vec3,
+                          path: PathSettings, state: wp.uint32, stack: wp.array(dtype=int)):
+        """NEE through the BSDF: every delta light, plus one emitter sample weighted by MIS against the
+        BSDF's pdf; lights below the surface reach it through refraction lobes only (the BSDF says)."""
+        out = wp.vec3(0.0)
+        delta_count = int(0)
+        if wp.static(HAS_DELTA_LIGHTS):
+            delta_count = lights.count
+        shadow_rays = delta_count
+        if wp.static(HAS_EMITTERS):
+            shadow_rays += 1
+        above = offset_ray_origin(sp.position, sp.geometric_normal)
+        below = offset_ray_origin(sp.position, -sp.geometric_normal)
+        for k in range(shadow_rays):
+            to_light = wp.vec3(0.0, 0.0, 1.0)
+            distance = float(RAY_T_MAX)
+            radiance = wp.vec3(0.0)
+            pdf_light = float(0.0)
+            origin = above
+            if k < delta_count:
+                if lights.light_type[k] == LIGHT_POINT:
+                    to_light = lights.position[k] - sp.position
+                    distance = wp.length(to_light)
+                    to_light = to_light / distance
+                    radiance = lights.color[k] * (INV_FOUR_PI / (distance * distance))
+                else:
+                    to_light = -lights.direction[k]
+                    radiance = lights.color[k]
+            else:
+                to_light, distance, emission, pdf_light, state = sample_emitter(geo, sh, lights, sp.position, state)
+                if pdf_light > 0.0:
+                    radiance = emission / pdf_light
+                distance = distance * SHADOW_RAY_SHORTEN
+            if radiance[0] > 0.0 or radiance[1] > 0.0 or radiance[2] > 0.0:
+                f, pdf_bsdf = bsdf_eval(b, wi, to_light)
+                if pdf_light > 0.0:  # an emitter: MIS against the BSDF's sampling of it
+                    f = f * power_heuristic(pdf_light, pdf_bsdf)
+                unshadowed = wp.cw_mul(f, radiance)
+                if unshadowed[0] > 0.0 or unshadowed[1] > 0.0 or unshadowed[2] > 0.0:
+                    if wp.dot(sp.geometric_normal, to_light) < 0.0:
+                        origin = below
+                    out += wp.cw_mul(unshadowed, shadow_transmittance(geo, sh, origin, to_light, distance,
+                                                                      path.transparent_bounces, stack))
+        return out, state
+
+    @wp.func
+    def emitter_mis_weight(lights: Lights, emission: wp.vec3, geometric_normal: wp.vec3, d: wp.vec3, t: float,
+                           pdf_bsdf: float) -> float:
+        cos_l = -wp.dot(geometric_normal, d)
+        pdf_light = luminance(emission) / lights.emitter_total_power * t * t / wp.max(wp.abs(cos_l), 1.0e-12)
+        return power_heuristic(pdf_bsdf, pdf_light)
+
+    @wp.func
     def path_radiance(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, direction: wp.vec3,
-                      t_min: float, t_max: float, max_bounces: int, state: wp.uint32, stack: wp.array(dtype=int)):
+                      t_min: float, t_max: float, path: PathSettings, state: wp.uint32, stack: wp.array(dtype=int)):
+        """(radiance, transparency seen by the camera for film alpha, random state)."""
         radiance = wp.vec3(0.0)
         throughput = wp.vec3(1.0)
         pdf_bsdf = float(0.0)
+        mis_skip = bool(True)  # the last scatter was singular (or the camera): emitters hit are not MIS-weighted
+        mis_t = float(0.0)  # distance since the last scatter (through transparent surfaces), for the light pdf
         bounce = int(0)
+        diffuse = int(0)
+        glossy = int(0)
+        transmission = int(0)
+        transparent = int(0)
+        terminate_after = bool(False)  # no more scattering: only the next surface's emission (and transparency)
+        terminate_next = bool(False)  # stop after the next surface's emission
+        background_visible = bool(True)  # only transparent surfaces between the camera and here
+        film_transparency = float(0.0)
         o = origin
         d = direction
         lo = t_min
@@ -220,45 +384,105 @@ def make_path_trace_kernel(features: SceneFeatures):
         while True:
             hit = trace_ray(geo, o, d, lo, hi, False, stack)
             if hit.instance == NO_HIT:
-                radiance += wp.cw_mul(throughput, sh.world_color)
+                if background_visible and path.film_transparent != 0:
+                    film_transparency = (throughput[0] + throughput[1] + throughput[2]) / 3.0
+                else:
+                    radiance += clamp_contribution(wp.cw_mul(throughput, sh.world_color), bounce, path)
                 break
+            mis_t += hit.t
             sp = surface_at(geo, sh, hit.instance, hit.triangle, hit.b1, hit.b2, d)
+            wi = -d
             emission = sh.emission[sp.material]
+            albedo = wp.vec3(0.0)
+            b = Bsdf()
+            if wp.static(HAS_BSDF):
+                k, scale = pick_closure(sh.closures, sp.material, wp.randf(state))
+                if k < 0:
+                    break  # a material without closures: black, as in Cycles
+                b = closure_bsdf(sh.closures, k, sh.tables, sp.shading_normal, sp.geometric_normal, wi,
+                                 sp.backfacing != 0, scale)
+                emission = b.emission
+            else:
+                albedo = sh.base_color[sp.material]
             if emission[0] > 0.0 or emission[1] > 0.0 or emission[2] > 0.0:
                 weight = float(1.0)
                 if wp.static(HAS_EMITTERS):
-                    if bounce > 0:
-                        cos_l = -wp.dot(sp.geometric_normal, d)
-                        pdf_light = luminance(emission) / lights.emitter_total_power * hit.t * hit.t / wp.max(
-                            wp.abs(cos_l), 1.0e-12)
-                        weight = pdf_bsdf * pdf_bsdf / (pdf_bsdf * pdf_bsdf + pdf_light * pdf_light)
-                radiance += wp.cw_mul(throughput, emission) * weight
-            if bounce > max_bounces:
+                    if not mis_skip:
+                        weight = emitter_mis_weight(lights, sh.emission[sp.material], sp.geometric_normal, d, mis_t,
+                                                    pdf_bsdf)
+                radiance += clamp_contribution(wp.cw_mul(throughput, emission) * weight, bounce, path)
+            if terminate_next:
                 break
-            albedo = sh.base_color[sp.material]
-            direct, state = direct_light(geo, sh, lights, sp, albedo, state, stack)
-            radiance += wp.cw_mul(throughput, direct)
-            d = sample_cosine_hemisphere(sp.shading_normal, wp.randf(state), wp.randf(state))
-            cos_g = wp.dot(d, sp.geometric_normal)
-            if cos_g <= 0.0:
-                break
-            pdf_bsdf = wp.max(wp.dot(d, sp.shading_normal), 0.0) / wp.pi
-            throughput = wp.cw_mul(throughput, albedo)
-            if bounce + 1 >= ROULETTE_START_BOUNCE:
+            if wp.static(HAS_BSDF):
+                if terminate_after:  # past the bounce limits only transparency passes the ray on
+                    if b.transparent_s <= 0.0:
+                        break
+                    b.diffuse_s = 0.0
+                    b.specular_s = 0.0
+                    b.metal_s = 0.0
+                    b.glass_s = 0.0
+                    b.coat_s = 0.0
+                else:
+                    direct, state = direct_light_bsdf(geo, sh, lights, sp, b, wi, path, state, stack)
+                    radiance += clamp_contribution(wp.cw_mul(throughput, direct), bounce, path)
+                wo, value, pdf, label = bsdf_sample(b, wi, wp.randf(state), wp.randf(state), wp.randf(state))
+                if pdf <= 0.0:
+                    break
+                throughput = wp.cw_mul(throughput, value / pdf)
+                if (label & LABEL_TRANSPARENT) != 0:
+                    transparent += 1
+                    terminate_next = transparent >= path.transparent_bounces
+                    o = offset_ray_origin(sp.position, -sp.geometric_normal)
+                    lo = 0.0
+                    hi = RAY_T_MAX
+                    continue
+                background_visible = False
+                bounce += 1
+                if (label & LABEL_REFLECT) != 0:
+                    if (label & LABEL_DIFFUSE) != 0:
+                        diffuse += 1
+                        terminate_after = terminate_after or diffuse > path.diffuse_bounces
+                    else:
+                        glossy += 1
+                        terminate_after = terminate_after or glossy > path.glossy_bounces
+                    o = offset_ray_origin(sp.position, sp.geometric_normal)
+                else:
+                    transmission += 1
+                    terminate_after = terminate_after or transmission > path.transmission_bounces
+                    o = offset_ray_origin(sp.position, -sp.geometric_normal)
+                terminate_after = terminate_after or bounce > path.max_bounces
+                mis_skip = (label & LABEL_SINGULAR) != 0
+                pdf_bsdf = pdf
+                d = wo
+            else:
+                if bounce > path.max_bounces or diffuse > path.diffuse_bounces:
+                    break
+                direct, state = direct_light_diffuse(geo, sh, lights, sp, albedo, state, stack)
+                radiance += clamp_contribution(wp.cw_mul(throughput, direct), bounce, path)
+                d = sample_cosine_hemisphere(sp.shading_normal, wp.randf(state), wp.randf(state))
+                if wp.dot(d, sp.geometric_normal) <= 0.0:
+                    break
+                background_visible = False
+                mis_skip = False
+                pdf_bsdf = wp.max(wp.dot(d, sp.shading_normal), 0.0) / wp.pi
+                throughput = wp.cw_mul(throughput, albedo)
+                o = offset_ray_origin(sp.position, sp.geometric_normal)
+                bounce += 1
+                diffuse += 1
+            if bounce >= ROULETTE_START_BOUNCE:
                 survive = wp.min(wp.max(throughput[0], wp.max(throughput[1], throughput[2])), 1.0)
                 if survive <= 0.0 or wp.randf(state) >= survive:
                     break
                 throughput = throughput / survive
-            o = offset_ray_origin(sp.position, sp.geometric_normal)
+            mis_t = 0.0
             lo = 0.0
             hi = RAY_T_MAX
-            bounce += 1
-        return radiance, state
+        return radiance, film_transparency, state
 
     def trace_paths(geo: SceneGeometry, sh: Shading, lights: Lights, cam: CameraParams,
                     filter_table: wp.array(dtype=float), width: int, height: int, pixel_start: int,
-                    sample_start: int, samples: int, max_bounces: int, seed: int,
-                    film: wp.array(dtype=wp.vec3)):
+                    sample_start: int, samples: int, path: PathSettings, seed: int,
+                    film: wp.array(dtype=wp.vec3), film_transparency: wp.array(dtype=float)):
         pixel = pixel_start + wp.tid()
         if pixel >= width * height:
             return
@@ -266,6 +490,7 @@ def make_path_trace_kernel(features: SceneFeatures):
         py = pixel // width  # row 0 is the bottom row, as in Blender's render buffers
         pixel_seed = hash_pixel(seed, pixel)
         total = wp.vec3(0.0)
+        transparency = float(0.0)
         stack = wp.zeros(shape=STACK_SIZE, dtype=int)  # the traversal's, set up once for all samples' rays
         for s in range(samples):
             state = wp.rand_init(pixel_seed, sample_start + s)
@@ -274,9 +499,12 @@ def make_path_trace_kernel(features: SceneFeatures):
             u = 2.0 * (float(px) + 0.5 + fx) / float(width) - 1.0
             v = 2.0 * (float(py) + 0.5 + fy) / float(height) - 1.0
             o, d, t0, t1 = camera_ray(cam, u, v)
-            radiance, state = path_radiance(geo, sh, lights, o, d, t0, t1, max_bounces, state, stack)
+            radiance, seen, state = path_radiance(geo, sh, lights, o, d, t0, t1, path, state, stack)
             total += radiance
+            transparency += seen
         film[pixel] = film[pixel] + total
+        if path.film_transparent != 0:
+            film_transparency[pixel] = film_transparency[pixel] + transparency
 
     return wp.kernel(trace_paths, module="unique", enable_backward=False)
 

@@ -19,7 +19,9 @@ import warp as wp
 
 from ..device import pick_device
 from ..integrator.lights import LightArrays, build_light_arrays
-from ..integrator.pathtracer import CameraParams, Lights, SceneFeatures, Shading, path_trace_kernel
+from ..integrator.energy_tables import energy_tables
+from ..integrator.materials import material_features, pack_closures
+from ..integrator.pathtracer import CameraParams, Lights, PathSettings, SceneFeatures, Shading, path_trace_kernel
 from ..integrator.sampling import blackman_harris_filter_table
 from ..scene import Camera, SceneArrays, screen_window
 from .film import Film
@@ -58,6 +60,7 @@ class Renderer:
         self.scene: SceneArrays | None = None
         self.film: Film | None = None
         self._lights: LightArrays | None = None
+        self._tables = None  # energy_tables.EnergyTables on this device, loaded with the first scene
         self._shading: Shading | None = None
         self._camera: CameraParams | None = None
         self._filter_table: wp.array | None = None
@@ -91,11 +94,15 @@ class Renderer:
         sh.triangle_material = self.pool.shading["triangle_material"]
         sh.mesh_normal_base = self.pool.shading["mesh_normal_base"]
         sh.corner_normals = self.pool.shading["corner_normals"]
-        sh.base_color = wp.array(np.array([m.base_color for m in scene.materials], np.float32), dtype=wp.vec3,
-                                 device=self.device)
-        sh.emission = wp.array(np.array([m.emission for m in scene.materials], np.float32), dtype=wp.vec3,
-                               device=self.device)
+        colors = lambda rows: wp.array(np.asarray(rows, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
+        sh.base_color = colors([diffuse_albedo(m) for m in scene.materials])
+        sh.emission = colors([m.total_emission for m in scene.materials])
+        sh.transparency = colors([m.transparency for m in scene.materials])
         sh.world_color = wp.vec3(*scene.world_color)
+        sh.closures = pack_closures(scene, self.device)
+        if self._tables is None:
+            self._tables = energy_tables(self.device)
+        sh.tables = self._tables
         return sh
 
     def set_camera(self, camera: Camera | None) -> None:
@@ -122,7 +129,17 @@ class Renderer:
 
     def features(self) -> SceneFeatures:
         has_lights, has_emitters = self._lights.feature_flags
-        return SceneFeatures(has_lights, has_emitters, any(m.corner_normals is not None for m in self.scene.meshes))
+        return SceneFeatures(has_lights, has_emitters, any(m.corner_normals is not None for m in self.scene.meshes),
+                             material_features(self.scene))
+
+    def _path_settings(self) -> PathSettings:
+        s = self.scene.settings
+        p = PathSettings()
+        p.max_bounces, p.diffuse_bounces, p.glossy_bounces = s.max_bounces, s.diffuse_bounces, s.glossy_bounces
+        p.transmission_bounces, p.transparent_bounces = s.transmission_bounces, s.transparent_bounces
+        p.clamp_direct, p.clamp_indirect = float(s.clamp_direct), float(s.clamp_indirect)
+        p.film_transparent = int(s.film_transparent)
+        return p
 
     # -- rendering -------------------------------------------------------------------------------
     def render(self, on_pass: Callable[[int], None] | None = None,
@@ -146,18 +163,23 @@ class Renderer:
         s = self.scene.settings
         pixel_count = s.width * s.height
         if self.pool.geometry is None:
-            # Nothing to intersect: every pixel sees the world.
-            self.film.sums.assign(np.tile(np.float32(self.scene.world_color) * (self.film.samples + samples),
-                                          (pixel_count, 1)))
+            # Nothing to intersect: every pixel sees the world (or, with a transparent film, nothing).
+            seen = self.film.samples + samples
+            if s.film_transparent:
+                self.film.transparency.fill_(float(seen))
+            else:
+                self.film.sums.assign(np.tile(np.float32(self.scene.world_color) * seen, (pixel_count, 1)))
             return False, 0
         kernel = path_trace_kernel(self.features())
         lights = self._light_struct()
-        backup = wp.clone(self.film.sums)
+        path = self._path_settings()
+        backup = (wp.clone(self.film.sums), wp.clone(self.film.transparency))
 
         def launch(start: int, count: int) -> None:
             wp.launch(kernel, dim=count, device=self.device,
                       inputs=[self.pool.geometry, self._shading, lights, self._camera, self._filter_table, s.width,
-                              s.height, start, self.film.samples, samples, s.max_bounces, s.seed, self.film.sums])
+                              s.height, start, self.film.samples, samples, path, s.seed, self.film.sums,
+                              self.film.transparency])
 
         first, launches = 0, 0
         while first < pixel_count:
@@ -174,7 +196,8 @@ class Renderer:
             first += count
             launches += 1
             if should_stop is not None and should_stop():
-                self.film.sums.assign(backup)
+                self.film.sums.assign(backup[0])
+                self.film.transparency.assign(backup[1])
                 return True, launches
         return False, launches
 
@@ -209,7 +232,7 @@ class Renderer:
 
     @property
     def device_bytes(self) -> int:
-        return self.pool.nbytes + (self.film.sums.capacity if self.film else 0)
+        return self.pool.nbytes + (self.film.nbytes if self.film else 0) + (self._tables.data.capacity if self._tables else 0)
 
     def release(self) -> None:
         """Free every device buffer; the renderer can be updated again afterwards."""
@@ -218,9 +241,19 @@ class Renderer:
             self.film.release()
         self.film = None
         self._lights = self._shading = self._camera = self._filter_table = None
+        self._tables = None
         self._filter_width = None
         self.scene = None
         self.last_stats = None
         if self._workers is not None:
             self._workers.shutdown()
             self._workers = None
+
+
+def diffuse_albedo(material) -> np.ndarray:
+    """The Lambertian albedo the diffuse-only kernel gives a material: its diffuse and Principled closures'
+    base colors by weight (only scenes whose materials have no other lobes take that kernel)."""
+    from ..scene import ClosureKind
+
+    return sum((c.weight * np.asarray(c.base_color, np.float64) for c in material.closure_list()
+                if c.kind in (ClosureKind.DIFFUSE, ClosureKind.PRINCIPLED)), np.zeros(3))

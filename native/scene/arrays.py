@@ -47,17 +47,83 @@ class MeshArrays:
         return int(self.triangles.shape[0])
 
 
+class ClosureKind(str, Enum):
+    """The shader nodes a material's closures come from (Cycles' closure types)."""
+
+    PRINCIPLED = "principled"
+    DIFFUSE = "diffuse"
+    GLOSSY = "glossy"  # GGX reflection, constant Fresnel: ``base_color`` is its color
+    GLASS = "glass"  # GGX reflection and refraction, dielectric Fresnel, ``base_color`` tints both
+    TRANSPARENT = "transparent"  # straight through, tinted by ``base_color``
+    EMISSION = "emission"  # ``emission`` only
+
+
+@dataclass
+class Closure:
+    """One closure of a material, with the Principled BSDF's parameters in Blender's ranges and meanings
+    (linear RGB colors; roughness as the UI's, squared into GGX widths by the kernel). Kinds other than
+    PRINCIPLED read the fields their node has: color = ``base_color``, plus ``roughness`` and ``ior``.
+    ``weight``: the mix weight Mix and Add Shader nodes give it. ``multiscatter``: energy-compensated GGX
+    (Blender's default Multiscatter GGX distribution); off for plain GGX."""
+
+    kind: ClosureKind = ClosureKind.PRINCIPLED
+    weight: float = 1.0
+    base_color: tuple[float, float, float] = (0.8, 0.8, 0.8)
+    metallic: float = 0.0
+    roughness: float = 0.5
+    ior: float = 1.5
+    specular_level: float = 0.5
+    specular_tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    transmission: float = 0.0
+    coat_weight: float = 0.0
+    coat_roughness: float = 0.03
+    coat_ior: float = 1.5
+    coat_tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    alpha: float = 1.0
+    emission: tuple[float, float, float] = (0.0, 0.0, 0.0)  # color times strength
+    multiscatter: bool = True
+
+    @property
+    def transparency(self) -> np.ndarray:
+        """What a shadow ray keeps passing through it (Cycles' transparent shadows)."""
+        if self.kind == ClosureKind.TRANSPARENT:
+            return self.weight * np.maximum(np.asarray(self.base_color, np.float64), 0.0)
+        if self.kind == ClosureKind.PRINCIPLED:
+            return np.full(3, self.weight * (1.0 - min(max(self.alpha, 0.0), 1.0)))
+        return np.zeros(3)
+
+
 @dataclass
 class Material:
-    """Diffuse base color (linear RGB) and emitted radiance (color times strength)."""
+    """A material's closures (``closures``); without any, a diffuse surface of ``base_color`` (linear RGB)
+    that emits ``emission`` (radiance: color times strength), which is what scripts and tests mostly need."""
 
     name: str
     base_color: tuple[float, float, float] = (0.8, 0.8, 0.8)
     emission: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    closures: list[Closure] = field(default_factory=list)
+
+    def closure_list(self) -> list[Closure]:
+        if self.closures:
+            return self.closures
+        listed = [Closure(ClosureKind.DIFFUSE, base_color=self.base_color)]
+        if max(self.emission) > 0.0:
+            listed.append(Closure(ClosureKind.EMISSION, base_color=(0.0, 0.0, 0.0), emission=self.emission))
+        return listed
+
+    @property
+    def total_emission(self) -> np.ndarray:
+        """Emitted radiance summed over the closures (their layers' attenuation left out): what next-event
+        estimation draws emissive triangles by."""
+        return sum((c.weight * np.asarray(c.emission, np.float64) for c in self.closure_list()), np.zeros(3))
 
     @property
     def is_emissive(self) -> bool:
-        return max(self.emission) > 0.0
+        return float(self.total_emission.max()) > 0.0
+
+    @property
+    def transparency(self) -> np.ndarray:
+        return np.clip(sum((c.transparency for c in self.closure_list()), np.zeros(3)), 0.0, 1.0)
 
 
 class LightType(str, Enum):
@@ -104,6 +170,10 @@ class Camera:
 
 @dataclass
 class RenderSettings:
+    """Resolution, samples and Cycles' light-path settings: bounce limits by kind (a path stops scattering
+    once any limit is reached, and still sees the emission it hits next), and clamps of a sample's direct
+    (first-vertex) and indirect contributions by their largest channel (0: off)."""
+
     width: int = 64
     height: int = 64
     samples: int = 16
@@ -111,6 +181,13 @@ class RenderSettings:
     seed: int = 0
     filter_width: float = 1.5  # Blackman-Harris width in pixels, as Cycles' default
     pixel_aspect: float = 1.0
+    diffuse_bounces: int = 1024
+    glossy_bounces: int = 1024
+    transmission_bounces: int = 1024
+    transparent_bounces: int = 8
+    clamp_direct: float = 0.0
+    clamp_indirect: float = 0.0
+    film_transparent: bool = False
 
 
 @dataclass
@@ -154,8 +231,17 @@ class SceneArrays:
             raise SceneError("render settings", f"resolution {s.width}x{s.height} must be at least 1x1")
         if s.samples < 1:
             raise SceneError("render settings", f"samples must be at least 1, got {s.samples}")
-        if s.max_bounces < 0:
-            raise SceneError("render settings", f"max_bounces must be at least 0, got {s.max_bounces}")
+        for name in ("max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces",
+                     "transparent_bounces"):
+            if getattr(s, name) < 0:
+                raise SceneError("render settings", f"{name} must be at least 0, got {getattr(s, name)}")
+        for material in self.materials:
+            for c in material.closure_list():
+                values = np.r_[c.base_color, c.specular_tint, c.coat_tint, c.emission, c.weight, c.metallic,
+                               c.roughness, c.ior, c.specular_level, c.transmission, c.coat_weight,
+                               c.coat_roughness, c.coat_ior, c.alpha]
+                if not np.isfinite(values).all():
+                    raise SceneError(f"material '{material.name}'", "a closure parameter is not finite")
         for light in self.lights:
             if not np.isfinite(np.r_[light.color, light.position, light.direction]).all():
                 raise SceneError(f"light '{light.name}'", "color, position or direction is not finite")

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .arrays import (Camera, CameraType, ChangeKind, Light, LightType, Material, MeshArrays, RenderSettings,
-                     SceneArrays, SensorFit)
+from .arrays import (Camera, CameraType, ChangeKind, Closure, ClosureKind, Light, LightType, Material, MeshArrays,
+                     RenderSettings, SceneArrays, SensorFit)
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: materials carry closures
 _OPTIONAL_MESH_ARRAYS = ("corner_normals", "corner_uvs")
 
 
@@ -64,6 +64,15 @@ def load_scene(path: str | Path) -> SceneArrays:
         camera = Camera(**c)
     lights = [Light(**{**l, "type": LightType(l["type"]), "color": tuple(l["color"]),
                        "position": tuple(l["position"]), "direction": tuple(l["direction"])}) for l in meta["lights"]]
-    materials = [Material(m["name"], tuple(m["base_color"]), tuple(m["emission"])) for m in meta["materials"]]
+    materials = [_material(m) for m in meta["materials"]]
     return SceneArrays(meshes, instance_mesh, instance_to_world, materials, lights, camera,
                        tuple(meta["world_color"]), RenderSettings(**meta["settings"]))
+
+
+def _material(m: dict) -> Material:
+    closures = []
+    for c in m.get("closures", []):
+        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in c.items()}
+        fields["kind"] = ClosureKind(fields["kind"])
+        closures.append(Closure(**fields))
+    return Material(m["name"], tuple(m["base_color"]), tuple(m["emission"]), closures)

@@ -10,7 +10,7 @@ import importlib
 import pytest
 import warp as wp
 
-KERNEL_MODULES = ["native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.grid_cells",
+KERNEL_MODULES = ["native.integrator.energy_tables", "native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.grid_cells",
                   "native.bvh.grid_levels", "native.bvh.grid_small_nodes", "native.bvh.grid_one_block",
                   "native.bvh.triangle_split", "native.bvh.refit", "native.bvh.wide", "native.bvh.wide_sah",
                   "native.bvh.climb", "native.bvh.level_loop", "native.render.geometry"]
@@ -35,10 +35,13 @@ def test_kernel_module_compiles_for_cuda(name, tmp_path):
 def test_generated_kernels_compile_for_cuda(tmp_path):
     """The per-scene path tracer (all features on) and the register-capped cast kernel live in modules of
     their own."""
+    from native.integrator.materials import MaterialFeatures
     from native.integrator.pathtracer import SceneFeatures, path_trace_kernel
     from native.trace.cast import cast_rays_kernel
 
-    for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel):
+    every_lobe = MaterialFeatures(glossy=True, transmission=True, transparency=True, mixed=True)
+    for kernel in (path_trace_kernel(SceneFeatures(True, True, True)), cast_rays_kernel,
+                   path_trace_kernel(SceneFeatures(True, True, True, every_lobe))):
         assert ".entry" in compile_for_cuda(kernel.module, tmp_path)
 
 
