@@ -64,4 +64,4 @@ def print_export(row: dict) -> None:
           f"{1e3 * row['mesh_unchanged_frame_s']:.0f} ms, moved vertices {1e3 * row['mesh_moved_frame_s']:.0f} ms "
           f"(positions through the position attribute {1e3 * row['position_attribute_foreach_get_s']:.1f} ms, "
           f"vertices.co {1e3 * row['vertices_co_foreach_get_s']:.1f} ms); {row['instances']:,} instances of "
-          f"{row['instanced_meshes']} mesh: {1e3 * row['instances_frame_s']:.0f} ms a frame")
+          f"{row['instanced_meshes']} meshes: {1e3 * row['instances_frame_s']:.0f} ms a frame")

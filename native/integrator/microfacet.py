@@ -61,8 +61,10 @@ def sample_vndf(wi: wp.vec3, alpha: float, u1: float, u2: float) -> wp.vec3:
 
 @wp.func
 def fresnel_dielectric(cos_i: float, eta: float):
-    """Unpolarised reflectance for relative IOR ``eta`` (inside over outside) and the refracted cosine
-    (1 and 0 under total internal reflection)."""
+    """Unpolarised reflectance for relative IOR ``eta`` (far side over near side) and the refracted cosine
+    (1 and 0 under total internal reflection); the sign of ``cos_i`` is ignored, as Cycles does (a refraction
+    half vector out of a denser medium points away from the incident side)."""
+    cos_i = wp.abs(cos_i)
     sin_t2 = (1.0 - cos_i * cos_i) / (eta * eta)
     if sin_t2 >= 1.0:
         return 1.0, 0.0

@@ -157,14 +157,14 @@ def power_heuristic(a: float, b: float) -> float:
 
 @wp.func
 def pick_closure(c: Closures, material: int, u: float):
-    """(closure index, weight scale): one of the material's closures drawn by mix weight, its weight scaled
-    by the inverse of its probability (-1 when the material has none)."""
+    """(closure index, weight scale): one of the material's closures drawn with probability weight / total,
+    so its weight over that probability, the total, scales it (-1 when the material has none)."""
     first = c.first[material]
     count = c.count[material]
     if count <= 0:
         return int(-1), 0.0
     if count == 1:
-        return first, 1.0
+        return first, c.weight[first]
     total = float(0.0)
     for i in range(count):
         total += c.weight[first + i]
@@ -175,7 +175,7 @@ def pick_closure(c: Closures, material: int, u: float):
         running += c.weight[first + i]
         if r < running and chosen == first + count - 1:
             chosen = first + i
-    return chosen, total / c.weight[chosen]
+    return chosen, total
 
 
 def make_path_trace_kernel(features: SceneFeatures):

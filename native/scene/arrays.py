@@ -127,17 +127,44 @@ class Material:
 
 
 class LightType(str, Enum):
-    POINT = "point"  # radius 0; power in W, emitted uniformly: intensity = power / (4 pi)
-    SUN = "sun"  # angle 0; irradiance in W/m^2 on a surface facing it
+    POINT = "point"  # power in W; radius 0: emitted uniformly, intensity = power / (4 pi)
+    SUN = "sun"  # irradiance in W/m^2 on a surface facing it; angle 0: a single direction
+    SPOT = "spot"  # a point light whose cone of ``spot_size`` fades over ``spot_blend`` of it
+    AREA = "area"  # power in W from one side of a square, rectangle, disk or ellipse
+
+
+class AreaShape(str, Enum):
+    SQUARE = "square"
+    RECTANGLE = "rectangle"
+    DISK = "disk"
+    ELLIPSE = "ellipse"
 
 
 @dataclass
 class Light:
+    """A Blender light in Cycles' conventions (``scene/light.cpp``). Point and spot lights of ``radius`` r > 0
+    are a disk of radius r that faces the point it lights (Blender's Soft Falloff, the default) or, without
+    ``soft_falloff``, a sphere; either way of radiance power / (4 pi^2 r^2). Area lights emit ``power / (pi A)``
+    from their front (towards ``direction``) over the shape spanned by ``axis_u`` x ``size_u`` and ``axis_v``
+    x ``size_v`` (ellipses inscribed), narrowed by ``spread`` (pi: none). Suns of ``angle`` > 0 are a disk of
+    that angular diameter in the sky."""
+
     name: str
     type: LightType
-    color: tuple[float, float, float]  # color times power (point) or strength (sun)
+    color: tuple[float, float, float]  # color times power (point, spot, area) or strength (sun)
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    direction: tuple[float, float, float] = (0.0, 0.0, -1.0)  # the way the sun's light travels
+    direction: tuple[float, float, float] = (0.0, 0.0, -1.0)  # where the light travels (sun, spot axis, area front)
+    radius: float = 0.0
+    soft_falloff: bool = True
+    spot_size: float = 0.7853981633974483  # the cone's full angle, radians
+    spot_blend: float = 0.15
+    angle: float = 0.0  # sun: angular diameter, radians
+    shape: AreaShape = AreaShape.SQUARE
+    size_u: float = 1.0
+    size_v: float = 1.0
+    axis_u: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    axis_v: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    spread: float = 3.141592653589793
 
 
 class CameraType(str, Enum):
@@ -243,10 +270,15 @@ class SceneArrays:
                 if not np.isfinite(values).all():
                     raise SceneError(f"material '{material.name}'", "a closure parameter is not finite")
         for light in self.lights:
-            if not np.isfinite(np.r_[light.color, light.position, light.direction]).all():
-                raise SceneError(f"light '{light.name}'", "color, position or direction is not finite")
-            if light.type == LightType.SUN and np.linalg.norm(light.direction) == 0.0:
-                raise SceneError(f"light '{light.name}'", "sun direction is zero")
+            values = np.r_[light.color, light.position, light.direction, light.radius, light.spot_size,
+                           light.spot_blend, light.angle, light.size_u, light.size_v, light.axis_u, light.axis_v,
+                           light.spread]
+            if not np.isfinite(values).all():
+                raise SceneError(f"light '{light.name}'", "a parameter (color, position, size...) is not finite")
+            if light.type != LightType.POINT and np.linalg.norm(light.direction) == 0.0:
+                raise SceneError(f"light '{light.name}'", "direction is zero")
+            if light.radius < 0 or light.angle < 0 or light.size_u < 0 or light.size_v < 0:
+                raise SceneError(f"light '{light.name}'", "radius, angle and sizes must not be negative")
 
 
 def mesh_problem(mesh: MeshArrays, material_count: int) -> str | None:

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .arrays import (Camera, CameraType, ChangeKind, Closure, ClosureKind, Light, LightType, Material, MeshArrays,
-                     RenderSettings, SceneArrays, SensorFit)
+from .arrays import (AreaShape, Camera, CameraType, ChangeKind, Closure, ClosureKind, Light, LightType, Material,
+                     MeshArrays, RenderSettings, SceneArrays, SensorFit)
 
 FORMAT_VERSION = 2  # 2: materials carry closures
 _OPTIONAL_MESH_ARRAYS = ("corner_normals", "corner_uvs")
@@ -62,8 +62,7 @@ def load_scene(path: str | Path) -> SceneArrays:
         c["to_world"] = np.array(c["to_world"], dtype=np.float64)
         c["type"], c["sensor_fit"] = CameraType(c["type"]), SensorFit(c["sensor_fit"])
         camera = Camera(**c)
-    lights = [Light(**{**l, "type": LightType(l["type"]), "color": tuple(l["color"]),
-                       "position": tuple(l["position"]), "direction": tuple(l["direction"])}) for l in meta["lights"]]
+    lights = [_light(l) for l in meta["lights"]]
     materials = [_material(m) for m in meta["materials"]]
     return SceneArrays(meshes, instance_mesh, instance_to_world, materials, lights, camera,
                        tuple(meta["world_color"]), RenderSettings(**meta["settings"]))
@@ -76,3 +75,11 @@ def _material(m: dict) -> Material:
         fields["kind"] = ClosureKind(fields["kind"])
         closures.append(Closure(**fields))
     return Material(m["name"], tuple(m["base_color"]), tuple(m["emission"]), closures)
+
+
+def _light(fields: dict) -> Light:
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+    fields["type"] = LightType(fields["type"])
+    if "shape" in fields:
+        fields["shape"] = AreaShape(fields["shape"])
+    return Light(**fields)
