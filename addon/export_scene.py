@@ -13,6 +13,7 @@ import numpy as np
 
 from .core import scene as core_scene
 from .export_instances import bulk_instances
+from .export_lights import convert_light
 from .export_materials import convert_material
 from .export_mesh import MeshRecord, export_mesh
 
@@ -67,22 +68,6 @@ class MaterialTable:
     def slots(self, obj) -> np.ndarray:
         slots = [self.index(slot.material) for slot in obj.material_slots]
         return np.array(slots or [0], np.int32)
-
-
-def convert_light(obj, matrix, messages: ExportMessages):
-    light = obj.data
-    color = np.asarray(light.color[:3], np.float64) * float(light.energy)
-    m = np.asarray(matrix, np.float64)
-    if light.type == "POINT":
-        if getattr(light, "shadow_soft_size", 0.0) > 0.0:
-            messages.infos.append(f"Light '{obj.name}': radius {light.shadow_soft_size:g} is rendered as 0 "
-                                  "(soft point lights come later)")
-        return S.Light(obj.name, S.LightType.POINT, tuple(color), position=tuple(m[:3, 3]))
-    if light.type == "SUN":
-        direction = -m[:3, 2] / np.linalg.norm(m[:3, 2])
-        return S.Light(obj.name, S.LightType.SUN, tuple(color), direction=tuple(direction))
-    messages.warnings.append(f"Light '{obj.name}': {light.type.lower()} lights are not supported yet; left out")
-    return None
 
 
 def convert_camera(cam_obj, matrix) -> "S.Camera":

@@ -1,7 +1,7 @@
 """Small .blend scenes that each isolate one shading feature, for Lantern-against-Cycles tests and benchmarks
 (run inside Blender or headless bpy). Every scene is the same stage: a smooth sphere holding the feature on a
 grey diffuse floor with a grey back wall, a point light, a constant grey world, a 128x128 camera; a scene may
-change the stage's lights. ``SCENES`` maps each name to its builder; ``build(name)`` makes one in an empty
+change the stage's lights (the light scenes replace its point light). ``SCENES`` maps each name to its builder; ``build(name)`` makes one in an empty
 file and returns the Blender scene. ``render_references.py`` renders converged Cycles images of them.
 """
 
@@ -163,9 +163,74 @@ def emissive_mesh():
     return scene
 
 
+def _light(scene, name: str, kind: str, location, target=(0.0, 0.0, 0.8), **settings):
+    """A light of ``kind`` at ``location`` aimed (its -Z) at ``target``, with data ``settings``."""
+    data = bpy.data.lights.new(name, kind)
+    for key, value in settings.items():
+        setattr(data, key, value)
+    obj = bpy.data.objects.new(name, data)
+    obj.location = location
+    obj.rotation_euler = (Vector(target) - Vector(location)).to_track_quat("-Z", "Y").to_euler()
+    scene.collection.objects.link(obj)
+    return obj
+
+
+def _lit_by(make_material, *lights):
+    """The stage with its point light replaced by ``lights`` (``_light`` argument tuples)."""
+    scene = _stage(make_material)
+    bpy.data.objects.remove(bpy.data.objects["point"])
+    for name, kind, location, settings in lights:
+        _light(scene, name, kind, location, **settings)
+    return scene
+
+
+def _matte():
+    return _diffuse("matte", (0.8, 0.8, 0.8))
+
+
+def area_square():
+    return _lit_by(_matte, ("square", "AREA", (1.8, -1.6, 2.6), dict(shape="SQUARE", size=1.0, energy=250.0)))
+
+
+def area_rectangle():
+    """A rectangle seen by the camera, narrowed by spread, over a glossy plastic: MIS between the two."""
+    return _lit_by(lambda: _principled_material("plastic", **{"Base Color": (0.6, 0.2, 0.1), "Roughness": 0.25}),
+                   ("rectangle", "AREA", (1.6, 0.6, 2.4), dict(shape="RECTANGLE", size=1.6, size_y=0.5,
+                                                               energy=300.0, spread=math.radians(70.0))))
+
+
+def area_disk():
+    return _lit_by(_matte, ("disk", "AREA", (-1.8, -1.2, 2.4), dict(shape="DISK", size=1.2, energy=250.0,
+                                                                     color=(1.0, 0.8, 0.6))))
+
+
+def area_ellipse():
+    """An ellipse on a non-uniformly scaled object: the scale stretches it, as in Cycles."""
+    scene = _lit_by(_matte, ("ellipse", "AREA", (0.5, -2.0, 3.0), dict(shape="ELLIPSE", size=1.0, size_y=0.4,
+                                                                        energy=250.0, color=(0.6, 0.8, 1.0))))
+    bpy.data.objects["ellipse"].scale = (1.5, 0.8, 1.0)
+    return scene
+
+
+def sun_and_spot():
+    return _lit_by(_matte, ("sun", "SUN", (-3.0, -1.0, 4.0), dict(angle=math.radians(12.0), energy=2.0)),
+                   ("spot", "SPOT", (2.2, -1.0, 3.2), dict(spot_size=math.radians(40.0), spot_blend=0.35,
+                                                            shadow_soft_size=0.15, energy=600.0,
+                                                            color=(1.0, 0.7, 0.4))))
+
+
+def point_radius():
+    """Two point lights of radius: one with Soft Falloff (Blender's default), one a hard-edged sphere."""
+    return _lit_by(_matte, ("soft", "POINT", (2.0, -2.0, 3.0), dict(shadow_soft_size=0.5, energy=250.0)),
+                   ("sphere", "POINT", (-1.6, -0.8, 1.6), dict(shadow_soft_size=0.3, energy=60.0,
+                                                                use_soft_falloff=False, color=(0.5, 0.7, 1.0))))
+
+
 SCENES = {"rough_metal": rough_metal, "smooth_glass": smooth_glass, "rough_glass": rough_glass, "coat": coat,
           "plastic": plastic, "glossy": glossy, "mix_shader": mix_shader, "alpha": alpha,
-          "emissive_mesh": emissive_mesh}
+          "emissive_mesh": emissive_mesh, "area_square": area_square, "area_rectangle": area_rectangle,
+          "area_disk": area_disk, "area_ellipse": area_ellipse, "sun_and_spot": sun_and_spot,
+          "point_radius": point_radius}
 
 
 def build(name: str):

@@ -36,23 +36,25 @@ wp.set_module_options({"enable_backward": False})
 TABLE_FILE = Path(__file__).with_name("energy_tables.npz")
 # name: (x, y, z sizes, samples per cell); the layout is [z][y][x]
 TABLES = {
-    "ggx_E": (32, 32, 1, 1 << 20),
-    "ggx_Eavg": (32, 1, 1, 1 << 22),
-    "ggx_glass_E": (16, 16, 16, 1 << 18),
-    "ggx_glass_Eavg": (16, 1, 16, 1 << 20),
-    "ggx_glass_inv_E": (16, 16, 16, 1 << 18),
-    "ggx_glass_inv_Eavg": (16, 1, 16, 1 << 20),
-    "ggx_schlick_ior_s": (16, 16, 16, 1 << 18),
-    "ggx_schlick5_s": (16, 16, 1, 1 << 19),
+    "ggx_E": (32, 32, 1, 1 << 16),
+    "ggx_Eavg": (32, 1, 1, 1 << 18),
+    "ggx_glass_E": (16, 16, 16, 1 << 16),
+    "ggx_glass_Eavg": (16, 1, 16, 1 << 18),
+    "ggx_glass_inv_E": (16, 16, 16, 1 << 16),
+    "ggx_glass_inv_Eavg": (16, 1, 16, 1 << 18),
+    "ggx_schlick_ior_s": (16, 16, 16, 1 << 16),
+    "ggx_schlick5_s": (16, 16, 1, 1 << 17),
 }
 KIND_REFLECT, KIND_GLASS, KIND_GLASS_INV, KIND_SCHLICK_IOR, KIND_SCHLICK5 = range(5)
 KINDS = {"ggx_E": KIND_REFLECT, "ggx_Eavg": KIND_REFLECT, "ggx_glass_E": KIND_GLASS, "ggx_glass_Eavg": KIND_GLASS,
          "ggx_glass_inv_E": KIND_GLASS_INV, "ggx_glass_inv_Eavg": KIND_GLASS_INV,
          "ggx_schlick_ior_s": KIND_SCHLICK_IOR, "ggx_schlick5_s": KIND_SCHLICK5}
-# R_4 low-discrepancy sequence (Roberts 2018): fractional multiples of 1/phi_4^k
+# R_4 low-discrepancy sequence (Roberts 2018): fractional multiples of 1/phi_4^k, in 32-bit fixed point so
+# that the k-th point is exact for any k (k * alpha in float32 has no fractional bits left past k ~ 2^23).
 _PHI4 = 1.1673039782614187
 R4 = tuple(1.0 / _PHI4 ** k % 1.0 for k in range(1, 5))
-R4_1, R4_2, R4_3, R4_4 = (wp.constant(v) for v in R4)
+R4_1, R4_2, R4_3, R4_4 = (wp.constant(wp.uint32(int(v * 2.0 ** 32) & 0xFFFFFFFF)) for v in R4)
+INV_2_32 = wp.constant(1.0 / 2.0 ** 32)
 
 
 @wp.struct
@@ -152,14 +154,17 @@ def integrate_cells(kind: int, nx: int, ny: int, nz: int, samples: int, out: wp.
     mu_fixed = wp.clamp(float(y) / float(wp.max(ny - 1, 1)), 1.0e-4, 1.0)
     zf = wp.clamp(float(z) / float(wp.max(nz - 1, 1)), 1.0e-4, 0.99)
     state = wp.rand_init(7919, cell)
-    shift = wp.vec4(wp.randf(state), wp.randf(state), wp.randf(state), wp.randf(state))
+    shift = wp.vec4ui(wp.uint32(wp.randi(state)), wp.uint32(wp.randi(state)), wp.uint32(wp.randi(state)),
+                      wp.uint32(wp.randi(state)))  # a Cranley-Patterson rotation per cell
     lobe = cell_lobe(kind, rough, zf)
     n = wp.vec3(0.0, 0.0, 1.0)
     total = float(0.0)
     for k in range(samples):
-        fk = float(k)
-        u = wp.vec4(fk * R4_1 + shift[0], fk * R4_2 + shift[1], fk * R4_3 + shift[2], fk * R4_4 + shift[3])
-        u = wp.vec4(u[0] - wp.floor(u[0]), u[1] - wp.floor(u[1]), u[2] - wp.floor(u[2]), u[3] - wp.floor(u[3]))
+        uk = wp.uint32(k)
+        u = wp.vec4(float(uk * R4_1 + shift[0]) * INV_2_32, float(uk * R4_2 + shift[1]) * INV_2_32,
+                    float(uk * R4_3 + shift[2]) * INV_2_32, float(uk * R4_4 + shift[3]) * INV_2_32)
+        u = wp.vec4(wp.min(u[0], 0.99999994), wp.min(u[1], 0.99999994), wp.min(u[2], 0.99999994),
+                    wp.min(u[3], 0.99999994))
         mu = wp.where(ny == 1, wp.max(u[3], 1.0e-4), mu_fixed)
         weight = wp.where(ny == 1, 2.0 * mu, 1.0)  # an average over mu: 2 mu E(mu)
         value_k = float(0.0)

@@ -34,6 +34,9 @@ class LightShapes:
     direction: wp.array(dtype=wp.vec3)  # unit: where light travels (sun), the spot's axis, the area light's front
     radius: wp.array(dtype=float)
     is_sphere: wp.array(dtype=int)
+    hittable: wp.array(dtype=int)  # a ray can find it (it has a size): its emission is then weighted by MIS
+    cast_shadow: wp.array(dtype=int)  # 0: its shadow rays are not traced (Blender's Cast Shadow off)
+    camera_visible: wp.array(dtype=int)  # 0: camera rays pass it unseen
     eval_fac: wp.array(dtype=float)  # strength to radiance (or intensity, or irradiance)
     spot_cos_half: wp.array(dtype=float)
     spot_smooth: wp.array(dtype=float)

@@ -88,7 +88,8 @@ def microfacet_eval(lobe: Microfacet, n: wp.vec3, wi: wp.vec3, wo: wp.vec3):
     r, t, cos_t = lobe_fresnel(lobe, cos_hi)
     if average(r + t) <= 0.0:
         return wp.vec3(0.0), 0.0
-    d = ggx_D(alpha2, wp.dot(n, h))
+    nxh = wp.cross(n, h)
+    d = ggx_D(alpha2, wp.dot(n, h), wp.dot(nxh, nxh))
     lambda_i = ggx_lambda(alpha2, cos_ni)
     lambda_o = ggx_lambda(alpha2, cos_no)
     common = d / cos_ni * 0.25
@@ -121,11 +122,13 @@ def microfacet_sample(lobe: Microfacet, n: wp.vec3, ng: wp.vec3, wi: wp.vec3, u1
     singular = alpha2 <= SPECULAR_ALPHA2
     h = n
     cos_nh = float(1.0)
+    sin2_nh = float(0.0)
     if not singular:
         tx, ty = tangent_frame(n)
         local_h = sample_vndf(wp.vec3(wp.dot(tx, wi), wp.dot(ty, wi), cos_ni), lobe.alpha, u1, u2)
         h = local_h[0] * tx + local_h[1] * ty + local_h[2] * n
         cos_nh = local_h[2]
+        sin2_nh = local_h[0] * local_h[0] + local_h[1] * local_h[1]
     cos_hi = wp.dot(h, wi)
     r, t, cos_t = lobe_fresnel(lobe, cos_hi)
     total = average(r + t)
@@ -147,7 +150,7 @@ def microfacet_sample(lobe: Microfacet, n: wp.vec3, ng: wp.vec3, wi: wp.vec3, u1
         singular = singular or wp.abs(lobe.eta - 1.0) < 1.0e-4
     if singular:
         return wo, value * SINGULAR_PDF, pdf * SINGULAR_PDF, transmit, True
-    d = ggx_D(alpha2, cos_nh)
+    d = ggx_D(alpha2, cos_nh, sin2_nh)
     lambda_o = ggx_lambda(alpha2, cos_no)
     lambda_i = ggx_lambda(alpha2, cos_ni)
     common = d / cos_ni * 0.25

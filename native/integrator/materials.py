@@ -52,12 +52,13 @@ def material_features(scene: SceneArrays) -> MaterialFeatures:
 def pack_closures(scene: SceneArrays, device) -> Closures:
     """Every material's closures, concatenated; a material's list is its closures of weight above Cycles'
     cutoff (a material without any renders black, as in Cycles)."""
-    rows, first, count = [], [], []
+    rows, first, count, correction = [], [], [], []
     for material in scene.materials:
         kept = [c for c in material.closure_list() if c.weight > WEIGHT_CUTOFF]
         first.append(len(rows))
         count.append(len(kept))
         rows.extend(kept)
+        correction += [int(material.bump_map_correction)] * len(kept)
     out = Closures()
     ints = lambda values: wp.array(np.asarray(values or [0], np.int32), dtype=int, device=device)
     floats = lambda values: wp.array(np.asarray(values or [0.0], np.float32), dtype=float, device=device)
@@ -80,4 +81,5 @@ def pack_closures(scene: SceneArrays, device) -> Closures:
     out.coat_tint = colors([c.coat_tint for c in rows])
     out.alpha = floats([c.alpha for c in rows])
     out.emission = colors([c.emission for c in rows])
+    out.bump_correction = ints(correction)
     return out

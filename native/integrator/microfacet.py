@@ -27,9 +27,12 @@ FRESNEL_SCHLICK_IOR = 3
 
 
 @wp.func
-def ggx_D(alpha2: float, cos_nh: float) -> float:
+def ggx_D(alpha2: float, cos_nh: float, sin2_nh: float) -> float:
+    """GGX's normal distribution from cos and sin^2 of the half vector's angle: sin^2 passed separately
+    (from the sampled local half vector, or a cross product) keeps narrow lobes accurate where 1 - cos^2
+    cancels in float32 (at alpha 0.006 it changed D by 1%, and sampled and evaluated pdfs disagreed)."""
     c2 = wp.min(cos_nh * cos_nh, 1.0)
-    d = (1.0 - c2) + alpha2 * c2
+    d = wp.max(sin2_nh, 0.0) + alpha2 * c2
     return alpha2 / (wp.pi * d * d)
 
 

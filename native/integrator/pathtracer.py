@@ -1,19 +1,21 @@
 """Unidirectional path tracing with next-event estimation, one pixel per thread, in Cycles' conventions.
 
-Per path vertex: the emission found by the scattered ray (weighted by MIS, power heuristic, against emitter
-sampling), next-event estimation to every point and sun light and to one emissive triangle drawn by power,
-then one scattered direction sampled from the material's BSDF (``surface``: Cycles' closures and lobes), and
-Russian roulette after ``ROULETTE_START_BOUNCE``. Bounce limits follow Cycles (``path_state.h``, with its
+Per path vertex: the emission found by the scattered ray (emissive surfaces, and Blender's sized lights it
+passes: lights are transparent, as in Cycles), weighted by MIS (power heuristic) against light sampling;
+next-event estimation to every analytic light (``lights``: one drawn by power when there are many) and to
+one emissive triangle drawn by power; then one scattered direction sampled from the material's BSDF
+(``surface``: Cycles' closures and lobes), and Russian roulette after ``ROULETTE_START_BOUNCE``. Bounce limits follow Cycles (``path_state.h``, with its
 internal +1): a path scatters at most ``max_bounces`` times, and at most as many times of each kind
 (diffuse, glossy, transmission) as that kind allows; the surface it reaches after its last scatter still
 adds its emission. Transparent surfaces pass the ray on without counting a bounce, up to
 ``transparent_bounces``, and shadow rays through them are tinted by their transparency. Contributions are
 clamped by their largest channel (direct: first vertex; indirect: the rest) where the scene sets a clamp.
 
-Light units follow Cycles: a point light of power P (W) has intensity P/(4*pi) W/sr; a sun of strength S
-gives irradiance S (W/m^2) on a surface facing it; emission and world colors are radiance.
+Light units follow Cycles (``light_shapes``): a point light of power P (W) and radius 0 has intensity
+P/(4*pi) W/sr; a sun of strength S gives irradiance S (W/m^2) on a surface facing it; emission and world
+colors are radiance.
 
-The kernel is specialised by ``SceneFeatures`` (Cycles' kernel features): code for delta lights, emitters,
+The kernel is specialised by ``SceneFeatures`` (Cycles' kernel features): code for analytic lights (and for hitting them), emitters,
 smooth normals, GGX lobes, refraction, transparency or several closures is compiled only into kernels for
 scenes that have them; a scene of diffuse surfaces gets the diffuse-only kernel it always had.
 """
@@ -28,24 +30,25 @@ import warp as wp
 from ..trace import NO_HIT, SceneGeometry, offset_ray_origin
 from ..trace.traverse import STACK_SIZE, trace_function
 from .energy_tables import EnergyTables
-from .lights import LIGHT_POINT
+from .light_shapes import FAR as LIGHT_FAR, LIGHT_SUN, intersect_light, light_pdf, sample_light
+from .lights import Lights
 from .materials import MaterialFeatures
 from .sampling import hash_pixel, luminance, sample_cosine_hemisphere, sample_filter
 from .surface import LABEL_DIFFUSE, LABEL_REFLECT, LABEL_SINGULAR, LABEL_TRANSPARENT, Bsdf, Closures, bsdf_eval, \
-    bsdf_sample, closure_bsdf
+    bsdf_sample, closure_bsdf, constant_inputs
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 ROULETTE_START_BOUNCE = 3
 SHADOW_RAY_SHORTEN = 1.0 - 1.0e-4  # shadow rays to emitters stop short of the emitter itself
 RAY_T_MAX = 1.0e30
-INV_FOUR_PI = 0.25 / 3.141592653589793
 DIFFUSE_ONLY = MaterialFeatures(False, False, False, False)
 
 
 @dataclass(frozen=True)
 class SceneFeatures:
-    delta_lights: bool
+    lights: bool  # analytic lights to sample
+    light_hits: bool  # analytic lights a ray can hit
     emitters: bool
     smooth_normals: bool
     materials: MaterialFeatures = DIFFUSE_ONLY
@@ -89,20 +92,6 @@ class PathSettings:
     clamp_direct: float
     clamp_indirect: float
     film_transparent: int
-
-
-@wp.struct
-class Lights:
-    light_type: wp.array(dtype=int)
-    color: wp.array(dtype=wp.vec3)
-    position: wp.array(dtype=wp.vec3)
-    direction: wp.array(dtype=wp.vec3)
-    count: int
-    emitter_instance: wp.array(dtype=int)
-    emitter_triangle: wp.array(dtype=int)
-    emitter_cdf: wp.array(dtype=float)
-    emitter_count: int
-    emitter_total_power: float
 
 
 @wp.struct
@@ -180,7 +169,8 @@ def pick_closure(c: Closures, material: int, u: float):
 
 def make_path_trace_kernel(features: SceneFeatures):
     """The path-tracing kernel for scenes with ``features``; each combination compiles once."""
-    HAS_DELTA_LIGHTS = features.delta_lights
+    HAS_LIGHTS = features.lights
+    HAS_LIGHT_HITS = features.light_hits
     HAS_EMITTERS = features.emitters
     HAS_NORMALS = features.smooth_normals
     HAS_BSDF = not features.materials.diffuse_only
@@ -264,58 +254,17 @@ def make_path_trace_kernel(features: SceneFeatures):
         return to_light, distance, emission, pdf_light, state
 
     @wp.func
-    def direct_light_diffuse(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, albedo: wp.vec3,
-                             state: wp.uint32, stack: wp.array(dtype=int)):
-        """NEE for the diffuse-only kernel: every delta light, plus one emitter sample weighted by MIS
-        against the Lambertian BSDF. Returns (radiance, advanced random state)."""
+    def direct_light(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, b: Bsdf, albedo: wp.vec3,
+                     wi: wp.vec3, path: PathSettings, state: wp.uint32, stack: wp.array(dtype=int)):
+        """Next-event estimation: a shadow ray to every analytic light (or to one drawn by power, when there
+        are many) and to one emissive triangle; sized lights and emitters weighted by MIS against the BSDF's
+        pdf. The BSDF is ``b`` (``albedo``'s Lambertian in the diffuse-only kernel); lights below the surface
+        reach it through refraction lobes only. Returns (radiance, advanced random state)."""
         out = wp.vec3(0.0)
-        origin = offset_ray_origin(sp.position, sp.geometric_normal)
-        f = albedo / wp.pi
-        delta_count = int(0)
-        if wp.static(HAS_DELTA_LIGHTS):
-            delta_count = lights.count
-        shadow_rays = delta_count
-        if wp.static(HAS_EMITTERS):
-            shadow_rays += 1
-        for k in range(shadow_rays):
-            to_light = wp.vec3(0.0, 0.0, 1.0)
-            distance = float(RAY_T_MAX)
-            unshadowed = wp.vec3(0.0)
-            if k < delta_count:
-                if lights.light_type[k] == LIGHT_POINT:
-                    to_light = lights.position[k] - origin
-                    distance = wp.length(to_light)
-                    to_light = to_light / distance
-                    falloff = INV_FOUR_PI / (distance * distance)
-                else:
-                    to_light = -lights.direction[k]
-                    falloff = 1.0
-                cos_s = wp.dot(sp.shading_normal, to_light)
-                if cos_s > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
-                    unshadowed = wp.cw_mul(f, lights.color[k]) * (cos_s * falloff)
-            else:
-                to_light, distance, emission, pdf_light, state = sample_emitter(geo, sh, lights, origin, state)
-                cos_s = wp.dot(sp.shading_normal, to_light)
-                if cos_s > 0.0 and pdf_light > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
-                    weight = power_heuristic(pdf_light, cos_s / wp.pi)
-                    unshadowed = wp.cw_mul(f, emission) * (cos_s * weight / pdf_light)
-                distance = distance * SHADOW_RAY_SHORTEN
-            if unshadowed[0] > 0.0 or unshadowed[1] > 0.0 or unshadowed[2] > 0.0:
-                blocked = trace_ray(geo, origin, to_light, 0.0, distance, True, stack)
-                if blocked.instance == NO_HIT:
-                    out += unshadowed
-        return out, state
-
-    @wp.func
-    def direct_light_bsdf(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, b: Bsdf, wi: wp.vec3,
-                          path: PathSettings, state: wp.uint32, stack: wp.array(dtype=int)):
-        """NEE through the BSDF: every delta light, plus one emitter sample weighted by MIS against the
-        BSDF's pdf; lights below the surface reach it through refraction lobes only (the BSDF says)."""
-        out = wp.vec3(0.0)
-        delta_count = int(0)
-        if wp.static(HAS_DELTA_LIGHTS):
-            delta_count = lights.count
-        shadow_rays = delta_count
+        analytic = int(0)
+        if wp.static(HAS_LIGHTS):
+            analytic = wp.where(lights.shapes.sample_all != 0, lights.shapes.count, 1)
+        shadow_rays = analytic
         if wp.static(HAS_EMITTERS):
             shadow_rays += 1
         above = offset_ray_origin(sp.position, sp.geometric_normal)
@@ -323,34 +272,77 @@ def make_path_trace_kernel(features: SceneFeatures):
         for k in range(shadow_rays):
             to_light = wp.vec3(0.0, 0.0, 1.0)
             distance = float(RAY_T_MAX)
-            radiance = wp.vec3(0.0)
-            pdf_light = float(0.0)
-            origin = above
-            if k < delta_count:
-                if lights.light_type[k] == LIGHT_POINT:
-                    to_light = lights.position[k] - sp.position
-                    distance = wp.length(to_light)
-                    to_light = to_light / distance
-                    radiance = lights.color[k] * (INV_FOUR_PI / (distance * distance))
-                else:
-                    to_light = -lights.direction[k]
-                    radiance = lights.color[k]
+            radiance = wp.vec3(0.0)  # arriving radiance over the sample's pdf
+            pdf_light = float(0.0)  # solid-angle pdf for MIS; 0: a delta light (or one no ray can hit)
+            shadowed = True
+            if k < analytic:
+                light = k
+                pmf = float(1.0)
+                if lights.shapes.sample_all == 0:
+                    light = wp.min(wp.lower_bound(lights.shapes.select_cdf, 0, lights.shapes.count,
+                                                  wp.randf(state)), lights.shapes.count - 1)
+                    pmf = lights.shapes.select_pmf[light]
+                u1 = wp.randf(state)
+                u2 = wp.randf(state)
+                d, t, value, pdf, delta = sample_light(lights.shapes, light, sp.position, u1, u2)
+                if pdf > 0.0 and pmf > 0.0:
+                    to_light = d
+                    distance = wp.where(t < RAY_T_MAX, t * SHADOW_RAY_SHORTEN, RAY_T_MAX)
+                    radiance = value / pmf
+                    shadowed = lights.shapes.cast_shadow[light] != 0
+                    if not delta and lights.shapes.hittable[light] != 0:
+                        pdf_light = pdf * pmf
             else:
                 to_light, distance, emission, pdf_light, state = sample_emitter(geo, sh, lights, sp.position, state)
                 if pdf_light > 0.0:
                     radiance = emission / pdf_light
                 distance = distance * SHADOW_RAY_SHORTEN
             if radiance[0] > 0.0 or radiance[1] > 0.0 or radiance[2] > 0.0:
-                f, pdf_bsdf = bsdf_eval(b, wi, to_light)
-                if pdf_light > 0.0:  # an emitter: MIS against the BSDF's sampling of it
+                f = wp.vec3(0.0)
+                pdf_bsdf = float(0.0)
+                origin = above
+                if wp.static(HAS_BSDF):
+                    f, pdf_bsdf = bsdf_eval(b, wi, to_light)
+                    if wp.dot(sp.geometric_normal, to_light) < 0.0:
+                        origin = below
+                else:
+                    cos_s = wp.dot(sp.shading_normal, to_light)
+                    if cos_s > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
+                        f = albedo * (cos_s / wp.pi)
+                        pdf_bsdf = cos_s / wp.pi
+                if pdf_light > 0.0:
                     f = f * power_heuristic(pdf_light, pdf_bsdf)
                 unshadowed = wp.cw_mul(f, radiance)
                 if unshadowed[0] > 0.0 or unshadowed[1] > 0.0 or unshadowed[2] > 0.0:
-                    if wp.dot(sp.geometric_normal, to_light) < 0.0:
-                        origin = below
-                    out += wp.cw_mul(unshadowed, shadow_transmittance(geo, sh, origin, to_light, distance,
-                                                                      path.transparent_bounces, stack))
+                    if shadowed:
+                        unshadowed = wp.cw_mul(unshadowed, shadow_transmittance(geo, sh, origin, to_light, distance,
+                                                                                path.transparent_bounces, stack))
+                    out += unshadowed
         return out, state
+
+    @wp.func
+    def lights_along(lights: Lights, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float, escaped: bool,
+                     camera_ray: bool, mis_origin: wp.vec3, mis_skip: bool, pdf_bsdf: float):
+        """(radiance, count) of the sized lights a ray segment passes through before ``t_max`` (suns: when it
+        escapes), each weighted by MIS against sampling it from the last scattering point unless that scatter
+        was singular; camera rays (until the first scatter) skip lights hidden from the camera. Lights are
+        transparent, as in Cycles: the path goes on through them."""
+        total = wp.vec3(0.0)
+        count = int(0)
+        for k in range(lights.shapes.count):
+            seen = lights.shapes.camera_visible[k] != 0 or not camera_ray
+            sun = lights.shapes.light_type[k] == LIGHT_SUN
+            if seen and lights.shapes.hittable[k] != 0 and (escaped or not sun):
+                hit, t, value = intersect_light(lights.shapes, k, o, d, wp.where(sun, LIGHT_FAR, t_max))
+                if hit and t > t_min:
+                    weight = float(1.0)
+                    if not mis_skip:
+                        dist = wp.where(sun, LIGHT_FAR, wp.length(o + t * d - mis_origin))
+                        pdf = lights.shapes.select_pmf[k] * light_pdf(lights.shapes, k, mis_origin, d, dist)
+                        weight = power_heuristic(pdf_bsdf, pdf)
+                    total += value * weight
+                    count += 1
+        return total, count
 
     @wp.func
     def emitter_mis_weight(lights: Lights, emission: wp.vec3, geometric_normal: wp.vec3, d: wp.vec3, t: float,
@@ -381,9 +373,20 @@ def make_path_trace_kernel(features: SceneFeatures):
         d = direction
         lo = t_min
         hi = t_max
+        mis_origin = origin  # the last scattering point: where light sampling would have started
         while True:
             hit = trace_ray(geo, o, d, lo, hi, False, stack)
-            if hit.instance == NO_HIT:
+            escaped = hit.instance == NO_HIT
+            if wp.static(HAS_LIGHT_HITS):
+                found, lights_hit = lights_along(lights, o, d, lo, wp.where(escaped, hi, hit.t), escaped,
+                                                 background_visible, mis_origin, mis_skip, pdf_bsdf)
+                if lights_hit > 0:
+                    radiance += clamp_contribution(wp.cw_mul(throughput, found), bounce, path)
+                    if not escaped:  # each light passed counts as a transparent bounce, as in Cycles
+                        transparent += lights_hit
+                        if transparent >= path.transparent_bounces:
+                            break
+            if escaped:
                 if background_visible and path.film_transparent != 0:
                     film_transparency = (throughput[0] + throughput[1] + throughput[2]) / 3.0
                 else:
@@ -399,8 +402,8 @@ def make_path_trace_kernel(features: SceneFeatures):
                 k, scale = pick_closure(sh.closures, sp.material, wp.randf(state))
                 if k < 0:
                     break  # a material without closures: black, as in Cycles
-                b = closure_bsdf(sh.closures, k, sh.tables, sp.shading_normal, sp.geometric_normal, wi,
-                                 sp.backfacing != 0, scale)
+                b = closure_bsdf(sh.closures, k, constant_inputs(sh.closures, k), sh.tables, sp.shading_normal,
+                                 sp.shading_normal, sp.geometric_normal, wi, sp.backfacing != 0, scale)
                 emission = b.emission
             else:
                 albedo = sh.base_color[sp.material]
@@ -423,7 +426,7 @@ def make_path_trace_kernel(features: SceneFeatures):
                     b.glass_s = 0.0
                     b.coat_s = 0.0
                 else:
-                    direct, state = direct_light_bsdf(geo, sh, lights, sp, b, wi, path, state, stack)
+                    direct, state = direct_light(geo, sh, lights, sp, b, albedo, wi, path, state, stack)
                     radiance += clamp_contribution(wp.cw_mul(throughput, direct), bounce, path)
                 wo, value, pdf, label = bsdf_sample(b, wi, wp.randf(state), wp.randf(state), wp.randf(state))
                 if pdf <= 0.0:
@@ -452,18 +455,20 @@ def make_path_trace_kernel(features: SceneFeatures):
                     o = offset_ray_origin(sp.position, -sp.geometric_normal)
                 terminate_after = terminate_after or bounce > path.max_bounces
                 mis_skip = (label & LABEL_SINGULAR) != 0
+                mis_origin = sp.position
                 pdf_bsdf = pdf
                 d = wo
             else:
                 if bounce > path.max_bounces or diffuse > path.diffuse_bounces:
                     break
-                direct, state = direct_light_diffuse(geo, sh, lights, sp, albedo, state, stack)
+                direct, state = direct_light(geo, sh, lights, sp, b, albedo, wi, path, state, stack)
                 radiance += clamp_contribution(wp.cw_mul(throughput, direct), bounce, path)
                 d = sample_cosine_hemisphere(sp.shading_normal, wp.randf(state), wp.randf(state))
                 if wp.dot(d, sp.geometric_normal) <= 0.0:
                     break
                 background_visible = False
                 mis_skip = False
+                mis_origin = sp.position
                 pdf_bsdf = wp.max(wp.dot(d, sp.shading_normal), 0.0) / wp.pi
                 throughput = wp.cw_mul(throughput, albedo)
                 o = offset_ray_origin(sp.position, sp.geometric_normal)

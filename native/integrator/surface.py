@@ -20,7 +20,7 @@ import warp as wp
 from .energy_tables import EnergyTables, ior_axis, read_1d, read_2d, read_3d
 from .lobes import Microfacet, average, diffuse_eval, diffuse_sample, microfacet_eval, microfacet_sample
 from .microfacet import (FRESNEL_DIELECTRIC, FRESNEL_F82, FRESNEL_NONE, FRESNEL_SCHLICK_IOR, f0_from_ior,
-                         f82_tint_b, fresnel_dielectric_fss, fresnel_f82_fss, ior_from_f0)
+                         f82_tint_b, fresnel_dielectric_fss, fresnel_f82_fss, ggx_lambda, ior_from_f0)
 
 wp.set_module_options({"enable_backward": False})
 
@@ -72,14 +72,43 @@ class Closures:
     coat_tint: wp.array(dtype=wp.vec3)
     alpha: wp.array(dtype=float)
     emission: wp.array(dtype=wp.vec3)
+    bump_correction: wp.array(dtype=int)  # the material's Bump Map Correction (Cycles' default: on)
+
+
+@wp.struct
+class VaryingInputs:
+    """The closure inputs that textures can vary from one shading point to the next (``texturing``); the
+    closure's constants where they are not textured."""
+
+    base_color: wp.vec3
+    roughness: float
+    metallic: float
+    alpha: float
+    emission: wp.vec3
+
+
+@wp.func
+def constant_inputs(c: Closures, k: int) -> VaryingInputs:
+    v = VaryingInputs()
+    v.base_color = c.base_color[k]
+    v.roughness = c.roughness[k]
+    v.metallic = c.metallic[k]
+    v.alpha = c.alpha[k]
+    v.emission = c.emission[k]
+    return v
 
 
 @wp.struct
 class Bsdf:
     """The lobes of one closure at one shading point, for one view direction: weights (color, energy
-    compensation included), sample weights and the lobes' parameters. Normals face the view."""
+    compensation included), sample weights and the lobes' parameters. Normals face the view: ``n`` the
+    closure's (normal-mapped), ``n_glossy`` the microfacet lobes' (``n`` bent so that its mirror reflection
+    stays above the surface, Cycles' bump map correction), ``n_smooth`` the interpolated one."""
 
     n: wp.vec3
+    n_glossy: wp.vec3
+    n_smooth: wp.vec3
+    bump_correction: int
     ng: wp.vec3
     diffuse_w: wp.vec3
     diffuse_s: float
@@ -187,6 +216,9 @@ def energy_compensation(t: EnergyTables, lobe: Microfacet, cos_ni: float, fss: w
 def empty_bsdf(n: wp.vec3, ng: wp.vec3) -> Bsdf:
     b = Bsdf()
     b.n = n
+    b.n_glossy = n
+    b.n_smooth = n
+    b.bump_correction = 0
     b.ng = ng
     b.diffuse_w = wp.vec3(0.0)
     b.specular_w = wp.vec3(0.0)
@@ -235,22 +267,22 @@ def set_glass(b: Bsdf, t: EnergyTables, lobe: Microfacet, weight: wp.vec3, cos_n
 
 
 @wp.func
-def principled_bsdf(c: Closures, k: int, t: EnergyTables, n: wp.vec3, ng: wp.vec3, wi: wp.vec3, backfacing: bool,
-                    scale: float) -> Bsdf:
-    """The Principled BSDF's lobes (closure k of kind CLOSURE_PRINCIPLED) with its weight times ``scale``."""
-    b = empty_bsdf(n, ng)
-    cos_ni = wp.clamp(wp.dot(n, wi), 0.0, 1.0)
+def principled_bsdf(c: Closures, k: int, v: VaryingInputs, t: EnergyTables, b: Bsdf, wi: wp.vec3,
+                    backfacing: bool, scale: float) -> Bsdf:
+    """The Principled BSDF's lobes (closure k of kind CLOSURE_PRINCIPLED, inputs ``v``) with its weight
+    times ``scale``, into ``b`` (normals set)."""
+    cos_ni = wp.clamp(wp.dot(b.n_glossy, wi), 0.0, 1.0)
     weight = wp.vec3(scale)
     multiscatter = c.multiscatter[k]
-    base = wp.vec3(wp.max(c.base_color[k][0], 0.0), wp.max(c.base_color[k][1], 0.0), wp.max(c.base_color[k][2], 0.0))
+    base = wp.vec3(wp.max(v.base_color[0], 0.0), wp.max(v.base_color[1], 0.0), wp.max(v.base_color[2], 0.0))
     clamped_base = clamp_color(base)
-    roughness = wp.clamp(c.roughness[k], 0.0, 1.0)
+    roughness = wp.clamp(v.roughness, 0.0, 1.0)
     alpha = roughness * roughness
     ior = wp.max(c.ior[k], 1.0e-5)
-    metallic = wp.clamp(c.metallic[k], 0.0, 1.0)
+    metallic = wp.clamp(v.metallic, 0.0, 1.0)
     transmission = wp.clamp(c.transmission[k], 0.0, 1.0)
     spec_tint = c.specular_tint[k]
-    opacity = wp.clamp(c.alpha[k], 0.0, 1.0)
+    opacity = wp.clamp(v.alpha, 0.0, 1.0)
     if opacity < 1.0:
         b.transparent_w = weight * (1.0 - opacity)
         b.transparent_s = average(b.transparent_w)
@@ -277,7 +309,7 @@ def principled_bsdf(c: Closures, k: int, t: EnergyTables, n: wp.vec3, ng: wp.vec
             absorbed = wp.vec3(wp.pow(wp.max(tint[0], 0.0), depth), wp.pow(wp.max(tint[1], 0.0), depth),
                                wp.pow(wp.max(tint[2], 0.0), depth))
             weight = wp.cw_mul(weight, wp.vec3(1.0) * (1.0 - coat_weight) + absorbed * coat_weight)
-    b.emission = wp.cw_mul(c.emission[k], weight)
+    b.emission = wp.cw_mul(v.emission, weight)
     if metallic > WEIGHT_CUTOFF:
         f82 = wp.vec3(wp.min(spec_tint[0], 1.0), wp.min(spec_tint[1], 1.0), wp.min(spec_tint[2], 1.0))
         bterm = wp.vec3(0.0)
@@ -331,18 +363,47 @@ def principled_bsdf(c: Closures, k: int, t: EnergyTables, n: wp.vec3, ng: wp.vec
 
 
 @wp.func
-def closure_bsdf(c: Closures, k: int, t: EnergyTables, n: wp.vec3, ng: wp.vec3, wi: wp.vec3, backfacing: bool,
-                 scale: float) -> Bsdf:
-    """Closure k's lobes, its weight scaled by ``scale`` (the closure-choice probability's inverse)."""
+def valid_specular_normal(ng: wp.vec3, wi: wp.vec3, n: wp.vec3) -> wp.vec3:
+    """``n`` turned towards ``ng`` just enough that the mirror reflection of ``wi`` about it rises at least
+    min(0.9 cos, 0.01) above the surface (Cycles' ``ensure_valid_specular_reflection``): solving
+    dot(2 dot(n', wi) n' - wi, ng) = t for n' in the plane of ``ng`` and ``n``, a quadratic in n'.z^2."""
+    reflected = 2.0 * wp.dot(n, wi) * n - wi
+    iz = wp.dot(wi, ng)
+    threshold = wp.min(0.9 * iz, 0.01)
+    if wp.dot(ng, reflected) >= threshold:
+        return n
+    x = n - wp.dot(n, ng) * ng
+    len_x = wp.length(x)
+    if len_x <= 0.0:
+        return n
+    x = x / len_x
+    ix = wp.dot(wi, x)
+    a = ix * ix + iz * iz
+    b = 2.0 * (a + iz * threshold)
+    c = (threshold + iz) * (threshold + iz)
+    root = wp.sqrt(wp.max(b * b - 4.0 * a * c, 0.0))
+    nz2 = wp.where(ix < 0.0, 0.25 * (b + root) / a, 0.25 * (b - root) / a)
+    return wp.sqrt(wp.max(1.0 - nz2, 0.0)) * x + wp.sqrt(wp.max(nz2, 0.0)) * ng
+
+
+@wp.func
+def closure_bsdf(c: Closures, k: int, v: VaryingInputs, t: EnergyTables, n: wp.vec3, n_smooth: wp.vec3,
+                 ng: wp.vec3, wi: wp.vec3, backfacing: bool, scale: float) -> Bsdf:
+    """Closure k's lobes for inputs ``v`` at a point of closure normal ``n`` (``n_smooth`` before normal
+    mapping), its weight scaled by ``scale`` (the closure-choice probability's inverse)."""
+    b = empty_bsdf(n, ng)
+    b.n_smooth = n_smooth
+    b.bump_correction = c.bump_correction[k]
+    if b.bump_correction != 0 and wp.dot(n, ng) < 1.0 - 1.0e-7:
+        b.n_glossy = valid_specular_normal(ng, wi, n)
     kind = c.kind[k]
     if kind == CLOSURE_PRINCIPLED:
-        return principled_bsdf(c, k, t, n, ng, wi, backfacing, scale)
-    b = empty_bsdf(n, ng)
-    tint = c.base_color[k]
+        return principled_bsdf(c, k, v, t, b, wi, backfacing, scale)
+    tint = v.base_color
     tint = wp.vec3(wp.max(tint[0], 0.0), wp.max(tint[1], 0.0), wp.max(tint[2], 0.0))
     color = tint * scale
-    cos_ni = wp.clamp(wp.dot(n, wi), 0.0, 1.0)
-    roughness = wp.clamp(c.roughness[k], 0.0, 1.0)
+    cos_ni = wp.clamp(wp.dot(b.n_glossy, wi), 0.0, 1.0)
+    roughness = wp.clamp(v.roughness, 0.0, 1.0)
     if kind == CLOSURE_DIFFUSE:
         b.diffuse_w = color
         b.diffuse_s = average(color)
@@ -365,8 +426,32 @@ def closure_bsdf(c: Closures, k: int, t: EnergyTables, n: wp.vec3, ng: wp.vec3, 
         b.transparent_w = color
         b.transparent_s = average(color)
     elif kind == CLOSURE_EMISSION:
-        b.emission = c.emission[k] * scale
+        b.emission = v.emission * scale
     return b
+
+
+@wp.func
+def bump_shadowing(b: Bsdf, n: wp.vec3, wo: wp.vec3, diffuse: bool, is_eval: bool) -> float:
+    """Cycles' ``bump_shadowing_term`` for a lobe of normal ``n`` that differs from the smooth normal: no light
+    through the back of the smooth surface (both normals and ``wo`` must agree on a side; evaluations and
+    diffuse lobes), and for diffuse lobes with bump map correction a GGX shadowing of roughness growing with
+    the normals' deviation, which hides the terminator a normal map draws."""
+    if wp.dot(n, b.n_smooth) >= 1.0 - 1.0e-7:
+        return 1.0
+    cos_si = wp.dot(b.n_smooth, wo)
+    cos_sn = wp.dot(b.n_smooth, n)
+    if cos_si * cos_sn * wp.dot(n, wo) < 0.0 and (is_eval or diffuse):
+        return 0.0
+    if not diffuse or b.bump_correction == 0:
+        return 1.0
+    cos_i = wp.abs(cos_si)
+    cos_d = wp.abs(cos_sn)
+    if cos_d >= 1.0 or cos_i >= 1.0:
+        return 1.0
+    if cos_i < 1.0e-6:
+        return 0.0
+    bump_alpha2 = wp.clamp(0.125 * (1.0 / (cos_d * cos_d) - 1.0), 0.0, 1.0)
+    return 1.0 / (1.0 + ggx_lambda(bump_alpha2, cos_i))
 
 
 @wp.func
@@ -377,23 +462,24 @@ def bsdf_eval(b: Bsdf, wi: wp.vec3, wo: wp.vec3):
     s_sum = b.diffuse_s + b.specular_s + b.metal_s + b.glass_s + b.coat_s + b.transparent_s
     if b.diffuse_s > 0.0:
         vd, pd = diffuse_eval(b.n, wo)
-        total += b.diffuse_w * vd
+        total += b.diffuse_w * (vd * bump_shadowing(b, b.n, wo, True, True))
         pdf_sum += pd * b.diffuse_s
+    glossy = bump_shadowing(b, b.n_glossy, wo, False, True)
     if b.specular_s > 0.0:
-        v, p = microfacet_eval(b.specular, b.n, wi, wo)
-        total += wp.cw_mul(b.specular_w, v) * b.energy_specular
+        v, p = microfacet_eval(b.specular, b.n_glossy, wi, wo)
+        total += wp.cw_mul(b.specular_w, v) * (b.energy_specular * glossy)
         pdf_sum += p * b.specular_s
     if b.metal_s > 0.0:
-        v, p = microfacet_eval(b.metal, b.n, wi, wo)
-        total += wp.cw_mul(b.metal_w, v) * b.energy_metal
+        v, p = microfacet_eval(b.metal, b.n_glossy, wi, wo)
+        total += wp.cw_mul(b.metal_w, v) * (b.energy_metal * glossy)
         pdf_sum += p * b.metal_s
     if b.glass_s > 0.0:
-        v, p = microfacet_eval(b.glass, b.n, wi, wo)
-        total += wp.cw_mul(b.glass_w, v) * b.energy_glass
+        v, p = microfacet_eval(b.glass, b.n_glossy, wi, wo)
+        total += wp.cw_mul(b.glass_w, v) * (b.energy_glass * glossy)
         pdf_sum += p * b.glass_s
     if b.coat_s > 0.0:
-        v, p = microfacet_eval(b.coat, b.n, wi, wo)
-        total += wp.cw_mul(b.coat_w, v) * b.energy_coat
+        v, p = microfacet_eval(b.coat, b.n_glossy, wi, wo)
+        total += wp.cw_mul(b.coat_w, v) * (b.energy_coat * glossy)
         pdf_sum += p * b.coat_s
     if s_sum <= 0.0:
         return wp.vec3(0.0), 0.0
@@ -431,7 +517,7 @@ def bsdf_sample(b: Bsdf, wi: wp.vec3, u1: float, u2: float, u3: float):
     singular = bool(False)
     if lobe == LOBE_DIFFUSE:
         wo, vd, pdf = diffuse_sample(b.n, b.ng, u1, u2)
-        value = b.diffuse_w * vd
+        value = b.diffuse_w * (vd * bump_shadowing(b, b.n, wo, True, False))
         label = LABEL_REFLECT | LABEL_DIFFUSE
     elif lobe == LOBE_TRANSPARENT:
         wo = -wi
@@ -451,31 +537,32 @@ def bsdf_sample(b: Bsdf, wi: wp.vec3, u1: float, u2: float, u3: float):
         elif lobe == LOBE_COAT:
             m = b.coat
             w = b.coat_w * b.energy_coat
-        wo, v, pdf, transmit, singular = microfacet_sample(m, b.n, b.ng, wi, u1, u2, u3)
+        wo, v, pdf, transmit, singular = microfacet_sample(m, b.n_glossy, b.ng, wi, u1, u2, u3)
         value = wp.cw_mul(w, v)
         label = wp.where(transmit, LABEL_TRANSMIT, LABEL_REFLECT) | wp.where(singular, LABEL_SINGULAR, LABEL_GLOSSY)
     if pdf <= 0.0:
         return nothing, nothing, 0.0, 0
     # the other lobes' values and pdfs at wo (Cycles' _surface_shader_bsdf_eval_mis skips the sampled one)
     pdf_sum = pdf * chosen_s
+    glossy = bump_shadowing(b, b.n_glossy, wo, False, True)
     if lobe != LOBE_DIFFUSE and b.diffuse_s > 0.0:
         vd, pd = diffuse_eval(b.n, wo)
-        value += b.diffuse_w * vd
+        value += b.diffuse_w * (vd * bump_shadowing(b, b.n, wo, True, True))
         pdf_sum += pd * b.diffuse_s
     if lobe != LOBE_SPECULAR and b.specular_s > 0.0:
-        v, p = microfacet_eval(b.specular, b.n, wi, wo)
-        value += wp.cw_mul(b.specular_w, v) * b.energy_specular
+        v, p = microfacet_eval(b.specular, b.n_glossy, wi, wo)
+        value += wp.cw_mul(b.specular_w, v) * (b.energy_specular * glossy)
         pdf_sum += p * b.specular_s
     if lobe != LOBE_METAL and b.metal_s > 0.0:
-        v, p = microfacet_eval(b.metal, b.n, wi, wo)
-        value += wp.cw_mul(b.metal_w, v) * b.energy_metal
+        v, p = microfacet_eval(b.metal, b.n_glossy, wi, wo)
+        value += wp.cw_mul(b.metal_w, v) * (b.energy_metal * glossy)
         pdf_sum += p * b.metal_s
     if lobe != LOBE_GLASS and b.glass_s > 0.0:
-        v, p = microfacet_eval(b.glass, b.n, wi, wo)
-        value += wp.cw_mul(b.glass_w, v) * b.energy_glass
+        v, p = microfacet_eval(b.glass, b.n_glossy, wi, wo)
+        value += wp.cw_mul(b.glass_w, v) * (b.energy_glass * glossy)
         pdf_sum += p * b.glass_s
     if lobe != LOBE_COAT and b.coat_s > 0.0:
-        v, p = microfacet_eval(b.coat, b.n, wi, wo)
-        value += wp.cw_mul(b.coat_w, v) * b.energy_coat
+        v, p = microfacet_eval(b.coat, b.n_glossy, wi, wo)
+        value += wp.cw_mul(b.coat_w, v) * (b.energy_coat * glossy)
         pdf_sum += p * b.coat_s
     return wo, value, pdf_sum / s_sum, label

@@ -37,6 +37,8 @@ from ..trace.traverse import STACK_SIZE
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 REBUILD_SAH_GROWTH = 1.5
+# Optional per-corner mesh attributes the shading kernels read: (MeshArrays field, device type, floats each).
+CORNER_ATTRIBUTES = (("corner_normals", wp.vec3, 3), ("corner_uvs", wp.vec2, 2), ("corner_tangents", wp.vec4, 4))
 # A mesh whose refits keep degrading rebuilds with the same counts every few frames: from its second such
 # rebuild on, the build is one captured graph replayed (``bvh/captured.py``) instead of a dozen launches and
 # allocations issued from Python. H100, session 8: dragon lbvh 1.09 -> 0.38 ms, hlbvh2 3.99 -> 2.29; grid12m
@@ -122,7 +124,7 @@ class GeometryPool:
         self._instance_key: tuple | None = None  # (packed mesh order, instance meshes, transforms) of the top level
         self._instance_boxes: tuple | None = None  # instance world boxes (lo, hi) the top level is built over
         self._triangle_first: dict[str, int] = {}  # mesh key -> its first triangle in the shading arrays
-        self._normal_first: dict[str, int] = {}  # mesh key -> its first triangle in corner_normals
+        self._corner_first: dict[str, dict[str, int]] = {}  # attribute -> mesh key -> its first triangle
 
     # -- per mesh --------------------------------------------------------------------------------
     def _build_slot(self, mesh: MeshArrays) -> MeshSlot:
@@ -306,51 +308,57 @@ class GeometryPool:
         }
 
     def _update_shading(self, scene: SceneArrays, repacked: bool) -> None:
-        """Per-triangle material ids and (where a mesh has them) corner normals, concatenated like triangles.
-        All of it again only when the layout changed (a repack, a mesh gaining or losing its normals);
-        otherwise each changed mesh's own ranges, and only where its arrays differ from what was uploaded:
-        a deforming mesh's positions change every frame and its materials almost never (on the H100 the
-        whole re-upload was 1.87 of a 6.6 ms refit frame of the dragon, session 8)."""
+        """Per-triangle material ids and (where a mesh has them) corner normals, UVs and tangents, concatenated
+        like triangles. All of it again only when the layout changed (a repack, a mesh gaining or losing an
+        attribute); otherwise each changed mesh's own ranges, and only where its arrays differ from what was
+        uploaded: a deforming mesh's positions change every frame and its materials almost never (on the H100
+        the whole re-upload was 1.87 of a 6.6 ms refit frame of the dragon, session 8)."""
         meshes = {m.key: m for m in scene.meshes}
         ordered = [meshes[k] for k in self.order]
         changed = [m for m in ordered if m.change != ChangeKind.UNCHANGED]
         if not repacked and self.shading and not changed:
             return
-        if repacked or not self.shading or any((m.corner_normals is None) != (self._uploaded[m.key][1] is None)
-                                               for m in changed):
+        if repacked or not self.shading or any(
+                (getattr(m, name) is None) != (self._uploaded[m.key][name] is None)
+                for m in changed for name, _, _ in CORNER_ATTRIBUTES):
             self._upload_all_shading(ordered)
             return
         for m in changed:
-            materials, normals = self._uploaded[m.key]
-            if not np.array_equal(m.material_indices, materials):
+            uploaded = self._uploaded[m.key]
+            if not np.array_equal(m.material_indices, uploaded["material_indices"]):
                 first = self._triangle_first[m.key]
                 self.shading["triangle_material"][first:first + m.triangle_count].assign(
                     m.material_indices.astype(np.int32))
-            if m.corner_normals is not None and not np.array_equal(m.corner_normals, normals):
-                first = 3 * self._normal_first[m.key]
-                self.shading["corner_normals"][first:first + 3 * m.triangle_count].assign(
-                    m.corner_normals.reshape(-1, 3).astype(np.float32))
+            for name, _, width in CORNER_ATTRIBUTES:
+                values = getattr(m, name)
+                if values is not None and not np.array_equal(values, uploaded[name]):
+                    first = 3 * self._corner_first[name][m.key]
+                    self.shading[name][first:first + 3 * m.triangle_count].assign(
+                        values.reshape(-1, width).astype(np.float32))
             self._uploaded[m.key] = _shading_copy(m)
 
     def _upload_all_shading(self, ordered: list[MeshArrays]) -> None:
         material = np.concatenate([m.material_indices for m in ordered]).astype(np.int32)
-        normal_base = np.full(len(ordered), -1, np.int32)
-        normal_parts, cursor, triangles = [], 0, 0
-        self._triangle_first, self._normal_first = {}, {}
-        for i, m in enumerate(ordered):
+        self._triangle_first = {}
+        triangles = 0
+        for m in ordered:
             self._triangle_first[m.key] = triangles
             triangles += m.triangle_count
-            if m.corner_normals is not None:
-                normal_base[i] = cursor
-                self._normal_first[m.key] = cursor
-                normal_parts.append(m.corner_normals.reshape(-1, 3).astype(np.float32))
-                cursor += m.triangle_count
-        normals = np.concatenate(normal_parts) if normal_parts else np.zeros((3, 3), np.float32)
-        self.shading = {
-            "triangle_material": wp.array(material, dtype=int, device=self.device),
-            "mesh_normal_base": wp.array(normal_base, dtype=int, device=self.device),
-            "corner_normals": wp.array(normals, dtype=wp.vec3, device=self.device),
-        }
+        self.shading = {"triangle_material": wp.array(material, dtype=int, device=self.device)}
+        self._corner_first = {}
+        for name, dtype, width in CORNER_ATTRIBUTES:
+            base = np.full(len(ordered), -1, np.int32)
+            parts, cursor, firsts = [], 0, {}
+            for i, m in enumerate(ordered):
+                values = getattr(m, name)
+                if values is not None:
+                    base[i] = firsts[m.key] = cursor
+                    parts.append(values.reshape(-1, width).astype(np.float32))
+                    cursor += m.triangle_count
+            data = np.concatenate(parts) if parts else np.zeros((3, width), np.float32)
+            self.shading[name] = wp.array(data, dtype=dtype, device=self.device)
+            self.shading[name + "_base"] = wp.array(base, dtype=int, device=self.device)
+            self._corner_first[name] = firsts
         self._uploaded = {m.key: _shading_copy(m) for m in ordered}
 
     def _update_instances(self, scene: SceneArrays, repacked: bool) -> None:
@@ -469,11 +477,13 @@ def _gather_leaf_vertices(slot: MeshSlot) -> None:
               inputs=[slot.bvh.prim_order, slot.triangles, slot.positions, slot.leaf_vertices])
 
 
-def _shading_copy(mesh: MeshArrays) -> tuple:
+def _shading_copy(mesh: MeshArrays) -> dict:
     """What a mesh's shading ranges hold once uploaded, copied: a caller may change its arrays in place
     and mark the mesh changed, which a kept reference would not see."""
-    normals = None if mesh.corner_normals is None else np.array(mesh.corner_normals, copy=True)
-    return np.array(mesh.material_indices, copy=True), normals
+    copy = {name: None if getattr(mesh, name) is None else np.array(getattr(mesh, name), copy=True)
+            for name, _, _ in CORNER_ATTRIBUTES}
+    copy["material_indices"] = np.array(mesh.material_indices, copy=True)
+    return copy
 
 
 def _affine_inverse(m: np.ndarray) -> np.ndarray:

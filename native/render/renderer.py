@@ -18,10 +18,10 @@ import numpy as np
 import warp as wp
 
 from ..device import pick_device
-from ..integrator.lights import LightArrays, build_light_arrays
+from ..integrator.lights import LightFeatures, Lights, build_lights
 from ..integrator.energy_tables import energy_tables
 from ..integrator.materials import material_features, pack_closures
-from ..integrator.pathtracer import CameraParams, Lights, PathSettings, SceneFeatures, Shading, path_trace_kernel
+from ..integrator.pathtracer import CameraParams, PathSettings, SceneFeatures, Shading, path_trace_kernel
 from ..integrator.sampling import blackman_harris_filter_table
 from ..scene import Camera, SceneArrays, screen_window
 from .film import Film
@@ -59,7 +59,8 @@ class Renderer:
         self.pool = GeometryPool(self.device, builder)
         self.scene: SceneArrays | None = None
         self.film: Film | None = None
-        self._lights: LightArrays | None = None
+        self._lights: Lights | None = None
+        self._light_features: LightFeatures | None = None
         self._tables = None  # energy_tables.EnergyTables on this device, loaded with the first scene
         self._shading: Shading | None = None
         self._camera: CameraParams | None = None
@@ -82,7 +83,7 @@ class Renderer:
                 self.release()  # half-updated geometry must not be rendered; the next update starts clean
                 raise
             self.scene = scene
-            self._lights = build_light_arrays(scene, self.device)
+            self._lights, self._light_features = build_lights(scene, self.device)
             self._shading = self._make_shading(scene) if self.pool.geometry is not None else None
             self.set_camera(scene.camera)
         self.last_stats = stats
@@ -92,7 +93,7 @@ class Renderer:
         sh = Shading()
         sh.instance_to_world = self.pool.instance_to_world
         sh.triangle_material = self.pool.shading["triangle_material"]
-        sh.mesh_normal_base = self.pool.shading["mesh_normal_base"]
+        sh.mesh_normal_base = self.pool.shading["corner_normals_base"]
         sh.corner_normals = self.pool.shading["corner_normals"]
         colors = lambda rows: wp.array(np.asarray(rows, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
         sh.base_color = colors([diffuse_albedo(m) for m in scene.materials])
@@ -128,9 +129,9 @@ class Renderer:
             self._filter_width = s.filter_width
 
     def features(self) -> SceneFeatures:
-        has_lights, has_emitters = self._lights.feature_flags
-        return SceneFeatures(has_lights, has_emitters, any(m.corner_normals is not None for m in self.scene.meshes),
-                             material_features(self.scene))
+        f = self._light_features
+        smooth = any(m.corner_normals is not None for m in self.scene.meshes)
+        return SceneFeatures(f.lights, f.light_hits, f.emitters, smooth, material_features(self.scene))
 
     def _path_settings(self) -> PathSettings:
         s = self.scene.settings
@@ -171,7 +172,7 @@ class Renderer:
                 self.film.sums.assign(np.tile(np.float32(self.scene.world_color) * seen, (pixel_count, 1)))
             return False, 0
         kernel = path_trace_kernel(self.features())
-        lights = self._light_struct()
+        lights = self._lights
         path = self._path_settings()
         backup = (wp.clone(self.film.sums), wp.clone(self.film.transparency))
 
@@ -216,16 +217,6 @@ class Renderer:
         target = int(rate * LAUNCH_TARGET_SECONDS / max(samples, 1))
         self._pixels_per_launch = int(np.clip(target, 64, 1 << 24))
 
-    def _light_struct(self) -> Lights:
-        la = self._lights
-        lights = Lights()
-        lights.light_type, lights.color = la.light_type, la.light_color
-        lights.position, lights.direction, lights.count = la.light_position, la.light_direction, la.light_count
-        lights.emitter_instance, lights.emitter_triangle = la.emitter_instance, la.emitter_triangle
-        lights.emitter_cdf, lights.emitter_count = la.emitter_cdf, la.emitter_count
-        lights.emitter_total_power = max(la.emitter_total_power, 1e-30)
-        return lights
-
     def image(self) -> np.ndarray:
         """Mean radiance so far, float32 RGBA [H, W, 4], row 0 at the bottom."""
         return self.film.pixels()
@@ -240,7 +231,7 @@ class Renderer:
         if self.film is not None:
             self.film.release()
         self.film = None
-        self._lights = self._shading = self._camera = self._filter_table = None
+        self._lights = self._light_features = self._shading = self._camera = self._filter_table = None
         self._tables = None
         self._filter_width = None
         self.scene = None

@@ -31,7 +31,8 @@ class MeshArrays:
     """One mesh in object space. ``key`` is stable across frames and shared by all its instances.
 
     positions float32 [V,3]; triangles uint32 [T,3] (vertex indices); material_indices int32 [T]
-    (into ``SceneArrays.materials``); optional corner normals float32 [T,3,3] and UVs float32 [T,3,2].
+    (into ``SceneArrays.materials``); optional corner normals float32 [T,3,3], UVs float32 [T,3,2] and
+    tangents float32 [T,3,4] (MikkTSpace tangent and bitangent sign, for normal maps).
     """
 
     key: str
@@ -40,6 +41,7 @@ class MeshArrays:
     material_indices: np.ndarray
     corner_normals: np.ndarray | None = None
     corner_uvs: np.ndarray | None = None
+    corner_tangents: np.ndarray | None = None
     change: ChangeKind = ChangeKind.ADDED
 
     @property
@@ -56,6 +58,45 @@ class ClosureKind(str, Enum):
     GLASS = "glass"  # GGX reflection and refraction, dielectric Fresnel, ``base_color`` tints both
     TRANSPARENT = "transparent"  # straight through, tinted by ``base_color``
     EMISSION = "emission"  # ``emission`` only
+
+
+@dataclass
+class Texture:
+    """An image that materials or the world read: a file (``path``; packed images are written out by the
+    add-on) or ``pixels`` (float32 [H, W, C], rows bottom-up as Blender holds them), in Blender's color space
+    and alpha mode, looked up with Blender's interpolation and extension (lower-case names)."""
+
+    name: str
+    path: str | None = None
+    pixels: np.ndarray | None = None
+    colorspace: str = "sRGB"
+    alpha_mode: str = "straight"  # straight, premul, channel_packed, none
+    interpolation: str = "linear"  # linear, closest, cubic (rendered linear), smart (linear)
+    extension: str = "repeat"  # repeat, extend, clip, mirror
+
+
+@dataclass
+class TextureInput:
+    """A closure input read from a texture through the mesh's UVs: ``scale`` x the texture's ``channel``
+    ("rgb", "r", "g", "b" or "a"; a single channel fills all three). For "normal", the texture is a
+    tangent-space normal map and ``scale[0]`` its strength."""
+
+    texture: int  # into SceneArrays.textures
+    channel: str = "rgb"
+    scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+
+TEXTURABLE_INPUTS = ("base_color", "roughness", "metallic", "alpha", "emission", "normal")
+
+
+@dataclass
+class WorldMap:
+    """An equirectangular environment (Environment Texture node): radiance = ``strength`` x the texture in
+    direction ``to_map`` @ d (the Mapping node's rotation; world directions to map directions)."""
+
+    texture: int
+    strength: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    to_map: np.ndarray = field(default_factory=lambda: np.eye(3))
 
 
 @dataclass
@@ -82,6 +123,7 @@ class Closure:
     alpha: float = 1.0
     emission: tuple[float, float, float] = (0.0, 0.0, 0.0)  # color times strength
     multiscatter: bool = True
+    textures: dict[str, TextureInput] = field(default_factory=dict)  # TEXTURABLE_INPUTS read from textures
 
     @property
     def transparency(self) -> np.ndarray:
@@ -102,6 +144,7 @@ class Material:
     base_color: tuple[float, float, float] = (0.8, 0.8, 0.8)
     emission: tuple[float, float, float] = (0.0, 0.0, 0.0)
     closures: list[Closure] = field(default_factory=list)
+    bump_map_correction: bool = True  # Cycles' material setting: glossy normals bent to reflect above the surface
 
     def closure_list(self) -> list[Closure]:
         if self.closures:
@@ -165,6 +208,9 @@ class Light:
     axis_u: tuple[float, float, float] = (1.0, 0.0, 0.0)
     axis_v: tuple[float, float, float] = (0.0, 1.0, 0.0)
     spread: float = 3.141592653589793
+    normalize: bool = True  # power spread over the light's size (Blender's Normalize); off: strength is radiance x pi
+    cast_shadow: bool = True
+    camera_visible: bool = True  # off: camera rays pass through it (it still lights the scene)
 
 
 class CameraType(str, Enum):
@@ -229,6 +275,8 @@ class SceneArrays:
     camera: Camera | None = None
     world_color: tuple[float, float, float] = (0.05, 0.05, 0.05)
     settings: RenderSettings = field(default_factory=RenderSettings)
+    textures: list[Texture] = field(default_factory=list)
+    world_map: WorldMap | None = None  # when set, the world is this map (world_color is then unused)
 
     @property
     def triangle_count(self) -> int:
@@ -269,6 +317,23 @@ class SceneArrays:
                                c.coat_roughness, c.coat_ior, c.alpha]
                 if not np.isfinite(values).all():
                     raise SceneError(f"material '{material.name}'", "a closure parameter is not finite")
+        for material in self.materials:
+            for c in material.closure_list():
+                for key, binding in c.textures.items():
+                    if key not in TEXTURABLE_INPUTS:
+                        raise SceneError(f"material '{material.name}'", f"input '{key}' cannot read a texture")
+                    if not 0 <= binding.texture < len(self.textures):
+                        raise SceneError(f"material '{material.name}'", f"texture {binding.texture} does not exist")
+                    if binding.channel not in ("rgb", "r", "g", "b", "a"):
+                        raise SceneError(f"material '{material.name}'", f"texture channel '{binding.channel}'")
+        if self.world_map is not None:
+            m = np.asarray(self.world_map.to_map, np.float64)
+            if not 0 <= self.world_map.texture < len(self.textures):
+                raise SceneError("world", f"texture {self.world_map.texture} does not exist")
+            if m.shape != (3, 3) or not np.isfinite(m).all() or not np.allclose(m @ m.T, np.eye(3), atol=1e-4):
+                raise SceneError("world", "the environment's mapping must be a rotation")
+            if not np.isfinite(self.world_map.strength).all():
+                raise SceneError("world", "the environment's strength is not finite")
         for light in self.lights:
             values = np.r_[light.color, light.position, light.direction, light.radius, light.spot_size,
                            light.spot_blend, light.angle, light.size_u, light.size_v, light.axis_u, light.axis_v,
@@ -304,4 +369,10 @@ def mesh_problem(mesh: MeshArrays, material_count: int) -> str | None:
         return f"corner_normals must be [T,3,3], got {mesh.corner_normals.shape}"
     if mesh.corner_uvs is not None and mesh.corner_uvs.shape != (t.shape[0], 3, 2):
         return f"corner_uvs must be [T,3,2], got {mesh.corner_uvs.shape}"
+    if mesh.corner_tangents is not None and mesh.corner_tangents.shape != (t.shape[0], 3, 4):
+        return f"corner_tangents must be [T,3,4], got {mesh.corner_tangents.shape}"
+    for name in ("corner_normals", "corner_uvs", "corner_tangents"):
+        values = getattr(mesh, name)
+        if values is not None and not np.isfinite(values).all():
+            return f"{name.replace('corner_', '')} are not finite (NaN or infinite)"
     return None

@@ -12,7 +12,7 @@ from .arrays import (AreaShape, Camera, CameraType, ChangeKind, Closure, Closure
                      MeshArrays, RenderSettings, SceneArrays, SensorFit)
 
 FORMAT_VERSION = 2  # 2: materials carry closures
-_OPTIONAL_MESH_ARRAYS = ("corner_normals", "corner_uvs")
+_OPTIONAL_MESH_ARRAYS = ("corner_normals", "corner_uvs", "corner_tangents")
 
 
 def save_scene(scene: SceneArrays, path: str | Path) -> None:

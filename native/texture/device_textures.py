@@ -1,0 +1,162 @@
+"""The scene's textures on the device, and their filtered lookup.
+
+All MIP levels of all textures sit in one float16 RGBA array (``mip_cache`` made them, scene-linear and
+premultiplied where the image has alpha); a level table gives each level's offset and size. A lookup is
+trilinear: bilinear in the two MIP levels around the requested level of detail, blended. The level of
+detail is ``lod_base`` (log2 of the footprint's width in UV units, from the ray cone) plus log2 of the
+texture's size. Closest interpolation reads level 0 without filtering, as Blender's Closest does.
+
+Extension follows Blender: Repeat wraps, Extend clamps to the edge texel, Clip reads transparent black
+outside [0, 1], Mirror reflects at each edge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .mip_cache import MipChain
+
+wp.set_module_options({"enable_backward": False})
+
+REPEAT = 0
+EXTEND = 1
+CLIP = 2
+MIRROR = 3
+LINEAR = 0
+CLOSEST = 1
+EXTENSIONS = {"repeat": REPEAT, "extend": EXTEND, "clip": CLIP, "mirror": MIRROR}
+INTERPOLATIONS = {"linear": LINEAR, "closest": CLOSEST, "cubic": LINEAR, "smart": LINEAR}
+NO_FILTER_LOD = -1.0e6  # lod_base for unfiltered (level 0) lookups
+
+
+@wp.struct
+class Textures:
+    texels: wp.array(dtype=wp.vec4h)
+    level_offset: wp.array(dtype=int)
+    level_width: wp.array(dtype=int)
+    level_height: wp.array(dtype=int)
+    first_level: wp.array(dtype=int)  # per texture
+    level_count: wp.array(dtype=int)
+    interpolation: wp.array(dtype=int)
+    extension: wp.array(dtype=int)
+    associated: wp.array(dtype=int)  # 1: color is premultiplied by alpha: divide it out after filtering
+    log2_size: wp.array(dtype=float)  # 0.5 log2(width x height) of level 0
+    count: int
+
+
+@dataclass
+class TextureBinding:
+    """How one scene texture is read (Blender's Image Texture node settings)."""
+
+    chain: MipChain
+    interpolation: str = "linear"
+    extension: str = "repeat"
+
+
+def build_textures(bindings: list[TextureBinding], device) -> Textures:
+    """Pack ``bindings``' MIP chains into one device struct (one dummy texel when there are none)."""
+    t = Textures()
+    offsets, widths, heights, first, counts, blocks = [], [], [], [], [], []
+    total = 0
+    for b in bindings:
+        first.append(len(offsets))
+        counts.append(len(b.chain.levels))
+        for level in b.chain.levels:
+            offsets.append(total)
+            heights.append(level.shape[0])
+            widths.append(level.shape[1])
+            blocks.append(level.reshape(-1, 4))
+            total += level.shape[0] * level.shape[1]
+    texels = np.concatenate(blocks) if blocks else np.zeros((1, 4), np.float16)
+    ints = lambda values: wp.array(np.asarray(values or [0], np.int32), dtype=int, device=device)
+    t.texels = wp.array(texels.astype(np.float16), dtype=wp.vec4h, device=device)
+    t.level_offset, t.level_width, t.level_height = ints(offsets), ints(widths), ints(heights)
+    t.first_level, t.level_count = ints(first), ints(counts)
+    t.interpolation = ints([INTERPOLATIONS.get(b.interpolation.lower(), LINEAR) for b in bindings])
+    t.extension = ints([EXTENSIONS.get(b.extension.lower(), REPEAT) for b in bindings])
+    t.associated = ints([int(b.chain.associated) for b in bindings])
+    t.log2_size = wp.array(np.asarray([0.5 * np.log2(b.chain.width * b.chain.height) for b in bindings] or [0.0],
+                                      np.float32), dtype=float, device=device)
+    t.count = len(bindings)
+    return t
+
+
+@wp.func
+def wrap_index(i: int, n: int, mode: int) -> int:
+    """The texel index ``i`` lands on in a row of ``n`` (-1: outside, for Clip)."""
+    if mode == REPEAT:
+        r = i % n
+        return wp.where(r < 0, r + n, r)
+    if mode == EXTEND:
+        return wp.clamp(i, 0, n - 1)
+    if mode == CLIP:
+        return wp.where(i < 0 or i >= n, -1, i)
+    period = 2 * n
+    m = i % period
+    m = wp.where(m < 0, m + period, m)
+    return wp.where(m >= n, period - 1 - m, m)
+
+
+@wp.func
+def texel(t: Textures, level: int, x: int, y: int) -> wp.vec4:
+    if x < 0 or y < 0:
+        return wp.vec4(0.0)
+    h = t.texels[t.level_offset[level] + y * t.level_width[level] + x]
+    return wp.vec4(float(h[0]), float(h[1]), float(h[2]), float(h[3]))
+
+
+@wp.func
+def bilinear(t: Textures, level: int, mode: int, u: float, v: float) -> wp.vec4:
+    w = t.level_width[level]
+    h = t.level_height[level]
+    x = u * float(w) - 0.5
+    y = (1.0 - v) * float(h) - 0.5  # rows are stored top-down; v = 1 is the image's top
+    fx0 = wp.floor(x)
+    fy0 = wp.floor(y)
+    ax = x - fx0
+    ay = y - fy0
+    x0 = int(fx0)
+    y0 = int(fy0)
+    xa = wrap_index(x0, w, mode)
+    xb = wrap_index(x0 + 1, w, mode)
+    ya = wrap_index(y0, h, mode)
+    yb = wrap_index(y0 + 1, h, mode)
+    top = texel(t, level, xa, ya) * (1.0 - ax) + texel(t, level, xb, ya) * ax
+    bottom = texel(t, level, xa, yb) * (1.0 - ax) + texel(t, level, xb, yb) * ax
+    return top * (1.0 - ay) + bottom * ay
+
+
+@wp.func
+def closest(t: Textures, level: int, mode: int, u: float, v: float) -> wp.vec4:
+    w = t.level_width[level]
+    h = t.level_height[level]
+    x = wrap_index(int(wp.floor(u * float(w))), w, mode)
+    y = wrap_index(int(wp.floor((1.0 - v) * float(h))), h, mode)
+    return texel(t, level, x, y)
+
+
+@wp.func
+def texture_lookup(t: Textures, tex: int, u: float, v: float, lod_base: float) -> wp.vec4:
+    """Texture ``tex`` at (u, v), filtered for a footprint of 2^lod_base UV units; RGBA, straight alpha."""
+    mode = t.extension[tex]
+    first = t.first_level[tex]
+    if mode == CLIP and (u < 0.0 or u > 1.0 or v < 0.0 or v > 1.0):
+        return wp.vec4(0.0)
+    c = wp.vec4(0.0)
+    if t.interpolation[tex] == CLOSEST:
+        c = closest(t, first, mode, u, v)
+    else:
+        top = float(t.level_count[tex] - 1)
+        lod = wp.clamp(lod_base + t.log2_size[tex], 0.0, top)
+        l0 = wp.min(int(wp.floor(lod)), t.level_count[tex] - 1)
+        blend = lod - float(l0)
+        c = bilinear(t, first + l0, mode, u, v)
+        if blend > 0.0:
+            c = c * (1.0 - blend) + bilinear(t, first + l0 + 1, mode, u, v) * blend
+    if t.associated[tex] != 0 and c[3] > 0.0 and c[3] != 1.0:
+        inv = 1.0 / c[3]
+        c = wp.vec4(c[0] * inv, c[1] * inv, c[2] * inv, c[3])
+    return c
