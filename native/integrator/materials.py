@@ -42,7 +42,7 @@ def material_features(scene: SceneArrays) -> MaterialFeatures:
             if c.kind == ClosureKind.PRINCIPLED:
                 glossy |= c.metallic > 0 or c.coat_weight > 0 or c.specular_level > 0
                 transmission |= c.transmission > WEIGHT_CUTOFF
-                transparency |= c.alpha < 1.0
+                transparency |= c.alpha < 1.0 or "alpha" in c.textures
             glossy |= c.kind in (ClosureKind.GLOSSY, ClosureKind.GLASS)
             transmission |= c.kind == ClosureKind.GLASS
             transparency |= c.kind == ClosureKind.TRANSPARENT

@@ -29,11 +29,15 @@ import warp as wp
 
 from ..trace import NO_HIT, SceneGeometry, offset_ray_origin
 from ..trace.traverse import STACK_SIZE, trace_function
+from ..texture.device_textures import Textures
 from .energy_tables import EnergyTables
 from .light_shapes import FAR as LIGHT_FAR, LIGHT_SUN, intersect_light, light_pdf, sample_light
 from .lights import Lights
 from .materials import MaterialFeatures
 from .sampling import hash_pixel, luminance, sample_cosine_hemisphere, sample_filter
+from .texturing import (ClosureTextures, has_normal_map, material_albedo, material_emission, material_transparency,
+                        normal_mapped, textured_inputs, uv_footprint_lod)
+from .world import World, world_pdf, world_radiance, world_sample
 from .surface import LABEL_DIFFUSE, LABEL_REFLECT, LABEL_SINGULAR, LABEL_TRANSPARENT, Bsdf, Closures, bsdf_eval, \
     bsdf_sample, closure_bsdf, constant_inputs
 
@@ -52,6 +56,8 @@ class SceneFeatures:
     emitters: bool
     smooth_normals: bool
     materials: MaterialFeatures = DIFFUSE_ONLY
+    textures: bool = False  # closure inputs read from textures through UVs
+    world_map: bool = False  # an environment map, importance-sampled
 
 
 @wp.struct
@@ -64,6 +70,8 @@ class CameraParams:
     orthographic: int
     clip_start: float
     clip_end: float
+    pixel_spread: float  # the angle a pixel subtends (perspective), the ray cone's spread
+    pixel_width: float  # a pixel's width in world units (orthographic), the ray cone's starting width
 
 
 @wp.struct
@@ -72,11 +80,17 @@ class Shading:
     triangle_material: wp.array(dtype=int)
     mesh_normal_base: wp.array(dtype=int)
     corner_normals: wp.array(dtype=wp.vec3)
+    mesh_uv_base: wp.array(dtype=int)
+    corner_uvs: wp.array(dtype=wp.vec2)
+    mesh_tangent_base: wp.array(dtype=int)
+    corner_tangents: wp.array(dtype=wp.vec4)
     base_color: wp.array(dtype=wp.vec3)  # per material: the diffuse-only kernel's albedo
     emission: wp.array(dtype=wp.vec3)  # per material: its emission summed over closures (light sampling)
     transparency: wp.array(dtype=wp.vec3)  # per material: what a shadow ray keeps passing through it
-    world_color: wp.vec3
+    world: World
     closures: Closures
+    closure_textures: ClosureTextures
+    textures: Textures
     tables: EnergyTables
 
 
@@ -101,6 +115,11 @@ class SurfacePoint:
     shading_normal: wp.vec3  # in the geometric normal's hemisphere
     material: int
     backfacing: int  # the ray arrived at the triangle's back (its winding's -normal side)
+    instance: int
+    uv: wp.vec2
+    uv_lod_offset: float  # 0.5 log2(uv area / world area) of the triangle: footprint width to UV units
+    normal_obj: wp.vec3  # interpolated, unnormalised, object space (normal maps)
+    tangent_obj: wp.vec4  # interpolated tangent and bitangent sign; w = 0: none
 
 
 @wp.func
@@ -173,6 +192,8 @@ def make_path_trace_kernel(features: SceneFeatures):
     HAS_LIGHT_HITS = features.light_hits
     HAS_EMITTERS = features.emitters
     HAS_NORMALS = features.smooth_normals
+    HAS_TEXTURES = features.textures
+    HAS_WORLD_MAP = features.world_map
     HAS_BSDF = not features.materials.diffuse_only
     HAS_TRANSPARENCY = features.materials.transparency
     trace_ray = trace_function()
@@ -204,6 +225,31 @@ def make_path_trace_kernel(features: SceneFeatures):
         sp.geometric_normal = ng
         sp.shading_normal = ns
         sp.material = sh.triangle_material[geo.mesh_triangle_base[mesh] + triangle]
+        sp.instance = instance
+        sp.uv = wp.vec2(0.0)
+        sp.uv_lod_offset = -1.0e6
+        sp.normal_obj = wp.vec3(0.0)
+        sp.tangent_obj = wp.vec4(0.0)
+        if wp.static(HAS_TEXTURES):
+            base_uv = sh.mesh_uv_base[mesh]
+            if base_uv >= 0:
+                c = 3 * (base_uv + triangle)
+                uv0 = sh.corner_uvs[c]
+                uv1 = sh.corner_uvs[c + 1]
+                uv2 = sh.corner_uvs[c + 2]
+                sp.uv = uv0 * (1.0 - b1 - b2) + uv1 * b1 + uv2 * b2
+                world_area = 0.5 * wp.length(wp.cross(w1 - w0, w2 - w0))
+                sp.uv_lod_offset = uv_footprint_lod(1.0, uv0, uv1, uv2, world_area)
+            base_t = sh.mesh_tangent_base[mesh]
+            base_n = sh.mesh_normal_base[mesh]
+            if base_t >= 0 and base_n >= 0:
+                c = 3 * (base_t + triangle)
+                sp.tangent_obj = sh.corner_tangents[c] * (1.0 - b1 - b2) + sh.corner_tangents[c + 1] * b1 \
+                    + sh.corner_tangents[c + 2] * b2
+                sp.tangent_obj[3] = wp.where(sh.corner_tangents[c][3] < 0.0, -1.0, 1.0)
+                cn = 3 * (base_n + triangle)
+                sp.normal_obj = sh.corner_normals[cn] * (1.0 - b1 - b2) + sh.corner_normals[cn + 1] * b1 \
+                    + sh.corner_normals[cn + 2] * b2
         return sp
 
     @wp.func
@@ -222,7 +268,11 @@ def make_path_trace_kernel(features: SceneFeatures):
             if hit.instance == NO_HIT:
                 return through
             sp = surface_at(geo, sh, hit.instance, hit.triangle, hit.b1, hit.b2, direction)
-            through = wp.cw_mul(through, sh.transparency[sp.material])
+            if wp.static(HAS_TEXTURES):  # alpha maps: the transparency where the shadow ray crosses
+                through = wp.cw_mul(through, material_transparency(sh.closures, sh.closure_textures, sh.textures,
+                                                                   sp.material, sp.uv, -1.0e6))
+            else:
+                through = wp.cw_mul(through, sh.transparency[sp.material])
             if through[0] <= 0.0 and through[1] <= 0.0 and through[2] <= 0.0:
                 return wp.vec3(0.0)
             o = offset_ray_origin(sp.position, -sp.geometric_normal)
@@ -247,25 +297,38 @@ def make_path_trace_kernel(features: SceneFeatures):
         to_light = to_light / distance
         cos_l = wp.abs(wp.dot(n_light, to_light))
         mesh = geo.instance_mesh[instance]
-        emission = sh.emission[sh.triangle_material[geo.mesh_triangle_base[mesh] + triangle]]
+        material = sh.triangle_material[geo.mesh_triangle_base[mesh] + triangle]
+        drawn_by = sh.emission[material]  # the constant emission the power CDF was built from
+        emission = drawn_by
+        if wp.static(HAS_TEXTURES):
+            base_uv = sh.mesh_uv_base[mesh]
+            if base_uv >= 0:
+                c = 3 * (base_uv + triangle)
+                uv = sh.corner_uvs[c] * (1.0 - su) + sh.corner_uvs[c + 1] * (su * (1.0 - r2)) \
+                    + sh.corner_uvs[c + 2] * (su * r2)
+                emission = material_emission(sh.closures, sh.closure_textures, sh.textures, material, uv)
         pdf_light = float(0.0)
         if cos_l > 0.0:
-            pdf_light = luminance(emission) / lights.emitter_total_power * distance * distance / cos_l
+            pdf_light = luminance(drawn_by) / lights.emitter_total_power * distance * distance / cos_l
         return to_light, distance, emission, pdf_light, state
 
     @wp.func
     def direct_light(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, b: Bsdf, albedo: wp.vec3,
                      wi: wp.vec3, path: PathSettings, state: wp.uint32, stack: wp.array(dtype=int)):
         """Next-event estimation: a shadow ray to every analytic light (or to one drawn by power, when there
-        are many) and to one emissive triangle; sized lights and emitters weighted by MIS against the BSDF's
-        pdf. The BSDF is ``b`` (``albedo``'s Lambertian in the diffuse-only kernel); lights below the surface
+        are many), to one emissive triangle and to one direction of the environment map; sized lights,
+        emitters and the map weighted by MIS against the BSDF's pdf. The BSDF is ``b`` (``albedo``'s Lambertian in the diffuse-only kernel); lights below the surface
         reach it through refraction lobes only. Returns (radiance, advanced random state)."""
         out = wp.vec3(0.0)
         analytic = int(0)
         if wp.static(HAS_LIGHTS):
             analytic = wp.where(lights.shapes.sample_all != 0, lights.shapes.count, 1)
         shadow_rays = analytic
+        emitter_slot = int(-1)
         if wp.static(HAS_EMITTERS):
+            emitter_slot = shadow_rays
+            shadow_rays += 1
+        if wp.static(HAS_WORLD_MAP):
             shadow_rays += 1
         above = offset_ray_origin(sp.position, sp.geometric_normal)
         below = offset_ray_origin(sp.position, -sp.geometric_normal)
@@ -292,11 +355,20 @@ def make_path_trace_kernel(features: SceneFeatures):
                     shadowed = lights.shapes.cast_shadow[light] != 0
                     if not delta and lights.shapes.hittable[light] != 0:
                         pdf_light = pdf * pmf
-            else:
+            elif k == emitter_slot:
                 to_light, distance, emission, pdf_light, state = sample_emitter(geo, sh, lights, sp.position, state)
                 if pdf_light > 0.0:
                     radiance = emission / pdf_light
                 distance = distance * SHADOW_RAY_SHORTEN
+            else:
+                if wp.static(HAS_WORLD_MAP):  # the environment, drawn from its map
+                    u1 = wp.randf(state)
+                    u2 = wp.randf(state)
+                    d, sky, pdf = world_sample(sh.world, sh.textures, u1, u2)
+                    if pdf > 0.0:
+                        to_light = d
+                        radiance = sky / pdf
+                        pdf_light = pdf
             if radiance[0] > 0.0 or radiance[1] > 0.0 or radiance[2] > 0.0:
                 f = wp.vec3(0.0)
                 pdf_bsdf = float(0.0)
@@ -353,8 +425,10 @@ def make_path_trace_kernel(features: SceneFeatures):
 
     @wp.func
     def path_radiance(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, direction: wp.vec3,
-                      t_min: float, t_max: float, path: PathSettings, state: wp.uint32, stack: wp.array(dtype=int)):
-        """(radiance, transparency seen by the camera for film alpha, random state)."""
+                      t_min: float, t_max: float, cone_width: float, cone_spread: float, path: PathSettings,
+                      state: wp.uint32, stack: wp.array(dtype=int)):
+        """(radiance, transparency seen by the camera for film alpha, random state). The ray cone (``cone_width``
+        at the origin, growing by ``cone_spread`` per unit length, kept through bounces) sets texture filtering."""
         radiance = wp.vec3(0.0)
         throughput = wp.vec3(1.0)
         pdf_bsdf = float(0.0)
@@ -374,6 +448,7 @@ def make_path_trace_kernel(features: SceneFeatures):
         lo = t_min
         hi = t_max
         mis_origin = origin  # the last scattering point: where light sampling would have started
+        cone = float(cone_width)
         while True:
             hit = trace_ray(geo, o, d, lo, hi, False, stack)
             escaped = hit.instance == NO_HIT
@@ -390,23 +465,42 @@ def make_path_trace_kernel(features: SceneFeatures):
                 if background_visible and path.film_transparent != 0:
                     film_transparency = (throughput[0] + throughput[1] + throughput[2]) / 3.0
                 else:
-                    radiance += clamp_contribution(wp.cw_mul(throughput, sh.world_color), bounce, path)
+                    sky = sh.world.color
+                    if wp.static(HAS_WORLD_MAP):
+                        sky = world_radiance(sh.world, sh.textures, d)
+                        if not mis_skip:
+                            sky = sky * power_heuristic(pdf_bsdf, world_pdf(sh.world, d))
+                    radiance += clamp_contribution(wp.cw_mul(throughput, sky), bounce, path)
                 break
             mis_t += hit.t
+            cone += cone_spread * hit.t
             sp = surface_at(geo, sh, hit.instance, hit.triangle, hit.b1, hit.b2, d)
             wi = -d
             emission = sh.emission[sp.material]
             albedo = wp.vec3(0.0)
             b = Bsdf()
+            lod = sp.uv_lod_offset + wp.log2(wp.max(cone, 1.0e-30))
             if wp.static(HAS_BSDF):
                 k, scale = pick_closure(sh.closures, sp.material, wp.randf(state))
                 if k < 0:
                     break  # a material without closures: black, as in Cycles
-                b = closure_bsdf(sh.closures, k, constant_inputs(sh.closures, k), sh.tables, sp.shading_normal,
-                                 sp.shading_normal, sp.geometric_normal, wi, sp.backfacing != 0, scale)
+                inputs = constant_inputs(sh.closures, k)
+                n = sp.shading_normal
+                if wp.static(HAS_TEXTURES):
+                    inputs = textured_inputs(sh.closures, sh.closure_textures, sh.textures, k, sp.uv, lod)
+                    if has_normal_map(sh.closure_textures, k) and sp.tangent_obj[3] != 0.0:
+                        mapped = normal_mapped(sh.closure_textures, sh.textures, k, sp.uv, lod, sp.normal_obj,
+                                               sp.tangent_obj)
+                        n_world = wp.transform_vector(wp.transpose(geo.world_to_object[sp.instance]), mapped)
+                        if wp.length(n_world) > 0.0:
+                            n = wp.normalize(n_world) * wp.where(sp.backfacing != 0, -1.0, 1.0)
+                b = closure_bsdf(sh.closures, k, inputs, sh.tables, n, sp.shading_normal, sp.geometric_normal, wi,
+                                 sp.backfacing != 0, scale)
                 emission = b.emission
             else:
                 albedo = sh.base_color[sp.material]
+                if wp.static(HAS_TEXTURES):
+                    albedo = material_albedo(sh.closures, sh.closure_textures, sh.textures, sp.material, sp.uv, lod)
             if emission[0] > 0.0 or emission[1] > 0.0 or emission[2] > 0.0:
                 weight = float(1.0)
                 if wp.static(HAS_EMITTERS):
@@ -504,7 +598,8 @@ def make_path_trace_kernel(features: SceneFeatures):
             u = 2.0 * (float(px) + 0.5 + fx) / float(width) - 1.0
             v = 2.0 * (float(py) + 0.5 + fy) / float(height) - 1.0
             o, d, t0, t1 = camera_ray(cam, u, v)
-            radiance, seen, state = path_radiance(geo, sh, lights, o, d, t0, t1, path, state, stack)
+            radiance, seen, state = path_radiance(geo, sh, lights, o, d, t0, t1, cam.pixel_width, cam.pixel_spread,
+                                                  path, state, stack)
             total += radiance
             transparency += seen
         film[pixel] = film[pixel] + total
@@ -519,3 +614,23 @@ def path_trace_kernel(features: SceneFeatures) -> wp.Kernel:
     """Kernels by feature set, generated once per process (Cycles reloads kernels only when features change).
     Compiled uncapped (168 registers on sm_90): a register cap is untimed on a GPU (BENCHMARKS.md)."""
     return make_path_trace_kernel(features)
+
+
+@wp.kernel
+def trace_background(world: World, textures: Textures, cam: CameraParams, filter_table: wp.array(dtype=float),
+                     width: int, height: int, sample_start: int, samples: int, seed: int,
+                     film: wp.array(dtype=wp.vec3)):
+    """A scene without geometry under an environment map: each camera ray sees the map."""
+    pixel = wp.tid()
+    px = pixel % width
+    py = pixel // width
+    pixel_seed = hash_pixel(seed, pixel)
+    total = wp.vec3(0.0)
+    for s in range(samples):
+        state = wp.rand_init(pixel_seed, sample_start + s)
+        fx = sample_filter(filter_table, wp.randf(state))
+        fy = sample_filter(filter_table, wp.randf(state))
+        o, d, t0, t1 = camera_ray(cam, 2.0 * (float(px) + 0.5 + fx) / float(width) - 1.0,
+                                  2.0 * (float(py) + 0.5 + fy) / float(height) - 1.0)
+        total += world_radiance(world, textures, d)
+    film[pixel] = film[pixel] + total

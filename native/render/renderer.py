@@ -21,8 +21,12 @@ from ..device import pick_device
 from ..integrator.lights import LightFeatures, Lights, build_lights
 from ..integrator.energy_tables import energy_tables
 from ..integrator.materials import material_features, pack_closures
-from ..integrator.pathtracer import CameraParams, PathSettings, SceneFeatures, Shading, path_trace_kernel
+from ..integrator.pathtracer import CameraParams, PathSettings, SceneFeatures, Shading, path_trace_kernel, \
+    trace_background
 from ..integrator.sampling import blackman_harris_filter_table
+from ..integrator.texturing import any_textures, pack_closure_textures
+from ..integrator.world import World, build_world
+from ..texture.scene_textures import SceneTextures
 from ..scene import Camera, SceneArrays, screen_window
 from .film import Film
 from .geometry import FrameStats, GeometryPool
@@ -62,6 +66,9 @@ class Renderer:
         self._lights: Lights | None = None
         self._light_features: LightFeatures | None = None
         self._tables = None  # energy_tables.EnergyTables on this device, loaded with the first scene
+        self._textures = SceneTextures(self.device)
+        self._world: World | None = None
+        self.warnings: list[str] = []  # what the last update found wrong but rendered anyway (e.g. missing images)
         self._shading: Shading | None = None
         self._camera: CameraParams | None = None
         self._filter_table: wp.array | None = None
@@ -84,22 +91,37 @@ class Renderer:
                 raise
             self.scene = scene
             self._lights, self._light_features = build_lights(scene, self.device)
-            self._shading = self._make_shading(scene) if self.pool.geometry is not None else None
+            textures = self._textures.update(scene)
+            self.warnings = list(self._textures.warnings)
+            self._world = self._make_world(scene)
+            self._shading = self._make_shading(scene, textures) if self.pool.geometry is not None else None
             self.set_camera(scene.camera)
         self.last_stats = stats
         return stats
 
-    def _make_shading(self, scene: SceneArrays) -> Shading:
+    def _make_world(self, scene: SceneArrays) -> World:
+        m = scene.world_map
+        if m is None:
+            return build_world(scene.world_color, self.device)
+        return build_world(m.strength, self.device, self._textures.chains[m.texture], m.texture, m.to_map)
+
+    def _make_shading(self, scene: SceneArrays, textures) -> Shading:
         sh = Shading()
         sh.instance_to_world = self.pool.instance_to_world
         sh.triangle_material = self.pool.shading["triangle_material"]
         sh.mesh_normal_base = self.pool.shading["corner_normals_base"]
         sh.corner_normals = self.pool.shading["corner_normals"]
+        sh.mesh_uv_base = self.pool.shading["corner_uvs_base"]
+        sh.corner_uvs = self.pool.shading["corner_uvs"]
+        sh.mesh_tangent_base = self.pool.shading["corner_tangents_base"]
+        sh.corner_tangents = self.pool.shading["corner_tangents"]
+        sh.textures = textures
+        sh.closure_textures = pack_closure_textures(scene, self.device)
+        sh.world = self._world
         colors = lambda rows: wp.array(np.asarray(rows, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
         sh.base_color = colors([diffuse_albedo(m) for m in scene.materials])
         sh.emission = colors([m.total_emission for m in scene.materials])
         sh.transparency = colors([m.transparency for m in scene.materials])
-        sh.world_color = wp.vec3(*scene.world_color)
         sh.closures = pack_closures(scene, self.device)
         if self._tables is None:
             self._tables = energy_tables(self.device)
@@ -118,6 +140,9 @@ class Renderer:
         cam.center_x, cam.center_y = window.center_x, window.center_y
         cam.orthographic = int(window.orthographic)
         cam.clip_start, cam.clip_end = window.clip_start, window.clip_end
+        # ray cones: a pixel's angle (perspective) or width (orthographic) at the image centre
+        pixel = 2.0 * window.half_y / max(s.height, 1)
+        cam.pixel_spread, cam.pixel_width = (0.0, pixel) if window.orthographic else (pixel, 0.0)
         self._camera = cam
         if self.film is None or (self.film.width, self.film.height) != (s.width, s.height):
             self.film = Film(s.width, s.height, self.device)
@@ -131,7 +156,9 @@ class Renderer:
     def features(self) -> SceneFeatures:
         f = self._light_features
         smooth = any(m.corner_normals is not None for m in self.scene.meshes)
-        return SceneFeatures(f.lights, f.light_hits, f.emitters, smooth, material_features(self.scene))
+        textured = any_textures(self.scene) and any(m.corner_uvs is not None for m in self.scene.meshes)
+        return SceneFeatures(f.lights, f.light_hits, f.emitters, smooth, material_features(self.scene), textured,
+                             self.scene.world_map is not None)
 
     def _path_settings(self) -> PathSettings:
         s = self.scene.settings
@@ -168,6 +195,10 @@ class Renderer:
             seen = self.film.samples + samples
             if s.film_transparent:
                 self.film.transparency.fill_(float(seen))
+            elif self.scene.world_map is not None:
+                wp.launch(trace_background, dim=pixel_count, device=self.device,
+                          inputs=[self._world, self._textures.textures, self._camera, self._filter_table, s.width,
+                                  s.height, self.film.samples, samples, s.seed, self.film.sums])
             else:
                 self.film.sums.assign(np.tile(np.float32(self.scene.world_color) * seen, (pixel_count, 1)))
             return False, 0
@@ -223,7 +254,8 @@ class Renderer:
 
     @property
     def device_bytes(self) -> int:
-        return self.pool.nbytes + (self.film.nbytes if self.film else 0) + (self._tables.data.capacity if self._tables else 0)
+        return self.pool.nbytes + (self.film.nbytes if self.film else 0) + self._textures.nbytes + \
+            (self._tables.data.capacity if self._tables else 0)
 
     def release(self) -> None:
         """Free every device buffer; the renderer can be updated again afterwards."""
@@ -232,6 +264,8 @@ class Renderer:
             self.film.release()
         self.film = None
         self._lights = self._light_features = self._shading = self._camera = self._filter_table = None
+        self._world = None
+        self._textures.release()
         self._tables = None
         self._filter_width = None
         self.scene = None

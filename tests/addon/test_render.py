@@ -63,8 +63,11 @@ def test_cornell_box_matches_cycles(lantern_addon, tmp_path):
 
     scene = build_cornell(SIZE, SIZE, SAMPLES)
     use_lantern(scene, SIZE, SIZE, SAMPLES)
-    scene.lantern.max_bounces = 8
-    scene.lantern.filter_width = 1.5
+    lantern = scene.lantern  # the light paths Cycles gets below: 8 bounces of every kind, no clamps
+    lantern.max_bounces = lantern.diffuse_bounces = lantern.glossy_bounces = 8
+    lantern.transmission_bounces = lantern.transparent_bounces = 8
+    lantern.clamp_direct = lantern.clamp_indirect = 0.0
+    lantern.filter_width = 1.5
     configure_cycles(scene)
     scene.render.image_settings.file_format = "OPEN_EXR"
     scene.render.image_settings.color_depth = "32"
