@@ -31,6 +31,8 @@ class MeshRecord:
     positions: np.ndarray  # float32 [V,3] as last sent
     material_indices: np.ndarray | None = None  # int32 [T] as last sent
     corner_normals: np.ndarray | None = None  # float32 [T,3,3] as last sent (None: flat)
+    corner_uvs: np.ndarray | None = None  # float32 [T,3,2] as last sent
+    corner_tangents: np.ndarray | None = None  # float32 [T,3,4] as last sent
 
 
 def _read(collection, attribute: str, count: int, dtype, width: int = 1) -> np.ndarray:
@@ -82,17 +84,62 @@ def corner_normals(mesh, corners: np.ndarray, polygons: np.ndarray) -> np.ndarra
     return normals[corners].reshape(-1, 3, 3)
 
 
-def export_mesh(key: str, mesh, slot_to_material: np.ndarray, record: MeshRecord | None
+def render_uv_layer(mesh):
+    """The UV map marked for rendering (Blender's camera icon), else the active one."""
+    return next((layer for layer in mesh.uv_layers if layer.active_render), mesh.uv_layers.active)
+
+
+def corner_uvs(mesh, corners: np.ndarray, owner: str, warnings: list) -> np.ndarray | None:
+    """The active render UV map at every triangle corner [T,3,2] (None, with a warning, without one)."""
+    layer = render_uv_layer(mesh)
+    if layer is None:
+        warnings.append(f"{owner}: has textured materials but no UV map; textures read their corner (0, 0)")
+        return np.zeros((len(corners) // 3, 3, 2), np.float32)
+    uv = _read(layer.uv, "vector", len(mesh.loops), np.float32, 2)[corners]
+    bad = ~np.isfinite(uv).all(axis=1)
+    if bad.any():
+        warnings.append(f"{owner}: {int(bad.sum())} UV corners are not finite; read as (0, 0)")
+        uv[bad] = 0.0
+    return uv.reshape(-1, 3, 2)
+
+
+def corner_tangents(mesh, corners: np.ndarray, owner: str, warnings: list) -> np.ndarray | None:
+    """MikkTSpace tangents and bitangent signs of the active render UV map [T,3,4], as Blender computes them
+    for the Normal Map node; None (with a warning) where Blender cannot."""
+    layer = render_uv_layer(mesh)
+    if layer is None:
+        return None
+    try:
+        mesh.calc_tangents(uvmap=layer.name)
+    except RuntimeError as err:
+        warnings.append(f"{owner}: tangents cannot be computed ({err}); normal maps are left out")
+        return None
+    tangent = _read(mesh.loops, "tangent", len(mesh.loops), np.float32, 3)
+    sign = _read(mesh.loops, "bitangent_sign", len(mesh.loops), np.float32)
+    out = np.concatenate([tangent, sign[:, None]], axis=1)[corners]
+    out[~np.isfinite(out).all(axis=1)] = 0.0
+    return out.reshape(-1, 3, 4)
+
+
+def export_mesh(key: str, mesh, slot_to_material: np.ndarray, record: MeshRecord | None, uvs: bool = False,
+                tangents: bool = False, owner: str = "", warnings: list | None = None
                 ) -> tuple[MeshArrays, MeshRecord]:
-    """The mesh's arrays for this frame and what to remember; ``change`` says what differs from ``record``."""
+    """The mesh's arrays for this frame and what to remember; ``change`` says what differs from ``record``.
+    ``uvs``/``tangents``: its materials read textures / normal maps."""
+    warnings = warnings if warnings is not None else []
     signature, corner_vert = topology_signature(mesh)
     positions = read_positions(mesh)
     if record is not None and record.signature == signature:
         materials = material_indices(mesh, record.triangle_polygons, slot_to_material)
         normals = corner_normals(mesh, record.triangle_corners, record.triangle_polygons)
+        uv = corner_uvs(mesh, record.triangle_corners, owner, warnings) if uvs else None
+        frames = corner_tangents(mesh, record.triangle_corners, owner, warnings) if tangents else None
+        if frames is not None and normals is None:
+            normals = _flat_corner_normals(mesh, record.triangle_corners)
         if not np.array_equal(positions, record.positions):
             change = ChangeKind.POSITIONS
-        elif not (_same(materials, record.material_indices) and _same(normals, record.corner_normals)):
+        elif not (_same(materials, record.material_indices) and _same(normals, record.corner_normals)
+                  and _same(uv, record.corner_uvs) and _same(frames, record.corner_tangents)):
             # Faces given other materials, shading toggled smooth or flat, or the scene's material table
             # numbered differently this frame: nothing for the BVH, the shading arrays again.
             change = ChangeKind.SHADING
@@ -105,9 +152,19 @@ def export_mesh(key: str, mesh, slot_to_material: np.ndarray, record: MeshRecord
         record = MeshRecord(signature, triangles, corners, polygons, positions)
         materials = material_indices(mesh, record.triangle_polygons, slot_to_material)
         normals = corner_normals(mesh, record.triangle_corners, record.triangle_polygons)
+        uv = corner_uvs(mesh, record.triangle_corners, owner, warnings) if uvs else None
+        frames = corner_tangents(mesh, record.triangle_corners, owner, warnings) if tangents else None
+        if frames is not None and normals is None:
+            normals = _flat_corner_normals(mesh, record.triangle_corners)
     record.material_indices, record.corner_normals = materials, normals
-    arrays = MeshArrays(key, positions, record.triangles, materials, normals, change=change)
+    record.corner_uvs, record.corner_tangents = uv, frames
+    arrays = MeshArrays(key, positions, record.triangles, materials, normals, uv, frames, change=change)
     return arrays, record
+
+
+def _flat_corner_normals(mesh, corners: np.ndarray) -> np.ndarray:
+    """Blender's corner normals even for flat faces: normal maps need a normal in the tangent frame."""
+    return _read(mesh.corner_normals, "vector", len(mesh.loops), np.float32, 3)[corners].reshape(-1, 3, 3)
 
 
 def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:

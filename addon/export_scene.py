@@ -15,6 +15,8 @@ from .core import scene as core_scene
 from .export_instances import bulk_instances
 from .export_lights import convert_light
 from .export_materials import convert_material
+from .export_textures import TextureTable
+from .export_world import convert_world
 from .export_mesh import MeshRecord, export_mesh
 
 S = core_scene
@@ -53,6 +55,7 @@ class MaterialTable:
 
     def __init__(self, messages: ExportMessages):
         self.materials = [FALLBACK_MATERIAL]
+        self.textures = TextureTable()
         self._index: dict[str, int] = {}
         self._messages = messages
 
@@ -62,8 +65,13 @@ class MaterialTable:
         name = material.name_full
         if name not in self._index:
             self._index[name] = len(self.materials)
-            self.materials.append(convert_material(material, self._messages))
+            self.materials.append(convert_material(material, self._messages, self.textures))
         return self._index[name]
+
+    def needs(self, slots: np.ndarray) -> tuple[bool, bool]:
+        """(UVs, tangents): whether any material of ``slots`` reads textures, and normal maps."""
+        closures = [c for i in set(slots.tolist()) for c in self.materials[i].closure_list()]
+        return any(c.textures for c in closures), any("normal" in c.textures for c in closures)
 
     def slots(self, obj) -> np.ndarray:
         slots = [self.index(slot.material) for slot in obj.material_slots]
@@ -79,17 +87,6 @@ def convert_camera(cam_obj, matrix) -> "S.Camera":
         sensor_width_mm=float(data.sensor_width), sensor_height_mm=float(data.sensor_height),
         sensor_fit=S.SensorFit(data.sensor_fit.lower()), shift_x=float(data.shift_x), shift_y=float(data.shift_y),
         clip_start=float(data.clip_start), clip_end=float(data.clip_end))
-
-
-def world_color(world) -> tuple[float, float, float]:
-    if world is None:
-        return (0.0, 0.0, 0.0)
-    if world.use_nodes and world.node_tree is not None:
-        background = next((n for n in world.node_tree.nodes if n.type == "BACKGROUND"), None)
-        if background is not None:
-            strength = float(background.inputs["Strength"].default_value)
-            return tuple(float(c) * strength for c in background.inputs["Color"].default_value[:3])
-    return tuple(float(c) for c in world.color[:3])
 
 
 def render_settings(scene, lantern, viewport: bool = False) -> "S.RenderSettings":
@@ -194,8 +191,9 @@ def export_depsgraph(depsgraph, cache: ExportCache, settings, messages: ExportMe
     else:
         messages.warnings.append("Scene has no camera: rendering from a default view")
     instance_mesh, instance_to_world = frame.instances()
+    color, world_map = convert_world(scene.world, materials.textures, messages)
     return S.SceneArrays(frame.meshes, instance_mesh, instance_to_world, materials.materials, lights, camera,
-                         world_color(scene.world), settings)
+                         color, settings, textures=materials.textures.textures, world_map=world_map)
 
 
 def _export_object_mesh(obj, key: str, cache: ExportCache, materials: MaterialTable, messages: ExportMessages):
@@ -220,7 +218,8 @@ def _checked_mesh(mesh, key, owner: str, slots, cache: ExportCache, materials: M
     if mesh is None or len(mesh.polygons) == 0:
         messages.infos.append(f"{owner}: mesh has no faces; left out")
         return None
-    arrays, record = export_mesh(key, mesh, slots, cache.meshes.get(key))
+    uvs, tangents = materials.needs(slots)
+    arrays, record = export_mesh(key, mesh, slots, cache.meshes.get(key), uvs, tangents, owner, messages.warnings)
     problem = S.mesh_problem(arrays, len(materials.materials))
     if problem:
         messages.warnings.append(f"{owner}: {problem}; left out")

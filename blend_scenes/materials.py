@@ -226,11 +226,102 @@ def point_radius():
                                                                 use_soft_falloff=False, color=(0.5, 0.7, 1.0))))
 
 
+def _image_node(mat, path, colorspace: str):
+    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    node.image = bpy.data.images.load(str(path))
+    node.image.colorspace_settings.name = colorspace
+    return node
+
+
+def _bsdf(mat):
+    return next(n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+
+
+def checker_grazing():
+    """A checkerboard floor 30 m deep seen at a grazing angle: the far squares shrink below a pixel, where
+    the texture filter must converge to their average, as Cycles' supersampling does."""
+    from blend_scenes import textures
+
+    scene = _stage(lambda: _diffuse("matte", (0.8, 0.8, 0.8)))
+    for name in ("Plane", "Plane.001"):
+        bpy.data.objects.remove(bpy.data.objects[name])
+    bpy.ops.mesh.primitive_plane_add(size=30.0, location=(0.0, 12.0, 0.0))
+    floor = bpy.context.active_object
+    mat = _principled_material("checker", Roughness=0.8, **{"Specular IOR Level": 0.2})
+    image = _image_node(mat, textures.checker(), "sRGB")
+    mat.node_tree.links.new(image.outputs["Color"], _bsdf(mat).inputs["Base Color"])
+    floor.data.materials.append(mat)
+    for loop_uv in floor.data.uv_layers.active.uv:
+        loop_uv.vector = loop_uv.vector * 15.0  # 120 squares over 30 m
+    camera = scene.camera
+    camera.location = (0.0, -4.0, 0.45)
+    camera.rotation_euler = (Vector((0.0, 8.0, 0.0)) - camera.location).to_track_quat("-Z", "Y").to_euler()
+    return scene
+
+
+def normal_map():
+    """A plastic sphere whose Normal input is a tangent-space bump map (through the UV sphere's UVs)."""
+    from blend_scenes import textures
+
+    def make():
+        mat = _principled_material("bumpy", **{"Base Color": (0.7, 0.45, 0.2), "Roughness": 0.3})
+        image = _image_node(mat, textures.bumps_normal_map(), "Non-Color")
+        normal_map_node = mat.node_tree.nodes.new("ShaderNodeNormalMap")
+        normal_map_node.inputs["Strength"].default_value = 1.0
+        mat.node_tree.links.new(image.outputs["Color"], normal_map_node.inputs["Color"])
+        mat.node_tree.links.new(normal_map_node.outputs["Normal"], _bsdf(mat).inputs["Normal"])
+        return mat
+
+    return _stage(make)
+
+
+def hdri():
+    """Lit by an HDRI alone (Blender's own forest.exr): a rough metal sphere on a floor, no lights."""
+    scene = _stage(lambda: _principled_material("steel", **{"Base Color": (0.8, 0.8, 0.85), "Metallic": 1.0,
+                                                            "Roughness": 0.3}))
+    bpy.data.objects.remove(bpy.data.objects["point"])
+    bpy.data.objects.remove(bpy.data.objects["Plane.001"])
+    world = scene.world
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    environment = nodes.new("ShaderNodeTexEnvironment")
+    environment.image = bpy.data.images.load(str(studio_world("forest.exr")))
+    mapping = nodes.new("ShaderNodeMapping")
+    mapping.inputs["Rotation"].default_value = (0.0, 0.0, math.radians(60.0))
+    coordinates = nodes.new("ShaderNodeTexCoord")
+    links.new(coordinates.outputs["Generated"], mapping.inputs["Vector"])
+    links.new(mapping.outputs["Vector"], environment.inputs["Vector"])
+    background = next(n for n in nodes if n.type == "BACKGROUND")
+    links.new(environment.outputs["Color"], background.inputs["Color"])
+    background.inputs["Strength"].default_value = 1.0
+    return scene
+
+
+def studio_world(name: str) -> Path:
+    """One of the CC0 HDRIs that ship inside Blender (and the bpy wheel)."""
+    return Path(bpy.utils.system_resource("DATAFILES")) / "studiolights" / "world" / name
+
+
+def alpha_cutout():
+    """A sheet with holes cut by its texture's alpha, between the camera and the sphere (and its shadow)."""
+    from blend_scenes import textures
+
+    scene = _stage(lambda: _diffuse("matte", (0.8, 0.8, 0.8)))
+    bpy.ops.mesh.primitive_plane_add(size=1.6, location=(0.5, -1.2, 1.0), rotation=(math.pi / 2, 0.0, 0.3))
+    sheet = bpy.context.active_object
+    mat = _principled_material("leaf", Roughness=0.6)
+    image = _image_node(mat, textures.leaf_alpha(), "sRGB")
+    mat.node_tree.links.new(image.outputs["Color"], _bsdf(mat).inputs["Base Color"])
+    mat.node_tree.links.new(image.outputs["Alpha"], _bsdf(mat).inputs["Alpha"])
+    sheet.data.materials.append(mat)
+    return scene
+
+
 SCENES = {"rough_metal": rough_metal, "smooth_glass": smooth_glass, "rough_glass": rough_glass, "coat": coat,
           "plastic": plastic, "glossy": glossy, "mix_shader": mix_shader, "alpha": alpha,
           "emissive_mesh": emissive_mesh, "area_square": area_square, "area_rectangle": area_rectangle,
           "area_disk": area_disk, "area_ellipse": area_ellipse, "sun_and_spot": sun_and_spot,
-          "point_radius": point_radius}
+          "point_radius": point_radius, "checker_grazing": checker_grazing, "normal_map": normal_map, "hdri": hdri,
+          "alpha_cutout": alpha_cutout}
 
 
 def build(name: str):

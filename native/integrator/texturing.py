@@ -24,7 +24,7 @@ wp.set_module_options({"enable_backward": False})
 
 TEX_BASE_COLOR, TEX_ROUGHNESS, TEX_METALLIC, TEX_ALPHA, TEX_EMISSION, TEX_NORMAL = range(6)
 assert TEXTURABLE_INPUTS == ("base_color", "roughness", "metallic", "alpha", "emission", "normal")
-CHANNELS = {"rgb": 0, "r": 1, "g": 2, "b": 3, "a": 4}
+CHANNELS = {"rgb": 0, "r": 1, "g": 2, "b": 3, "a": 4, "y": 5}
 
 
 @wp.struct
@@ -65,6 +65,8 @@ def channel_of(c: wp.vec4, channel: int) -> wp.vec3:
         return wp.vec3(c[0], c[1], c[2])
     if channel == 4:
         return wp.vec3(c[3])
+    if channel == 5:  # luminance, as Cycles converts a color into a scalar socket
+        return wp.vec3(0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2])
     return wp.vec3(c[channel - 1])
 
 

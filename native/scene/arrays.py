@@ -78,8 +78,8 @@ class Texture:
 @dataclass
 class TextureInput:
     """A closure input read from a texture through the mesh's UVs: ``scale`` x the texture's ``channel``
-    ("rgb", "r", "g", "b" or "a"; a single channel fills all three). For "normal", the texture is a
-    tangent-space normal map and ``scale[0]`` its strength."""
+    ("rgb", "r", "g", "b", "a" or "y", the luminance; a single channel fills all three). For "normal", the
+    texture is a tangent-space normal map and ``scale[0]`` its strength."""
 
     texture: int  # into SceneArrays.textures
     channel: str = "rgb"
@@ -324,7 +324,7 @@ class SceneArrays:
                         raise SceneError(f"material '{material.name}'", f"input '{key}' cannot read a texture")
                     if not 0 <= binding.texture < len(self.textures):
                         raise SceneError(f"material '{material.name}'", f"texture {binding.texture} does not exist")
-                    if binding.channel not in ("rgb", "r", "g", "b", "a"):
+                    if binding.channel not in ("rgb", "r", "g", "b", "a", "y"):
                         raise SceneError(f"material '{material.name}'", f"texture channel '{binding.channel}'")
         if self.world_map is not None:
             m = np.asarray(self.world_map.to_map, np.float64)
