@@ -63,6 +63,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
         export_seconds = time.perf_counter() - t0
         renderer = session.renderer
         stats = renderer.update(arrays)
+        for text in renderer.warnings:  # images that could not be read (rendered magenta), NaN texels
+            self.report({"WARNING"}, text)
         s = arrays.settings
         result = self.begin_result(0, 0, s.width, s.height)
         combined = result.layers[0].passes["Combined"]

@@ -162,7 +162,7 @@ def _principled(node, weight: float, reader: InputReader) -> "S.Closure":
     _bind(textures, "metallic", binding)
     alpha, binding = reader.scalar(node, "Alpha", 1.0)
     _bind(textures, "alpha", binding)
-    _bind(textures, "normal", reader.normal(node))
+    textures.update(reader.normal(node))
     strength = value("Emission Strength", 0.0)
     emission_color, binding = reader.color(node, "Emission Color", (1.0, 1.0, 1.0))
     emission = tuple(c * strength for c in emission_color)
@@ -189,7 +189,7 @@ def _colored(node, reader: InputReader, default, roughness_default: float | None
     if roughness_default is not None:
         roughness, binding = reader.scalar(node, "Roughness", roughness_default)
         _bind(textures, "roughness", binding)
-    _bind(textures, "normal", reader.normal(node))
+    textures.update(reader.normal(node))
     return color, roughness, textures
 
 
@@ -223,6 +223,7 @@ def _glass(node, weight: float, reader: InputReader) -> "S.Closure":
 def _transparent(node, weight: float, reader: InputReader) -> "S.Closure":
     color, _, textures = _colored(node, reader, (1.0, 1.0, 1.0))
     textures.pop("normal", None)
+    textures.pop("bump", None)
     return S.Closure(S.ClosureKind.TRANSPARENT, weight, base_color=color, textures=textures)
 
 

@@ -130,30 +130,53 @@ class InputReader:
             binding = S.TextureInput(binding.texture, "y", binding.scale)
         return constant, binding
 
-    def normal(self, node, name: str = "Normal") -> "S.TextureInput | None":
+    def normal(self, node, name: str = "Normal") -> dict:
+        """The bindings a Normal input carries: "normal" (a tangent-space Normal Map) and "bump" (a Bump
+        node's height map, on top of the normal map feeding its own Normal input)."""
         socket = node.inputs.get(name)
         found = _linked(socket) if socket is not None else None
         if found is None:
-            return None
+            return {}
         source, _ = found
         if source.type == "NORMAL_MAP":
-            if source.space != "TANGENT":
-                self.notes.notes.append(f"Normal Map space {source.space} is not supported: left out")
-                return None
-            strength_socket = source.inputs["Strength"]
-            if strength_socket.is_linked:
-                self.notes.notes.append("a linked Normal Map strength is read as its own value")
-            if source.uv_map:
-                self.uv_maps.add(source.uv_map)
-            color = _linked(source.inputs["Color"])
-            binding = self._follow(*color, np.ones(3)) if color else None
-            if binding is None or binding.channel != "rgb":
-                if color:
-                    self.notes.ignored.add(color[0].bl_label or color[0].type)
-                return None
-            return S.TextureInput(binding.texture, "rgb", (float(strength_socket.default_value),) * 3)
+            binding = self._normal_map(source)
+            return {"normal": binding} if binding is not None else {}
+        if source.type == "BUMP":
+            out = self.normal(source, "Normal")
+            out.pop("bump", None)
+            height = _linked(source.inputs["Height"])
+            binding = self._follow(*height, np.ones(3)) if height else None
+            if binding is None:
+                if height:
+                    self.notes.ignored.add(height[0].bl_label or height[0].type)
+                return out
+            for socket_name in ("Strength", "Distance"):
+                if source.inputs[socket_name].is_linked:
+                    self.notes.notes.append(f"a linked Bump {socket_name} is read as its own value")
+            distance = float(source.inputs["Distance"].default_value) * (-1.0 if source.invert else 1.0)
+            channel = "y" if binding.channel == "rgb" else binding.channel
+            strength = float(source.inputs["Strength"].default_value)
+            out["bump"] = S.TextureInput(binding.texture, channel, (distance, strength, float(binding.scale[0])))
+            return out
         self.notes.ignored.add(source.bl_label or source.type)
-        return None
+        return {}
+
+    def _normal_map(self, source):
+        if source.space != "TANGENT":
+            self.notes.notes.append(f"Normal Map space {source.space} is not supported: left out")
+            return None
+        strength_socket = source.inputs["Strength"]
+        if strength_socket.is_linked:
+            self.notes.notes.append("a linked Normal Map strength is read as its own value")
+        if source.uv_map:
+            self.uv_maps.add(source.uv_map)
+        color = _linked(source.inputs["Color"])
+        binding = self._follow(*color, np.ones(3)) if color else None
+        if binding is None or binding.channel != "rgb":
+            if color:
+                self.notes.ignored.add(color[0].bl_label or color[0].type)
+            return None
+        return S.TextureInput(binding.texture, "rgb", (float(strength_socket.default_value),) * 3)
 
     def _follow(self, node, socket, scale: np.ndarray, channel: str | None = None):
         """A binding for the value ``socket`` of ``node`` outputs, times ``scale``; None if not evaluable."""

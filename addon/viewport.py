@@ -60,6 +60,9 @@ class ViewportSession:
                 engine.report({"WARNING"}, text)
         arrays.camera = viewport_camera(context.region_data, context.space_data)
         self.session.renderer.update(arrays)
+        if engine is not None:
+            for text in self.session.renderer.warnings:
+                engine.report({"WARNING"}, text)
         self._view_key = self._key(context)
         self._scene_ready = True
         self.start()

@@ -35,8 +35,8 @@ from .light_shapes import FAR as LIGHT_FAR, LIGHT_SUN, intersect_light, light_pd
 from .lights import Lights
 from .materials import MaterialFeatures
 from .sampling import hash_pixel, luminance, sample_cosine_hemisphere, sample_filter
-from .texturing import (ClosureTextures, has_normal_map, material_albedo, material_emission, material_transparency,
-                        normal_mapped, textured_inputs, uv_footprint_lod)
+from .texturing import (ClosureTextures, bumped_normal, has_bump, has_normal_map, material_albedo, material_emission,
+                        material_transparency, normal_mapped, textured_inputs, uv_footprint_lod)
 from .world import World, world_pdf, world_radiance, world_sample
 from .surface import LABEL_DIFFUSE, LABEL_REFLECT, LABEL_SINGULAR, LABEL_TRANSPARENT, Bsdf, Closures, bsdf_eval, \
     bsdf_sample, closure_bsdf, constant_inputs
@@ -120,6 +120,8 @@ class SurfacePoint:
     uv_lod_offset: float  # 0.5 log2(uv area / world area) of the triangle: footprint width to UV units
     normal_obj: wp.vec3  # interpolated, unnormalised, object space (normal maps)
     tangent_obj: wp.vec4  # interpolated tangent and bitangent sign; w = 0: none
+    dpdu: wp.vec3  # world-space surface tangents of the UV parametrisation (bump maps)
+    dpdv: wp.vec3
 
 
 @wp.func
@@ -230,6 +232,8 @@ def make_path_trace_kernel(features: SceneFeatures):
         sp.uv_lod_offset = -1.0e6
         sp.normal_obj = wp.vec3(0.0)
         sp.tangent_obj = wp.vec4(0.0)
+        sp.dpdu = wp.vec3(0.0)
+        sp.dpdv = wp.vec3(0.0)
         if wp.static(HAS_TEXTURES):
             base_uv = sh.mesh_uv_base[mesh]
             if base_uv >= 0:
@@ -240,6 +244,12 @@ def make_path_trace_kernel(features: SceneFeatures):
                 sp.uv = uv0 * (1.0 - b1 - b2) + uv1 * b1 + uv2 * b2
                 world_area = 0.5 * wp.length(wp.cross(w1 - w0, w2 - w0))
                 sp.uv_lod_offset = uv_footprint_lod(1.0, uv0, uv1, uv2, world_area)
+                d1 = uv1 - uv0
+                d2 = uv2 - uv0
+                det_uv = d1[0] * d2[1] - d1[1] * d2[0]
+                if det_uv != 0.0:
+                    sp.dpdu = ((w1 - w0) * d2[1] - (w2 - w0) * d1[1]) / det_uv
+                    sp.dpdv = ((w2 - w0) * d1[0] - (w1 - w0) * d2[0]) / det_uv
             base_t = sh.mesh_tangent_base[mesh]
             base_n = sh.mesh_normal_base[mesh]
             if base_t >= 0 and base_n >= 0:
@@ -494,6 +504,8 @@ def make_path_trace_kernel(features: SceneFeatures):
                         n_world = wp.transform_vector(wp.transpose(geo.world_to_object[sp.instance]), mapped)
                         if wp.length(n_world) > 0.0:
                             n = wp.normalize(n_world) * wp.where(sp.backfacing != 0, -1.0, 1.0)
+                    if has_bump(sh.closure_textures, k):
+                        n = bumped_normal(sh.closure_textures, sh.textures, k, sp.uv, lod, n, sp.dpdu, sp.dpdv)
                 b = closure_bsdf(sh.closures, k, inputs, sh.tables, n, sp.shading_normal, sp.geometric_normal, wi,
                                  sp.backfacing != 0, scale)
                 emission = b.emission
@@ -501,6 +513,7 @@ def make_path_trace_kernel(features: SceneFeatures):
                 albedo = sh.base_color[sp.material]
                 if wp.static(HAS_TEXTURES):
                     albedo = material_albedo(sh.closures, sh.closure_textures, sh.textures, sp.material, sp.uv, lod)
+                    emission = material_emission(sh.closures, sh.closure_textures, sh.textures, sp.material, sp.uv)
             if emission[0] > 0.0 or emission[1] > 0.0 or emission[2] > 0.0:
                 weight = float(1.0)
                 if wp.static(HAS_EMITTERS):

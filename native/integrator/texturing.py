@@ -1,7 +1,10 @@
 """Closure inputs read from image textures at a shading point: base color, roughness, metallic, alpha and
 emission (``scale`` x a channel of the texture) and the Normal input through a tangent-space normal map
 (Blender's Normal Map node, as Cycles' ``svm_node_normal_map`` applies it: color 2c - 1 in the frame of the
-interpolated tangent, sign x (normal x tangent) and normal, strength scaling x and y, all in object space).
+interpolated tangent, sign x (normal x tangent) and normal, strength scaling x and y, all in object space)
+and a height map through a Bump node (``svm_node_set_bump``'s N' = |det| N - sign(det) x surface gradient:
+here the gradient of the height through the triangle's UV parametrisation, dh/du grad(u) + dh/dv grad(v),
+by finite differences a quarter texel apart; then strength mixes it with the normal it bumps).
 
 Level of detail by ray cones (Akenine-Möller et al. 2021): a footprint of ``cone width`` world units at the
 hit is ``cone width x sqrt(uv area / world area)`` in UV units. The width is not divided by the cosine of the
@@ -22,8 +25,9 @@ from .surface import (CLOSURE_DIFFUSE, CLOSURE_PRINCIPLED, CLOSURE_TRANSPARENT, 
 
 wp.set_module_options({"enable_backward": False})
 
-TEX_BASE_COLOR, TEX_ROUGHNESS, TEX_METALLIC, TEX_ALPHA, TEX_EMISSION, TEX_NORMAL = range(6)
-assert TEXTURABLE_INPUTS == ("base_color", "roughness", "metallic", "alpha", "emission", "normal")
+TEX_BASE_COLOR, TEX_ROUGHNESS, TEX_METALLIC, TEX_ALPHA, TEX_EMISSION, TEX_NORMAL, TEX_BUMP = range(7)
+assert TEXTURABLE_INPUTS == ("base_color", "roughness", "metallic", "alpha", "emission", "normal", "bump")
+BUMP_STEP_TEXELS = 0.25  # the finite-difference step of bump heights (Cycles' default filter width is 0.1 px)
 CHANNELS = {"rgb": 0, "r": 1, "g": 2, "b": 3, "a": 4, "y": 5}
 
 
@@ -167,3 +171,39 @@ def material_albedo(c: Closures, ct: ClosureTextures, tex: Textures, material: i
         if c.kind[k] == CLOSURE_DIFFUSE or c.kind[k] == CLOSURE_PRINCIPLED:
             total += c.weight[k] * read_input(ct, tex, k, TEX_BASE_COLOR, uv, lod, c.base_color[k])
     return total
+
+
+@wp.func
+def has_bump(ct: ClosureTextures, k: int) -> bool:
+    return ct.index[k, TEX_BUMP] >= 0
+
+
+@wp.func
+def bump_height(ct: ClosureTextures, tex: Textures, k: int, u: float, v: float, lod: float) -> float:
+    t = ct.index[k, TEX_BUMP]
+    return channel_of(texture_lookup(tex, t, u, v, lod), ct.channel[k, TEX_BUMP])[0] * ct.scale[k, TEX_BUMP][2]
+
+
+@wp.func
+def bumped_normal(ct: ClosureTextures, tex: Textures, k: int, uv: wp.vec2, lod: float, n: wp.vec3, dpdu: wp.vec3,
+                  dpdv: wp.vec3) -> wp.vec3:
+    """``n`` bent by the closure's height map (Blender's Bump node) on a surface of UV tangents dP/du, dP/dv."""
+    t = ct.index[k, TEX_BUMP]
+    first = tex.first_level[t]
+    du = BUMP_STEP_TEXELS / float(tex.level_width[first])
+    dv = BUMP_STEP_TEXELS / float(tex.level_height[first])
+    h = bump_height(ct, tex, k, uv[0], uv[1], lod)
+    gu = (bump_height(ct, tex, k, uv[0] + du, uv[1], lod) - h) / du
+    gv = (bump_height(ct, tex, k, uv[0], uv[1] + dv, lod) - h) / dv
+    rx = wp.cross(dpdv, n)
+    det = wp.dot(dpdu, rx)
+    if wp.abs(det) <= 1.0e-20:
+        return n
+    gradient = (gu * rx + gv * wp.cross(n, dpdu)) / det
+    distance = ct.scale[k, TEX_BUMP][0]
+    strength = wp.max(ct.scale[k, TEX_BUMP][1], 0.0)
+    bent = n - distance * gradient
+    length = wp.length(bent)
+    if length <= 0.0 or not wp.isfinite(length):
+        return n
+    return wp.normalize(strength * (bent / length) + (1.0 - strength) * n)

@@ -79,14 +79,15 @@ class Texture:
 class TextureInput:
     """A closure input read from a texture through the mesh's UVs: ``scale`` x the texture's ``channel``
     ("rgb", "r", "g", "b", "a" or "y", the luminance; a single channel fills all three). For "normal", the
-    texture is a tangent-space normal map and ``scale[0]`` its strength."""
+    texture is a tangent-space normal map and ``scale[0]`` its strength; for "bump", a height map read through
+    ``channel`` (Blender's Bump node), ``scale`` = (distance, negated by Invert; strength; height multiplier)."""
 
     texture: int  # into SceneArrays.textures
     channel: str = "rgb"
     scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
-TEXTURABLE_INPUTS = ("base_color", "roughness", "metallic", "alpha", "emission", "normal")
+TEXTURABLE_INPUTS = ("base_color", "roughness", "metallic", "alpha", "emission", "normal", "bump")
 
 
 @dataclass

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 CACHE_VERSION = 1
+MAX_SIZE = 8192  # the largest side kept: a 16k image is resized (8 GB of half RGBA pyramid is no texture)
 MISSING_COLOR = (1.0, 0.0, 1.0, 1.0)
 # Blender color space names → OpenImageIO's built-in (ACES studio) config names; None: scene-linear Rec.709.
 _TO_LINEAR_FROM = {
@@ -121,7 +122,7 @@ def _read_source(path: str | None, pixels: np.ndarray | None):
 
     if path is not None:
         buf = oiio.ImageBuf(str(path))
-        buf.read(force=True, convert=oiio.FLOAT)  # palette PNGs and 8/16-bit files come in as float
+        buf.read(force=True)  # palette PNGs come in expanded to RGB(A)
         return buf
     if pixels is None or pixels.size == 0:
         return None
@@ -138,6 +139,15 @@ def _convert(source, space: str | None, alpha_mode: str):
     spec = source.spec()
     if spec.width <= 0 or spec.height <= 0:
         return None, []
+    problems = []
+    largest = max(spec.width, spec.height)
+    if largest > MAX_SIZE:
+        width = max(1, round(spec.width * MAX_SIZE / largest))
+        height = max(1, round(spec.height * MAX_SIZE / largest))
+        source = oiio.ImageBufAlgo.resize(source, roi=oiio.ROI(0, width, 0, height, 0, 1, 0, spec.nchannels))
+        problems.append(f"{spec.width}x{spec.height} is larger than {MAX_SIZE} on a side; rendered at "
+                        f"{width}x{height}")
+        spec = source.spec()
     pixels = source.get_pixels(oiio.FLOAT)[:, :, :]
     if pixels.ndim == 2:
         pixels = pixels[..., None]
@@ -150,7 +160,6 @@ def _convert(source, space: str | None, alpha_mode: str):
         rgb = np.repeat(pixels[..., :1], 3, axis=2)
     alpha = pixels[..., alpha_channel] if alpha_channel >= 0 and alpha_mode != "none" else \
         np.ones(rgb.shape[:2], np.float32)
-    problems = []
     finite = np.isfinite(rgb).all(axis=2) & np.isfinite(alpha)
     if not finite.all():
         problems.append(f"{int((~finite).sum())} pixels are NaN or infinite; rendered black")

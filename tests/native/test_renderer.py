@@ -273,3 +273,26 @@ def test_the_refit_policy_decides_each_mesh_on_its_own(device):
                     MeshArrays("c", p * 3.03 + 16.0, t, np.zeros(len(t), np.int32), change=ChangeKind.POSITIONS)]
     stats = r.update(scene)
     assert stats.built == ["b"] and stats.refit == ["a", "c"]
+
+
+@pytest.mark.parametrize("device", devices())
+def test_extreme_materials_render_finite_pixels(device):
+    """The Cornell box in materials at their limits (IOR 0 and 1, roughness 0 and 1, emission 1e6, alpha 0,
+    colors out of range): every pixel finite and non-negative."""
+    from native.scene import Closure, ClosureKind
+
+    base = cornell_box(16, 16, 16)
+    extremes = [
+        Material("ior0", closures=[Closure(base_color=(0.8, 0.8, 0.8), ior=0.0, transmission=1.0, roughness=0.0)]),
+        Material("ior1", closures=[Closure(ClosureKind.GLASS, base_color=(1, 1, 1), ior=1.0, roughness=0.3)]),
+        Material("mirror", closures=[Closure(base_color=(1, 1, 1), metallic=1.0, roughness=0.0)]),
+        Material("sun", closures=[Closure(ClosureKind.EMISSION, base_color=(0, 0, 0), emission=(1e6, 1e6, 1e6))]),
+        Material("ghost", closures=[Closure(base_color=(-2.0, 5.0, 0.5), alpha=0.0, roughness=1.0, coat_weight=1.0,
+                                            coat_ior=0.0)]),
+    ]
+    scene = base.replace(materials=extremes)
+    r = Renderer(device)
+    r.update(scene)
+    r.render()
+    image = r.image()
+    assert np.isfinite(image).all() and (image >= 0).all()

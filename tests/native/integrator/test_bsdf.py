@@ -111,3 +111,25 @@ def test_shipped_energy_tables_match_a_fresh_integration(name):
     fresh = compute_table(name, 1 << 11)
     shipped = _host_tables()[name]
     assert np.abs(fresh - shipped).max() < 0.03 and np.abs(fresh - shipped).mean() < 3e-3
+
+
+EXTREMES = {
+    "ior_0": Closure(base_color=(0.8, 0.8, 0.8), ior=0.0, transmission=0.5, roughness=0.3),
+    "ior_1_glass": Closure(base_color=(1, 1, 1), ior=1.0, transmission=1.0, roughness=0.0),
+    "ior_1_rough": Closure(ClosureKind.GLASS, base_color=(1, 1, 1), ior=1.0, roughness=0.4),
+    "roughness_0_metal": Closure(base_color=(0.9, 0.6, 0.3), metallic=1.0, roughness=0.0),
+    "roughness_1_all": Closure(base_color=(0.9, 0.6, 0.3), metallic=0.5, roughness=1.0, transmission=0.5,
+                               coat_weight=1.0, coat_roughness=1.0),
+    "coat_ior_0": Closure(base_color=(0.5, 0.5, 0.5), coat_weight=1.0, coat_ior=0.0),
+    "negative_color": Closure(base_color=(-1.0, 2.0, 0.5), specular_tint=(-1.0, 3.0, 1.0), specular_level=5.0),
+}
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("name", sorted(EXTREMES))
+def test_extreme_parameters_give_finite_values(device, name):
+    """IOR 0 and 1, roughness 0 and 1, out-of-range colors: every sample and evaluation stays finite."""
+    for cos_i, backfacing in ((0.9, False), (0.05, False), (0.6, True)):
+        o = run(EXTREMES[name], device, cos_i, backfacing)
+        assert np.isfinite(o).all(), f"{name}: non-finite values at cos {cos_i}"
+        assert (o[:, 1] >= 0).all() and (o[:, 0] >= 0).all()

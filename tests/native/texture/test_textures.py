@@ -188,3 +188,17 @@ def test_closest_reads_level_zero_texels(device):
     top_down = pixels[::-1]
     expected = [top_down[0, 0], top_down[2, 4], top_down[1, 0]]
     assert np.allclose(out.numpy(), expected, atol=1e-3)
+
+
+def test_images_above_the_size_limit_are_resized_with_a_warning(tmp_path, monkeypatch):
+    """(The limit is lowered here: a real 16k image would take the test minutes to write.)"""
+    import native.texture.mip_cache as mip_cache
+
+    monkeypatch.setattr(mip_cache, "MAX_SIZE", 32)
+    image = np.zeros((64, 128, 3), np.uint8)
+    image[:, 64:] = 255
+    write_png(tmp_path / "big.png", image)
+    chain = load_mip_chain("big", "Non-Color", path=str(tmp_path / "big.png"))
+    assert (chain.width, chain.height) == (32, 16)
+    assert len(chain.warnings) == 1 and "'big'" in chain.warnings[0] and "128x64" in chain.warnings[0]
+    assert chain.levels[0][..., 0].astype(np.float64).mean() == pytest.approx(0.5, abs=0.02)
