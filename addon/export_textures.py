@@ -33,18 +33,22 @@ class TextureTable:
 
     def index(self, node) -> int:
         image = node.image
+        # Cycles returns an image's color premultiplied when nothing reads its Alpha output
+        alpha_used = "Alpha" in node.outputs and node.outputs["Alpha"].is_linked
         key = (image.name_full, image.colorspace_settings.name, image.alpha_mode,
-               INTERPOLATION.get(node.interpolation, "linear"), getattr(node, "extension", "REPEAT").lower())
+               INTERPOLATION.get(node.interpolation, "linear"), getattr(node, "extension", "REPEAT").lower(),
+               alpha_used or "Alpha" not in node.outputs)
         if key not in self._index:
             self._index[key] = len(self.textures)
-            self.textures.append(_texture(image, key[3], key[4]))
+            self.textures.append(_texture(image, key[3], key[4], key[5]))
         return self._index[key]
 
 
-def _texture(image, interpolation: str, extension: str) -> "S.Texture":
+def _texture(image, interpolation: str, extension: str, unassociate: bool) -> "S.Texture":
     path, pixels = image_source(image)
     return S.Texture(image.name_full, path=path, pixels=pixels, colorspace=image.colorspace_settings.name,
-                     alpha_mode=image.alpha_mode.lower(), interpolation=interpolation, extension=extension)
+                     alpha_mode=image.alpha_mode.lower(), interpolation=interpolation, extension=extension,
+                     unassociate=unassociate)
 
 
 def image_source(image) -> tuple[str | None, np.ndarray | None]:

@@ -1,5 +1,6 @@
-"""The demo: build the animated scene in headless bpy, register the add-on, render every frame with
-Lantern (GPU when Warp sees one, else CPU), write PNG + EXR per frame under ``out/``."""
+"""The demo: build the animated showcase (``showcase.py``: textured glTF assets, a skinned fox, a gold dragon,
+an HDRI and an area light) in headless bpy, register the add-on, render every frame with Lantern (GPU when
+Warp sees one, else CPU), write PNG + EXR per frame under ``out/``."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from pathlib import Path
 def run_demo(out_dir: Path, argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="build.py demo")
     parser.add_argument("--frames", type=int, default=8)
-    parser.add_argument("--size", type=int, default=160)
+    parser.add_argument("--width", type=int, default=480)
+    parser.add_argument("--height", type=int, default=270)
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--device", default="AUTO", choices=("AUTO", "GPU", "CPU"))
     args = parser.parse_args(argv)
@@ -18,9 +20,11 @@ def run_demo(out_dir: Path, argv: list[str]) -> int:
     import bpy
 
     import addon
-    from blend_scenes.scenes import build_demo
+    from blend_scenes.showcase import build_showcase
 
-    scene = build_demo(args.frames, args.size, args.size, args.samples)
+    scene, notes = build_showcase(args.frames, args.width, args.height, args.samples)
+    for note in notes:
+        print(f"Demo: {note}")
     addon.register()
     try:
         scene.render.engine = "LANTERN"

@@ -248,7 +248,7 @@ def checker_grazing():
     bpy.ops.mesh.primitive_plane_add(size=30.0, location=(0.0, 12.0, 0.0))
     floor = bpy.context.active_object
     mat = _principled_material("checker", Roughness=0.8, **{"Specular IOR Level": 0.2})
-    image = _image_node(mat, textures.checker(), "sRGB")
+    image = _image_node(mat, textures.checker(bits=16), "sRGB")
     mat.node_tree.links.new(image.outputs["Color"], _bsdf(mat).inputs["Base Color"])
     floor.data.materials.append(mat)
     for loop_uv in floor.data.uv_layers.active.uv:

@@ -10,14 +10,15 @@ import numpy as np
 ASSETS = Path(__file__).resolve().parents[1] / "out" / "blend_assets"
 
 
-def _write_png(path: Path, pixels: np.ndarray) -> Path:
-    """8-bit PNG of float pixels in [0, 1] (rows top-down), written only when missing."""
+def _write_png(path: Path, pixels: np.ndarray, bits: int = 8) -> Path:
+    """8- or 16-bit PNG of float pixels in [0, 1] (rows top-down), written only when missing."""
     import OpenImageIO as oiio
 
     if path.exists():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = np.clip(np.round(pixels * 255.0), 0, 255).astype(np.uint8)
+    top = (1 << bits) - 1
+    data = np.clip(np.round(pixels * top), 0, top).astype(np.uint8 if bits == 8 else np.uint16)
     buf = oiio.ImageBuf(np.ascontiguousarray(data))
     temporary = path.with_suffix(".tmp.png")
     if not buf.write(str(temporary)):
@@ -26,13 +27,15 @@ def _write_png(path: Path, pixels: np.ndarray) -> Path:
     return path
 
 
-def checker(size: int = 512, squares: int = 8) -> Path:
-    """A two-tone checkerboard (sRGB-encoded 0.9 and 0.1): minification shows as its average."""
+def checker(size: int = 512, squares: int = 8, bits: int = 8) -> Path:
+    """A two-tone checkerboard (sRGB-encoded 0.9 and 0.1): minification shows as its average. 16 bits: an
+    image Cycles converts to linear on loading, as Lantern filters every image (8-bit sRGB images Cycles
+    interpolates before decoding, which darkens their edges: a convention difference, BENCHMARKS.md)."""
     cell = size // squares
     y, x = np.mgrid[0:size, 0:size]
     on = ((x // cell + y // cell) % 2).astype(bool)
     rgb = np.where(on[..., None], np.array([0.9, 0.85, 0.8]), np.array([0.1, 0.12, 0.15]))
-    return _write_png(ASSETS / f"checker_{size}_{squares}.png", rgb)
+    return _write_png(ASSETS / f"checker_{size}_{squares}_{bits}.png", rgb, bits)
 
 
 def bumps_normal_map(size: int = 256, bumps: int = 8) -> Path:

@@ -73,6 +73,7 @@ class Texture:
     alpha_mode: str = "straight"  # straight, premul, channel_packed, none
     interpolation: str = "linear"  # linear, closest, cubic (rendered linear), smart (linear)
     extension: str = "repeat"  # repeat, extend, clip, mirror
+    unassociate: bool = True  # color returned straight; False: premultiplied (Cycles, when Alpha is unread)
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """The scene's textures on the device, and their filtered lookup.
 
 All MIP levels of all textures sit in one float16 RGBA array (``mip_cache`` made them, scene-linear and
-premultiplied where the image has alpha); a level table gives each level's offset and size. A lookup is
+premultiplied where the image has alpha; 8-bit sRGB images sRGB-encoded, decoded after filtering as Cycles
+does); a level table gives each level's offset and size. A lookup is
 trilinear: bilinear in the two MIP levels around the requested level of detail, blended. The level of
 detail is ``lod_base`` (log2 of the footprint's width in UV units, from the ray cone) plus log2 of the
 texture's size. Closest interpolation reads level 0 without filtering, as Blender's Closest does.
@@ -43,6 +44,8 @@ class Textures:
     interpolation: wp.array(dtype=int)
     extension: wp.array(dtype=int)
     associated: wp.array(dtype=int)  # 1: color is premultiplied by alpha: divide it out after filtering
+    srgb: wp.array(dtype=int)  # level 0 sRGB-encoded (8-bit sRGB images), to decode after filtering: 1 straight,
+    # 2 premultiplied
     log2_size: wp.array(dtype=float)  # 0.5 log2(width x height) of level 0
     count: int
 
@@ -54,6 +57,7 @@ class TextureBinding:
     chain: MipChain
     interpolation: str = "linear"
     extension: str = "repeat"
+    unassociate: bool = True
 
 
 def build_textures(bindings: list[TextureBinding], device) -> Textures:
@@ -77,7 +81,8 @@ def build_textures(bindings: list[TextureBinding], device) -> Textures:
     t.first_level, t.level_count = ints(first), ints(counts)
     t.interpolation = ints([INTERPOLATIONS.get(b.interpolation.lower(), LINEAR) for b in bindings])
     t.extension = ints([EXTENSIONS.get(b.extension.lower(), REPEAT) for b in bindings])
-    t.associated = ints([int(b.chain.associated) for b in bindings])
+    t.associated = ints([int(b.chain.associated and b.unassociate) for b in bindings])
+    t.srgb = ints([(2 if b.chain.associated else 1) if b.chain.srgb_encoded else 0 for b in bindings])
     t.log2_size = wp.array(np.asarray([0.5 * np.log2(b.chain.width * b.chain.height) for b in bindings] or [0.0],
                                       np.float32), dtype=float, device=device)
     t.count = len(bindings)
@@ -139,6 +144,25 @@ def closest(t: Textures, level: int, mode: int, u: float, v: float) -> wp.vec4:
 
 
 @wp.func
+def srgb_to_linear(c: float) -> float:
+    if c <= 0.04045:
+        return c / 12.92
+    return wp.pow((c + 0.055) / 1.055, 2.4)
+
+
+@wp.func
+def decoded(c: wp.vec4, premultiplied: bool) -> wp.vec4:
+    """sRGB-encoded RGBA → linear, premultiplied in and out where ``premultiplied``."""
+    if not premultiplied:
+        return wp.vec4(srgb_to_linear(c[0]), srgb_to_linear(c[1]), srgb_to_linear(c[2]), c[3])
+    if c[3] <= 0.0:
+        return wp.vec4(0.0)
+    inv = 1.0 / c[3]
+    return wp.vec4(srgb_to_linear(c[0] * inv) * c[3], srgb_to_linear(c[1] * inv) * c[3],
+                   srgb_to_linear(c[2] * inv) * c[3], c[3])
+
+
+@wp.func
 def texture_lookup(t: Textures, tex: int, u: float, v: float, lod_base: float) -> wp.vec4:
     """Texture ``tex`` at (u, v), filtered for a footprint of 2^lod_base UV units; RGBA, straight alpha."""
     mode = t.extension[tex]
@@ -148,15 +172,19 @@ def texture_lookup(t: Textures, tex: int, u: float, v: float, lod_base: float) -
     c = wp.vec4(0.0)
     if t.interpolation[tex] == CLOSEST:
         c = closest(t, first, mode, u, v)
+        if t.srgb[tex] != 0:
+            c = decoded(c, t.srgb[tex] == 2)
     else:
         top = float(t.level_count[tex] - 1)
         lod = wp.clamp(lod_base + t.log2_size[tex], 0.0, top)
         l0 = wp.min(int(wp.floor(lod)), t.level_count[tex] - 1)
         blend = lod - float(l0)
         c = bilinear(t, first + l0, mode, u, v)
+        if l0 == 0 and t.srgb[tex] != 0:
+            c = decoded(c, t.srgb[tex] == 2)
         if blend > 0.0:
             c = c * (1.0 - blend) + bilinear(t, first + l0 + 1, mode, u, v) * blend
-    if t.associated[tex] != 0 and c[3] > 0.0 and c[3] != 1.0:
+    if c[3] > 0.0 and c[3] != 1.0 and t.associated[tex] != 0:
         inv = 1.0 / c[3]
         c = wp.vec4(c[0] * inv, c[1] * inv, c[2] * inv, c[3])
     return c

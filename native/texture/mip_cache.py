@@ -42,6 +42,7 @@ class MipChain:
     levels: list[np.ndarray]
     warnings: list[str] = field(default_factory=list)
     associated: bool = False  # color premultiplied by alpha (filtered so), to divide out after a lookup
+    srgb_encoded: bool = False  # level 0 kept sRGB-encoded, decoded after interpolation (8-bit sRGB images)
 
     @property
     def width(self) -> int:
@@ -102,7 +103,90 @@ def load_mip_chain(name: str, colorspace: str = "sRGB", path: str | None = None,
     if not levels:
         tx.unlink(missing_ok=True)
         return missing_chain(name, "its cached MIP chain could not be read")
-    return MipChain(name, levels, warnings, associated=alpha_mode in ("straight", "premul"))
+    encoded = space == _TO_LINEAR_FROM["srgb"] and _is_integer_image(path)
+    associated = alpha_mode in ("straight", "premul")
+    if encoded:
+        levels = _cycles_consistent_levels(levels, associated)
+    return MipChain(name, levels, warnings, associated=associated, srgb_encoded=encoded)
+
+
+def _is_integer_image(path: str | None) -> bool:
+    """An 8- or 16-bit file: Cycles keeps such sRGB images encoded and interpolates them so (measured here:
+    with 16-bit PNGs too, the edges of a checkerboard's squares come out as Cycles' only so)."""
+    import OpenImageIO as oiio
+
+    if path is None:
+        return False
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        return False
+    try:
+        fmt = inp.spec().format
+        return fmt == oiio.UINT8 or fmt == oiio.UINT16
+    finally:
+        inp.close()
+
+
+def _cycles_consistent_levels(levels: list[np.ndarray], associated: bool) -> list[np.ndarray]:
+    """Level 0 sRGB-encoded (lookups interpolate it, then decode: Cycles' magnified look), and the coarser
+    levels the averages of exactly that function: level 1 integrates decode(bilinear(encoded level 0)) over
+    each of its texels by 4 x 4 points, the rest box-filter level 1. So a minified lookup converges to what
+    Cycles' unfiltered samples average to (its edges darker than linear light's; on the grazing checkerboard
+    the two differ by 0.4% in the mean)."""
+    encoded = _srgb_encode(levels[0], associated).astype(np.float32)
+    if len(levels) == 1:
+        return [encoded.astype(np.float16)]
+    h, w = encoded.shape[:2]
+    out = [encoded.astype(np.float16)]
+    h1, w1 = levels[1].shape[:2]
+    # points at texel-space offsets (k + 0.5) / 4 - 0.5 around each level-0 texel centre, so 4 x 4 per texel
+    total = np.zeros((h, w, 4), np.float64)
+    for oy in (-0.375, -0.125, 0.125, 0.375):
+        for ox in (-0.375, -0.125, 0.125, 0.375):
+            total += _decoded_bilinear(encoded, ox, oy, associated)
+    per_texel = total / 16.0
+    level = _box_to(per_texel, h1, w1)
+    out.append(level.astype(np.float16))
+    for target in levels[2:]:
+        level = _box_to(level, target.shape[0], target.shape[1])
+        out.append(level.astype(np.float16))
+    return out
+
+
+def _decoded_bilinear(encoded: np.ndarray, ox: float, oy: float, associated: bool) -> np.ndarray:
+    """decode(bilinear interpolation of ``encoded`` at every texel centre + (ox, oy) texels), wrapping."""
+    x0, fx = (0, ox) if ox >= 0 else (-1, 1.0 + ox)
+    y0, fy = (0, oy) if oy >= 0 else (-1, 1.0 + oy)
+    a = np.roll(encoded, (-y0, -x0), axis=(0, 1))
+    b = np.roll(a, -1, axis=1)
+    c = np.roll(a, -1, axis=0)
+    d = np.roll(b, -1, axis=0)
+    v = (a * (1 - fx) + b * fx) * (1 - fy) + (c * (1 - fx) + d * fx) * fy
+    alpha = v[..., 3:4]
+    scale = np.where(alpha > 0, alpha, 1.0) if associated else np.ones_like(alpha)
+    e = np.clip(v[..., :3] / scale, 0.0, None)
+    linear = np.where(e <= 0.04045, e / 12.92, ((e + 0.055) / 1.055) ** 2.4)
+    return np.concatenate([linear * scale, alpha], axis=-1)
+
+
+def _box_to(level: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Box-average ``level`` down to height x width (each output texel the mean of its block)."""
+    h, w = level.shape[:2]
+    ys = np.linspace(0, h, height + 1).round().astype(int)
+    xs = np.linspace(0, w, width + 1).round().astype(int)
+    rows = np.add.reduceat(level, ys[:-1], axis=0) / np.diff(ys)[:, None, None]
+    return np.add.reduceat(rows, xs[:-1], axis=1) / np.diff(xs)[None, :, None]
+
+
+def _srgb_encode(level: np.ndarray, associated: bool) -> np.ndarray:
+    """Linear RGBA → sRGB-encoded color (premultiplied again where it was): lookups interpolate the encoded
+    values, then decode, as Cycles does with byte images when it magnifies them."""
+    data = level.astype(np.float32)
+    alpha = data[..., 3:4]
+    scale = np.where(alpha > 0, alpha, 1.0) if associated else np.ones_like(alpha)
+    c = np.maximum(np.where(alpha > 0, data[..., :3] / scale, 0.0) if associated else data[..., :3], 0.0)
+    encoded = np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)
+    return np.concatenate([encoded * scale, alpha], axis=-1).astype(np.float16)
 
 
 def _cache_key(conversion: str, path: str | None, pixels: np.ndarray | None) -> str:

@@ -48,9 +48,9 @@ class SceneTextures:
             chains.append(chain)
         for stale in set(self._chains) - set(ids):
             del self._chains[stale]
-        key = tuple(ids) + tuple((t.interpolation, t.extension) for t in scene.textures)
+        key = tuple(ids) + tuple((t.interpolation, t.extension, t.unassociate) for t in scene.textures)
         if key != self._key or self.textures is None:
-            self.textures = build_textures([TextureBinding(c, t.interpolation, t.extension)
+            self.textures = build_textures([TextureBinding(c, t.interpolation, t.extension, t.unassociate)
                                             for c, t in zip(chains, scene.textures)], self.device)
             self._key = key
         self.chains = chains

@@ -135,9 +135,8 @@ def test_packed_image_is_read_from_its_bytes(empty_file, tmp_path):
 
     t = arrays.textures[0]
     chain = load_mip_chain(t.name, t.colorspace, path=t.path, pixels=t.pixels, alpha_mode=t.alpha_mode)
-    assert not chain.warnings
-    srgb = lambda c: ((c + 0.055) / 1.055) ** 2.4
-    assert np.allclose(chain.levels[0][0, 0, :3].astype(float), [srgb(0.1), srgb(0.9), srgb(0.2)], atol=5e-3)
+    assert not chain.warnings and chain.srgb_encoded  # an 8-bit sRGB PNG: level 0 kept encoded, as Cycles does
+    assert np.allclose(chain.levels[0][0, 0, :3].astype(float), [0.1, 0.9, 0.2], atol=3e-3)
 
 
 def test_environment_texture_and_its_rotation(empty_file, tmp_path):

@@ -51,12 +51,17 @@ def test_srgb_png_becomes_linear_and_is_cached(tmp_path):
     write_png(tmp_path / "a.png", image)
     chain = load_mip_chain("a", "sRGB", path=str(tmp_path / "a.png"))
     assert not chain.warnings and chain.width == 32 and chain.height == 16 and len(chain.levels) == 6
-    expected = srgb_to_linear(image / 255.0)
-    assert np.abs(chain.levels[0][..., :3].astype(np.float64) - expected).max() < 2e-3  # float16 rounding
+    # an 8-bit sRGB image stays encoded (Cycles interpolates such images before decoding them)
+    assert chain.srgb_encoded
+    assert np.abs(chain.levels[0][..., :3].astype(np.float64) - image / 255.0).max() < 2e-3  # float16 rounding
     assert (chain.levels[0][..., 3] == 1).all()
-    # box-filtered in linear light: every level keeps the mean
-    for level in chain.levels[1:]:
-        assert level[..., :3].astype(np.float64).mean() == pytest.approx(expected.mean(), rel=2e-3)
+    expected = srgb_to_linear(image / 255.0)
+    # coarser levels (linear) average what Cycles' lookups of it give: decode(interpolated encoded values),
+    # which the decode's convexity makes no brighter than the linear average; then box filters keep the mean
+    level_1 = chain.levels[1][..., :3].astype(np.float64).mean()
+    assert 0.7 * expected.mean() < level_1 <= expected.mean() * (1 + 2e-3)  # (white noise: every edge darkens)
+    for level in chain.levels[2:]:
+        assert level[..., :3].astype(np.float64).mean() == pytest.approx(level_1, rel=2e-3)
     files = sorted(cache_dir().glob("*.tx"))
     assert len(files) == 1
     stamp = files[0].stat().st_mtime_ns
