@@ -41,7 +41,7 @@ def test_generated_kernels_compile_for_cuda(tmp_path):
 
     every_lobe = MaterialFeatures(glossy=True, transmission=True, transparency=True, mixed=True)
     for kernel in (path_trace_kernel(SceneFeatures(True, True, True, True)), cast_rays_kernel,
-                   path_trace_kernel(SceneFeatures(True, True, True, True, every_lobe))):
+                   path_trace_kernel(SceneFeatures(True, True, True, True, every_lobe, True, True))):
         assert ".entry" in compile_for_cuda(kernel.module, tmp_path)
 
 
