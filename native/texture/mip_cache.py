@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: straight-alpha files read unassociated (1 premultiplied them twice)
 MAX_SIZE = 8192  # the largest side kept: a 16k image is resized (8 GB of half RGBA pyramid is no texture)
 MISSING_COLOR = (1.0, 0.0, 1.0, 1.0)
 # Blender color space names → OpenImageIO's built-in (ACES studio) config names; None: scene-linear Rec.709.
@@ -205,7 +205,11 @@ def _read_source(path: str | None, pixels: np.ndarray | None):
     import OpenImageIO as oiio
 
     if path is not None:
-        buf = oiio.ImageBuf(str(path))
+        # OpenImageIO premultiplies straight-alpha files (PNG, TGA...) on reading unless told not to; Blender's
+        # alpha mode says what the file holds, and the conversion below premultiplies after decoding colors
+        config = oiio.ImageSpec()
+        config.attribute("oiio:UnassociatedAlpha", 1)
+        buf = oiio.ImageBuf(str(path), 0, 0, config)
         buf.read(force=True)  # palette PNGs come in expanded to RGB(A)
         return buf
     if pixels is None or pixels.size == 0:

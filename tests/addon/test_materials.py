@@ -34,10 +34,7 @@ EPSILON = 0.01  # relMSE's denominator floor, as everywhere in the tests
 Z = 4.0
 NOISE_RATIO = 4.0
 MEAN_TOLERANCE = 2.0e-3
-# Differences found and not yet explained, each with its measured size (BENCHMARKS.md lists them): the test
-# still fails if one grows. alpha_cutout: Lantern's textured sheet is 0.44% darker than Cycles' at its hole
-# edges (the same sheet with a constant color matches to 0.02%, and the sRGB decode matches Cycles exactly).
-KNOWN_BIAS = {"alpha_cutout": (6.0e-3, 2.0e-3)}  # (relative mean bias, relMSE excess) allowed
+
 
 
 def reference_names() -> list[str]:
@@ -57,19 +54,17 @@ def render_lantern(name: str, seed: int, path: Path) -> np.ndarray:
     return read_image(path)[..., :3].astype(np.float64)
 
 
-def compare(a: np.ndarray, b: np.ndarray, r: np.ndarray, reference_samples: int, known_bias: float = 0.0,
-            known_excess: float = 0.0) -> dict:
-    """The statistics of the module docstring for two Lantern renders and a reference (``known_bias`` and
-    ``known_excess``: a relative mean bias and a relMSE excess allowed on top, for a documented difference)."""
+def compare(a: np.ndarray, b: np.ndarray, r: np.ndarray, reference_samples: int) -> dict:
+    """The statistics of the module docstring for two Lantern renders and a reference."""
     denominator = r * r + EPSILON
     d = ((a - r) * (b - r) / denominator).ravel()
     noise = ((a - b) ** 2 / 2 / denominator).ravel()
     reference_variance = float(noise.mean()) * SAMPLES / reference_samples * NOISE_RATIO
-    excess_limit = Z * float(d.std()) / np.sqrt(d.size) + reference_variance + known_excess
+    excess_limit = Z * float(d.std()) / np.sqrt(d.size) + reference_variance
     pixel_variance = ((a - b) ** 2 / 2).ravel()
     mean_se = np.sqrt(pixel_variance.sum() / 2 * (1.0 + NOISE_RATIO * SAMPLES / reference_samples)) / d.size
     mean_gap = abs(float((a + b).mean() / 2 - r.mean()))
-    mean_limit = Z * mean_se + (MEAN_TOLERANCE + known_bias) * float(r.mean())
+    mean_limit = Z * mean_se + MEAN_TOLERANCE * float(r.mean())
     return {"excess": float(d.mean()), "excess_limit": excess_limit, "relmse": float(noise.mean()),
             "mean_gap": mean_gap, "mean_limit": mean_limit, "means": (float((a + b).mean() / 2), float(r.mean()))}
 
@@ -80,7 +75,7 @@ def test_scene_matches_its_cycles_reference(lantern_addon, tmp_path, name):
     r = read_image(REFERENCES / f"{name}.exr")[..., :3].astype(np.float64)
     a, b = (render_lantern(name, seed, tmp_path / f"{name}{seed}.exr") for seed in (0, 1))
     assert np.isfinite(a).all() and np.isfinite(b).all(), f"{name}: non-finite pixels"
-    stats = compare(a, b, r, index["samples"], *KNOWN_BIAS.get(name, (0.0, 0.0)))
+    stats = compare(a, b, r, index["samples"])
     summary = (f"{name}: relMSE excess {stats['excess']:.2e} (limit {stats['excess_limit']:.2e}, noise relMSE "
                f"{stats['relmse']:.2e}); means {stats['means'][0]:.5f} against {stats['means'][1]:.5f} (gap "
                f"{stats['mean_gap']:.2e}, limit {stats['mean_limit']:.2e})")

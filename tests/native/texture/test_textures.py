@@ -28,8 +28,12 @@ def srgb_to_linear(c):
 
 def write_png(path, rgb_u8: np.ndarray, palette: bool = False) -> None:
     """A PNG written by hand (8-bit RGB, or indexed with a palette), so the reader is tested on real bytes."""
-    h, w, _ = rgb_u8.shape
-    if palette:
+    h, w, channels = rgb_u8.shape
+    if channels == 4:  # RGBA, straight alpha as PNG stores it
+        rows = rgb_u8.reshape(h, w * 4)
+        header = struct.pack(">IIBBBBB", w, h, 8, 6, 0, 0, 0)
+        extra = []
+    elif palette:
         colors, index = np.unique(rgb_u8.reshape(-1, 3), axis=0, return_inverse=True)
         rows = index.reshape(h, w).astype(np.uint8)
         header = struct.pack(">IIBBBBB", w, h, 8, 3, 0, 0, 0)
@@ -207,3 +211,18 @@ def test_images_above_the_size_limit_are_resized_with_a_warning(tmp_path, monkey
     assert (chain.width, chain.height) == (32, 16)
     assert len(chain.warnings) == 1 and "'big'" in chain.warnings[0] and "128x64" in chain.warnings[0]
     assert chain.levels[0][..., 0].astype(np.float64).mean() == pytest.approx(0.5, abs=0.02)
+
+
+def test_straight_alpha_png_keeps_its_color_where_transparent(tmp_path):
+    """A PNG's color is straight: where alpha is 0 it still holds a color, which must not reach the filtered
+    texture premultiplied twice (OpenImageIO premultiplies on reading unless asked not to)."""
+    image = np.zeros((4, 4, 4), np.uint8)
+    image[..., :3] = (0, 200, 0)
+    image[..., 3] = 255
+    image[:, :2, 3] = 64  # the left half a quarter opaque, still green
+    write_png(tmp_path / "rgba.png", image)
+    chain = load_mip_chain("rgba", "Non-Color", path=str(tmp_path / "rgba.png"))
+    level = chain.levels[0].astype(np.float64)
+    assert chain.associated
+    assert np.allclose(level[:, :2, 1] / level[:, :2, 3], 200 / 255, atol=3e-3)  # straight green, once premultiplied
+    assert np.allclose(level[:, :2, 3], 64 / 255, atol=2e-3)
