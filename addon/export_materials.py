@@ -10,7 +10,7 @@ one warning per material names the node types it left out or approximated.
 from __future__ import annotations
 
 from .core import scene as S
-from .export_textures import InputReader, TextureTable
+from .export_textures import InputReader, TextureTable, _linked
 
 MULTISCATTER = "MULTI_GGX"
 # Approximations for nodes Lantern has no closure for: (closure kind, which input gives the color).
@@ -68,20 +68,6 @@ def _active_output(material):
         return None
     outputs = [n for n in material.node_tree.nodes if n.type == "OUTPUT_MATERIAL"]
     return next((n for n in outputs if n.is_active_output), outputs[0] if outputs else None)
-
-
-def _linked(socket):
-    """(node, socket) feeding ``socket``, through reroutes; None when unlinked or muted."""
-    if not socket.is_linked:
-        return None
-    link = socket.links[0]
-    node, out = link.from_node, link.from_socket
-    while node.type == "REROUTE":
-        if not node.inputs[0].is_linked:
-            return None
-        link = node.inputs[0].links[0]
-        node, out = link.from_node, link.from_socket
-    return None if node.mute else (node, out)
 
 
 def _closures(node, socket, weight: float, reader: InputReader, depth: int) -> list:

@@ -19,7 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .core import _im, _pkg
 from .core import scene as S
+
+texture_cache = _im(f"{_pkg}.texture.mip_cache")
 
 INTERPOLATION = {"Linear": "linear", "Closest": "closest", "Cubic": "cubic", "Smart": "smart"}
 
@@ -77,10 +80,7 @@ def image_source(image) -> tuple[str | None, np.ndarray | None]:
 
 
 def packed_folder() -> Path:
-    override = os.environ.get("LANTERN_TEXTURE_CACHE")
-    base = Path(override) if override else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / \
-        "lantern" / "textures"
-    folder = base / "packed"
+    folder = texture_cache.cache_dir() / "packed"
     folder.mkdir(parents=True, exist_ok=True)
     return folder
 

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from .lobes import tangent_frame
+
 wp.set_module_options({"enable_backward": False})
 
 LIGHT_POINT = 0
@@ -55,14 +57,6 @@ class LightShapes:
 
 
 @wp.func
-def orthonormal(n: wp.vec3):
-    sign = wp.where(n[2] < 0.0, -1.0, 1.0)
-    a = -1.0 / (sign + n[2])
-    b = n[0] * n[1] * a
-    return wp.vec3(1.0 + sign * n[0] * n[0] * a, sign * b, -sign * n[0]), wp.vec3(b, sign + n[1] * n[1] * a, -n[1])
-
-
-@wp.func
 def concentric_disk(u1: float, u2: float) -> wp.vec2:
     """A point of the unit disk, area-uniform (Shirley and Chiu's concentric map)."""
     a = 2.0 * u1 - 1.0
@@ -86,7 +80,7 @@ def cone_direction(axis: wp.vec3, one_minus_cos: float, u1: float, u2: float) ->
     cos_theta = 1.0 - u1 * one_minus_cos
     sin_theta = wp.sqrt(wp.max(0.0, 1.0 - cos_theta * cos_theta))
     phi = 2.0 * wp.pi * u2
-    tx, ty = orthonormal(axis)
+    tx, ty = tangent_frame(axis)
     return wp.normalize(sin_theta * wp.cos(phi) * tx + sin_theta * wp.sin(phi) * ty + cos_theta * axis)
 
 
@@ -183,7 +177,7 @@ def sample_light(l: LightShapes, k: int, p: wp.vec3, u1: float, u2: float):
         t = dist * cos_theta - wp.sqrt(wp.max(0.0, r * r - dist * dist + dist * dist * cos_theta * cos_theta))
         pdf = 1.0 / (2.0 * wp.pi * omc)
     else:
-        tx, ty = orthonormal(light_n)
+        tx, ty = tangent_frame(light_n)
         disk = concentric_disk(u1, u2)
         q = centre + r * (disk[0] * tx + disk[1] * ty)
         to_light = q - p

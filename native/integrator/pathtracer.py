@@ -32,6 +32,7 @@ from ..trace.traverse import STACK_SIZE, trace_function
 from ..texture.device_textures import Textures
 from .energy_tables import EnergyTables
 from .light_shapes import FAR as LIGHT_FAR, LIGHT_SUN, intersect_light, light_pdf, sample_light
+from .camera_rays import CameraParams, camera_ray
 from .lights import Lights
 from .materials import MaterialFeatures
 from .sampling import hash_pixel, luminance, sample_cosine_hemisphere, sample_filter
@@ -58,20 +59,6 @@ class SceneFeatures:
     materials: MaterialFeatures = DIFFUSE_ONLY
     textures: bool = False  # closure inputs read from textures through UVs
     world_map: bool = False  # an environment map, importance-sampled
-
-
-@wp.struct
-class CameraParams:
-    to_world: wp.mat44  # rotation orthonormal
-    half_x: float
-    half_y: float
-    center_x: float
-    center_y: float
-    orthographic: int
-    clip_start: float
-    clip_end: float
-    pixel_spread: float  # the angle a pixel subtends (perspective), the ray cone's spread
-    pixel_width: float  # a pixel's width in world units (orthographic), the ray cone's starting width
 
 
 @wp.struct
@@ -132,22 +119,6 @@ def world_triangle(geo: SceneGeometry, sh: Shading, instance: int, triangle: int
     xf = sh.instance_to_world[instance]
     return (wp.transform_point(xf, geo.positions[vb + idx[0]]), wp.transform_point(xf, geo.positions[vb + idx[1]]),
             wp.transform_point(xf, geo.positions[vb + idx[2]]))
-
-
-@wp.func
-def camera_ray(cam: CameraParams, u: float, v: float):
-    """World origin, unit direction and the clipping range along it for screen point (u, v) in [-1, 1]."""
-    x = cam.center_x + u * cam.half_x
-    y = cam.center_y + v * cam.half_y
-    if cam.orthographic != 0:
-        o = wp.transform_point(cam.to_world, wp.vec3(x, y, 0.0))
-        d = wp.transform_vector(cam.to_world, wp.vec3(0.0, 0.0, -1.0))
-        return o, wp.normalize(d), cam.clip_start, cam.clip_end
-    d_cam = wp.vec3(x, y, -1.0)
-    scale = wp.length(d_cam)
-    o = wp.transform_point(cam.to_world, wp.vec3(0.0))
-    d = wp.transform_vector(cam.to_world, d_cam / scale)
-    return o, wp.normalize(d), cam.clip_start * scale, cam.clip_end * scale
 
 
 @wp.func
@@ -628,22 +599,3 @@ def path_trace_kernel(features: SceneFeatures) -> wp.Kernel:
     Compiled uncapped (168 registers on sm_90): a register cap is untimed on a GPU (BENCHMARKS.md)."""
     return make_path_trace_kernel(features)
 
-
-@wp.kernel
-def trace_background(world: World, textures: Textures, cam: CameraParams, filter_table: wp.array(dtype=float),
-                     width: int, height: int, sample_start: int, samples: int, seed: int,
-                     film: wp.array(dtype=wp.vec3)):
-    """A scene without geometry under an environment map: each camera ray sees the map."""
-    pixel = wp.tid()
-    px = pixel % width
-    py = pixel // width
-    pixel_seed = hash_pixel(seed, pixel)
-    total = wp.vec3(0.0)
-    for s in range(samples):
-        state = wp.rand_init(pixel_seed, sample_start + s)
-        fx = sample_filter(filter_table, wp.randf(state))
-        fy = sample_filter(filter_table, wp.randf(state))
-        o, d, t0, t1 = camera_ray(cam, 2.0 * (float(px) + 0.5 + fx) / float(width) - 1.0,
-                                  2.0 * (float(py) + 0.5 + fy) / float(height) - 1.0)
-        total += world_radiance(world, textures, d)
-    film[pixel] = film[pixel] + total

@@ -21,8 +21,8 @@ from ..device import pick_device
 from ..integrator.lights import LightFeatures, Lights, build_lights
 from ..integrator.energy_tables import energy_tables
 from ..integrator.materials import material_features, pack_closures
-from ..integrator.pathtracer import CameraParams, PathSettings, SceneFeatures, Shading, path_trace_kernel, \
-    trace_background
+from ..integrator.camera_rays import CameraParams, trace_background
+from ..integrator.pathtracer import PathSettings, SceneFeatures, Shading, path_trace_kernel
 from ..integrator.sampling import blackman_harris_filter_table
 from ..integrator.texturing import any_textures, pack_closure_textures
 from ..integrator.world import World, build_world
