@@ -75,12 +75,13 @@ class LanternRenderEngine(bpy.types.RenderEngine):
             self.update_result(result)
             self.update_progress(samples / s.samples)
             self.update_stats("", f"Lantern | Sample {samples}/{s.samples} | {time.perf_counter() - started:.1f} s"
-                                  f" | Device memory {renderer.device_bytes / 2**20:.1f} MiB")
+                                  f" | BVH {stats.modes()} | Device memory {renderer.device_bytes / 2**20:.1f} MiB")
 
         report = renderer.render(on_pass, self.test_break)
         self.end_result(result, cancel=report.cancelled)
-        print(f"Lantern frame {scene.frame_current}: {stats.triangles} triangles, {len(stats.built)} built / "
-              f"{len(stats.refit)} refit / {len(stats.unchanged)} unchanged meshes, "
+        for decision in stats.decisions:
+            print(f"Lantern BVH policy, frame {scene.frame_current}: {decision.line()}", flush=True)
+        print(f"Lantern frame {scene.frame_current}: {stats.triangles} triangles, {stats.modes()} meshes, "
               f"BVH {stats.bvh_seconds * 1e3:.1f} ms, export {export_seconds * 1e3:.1f} ms, "
               f"{report.samples} samples, render {report.seconds:.2f} s, device "
               f"{core_device.describe(renderer.device)}{' (cancelled)' if report.cancelled else ''}", flush=True)

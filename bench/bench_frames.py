@@ -1,10 +1,10 @@
 """Per-frame geometry update of one deforming mesh, as an animation render pays it: ``GeometryPool.update``
 with new positions (upload, triangle boxes, refit, wide boxes refreshed, leaf triangles gathered, the SAH
-checked against the rebuild threshold) against the same frames rebuilt from scratch (topology marked new:
+policy's numbers taken, the refit kept) against the same frames rebuilt from scratch (topology marked new:
 build, wide collapse, pack) and against frames the policy rebuilds every time (a captured build replayed
 from the second on), per builder, same card, same run; and the refit frames stage by stage
 (``GeometryPool(profile_stages=True)``). The mesh bends by a travelling wave whose amplitude grows with the
-frame, so later refits degrade and the pool's policy may rebuild.
+frame, so later refits degrade.
 
     python3 build.py bench --sections frames [--gpu]
 """
@@ -30,7 +30,6 @@ def frame_rows(device, scenes, builders, frames: int) -> list[dict]:
     import warp as wp
 
     from bench.bench_bvh import SCENES
-    import native.render.geometry as geometry
     from native.render.geometry import GeometryPool
     from native.scene.arrays import ChangeKind
     from native.scene.procedural import single_mesh_scene
@@ -42,30 +41,28 @@ def frame_rows(device, scenes, builders, frames: int) -> list[dict]:
             row = {"scene": scene_name, "triangles": int(len(triangles)), "builder": builder}
             for mode, change in (("refit", ChangeKind.POSITIONS), ("rebuild", ChangeKind.TOPOLOGY),
                                  ("forced", ChangeKind.POSITIONS)):
-                saved = geometry.REBUILD_SAH_GROWTH
-                if mode == "forced":  # every refit judged degraded: rebuilt, replayed from the second rebuild on
-                    geometry.REBUILD_SAH_GROWTH = 0.0
-                try:
-                    pool = GeometryPool(device, builder)
-                    scene = single_mesh_scene(positions, triangles)
-                    pool.update(scene)  # compiles and builds frame 0
-                    seconds, rebuilt = [], 0
-                    for frame in range(1, frames + 1):
-                        scene.meshes[0].positions = wave(positions, frame, frames)
-                        scene.meshes[0].change = change
-                        wp.synchronize_device(device)
-                        start = time.perf_counter()
-                        stats = pool.update(scene)  # ends with a device synchronise
-                        seconds.append(time.perf_counter() - start)
-                        rebuilt += len(stats.built)
-                    row[f"{mode}_median_ms"] = 1e3 * float(np.median(seconds))
-                    row[f"{mode}_max_ms"] = 1e3 * float(np.max(seconds))
-                    row[f"{mode}_rebuilt_frames"] = rebuilt
-                    row[f"{mode}_last_sah"] = float(pool_sah(pool.slots[scene.meshes[0].key]))
-                    pool.release()
-                finally:
-                    geometry.REBUILD_SAH_GROWTH = saved
+                pool = GeometryPool(device, builder)
+                # refit: every frame refit; forced: every frame rebuilt by the policy's path (a captured
+                # build replayed from the second rebuild on)
+                pool.forced_mode = "rebuild" if mode == "forced" else "refit"
+                scene = single_mesh_scene(positions, triangles)
+                pool.update(scene)  # compiles and builds frame 0
+                seconds, rebuilt = [], 0
+                for frame in range(1, frames + 1):
+                    scene.meshes[0].positions = wave(positions, frame, frames)
+                    scene.meshes[0].change = change
+                    wp.synchronize_device(device)
+                    start = time.perf_counter()
+                    stats = pool.update(scene)  # ends with a device synchronise
+                    seconds.append(time.perf_counter() - start)
+                    rebuilt += len(stats.built)
+                row[f"{mode}_median_ms"] = 1e3 * float(np.median(seconds))
+                row[f"{mode}_max_ms"] = 1e3 * float(np.max(seconds))
+                row[f"{mode}_rebuilt_frames"] = rebuilt
+                row[f"{mode}_last_sah"] = float(pool_sah(pool.slots[scene.meshes[0].key]))
+                pool.release()
             staged = GeometryPool(device, builder, profile_stages=True)  # the refit frames again, stage by stage
+            staged.forced_mode = "refit"
             scene = single_mesh_scene(positions, triangles)
             staged.update(scene)
             staged.stage_seconds.clear()

@@ -79,7 +79,9 @@ def compare_with_embree(positions, triangles, origins, directions, t, tri, rel_t
             ties[i] = True
         elif ours is not None and ours[1] and (theirs is None or not theirs[2] or theirs[0] >= ours[0]):
             embree_wrong[i] = True
-        elif ours is None and theirs is not None and not theirs[1]:
+        elif ours is None and theirs is not None and not theirs[2]:
+            # We miss and float64 puts the ray outside Embree's triangle (a graze past an edge, within
+            # float32 rounding of it): the miss is right.
             embree_wrong[i] = True
     mismatches = ~(agree | ties | embree_wrong)
     return {"rays": len(t), "agree": int(agree.sum()), "ties": int(ties.sum()),

@@ -64,7 +64,10 @@ def climb_radix_tree(keys: wp.array(dtype=int), n: int, cluster_of: wp.array(dty
             cluster_lo[c] = lo
             cluster_hi[c] = hi
             return
-        go_right = l == 0 or (r != n - 1 and common_prefix(keys, n, r, r + 1) > common_prefix(keys, n, l - 1, l))
+        # A range at its cluster's edge grows inwards: keys need not order clusters among themselves
+        # (topology clusters' keys are Morton codes inside each cluster's own box, ``clusters``).
+        go_right = first_of_cluster or (not last_of_cluster
+                                        and common_prefix(keys, n, r, r + 1) > common_prefix(keys, n, l - 1, l))
         parent = wp.where(go_right, r, l - 1)
         side = wp.where(go_right, 0, 1)
         store_child_box(bounds, parent, side, lo, hi)

@@ -142,13 +142,42 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, report: list | None = Non
     clusters_phase = buffer_bytes(keys, order, heads, cluster_of, cluster_first, cluster_last, cluster_lo, cluster_hi)
     del heads
 
+    # 3-5. Bottom levels, top levels over the clusters, graft (shared with the topology clusters).
+    weights = scratch.empty("weights", cluster_capacity, int)
+    wp.launch(cluster_sizes, dim=cluster_capacity, inputs=[cluster_count, cluster_first, cluster_last, weights],
+              device=device)
+    roots = scratch.empty("roots", cluster_capacity, int)
+    tree, phases = tree_over_clusters(keys, cluster_of, order, prim_lo, prim_hi, cluster_first, cluster_last,
+                                      cluster_count, cluster_capacity, cluster_lo, cluster_hi, roots, weights,
+                                      scratch)
+    del keys, cluster_of
+    if report is not None:
+        # Peak over the build's phases of everything alive besides the inputs: the sort; clustering; the
+        # bottom levels; the top levels. (The radix sort's own temporary storage inside Warp is not counted.)
+        report.append(BuildReport(max(SORT_PEAK_BYTES_PER_PRIM * n, clusters_phase, *phases), tree.nbytes,
+                                  int(cluster_count.numpy()[0]), tree_depth(tree)))
+    return tree
+
+
+def tree_over_clusters(keys: wp.array, cluster_of: wp.array, order: wp.array, prim_lo: wp.array,
+                       prim_hi: wp.array, cluster_first: wp.array, cluster_last: wp.array, cluster_count: wp.array,
+                       cluster_capacity: int, cluster_lo: wp.array, cluster_hi: wp.array, roots: wp.array,
+                       weights: wp.array, scratch=None) -> tuple[Bvh2, tuple[int, int]]:
+    """Steps 3-5 over any clustering of sorted primitives (HLBVH2's Morton prefixes, or the topology clusters
+    of ``clusters``): the radix trees inside the clusters with their boxes in one climb (which also writes
+    ``cluster_lo``/``cluster_hi`` and the cluster ``roots``), grid SAH over the cluster boxes weighted by
+    ``weights``, the top tree grafted into the splits between clusters and the root moved to node 0.
+    Returns the tree and the bytes held in the bottom and top phases (HLBVH2's memory report)."""
+    device = prim_lo.device
+    n = int(prim_lo.shape[0])
+    new = (lambda name, shape, dtype: wp.empty(shape, dtype=dtype, device=device)) if scratch is None \
+        else (lambda name, shape, dtype: scratch.empty(name, shape, dtype))
     # 3. Bottom levels with their boxes, up to the cluster roots, in the n - 1 node slots of the radix tree
     # numbered by split (no room beyond them is needed).
     children = wp.empty((n - 1, 2), dtype=int, device=device)
     node_parent = wp.full(n - 1, NO_PARENT, dtype=int, device=device)
     bounds = wp.empty((3 * (n - 1), 4), dtype=float, device=device)
     rows = bounds.view(wp.vec4)
-    roots = scratch.empty("roots", cluster_capacity, int)
     other_end = wp.full(n - 1, -1, dtype=int, device=device)
     wp.launch(climb_radix_tree, dim=n, device=device,
               inputs=[keys, n, cluster_of, order, prim_lo, prim_hi, other_end, children, node_parent,
@@ -156,34 +185,27 @@ def build_hlbvh2(prim_lo: wp.array, prim_hi: wp.array, report: list | None = Non
     held = buffer_bytes(order, cluster_first, cluster_last, cluster_lo, cluster_hi, children, node_parent, bounds,
                         roots, cluster_count)
     bottom_phase = held + buffer_bytes(keys, cluster_of, other_end)
-    del other_end, keys, cluster_of
+    del other_end
 
     # 4. Top levels: grid SAH over the cluster boxes, weighted by size, the count read on the device.
-    weights = scratch.empty("weights", cluster_capacity, int)
-    wp.launch(cluster_sizes, dim=cluster_capacity, inputs=[cluster_count, cluster_first, cluster_last, weights],
-              device=device)
-    top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, count=cluster_count)
-    top_tree = Bvh2(scratch.empty("top bounds", (3 * top.node_count, 4), float), top.children,
-                    top.prim_order, top.node_parent, scratch.empty("top root box", 2, wp.vec3), "hlbvh2 top levels",
-                    cluster_capacity)
-    refit_bottom_up(top_tree, cluster_lo, cluster_hi)
+    top_root_box = new("top root box", 2, wp.vec3)
+    top_phase = held
+    if cluster_capacity >= 2:
+        top = grid_sah_hierarchy(cluster_lo, cluster_hi, weights=weights, count=cluster_count)
+        top_tree = Bvh2(new("top bounds", (3 * top.node_count, 4), float), top.children, top.prim_order,
+                        top.node_parent, top_root_box, "top levels over clusters", cluster_capacity)
+        refit_bottom_up(top_tree, cluster_lo, cluster_hi)
+        top_phase += weights.capacity + top.nbytes + top.temporary_bytes + top_tree.nbytes + top.node_count * 4
 
-    # 5. Graft the top tree into the splits between clusters; the root to node 0.
-    wp.launch(graft_into_boundaries, dim=top.node_count, device=device,
-              inputs=[top.children, top.prim_order, top_tree.bounds.view(wp.vec4), roots, cluster_count, cluster_last,
-                      children, node_parent, rows])
+        # 5. Graft the top tree into the splits between clusters.
+        wp.launch(graft_into_boundaries, dim=top.node_count, device=device,
+                  inputs=[top.children, top.prim_order, top_tree.bounds.view(wp.vec4), roots, cluster_count,
+                          cluster_last, children, node_parent, rows])
     root_box = wp.empty(2, dtype=wp.vec3, device=device)
     wp.launch(move_root_to_node_zero, dim=1, device=device,
-              inputs=[roots, cluster_count, cluster_last, cluster_lo, cluster_hi, top_tree.root_box, children,
+              inputs=[roots, cluster_count, cluster_last, cluster_lo, cluster_hi, top_root_box, children,
                       node_parent, rows, root_box])
-    tree = Bvh2(bounds, children, order, node_parent, root_box, "hlbvh2", n)
-    if report is not None:
-        # Peak over the build's phases of everything alive besides the inputs: the sort; clustering; the
-        # bottom levels; the top levels. (The radix sort's own temporary storage inside Warp is not counted.)
-        top_phase = held + weights.capacity + top.nbytes + top.temporary_bytes + top_tree.nbytes + top.node_count * 4
-        report.append(BuildReport(max(SORT_PEAK_BYTES_PER_PRIM * n, clusters_phase, bottom_phase, top_phase),
-                                  tree.nbytes, int(cluster_count.numpy()[0]), tree_depth(tree)))
-    return tree
+    return Bvh2(bounds, children, order, node_parent, root_box, "hlbvh2", n), (bottom_phase, top_phase)
 
 
 @wp.kernel

@@ -4,9 +4,11 @@ buffers, per-mesh BVHs (bottom level), the top-level BVH over instances, and per
 This module owns every geometry buffer. Meshes live concatenated in pool arrays; each ``MeshSlot``
 holds views into them, so a refit writes straight into what the tracer reads. Per frame, each mesh's
 ``ChangeKind`` decides the work (Cycles' ``device_update_bvh`` in spirit):
-  unchanged → nothing; shading → the per-triangle shading arrays again, no BVH work; positions → upload +
-  refit, or rebuild when the refit tree's SAH cost grew past ``REBUILD_SAH_GROWTH`` times the cost right
-  after its last build; topology/added → rebuild. A mesh rebuilt so again and again (same vertex and
+  unchanged → nothing (``rigid`` when only its instances moved: the top level serves it); shading → the
+  per-triangle shading arrays again, no BVH work; positions → upload + refit, then the cost model of
+  ``update_policy`` picks refit, a rebuild over the mesh's triangle clusters (``bvh/clusters.py``, computed
+  the first time and kept while the topology holds) or a full rebuild, whichever costs least in update plus
+  expected trace time; topology/added → rebuild. A mesh fully rebuilt again and again (same vertex and
   triangle counts) replays a captured build from its second such rebuild on (``CAPTURE_REBUILDS``).
 The top level is rebuilt every frame: it is small next to the meshes.
 """
@@ -24,6 +26,7 @@ import warp as wp
 from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle_bounds
 from ..bvh.builders import check_builder
 from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
+from ..bvh.clusters import DeviceClusters, build_cluster_bvh, cluster_triangles, topology_signature
 from ..bvh.scratch import release_scratch, scratch_bytes
 from ..bvh.triangle_split import reference_boxes
 from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
@@ -33,10 +36,10 @@ from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 from ..trace.traverse import STACK_SIZE
+from .update_policy import CLUSTER_SAH_RATIO, MeshDecision, UpdateCosts, choose
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
-REBUILD_SAH_GROWTH = 1.5
 # Optional per-corner mesh attributes the shading kernels read: (MeshArrays field, device type, floats each).
 CORNER_ATTRIBUTES = (("corner_normals", wp.vec3, 3), ("corner_uvs", wp.vec2, 2), ("corner_tangents", wp.vec4, 4))
 # A mesh whose refits keep degrading rebuilds with the same counts every few frames: from its second such
@@ -57,11 +60,16 @@ class MeshSlot:
     positions: wp.array  # vec3 [V], view into the pool once packed
     triangles: wp.array  # vec3i [T]
     leaf_vertices: wp.array  # vec4 [3 * leaf slots]: each slot's triangle corners, in leaf order
-    sah_after_build: float
+    sah_after_build: float  # SAH of the tree the slot holds, when it was built
     has_normals: bool
     depth: int = 0
     rebuilds: int = 0  # rebuilt for a degraded refit, same counts, since the mesh's last topology change
     captured: CapturedTriangleBuild | None = None  # its replayed build (CAPTURE_REBUILDS), from the second on
+    sah_full: float = 0.0  # SAH right after the mesh's last full build: the policy's forecast for another
+    clusters: DeviceClusters | None = None  # the topology's triangle clusters, once the mesh first deformed
+    cluster_ratio: float = CLUSTER_SAH_RATIO  # its last cluster tree's SAH over sah_full
+    share: float = 1.0  # part of the scene's rays expected to enter the mesh (update_policy), last estimate
+    sah_now: float = 0.0  # SAH of its tree as of this frame (refit trees move)
 
 
 @dataclass
@@ -70,7 +78,16 @@ class FrameStats:
 
     built: list[str] = field(default_factory=list)
     refit: list[str] = field(default_factory=list)
+    clustered: list[str] = field(default_factory=list)  # rebuilt over their triangle clusters
+    rigid: list[str] = field(default_factory=list)  # unchanged meshes whose instances moved (top level only)
     unchanged: list[str] = field(default_factory=list)
+    decisions: list[MeshDecision] = field(default_factory=list)  # the policy's choice for each deformed mesh
+
+    def modes(self) -> str:
+        """How many meshes each update mode served, for the per-frame line and render stats."""
+        counts = [(len(self.built), "built"), (len(self.clustered), "clustered"), (len(self.refit), "refit"),
+                  (len(self.rigid), "rigid"), (len(self.unchanged), "unchanged")]
+        return " / ".join(f"{n} {name}" for n, name in counts)
     removed: list[str] = field(default_factory=list)
     bvh_seconds: float = 0.0
     triangles: int = 0
@@ -125,13 +142,35 @@ class GeometryPool:
         self._instance_boxes: tuple | None = None  # instance world boxes (lo, hi) the top level is built over
         self._triangle_first: dict[str, int] = {}  # mesh key -> its first triangle in the shading arrays
         self._corner_first: dict[str, dict[str, int]] = {}  # attribute -> mesh key -> its first triangle
+        self.costs = UpdateCosts.for_device(device.is_cuda, builder)  # the update policy's model
+        # For benchmarks and tests: every deformed mesh takes this mode ("refit", "clusters", "rebuild")
+        # whatever the model says (the decision still logs the model's numbers). None: the model decides.
+        self.forced_mode: str | None = None
+        self._instance_signature: dict[str, bytes] = {}  # mesh key -> its instance transforms, last frame
 
     # -- per mesh --------------------------------------------------------------------------------
     def _build_slot(self, mesh: MeshArrays) -> MeshSlot:
         positions = wp.array(mesh.positions, dtype=wp.vec3, device=self.device)
         triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.vec3i, device=self.device)
         tree = build_triangle_bvh(positions, triangles.view(wp.int32), self.builder)
-        return self._slot_for_tree(mesh, positions, triangles, tree)
+        slot = self._slot_for_tree(mesh, positions, triangles, tree)
+        slot.sah_full = slot.sah_after_build
+        return slot
+
+    def _cluster_slot(self, slot: MeshSlot, mesh: MeshArrays) -> MeshSlot:
+        """A deformed mesh rebuilt over its triangle clusters (clustered first, at this frame's pose, when
+        it has none for its topology), over the positions its refit uploaded."""
+        clusters = slot.clusters
+        if clusters is None or clusters.signature != topology_signature(mesh.triangles):
+            clusters = DeviceClusters(cluster_triangles(mesh.positions, mesh.triangles, device=self.device),
+                                      self.device)
+        lo, hi = triangle_bounds(slot.positions, slot.triangles.view(wp.int32))
+        tree = build_cluster_bvh(lo, hi, clusters)
+        rebuilt = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree)
+        rebuilt.clusters, rebuilt.sah_full, rebuilt.captured = clusters, slot.sah_full, slot.captured
+        rebuilt.rebuilds, rebuilt.share = slot.rebuilds, slot.share
+        rebuilt.cluster_ratio = rebuilt.sah_after_build / max(slot.sah_full, 1e-30)
+        return rebuilt
 
     def _rebuild_slot(self, slot: MeshSlot, mesh: MeshArrays) -> MeshSlot:
         """A degraded refit mesh built again over the positions its refit uploaded (same counts): directly
@@ -148,6 +187,8 @@ class GeometryPool:
             tree = build_triangle_bvh(slot.positions, slot.triangles.view(wp.int32), self.builder)
         rebuilt = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree)
         rebuilt.rebuilds, rebuilt.captured = slot.rebuilds + 1, slot.captured
+        rebuilt.clusters, rebuilt.cluster_ratio, rebuilt.share = slot.clusters, slot.cluster_ratio, slot.share
+        rebuilt.sah_full = rebuilt.sah_after_build
         return rebuilt
 
     def _slot_for_tree(self, mesh: MeshArrays, positions: wp.array, triangles: wp.array, tree: Bvh2) -> MeshSlot:
@@ -156,6 +197,7 @@ class GeometryPool:
         pushes = wide.WIDTH - 1  # the children not visited first
         slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, wide_tree, positions, triangles,
                         leaf_vertices, _sah(tree), mesh.corner_normals is not None)
+        slot.sah_now = slot.sah_after_build
         _gather_leaf_vertices(slot)
         slot.depth = pushes * slot.wide.depth  # stack entries a ray can push in this mesh
         # The tracer reads the wide copy of the boxes: the binary ones (48 B per node) are rebuilt only
@@ -197,19 +239,44 @@ class GeometryPool:
             queue_sah_total(slot.bvh, sah_totals, index)
         slot.bvh.bounds = None  # (freed in stream order, after the queued sum has read it)
 
-    def _degraded(self, refit: list[tuple[MeshArrays, MeshSlot, int]], sah_totals: wp.array) -> set[str]:
-        """Keys of the refit meshes whose SAH cost grew past REBUILD_SAH_GROWTH times their cost right after
-        their last build: one read-back of every refit mesh's sum and of the pool's root boxes per frame, not
-        two per mesh (each a synchronisation on a GPU)."""
+    def _decide(self, refit: list[tuple[MeshArrays, MeshSlot, int]], sah_totals: wp.array,
+                pixel_samples: int) -> list[MeshDecision]:
+        """The update policy's choice for every refit mesh: one read-back of every refit mesh's SAH sum and of
+        the pool's root boxes per frame, not two per mesh (each a synchronisation on a GPU)."""
         if not refit:
-            return set()
+            return []
         with self._stage("refit: SAH check (read back)"):
             totals = sah_totals.numpy()
-            boxes = self._pool["root_boxes"].numpy().reshape(-1, 2, 3)
+            boxes = self._pool["root_boxes"].numpy().reshape(-1, 2, 3).astype(np.float64)
         row = {k: i for i, k in enumerate(self.order)}  # the packed order the root boxes are in
-        return {mesh.key for mesh, slot, index in refit
-                if sah_from_total(totals[index], boxes[row[mesh.key]], slot.bvh.prim_count)
-                > REBUILD_SAH_GROWTH * slot.sah_after_build}
+        area = _half_area  # (half areas: only their ratio is used)
+        scene_area = area(boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0))
+        decisions = []
+        for mesh, slot, index in refit:
+            box = boxes[row[mesh.key]]
+            slot.sah_now = sah_from_total(totals[index], box, slot.bvh.prim_count)
+            slot.share = min(1.0, area(box[0], box[1]) / scene_area) if scene_area > 0 else 1.0
+            decision = choose(mesh.key, slot.triangle_count, slot.sah_now, slot.sah_full, slot.cluster_ratio,
+                              slot.clusters is not None, slot.share, pixel_samples, self.costs)
+            decision.mode = self.forced_mode or decision.mode
+            decisions.append(decision)
+        return decisions
+
+    def _timed_mode(self, mode: str, triangles: int, work):
+        """Run one mesh's update ``work`` and feed its wall time to the cost model."""
+        wp.synchronize_device(self.device)
+        start = time.perf_counter()
+        result = work()
+        wp.synchronize_device(self.device)
+        self.costs.observe_update(mode, triangles, time.perf_counter() - start)
+        return result
+
+    def weighted_sah(self) -> float:
+        """The scene's sum over meshes of share x SAH: what the trace time is fitted against."""
+        return sum(s.share * s.sah_now for s in self.slots.values())
+
+    def observe_render(self, seconds: float, pixel_samples: int) -> None:
+        self.costs.observe_render(seconds, pixel_samples, self.weighted_sah())
 
     # -- per frame -------------------------------------------------------------------------------
     def update(self, scene: SceneArrays) -> FrameStats:
@@ -223,6 +290,7 @@ class GeometryPool:
         repack = bool(stats.removed) or keys != self.order
         sah_totals = wp.zeros(len(scene.meshes), dtype=wp.float64, device=self.device)
         refit: list[tuple[MeshArrays, MeshSlot, int]] = []
+        moved = self._instances_moved(scene)
         for index, mesh in enumerate(scene.meshes):
             slot = self.slots.get(mesh.key)
             changed_shape = slot is not None and (slot.vertex_count != len(mesh.positions)
@@ -232,15 +300,25 @@ class GeometryPool:
                 stats.built.append(mesh.key)
                 repack = True
             elif mesh.change == ChangeKind.POSITIONS:
-                self._refit_slot(slot, mesh, sah_totals, index)
+                self._timed_mode("refit", slot.triangle_count,
+                                 lambda: self._refit_slot(slot, mesh, sah_totals, index))
                 refit.append((mesh, slot, index))
             else:
-                stats.unchanged.append(mesh.key)
-        degraded = self._degraded(refit, sah_totals)
-        for mesh, slot, index in refit:  # the refit-or-rebuild policy, decided for all of them at once
-            if mesh.key in degraded:
-                self.slots[mesh.key] = self._rebuild_slot(slot, mesh)
+                (stats.rigid if mesh.key in moved else stats.unchanged).append(mesh.key)
+        s = scene.settings
+        stats.decisions = self._decide(refit, sah_totals, s.width * s.height * s.samples)
+        for (mesh, slot, index), decision in zip(refit, stats.decisions):
+            if decision.mode == "rebuild":
+                self.slots[mesh.key] = self._timed_mode("rebuild", slot.triangle_count,
+                                                        lambda: self._rebuild_slot(slot, mesh))
                 stats.built.append(mesh.key)
+                repack = True
+            elif decision.mode == "clusters":
+                first_time = slot.clusters is None
+                work = lambda: self._cluster_slot(slot, mesh)
+                self.slots[mesh.key] = work() if first_time else self._timed_mode("clusters", slot.triangle_count,
+                                                                                  work)
+                stats.clustered.append(mesh.key)
                 repack = True
             else:
                 stats.refit.append(mesh.key)
@@ -261,6 +339,16 @@ class GeometryPool:
         stats.triangles = scene.triangle_count
         stats.instances = len(scene.instance_mesh)
         return stats
+
+    def _instances_moved(self, scene: SceneArrays) -> set[str]:
+        """Keys of the meshes whose instance transforms differ from last frame's."""
+        transforms = np.asarray(scene.instance_to_world, np.float32)
+        signature = {}
+        for index, mesh in enumerate(scene.meshes):
+            signature[mesh.key] = transforms[np.asarray(scene.instance_mesh) == index].tobytes()
+        moved = {k for k, v in signature.items() if self._instance_signature.get(k, v) != v}
+        self._instance_signature = signature
+        return moved
 
     def _pack(self) -> None:
         """Concatenate every mesh's buffers into pool arrays and point the slots at views of them."""
@@ -468,6 +556,11 @@ def gather_leaf_vertices(prim_order: wp.array(dtype=int), triangles: wp.array(dt
     for j in range(3):
         p = positions[idx[j]]
         out[3 * k + j] = wp.vec4(p[0], p[1], p[2], 0.0)
+
+
+def _half_area(lo: np.ndarray, hi: np.ndarray) -> float:
+    d = np.maximum(hi - lo, 0.0)
+    return float(d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
 
 
 def _gather_leaf_vertices(slot: MeshSlot) -> None:

@@ -184,7 +184,12 @@ class Renderer:
             self.film.samples += pass_samples
             if on_pass is not None:
                 on_pass(self.film.samples)
-        return RenderReport(self.film.samples, time.perf_counter() - start, False, launches)
+        seconds = time.perf_counter() - start
+        s = self.scene.settings
+        # The update policy's trace model follows measured speed (the whole render time: an upper bound on
+        # what tracing costs, so the policy errs towards better trees).
+        self.pool.observe_render(seconds, s.width * s.height * total)
+        return RenderReport(self.film.samples, seconds, False, launches)
 
     def _render_pass(self, samples: int, should_stop: Callable[[], bool] | None) -> tuple[bool, int]:
         """One pass over every pixel; False-then-count, or True when stopped (the pass is dropped)."""

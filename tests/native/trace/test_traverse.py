@@ -225,7 +225,8 @@ def test_hits_stay_exact_after_a_refit(device, builder, rng):
     p, tris = uv_sphere(24, 48)
     scene = single_mesh_scene(p, tris)
     pool = pool_for(scene, device, builder)
-    moved = (p * 1.1 + 0.01 * rng.standard_normal(p.shape)).astype(np.float32)  # mild: the policy keeps the refit
+    pool.forced_mode = "refit"
+    moved = (p * 1.1 + 0.01 * rng.standard_normal(p.shape)).astype(np.float32)
     scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)
     stats = pool.update(scene)
     assert stats.refit == ["mesh"]
@@ -263,19 +264,18 @@ def test_split_trees_of_slanted_walls_stay_exact_before_and_after_a_refit(device
 
 @pytest.mark.parametrize("builder", ["lbvh", "hlbvh2"])
 @pytest.mark.parametrize("device", devices())
-def test_repeated_rebuilds_replay_one_captured_build_and_stay_exact(device, builder, rng, monkeypatch):
-    """A mesh rebuilt every frame (the refit policy told to find every refit degraded) is rebuilt directly
+def test_repeated_rebuilds_replay_one_captured_build_and_stay_exact(device, builder, rng):
+    """A mesh rebuilt every frame (the update policy forced to rebuild) is rebuilt directly
     the first time, then through one captured build (recorded at the second, replayed after; on the CPU a
     "replay" is a direct build). Every frame moves the vertices differently, and its hits must be
     Embree's over that frame's positions: a replay over stale positions, or over the triangles of another
     pool layout, shows as mismatches."""
-    import native.render.geometry as geometry
     from native.scene import ChangeKind
 
-    monkeypatch.setattr(geometry, "REBUILD_SAH_GROWTH", 0.0)
     p, tris = uv_sphere(24, 48)
     scene = single_mesh_scene(p, tris)
     pool = pool_for(scene, device, builder)
+    pool.forced_mode = "rebuild"
     for frame in range(1, 5):
         moved = (p * (1.0 + 0.2 * frame) + 0.05 * rng.standard_normal(p.shape)).astype(np.float32)
         scene.meshes[0] = MeshArrays("mesh", moved, tris, np.zeros(len(tris), np.int32), change=ChangeKind.POSITIONS)

@@ -1,0 +1,98 @@
+"""How each deforming mesh's tree is updated this frame: the mode with the least update time plus expected
+trace time, from a cost model calibrated on what the device measures.
+
+Modes for a mesh whose positions moved (a mesh whose positions did not is ``unchanged``; one whose instances
+alone moved is ``rigid``, served by the top level, which is rebuilt every frame anyway):
+  refit     keep the tree, move its boxes (always done first: cheap, and it measures the refit tree's SAH);
+  clusters  rebuild over the mesh's triangle clusters (``bvh/clusters.py``): their trees refit, grid SAH on top;
+  rebuild   the full build over triangles with the pool's builder.
+
+The model, per mesh (seconds):
+  cost(mode)   = update(mode) + trace(mode)
+  update(mode) = per_triangle[mode] x triangles   (+ clustering x triangles / AMORTIZE_FRAMES the first time)
+  trace(mode)  = trace_per_sah x pixel samples x share x SAH(mode)
+where SAH(refit) is the refit tree's, measured; SAH(rebuild) is the cost right after the mesh's last full
+build, plus ``FORECAST_MARGIN`` (it was measured at another pose); SAH(clusters) is that times the ratio its last cluster tree had to it (``CLUSTER_SAH_RATIO`` before
+one is built); ``share`` is the part of the scene's rays expected to enter the mesh, its root box's surface
+area over the scene's (the geometric probability); ``trace_per_sah`` is seconds per pixel sample and SAH
+unit, fitted to each measured render (``observe_render``). The refit is already paid when the choice is made,
+so refit costs its trace time alone. Per-triangle update times start from this repository's measurements
+(``DEFAULT_COSTS``) and follow the device's own timings (``observe_update``, a moving average).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+AMORTIZE_FRAMES = 8  # frames an animated mesh is expected to keep its topology: the clustering spread over them
+CLUSTER_SAH_RATIO = 1.08  # cluster tree SAH over a full grid-SAH build's, horse and samba mean (BENCHMARKS.md)
+SMOOTHING = 0.3  # weight of the newest measurement in the moving averages
+# A fresh tree's SAH at this frame's pose is forecast from the last build, at another pose: over the horse
+# and samba sequences a fresh grid-SAH tree's cost moved up to about 10% between frames for a tree refit
+# from one pose to the next, so the forecasts of rebuild and clusters carry that margin (refit's is measured).
+FORECAST_MARGIN = 0.10
+
+# Seconds per triangle of each mode, and trace seconds per pixel sample and SAH unit. CPU: this repository's
+# 2-core machine (horse, 16.8K triangles: refit 0.6, clusters 3, LBVH 4, HLBVH2 6, grid SAH 18 ms). CUDA:
+# H100 session 8 (dragon, 871K triangles: refit 0.25, LBVH 1.09, HLBVH2 3.99 ms; grid SAH about 3x HLBVH2);
+# clusters assumed at half an HLBVH2 build until a GPU measures them. Trace: Cornell-box renders. Each is
+# replaced by the device's own measurements within a few frames.
+DEFAULT_COSTS = {
+    "cpu": {"refit": 3.5e-8, "clusters": 1.8e-7, "clustering": 4e-6, "trace": 2.0e-8,
+            "rebuild": {"lbvh": 2.4e-7, "hlbvh2": 3.6e-7, "grid_sah": 1.1e-6}},
+    "cuda": {"refit": 3e-10, "clusters": 2.3e-9, "clustering": 4e-6, "trace": 4.0e-11,
+             "rebuild": {"lbvh": 1.3e-9, "hlbvh2": 4.6e-9, "grid_sah": 1.4e-8}},
+}
+
+
+@dataclass
+class UpdateCosts:
+    """The model's device constants, moving with what the device measures."""
+
+    per_triangle: dict[str, float]
+    trace_per_sah: float
+
+    @classmethod
+    def for_device(cls, is_cuda: bool, builder: str) -> "UpdateCosts":
+        d = DEFAULT_COSTS["cuda" if is_cuda else "cpu"]
+        return cls({"refit": d["refit"], "clusters": d["clusters"], "clustering": d["clustering"],
+                    "rebuild": d["rebuild"][builder]}, d["trace"])
+
+    def observe_update(self, mode: str, triangles: int, seconds: float) -> None:
+        if triangles > 0 and seconds > 0 and mode in self.per_triangle:
+            old = self.per_triangle[mode]
+            self.per_triangle[mode] = (1 - SMOOTHING) * old + SMOOTHING * seconds / triangles
+
+    def observe_render(self, seconds: float, pixel_samples: int, weighted_sah: float) -> None:
+        """A finished render: ``weighted_sah`` is the scene's sum of share x SAH over its meshes."""
+        if seconds > 0 and pixel_samples > 0 and weighted_sah > 0:
+            measured = seconds / (pixel_samples * weighted_sah)
+            self.trace_per_sah = (1 - SMOOTHING) * self.trace_per_sah + SMOOTHING * measured
+
+
+@dataclass
+class MeshDecision:
+    """One mesh's choice this frame, with the numbers behind it (seconds), for the log and render stats."""
+
+    key: str
+    mode: str
+    triangles: int
+    sah: dict[str, float] = field(default_factory=dict)  # predicted (refit: measured) SAH per candidate
+    seconds: dict[str, float] = field(default_factory=dict)  # predicted update + trace time per candidate
+
+    def line(self) -> str:
+        options = ", ".join(f"{m} {self.seconds[m] * 1e3:.1f} ms (SAH {self.sah[m]:.1f})" for m in self.seconds)
+        return f"{self.key}: {self.mode} [{options}]"
+
+
+def choose(key: str, triangles: int, refit_sah: float, rebuild_sah: float, cluster_ratio: float,
+           has_clusters: bool, share: float, pixel_samples: int, costs: UpdateCosts) -> MeshDecision:
+    """The cheapest mode for one refit mesh (module docstring)."""
+    trace = costs.trace_per_sah * pixel_samples * share
+    fresh = rebuild_sah * (1.0 + FORECAST_MARGIN)
+    sah = {"refit": refit_sah, "clusters": fresh * cluster_ratio, "rebuild": fresh}
+    update = {"refit": 0.0, "rebuild": costs.per_triangle["rebuild"] * triangles,
+              "clusters": costs.per_triangle["clusters"] * triangles
+              + (0.0 if has_clusters else costs.per_triangle["clustering"] * triangles / AMORTIZE_FRAMES)}
+    seconds = {m: update[m] + trace * sah[m] for m in sah}
+    return MeshDecision(key, min(seconds, key=seconds.get), triangles, sah, seconds)
