@@ -1,13 +1,15 @@
 """Lantern's benchmarks, one entry: every table BENCHMARKS.md shows, each figure beside its anchor measured in
 the same run (Warp's ``wp.Mesh`` and Embree for builds and rays, the HLBVH paper's Table 1, a float64 SAH sweep).
 
-    python3 build.py bench [--gpu] [--sections build,rebuild,frames,render,quality,export] [--scenes ...]
+    python3 build.py bench [--gpu] [--sections build,rebuild,frames,animation,render,quality,export] [--scenes ...]
 
 Sections (a comma list; default all that run where you are):
     build    build ms, SAH, camera and diffuse Mrays/s, nodes and triangles per ray, rays disagreeing with the
              reference; Warp wp.Mesh (lbvh, sah) and Embree beside (bench_bvh)
     rebuild  a mesh rebuilt directly and as a replayed captured build, Warp's lbvh build, the paper (bench_rebuild)
     frames   a deforming mesh's per-frame update: refit, rebuild, the policy's rebuilds, stages (bench_frames)
+    animation  whole animations' per-frame update: rebuild (HLBVH2, grid SAH), refit, clusters, the policy;
+             update ms against SAH and nodes / triangles per diffuse ray (bench_animation)
     render   the renderer's Msamples/s per builder, same image (bench_render)
     quality  SAH against a float64 binned sweep on real meshes (CPU; bench_quality)
     export   headless Blender's export of 1M vertices and 1M instances (CPU with bpy; bench_export)
@@ -24,10 +26,12 @@ import subprocess
 import time
 from pathlib import Path
 
-SECTIONS = ("build", "rebuild", "frames", "render", "quality", "export")
+SECTIONS = ("build", "rebuild", "frames", "animation", "render", "quality", "export")
 GPU_SCENES = {"build": "bunny,dragon200k,dragon,grid12m", "rebuild": "dragon200k,dragon,grid12m",
-              "frames": "dragon200k,dragon", "render": "dragon"}
+              "frames": "dragon200k,dragon", "render": "dragon",
+              "animation": "rigid_parts,cloth_fold,explosion,arm_sweep,horse_gallop,samba,fox"}
 CPU_SCENES = {"build": "bunny", "rebuild": "bunny", "frames": "bunny", "render": "bunny",
+              "animation": "rigid_parts,cloth_fold,explosion,arm_sweep,horse_gallop,samba,fox",
               "quality": "teapot,dragon11k,dragon48k,bunny,rooms"}
 MESH_BUILDERS = ("hlbvh2", "grid_sah")
 FRAMES = 12
@@ -35,7 +39,7 @@ FRAMES = 12
 
 def run_section(name: str, device, scenes: list[str]):
     """(rows, printer) of one section."""
-    from bench import bench_bvh, bench_export, bench_frames, bench_quality, bench_rebuild, bench_render
+    from bench import bench_animation, bench_bvh, bench_export, bench_frames, bench_quality, bench_rebuild, bench_render
 
     if name == "build":
         rows = [bench_bvh.bench_scene(s, device, with_embree=True) for s in scenes]
@@ -45,6 +49,8 @@ def run_section(name: str, device, scenes: list[str]):
     if name == "frames":
         return (bench_frames.frame_rows(device, scenes, MESH_BUILDERS, FRAMES),
                 lambda rows: bench_frames.print_frames(rows, FRAMES))
+    if name == "animation":
+        return bench_animation.animation_rows(device, scenes), bench_animation.print_animation
     if name == "render":
         size = (1280, 720) if device.is_cuda else (320, 180)
         return bench_render.render_rows(device, scenes, MESH_BUILDERS, size=size), bench_render.print_render
