@@ -86,7 +86,7 @@ def diffuse_dragon():
 def demo_frame():
     from blend_scenes.showcase import build_showcase
 
-    scene = build_showcase(frames=8, width=240, height=135)
+    scene, _ = build_showcase(frames=8, width=240, height=135)
     scene.frame_set(1)
     return scene
 
@@ -173,8 +173,10 @@ def bpy_curve(name: str, engine: str, ref, seconds_limit: float, max_samples: in
     return curve(render_at, ref, seconds_limit, max_samples)
 
 
-def mitsuba_curve(name: str, ref, seconds_limit: float, max_samples: int, folder: Path):
-    """Mitsuba's points, or the reason the scene does not translate."""
+def mitsuba_curve(name: str, ref, seconds_limit: float, max_samples: int, folder: Path,
+                  export: Path | None = None):
+    """Mitsuba's points, or the reason the scene does not translate. ``export``: also save the scene arrays and
+    the reference there for the GPU machine's anchor (``gpu_speed_anchor.py``)."""
     import mitsuba as mi
 
     from addon.export_scene import ExportCache, ExportMessages, export_depsgraph, render_settings
@@ -189,6 +191,12 @@ def mitsuba_curve(name: str, ref, seconds_limit: float, max_samples: int, folder
         description = to_mitsuba(arrays, folder / f"{name}_mitsuba")
     except Untranslatable as reason:
         return str(reason)
+    if export is not None:
+        from native.scene.io import save_scene
+
+        export.mkdir(parents=True, exist_ok=True)
+        save_scene(arrays, export / f"{name}.npz")
+        np.save(export / f"{name}_reference.npy", ref.astype(np.float32))
 
     def render_at(samples: int):
         start = time.perf_counter()
@@ -243,6 +251,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--engines", default="CYCLES,LANTERN,MITSUBA")
     parser.add_argument("--reference-samples", type=int, default=2048)
     parser.add_argument("--out", type=Path, default=OUT / "speed_error.json")
+    parser.add_argument("--export", type=Path, default=None,
+                        help="save the Mitsuba-translatable scenes and references for bench/gpu_speed_anchor.py")
     args = parser.parse_args(argv)
     import addon
 
@@ -261,7 +271,7 @@ def main(argv: list[str]) -> int:
             entry = {}
             for engine in args.engines.split(","):
                 if engine == "MITSUBA":
-                    points = mitsuba_curve(name, ref, args.seconds, args.max_samples, folder)
+                    points = mitsuba_curve(name, ref, args.seconds, args.max_samples, folder, args.export)
                 else:
                     points = bpy_curve(name, engine, ref, args.seconds, args.max_samples, folder)
                 if isinstance(points, str):
@@ -275,7 +285,7 @@ def main(argv: list[str]) -> int:
                 print(f"{name} {engine}: {model['rate'] * ref.shape[0] * ref.shape[1] / 1e6:.2f} Msamples/s, "
                       f"{last[0]} spp in {last[1]:.1f} s relMSE {last[2]:.2e} FLIP {last[3]:.4f}", flush=True)
             entry["pixels"] = int(ref.shape[0] * ref.shape[1])
-            results["scenes"][name] = entry
+            results["scenes"].setdefault(name, {}).update(entry)  # engines not run this time keep their curves
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(results, indent=1))
     print(table(results))
@@ -291,6 +301,8 @@ def table(results: dict) -> str:
     rows = ["| scene | Msamples/s L / C / M | relMSE 1 s L / C (ratio) | 10 s L / C (ratio) | 60 s L / C (ratio) "
             "| FLIP 10 s L / C | Mitsuba relMSE 10 s |", "|---|---|---|---|---|---|---|"]
     for name, entry in results["scenes"].items():
+        if "fit" not in entry.get("LANTERN", {}) or "fit" not in entry.get("CYCLES", {}):
+            continue
         pixels = entry["pixels"]
         rate = [f"{entry[e]['fit']['rate'] * pixels / 1e6:.2f}" if "fit" in entry.get(e, {}) else "—"
                 for e in ("LANTERN", "CYCLES", "MITSUBA")]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..texture.device_textures import Textures
-from .sampling import hash_pixel, sample_filter
+from .sampling import hash_pixel, next_pair, sample_filter, sampler_init
 from .world import World, world_radiance
 
 wp.set_module_options({"enable_backward": False})
@@ -53,9 +53,10 @@ def trace_background(world: World, textures: Textures, cam: CameraParams, filter
     pixel_seed = hash_pixel(seed, pixel)
     total = wp.vec3(0.0)
     for s in range(samples):
-        state = wp.rand_init(pixel_seed, sample_start + s)
-        fx = sample_filter(filter_table, wp.randf(state))
-        fy = sample_filter(filter_table, wp.randf(state))
+        state = sampler_init(pixel_seed, sample_start + s)
+        u_x, u_y, state = next_pair(state)
+        fx = sample_filter(filter_table, u_x)
+        fy = sample_filter(filter_table, u_y)
         o, d, t0, t1 = camera_ray(cam, 2.0 * (float(px) + 0.5 + fx) / float(width) - 1.0,
                                   2.0 * (float(py) + 0.5 + fy) / float(height) - 1.0)
         total += world_radiance(world, textures, d)

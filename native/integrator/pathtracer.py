@@ -35,7 +35,8 @@ from .light_shapes import FAR as LIGHT_FAR, LIGHT_SUN, intersect_light, light_pd
 from .camera_rays import CameraParams, camera_ray
 from .lights import Lights
 from .materials import MaterialFeatures
-from .sampling import hash_pixel, luminance, sample_cosine_hemisphere, sample_filter
+from .sampling import (SampleState, hash_pixel, luminance, next_pair, next_sample, sample_cosine_hemisphere,
+                       sample_filter, sampler_init)
 from .texturing import (ClosureTextures, bumped_normal, has_bump, has_normal_map, material_albedo, material_emission,
                         material_transparency, normal_mapped, textured_inputs, uv_footprint_lod)
 from .world import World, world_pdf, world_radiance, world_sample
@@ -261,16 +262,16 @@ def make_path_trace_kernel(features: SceneFeatures):
         return wp.vec3(0.0)
 
     @wp.func
-    def sample_emitter(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, state: wp.uint32):
+    def sample_emitter(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, state: SampleState):
         """One point on one emissive triangle, by power: (direction, distance, emission, area pdf as solid
         angle, cosine at the light), distance 0 when it faces away."""
-        e = wp.min(wp.lower_bound(lights.emitter_cdf, 0, lights.emitter_count, wp.randf(state)),
-                   lights.emitter_count - 1)
+        u_pick, state = next_sample(state)
+        e = wp.min(wp.lower_bound(lights.emitter_cdf, 0, lights.emitter_count, u_pick), lights.emitter_count - 1)
         instance = lights.emitter_instance[e]
         triangle = lights.emitter_triangle[e]
         w0, w1, w2 = world_triangle(geo, sh, instance, triangle)
-        su = wp.sqrt(wp.randf(state))
-        r2 = wp.randf(state)
+        u_a, r2, state = next_pair(state)
+        su = wp.sqrt(u_a)
         q = w0 * (1.0 - su) + w1 * (su * (1.0 - r2)) + w2 * (su * r2)
         n_light = wp.normalize(wp.cross(w1 - w0, w2 - w0))
         to_light = q - origin
@@ -295,7 +296,7 @@ def make_path_trace_kernel(features: SceneFeatures):
 
     @wp.func
     def direct_light(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, b: Bsdf, albedo: wp.vec3,
-                     wi: wp.vec3, path: PathSettings, state: wp.uint32, stack: wp.array(dtype=int)):
+                     wi: wp.vec3, path: PathSettings, state: SampleState, stack: wp.array(dtype=int)):
         """Next-event estimation: a shadow ray to every analytic light (or to one drawn by power, when there
         are many), to one emissive triangle and to one direction of the environment map; sized lights,
         emitters and the map weighted by MIS against the BSDF's pdf. The BSDF is ``b`` (``albedo``'s Lambertian in the diffuse-only kernel); lights below the surface
@@ -323,11 +324,11 @@ def make_path_trace_kernel(features: SceneFeatures):
                 light = k
                 pmf = float(1.0)
                 if lights.shapes.sample_all == 0:
-                    light = wp.min(wp.lower_bound(lights.shapes.select_cdf, 0, lights.shapes.count,
-                                                  wp.randf(state)), lights.shapes.count - 1)
+                    u_pick, state = next_sample(state)
+                    light = wp.min(wp.lower_bound(lights.shapes.select_cdf, 0, lights.shapes.count, u_pick),
+                                   lights.shapes.count - 1)
                     pmf = lights.shapes.select_pmf[light]
-                u1 = wp.randf(state)
-                u2 = wp.randf(state)
+                u1, u2, state = next_pair(state)
                 d, t, value, pdf, delta = sample_light(lights.shapes, light, sp.position, u1, u2)
                 if pdf > 0.0 and pmf > 0.0:
                     to_light = d
@@ -343,8 +344,7 @@ def make_path_trace_kernel(features: SceneFeatures):
                 distance = distance * SHADOW_RAY_SHORTEN
             else:
                 if wp.static(HAS_WORLD_MAP):  # the environment, drawn from its map
-                    u1 = wp.randf(state)
-                    u2 = wp.randf(state)
+                    u1, u2, state = next_pair(state)
                     d, sky, pdf = world_sample(sh.world, sh.textures, u1, u2)
                     if pdf > 0.0:
                         to_light = d
@@ -407,7 +407,7 @@ def make_path_trace_kernel(features: SceneFeatures):
     @wp.func
     def path_radiance(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, direction: wp.vec3,
                       t_min: float, t_max: float, cone_width: float, cone_spread: float, path: PathSettings,
-                      state: wp.uint32, stack: wp.array(dtype=int)):
+                      state: SampleState, stack: wp.array(dtype=int)):
         """(radiance, transparency seen by the camera for film alpha, random state). The ray cone (``cone_width``
         at the origin, growing by ``cone_spread`` per unit length, kept through bounces) sets texture filtering."""
         radiance = wp.vec3(0.0)
@@ -462,7 +462,8 @@ def make_path_trace_kernel(features: SceneFeatures):
             b = Bsdf()
             lod = sp.uv_lod_offset + wp.log2(wp.max(cone, 1.0e-30))
             if wp.static(HAS_BSDF):
-                k, scale = pick_closure(sh.closures, sp.material, wp.randf(state))
+                u_closure, state = next_sample(state)
+                k, scale = pick_closure(sh.closures, sp.material, u_closure)
                 if k < 0:
                     break  # a material without closures: black, as in Cycles
                 inputs = constant_inputs(sh.closures, k)
@@ -506,7 +507,9 @@ def make_path_trace_kernel(features: SceneFeatures):
                 else:
                     direct, state = direct_light(geo, sh, lights, sp, b, albedo, wi, path, state, stack)
                     radiance += clamp_contribution(wp.cw_mul(throughput, direct), bounce, path)
-                wo, value, pdf, label = bsdf_sample(b, wi, wp.randf(state), wp.randf(state), wp.randf(state))
+                u1, u2, state = next_pair(state)
+                u_lobe, state = next_sample(state)
+                wo, value, pdf, label = bsdf_sample(b, wi, u1, u2, u_lobe)
                 if pdf <= 0.0:
                     break
                 throughput = wp.cw_mul(throughput, value / pdf)
@@ -541,7 +544,8 @@ def make_path_trace_kernel(features: SceneFeatures):
                     break
                 direct, state = direct_light(geo, sh, lights, sp, b, albedo, wi, path, state, stack)
                 radiance += clamp_contribution(wp.cw_mul(throughput, direct), bounce, path)
-                d = sample_cosine_hemisphere(sp.shading_normal, wp.randf(state), wp.randf(state))
+                u1, u2, state = next_pair(state)
+                d = sample_cosine_hemisphere(sp.shading_normal, u1, u2)
                 if wp.dot(d, sp.geometric_normal) <= 0.0:
                     break
                 background_visible = False
@@ -554,7 +558,8 @@ def make_path_trace_kernel(features: SceneFeatures):
                 diffuse += 1
             if bounce >= ROULETTE_START_BOUNCE:
                 survive = wp.min(wp.max(throughput[0], wp.max(throughput[1], throughput[2])), 1.0)
-                if survive <= 0.0 or wp.randf(state) >= survive:
+                u_survive, state = next_sample(state)
+                if survive <= 0.0 or u_survive >= survive:
                     break
                 throughput = throughput / survive
             mis_t = 0.0
@@ -576,9 +581,10 @@ def make_path_trace_kernel(features: SceneFeatures):
         transparency = float(0.0)
         stack = wp.zeros(shape=STACK_SIZE, dtype=int)  # the traversal's, set up once for all samples' rays
         for s in range(samples):
-            state = wp.rand_init(pixel_seed, sample_start + s)
-            fx = sample_filter(filter_table, wp.randf(state))
-            fy = sample_filter(filter_table, wp.randf(state))
+            state = sampler_init(pixel_seed, sample_start + s)
+            u_x, u_y, state = next_pair(state)
+            fx = sample_filter(filter_table, u_x)
+            fy = sample_filter(filter_table, u_y)
             u = 2.0 * (float(px) + 0.5 + fx) / float(width) - 1.0
             v = 2.0 * (float(py) + 0.5 + fy) / float(height) - 1.0
             o, d, t0, t1 = camera_ray(cam, u, v)

@@ -1,8 +1,14 @@
 """Sampling helpers shared by the integrator kernels, and the pixel filter table.
 
-Random numbers: Warp's counter-based PCG (``wp.rand_init`` / ``wp.randf``), seeded per pixel by a hash
-of (scene seed, pixel) and offset by the sample index, so a pixel's sample k is the same on CPU and GPU
-and independent of tiling and of how many passes came before.
+Sample numbers: Owen-scrambled Sobol points padded in pairs of dimensions, as Burley, "Practical Hash-based
+Owen Scrambling" (JCGT 2020) builds them and as Cycles' default (Sobol-Burley) does. Why: a path's decisions
+(pixel position, light sample, BSDF direction, ...) are stratified across a pixel's samples, so the error
+falls faster than with independent random numbers at the same cost (BENCHMARKS.md: equal-time error against
+Cycles, before and after). Each pair of dimensions draws the 2D Sobol (0,2)-sequence at the sample index
+shuffled by a nested uniform scramble keyed by (pixel, pair), and each coordinate is Owen-scrambled by its own
+key: pairs are independent of each other, points stay stratified within a pair. A ``SampleState`` (pixel key,
+sample index, next dimension) is passed along and returned advanced, so a pixel's sample k is the same on CPU
+and GPU and independent of tiling and of how many passes came before.
 """
 
 from __future__ import annotations
@@ -24,6 +30,107 @@ def hash_pixel(seed: int, pixel: int) -> int:
     h = h * wp.uint32(LOWBIAS32_MULTIPLIER_2)
     h = h ^ (h >> wp.uint32(16))
     return int(h >> wp.uint32(1))
+
+
+SampleState = wp.vec3ui  # (pixel key, sample index, next dimension)
+
+
+def _signed(value: int) -> int:
+    """A 32-bit constant as the signed literal Warp emits without a narrowing warning."""
+    return value - (1 << 32) if value >= 1 << 31 else value
+
+
+LK_1, LK_2, LK_3, LK_4 = (wp.constant(wp.uint32(_signed(v))) for v in (0x6C50B47C, 0xB82F1E52, 0xC7AFE638, 0x8D22F6E6))
+GOLDEN = wp.constant(wp.uint32(_signed(0x9E3779B9)))
+DIMENSION_SALT = wp.constant(wp.uint32(0x68E31DA4))
+TO_UNIT = 2.3283064365386963e-10  # 2^-32
+ONE_BELOW = 0.99999994  # the largest float32 below 1
+
+
+@wp.func
+def reverse_bits(x: wp.uint32) -> wp.uint32:
+    x = ((x >> wp.uint32(1)) & wp.uint32(0x55555555)) | ((x & wp.uint32(0x55555555)) << wp.uint32(1))
+    x = ((x >> wp.uint32(2)) & wp.uint32(0x33333333)) | ((x & wp.uint32(0x33333333)) << wp.uint32(2))
+    x = ((x >> wp.uint32(4)) & wp.uint32(0x0F0F0F0F)) | ((x & wp.uint32(0x0F0F0F0F)) << wp.uint32(4))
+    x = ((x >> wp.uint32(8)) & wp.uint32(0x00FF00FF)) | ((x & wp.uint32(0x00FF00FF)) << wp.uint32(8))
+    return (x >> wp.uint32(16)) | (x << wp.uint32(16))
+
+
+@wp.func
+def mix_key(a: wp.uint32, b: wp.uint32) -> wp.uint32:
+    """A well-mixed 32-bit hash of two keys (lowbias32 of their combination)."""
+    h = a ^ (b + GOLDEN + (a << wp.uint32(6)) + (a >> wp.uint32(2)))
+    h = h ^ (h >> wp.uint32(16))
+    h = h * wp.uint32(0x7FEB352D)
+    h = h ^ (h >> wp.uint32(15))
+    h = h * wp.uint32(LOWBIAS32_MULTIPLIER_2)
+    return h ^ (h >> wp.uint32(16))
+
+
+@wp.func
+def laine_karras(x: wp.uint32, key: wp.uint32) -> wp.uint32:
+    """Laine and Karras' permutation: on bit-reversed numbers, an Owen scramble keyed by ``key``."""
+    x = x + key
+    x = x ^ (x * LK_1)
+    x = x ^ (x * LK_2)
+    x = x ^ (x * LK_3)
+    return x ^ (x * LK_4)
+
+
+@wp.func
+def superset_xor(x: wp.uint32) -> wp.uint32:
+    """Bit m of the result is the XOR of the bits k of x whose position contains m's (k & m == m): the
+    Sobol sequence's second dimension in reversed bit order (its generator is Pascal's triangle mod 2, and by
+    Lucas' theorem C(k, m) is odd exactly then), in five word-wide steps instead of a loop over 32 bits."""
+    x = x ^ ((x >> wp.uint32(1)) & wp.uint32(0x55555555))
+    x = x ^ ((x >> wp.uint32(2)) & wp.uint32(0x33333333))
+    x = x ^ ((x >> wp.uint32(4)) & wp.uint32(0x0F0F0F0F))
+    x = x ^ ((x >> wp.uint32(8)) & wp.uint32(0x00FF00FF))
+    return x ^ ((x >> wp.uint32(16)) & wp.uint32(0x0000FFFF))
+
+
+@wp.func
+def sampler_init(pixel_key: int, sample_index: int) -> SampleState:
+    return SampleState(wp.uint32(pixel_key), wp.uint32(sample_index), wp.uint32(0))
+
+
+@wp.func
+def shuffled_index(state: SampleState, pair_key: wp.uint32) -> wp.uint32:
+    """The pair's index: the sample index Owen-scrambled by the pair's key (Burley's shuffle)."""
+    return reverse_bits(laine_karras(reverse_bits(state[1]), pair_key))
+
+
+@wp.func
+def sobol_coordinate(index: wp.uint32, odd: bool, key: wp.uint32) -> float:
+    """Coordinate 0 or 1 of the 2D Sobol point of ``index``, Owen-scrambled by ``key``. The scramble works on
+    the coordinate's bits reversed, which are the index itself for the first coordinate (the radical
+    inverse) and its superset XOR for the second: neither coordinate is formed before it is scrambled."""
+    bits = index
+    if odd:
+        bits = superset_xor(index)
+    return wp.min(float(reverse_bits(laine_karras(bits, key))) * TO_UNIT, ONE_BELOW)
+
+
+@wp.func
+def next_sample(state: SampleState):
+    """(the state's next dimension's number in [0, 1), the state advanced one dimension)."""
+    dim = state[2]
+    pair_key = mix_key(state[0], dim >> wp.uint32(1))
+    u = sobol_coordinate(shuffled_index(state, pair_key), (dim & wp.uint32(1)) != wp.uint32(0),
+                         mix_key(pair_key, dim + DIMENSION_SALT))
+    return u, SampleState(state[0], state[1], dim + wp.uint32(1))
+
+
+@wp.func
+def next_pair(state: SampleState):
+    """(u1, u2, advanced state): two numbers from one pair of dimensions (the state first moved to an even
+    dimension), so a 2D decision is stratified as a 2D Sobol point; the index is shuffled once for both."""
+    dim = (state[2] + wp.uint32(1)) & ~wp.uint32(1)
+    pair_key = mix_key(state[0], dim >> wp.uint32(1))
+    index = shuffled_index(state, pair_key)
+    u1 = sobol_coordinate(index, False, mix_key(pair_key, dim + DIMENSION_SALT))
+    u2 = sobol_coordinate(index, True, mix_key(pair_key, dim + wp.uint32(1) + DIMENSION_SALT))
+    return u1, u2, SampleState(state[0], state[1], dim + wp.uint32(2))
 
 
 @wp.func

@@ -7,12 +7,14 @@ here the gradient of the height through the triangle's UV parametrisation, dh/du
 by finite differences a quarter texel apart; then strength mixes it with the normal it bumps).
 
 Level of detail by ray cones (Akenine-Möller et al. 2021): a footprint of ``cone width`` world units at the
-hit is ``cone width x sqrt(uv area / world area)`` in UV units, halved (``LOD_BIAS``). The width is not
-divided by the cosine of the incidence angle: the lookup is filtered for the footprint's minor axis and the
-path tracer's pixel samples resolve the rest, so grazing textures stay sharp and converge to the supersampled
-reference (Cycles does no filtering) instead of blurring. Measured on the grazing checkerboard against Cycles
-at 64 samples: the full-width cone's blur left a relMSE excess of 6.4e-4, the half-width one 3.5e-5, for 11%
-more noise (noise relMSE 2.45e-3 → 2.73e-3).
+hit is ``cone width x sqrt(uv area / world area)`` in UV units. The camera's cone is a pixel narrowed by
+1 / sqrt(samples per pixel), down to 1/8 of it (``render/renderer.py``, as pbrt-v4 scales its camera ray
+differentials): the pixel's samples supersample it themselves, so one sample filters the whole pixel and 64
+filter an eighth of it, and the image converges to the supersampled one Cycles (no filtering) makes. The width
+is not divided by the cosine of the incidence angle: the lookup is filtered for the footprint's minor axis
+and the samples resolve the rest, so grazing textures stay sharp. Against Cycles at 64 samples (relMSE excess
+over the noise): grazing checkerboard 3.1e-5, cut-out sheet 3.6e-6; a fixed half-pixel cone (the rule before)
+left 3.5e-5 and 1.1e-4 (its filter blurred the cut-out's edges).
 """
 
 from __future__ import annotations
@@ -29,7 +31,6 @@ wp.set_module_options({"enable_backward": False})
 
 TEX_BASE_COLOR, TEX_ROUGHNESS, TEX_METALLIC, TEX_ALPHA, TEX_EMISSION, TEX_NORMAL, TEX_BUMP = range(7)
 assert TEXTURABLE_INPUTS == ("base_color", "roughness", "metallic", "alpha", "emission", "normal", "bump")
-LOD_BIAS = -1.0  # log2 of the footprint's share of the cone's width (module docstring)
 BUMP_STEP_TEXELS = 0.25  # the finite-difference step of bump heights (Cycles' default filter width is 0.1 px)
 CHANNELS = {"rgb": 0, "r": 1, "g": 2, "b": 3, "a": 4, "y": 5}
 
@@ -129,7 +130,7 @@ def uv_footprint_lod(cone_width: float, uv0: wp.vec2, uv1: wp.vec2, uv2: wp.vec2
     uv_area = 0.5 * wp.abs(e1[0] * e2[1] - e1[1] * e2[0])
     if uv_area <= 0.0 or world_area <= 0.0 or cone_width <= 0.0:
         return -1.0e6
-    return wp.log2(cone_width) + 0.5 * wp.log2(uv_area / world_area) + LOD_BIAS
+    return wp.log2(cone_width) + 0.5 * wp.log2(uv_area / world_area)
 
 
 @wp.func

@@ -33,6 +33,8 @@ from .geometry import FrameStats, GeometryPool
 
 LAUNCH_TARGET_SECONDS = 0.08
 FIRST_LAUNCH_PIXELS = 1024
+# The camera's ray cones narrow by 1 / sqrt(samples per pixel), to at most this factor (pbrt-v4's 1/8).
+CONE_SCALE_FLOOR = 0.125
 DEFAULT_CAMERA = Camera(to_world=np.array([[1, 0, 0, 0], [0, 0, -1, -10], [0, 1, 0, 0], [0, 0, 0, 1]], np.float64))
 
 
@@ -140,8 +142,10 @@ class Renderer:
         cam.center_x, cam.center_y = window.center_x, window.center_y
         cam.orthographic = int(window.orthographic)
         cam.clip_start, cam.clip_end = window.clip_start, window.clip_end
-        # ray cones: a pixel's angle (perspective) or width (orthographic) at the image centre
-        pixel = 2.0 * window.half_y / max(s.height, 1)
+        # ray cones: a pixel's angle (perspective) or width (orthographic) at the image centre, narrowed as
+        # the pixel's samples grow: they supersample the pixel themselves (pbrt-v4 scales camera ray
+        # differentials so), and a full-pixel texture filter on top would blur what Cycles' converge to
+        pixel = 2.0 * window.half_y / max(s.height, 1) * max(CONE_SCALE_FLOOR, 1.0 / np.sqrt(max(s.samples, 1)))
         cam.pixel_spread, cam.pixel_width = (0.0, pixel) if window.orthographic else (pixel, 0.0)
         self._camera = cam
         if self.film is None or (self.film.width, self.film.height) != (s.width, s.height):
@@ -176,6 +180,7 @@ class Renderer:
         total = samples if samples is not None else self.scene.settings.samples
         start = time.perf_counter()
         launches = 0
+        kernels_before = len(self._loaded_kernels)
         for pass_samples in progressive_pass_sizes(total):
             cancelled, n = self._render_pass(pass_samples, should_stop)
             launches += n
@@ -187,8 +192,10 @@ class Renderer:
         seconds = time.perf_counter() - start
         s = self.scene.settings
         # The update policy's trace model follows measured speed (the whole render time: an upper bound on
-        # what tracing costs, so the policy errs towards better trees).
-        self.pool.observe_render(seconds, s.width * s.height * total)
+        # what tracing costs, so the policy errs towards better trees), unless this render loaded a kernel
+        # (a first launch compiles or loads it: that time is not tracing).
+        if len(self._loaded_kernels) == kernels_before:
+            self.pool.observe_render(seconds, s.width * s.height * total)
         return RenderReport(self.film.samples, seconds, False, launches)
 
     def _render_pass(self, samples: int, should_stop: Callable[[], bool] | None) -> tuple[bool, int]:

@@ -27,20 +27,21 @@ from dataclasses import dataclass, field
 AMORTIZE_FRAMES = 8  # frames an animated mesh is expected to keep its topology: the clustering spread over them
 CLUSTER_SAH_RATIO = 1.08  # cluster tree SAH over a full grid-SAH build's, horse and samba mean (BENCHMARKS.md)
 SMOOTHING = 0.3  # weight of the newest measurement in the moving averages
-# A fresh tree's SAH at this frame's pose is forecast from the last build, at another pose: over the horse
-# and samba sequences a fresh grid-SAH tree's cost moved up to about 10% between frames for a tree refit
-# from one pose to the next, so the forecasts of rebuild and clusters carry that margin (refit's is measured).
-FORECAST_MARGIN = 0.10
+# A fresh tree's SAH at this frame's pose is forecast from the last build, made at another pose: the forecasts
+# of rebuild and clusters carry this margin (refit's SAH is measured), so a refit within noise of a fresh
+# tree is kept rather than rebuilt on a forecast's rounding.
+FORECAST_MARGIN = 0.03
 
 # Seconds per triangle of each mode, and trace seconds per pixel sample and SAH unit. CPU: this repository's
-# 2-core machine (horse, 16.8K triangles: refit 0.6, clusters 3, LBVH 4, HLBVH2 6, grid SAH 18 ms). CUDA:
-# H100 session 8 (dragon, 871K triangles: refit 0.25, LBVH 1.09, HLBVH2 3.99 ms; grid SAH about 3x HLBVH2);
-# clusters assumed at half an HLBVH2 build until a GPU measures them. Trace: Cornell-box renders. Each is
-# replaced by the device's own measurements within a few frames.
+# 2-core machine (horse, 16.8K triangles: refit 0.6, clusters 3, LBVH 4, HLBVH2 6, grid SAH 18 ms; trace:
+# about 1.3 Msamples/s over trees of SAH ~20 in the material scenes). CUDA: H100 session 8 (dragon, 871K
+# triangles: refit 0.25, LBVH 1.09, HLBVH2 3.99 ms; grid SAH about 3x HLBVH2; trace: 133M paths/s in the
+# Cornell box, SAH ~10); clusters assumed at half an HLBVH2 build until a GPU measures them. Each is replaced
+# by the device's own measurements within a few frames.
 DEFAULT_COSTS = {
-    "cpu": {"refit": 3.5e-8, "clusters": 1.8e-7, "clustering": 4e-6, "trace": 2.0e-8,
+    "cpu": {"refit": 3.5e-8, "clusters": 1.8e-7, "clustering": 4e-6, "trace": 3.8e-8,
             "rebuild": {"lbvh": 2.4e-7, "hlbvh2": 3.6e-7, "grid_sah": 1.1e-6}},
-    "cuda": {"refit": 3e-10, "clusters": 2.3e-9, "clustering": 4e-6, "trace": 4.0e-11,
+    "cuda": {"refit": 3e-10, "clusters": 2.3e-9, "clustering": 4e-6, "trace": 7.5e-10,
              "rebuild": {"lbvh": 1.3e-9, "hlbvh2": 4.6e-9, "grid_sah": 1.4e-8}},
 }
 

@@ -250,3 +250,24 @@ def test_a_cancelled_frame_leaves_the_previous_tree_usable(device, rng):
     report = cast_against_embree(renderer.pool, positions, triangles, rng, device)
     assert report["hits"] > 2000 and report["mismatches"] == 0, report
     renderer.release()
+
+
+@pytest.mark.parametrize("device", devices())
+def test_a_mesh_whose_instances_alone_moved_is_rigid(device):
+    """Unchanged geometry whose instance transform moved: no mesh work, counted as rigid (the top level)."""
+    from native.scene import SceneArrays
+
+    p, t = uv_sphere(8, 16)
+    meshes = [MeshArrays("a", p, t, np.zeros(len(t), np.int32)), MeshArrays("b", p, t, np.zeros(len(t), np.int32))]
+    xf = np.repeat(np.eye(4, dtype=np.float32)[None, :3], 2, axis=0)
+    scene = SceneArrays(meshes, np.arange(2, dtype=np.int32), xf.copy())
+    pool = GeometryPool(wp.get_device(device), "hlbvh2")
+    pool.update(scene)
+    for m in scene.meshes:
+        m.change = ChangeKind.UNCHANGED
+    moved = xf.copy()
+    moved[1, :, 3] = [3.0, 0.0, 0.0]
+    stats = pool.update(scene.replace(instance_to_world=moved))
+    assert stats.rigid == ["b"] and stats.unchanged == ["a"] and stats.built == [] and stats.decisions == []
+    assert "1 rigid / 1 unchanged" in stats.modes()
+    pool.release()
