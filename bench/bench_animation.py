@@ -3,7 +3,8 @@ cost, per update strategy, same device, same run.
 
 Strategies: rebuild every frame (HLBVH2; grid SAH), refit only, clusters every frame (``bvh/clusters.py``:
 the clustering paid on the first deformed frame, reported apart), and the policy (``render/update_policy.py``,
-HLBVH2 pool, 320x240 at 16 samples, the modes it chose counted). Per frame: ``GeometryPool.update`` wall time,
+HLBVH2 pool, planning for 320x240 at 1 sample (a viewport's pass) and at 16, the modes it chose counted; its
+trace constant is the device's default, as before a first render calibrates it). Per frame: ``GeometryPool.update`` wall time,
 the tree's SAH cost, and every ``STEP_EVERY`` frames the nodes and triangles a diffuse ray visits
 (``traversal_steps``: one bounce from a camera framing that frame's mesh). Sequences: the four generated ones
 and the captured horse, samba and fox from ``../shared/scenes`` where present.
@@ -17,8 +18,10 @@ import time
 
 import numpy as np
 
-STRATEGIES = (("rebuild hlbvh2", "hlbvh2", "rebuild"), ("rebuild grid_sah", "grid_sah", "rebuild"),
-              ("refit", "hlbvh2", "refit"), ("clusters", "hlbvh2", "clusters"), ("policy", "hlbvh2", None))
+# (label, pool builder, forced mode or None for the policy, samples per pixel the policy plans for at 320x240)
+STRATEGIES = (("rebuild hlbvh2", "hlbvh2", "rebuild", 16), ("rebuild grid_sah", "grid_sah", "rebuild", 16),
+              ("refit", "hlbvh2", "refit", 16), ("clusters", "hlbvh2", "clusters", 16),
+              ("policy 1 spp", "hlbvh2", None, 1), ("policy 16 spp", "hlbvh2", None, 16))
 STEP_EVERY = 10
 DIFFUSE = 1 << 16
 
@@ -56,9 +59,9 @@ def animation_rows(device, names: list[str], frames: int = 100) -> list[dict]:
             print(f"{name}: not in ../shared/scenes, skipped", flush=True)
             continue
         tris = anim.triangles
-        for label, builder, forced in STRATEGIES:
+        for label, builder, forced, samples in STRATEGIES:
             scene = single_mesh_scene(anim.positions(0), tris)
-            scene.settings.width, scene.settings.height, scene.settings.samples = 320, 240, 16
+            scene.settings.width, scene.settings.height, scene.settings.samples = 320, 240, samples
             pool = GeometryPool(device, builder)
             pool.forced_mode = forced
             pool.update(scene)
@@ -106,3 +109,74 @@ def print_animation(rows: list[dict]) -> None:
         print(f"{r['animation']} | {r['triangles']:,} | {r['strategy']} | {r['update_mean_ms']:.2f} / "
               f"{r['update_max_ms']:.2f}{first} | {r['sah_mean']:.1f} | {r['nodes_per_ray']:.1f} / "
               f"{r['triangles_per_ray']:.2f} | {ratio} | {modes}")
+
+
+CLUSTER_MESHES = ("horse_gallop", "dragon200k", "dragon")
+
+
+def cluster_build_rows(device, names=CLUSTER_MESHES) -> list[dict]:
+    """The tree over clusters against the builders over triangles on one pose: build ms (triangle boxes
+    included; the clustering itself, once per topology, apart), SAH, nodes / triangles per diffuse ray."""
+    import warp as wp
+
+    from bench.bench_bvh import SCENES, timed
+    from native.bvh import build_triangle_bvh, sah_cost, triangle_bounds
+    from native.bvh.clusters import DeviceClusters, build_cluster_bvh, cluster_triangles
+    from native.render.geometry import GeometryPool
+    from native.scene.animations import animation
+    from native.scene.procedural import single_mesh_scene
+
+    rows = []
+    for name in names:
+        if name in SCENES:
+            try:
+                positions, triangles = SCENES[name]()
+            except FileNotFoundError:
+                continue
+        else:
+            anim = animation(name)
+            if anim is None:
+                continue
+            positions, triangles = anim.positions(0), anim.triangles
+        pos = wp.array(positions.astype(np.float32), dtype=wp.vec3, device=device)
+        tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+        start = time.perf_counter()
+        clusters = DeviceClusters(cluster_triangles(positions, triangles, device=device), device)
+        clustering = time.perf_counter() - start
+        builds = {"clusters": lambda: build_cluster_bvh(*triangle_bounds(pos, tri), clusters),
+                  "hlbvh2": lambda: build_triangle_bvh(pos, tri, "hlbvh2"),
+                  "grid_sah": lambda: build_triangle_bvh(pos, tri, "grid_sah")}
+        row = {"mesh": name, "triangles": int(len(triangles)), "clusters": clusters.count,
+               "clustering_ms": 1e3 * clustering,
+               "hit_probability": clusters.host.hit_probability(positions, triangles)}
+        for label, build in builds.items():
+            row[f"{label}_ms"] = 1e3 * timed(build, device)
+            row[f"{label}_sah"] = sah_cost(build().to_host())
+        for label, builder, forced in (("clusters", "hlbvh2", "clusters"), ("hlbvh2", "hlbvh2", None),
+                                       ("grid_sah", "grid_sah", None)):
+            pool = GeometryPool(device, builder)
+            scene = single_mesh_scene(positions, triangles)
+            pool.update(scene)
+            if forced:  # the cluster tree goes in through a deformed frame of the same pose
+                from native.scene import ChangeKind, MeshArrays
+
+                pool.forced_mode = forced
+                scene.meshes[0] = MeshArrays("mesh", positions, triangles, np.zeros(len(triangles), np.int32),
+                                             change=ChangeKind.POSITIONS)
+                pool.update(scene)
+            row[f"{label}_steps"] = trace_cost(pool, positions, triangles, device)
+            pool.release()
+        rows.append(row)
+        print(f"  clusters {name}: {row['clusters_ms']:.1f} ms against hlbvh2 {row['hlbvh2_ms']:.1f}, "
+              f"grid SAH {row['grid_sah_ms']:.1f}", flush=True)
+    return rows
+
+
+def print_cluster_builds(rows: list[dict]) -> None:
+    print("\nmesh | triangles | clusters (hit probability) | clustering ms, once | build ms: clusters / hlbvh2 / "
+          "grid_sah | SAH | nodes + triangles per diffuse ray")
+    for r in rows:
+        steps = " / ".join(f"{sum(r[f'{k}_steps']):.1f}" for k in ("clusters", "hlbvh2", "grid_sah"))
+        print(f"{r['mesh']} | {r['triangles']:,} | {r['clusters']:,} ({r['hit_probability']:.2f}) | "
+              f"{r['clustering_ms']:.0f} | {r['clusters_ms']:.1f} / {r['hlbvh2_ms']:.1f} / {r['grid_sah_ms']:.1f} | "
+              f"{r['clusters_sah']:.1f} / {r['hlbvh2_sah']:.1f} / {r['grid_sah_sah']:.1f} | {steps}")

@@ -1,8 +1,9 @@
 """Speed against error: relMSE and mean FLIP against wall-clock seconds, Lantern against Cycles (and Mitsuba 3
 where a scene translates exactly), every engine on this machine's CPU in one run.
 
-    .venv/bin/python bench/bench_speed_error.py [--seconds 12] [--scenes a,b] [--out out/bench/speed_error.json]
-    .venv/bin/python bench/plot_speed_error.py        # the PNGs beside BENCHMARKS.md, from that JSON
+    .venv/bin/python bench/bench_speed_error.py [--seconds 12] [--scenes a,b] [--engines CYCLES,LANTERN,MITSUBA]
+    .venv/bin/python bench/bench_speed_error.py --table    # BENCHMARKS.md's table, from that JSON
+    .venv/bin/python bench/plot_speed_error.py             # the PNG beside BENCHMARKS.md, from that JSON
 
 Scenes: every reference scene of ``blend_scenes/materials.py`` (against its Cycles reference in
 tests/addon/references, 4096 samples), the diffuse dragon the issue names (48K triangles, 3 bounces, white
@@ -12,9 +13,9 @@ out/bench/references/ (``--reference-samples``).
 Each engine renders each scene at 1, 2, 4, ... samples until one render passes ``--seconds``; a render's time
 is the wall clock of the whole F12 (``bpy.ops.render.render``: export, BVH, kernels, film; Mitsuba: scene load
 plus ``mi.render``), after one untimed warm-up render so that compiled kernels are cached as on any second F12.
-Error at a time T comes from two fits over the measured points: seconds = overhead + samples / rate, and
-relMSE = floor + noise / samples (the floor holds the reference's own noise and any bias). T beyond the last
-measured render is extrapolated by those fits and flagged so in the JSON; FLIP is only interpolated.
+Error at a time T is interpolated in log-log between the measured renders; T beyond the last one follows the
+power law of the last three (flagged ``extrapolated`` in the JSON and starred in the table; FLIP is only
+interpolated). Samples per second: the least-squares slope of seconds against samples.
 """
 
 from __future__ import annotations
@@ -102,14 +103,19 @@ def build(name: str):
     return materials.build(name), None
 
 
-def configure(scene, engine: str, samples: int, bounces: int | None) -> None:
+# The references are Cycles' renders with seed 1234 (render_references.py): a curve of Cycles renders with that
+# seed would share the reference's first samples, and its error would read low.
+CURVE_SEED = 9001
+
+
+def configure(scene, engine: str, samples: int, bounces: int | None, seed: int = CURVE_SEED) -> None:
     if engine == "CYCLES":
-        materials.configure_cycles(scene, samples, 1234)
+        materials.configure_cycles(scene, samples, seed)
         if bounces is not None:
             c = scene.cycles
             c.max_bounces = c.diffuse_bounces = c.glossy_bounces = c.transmission_bounces = bounces
     else:
-        materials.configure_lantern(scene, samples, 1234)
+        materials.configure_lantern(scene, samples, seed)
         if bounces is not None:
             s = scene.lantern
             s.max_bounces = s.diffuse_bounces = s.glossy_bounces = s.transmission_bounces = bounces
@@ -135,7 +141,7 @@ def reference(name: str, samples: int) -> np.ndarray | None:
         if scene is None:
             return None
         path.parent.mkdir(parents=True, exist_ok=True)
-        configure(scene, "CYCLES", samples, bounces)
+        configure(scene, "CYCLES", samples, bounces, seed=1234)
         seconds, _ = render_bpy(scene, path)
         print(f"  {name}: Cycles reference, {samples} samples in {seconds:.0f} s", flush=True)
     return read_image(path)[..., :3].astype(np.float64)
@@ -209,31 +215,31 @@ def mitsuba_curve(name: str, ref, seconds_limit: float, max_samples: int, folder
 
 
 def fit(points: list) -> dict:
-    """Least-squares fits of seconds = overhead + samples / rate and relMSE = floor + noise / samples."""
+    """Samples per second and the fixed cost of a render: least squares of seconds = overhead + samples / rate."""
     spp = np.array([p[0] for p in points], np.float64)
     seconds = np.array([p[1] for p in points], np.float64)
-    relmse = np.array([p[2] for p in points], np.float64)
     if len(points) >= 2:
         slope, overhead = np.polyfit(spp, seconds, 1)
     else:
         slope, overhead = seconds[0] / spp[0], 0.0
-    design = np.stack([np.ones_like(spp), 1.0 / spp], axis=1) / relmse[:, None]  # relative residuals
-    floor, noise = np.linalg.lstsq(design, np.ones_like(spp), rcond=None)[0]
-    return {"rate": float(1.0 / max(slope, 1e-12)), "overhead": float(max(overhead, 0.0)),
-            "floor": float(max(floor, 0.0)), "noise": float(max(noise, 0.0))}
+    return {"rate": float(1.0 / max(slope, 1e-12)), "overhead": float(max(overhead, 0.0))}
 
 
 def at_time(points: list, model: dict, t: float) -> dict:
-    """relMSE (fitted) and FLIP (interpolated, log-log) at wall-clock ``t``; None where no sample fits."""
-    samples = model["rate"] * (t - model["overhead"])
-    if samples < 1.0:
-        return {"relmse": None, "flip": None, "samples": samples, "extrapolated": False}
-    seconds = np.array([p[1] for p in points])
-    flip = None
-    if seconds.min() <= t <= seconds.max():
-        flip = float(np.exp(np.interp(math.log(t), np.log(seconds), np.log([p[3] for p in points]))))
-    return {"relmse": model["floor"] + model["noise"] / samples, "flip": flip, "samples": samples,
-            "extrapolated": bool(t > seconds.max())}
+    """relMSE and FLIP at wall-clock ``t``: interpolated in log-log between the measured renders; past the
+    last one, relMSE follows the power law of the last three (flagged ``extrapolated``), FLIP is left out."""
+    seconds = np.log([p[1] for p in points])
+    relmse = np.log([max(p[2], 1e-30) for p in points])
+    flip = np.log([max(p[3], 1e-30) for p in points])
+    x = np.log(t)
+    if x < seconds[0]:
+        return {"relmse": None, "flip": None, "extrapolated": False}
+    if x <= seconds[-1]:
+        return {"relmse": float(np.exp(np.interp(x, seconds, relmse))),
+                "flip": float(np.exp(np.interp(x, seconds, flip))), "extrapolated": False}
+    tail = slice(-3, None) if len(points) >= 3 else slice(None)
+    slope = np.polyfit(seconds[tail], relmse[tail], 1)[0] if len(points) >= 2 else -1.0
+    return {"relmse": float(np.exp(relmse[-1] + slope * (x - seconds[-1]))), "flip": None, "extrapolated": True}
 
 
 def commit() -> str:
@@ -250,10 +256,20 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--scenes", default=",".join([*materials.SCENES, *EXTRA]))
     parser.add_argument("--engines", default="CYCLES,LANTERN,MITSUBA")
     parser.add_argument("--reference-samples", type=int, default=2048)
-    parser.add_argument("--out", type=Path, default=OUT / "speed_error.json")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "speed_error.json")
     parser.add_argument("--export", type=Path, default=None,
                         help="save the Mitsuba-translatable scenes and references for bench/gpu_speed_anchor.py")
+    parser.add_argument("--table", action="store_true", help="only print the table of --out's JSON (refitted)")
     args = parser.parse_args(argv)
+    if args.table:
+        results = json.loads(args.out.read_text())
+        for entry in results["scenes"].values():
+            for curve in entry.values():
+                if isinstance(curve, dict) and "points" in curve:
+                    curve["fit"] = fit(curve["points"])
+                    curve["at"] = {str(t): at_time(curve["points"], curve["fit"], t) for t in TIMES}
+        print(table(results))
+        return 0
     import addon
 
     addon.register()
@@ -297,9 +313,10 @@ def _fmt(value) -> str:
 
 
 def table(results: dict) -> str:
-    """BENCHMARKS.md's table: samples per second, relMSE at 1/10/60 s and the Lantern/Cycles ratio."""
+    """BENCHMARKS.md's table: samples per second, relMSE at 1/10/60 s with the Lantern/Cycles ratio, each
+    engine's longest render, FLIP at 10 s."""
     rows = ["| scene | Msamples/s L / C / M | relMSE 1 s L / C (ratio) | 10 s L / C (ratio) | 60 s L / C (ratio) "
-            "| FLIP 10 s L / C | Mitsuba relMSE 10 s |", "|---|---|---|---|---|---|---|"]
+            "| longest render L / C: spp, relMSE | FLIP 10 s L / C | Mitsuba relMSE 10 s |", "|---|---|---|---|---|---|---|---|"]
     for name, entry in results["scenes"].items():
         if "fit" not in entry.get("LANTERN", {}) or "fit" not in entry.get("CYCLES", {}):
             continue
@@ -314,11 +331,12 @@ def table(results: dict) -> str:
             mark = "*" if ours["extrapolated"] or theirs["extrapolated"] else ""
             cells.append(f"{_fmt(ours['relmse'])} / {_fmt(theirs['relmse'])} "
                          f"({'—' if ratio is None else f'{ratio:.2f}'}){mark}")
+        longest = " / ".join(f"{entry[e]['points'][-1][0]}, {_fmt(entry[e]['points'][-1][2])}" for e in ("LANTERN", "CYCLES"))
         flip = [entry[e]["at"]["10.0"]["flip"] for e in ("LANTERN", "CYCLES")]
         flip_cell = " / ".join("—" if f is None else f"{f:.3f}" for f in flip)
         mitsuba = entry.get("MITSUBA", {})
         mitsuba_cell = _fmt(mitsuba["at"]["10.0"]["relmse"]) if "at" in mitsuba else "not translated"
-        rows.append(f"| {name} | {' / '.join(rate)} | {' | '.join(cells)} | {flip_cell} | {mitsuba_cell} |")
+        rows.append(f"| {name} | {' / '.join(rate)} | {' | '.join(cells)} | {longest} | {flip_cell} | {mitsuba_cell} |")
     return "\n".join(rows)
 
 

@@ -37,7 +37,7 @@ def lantern_curve(arrays, ref, seconds_limit: float) -> list:
         start = time.perf_counter()
         renderer.update(arrays)
         renderer.render()
-        image = renderer.image()[..., :3].astype(np.float64)
+        image = renderer.image()[::-1, :, :3].astype(np.float64)  # rows bottom-up, as Blender stores them
         seconds = time.perf_counter() - start
         points.append((samples, seconds, relmse(image, ref)))
         if seconds > seconds_limit or samples >= 1 << 16:

@@ -1,7 +1,7 @@
 """The speed-against-error plot beside BENCHMARKS.md, from bench_speed_error.py's JSON: one panel per scene,
 relMSE (solid) and mean FLIP (dashed, right axis) against wall-clock seconds, Lantern, Cycles and Mitsuba 3.
 
-    .venv/bin/python bench/plot_speed_error.py [--json out/bench/speed_error.json] [--png speed_error.png]
+    .venv/bin/python bench/plot_speed_error.py [--json docs/speed_error.json] [--png speed_error.png]
 """
 
 from __future__ import annotations
@@ -43,7 +43,10 @@ def plot(results: dict, png: Path) -> None:
         flip_ax.tick_params(labelsize=7)
     for ax in list(axes.flat)[len(names):]:
         ax.set_visible(False)
-    axes.flat[0].legend(fontsize=8)
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=c, marker="o", ms=3, label=e.title()) for e, c in COLORS.items()]
+    figure.legend(handles=handles, loc="upper right", fontsize=10)
     figure.suptitle(f"Error against the Cycles reference vs wall-clock time, {results['machine']}, "
                     f"commit {results['commit']}, {results['date']}", fontsize=12)
     figure.tight_layout(rect=(0, 0, 1, 0.97))
@@ -52,7 +55,7 @@ def plot(results: dict, png: Path) -> None:
 
 def main() -> int:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--json", type=Path, default=ROOT / "out" / "bench" / "speed_error.json")
+    parser.add_argument("--json", type=Path, default=ROOT / "docs" / "speed_error.json")
     parser.add_argument("--png", type=Path, default=ROOT / "speed_error.png")
     args = parser.parse_args()
     plot(json.loads(args.json.read_text()), args.png)

@@ -50,7 +50,10 @@ def run_section(name: str, device, scenes: list[str]):
         return (bench_frames.frame_rows(device, scenes, MESH_BUILDERS, FRAMES),
                 lambda rows: bench_frames.print_frames(rows, FRAMES))
     if name == "animation":
-        return bench_animation.animation_rows(device, scenes), bench_animation.print_animation
+        rows = {"frames": bench_animation.animation_rows(device, scenes),
+                "cluster_builds": bench_animation.cluster_build_rows(device)}
+        return rows, lambda r: (bench_animation.print_animation(r["frames"]),
+                                bench_animation.print_cluster_builds(r["cluster_builds"]))
     if name == "render":
         size = (1280, 720) if device.is_cuda else (320, 180)
         return bench_render.render_rows(device, scenes, MESH_BUILDERS, size=size), bench_render.print_render

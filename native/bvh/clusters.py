@@ -200,14 +200,14 @@ def tree_cut_runs(tree: HostBvh2, triangle_count: int, target: int) -> np.ndarra
 def cluster_triangles(positions: np.ndarray, triangles: np.ndarray, target: int = TARGET_TRIANGLES,
                       merge_below: int | None = None, device=None) -> TriangleClusters:
     """The clusters of a mesh at its rest pose (``positions`` [V, 3], ``triangles`` [T, 3]); see the module
-    docstring for the three steps (the rest-pose tree is built on ``device``, default the CPU)."""
+    docstring for the three steps (the rest-pose tree is built on ``device``, default Warp's default device)."""
     from .builders import build_triangle_bvh
 
     n = len(triangles)
     if n == 0:
         raise ValueError("cluster_triangles: the mesh has no triangles")
     merge_below = target // 4 if merge_below is None else merge_below
-    device = wp.get_device(device or "cpu")
+    device = wp.get_device(device)
     rest = build_triangle_bvh(wp.array(positions.astype(np.float32), dtype=wp.vec3, device=device),
                               wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device), "grid_sah",
                               split_budget=1.0)

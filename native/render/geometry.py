@@ -36,7 +36,8 @@ from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 from ..trace.traverse import STACK_SIZE
-from .update_policy import CLUSTER_SAH_RATIO, MeshDecision, UpdateCosts, choose
+from .update_policy import (CLUSTER_SAH_RATIO, FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, MeshDecision,
+                            UpdateCosts, choose)
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -70,6 +71,9 @@ class MeshSlot:
     cluster_ratio: float = CLUSTER_SAH_RATIO  # its last cluster tree's SAH over sah_full
     share: float = 1.0  # part of the scene's rays expected to enter the mesh (update_policy), last estimate
     sah_now: float = 0.0  # SAH of its tree as of this frame (refit trees move)
+    frames_since_full: int = 0  # deformed frames since its last full build (update_policy's probes)
+    probe_interval: int = PROBE_FRAMES
+    probed_refit_sah: float | None = None  # the refit SAH a probe rebuild is measured against
 
 
 @dataclass
@@ -169,6 +173,7 @@ class GeometryPool:
         rebuilt = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree)
         rebuilt.clusters, rebuilt.sah_full, rebuilt.captured = clusters, slot.sah_full, slot.captured
         rebuilt.rebuilds, rebuilt.share = slot.rebuilds, slot.share
+        rebuilt.frames_since_full, rebuilt.probe_interval = slot.frames_since_full + 1, slot.probe_interval
         rebuilt.cluster_ratio = rebuilt.sah_after_build / max(slot.sah_full, 1e-30)
         return rebuilt
 
@@ -189,6 +194,10 @@ class GeometryPool:
         rebuilt.rebuilds, rebuilt.captured = slot.rebuilds + 1, slot.captured
         rebuilt.clusters, rebuilt.cluster_ratio, rebuilt.share = slot.clusters, slot.cluster_ratio, slot.share
         rebuilt.sah_full = rebuilt.sah_after_build
+        rebuilt.probe_interval = slot.probe_interval
+        if slot.probed_refit_sah is not None:  # a probe: did a fresh tree beat the refit one?
+            gained = rebuilt.sah_full < slot.probed_refit_sah * (1.0 - FORECAST_MARGIN)
+            rebuilt.probe_interval = PROBE_FRAMES if gained else min(2 * slot.probe_interval, MAX_PROBE_FRAMES)
         return rebuilt
 
     def _slot_for_tree(self, mesh: MeshArrays, positions: wp.array, triangles: wp.array, tree: Bvh2) -> MeshSlot:
@@ -258,6 +267,10 @@ class GeometryPool:
             slot.share = min(1.0, area(box[0], box[1]) / scene_area) if scene_area > 0 else 1.0
             decision = choose(mesh.key, slot.triangle_count, slot.sah_now, slot.sah_full, slot.cluster_ratio,
                               slot.clusters is not None, slot.share, pixel_samples, self.costs)
+            stale = slot.frames_since_full >= slot.probe_interval
+            if decision.mode != "rebuild" and self.forced_mode is None and stale:
+                decision.mode, decision.probe = "rebuild", True
+                slot.probed_refit_sah = slot.sah_now
             decision.mode = self.forced_mode or decision.mode
             decisions.append(decision)
         return decisions
@@ -321,6 +334,7 @@ class GeometryPool:
                 stats.clustered.append(mesh.key)
                 repack = True
             else:
+                slot.frames_since_full += 1
                 stats.refit.append(mesh.key)
         if repack:
             self.order = keys

@@ -31,6 +31,12 @@ SMOOTHING = 0.3  # weight of the newest measurement in the moving averages
 # of rebuild and clusters carry this margin (refit's SAH is measured), so a refit within noise of a fresh
 # tree is kept rather than rebuilt on a forecast's rounding.
 FORECAST_MARGIN = 0.03
+# The forecast is only as fresh as the last full build: a mesh whose parts drift apart (rigid pieces, an
+# explosion) can have a refit tree far worse than a fresh one while the stale forecast says otherwise. So a mesh
+# refit for PROBE_FRAMES frames is rebuilt once to measure a fresh tree ("probe"); a probe that gains nothing
+# doubles the wait before the next (up to MAX_PROBE_FRAMES), one that gains resets it.
+PROBE_FRAMES = 8
+MAX_PROBE_FRAMES = 256
 
 # Seconds per triangle of each mode, and trace seconds per pixel sample and SAH unit. CPU: this repository's
 # 2-core machine (horse, 16.8K triangles: refit 0.6, clusters 3, LBVH 4, HLBVH2 6, grid SAH 18 ms; trace:
@@ -78,12 +84,13 @@ class MeshDecision:
     key: str
     mode: str
     triangles: int
+    probe: bool = False  # a rebuild to refresh a stale forecast, not the model's cheapest choice
     sah: dict[str, float] = field(default_factory=dict)  # predicted (refit: measured) SAH per candidate
     seconds: dict[str, float] = field(default_factory=dict)  # predicted update + trace time per candidate
 
     def line(self) -> str:
         options = ", ".join(f"{m} {self.seconds[m] * 1e3:.1f} ms (SAH {self.sah[m]:.1f})" for m in self.seconds)
-        return f"{self.key}: {self.mode} [{options}]"
+        return f"{self.key}: {self.mode}{' (probe)' if self.probe else ''} [{options}]"
 
 
 def choose(key: str, triangles: int, refit_sah: float, rebuild_sah: float, cluster_ratio: float,
@@ -96,4 +103,4 @@ def choose(key: str, triangles: int, refit_sah: float, rebuild_sah: float, clust
               "clusters": costs.per_triangle["clusters"] * triangles
               + (0.0 if has_clusters else costs.per_triangle["clustering"] * triangles / AMORTIZE_FRAMES)}
     seconds = {m: update[m] + trace * sah[m] for m in sah}
-    return MeshDecision(key, min(seconds, key=seconds.get), triangles, sah, seconds)
+    return MeshDecision(key, min(seconds, key=seconds.get), triangles, sah=sah, seconds=seconds)

@@ -166,6 +166,7 @@ def animated_grid(frame: int) -> SceneArrays:
 @pytest.mark.parametrize("device", devices())
 def test_frames_refit_moved_meshes_and_keep_memory_flat(device):
     r = Renderer(device)
+    r.pool.forced_mode = "refit"  # (the policy would rebuild this small grid now and then: trees change size)
     first = r.update(animated_grid(0))
     assert sorted(first.built) == ["block", "emitter", "grid", "walls"]
     sizes = []

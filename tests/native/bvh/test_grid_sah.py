@@ -244,7 +244,9 @@ def test_well_shaped_small_triangles_are_not_split(device, mesh):
     ref_lo, _, owner = split_triangles(pos, tri, 1.5)
     assert np.array_equal(owner.numpy(), np.arange(len(triangles)))
     plain = sah_cost(build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.0).to_host())
-    assert sah_cost(build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.5).to_host()) == plain
+    split = sah_cost(build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.5).to_host())
+    # The same build twice: identical on the CPU; on a GPU atomics order equal-cost partitions differently.
+    assert split == plain if device == "cpu" else split == pytest.approx(plain, rel=1e-3)
 
 
 @pytest.mark.parametrize("device", devices())
@@ -354,8 +356,11 @@ def test_meshes_with_nothing_to_split_get_grid_sahs_own_tree(device):
     split = build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.5)
     plain = build_triangle_bvh(pos, tri, "grid_sah", split_budget=1.0)
     assert split.split_references is None
-    assert np.array_equal(split.prim_order.numpy(), plain.prim_order.numpy())
-    assert np.array_equal(split.children.numpy(), plain.children.numpy())
+    if device == "cpu":  # deterministic there; a GPU's atomics order equal-cost partitions differently
+        assert np.array_equal(split.prim_order.numpy(), plain.prim_order.numpy())
+        assert np.array_equal(split.children.numpy(), plain.children.numpy())
+    else:
+        assert sah_cost(split.to_host()) == pytest.approx(sah_cost(plain.to_host()), rel=1e-3)
 
 
 @pytest.mark.parametrize("device", devices())

@@ -46,6 +46,7 @@ def run(normal_pixels, height_pixels, strength, distance, tangent, dpdu, dpdv, u
 
 @pytest.mark.parametrize("device", devices())
 def test_normal_map_and_bump_on_a_plane(device):
+    pytest.importorskip("OpenImageIO")  # its images are converted through it (absent on the GPU machine)
     # a normal map tilted towards +tangent; a height ramp h = 0.8 u across the texture
     color = np.array([0.5 + 0.5 * 0.6, 0.5, 0.5 + 0.5 * 0.8], np.float32)
     normal_pixels = np.tile(color, (4, 4, 1))

@@ -81,6 +81,7 @@ def sample_world(w: World, t: Textures, seed: int, by_map: wp.array(dtype=wp.vec
 
 @pytest.mark.parametrize("device", devices())
 def test_importance_sampling_integrates_the_map(device):
+    pytest.importorskip("OpenImageIO")  # its images are converted through it (absent on the GPU machine)
     chain = load_mip_chain("sky", "Linear Rec.709", pixels=hot_spot_map(), alpha_mode="none")
     t = build_textures([TextureBinding(chain, "linear", "repeat")], device)
     rotation = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -103,6 +104,7 @@ def test_importance_sampling_integrates_the_map(device):
 def test_plane_under_the_map_matches_its_irradiance(device):
     """A diffuse infinite plane (albedo a, no bounces) lit by the map: L = a / pi x E, E the map's cosine-
     weighted integral over the upper hemisphere, from float64 quadrature."""
+    pytest.importorskip("OpenImageIO")  # its images are converted through it (absent on the GPU machine)
     pixels = hot_spot_map()
     albedo = 0.5
     p, tri = quad(np.array([-1000.0, -1000.0, 0.0]), np.array([2000.0, 0.0, 0.0]), np.array([0.0, 2000.0, 0.0]))

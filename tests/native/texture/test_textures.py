@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 import warp as wp
 
+pytest.importorskip("OpenImageIO")  # (absent on the GPU machine: images are read here)
+
 from native.texture.device_textures import CLIP, EXTEND, MIRROR, REPEAT, TextureBinding, Textures, build_textures, \
     texture_lookup
 from native.texture.mip_cache import MISSING_COLOR, cache_dir, load_mip_chain
