@@ -105,7 +105,9 @@ def test_twenty_frame_animation_reuses_work_and_keeps_memory_flat(lantern_addon)
 
     scene = build_demo(frames=20, width=24, height=24, samples=1)
     use_lantern(scene, 24, 24, 1)
-    rss, device, refits = [], [], 0
+    from native.render.update_policy import PROBE_FRAMES
+
+    rss, device, refits, probes = [], [], 0, 0
     for frame in range(1, 21):
         scene.frame_set(frame)
         bpy.ops.render.render()
@@ -114,9 +116,11 @@ def test_twenty_frame_animation_reuses_work_and_keeps_memory_flat(lantern_addon)
         if frame > 1:
             assert "obj:Sphere" in stats.refit + stats.built and "data:walls.0" in stats.unchanged, stats
             refits += len(stats.refit)
+            probes += sum(d.probe for d in stats.decisions)
         rss.append(rss_mib())
         device.append(session.renderer.device_bytes)
-    assert refits >= 19, "the deforming sphere is refit from frame to frame"
+    # Refit every frame but the policy's probes (one rebuild after PROBE_FRAMES refits, then rarer).
+    assert probes <= 19 // PROBE_FRAMES and refits + probes >= 19, (refits, probes)
     assert len(set(device[1:])) == 1, f"device memory changed across frames: {device}"
     growth = rss[-1] - rss[4]
     assert growth < 40.0, f"host memory grew {growth:.1f} MiB from frame 5 to 20: {np.round(rss, 1)}"
