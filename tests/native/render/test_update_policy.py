@@ -1,0 +1,57 @@
+"""The update policy's cost model (render/update_policy.py) on numbers worked by hand."""
+
+from __future__ import annotations
+
+import pytest
+
+from native.render.update_policy import (AMORTIZE_FRAMES, FORECAST_MARGIN, SMOOTHING, UpdateCosts, choose)
+
+
+def costs(trace=1e-8) -> UpdateCosts:
+    return UpdateCosts({"refit": 1e-8, "clusters": 1e-7, "rebuild": 3e-7, "clustering": 4e-6}, trace)
+
+
+def test_each_mode_costs_its_update_plus_its_trace():
+    c = costs()
+    d = choose("m", 100_000, refit_sah=40.0, rebuild_sah=30.0, cluster_ratio=1.2, has_clusters=True, share=0.5,
+               pixel_samples=1_000_000, costs=c)
+    trace = 1e-8 * 1_000_000 * 0.5
+    fresh = 30.0 * (1.0 + FORECAST_MARGIN)
+    assert d.seconds["refit"] == pytest.approx(trace * 40.0)  # the refit is already paid
+    assert d.seconds["rebuild"] == pytest.approx(3e-7 * 100_000 + trace * fresh)
+    assert d.seconds["clusters"] == pytest.approx(1e-7 * 100_000 + trace * fresh * 1.2)
+    assert d.mode == "rebuild" and "m: rebuild" in d.line()
+
+
+def test_few_samples_keep_the_refit_and_clustering_is_spread_over_frames():
+    c = costs()
+    d = choose("m", 100_000, 40.0, 30.0, 1.1, False, 1.0, 1_000, c)
+    assert d.mode == "refit"
+    assert d.seconds["clusters"] - c.trace_per_sah * 1_000 * 30.0 * (1 + FORECAST_MARGIN) * 1.1 == pytest.approx(
+        1e-7 * 100_000 + 4e-6 * 100_000 / AMORTIZE_FRAMES)
+
+
+def test_clusters_win_when_the_update_dominates_and_their_tree_is_close():
+    c = costs(trace=2e-9)
+    d = choose("m", 1_000_000, refit_sah=120.0, rebuild_sah=40.0, cluster_ratio=1.02, has_clusters=True, share=1.0,
+               pixel_samples=76_800 * 16, costs=c)
+    assert d.mode == "clusters", d.line()
+
+
+def test_measurements_move_the_constants_by_a_moving_average():
+    c = costs()
+    c.observe_update("rebuild", 1000, 1e-3)  # 1e-6 s a triangle
+    assert c.per_triangle["rebuild"] == pytest.approx((1 - SMOOTHING) * 3e-7 + SMOOTHING * 1e-6)
+    c.observe_render(2.0, 1_000_000, 20.0)
+    assert c.trace_per_sah == pytest.approx((1 - SMOOTHING) * 1e-8 + SMOOTHING * 2.0 / 20e6)
+    before = dict(c.per_triangle), c.trace_per_sah
+    c.observe_update("rebuild", 0, 1.0)  # nothing to learn from
+    c.observe_render(0.0, 100, 1.0)
+    assert (dict(c.per_triangle), c.trace_per_sah) == before
+
+
+def test_defaults_exist_for_every_device_and_builder():
+    for is_cuda in (False, True):
+        for builder in ("lbvh", "hlbvh2", "grid_sah"):
+            c = UpdateCosts.for_device(is_cuda, builder)
+            assert all(v > 0 for v in c.per_triangle.values()) and c.trace_per_sah > 0
