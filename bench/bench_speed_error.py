@@ -68,17 +68,8 @@ def diffuse_dragon():
     corners = [dragon.matrix_world @ Vector(c) for c in dragon.bound_box]
     centre = sum(corners, Vector()) / 8.0
     size = max((max(c[i] for c in corners) - min(c[i] for c in corners)) for i in range(3))
-    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
-    camera.location = centre + Vector((0.2 * size, -1.4 * size, 0.35 * size))
-    camera.rotation_euler = (centre - camera.location).to_track_quat("-Z", "Y").to_euler()
-    camera.data.lens = 40.0
-    scene.collection.objects.link(camera)
-    scene.camera = camera
-    world = bpy.data.worlds.new("white")
-    world.use_nodes = True
-    background = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
-    background.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    scene.world = world
+    materials.aimed_camera(scene, centre + Vector((0.2 * size, -1.4 * size, 0.35 * size)), centre, lens=40.0)
+    materials.constant_world(scene, (1.0, 1.0, 1.0))
     scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 128, 96, 100
     scene.view_settings.view_transform = "Standard"
     return scene
@@ -225,7 +216,7 @@ def fit(points: list) -> dict:
     return {"rate": float(1.0 / max(slope, 1e-12)), "overhead": float(max(overhead, 0.0))}
 
 
-def at_time(points: list, model: dict, t: float) -> dict:
+def at_time(points: list, t: float) -> dict:
     """relMSE and FLIP at wall-clock ``t``: interpolated in log-log between the measured renders; past the
     last one, relMSE follows the power law of the last three (flagged ``extrapolated``), FLIP is left out."""
     seconds = np.log([p[1] for p in points])
@@ -267,7 +258,7 @@ def main(argv: list[str]) -> int:
             for curve in entry.values():
                 if isinstance(curve, dict) and "points" in curve:
                     curve["fit"] = fit(curve["points"])
-                    curve["at"] = {str(t): at_time(curve["points"], curve["fit"], t) for t in TIMES}
+                    curve["at"] = {str(t): at_time(curve["points"], t) for t in TIMES}
         print(table(results))
         return 0
     import addon
@@ -296,7 +287,7 @@ def main(argv: list[str]) -> int:
                     continue
                 model = fit(points)
                 entry[engine] = {"points": points, "fit": model,
-                                 "at": {str(t): at_time(points, model, t) for t in TIMES}}
+                                 "at": {str(t): at_time(points, t) for t in TIMES}}
                 last = points[-1]
                 print(f"{name} {engine}: {model['rate'] * ref.shape[0] * ref.shape[1] / 1e6:.2f} Msamples/s, "
                       f"{last[0]} spp in {last[1]:.1f} s relMSE {last[2]:.2e} FLIP {last[3]:.4f}", flush=True)

@@ -19,6 +19,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from blend_scenes.materials import aimed_camera, constant_world  # noqa: E402
 from native.scene.animations import GENERATED, MeshAnimation  # noqa: E402
 
 
@@ -52,18 +53,11 @@ def build(animation: MeshAnimation, folder: Path):
     every = np.concatenate([animation.positions(f) for f in range(0, animation.frames, max(1, animation.frames // 8))])
     lo, hi = every.min(axis=0), every.max(axis=0)
     centre, size = Vector(((lo + hi) / 2).tolist()), float(np.linalg.norm(hi - lo))
-    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
-    camera.location = centre + Vector((0.3 * size, -1.1 * size, 0.5 * size))
-    camera.rotation_euler = (centre - camera.location).to_track_quat("-Z", "Y").to_euler()
-    scene.collection.objects.link(camera)
-    scene.camera = camera
+    aimed_camera(scene, centre + Vector((0.3 * size, -1.1 * size, 0.5 * size)), centre)
     sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
     sun.rotation_euler = (0.6, 0.2, 0.8)
     scene.collection.objects.link(sun)
-    world = bpy.data.worlds.new("world")
-    world.use_nodes = True
-    next(n for n in world.node_tree.nodes if n.type == "BACKGROUND").inputs["Color"].default_value = (0.3, 0.3, 0.35, 1)
-    scene.world = world
+    constant_world(scene, (0.3, 0.3, 0.35))
     scene.frame_start, scene.frame_end = 1, animation.frames
     scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 320, 240, 100
     return scene

@@ -57,6 +57,27 @@ def _diffuse(name: str, color):
     return _shader_material(name, "ShaderNodeBsdfDiffuse", Color=color)
 
 
+def aimed_camera(scene, location, target, lens: float = 50.0):
+    """The scene's camera, at ``location`` looking (its -Z, +Y up) at ``target``."""
+    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
+    camera.data.lens = lens
+    camera.location = Vector(location)
+    camera.rotation_euler = (Vector(target) - camera.location).to_track_quat("-Z", "Y").to_euler()
+    scene.collection.objects.link(camera)
+    scene.camera = camera
+    return camera
+
+
+def constant_world(scene, color) -> None:
+    """A world of one colour at strength 1."""
+    world = bpy.data.worlds.new("world")
+    world.use_nodes = True
+    background = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
+    background.inputs["Color"].default_value = (*color, 1.0)
+    background.inputs["Strength"].default_value = 1.0
+    scene.world = world
+
+
 def _stage(make_material):
     """The shared stage in an empty file; the sphere wears the material ``make_material()`` makes."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -76,19 +97,8 @@ def _stage(make_material):
     light.data.shadow_soft_size = 0.0
     light.location = (2.0, -2.0, 3.0)
     scene.collection.objects.link(light)
-    camera = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
-    camera.data.lens = 45.0
-    camera.location = (0.0, -4.5, 1.8)
-    direction = Vector((0.0, 0.0, 0.7)) - camera.location
-    camera.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
-    scene.collection.objects.link(camera)
-    scene.camera = camera
-    world = bpy.data.worlds.new("world")
-    world.use_nodes = True
-    background = next(n for n in world.node_tree.nodes if n.type == "BACKGROUND")
-    background.inputs["Color"].default_value = (0.2, 0.2, 0.2, 1.0)
-    background.inputs["Strength"].default_value = 1.0
-    scene.world = world
+    aimed_camera(scene, (0.0, -4.5, 1.8), (0.0, 0.0, 0.7), lens=45.0)
+    constant_world(scene, (0.2, 0.2, 0.2))
     scene.render.resolution_x = scene.render.resolution_y = SIZE
     scene.render.resolution_percentage = 100
     scene.view_settings.view_transform = "Standard"

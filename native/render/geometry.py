@@ -36,10 +36,10 @@ from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 from ..trace.traverse import STACK_SIZE
+from .geometry_kernels import affine_inverse, compute_instance_bounds, gather_leaf_vertices, half_area
 from .update_policy import (CLUSTER_SAH_RATIO, FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, MeshDecision,
                             UpdateCosts, choose)
 
-wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 # Optional per-corner mesh attributes the shading kernels read: (MeshArrays field, device type, floats each).
 CORNER_ATTRIBUTES = (("corner_normals", wp.vec3, 3), ("corner_uvs", wp.vec2, 2), ("corner_tangents", wp.vec4, 4))
@@ -98,31 +98,6 @@ class FrameStats:
     instances: int = 0
 
 
-@wp.kernel
-def compute_instance_bounds(mesh_box: wp.array2d(dtype=wp.vec3), instance_mesh: wp.array(dtype=int),
-                            to_world: wp.array(dtype=wp.mat44), lo_out: wp.array(dtype=wp.vec3),
-                            hi_out: wp.array(dtype=wp.vec3)):
-    i = wp.tid()
-    m = instance_mesh[i]
-    lo = mesh_box[m, 0]
-    hi = mesh_box[m, 1]
-    xf = to_world[i]
-    out_lo = wp.vec3(1.0e38)
-    out_hi = wp.vec3(-1.0e38)
-    for corner in range(8):
-        p = wp.vec3(wp.where((corner & 1) != 0, hi[0], lo[0]), wp.where((corner & 2) != 0, hi[1], lo[1]),
-                    wp.where((corner & 4) != 0, hi[2], lo[2]))
-        q = wp.transform_point(xf, p)
-        out_lo = wp.min(out_lo, q)
-        out_hi = wp.max(out_hi, q)
-    lo_out[i] = out_lo
-    hi_out[i] = out_hi
-
-
-def _sah(tree: Bvh2) -> float:
-    return sah_cost_on_device(tree)
-
-
 class GeometryPool:
     """All geometry of one scene on one device. ``update`` applies a frame; ``view`` is what kernels read."""
 
@@ -150,7 +125,7 @@ class GeometryPool:
         # For benchmarks and tests: every deformed mesh takes this mode ("refit", "clusters", "rebuild")
         # whatever the model says (the decision still logs the model's numbers). None: the model decides.
         self.forced_mode: str | None = None
-        self._instance_signature: dict[str, bytes] = {}  # mesh key -> its instance transforms, last frame
+        self._instance_signature: tuple | None = None  # last frame's (mesh keys, instance meshes, transforms)
 
     # -- per mesh --------------------------------------------------------------------------------
     def _build_slot(self, mesh: MeshArrays) -> MeshSlot:
@@ -205,7 +180,7 @@ class GeometryPool:
         wide_tree = collapse_to_wide(tree)
         pushes = wide.WIDTH - 1  # the children not visited first
         slot = MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, tree, wide_tree, positions, triangles,
-                        leaf_vertices, _sah(tree), mesh.corner_normals is not None)
+                        leaf_vertices, sah_cost_on_device(tree), mesh.corner_normals is not None)
         slot.sah_now = slot.sah_after_build
         _gather_leaf_vertices(slot)
         slot.depth = pushes * slot.wide.depth  # stack entries a ray can push in this mesh
@@ -258,7 +233,7 @@ class GeometryPool:
             totals = sah_totals.numpy()
             boxes = self._pool["root_boxes"].numpy().reshape(-1, 2, 3).astype(np.float64)
         row = {k: i for i, k in enumerate(self.order)}  # the packed order the root boxes are in
-        area = _half_area  # (half areas: only their ratio is used)
+        area = half_area  # (half areas: only their ratio is used)
         scene_area = area(boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0))
         decisions = []
         for mesh, slot, index in refit:
@@ -355,14 +330,19 @@ class GeometryPool:
         return stats
 
     def _instances_moved(self, scene: SceneArrays) -> set[str]:
-        """Keys of the meshes whose instance transforms differ from last frame's."""
+        """Keys of the meshes whose instance transforms differ from last frame's: one comparison of the
+        instance arrays, per-mesh work only for the instances that changed."""
+        keys = [m.key for m in scene.meshes]
+        mesh_of = np.asarray(scene.instance_mesh)
         transforms = np.asarray(scene.instance_to_world, np.float32)
-        signature = {}
-        for index, mesh in enumerate(scene.meshes):
-            signature[mesh.key] = transforms[np.asarray(scene.instance_mesh) == index].tobytes()
-        moved = {k for k, v in signature.items() if self._instance_signature.get(k, v) != v}
-        self._instance_signature = signature
-        return moved
+        last, self._instance_signature = self._instance_signature, (keys, mesh_of.copy(), transforms.copy())
+        if last is None:
+            return set()
+        last_keys, last_mesh_of, last_transforms = last
+        if last_keys != keys or not np.array_equal(last_mesh_of, mesh_of):
+            return set(keys) & set(last_keys)  # instances added, removed or re-pointed: all of them moved
+        changed = np.flatnonzero((last_transforms != transforms).reshape(len(transforms), -1).any(axis=1))
+        return {keys[int(i)] for i in np.unique(mesh_of[changed])}
 
     def _pack(self) -> None:
         """Concatenate every mesh's buffers into pool arrays and point the slots at views of them."""
@@ -488,7 +468,7 @@ class GeometryPool:
         to_world = np.zeros((n, 4, 4), np.float32)
         to_world[:, 3, 3] = 1.0
         to_world[:, :3, :] = scene.instance_to_world
-        world_to_object = _affine_inverse(to_world)
+        world_to_object = affine_inverse(to_world)
         d = self.device
         self._instances = {
             "mesh": wp.array(remap[scene.instance_mesh], dtype=int, device=d),
@@ -562,21 +542,6 @@ class GeometryPool:
         release_scratch(self.device)  # the builders' kept temporaries (bvh/scratch.py)
 
 
-@wp.kernel
-def gather_leaf_vertices(prim_order: wp.array(dtype=int), triangles: wp.array(dtype=wp.vec3i),
-                         positions: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec4)):
-    k = wp.tid()
-    idx = triangles[prim_order[k]]
-    for j in range(3):
-        p = positions[idx[j]]
-        out[3 * k + j] = wp.vec4(p[0], p[1], p[2], 0.0)
-
-
-def _half_area(lo: np.ndarray, hi: np.ndarray) -> float:
-    d = np.maximum(hi - lo, 0.0)
-    return float(d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
-
-
 def _gather_leaf_vertices(slot: MeshSlot) -> None:
     """Copy each leaf slot's triangle corners into leaf order, so traversal reads them with three aligned
     16-byte loads and no index indirection (Aila and Laine 2009 keep triangles in leaf order too)."""
@@ -591,20 +556,3 @@ def _shading_copy(mesh: MeshArrays) -> dict:
             for name, _, _ in CORNER_ATTRIBUTES}
     copy["material_indices"] = np.array(mesh.material_indices, copy=True)
     return copy
-
-
-def _affine_inverse(m: np.ndarray) -> np.ndarray:
-    """Inverses of affine 4x4 matrices [N,4,4] in float64 (a singular one, e.g. zero scale, becomes a
-    matrix that sends every ray far away, so the instance is never hit)."""
-    a = m[:, :3, :3].astype(np.float64)
-    det = np.linalg.det(a)
-    singular = np.abs(det) < 1e-30
-    a[singular] = np.eye(3)
-    inv = np.linalg.inv(a)
-    out = np.zeros_like(m, dtype=np.float64)
-    out[:, :3, :3] = inv
-    out[:, :3, 3] = -np.einsum("nij,nj->ni", inv, m[:, :3, 3].astype(np.float64))
-    out[:, 3, 3] = 1.0
-    out[singular, :3, 3] = 1.0e30
-    return out.astype(np.float32)
-
