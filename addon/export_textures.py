@@ -110,29 +110,26 @@ class InputReader:
         socket = node.inputs.get(name)
         if socket is None:
             return tuple(default), None
-        constant = tuple(float(c) for c in socket.default_value[:3])
-        found = _linked(socket)
-        if found is None:
-            return constant, None
-        binding = self._follow(*found, np.ones(3))
-        if binding is None:
-            self.notes.ignored.add(found[0].bl_label or found[0].type)
-        return constant, binding
+        return tuple(float(c) for c in socket.default_value[:3]), self._binding(socket)
 
     def scalar(self, node, name: str, default: float) -> tuple[float, "S.TextureInput | None"]:
         socket = node.inputs.get(name)
         if socket is None:
             return default, None
-        constant = float(socket.default_value)
+        binding = self._binding(socket)
+        if binding is not None and binding.channel == "rgb":  # a color into a scalar: Cycles takes its luminance
+            binding = S.TextureInput(binding.texture, "y", binding.scale)
+        return float(socket.default_value), binding
+
+    def _binding(self, socket) -> "S.TextureInput | None":
+        """The texture a linked socket reads, or None (unlinked, or through nodes it cannot follow: noted)."""
         found = _linked(socket)
         if found is None:
-            return constant, None
+            return None
         binding = self._follow(*found, np.ones(3))
         if binding is None:
             self.notes.ignored.add(found[0].bl_label or found[0].type)
-        elif binding.channel == "rgb":  # a color into a scalar socket: Cycles converts it by its luminance
-            binding = S.TextureInput(binding.texture, "y", binding.scale)
-        return constant, binding
+        return binding
 
     def normal(self, node, name: str = "Normal") -> dict:
         """The bindings a Normal input carries: "normal" (a tangent-space Normal Map) and "bump" (a Bump
