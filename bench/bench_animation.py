@@ -1,7 +1,8 @@
 """Per-frame BVH update over whole animations (``native/scene/animations.py``): update time against trace
 cost, per update strategy, same device, same run.
 
-Strategies: rebuild every frame (HLBVH2; grid SAH), refit only, clusters every frame (``bvh/clusters.py``:
+Strategies: rebuild every frame (HLBVH2; grid SAH), refit only, refit and a rotation sweep every frame
+(``bvh/rotations.py``: the tree keeps every earlier frame's rotations), clusters every frame (``bvh/clusters.py``:
 the clustering paid on the first deformed frame, reported apart), and the policy (``render/update_policy.py``,
 HLBVH2 pool, planning for 320x240 at 1 sample (a viewport's pass) and at 16, the modes it chose counted; its
 trace constant is the device's default, as before a first render calibrates it). Per frame: ``GeometryPool.update`` wall time,
@@ -20,7 +21,8 @@ import numpy as np
 
 # (label, pool builder, forced mode or None for the policy, samples per pixel the policy plans for at 320x240)
 STRATEGIES = (("rebuild hlbvh2", "hlbvh2", "rebuild", 16), ("rebuild grid_sah", "grid_sah", "rebuild", 16),
-              ("refit", "hlbvh2", "refit", 16), ("clusters", "hlbvh2", "clusters", 16),
+              ("refit", "hlbvh2", "refit", 16), ("restructure", "hlbvh2", "restructure", 16),
+              ("clusters", "hlbvh2", "clusters", 16),
               ("policy 1 spp", "hlbvh2", None, 1), ("policy 16 spp", "hlbvh2", None, 16))
 STEP_EVERY = 10
 DIFFUSE = 1 << 16

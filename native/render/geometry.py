@@ -6,9 +6,10 @@ holds views into them, so a refit writes straight into what the tracer reads. Pe
 ``ChangeKind`` decides the work (Cycles' ``device_update_bvh`` in spirit):
   unchanged → nothing (``rigid`` when only its instances moved: the top level serves it); shading → the
   per-triangle shading arrays again, no BVH work; positions → upload + refit, then the cost model of
-  ``update_policy`` picks refit, a rebuild over the mesh's triangle clusters (``bvh/clusters.py``, computed
-  the first time and kept while the topology holds) or a full rebuild, whichever costs least in update plus
-  expected trace time; topology/added → rebuild. A mesh fully rebuilt again and again (same vertex and
+  ``update_policy`` picks refit, restructure (rotations of the refit tree, ``bvh/rotations.py``), a local
+  rebuild of its exploded subtrees (``bvh/local_rebuild.py``), a rebuild over the mesh's triangle clusters
+  (``bvh/clusters.py``, computed the first time and kept while the topology holds) or a full rebuild,
+  whichever costs least in update plus expected trace time; topology/added → rebuild. A mesh fully rebuilt again and again (same vertex and
   triangle counts) replays a captured build from its second such rebuild on (``CAPTURE_REBUILDS``).
 The top level is rebuilt every frame: it is small next to the meshes.
 """
@@ -27,6 +28,9 @@ from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle
 from ..bvh.builders import check_builder
 from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
 from ..bvh.clusters import DeviceClusters, build_cluster_bvh, cluster_triangles, topology_signature
+from ..bvh.local_rebuild import MIN_SUBTREE_PRIMS, ExplodedSubtrees, find_exploded, normalised_subtree_costs, rebuild_subtrees, \
+    refresh_references
+from ..bvh.rotations import rotate_tree
 from ..bvh.scratch import release_scratch, scratch_bytes
 from ..bvh.triangle_split import reference_boxes
 from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
@@ -37,8 +41,8 @@ from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 from ..trace.traverse import STACK_SIZE
 from .geometry_kernels import affine_inverse, compute_instance_bounds, gather_leaf_vertices, half_area
-from .update_policy import (CLUSTER_SAH_RATIO, FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, MeshDecision,
-                            UpdateCosts, choose)
+from .update_policy import (CLUSTER_SAH_RATIO, FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, ROTATION_RECOVERY,
+                            LocalForecast, MeshDecision, UpdateCosts, choose)
 
 
 # Optional per-corner mesh attributes the shading kernels read: (MeshArrays field, device type, floats each).
@@ -74,6 +78,14 @@ class MeshSlot:
     frames_since_full: int = 0  # deformed frames since its last full build (update_policy's probes)
     probe_interval: int = PROBE_FRAMES
     probed_refit_sah: float | None = None  # the refit SAH a probe rebuild is measured against
+    # Each node's normalised subtree SAH when its subtree was last built (bvh/local_rebuild.py): what a local
+    # rebuild's forecast measures the refit tree against.
+    reference: wp.array | None = None
+    rotation_recovery: float = ROTATION_RECOVERY  # part of its SAH excess over a fresh tree its last sweep removed
+    # Within one update, between the refit and the mode it leads to: this frame's primitive boxes and the
+    # subtrees a local rebuild would take (the binary boxes are kept meanwhile too).
+    frame_boxes: tuple | None = None
+    exploded: ExplodedSubtrees | None = None
 
 
 @dataclass
@@ -83,14 +95,17 @@ class FrameStats:
     built: list[str] = field(default_factory=list)
     refit: list[str] = field(default_factory=list)
     clustered: list[str] = field(default_factory=list)  # rebuilt over their triangle clusters
+    restructured: list[str] = field(default_factory=list)  # refit, then rotated
+    local: list[str] = field(default_factory=list)  # refit, then their exploded subtrees rebuilt
     rigid: list[str] = field(default_factory=list)  # unchanged meshes whose instances moved (top level only)
     unchanged: list[str] = field(default_factory=list)
     decisions: list[MeshDecision] = field(default_factory=list)  # the policy's choice for each deformed mesh
 
     def modes(self) -> str:
         """How many meshes each update mode served, for the per-frame line and render stats."""
-        counts = [(len(self.built), "built"), (len(self.clustered), "clustered"), (len(self.refit), "refit"),
-                  (len(self.rigid), "rigid"), (len(self.unchanged), "unchanged")]
+        counts = [(len(self.built), "built"), (len(self.clustered), "clustered"), (len(self.local), "local"),
+                  (len(self.restructured), "restructured"), (len(self.refit), "refit"), (len(self.rigid), "rigid"),
+                  (len(self.unchanged), "unchanged")]
         return " / ".join(f"{n} {name}" for n, name in counts)
     removed: list[str] = field(default_factory=list)
     bvh_seconds: float = 0.0
@@ -147,7 +162,7 @@ class GeometryPool:
         tree = build_cluster_bvh(lo, hi, clusters)
         rebuilt = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree)
         rebuilt.clusters, rebuilt.sah_full, rebuilt.captured = clusters, slot.sah_full, slot.captured
-        rebuilt.rebuilds, rebuilt.share = slot.rebuilds, slot.share
+        rebuilt.rebuilds, rebuilt.share, rebuilt.rotation_recovery = slot.rebuilds, slot.share, slot.rotation_recovery
         rebuilt.frames_since_full, rebuilt.probe_interval = slot.frames_since_full + 1, slot.probe_interval
         rebuilt.cluster_ratio = rebuilt.sah_after_build / max(slot.sah_full, 1e-30)
         return rebuilt
@@ -168,6 +183,7 @@ class GeometryPool:
         rebuilt = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree)
         rebuilt.rebuilds, rebuilt.captured = slot.rebuilds + 1, slot.captured
         rebuilt.clusters, rebuilt.cluster_ratio, rebuilt.share = slot.clusters, slot.cluster_ratio, slot.share
+        rebuilt.rotation_recovery = slot.rotation_recovery
         rebuilt.sah_full = rebuilt.sah_after_build
         rebuilt.probe_interval = slot.probe_interval
         if slot.probed_refit_sah is not None:  # a probe: did a fresh tree beat the refit one?
@@ -175,7 +191,35 @@ class GeometryPool:
             rebuilt.probe_interval = PROBE_FRAMES if gained else min(2 * slot.probe_interval, MAX_PROBE_FRAMES)
         return rebuilt
 
-    def _slot_for_tree(self, mesh: MeshArrays, positions: wp.array, triangles: wp.array, tree: Bvh2) -> MeshSlot:
+    def _improved_slot(self, slot: MeshSlot, mesh: MeshArrays, mode: str) -> MeshSlot:
+        """A refit tree improved in place, its nodes and leaves reused: rotated (``restructure``) or with its
+        exploded subtrees rebuilt (``local``); every node keeps the quality it was built with, except those
+        rebuilt."""
+        tree, reference = slot.bvh, slot.reference
+        if mode == "restructure":
+            rotate_tree(tree, reference=reference)
+        else:
+            lo, hi = slot.frame_boxes
+            split = tree.split_references
+            segment = rebuild_subtrees(tree, slot.exploded, lo, hi, self.builder,
+                                       None if split is None else split.leaf_references)
+            refresh_references(tree, reference, segment)
+        improved = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree, reference)
+        for name in ("clusters", "sah_full", "captured", "rebuilds", "share", "probe_interval", "cluster_ratio",
+                     "rotation_recovery"):
+            setattr(improved, name, getattr(slot, name))
+        improved.frames_since_full = slot.frames_since_full + 1
+        # A full build at this pose would be at least as good as the improved tree: the forecast follows it down.
+        improved.sah_full = min(slot.sah_full, improved.sah_after_build)
+        excess = slot.sah_now - slot.sah_full
+        if mode == "restructure" and excess > 0:
+            improved.rotation_recovery = min(1.0, max(0.0, (slot.sah_now - improved.sah_after_build) / excess))
+        return improved
+
+    def _slot_for_tree(self, mesh: MeshArrays, positions: wp.array, triangles: wp.array, tree: Bvh2,
+                       reference: wp.array | None = None) -> MeshSlot:
+        """A slot over ``tree`` (its binary boxes present): the wide copy, leaf triangles, SAH, and each node's
+        quality as built (``reference``: the one a restructured tree keeps instead)."""
         leaf_vertices = wp.empty(3 * int(tree.prim_order.shape[0]), dtype=wp.vec4, device=self.device)
         wide_tree = collapse_to_wide(tree)
         pushes = wide.WIDTH - 1  # the children not visited first
@@ -184,6 +228,7 @@ class GeometryPool:
         slot.sah_now = slot.sah_after_build
         _gather_leaf_vertices(slot)
         slot.depth = pushes * slot.wide.depth  # stack entries a ray can push in this mesh
+        slot.reference = normalised_subtree_costs(tree) if reference is None else reference
         # The tracer reads the wide copy of the boxes: the binary ones (48 B per node) are rebuilt only
         # while a refit needs them.
         tree.bounds = None
@@ -221,7 +266,7 @@ class GeometryPool:
             _gather_leaf_vertices(slot)
         with self._stage("refit: SAH sum"):
             queue_sah_total(slot.bvh, sah_totals, index)
-        slot.bvh.bounds = None  # (freed in stream order, after the queued sum has read it)
+        slot.frame_boxes = (lo, hi)  # (the binary boxes too: restructure and local rebuild start from them)
 
     def _decide(self, refit: list[tuple[MeshArrays, MeshSlot, int]], sah_totals: wp.array,
                 pixel_samples: int) -> list[MeshDecision]:
@@ -241,14 +286,30 @@ class GeometryPool:
             slot.sah_now = sah_from_total(totals[index], box, slot.bvh.prim_count)
             slot.share = min(1.0, area(box[0], box[1]) / scene_area) if scene_area > 0 else 1.0
             decision = choose(mesh.key, slot.triangle_count, slot.sah_now, slot.sah_full, slot.cluster_ratio,
-                              slot.clusters is not None, slot.share, pixel_samples, self.costs)
+                              slot.clusters is not None, slot.share, pixel_samples, self.costs,
+                              slot.rotation_recovery, self._local_forecast(slot, box))
             stale = slot.frames_since_full >= slot.probe_interval
             if decision.mode != "rebuild" and self.forced_mode is None and stale:
                 decision.mode, decision.probe = "rebuild", True
                 slot.probed_refit_sah = slot.sah_now
             decision.mode = self.forced_mode or decision.mode
+            if decision.mode == "local" and slot.exploded is None:
+                decision.mode = "refit"  # (forced, but no subtree exploded: nothing to rebuild)
             decisions.append(decision)
         return decisions
+
+    def _local_forecast(self, slot: MeshSlot, root_box: np.ndarray) -> LocalForecast | None:
+        """The exploded subtrees of a refit tree worse than a fresh one by more than the forecast margin
+        (a tree within it has nothing a local rebuild could win), kept on the slot for the rebuild."""
+        slot.exploded = None
+        degraded = slot.sah_now > slot.sah_full * (1.0 + FORECAST_MARGIN) or self.forced_mode == "local"
+        if not degraded or slot.triangle_count < 4 * MIN_SUBTREE_PRIMS:
+            return None
+        with self._stage("local: find exploded subtrees"):
+            slot.exploded = find_exploded(slot.bvh, slot.reference)
+        if len(slot.exploded.roots) == 0:
+            return None
+        return LocalForecast(slot.exploded.sah_saving(root_box), slot.exploded.primitives, len(slot.exploded.roots))
 
     def _timed_mode(self, mode: str, triangles: int, work):
         """Run one mesh's update ``work`` and feed its wall time to the cost model."""
@@ -301,6 +362,12 @@ class GeometryPool:
                                                         lambda: self._rebuild_slot(slot, mesh))
                 stats.built.append(mesh.key)
                 repack = True
+            elif decision.mode in ("restructure", "local"):
+                touched = slot.triangle_count if decision.mode == "restructure" else slot.exploded.primitives
+                self.slots[mesh.key] = self._timed_mode(decision.mode, touched,
+                                                        lambda: self._improved_slot(slot, mesh, decision.mode))
+                (stats.restructured if decision.mode == "restructure" else stats.local).append(mesh.key)
+                repack = True
             elif decision.mode == "clusters":
                 first_time = slot.clusters is None
                 work = lambda: self._cluster_slot(slot, mesh)
@@ -311,6 +378,7 @@ class GeometryPool:
             else:
                 slot.frames_since_full += 1
                 stats.refit.append(mesh.key)
+            slot.bvh.bounds, slot.frame_boxes, slot.exploded = None, None, None  # (this frame's, done with)
         if repack:
             self.order = keys
             with self._stage("pack"):

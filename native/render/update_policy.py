@@ -3,21 +3,29 @@ trace time, from a cost model calibrated on what the device measures.
 
 Modes for a mesh whose positions moved (a mesh whose positions did not is ``unchanged``; one whose instances
 alone moved is ``rigid``, served by the top level, which is rebuilt every frame anyway):
-  refit     keep the tree, move its boxes (always done first: cheap, and it measures the refit tree's SAH);
-  clusters  rebuild over the mesh's triangle clusters (``bvh/clusters.py``): their trees refit, grid SAH on top;
-  rebuild   the full build over triangles with the pool's builder.
+  refit        keep the tree, move its boxes (always done first: cheap, and it measures the refit tree's SAH);
+  restructure  the refit tree's subtrees moved by rotations where they lower the SAH (``bvh/rotations.py``);
+  local        the refit tree's exploded subtrees rebuilt alone and spliced back (``bvh/local_rebuild.py``);
+  clusters     rebuild over the mesh's triangle clusters (``bvh/clusters.py``): their trees refit, grid SAH on top;
+  rebuild      the full build over triangles with the pool's builder.
 
 The model, per mesh (seconds):
   cost(mode)   = update(mode) + trace(mode)
-  update(mode) = per_triangle[mode] x triangles   (+ clustering x triangles / AMORTIZE_FRAMES the first time)
+  update(mode) = per_triangle[mode] x triangles the mode touches  (+ clustering x triangles / AMORTIZE_FRAMES
+                 the first time); local touches only its subtrees' primitives
   trace(mode)  = trace_per_sah x pixel samples x share x SAH(mode)
-where SAH(refit) is the refit tree's, measured; SAH(rebuild) is the cost right after the mesh's last full
-build, plus ``FORECAST_MARGIN`` (it was measured at another pose); SAH(clusters) is that times the ratio its last cluster tree had to it (``CLUSTER_SAH_RATIO`` before
-one is built); ``share`` is the part of the scene's rays expected to enter the mesh, its root box's surface
-area over the scene's (the geometric probability); ``trace_per_sah`` is seconds per pixel sample and SAH
-unit, fitted to each measured render (``observe_render``). The refit is already paid when the choice is made,
-so refit costs its trace time alone. Per-triangle update times start from this repository's measurements
-(``DEFAULT_COSTS``) and follow the device's own timings (``observe_update``, a moving average).
+where SAH(refit) is the refit tree's, measured; SAH(local) is that less the forecast saving of the subtrees
+rebuilt (their excess over the quality they had when built, measured on the refit tree, less
+``FORECAST_MARGIN`` of it); SAH(restructure) is the refit SAH less the part of its excess over a fresh
+tree's that the mesh's last rotation sweep recovered (``ROTATION_RECOVERY`` before any: rotations fix
+degradation, so a tree as good as a fresh one is forecast no gain); SAH(rebuild) is the cost right after the mesh's last full build,
+plus ``FORECAST_MARGIN`` (it was measured at another pose); SAH(clusters) is that times the ratio its last
+cluster tree had to it (``CLUSTER_SAH_RATIO`` before one is built); ``share`` is the part of the scene's rays
+expected to enter the mesh, its root box's surface area over the scene's (the geometric probability);
+``trace_per_sah`` is seconds per pixel sample and SAH unit, fitted to each measured render
+(``observe_render``). The refit is already paid when the choice is made, so refit costs its trace time alone.
+Per-triangle update times start from this repository's measurements (``DEFAULT_COSTS``) and follow the
+device's own timings (``observe_update``, a moving average).
 """
 
 from __future__ import annotations
@@ -26,6 +34,9 @@ from dataclasses import dataclass, field
 
 AMORTIZE_FRAMES = 8  # frames an animated mesh is expected to keep its topology: the clustering spread over them
 CLUSTER_SAH_RATIO = 1.08  # cluster tree SAH over a full grid-SAH build's, horse and samba mean (BENCHMARKS.md)
+# Part of a refit tree's SAH excess over a fresh tree's that one rotation sweep removes, before a mesh measures
+# its own (fragments exploding: 0.37; the test animations: BENCHMARKS.md).
+ROTATION_RECOVERY = 0.3
 SMOOTHING = 0.3  # weight of the newest measurement in the moving averages
 # A fresh tree's SAH at this frame's pose is forecast from the last build, made at another pose: the forecasts
 # of rebuild and clusters carry this margin (refit's SAH is measured), so a refit within noise of a fresh
@@ -42,12 +53,14 @@ MAX_PROBE_FRAMES = 256
 # 2-core machine (horse, 16.8K triangles: refit 0.6, clusters 3, LBVH 4, HLBVH2 6, grid SAH 18 ms; trace:
 # about 1.3 Msamples/s over trees of SAH ~20 in the material scenes). CUDA: H100 session 8 (dragon, 871K
 # triangles: refit 0.25, LBVH 1.09, HLBVH2 3.99 ms; grid SAH about 3x HLBVH2; trace: 133M paths/s in the
-# Cornell box, SAH ~10); clusters assumed at half an HLBVH2 build until a GPU measures them. Each is replaced
-# by the device's own measurements within a few frames.
+# Cornell box, SAH ~10); clusters assumed at half an HLBVH2 build, and a rotation sweep at a quarter, until a
+# GPU measures them. A local rebuild's primitives start at the full rebuild's cost each (plus the launches of
+# each subtree's build, which its measured average takes in). Each is replaced by the device's own
+# measurements within a few frames.
 DEFAULT_COSTS = {
-    "cpu": {"refit": 3.5e-8, "clusters": 1.8e-7, "clustering": 4e-6, "trace": 3.8e-8,
+    "cpu": {"refit": 3.5e-8, "clusters": 1.8e-7, "clustering": 4e-6, "trace": 3.8e-8, "restructure": 1.2e-7,
             "rebuild": {"lbvh": 2.4e-7, "hlbvh2": 3.6e-7, "grid_sah": 1.1e-6}},
-    "cuda": {"refit": 3e-10, "clusters": 2.3e-9, "clustering": 4e-6, "trace": 7.5e-10,
+    "cuda": {"refit": 3e-10, "clusters": 2.3e-9, "clustering": 4e-6, "trace": 7.5e-10, "restructure": 1e-9,
              "rebuild": {"lbvh": 1.3e-9, "hlbvh2": 4.6e-9, "grid_sah": 1.4e-8}},
 }
 
@@ -63,7 +76,8 @@ class UpdateCosts:
     def for_device(cls, is_cuda: bool, builder: str) -> "UpdateCosts":
         d = DEFAULT_COSTS["cuda" if is_cuda else "cpu"]
         return cls({"refit": d["refit"], "clusters": d["clusters"], "clustering": d["clustering"],
-                    "rebuild": d["rebuild"][builder]}, d["trace"])
+                    "restructure": d["restructure"], "rebuild": d["rebuild"][builder],
+                    "local": d["rebuild"][builder]}, d["trace"])
 
     def observe_update(self, mode: str, triangles: int, seconds: float) -> None:
         if triangles > 0 and seconds > 0 and mode in self.per_triangle:
@@ -93,14 +107,29 @@ class MeshDecision:
         return f"{self.key}: {self.mode}{' (probe)' if self.probe else ''} [{options}]"
 
 
+@dataclass
+class LocalForecast:
+    """What rebuilding a refit mesh's exploded subtrees would do (``bvh/local_rebuild.find_exploded``)."""
+
+    sah_saving: float  # the tree SAH the rebuilds are forecast to remove
+    primitives: int  # primitives under the subtrees
+    subtrees: int
+
+
 def choose(key: str, triangles: int, refit_sah: float, rebuild_sah: float, cluster_ratio: float,
-           has_clusters: bool, share: float, pixel_samples: int, costs: UpdateCosts) -> MeshDecision:
-    """The cheapest mode for one refit mesh (module docstring)."""
+           has_clusters: bool, share: float, pixel_samples: int, costs: UpdateCosts,
+           rotation_recovery: float = ROTATION_RECOVERY, local: LocalForecast | None = None) -> MeshDecision:
+    """The cheapest mode for one refit mesh (module docstring); ``local`` None: no subtree worth it."""
     trace = costs.trace_per_sah * pixel_samples * share
     fresh = rebuild_sah * (1.0 + FORECAST_MARGIN)
-    sah = {"refit": refit_sah, "clusters": fresh * cluster_ratio, "rebuild": fresh}
-    update = {"refit": 0.0, "rebuild": costs.per_triangle["rebuild"] * triangles,
-              "clusters": costs.per_triangle["clusters"] * triangles
-              + (0.0 if has_clusters else costs.per_triangle["clustering"] * triangles / AMORTIZE_FRAMES)}
+    sah = {"refit": refit_sah, "restructure": refit_sah - rotation_recovery * max(0.0, refit_sah - fresh)}
+    update = {"refit": 0.0, "restructure": costs.per_triangle["restructure"] * triangles}
+    if local is not None and local.subtrees > 0:
+        sah["local"] = refit_sah - (1.0 - FORECAST_MARGIN) * local.sah_saving
+        update["local"] = costs.per_triangle["local"] * local.primitives
+    sah["clusters"], sah["rebuild"] = fresh * cluster_ratio, fresh
+    update["rebuild"] = costs.per_triangle["rebuild"] * triangles
+    update["clusters"] = costs.per_triangle["clusters"] * triangles + (
+        0.0 if has_clusters else costs.per_triangle["clustering"] * triangles / AMORTIZE_FRAMES)
     seconds = {m: update[m] + trace * sah[m] for m in sah}
     return MeshDecision(key, min(seconds, key=seconds.get), triangles, sah=sah, seconds=seconds)

@@ -161,7 +161,7 @@ def cast_against_embree(pool, positions, triangles, rng, device):
 
 
 @pytest.mark.parametrize("device", devices())
-@pytest.mark.parametrize("mode", ["refit", "clusters", "rebuild"])
+@pytest.mark.parametrize("mode", ["refit", "restructure", "local", "clusters", "rebuild"])
 def test_every_update_mode_keeps_embree_hits(device, mode, rng):
     """Each mode, forced on an exploding mesh frame after frame: the traced hits are Embree's over that
     frame's positions."""
@@ -175,7 +175,8 @@ def test_every_update_mode_keeps_embree_hits(device, mode, rng):
         scene.meshes[0] = MeshArrays("mesh", moved, triangles, np.zeros(len(triangles), np.int32),
                                      change=ChangeKind.POSITIONS)
         stats = pool.update(scene)
-        assert {"refit": stats.refit, "clusters": stats.clustered, "rebuild": stats.built}[mode] == ["mesh"]
+        assert {"refit": stats.refit, "restructure": stats.restructured, "local": stats.local,
+                "clusters": stats.clustered, "rebuild": stats.built}[mode] == ["mesh"]
         report = cast_against_embree(pool, moved, triangles, rng, device)
         assert report["hits"] > 1000 and report["mismatches"] == 0, (mode, frame, str(report))
         slot = pool.slots["mesh"]
@@ -199,7 +200,8 @@ def test_the_policy_changes_mode_when_the_mesh_explodes(device, rng):
                                      change=ChangeKind.POSITIONS)
         stats = pool.update(scene)
         (decision,) = stats.decisions
-        assert set(decision.seconds) == {"refit", "clusters", "rebuild"} and decision.key in decision.line()
+        assert {"refit", "restructure", "clusters", "rebuild"} <= set(decision.seconds)
+        assert decision.key in decision.line()
         modes.append(decision.mode)
     assert modes[0] == modes[1] == "refit" and modes[2] != "refit", modes
     pool.release()

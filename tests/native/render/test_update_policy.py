@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from native.render.update_policy import (AMORTIZE_FRAMES, FORECAST_MARGIN, SMOOTHING, UpdateCosts, choose)
+from native.render.update_policy import (AMORTIZE_FRAMES, FORECAST_MARGIN, ROTATION_RECOVERY, SMOOTHING,
+                                         LocalForecast, UpdateCosts, choose)
 
 
 def costs(trace=1e-8) -> UpdateCosts:
-    return UpdateCosts({"refit": 1e-8, "clusters": 1e-7, "rebuild": 3e-7, "clustering": 4e-6}, trace)
+    return UpdateCosts({"refit": 1e-8, "restructure": 5e-8, "local": 4e-7, "clusters": 1e-7, "rebuild": 3e-7,
+                        "clustering": 4e-6}, trace)
 
 
 def test_each_mode_costs_its_update_plus_its_trace():
@@ -20,7 +22,27 @@ def test_each_mode_costs_its_update_plus_its_trace():
     assert d.seconds["refit"] == pytest.approx(trace * 40.0)  # the refit is already paid
     assert d.seconds["rebuild"] == pytest.approx(3e-7 * 100_000 + trace * fresh)
     assert d.seconds["clusters"] == pytest.approx(1e-7 * 100_000 + trace * fresh * 1.2)
+    rotated = 40.0 - ROTATION_RECOVERY * (40.0 - fresh)  # rotations recover part of the excess over a fresh tree
+    assert d.seconds["restructure"] == pytest.approx(5e-8 * 100_000 + trace * rotated)
+    assert "local" not in d.seconds  # no exploded subtree was found
     assert d.mode == "rebuild" and "m: rebuild" in d.line()
+
+
+def test_a_tree_as_good_as_a_fresh_one_is_forecast_nothing_from_rotations():
+    d = choose("m", 100_000, refit_sah=30.0, rebuild_sah=30.0, cluster_ratio=1.2, has_clusters=True, share=1.0,
+               pixel_samples=1_000_000, costs=costs())
+    assert d.sah["restructure"] == 30.0 and d.mode == "refit", d.line()
+
+
+def test_a_local_rebuild_wins_when_a_few_subtrees_hold_the_excess():
+    """A 1M-triangle mesh whose refit tree is 10 SAH worse, 9 of it in subtrees holding 5% of the triangles:
+    rebuilding those (update 20 ms) beats the full rebuild (300 ms) and the refit's trace time."""
+    local = LocalForecast(sah_saving=9.0, primitives=50_000, subtrees=3)
+    d = choose("m", 1_000_000, refit_sah=40.0, rebuild_sah=30.0, cluster_ratio=1.2, has_clusters=True, share=1.0,
+               pixel_samples=1_000_000, costs=costs(), local=local)
+    assert d.sah["local"] == pytest.approx(40.0 - (1.0 - FORECAST_MARGIN) * 9.0)
+    assert d.seconds["local"] == pytest.approx(4e-7 * 50_000 + 1e-8 * 1_000_000 * d.sah["local"])
+    assert d.mode == "local", d.line()
 
 
 def test_few_samples_keep_the_refit_and_clustering_is_spread_over_frames():

@@ -1,0 +1,357 @@
+"""Finding the subtrees of a refit tree that "exploded" and rebuilding only those, spliced back in place
+(after Garanzha, "Efficient Clustered BVH Update Algorithm for Highly-Dynamic Models", IEEE/EG Symposium on
+Interactive Ray Tracing 2008).
+
+Why: when some parts of a mesh fly apart and the rest holds (an arm swept through a body, one wall of fragments
+blown off), a full rebuild redoes the whole mesh to fix a part of it, and a refit keeps subtrees whose
+triangles are now far apart. A subtree's quality is its normalised SAH, s(N) = K(N) / area(N), with K(N) the
+sum of node_sah over the subtree: the expected node visits and primitive tests of a ray that enters N's box.
+Each node keeps s at the time its subtree was last built (``reference``). After a refit, a subtree's excess
+
+    excess(N) = K_now(N) - s_ref(N) x area_now(N)
+
+is the part of the tree's (unnormalised) SAH a rebuild of that subtree alone is forecast to remove: it
+restores the subtree's quality per unit area at its new size. The subtrees rebuilt are the topmost nodes with
+an excess of at least ``min_gain`` of the whole tree's cost and at most ``max_share`` of its primitives
+(larger ones are a full rebuild, the policy's other choice), the largest ``max_subtrees`` by excess.
+
+A rebuilt subtree over n primitives has n - 1 internal nodes, one primitive a leaf, exactly as the one it
+replaces (every builder here emits one primitive per leaf): its nodes are written into the old subtree's
+node ids and its leaves into the old leaves' prim_order positions, so nothing outside moves and ancestors'
+boxes (same primitives) stay exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ..intrinsics import load_float2_from_l2, store_float2, thread_fence
+from .builders import build_bvh
+from .layout import LEAF_COUNT_BITS, Bvh2, encode_leaf, half_area, leaf_count, leaf_first
+from .refit import leaf_in_slot, node_sah, reachable_leaf_slot
+from .rotations import child_box
+
+wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
+
+MIN_SUBTREE_PRIMS = 8  # smaller subtrees are not worth a build's launches
+
+
+@wp.kernel
+def accumulate_subtree_costs(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
+                             bounds: wp.array(dtype=float), arrivals: wp.array(dtype=int),
+                             cost_count: wp.array(dtype=float)):
+    """K(N) and N's primitive count into cost_count[2N], [2N + 1], climbing from the leaves: the second
+    child to arrive at a node adds both (the first stops), read through L2 as in the refit."""
+    slot = wp.tid()
+    if not reachable_leaf_slot(children, node_parent, slot):
+        return
+    node = slot >> 1
+    while True:
+        thread_fence()
+        if wp.atomic_add(arrivals, node, 1) == 0:
+            return
+        thread_fence()
+        cost = node_sah(node, bounds, children)
+        count = float(0.0)
+        for side in range(2):
+            c = children[node, side]
+            if c >= 0:
+                kc = load_float2_from_l2(cost_count, 2 * c)
+                cost += kc[0]
+                count += kc[1]
+            else:
+                count += float(leaf_count(c))
+        store_float2(cost_count, 2 * node, cost, count)
+        link = node_parent[node]
+        if link < 0:
+            return
+        node = link >> 1
+
+
+@wp.func
+def node_area(bounds: wp.array(dtype=float), node: int) -> float:
+    a_lo, a_hi = child_box(bounds, node, 0)
+    b_lo, b_hi = child_box(bounds, node, 1)
+    return half_area(wp.min(a_lo, b_lo), wp.max(a_hi, b_hi))
+
+
+@wp.kernel
+def normalised_costs(node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float),
+                     cost_count: wp.array(dtype=float), out: wp.array(dtype=float)):
+    node = wp.tid()
+    if node != 0 and node_parent[node] < 0:
+        return
+    out[node] = cost_count[2 * node] / wp.max(node_area(bounds, node), 1e-30)
+
+
+@wp.kernel
+def mark_exploded(node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float), cost_count: wp.array(dtype=float),
+                  reference: wp.array(dtype=float), min_excess: float, min_prims: float, max_prims: float,
+                  excess: wp.array(dtype=float)):
+    """excess(N) of every node that qualifies on its own (size, gain), else 0."""
+    node = wp.tid()
+    excess[node] = 0.0
+    if node != 0 and node_parent[node] < 0:
+        return
+    count = cost_count[2 * node + 1]
+    if count < min_prims or count > max_prims:
+        return
+    e = cost_count[2 * node] - reference[node] * node_area(bounds, node)
+    if e >= min_excess:
+        excess[node] = e
+
+
+@wp.kernel
+def keep_topmost(node_parent: wp.array(dtype=int), excess: wp.array(dtype=float), topmost: wp.array(dtype=int)):
+    """1 where a node qualifies and none of its ancestors does: the subtrees are disjoint."""
+    node = wp.tid()
+    topmost[node] = 0
+    if excess[node] <= 0.0:
+        return
+    link = node_parent[node]
+    while link >= 0:
+        if excess[link >> 1] > 0.0:
+            return
+        link = node_parent[link >> 1]
+    topmost[node] = 1
+
+
+@wp.kernel
+def find_segments(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), root_segment: wp.array(dtype=int),
+                  segment: wp.array(dtype=int)):
+    """Each reachable node's rebuilt subtree (the nearest selected ancestor, itself included), or -1."""
+    node = wp.tid()
+    segment[node] = -1
+    if node != 0 and node_parent[node] < 0:
+        return
+    n = node
+    while True:
+        if root_segment[n] >= 0:
+            segment[node] = root_segment[n]
+            return
+        link = node_parent[n]
+        if link < 0:
+            return
+        n = link >> 1
+
+
+@wp.kernel
+def gather_segments(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), segment: wp.array(dtype=int),
+                    root_segment: wp.array(dtype=int), leaf_start: wp.array(dtype=int),
+                    node_start: wp.array(dtype=int), leaf_fill: wp.array(dtype=int), node_fill: wp.array(dtype=int),
+                    leaf_positions: wp.array(dtype=int), node_ids: wp.array(dtype=int), bad_leaves: wp.array(dtype=int)):
+    """Per node: its id into its segment's node list (the root first) and its leaves' prim_order positions
+    into the segment's leaf list."""
+    node = wp.tid()
+    s = segment[node]
+    if s < 0:
+        return
+    if root_segment[node] == s:
+        node_ids[node_start[s]] = node
+    else:
+        node_ids[node_start[s] + 1 + wp.atomic_add(node_fill, s, 1)] = node
+    for side in range(2):
+        c = children[node, side]
+        if c < 0:
+            if leaf_count(c) != 1:
+                wp.atomic_add(bad_leaves, 0, 1)
+            leaf_positions[leaf_start[s] + wp.atomic_add(leaf_fill, s, 1)] = leaf_first(c)
+
+
+@wp.kernel
+def gather_leaf_boxes(leaf_positions: wp.array(dtype=int), leaf_order: wp.array(dtype=int),
+                      prim_order: wp.array(dtype=int), prim_lo: wp.array(dtype=wp.vec3),
+                      prim_hi: wp.array(dtype=wp.vec3), lo: wp.array(dtype=wp.vec3), hi: wp.array(dtype=wp.vec3),
+                      saved_prims: wp.array(dtype=int), saved_leaf_order: wp.array(dtype=int)):
+    j = wp.tid()
+    position = leaf_positions[j]
+    box = leaf_order[position]
+    lo[j] = prim_lo[box]
+    hi[j] = prim_hi[box]
+    saved_prims[j] = prim_order[position]
+    saved_leaf_order[j] = box
+
+
+@wp.kernel
+def map_new_nodes(new_parent: wp.array(dtype=int), node_ids: wp.array(dtype=int), start: int,
+                  fill: wp.array(dtype=int), old_of_new: wp.array(dtype=int)):
+    """Each reachable node of the new subtree takes one of the old subtree's ids; its root takes the old root's."""
+    i = wp.tid()
+    if i == 0:
+        old_of_new[0] = node_ids[start]
+    elif new_parent[i] >= 0:
+        old_of_new[i] = node_ids[start + 1 + wp.atomic_add(fill, 0, 1)]
+
+
+@wp.kernel
+def splice_subtree(new_children: wp.array2d(dtype=int), new_parent: wp.array(dtype=int),
+                   new_bounds: wp.array(dtype=float), new_prims: wp.array(dtype=int), old_of_new: wp.array(dtype=int),
+                   leaf_positions: wp.array(dtype=int), leaf_start: int, saved_prims: wp.array(dtype=int),
+                   saved_leaf_order: wp.array(dtype=int), children: wp.array2d(dtype=int),
+                   node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float), prim_order: wp.array(dtype=int),
+                   leaf_order: wp.array(dtype=int), split: int, bad_leaves: wp.array(dtype=int)):
+    """One new node into its old id: its rows, its children's parent links, and its leaves' primitives
+    into the old leaves' prim_order positions (in the new tree's leaf order)."""
+    i = wp.tid()
+    if i != 0 and new_parent[i] < 0:
+        return
+    old = old_of_new[i]
+    for side in range(2):
+        c = new_children[i, side]
+        lo, hi = child_box(new_bounds, i, side)
+        base = old * 12 + side * 4
+        bounds[base + 0] = lo[0]
+        bounds[base + 1] = hi[0]
+        bounds[base + 2] = lo[1]
+        bounds[base + 3] = hi[1]
+        bounds[old * 12 + 8 + side * 2] = lo[2]
+        bounds[old * 12 + 9 + side * 2] = hi[2]
+        if c >= 0:
+            children[old, side] = old_of_new[c]
+            node_parent[old_of_new[c]] = old * 2 + side
+        else:
+            if leaf_count(c) != 1:
+                wp.atomic_add(bad_leaves, 0, 1)
+            f = leaf_first(c)
+            position = leaf_positions[leaf_start + f]
+            local = new_prims[f]
+            children[old, side] = encode_leaf(position, 1)
+            prim_order[position] = saved_prims[leaf_start + local]
+            if split != 0:
+                leaf_order[position] = saved_leaf_order[leaf_start + local]
+
+
+@wp.kernel
+def take_rebuilt_references(segment: wp.array(dtype=int), fresh: wp.array(dtype=float),
+                            reference: wp.array(dtype=float)):
+    node = wp.tid()
+    if segment[node] >= 0:
+        reference[node] = fresh[node]
+
+
+@dataclass
+class ExplodedSubtrees:
+    """What ``find_exploded`` chose, with the forecast the update policy weighs."""
+
+    roots: np.ndarray  # node ids, largest excess first
+    prims: np.ndarray  # primitives under each
+    excess: np.ndarray  # each one's forecast saving, unnormalised SAH
+    tree_cost: float  # K(root) now
+
+    @property
+    def primitives(self) -> int:
+        return int(self.prims.sum())
+
+    def sah_saving(self, root_box) -> float:
+        """The tree's SAH the rebuilds are forecast to remove (``root_box`` [2, 3] host: the SAH's
+        normaliser, as ``refit.sah_from_total``: node_sah sums full surface areas)."""
+        d = np.maximum(np.asarray(root_box, np.float64)[1] - np.asarray(root_box, np.float64)[0], 0.0)
+        area = 2.0 * (d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
+        return float(self.excess.sum()) / area if area > 0 else 0.0
+
+
+def subtree_costs(tree: Bvh2) -> wp.array:
+    """float [2I]: (K(N), primitives under N) of every reachable node (``tree.bounds`` present)."""
+    device = tree.children.device
+    n = tree.node_count
+    out = wp.zeros(2 * n, dtype=float, device=device)
+    arrivals = wp.zeros(n, dtype=int, device=device)
+    wp.launch(accumulate_subtree_costs, dim=2 * n, device=device,
+              inputs=[tree.children, tree.node_parent, tree.bounds.flatten(), arrivals, out])
+    return out
+
+
+def normalised_subtree_costs(tree: Bvh2, costs: wp.array | None = None) -> wp.array:
+    """s(N) = K(N) / area(N) of every reachable node: the reference a freshly built subtree records."""
+    costs = subtree_costs(tree) if costs is None else costs
+    out = wp.zeros(tree.node_count, dtype=float, device=tree.children.device)
+    wp.launch(normalised_costs, dim=tree.node_count, device=tree.children.device,
+              inputs=[tree.node_parent, tree.bounds.flatten(), costs, out])
+    return out
+
+
+def find_exploded(tree: Bvh2, reference: wp.array, min_gain: float = 0.02, max_share: float = 0.5,
+                  max_subtrees: int = 16) -> ExplodedSubtrees:
+    """The subtrees worth rebuilding alone (module docstring); one read-back of the node flags."""
+    device = tree.children.device
+    n = tree.node_count
+    costs = subtree_costs(tree)
+    tree_cost = float(costs[0:1].numpy()[0])
+    excess = wp.empty(n, dtype=float, device=device)
+    wp.launch(mark_exploded, dim=n, device=device,
+              inputs=[tree.node_parent, tree.bounds.flatten(), costs, reference, min_gain * tree_cost,
+                      float(MIN_SUBTREE_PRIMS), max_share * tree.prim_count, excess])
+    topmost = wp.empty(n, dtype=int, device=device)
+    wp.launch(keep_topmost, dim=n, inputs=[tree.node_parent, excess, topmost], device=device)
+    roots = np.flatnonzero(topmost.numpy())
+    if len(roots) == 0:
+        return ExplodedSubtrees(roots, np.zeros(0, np.int64), np.zeros(0), tree_cost)
+    gains = excess.numpy()[roots]
+    counts = costs.numpy().reshape(-1, 2)[roots, 1]
+    keep = np.argsort(-gains, kind="stable")[:max_subtrees]
+    return ExplodedSubtrees(roots[keep], counts[keep].round().astype(np.int64), gains[keep].astype(np.float64),
+                            tree_cost)
+
+
+def rebuild_subtrees(tree: Bvh2, subtrees: ExplodedSubtrees, prim_lo: wp.array, prim_hi: wp.array,
+                     builder: str, leaf_order: wp.array | None = None) -> wp.array:
+    """Rebuild each chosen subtree with ``builder`` over its leaves' boxes and splice it in place (module
+    docstring). ``leaf_order`` as in ``refit_bottom_up`` (a split tree's references; permuted with prim_order).
+    ``tree.bounds`` must be present. Returns the node -> rebuilt subtree map (-1 elsewhere)."""
+    device = tree.children.device
+    n = tree.node_count
+    count = len(subtrees.roots)
+    split = leaf_order is not None
+    leaf_order = tree.prim_order if leaf_order is None else leaf_order
+    root_segment_host = np.full(n, -1, np.int32)
+    root_segment_host[subtrees.roots] = np.arange(count, dtype=np.int32)
+    root_segment = wp.array(root_segment_host, dtype=int, device=device)
+    segment = wp.empty(n, dtype=int, device=device)
+    wp.launch(find_segments, dim=n, inputs=[tree.children, tree.node_parent, root_segment, segment], device=device)
+    prims = subtrees.prims.astype(np.int64)
+    leaf_start = np.concatenate([[0], np.cumsum(prims)]).astype(np.int32)
+    node_start = np.concatenate([[0], np.cumsum(prims - 1)]).astype(np.int32)
+    total = int(leaf_start[-1])
+    leaf_positions = wp.empty(total, dtype=int, device=device)
+    node_ids = wp.empty(int(node_start[-1]), dtype=int, device=device)
+    bad_leaves = wp.zeros(1, dtype=int, device=device)
+    wp.launch(gather_segments, dim=n, device=device,
+              inputs=[tree.children, tree.node_parent, segment, root_segment,
+                      wp.array(leaf_start[:-1], dtype=int, device=device),
+                      wp.array(node_start[:-1], dtype=int, device=device), wp.zeros(count, dtype=int, device=device),
+                      wp.zeros(count, dtype=int, device=device), leaf_positions, node_ids, bad_leaves])
+    if int(bad_leaves.numpy()[0]):
+        raise RuntimeError(f"local rebuild met {int(bad_leaves.numpy()[0])} leaves of more than one primitive: "
+                           f"every builder must emit one primitive a leaf")
+    lo = wp.empty(total, dtype=wp.vec3, device=device)
+    hi = wp.empty(total, dtype=wp.vec3, device=device)
+    saved_prims = wp.empty(total, dtype=int, device=device)
+    saved_leaf_order = wp.empty(total, dtype=int, device=device)
+    wp.launch(gather_leaf_boxes, dim=total, device=device,
+              inputs=[leaf_positions, leaf_order, tree.prim_order, prim_lo, prim_hi, lo, hi, saved_prims,
+                      saved_leaf_order])
+    bounds = tree.bounds.flatten()
+    for s in range(count):
+        first, size = int(leaf_start[s]), int(prims[s])
+        new = build_bvh(lo[first:first + size], hi[first:first + size], builder)
+        old_of_new = wp.empty(new.node_count, dtype=int, device=device)
+        wp.launch(map_new_nodes, dim=new.node_count, device=device,
+                  inputs=[new.node_parent, node_ids, int(node_start[s]), wp.zeros(1, dtype=int, device=device),
+                          old_of_new])
+        wp.launch(splice_subtree, dim=new.node_count, device=device,
+                  inputs=[new.children, new.node_parent, new.bounds.flatten(), new.prim_order, old_of_new,
+                          leaf_positions, first, saved_prims, saved_leaf_order, tree.children, tree.node_parent,
+                          bounds, tree.prim_order, leaf_order, int(split), bad_leaves])
+        new.release()
+    return segment
+
+
+def refresh_references(tree: Bvh2, reference: wp.array, segment: wp.array) -> None:
+    """After ``rebuild_subtrees``: the rebuilt nodes' reference becomes their new quality (the others keep
+    theirs: their primitives did not change)."""
+    fresh = normalised_subtree_costs(tree)
+    wp.launch(take_rebuilt_references, dim=tree.node_count, inputs=[segment, fresh, reference],
+              device=tree.children.device)

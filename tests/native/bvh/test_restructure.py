@@ -1,0 +1,126 @@
+"""Restructuring a refit tree in place: rotations (bvh/rotations.py) and local rebuilds of its exploded
+subtrees (bvh/local_rebuild.py), checked in float64, against a fresh build, and against Embree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from native.bvh import build_triangle_bvh, refit_bottom_up, sah_cost, triangle_bounds
+from native.bvh.local_rebuild import find_exploded, normalised_subtree_costs, rebuild_subtrees, refresh_references
+from native.bvh.rotations import rotate_tree
+from native.render.geometry import GeometryPool
+from native.scene import ChangeKind, MeshArrays
+from native.scene.procedural import single_mesh_scene
+from tests.conftest import devices
+
+from .checks import check_tree
+from .test_clusters import cast_against_embree, explode, fragments
+
+
+def corner_explosion(positions: np.ndarray, amount: float) -> np.ndarray:
+    """The fragments in one corner of the cloud fly apart; the rest hold still."""
+    pieces = positions.reshape(-1, 4, 3)
+    corner = (pieces.mean(axis=1)[:, :2] < 1.2).all(axis=1)
+    blown = explode(positions, amount, np.random.default_rng(3)).reshape(-1, 4, 3)
+    moved = pieces.copy()
+    moved[corner] = blown[corner]
+    return moved.reshape(-1, 3)
+
+
+def refit_to(tree, positions: np.ndarray, triangles: wp.array, device):
+    pos = wp.array(positions, dtype=wp.vec3, device=device)
+    lo, hi = triangle_bounds(pos, triangles)
+    refit_bottom_up(tree, lo, hi)
+    return pos, lo, hi
+
+
+def host_boxes(lo, hi):
+    return lo.numpy().astype(np.float64), hi.numpy().astype(np.float64)
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("builder", ["lbvh", "hlbvh2", "grid_sah"])
+def test_rotations_keep_the_tree_valid_and_never_raise_the_sah(device, builder, rng):
+    positions, triangles = fragments(500, rng, 0.05)
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+    tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=device), tri, builder, split_budget=1.0)
+    _, lo, hi = refit_to(tree, explode(positions, 0.3, np.random.default_rng(5)), tri, device)
+    sah = [sah_cost(tree.to_host())]
+    for _ in range(3):
+        rotate_tree(tree)
+        host = tree.to_host()
+        check_tree(host, *host_boxes(lo, hi))
+        sah.append(sah_cost(host))
+    assert all(b <= a * (1 + 1e-6) for a, b in zip(sah, sah[1:])), sah
+    assert sah[1] < 0.9 * sah[0], sah  # an exploded refit tree has much for rotations to fix
+
+
+@pytest.mark.parametrize("device", devices())
+def test_a_local_rebuild_fixes_the_exploded_corner_and_touches_nothing_else(device, rng):
+    positions, triangles = fragments(1500, rng, 0.05)
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+    tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=device), tri, "hlbvh2")
+    reference = normalised_subtree_costs(tree)
+    assert len(find_exploded(tree, reference).roots) == 0  # a fresh tree has nothing to rebuild
+    moved = corner_explosion(positions, 0.3)
+    pos, lo, hi = refit_to(tree, moved, tri, device)
+    refit_sah = sah_cost(tree.to_host())
+    exploded = find_exploded(tree, reference)
+    assert 0 < len(exploded.roots) and exploded.primitives < 0.5 * len(triangles), exploded
+    before = tree.to_host()
+    segment = rebuild_subtrees(tree, exploded, lo, hi, "hlbvh2")
+    refresh_references(tree, reference, segment)
+    after = tree.to_host()
+    check_tree(after, *host_boxes(lo, hi))
+    outside = segment.numpy() < 0
+    assert (before.children[outside] == after.children[outside]).all()  # nodes outside keep their rows
+    forecast = refit_sah - exploded.sah_saving(tree.root_box.numpy())
+    fresh = sah_cost(build_triangle_bvh(pos, tri, "hlbvh2").to_host())
+    assert sah_cost(after) < refit_sah - 0.5 * (refit_sah - forecast), (sah_cost(after), forecast, refit_sah)
+    assert sah_cost(after) < 1.15 * fresh, (sah_cost(after), fresh)
+    assert len(find_exploded(tree, reference).roots) <= len(exploded.roots)  # the rebuilt ones are fresh again
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("mode", ["restructure", "local"])
+def test_split_trees_restructure_and_rebuild_locally_against_embree(device, mode, rng):
+    """Grid SAH over split triangles: a leaf holds a piece of a triangle; rotations move whole leaves and
+    local rebuilds permute the pieces with their triangles, and the hits stay Embree's."""
+    positions, triangles = fragments(300, rng, size=0.4)
+    scene = single_mesh_scene(positions, triangles)
+    pool = GeometryPool(wp.get_device(device), "grid_sah")
+    pool.forced_mode = mode
+    pool.update(scene)
+    assert pool.slots["mesh"].bvh.split_references is not None  # (the case this test is for)
+    for frame in range(1, 3):
+        moved = corner_explosion(positions, 0.2 * frame)
+        scene.meshes[0] = MeshArrays("mesh", moved, triangles, np.zeros(len(triangles), np.int32),
+                                     change=ChangeKind.POSITIONS)
+        stats = pool.update(scene)
+        assert (stats.restructured if mode == "restructure" else stats.local) == ["mesh"]
+        report = cast_against_embree(pool, moved, triangles, rng, device)
+        assert report["hits"] > 1000 and report["mismatches"] == 0, (mode, frame, str(report))
+    pool.release()
+
+
+@pytest.mark.parametrize("device", devices())
+def test_the_policy_rebuilds_locally_when_one_corner_explodes(device, rng):
+    """Most of a fragment cloud holds still while one corner flies apart: the policy's cheapest choice is the
+    local rebuild (the whole tree's rebuild costs far more for the same gain), and it logs its numbers. A
+    viewport pass (320x240, 1 sample): the update's cost matters next to the trace's."""
+    positions, triangles = fragments(3000, rng, 0.05)
+    scene = single_mesh_scene(positions, triangles)
+    scene.settings.width, scene.settings.height, scene.settings.samples = 320, 240, 1
+    pool = GeometryPool(wp.get_device(device), "hlbvh2")
+    pool.update(scene)
+    modes = []
+    for amount in (0.0, 0.1):
+        scene.meshes[0] = MeshArrays("mesh", corner_explosion(positions, amount), triangles,
+                                     np.zeros(len(triangles), np.int32), change=ChangeKind.POSITIONS)
+        (decision,) = pool.update(scene).decisions
+        modes.append(decision.mode)
+    assert modes == ["refit", "local"], (modes, decision.line())
+    assert "local" in decision.line() and "rebuild" in decision.line()
+    pool.release()
