@@ -41,7 +41,7 @@ from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 from ..trace.traverse import STACK_SIZE
 from .geometry_kernels import affine_inverse, compute_instance_bounds, gather_leaf_vertices, half_area
-from .update_policy import (CLUSTER_SAH_RATIO, FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, ROTATION_RECOVERY,
+from .update_policy import (CLUSTER_SAH_RATIO, FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, ROTATION_GAIN,
                             LocalForecast, MeshDecision, UpdateCosts, choose)
 
 
@@ -81,7 +81,7 @@ class MeshSlot:
     # Each node's normalised subtree SAH when its subtree was last built (bvh/local_rebuild.py): what a local
     # rebuild's forecast measures the refit tree against.
     reference: wp.array | None = None
-    rotation_recovery: float = ROTATION_RECOVERY  # part of its SAH excess over a fresh tree its last sweep removed
+    rotation_gain: float = ROTATION_GAIN  # fraction of SAH its rotation sweeps removed (update_policy)
     # Within one update, between the refit and the mode it leads to: this frame's primitive boxes and the
     # subtrees a local rebuild would take (the binary boxes are kept meanwhile too).
     frame_boxes: tuple | None = None
@@ -162,7 +162,7 @@ class GeometryPool:
         tree = build_cluster_bvh(lo, hi, clusters)
         rebuilt = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree)
         rebuilt.clusters, rebuilt.sah_full, rebuilt.captured = clusters, slot.sah_full, slot.captured
-        rebuilt.rebuilds, rebuilt.share, rebuilt.rotation_recovery = slot.rebuilds, slot.share, slot.rotation_recovery
+        rebuilt.rebuilds, rebuilt.share = slot.rebuilds, slot.share
         rebuilt.frames_since_full, rebuilt.probe_interval = slot.frames_since_full + 1, slot.probe_interval
         rebuilt.cluster_ratio = rebuilt.sah_after_build / max(slot.sah_full, 1e-30)
         return rebuilt
@@ -183,7 +183,6 @@ class GeometryPool:
         rebuilt = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree)
         rebuilt.rebuilds, rebuilt.captured = slot.rebuilds + 1, slot.captured
         rebuilt.clusters, rebuilt.cluster_ratio, rebuilt.share = slot.clusters, slot.cluster_ratio, slot.share
-        rebuilt.rotation_recovery = slot.rotation_recovery
         rebuilt.sah_full = rebuilt.sah_after_build
         rebuilt.probe_interval = slot.probe_interval
         if slot.probed_refit_sah is not None:  # a probe: did a fresh tree beat the refit one?
@@ -206,14 +205,13 @@ class GeometryPool:
             refresh_references(tree, reference, segment)
         improved = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree, reference)
         for name in ("clusters", "sah_full", "captured", "rebuilds", "share", "probe_interval", "cluster_ratio",
-                     "rotation_recovery"):
+                     "rotation_gain"):
             setattr(improved, name, getattr(slot, name))
         improved.frames_since_full = slot.frames_since_full + 1
         # A full build at this pose would be at least as good as the improved tree: the forecast follows it down.
         improved.sah_full = min(slot.sah_full, improved.sah_after_build)
-        excess = slot.sah_now - slot.sah_full
-        if mode == "restructure" and excess > 0:
-            improved.rotation_recovery = min(1.0, max(0.0, (slot.sah_now - improved.sah_after_build) / excess))
+        if mode == "restructure" and slot.sah_now > 0:
+            improved.rotation_gain = max(0.0, 1.0 - improved.sah_after_build / slot.sah_now)
         return improved
 
     def _slot_for_tree(self, mesh: MeshArrays, positions: wp.array, triangles: wp.array, tree: Bvh2,
@@ -287,7 +285,7 @@ class GeometryPool:
             slot.share = min(1.0, area(box[0], box[1]) / scene_area) if scene_area > 0 else 1.0
             decision = choose(mesh.key, slot.triangle_count, slot.sah_now, slot.sah_full, slot.cluster_ratio,
                               slot.clusters is not None, slot.share, pixel_samples, self.costs,
-                              slot.rotation_recovery, self._local_forecast(slot, box))
+                              slot.rotation_gain, slot.sah_after_build, self._local_forecast(slot, box))
             stale = slot.frames_since_full >= slot.probe_interval
             if decision.mode != "rebuild" and self.forced_mode is None and stale:
                 decision.mode, decision.probe = "rebuild", True

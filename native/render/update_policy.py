@@ -16,9 +16,10 @@ The model, per mesh (seconds):
   trace(mode)  = trace_per_sah x pixel samples x share x SAH(mode)
 where SAH(refit) is the refit tree's, measured; SAH(local) is that less the forecast saving of the subtrees
 rebuilt (their excess over the quality they had when built, measured on the refit tree, less
-``FORECAST_MARGIN`` of it); SAH(restructure) is the refit SAH less the part of its excess over a fresh
-tree's that the mesh's last rotation sweep recovered (``ROTATION_RECOVERY`` before any: rotations fix
-degradation, so a tree as good as a fresh one is forecast no gain); SAH(rebuild) is the cost right after the mesh's last full build,
+``FORECAST_MARGIN`` of it); SAH(restructure) is the refit SAH less a fraction of it: the larger of what
+the mesh's last rotation sweep removed (``ROTATION_GAIN`` for a tree not rotated since its last full build)
+and ``ROTATION_RECOVERY`` of what the refits added since the tree was last built or improved (rotations
+take an HLBVH2 tree below a fresh one's SAH on the captured animations, so a fresh tree is no floor); SAH(rebuild) is the cost right after the mesh's last full build,
 plus ``FORECAST_MARGIN`` (it was measured at another pose); SAH(clusters) is that times the ratio its last
 cluster tree had to it (``CLUSTER_SAH_RATIO`` before one is built); ``share`` is the part of the scene's rays
 expected to enter the mesh, its root box's surface area over the scene's (the geometric probability);
@@ -34,9 +35,13 @@ from dataclasses import dataclass, field
 
 AMORTIZE_FRAMES = 8  # frames an animated mesh is expected to keep its topology: the clustering spread over them
 CLUSTER_SAH_RATIO = 1.08  # cluster tree SAH over a full grid-SAH build's, horse and samba mean (BENCHMARKS.md)
-# Part of a refit tree's SAH excess over a fresh tree's that one rotation sweep removes, before a mesh measures
-# its own (fragments exploding: 0.37; the test animations: BENCHMARKS.md).
-ROTATION_RECOVERY = 0.3
+# Fraction of a refit tree's SAH one rotation sweep removes, for a tree not rotated since its last full build
+# (first sweep after one refit frame, HLBVH2: rigid_parts 0.013, cloth_fold 0.009, explosion 0.036, arm_sweep
+# 0.011, horse 0.045, samba 0.049); later sweeps forecast what the mesh's own last one measured.
+ROTATION_GAIN = 0.03
+# Part of the SAH the refits added since a tree was last built or improved that a sweep removes (median over
+# those animations' frames, rotating every frame: 0.03 to 0.26).
+ROTATION_RECOVERY = 0.15
 SMOOTHING = 0.3  # weight of the newest measurement in the moving averages
 # A fresh tree's SAH at this frame's pose is forecast from the last build, made at another pose: the forecasts
 # of rebuild and clusters carry this margin (refit's SAH is measured), so a refit within noise of a fresh
@@ -118,11 +123,15 @@ class LocalForecast:
 
 def choose(key: str, triangles: int, refit_sah: float, rebuild_sah: float, cluster_ratio: float,
            has_clusters: bool, share: float, pixel_samples: int, costs: UpdateCosts,
-           rotation_recovery: float = ROTATION_RECOVERY, local: LocalForecast | None = None) -> MeshDecision:
-    """The cheapest mode for one refit mesh (module docstring); ``local`` None: no subtree worth it."""
+           rotation_gain: float = ROTATION_GAIN, built_sah: float | None = None,
+           local: LocalForecast | None = None) -> MeshDecision:
+    """The cheapest mode for one refit mesh (module docstring); ``built_sah``: its tree's SAH when last
+    built or improved (None: as refit); ``local`` None: no subtree worth it."""
     trace = costs.trace_per_sah * pixel_samples * share
     fresh = rebuild_sah * (1.0 + FORECAST_MARGIN)
-    sah = {"refit": refit_sah, "restructure": refit_sah - rotation_recovery * max(0.0, refit_sah - fresh)}
+    added = max(0.0, refit_sah - (refit_sah if built_sah is None else built_sah))
+    rotated = refit_sah - max(rotation_gain * refit_sah, ROTATION_RECOVERY * added)
+    sah = {"refit": refit_sah, "restructure": rotated}
     update = {"refit": 0.0, "restructure": costs.per_triangle["restructure"] * triangles}
     if local is not None and local.subtrees > 0:
         sah["local"] = refit_sah - (1.0 - FORECAST_MARGIN) * local.sah_saving

@@ -186,8 +186,8 @@ def test_every_update_mode_keeps_embree_hits(device, mode, rng):
 
 @pytest.mark.parametrize("device", devices())
 def test_the_policy_changes_mode_when_the_mesh_explodes(device, rng):
-    """A sheet that barely moves is refit; once its fragments fly apart (refit SAH far above a fresh
-    tree's) the policy leaves refit; every decision logs its numbers."""
+    """A cloud that barely moves keeps its tree (refit, perhaps rotated); once its fragments fly apart
+    (refit SAH far above a fresh tree's) the policy rebuilds; every decision logs its numbers."""
     positions, triangles = fragments(400, rng)
     scene = single_mesh_scene(positions, triangles)
     scene.settings.width = scene.settings.height = 256
@@ -203,7 +203,8 @@ def test_the_policy_changes_mode_when_the_mesh_explodes(device, rng):
         assert {"refit", "restructure", "clusters", "rebuild"} <= set(decision.seconds)
         assert decision.key in decision.line()
         modes.append(decision.mode)
-    assert modes[0] == modes[1] == "refit" and modes[2] != "refit", modes
+    kept = ("refit", "restructure")  # (a rotation sweep gains on a fresh HLBVH2 tree too)
+    assert modes[0] in kept and modes[1] in kept and modes[2] not in kept, modes
     pool.release()
 
 

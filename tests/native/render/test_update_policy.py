@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from native.render.update_policy import (AMORTIZE_FRAMES, FORECAST_MARGIN, ROTATION_RECOVERY, SMOOTHING,
+from native.render.update_policy import (AMORTIZE_FRAMES, FORECAST_MARGIN, ROTATION_GAIN, ROTATION_RECOVERY, SMOOTHING,
                                          LocalForecast, UpdateCosts, choose)
 
 
@@ -22,16 +22,18 @@ def test_each_mode_costs_its_update_plus_its_trace():
     assert d.seconds["refit"] == pytest.approx(trace * 40.0)  # the refit is already paid
     assert d.seconds["rebuild"] == pytest.approx(3e-7 * 100_000 + trace * fresh)
     assert d.seconds["clusters"] == pytest.approx(1e-7 * 100_000 + trace * fresh * 1.2)
-    rotated = 40.0 - ROTATION_RECOVERY * (40.0 - fresh)  # rotations recover part of the excess over a fresh tree
+    rotated = 40.0 * (1.0 - ROTATION_GAIN)  # a tree never rotated: the first sweep's typical gain
     assert d.seconds["restructure"] == pytest.approx(5e-8 * 100_000 + trace * rotated)
     assert "local" not in d.seconds  # no exploded subtree was found
     assert d.mode == "rebuild" and "m: rebuild" in d.line()
 
 
-def test_a_tree_as_good_as_a_fresh_one_is_forecast_nothing_from_rotations():
-    d = choose("m", 100_000, refit_sah=30.0, rebuild_sah=30.0, cluster_ratio=1.2, has_clusters=True, share=1.0,
-               pixel_samples=1_000_000, costs=costs())
-    assert d.sah["restructure"] == 30.0 and d.mode == "refit", d.line()
+def test_rotations_are_forecast_from_the_last_sweep_or_what_the_refits_added():
+    c = costs()
+    spent = choose("m", 100_000, 30.0, 30.0, 1.2, True, 1.0, 1_000, c, rotation_gain=0.001, built_sah=30.0)
+    assert spent.sah["restructure"] == pytest.approx(30.0 * 0.999) and spent.mode == "refit", spent.line()
+    degraded = choose("m", 100_000, 36.0, 30.0, 1.2, True, 1.0, 1_000, c, rotation_gain=0.001, built_sah=30.0)
+    assert degraded.sah["restructure"] == pytest.approx(36.0 - ROTATION_RECOVERY * 6.0)
 
 
 def test_a_local_rebuild_wins_when_a_few_subtrees_hold_the_excess():
