@@ -11,9 +11,15 @@ Each node keeps s at the time its subtree was last built (``reference``). After 
     excess(N) = K_now(N) - s_ref(N) x area_now(N)
 
 is the part of the tree's (unnormalised) SAH a rebuild of that subtree alone is forecast to remove: it
-restores the subtree's quality per unit area at its new size. The subtrees rebuilt are the topmost nodes with
-an excess of at least ``min_gain`` of the whole tree's cost and at most ``max_share`` of its primitives
-(larger ones are a full rebuild, the policy's other choice), the largest ``max_subtrees`` by excess.
+restores the subtree's quality per unit area at its new size. Which disjoint subtrees to rebuild is a
+knapsack over the tree, solved exactly bottom up: a subtree is worth
+
+    value(N) = excess(N) x seconds_per_excess - seconds_per_prim x prims(N) - seconds_per_subtree
+
+(its trace time saved over the frame's samples less its build), best(N) = max(value(N), best(L) + best(R), 0),
+and the chosen subtrees are the topmost nodes whose own value is their best. Sizes are bounded: at least
+``MIN_SUBTREE_PRIMS``, at most ``max_share`` of the tree (a larger one is the policy's full rebuild), at most
+``max_subtrees`` of them (the most valuable) a frame.
 
 A rebuilt subtree over n primitives has n - 1 internal nodes, one primitive a leaf, exactly as the one it
 replaces (every builder here emits one primitive per leaf): its nodes are written into the old subtree's
@@ -88,32 +94,61 @@ def normalised_costs(node_parent: wp.array(dtype=int), bounds: wp.array(dtype=fl
 
 
 @wp.kernel
-def mark_exploded(node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float), cost_count: wp.array(dtype=float),
-                  reference: wp.array(dtype=float), min_excess: float, min_prims: float, max_prims: float,
-                  excess: wp.array(dtype=float)):
-    """excess(N) of every node that qualifies on its own (size, gain), else 0."""
+def subtree_values(node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float), cost_count: wp.array(dtype=float),
+                   reference: wp.array(dtype=float), seconds_per_excess: float, seconds_per_prim: float,
+                   seconds_per_subtree: float, min_prims: float, max_prims: float, excess: wp.array(dtype=float),
+                   value: wp.array(dtype=float)):
+    """excess(N), and value(N) where N's size allows a local rebuild (else -1: never chosen)."""
     node = wp.tid()
     excess[node] = 0.0
+    value[node] = -1.0
     if node != 0 and node_parent[node] < 0:
         return
     count = cost_count[2 * node + 1]
-    if count < min_prims or count > max_prims:
-        return
     e = cost_count[2 * node] - reference[node] * node_area(bounds, node)
-    if e >= min_excess:
-        excess[node] = e
+    excess[node] = e
+    if count >= min_prims and count <= max_prims:
+        value[node] = e * seconds_per_excess - seconds_per_prim * count - seconds_per_subtree
 
 
 @wp.kernel
-def keep_topmost(node_parent: wp.array(dtype=int), excess: wp.array(dtype=float), topmost: wp.array(dtype=int)):
-    """1 where a node qualifies and none of its ancestors does: the subtrees are disjoint."""
+def accumulate_best(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), value: wp.array(dtype=float),
+                    arrivals: wp.array(dtype=int), best: wp.array(dtype=float), own: wp.array(dtype=int)):
+    """best(N) bottom up (the climb of ``accumulate_subtree_costs``); ``own``: 1 where N's value is its best."""
+    slot = wp.tid()
+    if not reachable_leaf_slot(children, node_parent, slot):
+        return
+    node = slot >> 1
+    while True:
+        thread_fence()
+        if wp.atomic_add(arrivals, node, 1) == 0:
+            return
+        thread_fence()
+        split = float(0.0)
+        for side in range(2):
+            c = children[node, side]
+            if c >= 0:
+                split += load_float2_from_l2(best, 2 * c)[0]
+        mine = value[node]
+        if mine > 0.0 and mine >= split:
+            own[node] = 1
+        store_float2(best, 2 * node, wp.max(wp.max(mine, split), 0.0), 0.0)
+        link = node_parent[node]
+        if link < 0:
+            return
+        node = link >> 1
+
+
+@wp.kernel
+def keep_topmost(node_parent: wp.array(dtype=int), own: wp.array(dtype=int), topmost: wp.array(dtype=int)):
+    """1 where a node takes its own value and none of its ancestors does: the knapsack's chosen subtrees."""
     node = wp.tid()
     topmost[node] = 0
-    if excess[node] <= 0.0:
+    if own[node] == 0:
         return
     link = node_parent[node]
     while link >= 0:
-        if excess[link >> 1] > 0.0:
+        if own[link >> 1] != 0:
             return
         link = node_parent[link >> 1]
     topmost[node] = 1
@@ -273,27 +308,41 @@ def normalised_subtree_costs(tree: Bvh2, costs: wp.array | None = None) -> wp.ar
     return out
 
 
-def find_exploded(tree: Bvh2, reference: wp.array, min_gain: float = 0.02, max_share: float = 0.5,
-                  max_subtrees: int = 16) -> ExplodedSubtrees:
-    """The subtrees worth rebuilding alone (module docstring); one read-back of the node flags."""
+def find_exploded(tree: Bvh2, reference: wp.array, seconds_per_excess: float, seconds_per_prim: float,
+                  seconds_per_subtree: float, max_share: float = 0.5, max_subtrees: int = 16) -> ExplodedSubtrees:
+    """The subtrees worth rebuilding alone (module docstring): ``seconds_per_excess`` is the trace time one
+    unit of unnormalised SAH costs over the frame, the others a local build's. One read-back of node flags."""
     device = tree.children.device
     n = tree.node_count
     costs = subtree_costs(tree)
-    tree_cost = float(costs[0:1].numpy()[0])
     excess = wp.empty(n, dtype=float, device=device)
-    wp.launch(mark_exploded, dim=n, device=device,
-              inputs=[tree.node_parent, tree.bounds.flatten(), costs, reference, min_gain * tree_cost,
-                      float(MIN_SUBTREE_PRIMS), max_share * tree.prim_count, excess])
+    value = wp.empty(n, dtype=float, device=device)
+    wp.launch(subtree_values, dim=n, device=device,
+              inputs=[tree.node_parent, tree.bounds.flatten(), costs, reference, seconds_per_excess, seconds_per_prim,
+                      seconds_per_subtree, float(MIN_SUBTREE_PRIMS), max_share * tree.prim_count, excess, value])
+    best = wp.zeros(2 * n, dtype=float, device=device)
+    own = wp.zeros(n, dtype=int, device=device)
+    wp.launch(accumulate_best, dim=2 * n, device=device,
+              inputs=[tree.children, tree.node_parent, value, wp.zeros(n, dtype=int, device=device), best, own])
     topmost = wp.empty(n, dtype=int, device=device)
-    wp.launch(keep_topmost, dim=n, inputs=[tree.node_parent, excess, topmost], device=device)
+    wp.launch(keep_topmost, dim=n, inputs=[tree.node_parent, own, topmost], device=device)
     roots = np.flatnonzero(topmost.numpy())
+    tree_cost = float(costs[0:1].numpy()[0])
     if len(roots) == 0:
         return ExplodedSubtrees(roots, np.zeros(0, np.int64), np.zeros(0), tree_cost)
-    gains = excess.numpy()[roots]
+    gains, worth = excess.numpy()[roots], value.numpy()[roots]
     counts = costs.numpy().reshape(-1, 2)[roots, 1]
-    keep = np.argsort(-gains, kind="stable")[:max_subtrees]
+    keep = np.argsort(-worth, kind="stable")[:max_subtrees]
     return ExplodedSubtrees(roots[keep], counts[keep].round().astype(np.int64), gains[keep].astype(np.float64),
                             tree_cost)
+
+
+def value_of_excess(seconds_per_sah: float, root_box) -> float:
+    """``find_exploded``'s seconds_per_excess from the trace time of one unit of the tree's SAH (the SAH
+    divides the unnormalised sum by the root's full surface area, ``refit.sah_from_total``)."""
+    d = np.maximum(np.asarray(root_box, np.float64)[1] - np.asarray(root_box, np.float64)[0], 0.0)
+    area = 2.0 * (d[0] * d[1] + d[1] * d[2] + d[2] * d[0])
+    return seconds_per_sah / area if area > 0 else 0.0
 
 
 def rebuild_subtrees(tree: Bvh2, subtrees: ExplodedSubtrees, prim_lo: wp.array, prim_hi: wp.array,

@@ -28,8 +28,8 @@ from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle
 from ..bvh.builders import check_builder
 from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
 from ..bvh.clusters import DeviceClusters, build_cluster_bvh, cluster_triangles, topology_signature
-from ..bvh.local_rebuild import MIN_SUBTREE_PRIMS, ExplodedSubtrees, find_exploded, normalised_subtree_costs, rebuild_subtrees, \
-    refresh_references
+from ..bvh.local_rebuild import (MIN_SUBTREE_PRIMS, ExplodedSubtrees, find_exploded, normalised_subtree_costs,
+                                 rebuild_subtrees, refresh_references, value_of_excess)
 from ..bvh.rotations import rotate_tree
 from ..bvh.scratch import release_scratch, scratch_bytes
 from ..bvh.triangle_split import reference_boxes
@@ -285,8 +285,11 @@ class GeometryPool:
             slot.share = min(1.0, area(box[0], box[1]) / scene_area) if scene_area > 0 else 1.0
             decision = choose(mesh.key, slot.triangle_count, slot.sah_now, slot.sah_full, slot.cluster_ratio,
                               slot.clusters is not None, slot.share, pixel_samples, self.costs,
-                              slot.rotation_gain, slot.sah_after_build, self._local_forecast(slot, box))
-            stale = slot.frames_since_full >= slot.probe_interval
+                              slot.rotation_gain, slot.sah_after_build,
+                              self._local_forecast(slot, box, pixel_samples))
+            # (a tree no worse than when it was built or improved has nothing a stale forecast could hide)
+            stale = slot.frames_since_full >= slot.probe_interval and \
+                slot.sah_now > slot.sah_after_build * (1.0 + FORECAST_MARGIN)
             if decision.mode != "rebuild" and self.forced_mode is None and stale:
                 decision.mode, decision.probe = "rebuild", True
                 slot.probed_refit_sah = slot.sah_now
@@ -296,15 +299,18 @@ class GeometryPool:
             decisions.append(decision)
         return decisions
 
-    def _local_forecast(self, slot: MeshSlot, root_box: np.ndarray) -> LocalForecast | None:
-        """The exploded subtrees of a refit tree worse than a fresh one by more than the forecast margin
-        (a tree within it has nothing a local rebuild could win), kept on the slot for the rebuild."""
+    def _local_forecast(self, slot: MeshSlot, root_box: np.ndarray, pixel_samples: int) -> LocalForecast | None:
+        """The subtrees of a refit tree whose local rebuild pays for itself this frame (``bvh/local_rebuild``'s
+        knapsack, with the policy's trace and build constants), kept on the slot for the rebuild."""
         slot.exploded = None
-        degraded = slot.sah_now > slot.sah_full * (1.0 + FORECAST_MARGIN) or self.forced_mode == "local"
-        if not degraded or slot.triangle_count < 4 * MIN_SUBTREE_PRIMS:
+        if slot.triangle_count < 4 * MIN_SUBTREE_PRIMS:
             return None
+        forced = self.forced_mode == "local"  # (benchmarks, tests: any subtree with an excess at all)
+        seconds_per_sah = 1.0 if forced else self.costs.trace_per_sah * pixel_samples * slot.share
+        per_prim = 0.0 if forced else self.costs.per_triangle["rebuild"]
         with self._stage("local: find exploded subtrees"):
-            slot.exploded = find_exploded(slot.bvh, slot.reference)
+            slot.exploded = find_exploded(slot.bvh, slot.reference, value_of_excess(seconds_per_sah, root_box),
+                                          per_prim, 0.0 if forced else self.costs.per_subtree)
         if len(slot.exploded.roots) == 0:
             return None
         return LocalForecast(slot.exploded.sah_saving(root_box), slot.exploded.primitives, len(slot.exploded.roots))
@@ -361,9 +367,10 @@ class GeometryPool:
                 stats.built.append(mesh.key)
                 repack = True
             elif decision.mode in ("restructure", "local"):
-                touched = slot.triangle_count if decision.mode == "restructure" else slot.exploded.primitives
-                self.slots[mesh.key] = self._timed_mode(decision.mode, touched,
-                                                        lambda: self._improved_slot(slot, mesh, decision.mode))
+                work = lambda: self._improved_slot(slot, mesh, decision.mode)
+                # (a local rebuild's time is the builder's, already measured by full rebuilds: not observed)
+                self.slots[mesh.key] = self._timed_mode("restructure", slot.triangle_count, work) \
+                    if decision.mode == "restructure" else work()
                 (stats.restructured if decision.mode == "restructure" else stats.local).append(mesh.key)
                 repack = True
             elif decision.mode == "clusters":

@@ -59,13 +59,14 @@ MAX_PROBE_FRAMES = 256
 # about 1.3 Msamples/s over trees of SAH ~20 in the material scenes). CUDA: H100 session 8 (dragon, 871K
 # triangles: refit 0.25, LBVH 1.09, HLBVH2 3.99 ms; grid SAH about 3x HLBVH2; trace: 133M paths/s in the
 # Cornell box, SAH ~10); clusters assumed at half an HLBVH2 build, and a rotation sweep at a quarter, until a
-# GPU measures them. A local rebuild's primitives start at the full rebuild's cost each (plus the launches of
-# each subtree's build, which its measured average takes in). Each is replaced by the device's own
-# measurements within a few frames.
+# GPU measures them. A local rebuild's primitives cost what the full rebuild's measured (it is the same
+# builder), plus about ten launches and two read-backs a subtree ("subtree", seconds: CPU measured on the
+# fragment tests, CUDA assumed). Each per-triangle figure follows the device's own measurements within a few
+# frames.
 DEFAULT_COSTS = {
-    "cpu": {"refit": 3.5e-8, "clusters": 1.8e-7, "clustering": 4e-6, "trace": 3.8e-8, "restructure": 1.2e-7,
+    "cpu": {"refit": 3.5e-8, "clusters": 1.8e-7, "clustering": 4e-6, "trace": 3.8e-8, "restructure": 1.2e-7, "subtree": 1e-3,
             "rebuild": {"lbvh": 2.4e-7, "hlbvh2": 3.6e-7, "grid_sah": 1.1e-6}},
-    "cuda": {"refit": 3e-10, "clusters": 2.3e-9, "clustering": 4e-6, "trace": 7.5e-10, "restructure": 1e-9,
+    "cuda": {"refit": 3e-10, "clusters": 2.3e-9, "clustering": 4e-6, "trace": 7.5e-10, "restructure": 1e-9, "subtree": 1e-4,
              "rebuild": {"lbvh": 1.3e-9, "hlbvh2": 4.6e-9, "grid_sah": 1.4e-8}},
 }
 
@@ -76,13 +77,18 @@ class UpdateCosts:
 
     per_triangle: dict[str, float]
     trace_per_sah: float
+    per_subtree: float = 0.0  # a local rebuild's launches for each subtree, over its triangles' build time
+
+    def local_seconds(self, primitives: int, subtrees: int) -> float:
+        """A local rebuild: its primitives at the full rebuild's measured rate, plus each subtree's launches."""
+        return self.per_triangle["rebuild"] * primitives + self.per_subtree * subtrees
 
     @classmethod
     def for_device(cls, is_cuda: bool, builder: str) -> "UpdateCosts":
         d = DEFAULT_COSTS["cuda" if is_cuda else "cpu"]
         return cls({"refit": d["refit"], "clusters": d["clusters"], "clustering": d["clustering"],
-                    "restructure": d["restructure"], "rebuild": d["rebuild"][builder],
-                    "local": d["rebuild"][builder]}, d["trace"])
+                    "restructure": d["restructure"], "rebuild": d["rebuild"][builder]}, d["trace"],
+                   d["subtree"])
 
     def observe_update(self, mode: str, triangles: int, seconds: float) -> None:
         if triangles > 0 and seconds > 0 and mode in self.per_triangle:
@@ -135,7 +141,7 @@ def choose(key: str, triangles: int, refit_sah: float, rebuild_sah: float, clust
     update = {"refit": 0.0, "restructure": costs.per_triangle["restructure"] * triangles}
     if local is not None and local.subtrees > 0:
         sah["local"] = refit_sah - (1.0 - FORECAST_MARGIN) * local.sah_saving
-        update["local"] = costs.per_triangle["local"] * local.primitives
+        update["local"] = costs.local_seconds(local.primitives, local.subtrees)
     sah["clusters"], sah["rebuild"] = fresh * cluster_ratio, fresh
     update["rebuild"] = costs.per_triangle["rebuild"] * triangles
     update["clusters"] = costs.per_triangle["clusters"] * triangles + (

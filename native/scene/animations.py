@@ -143,7 +143,41 @@ def arm_sweep(frames: int = 100, rings: int = 32, segments: int = 64) -> MeshAni
     return MeshAnimation("arm_sweep", triangles, frames, positions)
 
 
-GENERATED = {"rigid_parts": rigid_parts, "cloth_fold": cloth_fold, "explosion": explosion, "arm_sweep": arm_sweep}
+def wall_breach(frames: int = 100, columns: int = 40, rows: int = 24, start: float = 0.25) -> MeshAnimation:
+    """A wall of ``columns`` x ``rows`` bricks (boxes, their own vertices) in the x-z plane; from ``start`` of
+    the way through, the bricks within a disc blow out towards -y, spreading and tumbling, and the rest hold:
+    one part of a mesh explodes while most of it stays (the case for a local rebuild)."""
+    rng = np.random.default_rng(11)
+    width, height, depth = 3.0 / columns, 1.2 / rows, 0.08
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], np.float64)
+    corners *= np.array([0.94 * width, depth, 0.9 * height])
+    faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                      [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    i, j = np.meshgrid(np.arange(columns), np.arange(rows), indexing="ij")
+    offset = np.where(j % 2 == 1, 0.5 * width, 0.0)  # a running bond
+    origin = np.stack([-1.5 + i * width + offset, np.zeros_like(i, float), j * height], -1).reshape(-1, 1, 3)
+    rest = (origin + corners[None]).reshape(-1, 3)
+    bricks = len(origin)
+    triangles = (faces[None] + 8 * np.arange(bricks)[:, None, None]).reshape(-1, 3)
+    centre = origin[:, 0] + corners.mean(axis=0)
+    blown = np.linalg.norm((centre - np.array([0.2, 0.0, 0.55]))[:, [0, 2]], axis=1) < 0.35
+    velocity = np.where(blown[:, None], np.array([0.0, -1.6, 0.4]) + 0.6 * rng.standard_normal((bricks, 3)), 0.0)
+    spin_axis = rng.standard_normal((bricks, 3))
+    spin = np.where(blown, rng.uniform(-8.0, 8.0, bricks), 0.0)
+    owner = np.repeat(np.arange(bricks), 8)
+
+    def positions(frame: int) -> np.ndarray:
+        t = max(0.0, frame / max(frames - 1, 1) - start) / (1.0 - start)
+        rotation = _rotation(spin_axis, spin * t)[owner]
+        local = rest - centre[owner]
+        moved = np.einsum("nij,nj->ni", rotation, local) + centre[owner] + t * velocity[owner]
+        return moved.astype(np.float32)
+
+    return MeshAnimation("wall_breach", triangles, frames, positions)
+
+
+GENERATED = {"rigid_parts": rigid_parts, "cloth_fold": cloth_fold, "explosion": explosion, "arm_sweep": arm_sweep,
+             "wall_breach": wall_breach}
 CAPTURED = {"horse_gallop": "horse_gallop.npz", "samba": "samba.npz", "fox": "fox_skinned_frames.npz"}
 
 

@@ -8,7 +8,8 @@ import pytest
 import warp as wp
 
 from native.bvh import build_triangle_bvh, refit_bottom_up, sah_cost, triangle_bounds
-from native.bvh.local_rebuild import find_exploded, normalised_subtree_costs, rebuild_subtrees, refresh_references
+from native.bvh.local_rebuild import (find_exploded, normalised_subtree_costs, rebuild_subtrees, refresh_references,
+                                      value_of_excess)
 from native.bvh.rotations import rotate_tree
 from native.render.geometry import GeometryPool
 from native.scene import ChangeKind, MeshArrays
@@ -34,6 +35,12 @@ def refit_to(tree, positions: np.ndarray, triangles: wp.array, device):
     lo, hi = triangle_bounds(pos, triangles)
     refit_bottom_up(tree, lo, hi)
     return pos, lo, hi
+
+
+def worth_rebuilding(tree, reference):
+    """The knapsack of ``find_exploded`` where one unit of the tree's SAH is worth a second and a primitive's
+    build 1e-5 s (a subtree of 1000 triangles must remove 0.01 SAH)."""
+    return find_exploded(tree, reference, value_of_excess(1.0, tree.root_box.numpy()), 1e-5, 0.0)
 
 
 def host_boxes(lo, hi):
@@ -63,11 +70,11 @@ def test_a_local_rebuild_fixes_the_exploded_corner_and_touches_nothing_else(devi
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=device), tri, "hlbvh2")
     reference = normalised_subtree_costs(tree)
-    assert len(find_exploded(tree, reference).roots) == 0  # a fresh tree has nothing to rebuild
+    assert len(worth_rebuilding(tree, reference).roots) == 0  # a fresh tree has nothing to rebuild
     moved = corner_explosion(positions, 0.3)
     pos, lo, hi = refit_to(tree, moved, tri, device)
     refit_sah = sah_cost(tree.to_host())
-    exploded = find_exploded(tree, reference)
+    exploded = worth_rebuilding(tree, reference)
     assert 0 < len(exploded.roots) and exploded.primitives < 0.5 * len(triangles), exploded
     before = tree.to_host()
     segment = rebuild_subtrees(tree, exploded, lo, hi, "hlbvh2")
@@ -80,7 +87,7 @@ def test_a_local_rebuild_fixes_the_exploded_corner_and_touches_nothing_else(devi
     fresh = sah_cost(build_triangle_bvh(pos, tri, "hlbvh2").to_host())
     assert sah_cost(after) < refit_sah - 0.5 * (refit_sah - forecast), (sah_cost(after), forecast, refit_sah)
     assert sah_cost(after) < 1.15 * fresh, (sah_cost(after), fresh)
-    assert len(find_exploded(tree, reference).roots) <= len(exploded.roots)  # the rebuilt ones are fresh again
+    assert len(worth_rebuilding(tree, reference).roots) <= len(exploded.roots)  # the rebuilt ones are fresh again
 
 
 @pytest.mark.parametrize("device", devices())

@@ -9,8 +9,8 @@ from native.render.update_policy import (AMORTIZE_FRAMES, FORECAST_MARGIN, ROTAT
 
 
 def costs(trace=1e-8) -> UpdateCosts:
-    return UpdateCosts({"refit": 1e-8, "restructure": 5e-8, "local": 4e-7, "clusters": 1e-7, "rebuild": 3e-7,
-                        "clustering": 4e-6}, trace)
+    return UpdateCosts({"refit": 1e-8, "restructure": 5e-8, "clusters": 1e-7, "rebuild": 3e-7, "clustering": 4e-6},
+                       trace, per_subtree=1e-3)
 
 
 def test_each_mode_costs_its_update_plus_its_trace():
@@ -38,12 +38,13 @@ def test_rotations_are_forecast_from_the_last_sweep_or_what_the_refits_added():
 
 def test_a_local_rebuild_wins_when_a_few_subtrees_hold_the_excess():
     """A 1M-triangle mesh whose refit tree is 10 SAH worse, 9 of it in subtrees holding 5% of the triangles:
-    rebuilding those (update 20 ms) beats the full rebuild (300 ms) and the refit's trace time."""
+    rebuilding those (update 18 ms: the builder's rate, plus each subtree's launches) beats the full rebuild
+    (300 ms) and the refit's trace time."""
     local = LocalForecast(sah_saving=9.0, primitives=50_000, subtrees=3)
     d = choose("m", 1_000_000, refit_sah=40.0, rebuild_sah=30.0, cluster_ratio=1.2, has_clusters=True, share=1.0,
                pixel_samples=1_000_000, costs=costs(), local=local)
     assert d.sah["local"] == pytest.approx(40.0 - (1.0 - FORECAST_MARGIN) * 9.0)
-    assert d.seconds["local"] == pytest.approx(4e-7 * 50_000 + 1e-8 * 1_000_000 * d.sah["local"])
+    assert d.seconds["local"] == pytest.approx(3e-7 * 50_000 + 3 * 1e-3 + 1e-8 * 1_000_000 * d.sah["local"])
     assert d.mode == "local", d.line()
 
 
