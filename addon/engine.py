@@ -62,6 +62,7 @@ class LanternRenderEngine(bpy.types.RenderEngine):
             self.report({"INFO"}, text)
         export_seconds = time.perf_counter() - t0
         renderer = session.renderer
+        renderer.pool.forced_mode = BVH_UPDATE_MODES[lantern.bvh_update]
         stats = renderer.update(arrays)
         for text in renderer.warnings:  # images that could not be read (rendered magenta), NaN texels
             self.report({"WARNING"}, text)

@@ -51,6 +51,15 @@ class LanternSceneSettings(bpy.types.PropertyGroup):
         name="Viewport BVH", description="How the rendered viewport builds a mesh's BVH when it cannot be refit "
                                          "in place (while scrubbing an animation, every such frame)",
         items=BVH_BUILDER_ITEMS, default="HLBVH2")
+    bvh_update: bpy.props.EnumProperty(
+        name="BVH Update", description="How a deforming mesh's BVH follows it from frame to frame",
+        items=[("AUTO", "Automatic", "Per mesh and frame, the cheapest of keeping, rotating, locally or fully "
+                                     "rebuilding its tree, update plus expected render time (the policy's numbers "
+                                     "are printed per frame)"),
+               ("REFIT", "Refit", "Keep every tree and move its boxes: the fastest update, slower rays as the "
+                                  "mesh leaves its first pose"),
+               ("REBUILD", "Rebuild", "Rebuild every deformed mesh's tree every frame, as Cycles does")],
+        default="AUTO")
     seed: bpy.props.IntProperty(name="Seed", description="Seed of the random numbers", default=0)
     filter_width: bpy.props.FloatProperty(name="Filter Width", description="Blackman-Harris pixel filter width",
                                           default=1.5, min=0.01, max=10.0, subtype="PIXEL")
@@ -65,3 +74,4 @@ class LanternSceneSettings(bpy.types.PropertyGroup):
 
 
 DEVICE_NAMES = {"AUTO": "auto", "GPU": "cuda", "CPU": "cpu"}
+BVH_UPDATE_MODES = {"AUTO": None, "REFIT": "refit", "REBUILD": "rebuild"}  # GeometryPool.forced_mode

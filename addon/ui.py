@@ -35,6 +35,7 @@ class LANTERN_PT_sampling(bpy.types.Panel):
         layout.prop(context.scene.render, "film_transparent")
         layout.prop(settings, "bvh_builder")
         layout.prop(settings, "viewport_bvh_builder")
+        layout.prop(settings, "bvh_update")
         layout.prop(settings, "seed")
         layout.prop(settings, "filter_width")
 

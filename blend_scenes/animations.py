@@ -33,12 +33,9 @@ def write_pc2(path: Path, animation: MeshAnimation) -> None:
             f.write(np.ascontiguousarray(animation.positions(frame), dtype="<f4").tobytes())
 
 
-def build(animation: MeshAnimation, folder: Path):
-    """An empty file holding the animated mesh (frames 1..N = generator frames 0..N-1), a camera and a sun."""
-    from mathutils import Vector
-
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
+def baked_object(animation: MeshAnimation, folder: Path, scene):
+    """The mesh at its frame-0 pose in ``scene``, moved by a Mesh Cache modifier reading its PC2 cache, written
+    into ``folder`` (frames 1..N = generator frames 0..N-1)."""
     rest = animation.positions(0)
     mesh = bpy.data.meshes.new(animation.name)
     mesh.from_pydata(rest.tolist(), [], animation.triangles.tolist())
@@ -50,6 +47,16 @@ def build(animation: MeshAnimation, folder: Path):
     modifier = obj.modifiers.new("baked motion", "MESH_CACHE")
     modifier.cache_format, modifier.filepath = "PC2", str(cache)
     modifier.frame_start, modifier.forward_axis, modifier.up_axis = 1.0, "POS_Y", "POS_Z"
+    return obj
+
+
+def build(animation: MeshAnimation, folder: Path):
+    """An empty file holding the animated mesh (frames 1..N = generator frames 0..N-1), a camera and a sun."""
+    from mathutils import Vector
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    baked_object(animation, folder, scene)
     every = np.concatenate([animation.positions(f) for f in range(0, animation.frames, max(1, animation.frames // 8))])
     lo, hi = every.min(axis=0), every.max(axis=0)
     centre, size = Vector(((lo + hi) / 2).tolist()), float(np.linalg.norm(hi - lo))

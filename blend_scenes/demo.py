@@ -22,7 +22,7 @@ def run_demo(out_dir: Path, argv: list[str]) -> int:
     import addon
     from blend_scenes.showcase import build_showcase
 
-    scene, notes = build_showcase(args.frames, args.width, args.height, args.samples)
+    scene, notes = build_showcase(args.frames, args.width, args.height, args.samples, cache_dir=out_dir / "caches")
     for note in notes:
         print(f"Demo: {note}")
     addon.register()

@@ -2,8 +2,10 @@
 
 Khronos' FlightHelmet (textured glTF: base color, normal and occlusion-roughness-metal maps) and the animated
 Fox (skinned, walking) imported by Blender's own glTF importer from ``../shared/scenes``, the Stanford dragon
-in polished gold on a checkerboard floor, lit by one of Blender's own HDRIs and a warm area light, the camera
-drifting round. Any asset missing from ``../shared/scenes`` is left out with a note and the rest still
+in polished gold on a checkerboard floor, a brick wall behind them whose middle blows out towards the camera
+(``wall_breach``, baked to a PC2 cache: most of the mesh holds while one part explodes, so the per-frame BVH
+policy keeps, rotates and locally rebuilds its tree), lit by one of Blender's own HDRIs and a warm area light,
+the camera drifting round. Any asset missing from ``../shared/scenes`` is left out with a note and the rest still
 renders (the dragon becomes a sphere).
 """
 
@@ -84,8 +86,23 @@ def _dragon(notes: list):
     return dragon
 
 
-def build_showcase(frames: int = 8, width: int = 480, height: int = 270, samples: int = 16):
-    """The demo in an empty file; returns (scene, notes on anything left out)."""
+def _breached_wall(scene, frames: int, cache_dir: Path | None) -> None:
+    import tempfile
+
+    from blend_scenes.animations import baked_object
+    from native.scene.animations import wall_breach
+
+    folder = Path(cache_dir) if cache_dir is not None else Path(tempfile.mkdtemp(prefix="lantern_demo_"))
+    wall = baked_object(wall_breach(max(frames, 2)), folder, scene)
+    wall.location = (0.0, 1.25, 0.0)
+    wall.data.materials.append(_principled_material("brick", **{"Base Color": (0.45, 0.16, 0.09),
+                                                              "Roughness": 0.8}))
+
+
+def build_showcase(frames: int = 8, width: int = 480, height: int = 270, samples: int = 16,
+                   cache_dir: Path | None = None):
+    """The demo in an empty file; returns (scene, notes on anything left out). ``cache_dir``: where the wall's
+    point cache is written (a temporary folder when None)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     notes: list[str] = []
@@ -109,6 +126,7 @@ def build_showcase(frames: int = 8, width: int = 480, height: int = 270, samples
         armature.animation_data.action = walk
         for track in list(armature.animation_data.nla_tracks):
             armature.animation_data.nla_tracks.remove(track)
+    _breached_wall(scene, frames, cache_dir)
     dragon = _dragon(notes)
     for frame, angle in ((1, -30.0), (frames, 10.0)):
         dragon.rotation_euler[2] = math.radians(angle)

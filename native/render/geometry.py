@@ -310,7 +310,7 @@ class GeometryPool:
         per_prim = 0.0 if forced else self.costs.per_triangle["rebuild"]
         with self._stage("local: find exploded subtrees"):
             slot.exploded = find_exploded(slot.bvh, slot.reference, value_of_excess(seconds_per_sah, root_box),
-                                          per_prim, 0.0 if forced else self.costs.per_subtree)
+                                          per_prim, 0.0 if forced else self.costs.fixed.get("subtree", 0.0))
         if len(slot.exploded.roots) == 0:
             return None
         return LocalForecast(slot.exploded.sah_saving(root_box), slot.exploded.primitives, len(slot.exploded.roots))

@@ -11,8 +11,9 @@ alone moved is ``rigid``, served by the top level, which is rebuilt every frame 
 
 The model, per mesh (seconds):
   cost(mode)   = update(mode) + trace(mode)
-  update(mode) = per_triangle[mode] x triangles the mode touches  (+ clustering x triangles / AMORTIZE_FRAMES
-                 the first time); local touches only its subtrees' primitives
+  update(mode) = fixed[mode] + per_triangle[mode] x triangles the mode touches  (+ clustering x triangles /
+                 AMORTIZE_FRAMES the first time); local touches only its subtrees' primitives, at the
+                 rebuild's rate, and pays a fixed part per subtree
   trace(mode)  = trace_per_sah x pixel samples x share x SAH(mode)
 where SAH(refit) is the refit tree's, measured; SAH(local) is that less the forecast saving of the subtrees
 rebuilt (their excess over the quality they had when built, measured on the refit tree, less
@@ -59,15 +60,20 @@ MAX_PROBE_FRAMES = 256
 # about 1.3 Msamples/s over trees of SAH ~20 in the material scenes). CUDA: H100 session 8 (dragon, 871K
 # triangles: refit 0.25, LBVH 1.09, HLBVH2 3.99 ms; grid SAH about 3x HLBVH2; trace: 133M paths/s in the
 # Cornell box, SAH ~10); clusters assumed at half an HLBVH2 build, and a rotation sweep at a quarter, until a
-# GPU measures them. A local rebuild's primitives cost what the full rebuild's measured (it is the same
-# builder), plus about ten launches and two read-backs a subtree ("subtree", seconds: CPU measured on the
-# fragment tests, CUDA assumed). Each per-triangle figure follows the device's own measurements within a few
-# frames.
+# GPU measures them. Each per-triangle figure follows the device's own measurements within a few frames.
 DEFAULT_COSTS = {
-    "cpu": {"refit": 3.5e-8, "clusters": 1.8e-7, "clustering": 4e-6, "trace": 3.8e-8, "restructure": 1.2e-7, "subtree": 1e-3,
+    "cpu": {"refit": 3.5e-8, "clusters": 1.8e-7, "clustering": 4e-6, "trace": 3.8e-8, "restructure": 4.3e-7,
             "rebuild": {"lbvh": 2.4e-7, "hlbvh2": 3.6e-7, "grid_sah": 1.1e-6}},
-    "cuda": {"refit": 3e-10, "clusters": 2.3e-9, "clustering": 4e-6, "trace": 7.5e-10, "restructure": 1e-9, "subtree": 1e-4,
+    "cuda": {"refit": 3e-10, "clusters": 2.3e-9, "clustering": 4e-6, "trace": 7.5e-10, "restructure": 1e-9,
              "rebuild": {"lbvh": 1.3e-9, "hlbvh2": 4.6e-9, "grid_sah": 1.4e-8}},
+}
+# Seconds each update pays whatever the mesh's size: launches, sorts' passes and read-backs (CPU: pool updates
+# of a 224-triangle sphere, forced modes, less the refit they all start with: restructure 3.6, rebuild 5.2 ms;
+# a local rebuild's subtree about ten launches and two read-backs, 1 ms; CUDA assumed at a tenth). Measured
+# update times are net of these before they move the per-triangle figures.
+FIXED_SECONDS = {
+    "cpu": {"restructure": 3.6e-3, "rebuild": 5.2e-3, "clusters": 5.2e-3, "subtree": 1e-3},
+    "cuda": {"restructure": 3e-4, "rebuild": 5e-4, "clusters": 5e-4, "subtree": 1e-4},
 }
 
 
@@ -77,23 +83,29 @@ class UpdateCosts:
 
     per_triangle: dict[str, float]
     trace_per_sah: float
-    per_subtree: float = 0.0  # a local rebuild's launches for each subtree, over its triangles' build time
+    fixed: dict[str, float] = field(default_factory=dict)  # seconds an update of the mode pays at any size
+
+    def seconds(self, mode: str, triangles: int) -> float:
+        return self.fixed.get(mode, 0.0) + self.per_triangle[mode] * triangles
 
     def local_seconds(self, primitives: int, subtrees: int) -> float:
         """A local rebuild: its primitives at the full rebuild's measured rate, plus each subtree's launches."""
-        return self.per_triangle["rebuild"] * primitives + self.per_subtree * subtrees
+        return self.per_triangle["rebuild"] * primitives + self.fixed.get("subtree", 0.0) * subtrees
 
     @classmethod
     def for_device(cls, is_cuda: bool, builder: str) -> "UpdateCosts":
-        d = DEFAULT_COSTS["cuda" if is_cuda else "cpu"]
+        device = "cuda" if is_cuda else "cpu"
+        d = DEFAULT_COSTS[device]
         return cls({"refit": d["refit"], "clusters": d["clusters"], "clustering": d["clustering"],
                     "restructure": d["restructure"], "rebuild": d["rebuild"][builder]}, d["trace"],
-                   d["subtree"])
+                   dict(FIXED_SECONDS[device]))
 
     def observe_update(self, mode: str, triangles: int, seconds: float) -> None:
+        """A measured update of ``triangles``: its time net of the mode's fixed part moves the per-triangle one."""
         if triangles > 0 and seconds > 0 and mode in self.per_triangle:
             old = self.per_triangle[mode]
-            self.per_triangle[mode] = (1 - SMOOTHING) * old + SMOOTHING * seconds / triangles
+            net = max(seconds - self.fixed.get(mode, 0.0), 0.0)
+            self.per_triangle[mode] = (1 - SMOOTHING) * old + SMOOTHING * net / triangles
 
     def observe_render(self, seconds: float, pixel_samples: int, weighted_sah: float) -> None:
         """A finished render: ``weighted_sah`` is the scene's sum of share x SAH over its meshes."""
@@ -138,13 +150,13 @@ def choose(key: str, triangles: int, refit_sah: float, rebuild_sah: float, clust
     added = max(0.0, refit_sah - (refit_sah if built_sah is None else built_sah))
     rotated = refit_sah - max(rotation_gain * refit_sah, ROTATION_RECOVERY * added)
     sah = {"refit": refit_sah, "restructure": rotated}
-    update = {"refit": 0.0, "restructure": costs.per_triangle["restructure"] * triangles}
+    update = {"refit": 0.0, "restructure": costs.seconds("restructure", triangles)}
     if local is not None and local.subtrees > 0:
         sah["local"] = refit_sah - (1.0 - FORECAST_MARGIN) * local.sah_saving
         update["local"] = costs.local_seconds(local.primitives, local.subtrees)
     sah["clusters"], sah["rebuild"] = fresh * cluster_ratio, fresh
-    update["rebuild"] = costs.per_triangle["rebuild"] * triangles
-    update["clusters"] = costs.per_triangle["clusters"] * triangles + (
+    update["rebuild"] = costs.seconds("rebuild", triangles)
+    update["clusters"] = costs.seconds("clusters", triangles) + (
         0.0 if has_clusters else costs.per_triangle["clustering"] * triangles / AMORTIZE_FRAMES)
     seconds = {m: update[m] + trace * sah[m] for m in sah}
     return MeshDecision(key, min(seconds, key=seconds.get), triangles, sah=sah, seconds=seconds)

@@ -131,3 +131,74 @@ def test_the_policy_rebuilds_locally_when_one_corner_explodes(device, rng):
     assert modes[0] in ("refit", "restructure") and modes[1] == "local", (modes, decision.line())
     assert "local" in decision.line() and "rebuild" in decision.line()
     pool.release()
+
+
+def host_subtree_costs(host) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """float64 K(N), primitives and half area of every reachable node, by recursion over the host tree."""
+    lo, hi = host.child_boxes()
+    nodes = len(host.children)
+    cost, count, area = np.zeros(nodes), np.zeros(nodes), np.zeros(nodes)
+
+    def half(a, b):
+        d = np.maximum(b - a, 0.0)
+        return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+
+    def visit(node):
+        k, n = 0.0, 0
+        for side in (0, 1):
+            c = int(host.children[node, side])
+            k += 2.0 * half(lo[node, side], hi[node, side]) * (1.0 if c >= 0 else ((~c) & 15) + 1)
+            if c >= 0:
+                visit(c)
+                k, n = k + cost[c], n + count[c]
+            else:
+                n += ((~c) & 15) + 1
+        cost[node], count[node] = k, n
+        area[node] = half(lo[node].min(axis=0), hi[node].max(axis=0))
+
+    import sys
+    sys.setrecursionlimit(10_000)
+    visit(0)
+    return cost, count, area
+
+
+@pytest.mark.parametrize("device", devices())
+def test_subtree_costs_and_the_knapsack_match_float64_references(device, rng):
+    """K(N) and the counts against a float64 recursion; the chosen subtrees against the knapsack solved by a
+    float64 recursion (value, best, topmost nodes that take their own value)."""
+    from native.bvh.local_rebuild import MIN_SUBTREE_PRIMS, subtree_costs
+
+    positions, triangles = fragments(800, rng, 0.05)
+    tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
+    tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=device), tri, "hlbvh2")
+    reference = normalised_subtree_costs(tree)
+    refit_to(tree, corner_explosion(positions, 0.3), tri, device)
+    host = tree.to_host()
+    cost, count, area = host_subtree_costs(host)
+    device_costs = subtree_costs(tree).numpy().reshape(-1, 2)
+    reached = count > 0
+    assert np.allclose(device_costs[reached, 0], cost[reached], rtol=1e-4)
+    assert (device_costs[reached, 1] == count[reached]).all()
+
+    per_excess, per_prim = value_of_excess(1.0, host.root_box), 1e-5
+    ref = reference.numpy().astype(np.float64)
+    value = np.where((count >= MIN_SUBTREE_PRIMS) & (count <= 0.5 * len(triangles)),
+                     (cost - ref * area) * per_excess - per_prim * count, -1.0)
+    chosen = []
+
+    def best(node):
+        split = sum(best(int(c)) for c in host.children[node] if c >= 0)
+        return max(value[node], split, 0.0)
+
+    def choose(node):
+        split = sum(best(int(c)) for c in host.children[node] if c >= 0)
+        if value[node] > 0 and value[node] >= split:
+            chosen.append(node)
+        else:
+            for c in host.children[node]:
+                if c >= 0:
+                    choose(int(c))
+
+    choose(0)
+    exploded = find_exploded(tree, reference, per_excess, per_prim, 0.0, max_subtrees=10_000)
+    assert len(chosen) > 0 and sorted(exploded.roots.tolist()) == sorted(chosen)

@@ -10,7 +10,7 @@ from native.render.update_policy import (AMORTIZE_FRAMES, FORECAST_MARGIN, ROTAT
 
 def costs(trace=1e-8) -> UpdateCosts:
     return UpdateCosts({"refit": 1e-8, "restructure": 5e-8, "clusters": 1e-7, "rebuild": 3e-7, "clustering": 4e-6},
-                       trace, per_subtree=1e-3)
+                       trace, fixed={"subtree": 1e-3})
 
 
 def test_each_mode_costs_its_update_plus_its_trace():
@@ -80,3 +80,14 @@ def test_defaults_exist_for_every_device_and_builder():
         for builder in ("lbvh", "hlbvh2", "grid_sah"):
             c = UpdateCosts.for_device(is_cuda, builder)
             assert all(v > 0 for v in c.per_triangle.values()) and c.trace_per_sah > 0
+
+
+def test_fixed_costs_are_paid_at_any_size_and_kept_out_of_the_per_triangle_rate():
+    """A 224-triangle update is mostly launches: its measured time, net of the fixed part, moves the rate."""
+    c = UpdateCosts.for_device(False, "hlbvh2")
+    fixed, rate = c.fixed["restructure"], c.per_triangle["restructure"]
+    assert c.seconds("restructure", 224) == pytest.approx(fixed + rate * 224)
+    c.observe_update("restructure", 224, fixed + 224 * 1e-6)
+    assert c.per_triangle["restructure"] == pytest.approx((1 - SMOOTHING) * rate + SMOOTHING * 1e-6)
+    c.observe_update("restructure", 224, 0.5 * fixed)  # faster than its fixed part: a rate of zero, not negative
+    assert c.per_triangle["restructure"] >= 0.0
