@@ -10,7 +10,7 @@ import bpy
 from .core import device as core_device
 from .core import errors
 from .export_scene import ExportMessages, export_depsgraph, render_settings
-from .properties import BVH_BUILDER_NAMES, DEVICE_NAMES
+from .properties import BVH_BUILDER_NAMES, BVH_UPDATE_MODES, DEVICE_NAMES
 from .session import acquire_session, release_all_sessions
 from .viewport import ViewportSession
 
