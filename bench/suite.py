@@ -8,7 +8,7 @@ Sections (a comma list; default all that run where you are):
              reference; Warp wp.Mesh (lbvh, sah) and Embree beside (bench_bvh)
     rebuild  a mesh rebuilt directly and as a replayed captured build, Warp's lbvh build, the paper (bench_rebuild)
     frames   a deforming mesh's per-frame update: refit, rebuild, the policy's rebuilds, stages (bench_frames)
-    animation  whole animations' per-frame update: rebuild (HLBVH2, grid SAH), refit, clusters, the policy;
+    animation  whole animations' per-frame update: rebuild (HLBVH2, grid SAH), refit, rotations, clusters, the policy;
              update ms against SAH and nodes / triangles per diffuse ray (bench_animation)
     render   the renderer's Msamples/s per builder, same image (bench_render)
     quality  SAH against a float64 binned sweep on real meshes (CPU; bench_quality)
@@ -29,9 +29,9 @@ from pathlib import Path
 SECTIONS = ("build", "rebuild", "frames", "animation", "render", "quality", "export")
 GPU_SCENES = {"build": "bunny,dragon200k,dragon,grid12m", "rebuild": "dragon200k,dragon,grid12m",
               "frames": "dragon200k,dragon", "render": "dragon",
-              "animation": "rigid_parts,cloth_fold,explosion,arm_sweep,horse_gallop,samba,fox"}
+              "animation": "rigid_parts,cloth_fold,explosion,arm_sweep,wall_breach,horse_gallop,samba,fox"}
 CPU_SCENES = {"build": "bunny", "rebuild": "bunny", "frames": "bunny", "render": "bunny",
-              "animation": "rigid_parts,cloth_fold,explosion,arm_sweep,horse_gallop,samba,fox",
+              "animation": "rigid_parts,cloth_fold,explosion,arm_sweep,wall_breach,horse_gallop,samba,fox",
               "quality": "teapot,dragon11k,dragon48k,bunny,rooms"}
 MESH_BUILDERS = ("hlbvh2", "grid_sah")
 FRAMES = 12

@@ -34,47 +34,15 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from ..intrinsics import load_float2_from_l2, store_float2, thread_fence
+from ..intrinsics import load_float4_from_l2, store_float4, thread_fence
 from .builders import build_bvh
 from .layout import LEAF_COUNT_BITS, Bvh2, encode_leaf, half_area, leaf_count, leaf_first
-from .refit import leaf_in_slot, node_sah, reachable_leaf_slot
+from .refit import node_sah, reachable_leaf_slot
 from .rotations import child_box
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
 MIN_SUBTREE_PRIMS = 8  # smaller subtrees are not worth a build's launches
-
-
-@wp.kernel
-def accumulate_subtree_costs(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                             bounds: wp.array(dtype=float), arrivals: wp.array(dtype=int),
-                             cost_count: wp.array(dtype=float)):
-    """K(N) and N's primitive count into cost_count[2N], [2N + 1], climbing from the leaves: the second
-    child to arrive at a node adds both (the first stops), read through L2 as in the refit."""
-    slot = wp.tid()
-    if not reachable_leaf_slot(children, node_parent, slot):
-        return
-    node = slot >> 1
-    while True:
-        thread_fence()
-        if wp.atomic_add(arrivals, node, 1) == 0:
-            return
-        thread_fence()
-        cost = node_sah(node, bounds, children)
-        count = float(0.0)
-        for side in range(2):
-            c = children[node, side]
-            if c >= 0:
-                kc = load_float2_from_l2(cost_count, 2 * c)
-                cost += kc[0]
-                count += kc[1]
-            else:
-                count += float(leaf_count(c))
-        store_float2(cost_count, 2 * node, cost, count)
-        link = node_parent[node]
-        if link < 0:
-            return
-        node = link >> 1
 
 
 @wp.func
@@ -85,54 +53,46 @@ def node_area(bounds: wp.array(dtype=float), node: int) -> float:
 
 
 @wp.kernel
-def normalised_costs(node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float),
-                     cost_count: wp.array(dtype=float), out: wp.array(dtype=float)):
-    node = wp.tid()
-    if node != 0 and node_parent[node] < 0:
-        return
-    out[node] = cost_count[2 * node] / wp.max(node_area(bounds, node), 1e-30)
-
-
-@wp.kernel
-def subtree_values(node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float), cost_count: wp.array(dtype=float),
-                   reference: wp.array(dtype=float), seconds_per_excess: float, seconds_per_prim: float,
-                   seconds_per_subtree: float, min_prims: float, max_prims: float, excess: wp.array(dtype=float),
-                   value: wp.array(dtype=float)):
-    """excess(N), and value(N) where N's size allows a local rebuild (else -1: never chosen)."""
-    node = wp.tid()
-    excess[node] = 0.0
-    value[node] = -1.0
-    if node != 0 and node_parent[node] < 0:
-        return
-    count = cost_count[2 * node + 1]
-    e = cost_count[2 * node] - reference[node] * node_area(bounds, node)
-    excess[node] = e
-    if count >= min_prims and count <= max_prims:
-        value[node] = e * seconds_per_excess - seconds_per_prim * count - seconds_per_subtree
-
-
-@wp.kernel
-def accumulate_best(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), value: wp.array(dtype=float),
-                    arrivals: wp.array(dtype=int), best: wp.array(dtype=float), own: wp.array(dtype=int)):
-    """best(N) bottom up (the climb of ``accumulate_subtree_costs``); ``own``: 1 where N's value is its best."""
+def climb_costs(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float),
+                reference: wp.array(dtype=float), seconds_per_excess: float, seconds_per_prim: float,
+                seconds_per_subtree: float, min_prims: float, max_prims: float, arrivals: wp.array(dtype=int),
+                rows: wp.array(dtype=float), own: wp.array(dtype=int)):
+    """One climb from the leaves (the second child to arrive at a node goes on, reading its sibling's row
+    through L2 as the refit does) fills each node's row (K(N), primitives, best(N), excess(N)) and, where a
+    ``reference`` is given, the knapsack: ``own`` is 1 where N's value is its best (module docstring)."""
     slot = wp.tid()
     if not reachable_leaf_slot(children, node_parent, slot):
         return
+    knapsack = reference.shape[0] > 0
     node = slot >> 1
     while True:
         thread_fence()
         if wp.atomic_add(arrivals, node, 1) == 0:
             return
         thread_fence()
+        cost = node_sah(node, bounds, children)
+        count = float(0.0)
         split = float(0.0)
         for side in range(2):
             c = children[node, side]
             if c >= 0:
-                split += load_float2_from_l2(best, 2 * c)[0]
-        mine = value[node]
-        if mine > 0.0 and mine >= split:
-            own[node] = 1
-        store_float2(best, 2 * node, wp.max(wp.max(mine, split), 0.0), 0.0)
+                row = load_float4_from_l2(rows, 4 * c)
+                cost += row[0]
+                count += row[1]
+                split += row[2]
+            else:
+                count += float(leaf_count(c))
+        best = float(0.0)
+        excess = float(0.0)
+        if knapsack:
+            excess = cost - reference[node] * node_area(bounds, node)
+            best = wp.max(split, 0.0)
+            if count >= min_prims and count <= max_prims:
+                value = excess * seconds_per_excess - seconds_per_prim * count - seconds_per_subtree
+                if value > 0.0 and value >= split:
+                    own[node] = 1
+                    best = value
+        store_float4(rows, 4 * node, wp.vec4(cost, count, best, excess))
         link = node_parent[node]
         if link < 0:
             return
@@ -140,10 +100,21 @@ def accumulate_best(children: wp.array2d(dtype=int), node_parent: wp.array(dtype
 
 
 @wp.kernel
-def keep_topmost(node_parent: wp.array(dtype=int), own: wp.array(dtype=int), topmost: wp.array(dtype=int)):
-    """1 where a node takes its own value and none of its ancestors does: the knapsack's chosen subtrees."""
+def normalised_costs(node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float),
+                     cost_count: wp.array(dtype=float), out: wp.array(dtype=float)):
     node = wp.tid()
-    topmost[node] = 0
+    if node != 0 and node_parent[node] < 0:
+        return
+    out[node] = cost_count[4 * node] / wp.max(node_area(bounds, node), 1e-30)
+
+
+@wp.kernel
+def collect_chosen(node_parent: wp.array(dtype=int), own: wp.array(dtype=int), rows: wp.array(dtype=float),
+                   seconds_per_excess: float, seconds_per_prim: float, seconds_per_subtree: float,
+                   count: wp.array(dtype=int), chosen: wp.array2d(dtype=float)):
+    """The knapsack's subtrees, the topmost nodes that take their own value, appended as (node, primitives,
+    excess, value) rows (up to the array's capacity; ``count`` may pass it)."""
+    node = wp.tid()
     if own[node] == 0:
         return
     link = node_parent[node]
@@ -151,7 +122,14 @@ def keep_topmost(node_parent: wp.array(dtype=int), own: wp.array(dtype=int), top
         if own[link >> 1] != 0:
             return
         link = node_parent[link >> 1]
-    topmost[node] = 1
+    k = wp.atomic_add(count, 0, 1)
+    if k < chosen.shape[0]:
+        prims = rows[4 * node + 1]
+        excess = rows[4 * node + 3]
+        chosen[k, 0] = float(node)
+        chosen[k, 1] = prims
+        chosen[k, 2] = excess
+        chosen[k, 3] = excess * seconds_per_excess - seconds_per_prim * prims - seconds_per_subtree
 
 
 @wp.kernel
@@ -274,7 +252,6 @@ class ExplodedSubtrees:
     roots: np.ndarray  # node ids, largest excess first
     prims: np.ndarray  # primitives under each
     excess: np.ndarray  # each one's forecast saving, unnormalised SAH
-    tree_cost: float  # K(root) now
 
     @property
     def primitives(self) -> int:
@@ -288,15 +265,20 @@ class ExplodedSubtrees:
         return float(self.excess.sum()) / area if area > 0 else 0.0
 
 
-def subtree_costs(tree: Bvh2) -> wp.array:
-    """float [2I]: (K(N), primitives under N) of every reachable node (``tree.bounds`` present)."""
+def subtree_costs(tree: Bvh2, reference: wp.array | None = None, knapsack: tuple = (0.0, 0.0, 0.0, 0.0, 0.0),
+                  own: wp.array | None = None) -> wp.array:
+    """float [4I]: (K(N), primitives under N, best(N), excess(N)) of every reachable node (``tree.bounds``
+    present); with a ``reference``, ``knapsack`` = (seconds per excess, per primitive, per subtree, least and
+    most primitives) and ``own`` filled as ``climb_costs`` says."""
     device = tree.children.device
     n = tree.node_count
-    out = wp.zeros(2 * n, dtype=float, device=device)
-    arrivals = wp.zeros(n, dtype=int, device=device)
-    wp.launch(accumulate_subtree_costs, dim=2 * n, device=device,
-              inputs=[tree.children, tree.node_parent, tree.bounds.flatten(), arrivals, out])
-    return out
+    rows = wp.zeros(4 * n, dtype=float, device=device)
+    reference = wp.empty(0, dtype=float, device=device) if reference is None else reference
+    own = wp.zeros(n, dtype=int, device=device) if own is None else own
+    wp.launch(climb_costs, dim=2 * n, device=device,
+              inputs=[tree.children, tree.node_parent, tree.bounds.flatten(), reference, *[float(x) for x in knapsack],
+                      wp.zeros(n, dtype=int, device=device), rows, own])
+    return rows
 
 
 def normalised_subtree_costs(tree: Bvh2, costs: wp.array | None = None) -> wp.array:
@@ -308,33 +290,30 @@ def normalised_subtree_costs(tree: Bvh2, costs: wp.array | None = None) -> wp.ar
     return out
 
 
+MAX_CHOSEN = 4096  # subtrees one search reports (the most valuable ``max_subtrees`` of them are rebuilt)
+
+
 def find_exploded(tree: Bvh2, reference: wp.array, seconds_per_excess: float, seconds_per_prim: float,
                   seconds_per_subtree: float, max_share: float = 0.5, max_subtrees: int = 16) -> ExplodedSubtrees:
     """The subtrees worth rebuilding alone (module docstring): ``seconds_per_excess`` is the trace time one
-    unit of unnormalised SAH costs over the frame, the others a local build's. One read-back of node flags."""
+    unit of unnormalised SAH costs over the frame, the others a local build's. One climb, one kernel that
+    lists the chosen subtrees, two small read-backs."""
     device = tree.children.device
     n = tree.node_count
-    costs = subtree_costs(tree)
-    excess = wp.empty(n, dtype=float, device=device)
-    value = wp.empty(n, dtype=float, device=device)
-    wp.launch(subtree_values, dim=n, device=device,
-              inputs=[tree.node_parent, tree.bounds.flatten(), costs, reference, seconds_per_excess, seconds_per_prim,
-                      seconds_per_subtree, float(MIN_SUBTREE_PRIMS), max_share * tree.prim_count, excess, value])
-    best = wp.zeros(2 * n, dtype=float, device=device)
     own = wp.zeros(n, dtype=int, device=device)
-    wp.launch(accumulate_best, dim=2 * n, device=device,
-              inputs=[tree.children, tree.node_parent, value, wp.zeros(n, dtype=int, device=device), best, own])
-    topmost = wp.empty(n, dtype=int, device=device)
-    wp.launch(keep_topmost, dim=n, inputs=[tree.node_parent, own, topmost], device=device)
-    roots = np.flatnonzero(topmost.numpy())
-    tree_cost = float(costs[0:1].numpy()[0])
-    if len(roots) == 0:
-        return ExplodedSubtrees(roots, np.zeros(0, np.int64), np.zeros(0), tree_cost)
-    gains, worth = excess.numpy()[roots], value.numpy()[roots]
-    counts = costs.numpy().reshape(-1, 2)[roots, 1]
-    keep = np.argsort(-worth, kind="stable")[:max_subtrees]
-    return ExplodedSubtrees(roots[keep], counts[keep].round().astype(np.int64), gains[keep].astype(np.float64),
-                            tree_cost)
+    knapsack = (seconds_per_excess, seconds_per_prim, seconds_per_subtree, MIN_SUBTREE_PRIMS,
+                max_share * tree.prim_count)
+    rows = subtree_costs(tree, reference, knapsack, own)
+    count = wp.zeros(1, dtype=int, device=device)
+    chosen = wp.empty((min(n, MAX_CHOSEN), 4), dtype=float, device=device)
+    wp.launch(collect_chosen, dim=n, device=device,
+              inputs=[tree.node_parent, own, rows, seconds_per_excess, seconds_per_prim, seconds_per_subtree, count,
+                      chosen])
+    found = min(int(count.numpy()[0]), chosen.shape[0])
+    table = chosen.numpy()[:found].astype(np.float64) if found else np.zeros((0, 4))
+    keep = np.argsort(-table[:, 3], kind="stable")[:max_subtrees]
+    return ExplodedSubtrees(table[keep, 0].round().astype(np.int64), table[keep, 1].round().astype(np.int64),
+                            table[keep, 2])
 
 
 def value_of_excess(seconds_per_sah: float, root_box) -> float:

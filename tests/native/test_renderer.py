@@ -260,7 +260,8 @@ def test_release_after_a_cancelled_render_returns_device_memory():
 @pytest.mark.parametrize("device", devices())
 def test_the_refit_policy_decides_each_mesh_on_its_own(device):
     """Three meshes refit in one frame, their SAH sums read back together: only the scrambled one (the
-    middle one, so a mix-up of sums or root boxes between meshes shows) is rebuilt."""
+    middle one, so a mix-up of sums or root boxes between meshes shows) is rebuilt, in whole or in part; the
+    others keep their trees."""
     p, t = uv_sphere(16, 32)
     sizes = [1.0, 2.0, 3.0]  # root boxes of different areas, so a mix-up of boxes between meshes shows too
     meshes = [MeshArrays(k, p * sizes[i] + 8.0 * i, t, np.zeros(len(t), np.int32)) for i, k in enumerate("abc")]
@@ -273,7 +274,9 @@ def test_the_refit_policy_decides_each_mesh_on_its_own(device):
                     MeshArrays("b", scrambled, t, np.zeros(len(t), np.int32), change=ChangeKind.POSITIONS),
                     MeshArrays("c", p * 3.03 + 16.0, t, np.zeros(len(t), np.int32), change=ChangeKind.POSITIONS)]
     stats = r.update(scene)
-    assert stats.built == ["b"] and stats.refit == ["a", "c"]
+    kept = sorted(stats.refit + stats.restructured)  # (the same tree, perhaps rotated)
+    rebuilt = stats.built + stats.local + stats.clustered  # (wholly or its exploded subtrees: the model's pick)
+    assert rebuilt == ["b"] and kept == ["a", "c"], [d.line() for d in stats.decisions]
 
 
 @pytest.mark.parametrize("device", devices())

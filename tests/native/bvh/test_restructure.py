@@ -175,7 +175,7 @@ def test_subtree_costs_and_the_knapsack_match_float64_references(device, rng):
     refit_to(tree, corner_explosion(positions, 0.3), tri, device)
     host = tree.to_host()
     cost, count, area = host_subtree_costs(host)
-    device_costs = subtree_costs(tree).numpy().reshape(-1, 2)
+    device_costs = subtree_costs(tree).numpy().reshape(-1, 4)
     reached = count > 0
     assert np.allclose(device_costs[reached, 0], cost[reached], rtol=1e-4)
     assert (device_costs[reached, 1] == count[reached]).all()
