@@ -2,7 +2,9 @@
 with new positions (upload, triangle boxes, refit, wide boxes refreshed, leaf triangles gathered, the SAH
 policy's numbers taken, the refit kept) against the same frames rebuilt from scratch (topology marked new:
 build, wide collapse, pack) and against frames the policy rebuilds every time (a captured build replayed
-from the second on), per builder, same card, same run; and the refit frames stage by stage
+from the second on), against refit plus a rotation sweep (restructure) and refit plus local rebuilds of
+every subtree with an excess (forced), per builder, same card, same run; and the refit and restructure
+frames stage by stage
 (``GeometryPool(profile_stages=True)``). The mesh bends by a travelling wave whose amplitude grows with the
 frame, so later refits degrade.
 
@@ -40,11 +42,14 @@ def frame_rows(device, scenes, builders, frames: int) -> list[dict]:
         for builder in builders:
             row = {"scene": scene_name, "triangles": int(len(triangles)), "builder": builder}
             for mode, change in (("refit", ChangeKind.POSITIONS), ("rebuild", ChangeKind.TOPOLOGY),
-                                 ("forced", ChangeKind.POSITIONS)):
+                                 ("forced", ChangeKind.POSITIONS), ("restructure", ChangeKind.POSITIONS),
+                                 ("local", ChangeKind.POSITIONS)):
                 pool = GeometryPool(device, builder)
                 # refit: every frame refit; forced: every frame rebuilt by the policy's path (a captured
-                # build replayed from the second rebuild on)
-                pool.forced_mode = "rebuild" if mode == "forced" else "refit"
+                # build replayed from the second rebuild on); restructure: refit and a rotation sweep every
+                # frame; local: refit and every subtree with an excess rebuilt alone
+                pool.forced_mode = {"forced": "rebuild", "restructure": "restructure", "local": "local"}.get(mode,
+                                                                                                              "refit")
                 scene = single_mesh_scene(positions, triangles)
                 pool.update(scene)  # compiles and builds frame 0
                 seconds, rebuilt = [], 0
@@ -61,34 +66,38 @@ def frame_rows(device, scenes, builders, frames: int) -> list[dict]:
                 row[f"{mode}_rebuilt_frames"] = rebuilt
                 row[f"{mode}_last_sah"] = float(pool_sah(pool.slots[scene.meshes[0].key]))
                 pool.release()
-            staged = GeometryPool(device, builder, profile_stages=True)  # the refit frames again, stage by stage
-            staged.forced_mode = "refit"
-            scene = single_mesh_scene(positions, triangles)
-            staged.update(scene)
-            staged.stage_seconds.clear()
-            for frame in range(1, frames + 1):
-                scene.meshes[0].positions = wave(positions, frame, frames)
-                scene.meshes[0].change = ChangeKind.POSITIONS
+            for mode in ("refit", "restructure"):  # those frames again, stage by stage
+                staged = GeometryPool(device, builder, profile_stages=True)
+                staged.forced_mode = mode
+                scene = single_mesh_scene(positions, triangles)
                 staged.update(scene)
-            row["refit_stage_ms"] = {k: 1e3 * v / frames for k, v in staged.stage_seconds.items()}
-            staged.release()
+                staged.stage_seconds.clear()
+                for frame in range(1, frames + 1):
+                    scene.meshes[0].positions = wave(positions, frame, frames)
+                    scene.meshes[0].change = ChangeKind.POSITIONS
+                    staged.update(scene)
+                row[f"{mode}_stage_ms"] = {k: 1e3 * v / frames for k, v in staged.stage_seconds.items()}
+                staged.release()
             rows.append(row)
     return rows
 
 
 def print_frames(rows: list[dict], frames: int) -> None:
     print(f"\nscene | triangles | builder | refit frame ms (median / max; frames the policy rebuilt of {frames}) | "
-          "rebuilt frame ms (median / max) | policy-rebuilt frame ms (captured build replayed) | SAH after the "
-          "last frame, refit / rebuilt")
+          "rebuilt frame ms (median / max) | policy-rebuilt frame ms (captured build replayed) | restructured frame "
+          "ms | locally rebuilt frame ms | SAH after the last frame, refit / rebuilt / restructured / local")
     for r in rows:
         print(f"{r['scene']} | {r['triangles']:,} | {r['builder']} | {r['refit_median_ms']:.2f} / "
               f"{r['refit_max_ms']:.2f} ({r['refit_rebuilt_frames']}) | {r['rebuild_median_ms']:.2f} / "
               f"{r['rebuild_max_ms']:.2f} | {r['forced_median_ms']:.2f} / {r['forced_max_ms']:.2f} | "
-              f"{r['refit_last_sah']:.2f} / {r['rebuild_last_sah']:.2f}")
-    print("refit frames, stage by stage (ms a frame, each synchronised):")
-    for r in rows:
-        stages = ", ".join(f"{k} {v:.2f}" for k, v in r["refit_stage_ms"].items())
-        print(f"{r['scene']} | {r['builder']} | {stages}")
+              f"{r['restructure_median_ms']:.2f} / {r['restructure_max_ms']:.2f} | {r['local_median_ms']:.2f} / "
+              f"{r['local_max_ms']:.2f} | {r['refit_last_sah']:.2f} / {r['rebuild_last_sah']:.2f} / "
+              f"{r['restructure_last_sah']:.2f} / {r['local_last_sah']:.2f}")
+    for mode in ("refit", "restructure"):
+        print(f"{mode} frames, stage by stage (ms a frame, each synchronised):")
+        for r in rows:
+            stages = ", ".join(f"{k} {v:.2f}" for k, v in r[f"{mode}_stage_ms"].items())
+            print(f"{r['scene']} | {r['builder']} | {stages}")
 
 
 def pool_sah(slot) -> float:

@@ -319,6 +319,19 @@ def load_float2_from_l2(a: wp.array(dtype=float), index: int) -> wp.vec2:
 
 
 @wp.func_native("""
+const int* p = wp::address(a, index);
+#if defined(__CUDA_ARCH__)
+return __ldcg(p);
+#else
+return *p;
+#endif
+""")
+def load_int_from_l2(a: wp.array(dtype=int), index: int) -> int:
+    """a[index] through L2 (``ld.global.cg``): an int another SM wrote and fenced, never a stale L1 line."""
+    ...
+
+
+@wp.func_native("""
 #if defined(__CUDA_ARCH__)
 float4 v = __ldg(reinterpret_cast<const float4*>(wp::address(a, index)));
 return wp::vec4(v.x, v.y, v.z, v.w);

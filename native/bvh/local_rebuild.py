@@ -37,8 +37,7 @@ import warp as wp
 from ..intrinsics import load_float4_from_l2, store_float4, thread_fence
 from .builders import build_bvh
 from .layout import LEAF_COUNT_BITS, Bvh2, encode_leaf, half_area, leaf_count, leaf_first
-from .refit import node_sah, reachable_leaf_slot
-from .rotations import child_box
+from .refit import child_box, node_sah, reachable_leaf_slot
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 

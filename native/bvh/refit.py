@@ -27,6 +27,15 @@ def store_child_box(bounds: wp.array(dtype=float), node: int, side: int, lo: wp.
 
 
 @wp.func
+def child_box(bounds: wp.array(dtype=float), node: int, side: int):
+    """lo, hi of a slot with plain loads (what an earlier launch wrote)."""
+    base = node * 12 + side * 4
+    lo = wp.vec3(bounds[base + 0], bounds[base + 2], bounds[node * 12 + 8 + side * 2])
+    hi = wp.vec3(bounds[base + 1], bounds[base + 3], bounds[node * 12 + 9 + side * 2])
+    return lo, hi
+
+
+@wp.func
 def load_child_box_coherent(bounds: wp.array(dtype=float), node: int, side: int):
     """Read a slot another thread wrote, through L2, never a stale L1 line (two vector loads)."""
     xy = load_float4_from_l2(bounds, node * 12 + side * 4)

@@ -196,14 +196,17 @@ class GeometryPool:
         rebuilt."""
         tree, reference = slot.bvh, slot.reference
         if mode == "restructure":
-            rotate_tree(tree, reference=reference)
+            with self._stage("restructure: rotations"):
+                rotate_tree(tree, reference=reference)
         else:
             lo, hi = slot.frame_boxes
             split = tree.split_references
-            segment = rebuild_subtrees(tree, slot.exploded, lo, hi, self.builder,
-                                       None if split is None else split.leaf_references)
-            refresh_references(tree, reference, segment)
-        improved = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree, reference)
+            with self._stage("local: rebuild and splice"):
+                segment = rebuild_subtrees(tree, slot.exploded, lo, hi, self.builder,
+                                           None if split is None else split.leaf_references)
+                refresh_references(tree, reference, segment)
+        with self._stage(f"{mode}: wide collapse, leaves, SAH"):
+            improved = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree, reference)
         for name in ("clusters", "sah_full", "captured", "rebuilds", "share", "probe_interval", "cluster_ratio",
                      "rotation_gain"):
             setattr(improved, name, getattr(slot, name))
