@@ -4,14 +4,18 @@ Interactive Ray Tracing 2008).
 
 Why: when some parts of a mesh fly apart and the rest holds (an arm swept through a body, one wall of fragments
 blown off), a full rebuild redoes the whole mesh to fix a part of it, and a refit keeps subtrees whose
-triangles are now far apart. A subtree's quality is its normalised SAH, s(N) = K(N) / area(N), with K(N) the
-sum of node_sah over the subtree: the expected node visits and primitive tests of a ray that enters N's box.
-Each node keeps s at the time its subtree was last built (``reference``). After a refit, a subtree's excess
+triangles are now far apart. K(N) is the sum of node_sah over N's subtree (the unnormalised SAH: the
+expected node visits and primitive tests of a ray that enters N's box, times N's area) and Λ(N) the surface
+area of the leaves under it. Each node keeps (K, Λ) from when its subtree was last built (``reference``).
+After a refit, a subtree's excess
 
-    excess(N) = K_now(N) - s_ref(N) x area_now(N)
+    excess(N) = K_now(N) - K_ref(N) x Λ_now(N) / Λ_ref(N)
 
-is the part of the tree's (unnormalised) SAH a rebuild of that subtree alone is forecast to remove: it
-restores the subtree's quality per unit area at its new size. Which disjoint subtrees to rebuild is a
+is the part of the tree's SAH a rebuild of that subtree alone is forecast to remove: a fresh subtree's cost
+is forecast to scale with its leaves' surface, so pieces that flew apart but kept their size are forecast to
+cost what they did when grouped, and a stretched region more (optimistic where pieces spread far: a fresh
+tree's upper nodes then span the gaps; scaling K by the subtree's box instead was measured too pessimistic,
+wall_breach's blown-out bricks were never rebuilt). Which disjoint subtrees to rebuild is a
 knapsack over the tree, solved exactly bottom up: a subtree is worth
 
     value(N) = excess(N) x seconds_per_excess - seconds_per_prim x prims(N) - seconds_per_subtree
@@ -45,10 +49,13 @@ MIN_SUBTREE_PRIMS = 8  # smaller subtrees are not worth a build's launches
 
 
 @wp.func
-def node_area(bounds: wp.array(dtype=float), node: int) -> float:
-    a_lo, a_hi = child_box(bounds, node, 0)
-    b_lo, b_hi = child_box(bounds, node, 1)
-    return half_area(wp.min(a_lo, b_lo), wp.max(a_hi, b_hi))
+def subtree_excess(reference: wp.array(dtype=float), node: int, cost: float, leaves: float) -> float:
+    """K_now - K_ref x Λ_now / Λ_ref (module docstring); 0 for a node without a reference (rotated in)."""
+    k_ref = reference[2 * node]
+    leaves_ref = reference[2 * node + 1]
+    if k_ref <= 0.0 or leaves_ref <= 0.0:
+        return 0.0
+    return cost - k_ref * leaves / leaves_ref
 
 
 @wp.kernel
@@ -57,7 +64,7 @@ def climb_costs(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int
                 seconds_per_subtree: float, min_prims: float, max_prims: float, arrivals: wp.array(dtype=int),
                 rows: wp.array(dtype=float), own: wp.array(dtype=int)):
     """One climb from the leaves (the second child to arrive at a node goes on, reading its sibling's row
-    through L2 as the refit does) fills each node's row (K(N), primitives, best(N), excess(N)) and, where a
+    through L2 as the refit does) fills each node's row (K(N), primitives, best(N), Λ(N)) and, where a
     ``reference`` is given, the knapsack: ``own`` is 1 where N's value is its best (module docstring)."""
     slot = wp.tid()
     if not reachable_leaf_slot(children, node_parent, slot):
@@ -72,6 +79,7 @@ def climb_costs(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int
         cost = node_sah(node, bounds, children)
         count = float(0.0)
         split = float(0.0)
+        leaves = float(0.0)
         for side in range(2):
             c = children[node, side]
             if c >= 0:
@@ -79,19 +87,21 @@ def climb_costs(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int
                 cost += row[0]
                 count += row[1]
                 split += row[2]
+                leaves += row[3]
             else:
                 count += float(leaf_count(c))
+                lo, hi = child_box(bounds, node, side)
+                leaves += 2.0 * half_area(lo, hi)
         best = float(0.0)
-        excess = float(0.0)
         if knapsack:
-            excess = cost - reference[node] * node_area(bounds, node)
+            excess = subtree_excess(reference, node, cost, leaves)
             best = wp.max(split, 0.0)
             if count >= min_prims and count <= max_prims:
                 value = excess * seconds_per_excess - seconds_per_prim * count - seconds_per_subtree
                 if value > 0.0 and value >= split:
                     own[node] = 1
                     best = value
-        store_float4(rows, 4 * node, wp.vec4(cost, count, best, excess))
+        store_float4(rows, 4 * node, wp.vec4(cost, count, best, leaves))
         link = node_parent[node]
         if link < 0:
             return
@@ -99,17 +109,17 @@ def climb_costs(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int
 
 
 @wp.kernel
-def normalised_costs(node_parent: wp.array(dtype=int), bounds: wp.array(dtype=float),
-                     cost_count: wp.array(dtype=float), out: wp.array(dtype=float)):
+def reference_rows(node_parent: wp.array(dtype=int), rows: wp.array(dtype=float), out: wp.array(dtype=float)):
     node = wp.tid()
     if node != 0 and node_parent[node] < 0:
         return
-    out[node] = cost_count[4 * node] / wp.max(node_area(bounds, node), 1e-30)
+    out[2 * node] = rows[4 * node]
+    out[2 * node + 1] = rows[4 * node + 3]
 
 
 @wp.kernel
 def collect_chosen(node_parent: wp.array(dtype=int), own: wp.array(dtype=int), rows: wp.array(dtype=float),
-                   seconds_per_excess: float, seconds_per_prim: float, seconds_per_subtree: float,
+                   reference: wp.array(dtype=float), seconds_per_excess: float, seconds_per_prim: float, seconds_per_subtree: float,
                    count: wp.array(dtype=int), chosen: wp.array2d(dtype=float)):
     """The knapsack's subtrees, the topmost nodes that take their own value, appended as (node, primitives,
     excess, value) rows (up to the array's capacity; ``count`` may pass it)."""
@@ -124,7 +134,7 @@ def collect_chosen(node_parent: wp.array(dtype=int), own: wp.array(dtype=int), r
     k = wp.atomic_add(count, 0, 1)
     if k < chosen.shape[0]:
         prims = rows[4 * node + 1]
-        excess = rows[4 * node + 3]
+        excess = subtree_excess(reference, node, rows[4 * node], rows[4 * node + 3])
         chosen[k, 0] = float(node)
         chosen[k, 1] = prims
         chosen[k, 2] = excess
@@ -241,7 +251,8 @@ def take_rebuilt_references(segment: wp.array(dtype=int), fresh: wp.array(dtype=
                             reference: wp.array(dtype=float)):
     node = wp.tid()
     if segment[node] >= 0:
-        reference[node] = fresh[node]
+        reference[2 * node] = fresh[2 * node]
+        reference[2 * node + 1] = fresh[2 * node + 1]
 
 
 @dataclass
@@ -266,7 +277,7 @@ class ExplodedSubtrees:
 
 def subtree_costs(tree: Bvh2, reference: wp.array | None = None, knapsack: tuple = (0.0, 0.0, 0.0, 0.0, 0.0),
                   own: wp.array | None = None) -> wp.array:
-    """float [4I]: (K(N), primitives under N, best(N), excess(N)) of every reachable node (``tree.bounds``
+    """float [4I]: (K(N), primitives under N, best(N), Λ(N)) of every reachable node (``tree.bounds``
     present); with a ``reference``, ``knapsack`` = (seconds per excess, per primitive, per subtree, least and
     most primitives) and ``own`` filled as ``climb_costs`` says."""
     device = tree.children.device
@@ -280,12 +291,11 @@ def subtree_costs(tree: Bvh2, reference: wp.array | None = None, knapsack: tuple
     return rows
 
 
-def normalised_subtree_costs(tree: Bvh2, costs: wp.array | None = None) -> wp.array:
-    """s(N) = K(N) / area(N) of every reachable node: the reference a freshly built subtree records."""
-    costs = subtree_costs(tree) if costs is None else costs
-    out = wp.zeros(tree.node_count, dtype=float, device=tree.children.device)
-    wp.launch(normalised_costs, dim=tree.node_count, device=tree.children.device,
-              inputs=[tree.node_parent, tree.bounds.flatten(), costs, out])
+def subtree_references(tree: Bvh2) -> wp.array:
+    """float [2I]: (K(N), Λ(N)) of every reachable node, the reference a freshly built subtree records."""
+    rows = subtree_costs(tree)
+    out = wp.zeros(2 * tree.node_count, dtype=float, device=tree.children.device)
+    wp.launch(reference_rows, dim=tree.node_count, inputs=[tree.node_parent, rows, out], device=tree.children.device)
     return out
 
 
@@ -306,8 +316,8 @@ def find_exploded(tree: Bvh2, reference: wp.array, seconds_per_excess: float, se
     count = wp.zeros(1, dtype=int, device=device)
     chosen = wp.empty((min(n, MAX_CHOSEN), 4), dtype=float, device=device)
     wp.launch(collect_chosen, dim=n, device=device,
-              inputs=[tree.node_parent, own, rows, seconds_per_excess, seconds_per_prim, seconds_per_subtree, count,
-                      chosen])
+              inputs=[tree.node_parent, own, rows, reference, seconds_per_excess, seconds_per_prim, seconds_per_subtree,
+                      count, chosen])
     found = min(int(count.numpy()[0]), chosen.shape[0])
     table = chosen.numpy()[:found].astype(np.float64) if found else np.zeros((0, 4))
     keep = np.argsort(-table[:, 3], kind="stable")[:max_subtrees]
@@ -379,6 +389,6 @@ def rebuild_subtrees(tree: Bvh2, subtrees: ExplodedSubtrees, prim_lo: wp.array, 
 def refresh_references(tree: Bvh2, reference: wp.array, segment: wp.array) -> None:
     """After ``rebuild_subtrees``: the rebuilt nodes' reference becomes their new quality (the others keep
     theirs: their primitives did not change)."""
-    fresh = normalised_subtree_costs(tree)
+    fresh = subtree_references(tree)
     wp.launch(take_rebuilt_references, dim=tree.node_count, inputs=[segment, fresh, reference],
               device=tree.children.device)

@@ -39,8 +39,8 @@ def set_parent(node_parent: wp.array(dtype=int), child: int, node: int, side: in
 def rotate_node(node: int, children: wp.array(dtype=int), node_parent: wp.array(dtype=int),
                 bounds: wp.array(dtype=float), reference: wp.array(dtype=float)) -> int:
     """The best of N's six rotations, if it lowers the SAH (module docstring); 1 if one was made. ``children``
-    flat (node * 2 + side). A child whose primitives changed takes N's ``reference`` (``local_rebuild``'s
-    quality at build time; empty: none kept)."""
+    flat (node * 2 + side). A child whose primitives changed loses its ``reference`` (``local_rebuild``'s
+    (K, Λ) at build time, a pair a node; empty: none kept): it was never built with those primitives."""
     l = load_int_from_l2(children, 2 * node)
     r = load_int_from_l2(children, 2 * node + 1)
     l_lo, l_hi = load_child_box_coherent(bounds, node, 0)
@@ -96,7 +96,7 @@ def rotate_node(node: int, children: wp.array(dtype=int), node_parent: wp.array(
         set_parent(node_parent, g, node, 0)
         set_parent(node_parent, l, r, k)
         if keep:
-            reference[r] = reference[node]
+            reference[2 * r] = -1.0
     elif choice == 1:
         g = load_int_from_l2(children, 2 * l + k)
         g_lo, g_hi = load_child_box_coherent(bounds, l, k)
@@ -108,7 +108,7 @@ def rotate_node(node: int, children: wp.array(dtype=int), node_parent: wp.array(
         set_parent(node_parent, g, node, 1)
         set_parent(node_parent, r, l, k)
         if keep:
-            reference[l] = reference[node]
+            reference[2 * l] = -1.0
     else:
         a = load_int_from_l2(children, 2 * l)
         b = load_int_from_l2(children, 2 * r + k)
@@ -123,8 +123,8 @@ def rotate_node(node: int, children: wp.array(dtype=int), node_parent: wp.array(
         set_parent(node_parent, b, l, 0)
         set_parent(node_parent, a, r, k)
         if keep:
-            reference[l] = reference[node]
-            reference[r] = reference[node]
+            reference[2 * l] = -1.0
+            reference[2 * r] = -1.0
     return 1
 
 

@@ -28,7 +28,7 @@ from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle
 from ..bvh.builders import check_builder
 from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
 from ..bvh.clusters import DeviceClusters, build_cluster_bvh, cluster_triangles, topology_signature
-from ..bvh.local_rebuild import (MIN_SUBTREE_PRIMS, ExplodedSubtrees, find_exploded, normalised_subtree_costs,
+from ..bvh.local_rebuild import (MIN_SUBTREE_PRIMS, ExplodedSubtrees, find_exploded, subtree_references,
                                  rebuild_subtrees, refresh_references, value_of_excess)
 from ..bvh.rotations import rotate_tree
 from ..bvh.scratch import release_scratch, scratch_bytes
@@ -78,8 +78,8 @@ class MeshSlot:
     frames_since_full: int = 0  # deformed frames since its last full build (update_policy's probes)
     probe_interval: int = PROBE_FRAMES
     probed_refit_sah: float | None = None  # the refit SAH a probe rebuild is measured against
-    # Each node's normalised subtree SAH when its subtree was last built (bvh/local_rebuild.py): what a local
-    # rebuild's forecast measures the refit tree against.
+    # Each node's subtree cost and leaf surface when its subtree was last built (bvh/local_rebuild.py): what a
+    # local rebuild's forecast measures the refit tree against.
     reference: wp.array | None = None
     rotation_gain: float = ROTATION_GAIN  # fraction of SAH its rotation sweeps removed (update_policy)
     # Within one update, between the refit and the mode it leads to: this frame's primitive boxes and the
@@ -229,7 +229,7 @@ class GeometryPool:
         slot.sah_now = slot.sah_after_build
         _gather_leaf_vertices(slot)
         slot.depth = pushes * slot.wide.depth  # stack entries a ray can push in this mesh
-        slot.reference = normalised_subtree_costs(tree) if reference is None else reference
+        slot.reference = subtree_references(tree) if reference is None else reference
         # The tracer reads the wide copy of the boxes: the binary ones (48 B per node) are rebuilt only
         # while a refit needs them.
         tree.bounds = None
@@ -290,9 +290,7 @@ class GeometryPool:
                               slot.clusters is not None, slot.share, pixel_samples, self.costs,
                               slot.rotation_gain, slot.sah_after_build,
                               self._local_forecast(slot, box, pixel_samples))
-            # (a tree no worse than when it was built or improved has nothing a stale forecast could hide)
-            stale = slot.frames_since_full >= slot.probe_interval and \
-                slot.sah_now > slot.sah_after_build * (1.0 + FORECAST_MARGIN)
+            stale = slot.frames_since_full >= slot.probe_interval
             if decision.mode != "rebuild" and self.forced_mode is None and stale:
                 decision.mode, decision.probe = "rebuild", True
                 slot.probed_refit_sah = slot.sah_now

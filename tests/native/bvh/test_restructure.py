@@ -8,7 +8,7 @@ import pytest
 import warp as wp
 
 from native.bvh import build_triangle_bvh, refit_bottom_up, sah_cost, triangle_bounds
-from native.bvh.local_rebuild import (find_exploded, normalised_subtree_costs, rebuild_subtrees, refresh_references,
+from native.bvh.local_rebuild import (find_exploded, subtree_references, rebuild_subtrees, refresh_references,
                                       value_of_excess)
 from native.bvh.rotations import rotate_tree
 from native.render.geometry import GeometryPool
@@ -69,7 +69,7 @@ def test_a_local_rebuild_fixes_the_exploded_corner_and_touches_nothing_else(devi
     positions, triangles = fragments(1500, rng, 0.05)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=device), tri, "hlbvh2")
-    reference = normalised_subtree_costs(tree)
+    reference = subtree_references(tree)
     assert len(worth_rebuilding(tree, reference).roots) == 0  # a fresh tree has nothing to rebuild
     moved = corner_explosion(positions, 0.3)
     pos, lo, hi = refit_to(tree, moved, tri, device)
@@ -134,56 +134,58 @@ def test_the_policy_rebuilds_locally_when_one_corner_explodes(device, rng):
 
 
 def host_subtree_costs(host) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """float64 K(N), primitives and half area of every reachable node, by recursion over the host tree."""
+    """float64 K(N), primitives and leaf surface Λ(N) of every reachable node, by recursion over the host tree."""
     lo, hi = host.child_boxes()
     nodes = len(host.children)
-    cost, count, area = np.zeros(nodes), np.zeros(nodes), np.zeros(nodes)
+    cost, count, leaves = np.zeros(nodes), np.zeros(nodes), np.zeros(nodes)
 
     def half(a, b):
         d = np.maximum(b - a, 0.0)
         return d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
 
     def visit(node):
-        k, n = 0.0, 0
+        k, n, surface = 0.0, 0, 0.0
         for side in (0, 1):
             c = int(host.children[node, side])
-            k += 2.0 * half(lo[node, side], hi[node, side]) * (1.0 if c >= 0 else ((~c) & 15) + 1)
+            area = 2.0 * half(lo[node, side], hi[node, side])
+            k += area * (1.0 if c >= 0 else ((~c) & 15) + 1)
             if c >= 0:
                 visit(c)
-                k, n = k + cost[c], n + count[c]
+                k, n, surface = k + cost[c], n + count[c], surface + leaves[c]
             else:
-                n += ((~c) & 15) + 1
-        cost[node], count[node] = k, n
-        area[node] = half(lo[node].min(axis=0), hi[node].max(axis=0))
+                n, surface = n + ((~c) & 15) + 1, surface + area
+        cost[node], count[node], leaves[node] = k, n, surface
 
     import sys
     sys.setrecursionlimit(10_000)
     visit(0)
-    return cost, count, area
+    return cost, count, leaves
 
 
 @pytest.mark.parametrize("device", devices())
 def test_subtree_costs_and_the_knapsack_match_float64_references(device, rng):
-    """K(N) and the counts against a float64 recursion; the chosen subtrees against the knapsack solved by a
-    float64 recursion (value, best, topmost nodes that take their own value)."""
+    """K(N), the counts and the leaf surfaces against a float64 recursion; the chosen subtrees against the
+    knapsack solved by a float64 recursion (value, best, topmost nodes that take their own value)."""
     from native.bvh.local_rebuild import MIN_SUBTREE_PRIMS, subtree_costs
 
     positions, triangles = fragments(800, rng, 0.05)
     tri = wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device)
     tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=device), tri, "hlbvh2")
-    reference = normalised_subtree_costs(tree)
+    reference = subtree_references(tree)
     refit_to(tree, corner_explosion(positions, 0.3), tri, device)
     host = tree.to_host()
-    cost, count, area = host_subtree_costs(host)
+    cost, count, leaves = host_subtree_costs(host)
     device_costs = subtree_costs(tree).numpy().reshape(-1, 4)
     reached = count > 0
     assert np.allclose(device_costs[reached, 0], cost[reached], rtol=1e-4)
     assert (device_costs[reached, 1] == count[reached]).all()
+    assert np.allclose(device_costs[reached, 3], leaves[reached], rtol=1e-4)
 
     per_excess, per_prim = value_of_excess(1.0, host.root_box), 1e-5
-    ref = reference.numpy().astype(np.float64)
+    ref = reference.numpy().astype(np.float64).reshape(-1, 2)
+    excess = cost - ref[:, 0] * leaves / np.where(ref[:, 1] > 0, ref[:, 1], 1.0)
     value = np.where((count >= MIN_SUBTREE_PRIMS) & (count <= 0.5 * len(triangles)),
-                     (cost - ref * area) * per_excess - per_prim * count, -1.0)
+                     excess * per_excess - per_prim * count, -1.0)
     chosen = []
 
     def best(node):
