@@ -172,24 +172,51 @@ def node_sah(node: int, bounds: wp.array(dtype=float), children: wp.array2d(dtyp
     return cost
 
 
+@wp.func
+def leaf_surface(node: int, bounds: wp.array(dtype=float), children: wp.array2d(dtype=int)) -> float:
+    """Surface area of the node's slots that hold leaves (``local_rebuild``'s Λ)."""
+    surface = float(0.0)
+    for side in range(2):
+        if children[node, side] < 0:
+            base = node * 12 + side * 4
+            lo = wp.vec3(bounds[base + 0], bounds[base + 2], bounds[node * 12 + 8 + side * 2])
+            hi = wp.vec3(bounds[base + 1], bounds[base + 3], bounds[node * 12 + 9 + side * 2])
+            surface += box_area(lo, hi)
+    return surface
+
+
 @wp.kernel
 def accumulate_sah(bounds: wp.array(dtype=float), children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int),
-                   total: wp.array(dtype=wp.float64), index: int, node_count: int, threads: int):
+                   total: wp.array(dtype=wp.float64), index: int, node_count: int, threads: int,
+                   leaf_total: wp.array(dtype=wp.float64)):
     """Every reachable internal node's ``node_sah`` into ``total[index]`` (node 0 and every node with a
-    parent link are reachable; nodes inside collapsed leaves keep -1)."""
+    parent link are reachable; nodes inside collapsed leaves keep -1), and where ``leaf_total`` is not empty
+    its leaves' surface into ``leaf_total[index]``."""
+    leaves = leaf_total.shape[0] > 0
     cost = wp.float64(0.0)
+    surface = wp.float64(0.0)
     for node in range(wp.tid(), node_count, threads):
         if node == 0 or node_parent[node] >= 0:
             cost += wp.float64(node_sah(node, bounds, children))
+            if leaves:
+                surface += wp.float64(leaf_surface(node, bounds, children))
     wp.atomic_add(total, index, cost)
+    if leaves:
+        wp.atomic_add(leaf_total, index, surface)
 
 
-def queue_sah_total(tree: Bvh2, totals: wp.array, index: int) -> None:
+def queue_sah_total(tree: Bvh2, totals: wp.array, index: int, leaf_totals: wp.array | None = None) -> None:
     """Add the tree's unnormalised SAH sum into ``totals[index]`` (float64, zeroed by the caller) without
-    waiting for it: a caller with many trees reads all of them back at once (``sah_from_total``)."""
+    waiting for it: a caller with many trees reads all of them back at once (``sah_from_total``); with
+    ``leaf_totals``, the leaves' surface area into ``leaf_totals[index]`` too (the root's K and Λ of
+    ``local_rebuild``)."""
+    device = tree.children.device
     threads = max(1, min(tree.node_count, SAH_SUM_THREADS))
-    wp.launch(accumulate_sah, dim=threads, device=tree.children.device,
-              inputs=[tree.bounds.flatten(), tree.children, tree.node_parent, totals, index, tree.node_count, threads])
+    if leaf_totals is None:
+        leaf_totals = wp.empty(0, dtype=wp.float64, device=device)
+    wp.launch(accumulate_sah, dim=threads, device=device,
+              inputs=[tree.bounds.flatten(), tree.children, tree.node_parent, totals, index, tree.node_count, threads,
+                      leaf_totals])
 
 
 def sah_from_total(total: float, root_box, prim_count: int) -> float:

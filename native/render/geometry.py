@@ -81,11 +81,13 @@ class MeshSlot:
     # Each node's subtree cost and leaf surface when its subtree was last built (bvh/local_rebuild.py): what a
     # local rebuild's forecast measures the refit tree against.
     reference: wp.array | None = None
+    root_reference: tuple[float, float] = (0.0, 0.0)  # the root's pair of it, on the host
     rotation_gain: float = ROTATION_GAIN  # fraction of SAH its rotation sweeps removed (update_policy)
     # Within one update, between the refit and the mode it leads to: this frame's primitive boxes and the
     # subtrees a local rebuild would take (the binary boxes are kept meanwhile too).
     frame_boxes: tuple | None = None
     exploded: ExplodedSubtrees | None = None
+    root_excess: float = 0.0  # the refit tree's excess at its root (bvh/local_rebuild.py), this frame
 
 
 @dataclass
@@ -208,7 +210,7 @@ class GeometryPool:
         with self._stage(f"{mode}: wide collapse, leaves, SAH"):
             improved = self._slot_for_tree(mesh, slot.positions, slot.triangles, tree, reference)
         for name in ("clusters", "sah_full", "captured", "rebuilds", "share", "probe_interval", "cluster_ratio",
-                     "rotation_gain"):
+                     "rotation_gain", "root_reference"):
             setattr(improved, name, getattr(slot, name))
         improved.frames_since_full = slot.frames_since_full + 1
         # A full build at this pose would be at least as good as the improved tree: the forecast follows it down.
@@ -229,7 +231,11 @@ class GeometryPool:
         slot.sah_now = slot.sah_after_build
         _gather_leaf_vertices(slot)
         slot.depth = pushes * slot.wide.depth  # stack entries a ray can push in this mesh
-        slot.reference = subtree_references(tree) if reference is None else reference
+        if reference is None:  # a fresh tree: its own quality is the reference (one read-back of the root's)
+            slot.reference = subtree_references(tree)
+            slot.root_reference = tuple(float(x) for x in slot.reference[0:2].numpy())
+        else:
+            slot.reference = reference
         # The tracer reads the wide copy of the boxes: the binary ones (48 B per node) are rebuilt only
         # while a refit needs them.
         tree.bounds = None
@@ -248,8 +254,8 @@ class GeometryPool:
         self.stage_seconds[name] += time.perf_counter() - start
 
     def _refit_slot(self, slot: MeshSlot, mesh: MeshArrays, sah_totals: wp.array, index: int) -> None:
-        """Upload new positions and refit; the refit tree's SAH sum is queued into ``sah_totals[index]`` for
-        ``_degraded`` to read back with every other refit mesh's at once."""
+        """Upload new positions and refit; the refit tree's SAH sum and leaf surface are queued into
+        ``sah_totals[0 or 1, index]`` for ``_decide`` to read back with every other refit mesh's at once."""
         with self._stage("refit: upload positions"):
             slot.positions.assign(mesh.positions)
         split = slot.bvh.split_references
@@ -266,7 +272,7 @@ class GeometryPool:
         with self._stage("refit: leaf triangles"):
             _gather_leaf_vertices(slot)
         with self._stage("refit: SAH sum"):
-            queue_sah_total(slot.bvh, sah_totals, index)
+            queue_sah_total(slot.bvh, sah_totals[0], index, sah_totals[1])
         slot.frame_boxes = (lo, hi)  # (the binary boxes too: restructure and local rebuild start from them)
 
     def _decide(self, refit: list[tuple[MeshArrays, MeshSlot, int]], sah_totals: wp.array,
@@ -284,7 +290,8 @@ class GeometryPool:
         decisions = []
         for mesh, slot, index in refit:
             box = boxes[row[mesh.key]]
-            slot.sah_now = sah_from_total(totals[index], box, slot.bvh.prim_count)
+            slot.sah_now = sah_from_total(totals[0, index], box, slot.bvh.prim_count)
+            slot.root_excess = _root_excess(slot.root_reference, totals[0, index], totals[1, index])
             slot.share = min(1.0, area(box[0], box[1]) / scene_area) if scene_area > 0 else 1.0
             decision = choose(mesh.key, slot.triangle_count, slot.sah_now, slot.sah_full, slot.cluster_ratio,
                               slot.clusters is not None, slot.share, pixel_samples, self.costs,
@@ -309,6 +316,11 @@ class GeometryPool:
         forced = self.forced_mode == "local"  # (benchmarks, tests: any subtree with an excess at all)
         seconds_per_sah = 1.0 if forced else self.costs.trace_per_sah * pixel_samples * slot.share
         per_prim = 0.0 if forced else self.costs.per_triangle["rebuild"]
+        # The whole tree's excess, from the refit's own sums, bounds what the subtrees' can be worth (parts
+        # that improved aside): below one subtree's launches, no search.
+        if not forced and slot.root_excess * value_of_excess(seconds_per_sah, root_box) < self.costs.fixed.get(
+                "subtree", 0.0):
+            return None
         with self._stage("local: find exploded subtrees"):
             slot.exploded = find_exploded(slot.bvh, slot.reference, value_of_excess(seconds_per_sah, root_box),
                                           per_prim, 0.0 if forced else self.costs.fixed.get("subtree", 0.0))
@@ -342,7 +354,7 @@ class GeometryPool:
                 del self.slots[key]
                 stats.removed.append(key)
         repack = bool(stats.removed) or keys != self.order
-        sah_totals = wp.zeros(len(scene.meshes), dtype=wp.float64, device=self.device)
+        sah_totals = wp.zeros((2, max(len(scene.meshes), 1)), dtype=wp.float64, device=self.device)
         refit: list[tuple[MeshArrays, MeshSlot, int]] = []
         moved = self._instances_moved(scene)
         for index, mesh in enumerate(scene.meshes):
@@ -614,6 +626,12 @@ class GeometryPool:
         self._tlas = None
         self.geometry = None
         release_scratch(self.device)  # the builders' kept temporaries (bvh/scratch.py)
+
+
+def _root_excess(root_reference: tuple[float, float], cost: float, leaf_surface: float) -> float:
+    """``local_rebuild``'s excess of a whole tree from its refit sums (0 without a reference)."""
+    k_ref, leaves_ref = root_reference
+    return cost - k_ref * leaf_surface / leaves_ref if k_ref > 0 and leaves_ref > 0 else 0.0
 
 
 def _gather_leaf_vertices(slot: MeshSlot) -> None:
