@@ -33,6 +33,7 @@ from native.imageio import read_image  # noqa: E402
 
 WIDTH, HEIGHT, SAMPLES, REFERENCE_SAMPLES = 320, 240, 1, 64
 MODES = (("policy, grid SAH", "AUTO", "GRID_SAH"), ("rebuild every frame, grid SAH", "REBUILD", "GRID_SAH"),
+         ("policy, HLBVH2", "AUTO", "HLBVH2"),
          ("rebuild every frame, HLBVH2", "REBUILD", "HLBVH2"))
 
 
@@ -50,10 +51,16 @@ def build_scene(frames: int):
     dragon.rotation_euler = (np.pi / 2, 0.0, 0.0)
     bpy.ops.mesh.primitive_grid_add(x_subdivisions=286, y_subdivisions=286, size=0.5, location=(0.0, 0.0, -0.002))
     sheet = bpy.context.active_object
-    for obj, height, speed in ((dragon, 0.006, 0.25), (sheet, 0.01, 0.2)):
+    for obj, height, width in ((dragon, 0.006, 0.03), (sheet, 0.01, 0.06)):
+        # Blender's defaults are sized for a 2 m plane: scaled to these 0.2-0.5 m meshes, started at the mesh's
+        # centre 20 frames before the first, cyclic (ring after ring), a ring travelling its width in 4 frames.
+        corners = np.array([tuple(c) for c in obj.bound_box])
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
         wave = obj.modifiers.new("Wave", "WAVE")
-        wave.height, wave.width, wave.narrowness, wave.speed = height, 0.05, 1.0, speed / frames
-        wave.use_normal = False
+        # (the pulse is exp(-(d x narrowness)^2) less its value at d = width: narrowness scales as 1 / width)
+        wave.height, wave.width, wave.narrowness, wave.speed = height, width, 2.25 / width, width / 4.0
+        wave.start_position_x, wave.start_position_y = float(lo[0] + hi[0]) / 2, float(lo[1] + hi[1]) / 2
+        wave.time_offset, wave.use_normal, wave.use_cyclic = -20.0, False, True
     aimed_camera(scene, Vector((0.05, -0.32, 0.2)), Vector((0.0, 0.0, 0.07)))
     sun = bpy.data.objects.new("sun", bpy.data.lights.new("sun", "SUN"))
     sun.rotation_euler, sun.data.energy = (0.7, 0.2, 0.6), 3.0

@@ -66,6 +66,8 @@ def frame_rows(device, scenes, builders, frames: int) -> list[dict]:
                 row[f"{mode}_rebuilt_frames"] = rebuilt
                 row[f"{mode}_last_sah"] = float(pool_sah(pool.slots[scene.meshes[0].key]))
                 pool.release()
+                print(f"  {scene_name} {builder} {mode}: {row[f'{mode}_median_ms']:.2f} ms a frame, SAH "
+                      f"{row[f'{mode}_last_sah']:.2f}", flush=True)  # (a run cut short keeps what it measured)
             for mode in ("refit", "restructure"):  # those frames again, stage by stage
                 staged = GeometryPool(device, builder, profile_stages=True)
                 staged.forced_mode = mode

@@ -298,7 +298,10 @@ class GeometryPool:
                               slot.rotation_gain, slot.sah_after_build,
                               self._local_forecast(slot, box, pixel_samples))
             stale = slot.frames_since_full >= slot.probe_interval
-            if decision.mode != "rebuild" and self.forced_mode is None and stale:
+            # A probe may cost at most the frame's trace time of the refit tree: a 1M-triangle grid-SAH build
+            # (3 s on this CPU) to refresh the forecast of a 0.25 s frame is not worth it.
+            affordable = self.costs.seconds("rebuild", slot.triangle_count) <= decision.seconds["refit"]
+            if decision.mode != "rebuild" and self.forced_mode is None and stale and affordable:
                 decision.mode, decision.probe = "rebuild", True
                 slot.probed_refit_sah = slot.sah_now
             decision.mode = self.forced_mode or decision.mode

@@ -50,8 +50,9 @@ SMOOTHING = 0.3  # weight of the newest measurement in the moving averages
 FORECAST_MARGIN = 0.03
 # The forecast is only as fresh as the last full build: a mesh whose parts drift apart (rigid pieces, an
 # explosion) can have a refit tree far worse than a fresh one while the stale forecast says otherwise. So a mesh
-# refit for PROBE_FRAMES frames is rebuilt once to measure a fresh tree ("probe"); a probe that gains nothing
-# doubles the wait before the next (up to MAX_PROBE_FRAMES), one that gains resets it.
+# refit for PROBE_FRAMES frames is rebuilt once to measure a fresh tree ("probe"), where the rebuild costs no
+# more than the frame's trace time; a probe that gains nothing doubles the wait before the next (up to
+# MAX_PROBE_FRAMES), one that gains resets it.
 PROBE_FRAMES = 8
 MAX_PROBE_FRAMES = 256
 
