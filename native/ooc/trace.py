@@ -1,0 +1,234 @@
+"""Closest-hit tracing through a paged mesh: rays walk the resident top tree and the resident pages; a ray that
+needs an absent page records a request (one per page a round), parks with its whole traversal state (its
+stack of references and entry distances, its best hit) and stops. The host then uploads the requested pages
+(``cache.PageCache.upload``) and launches again; parked rays resume exactly where they stopped. The loop ends
+when a round requests nothing.
+
+Why the state is kept, not restarted: a ray resumed from its own stack does the same box and triangle tests,
+in the same order, as if every page had been resident, so a render through a cache of a handful of pages is
+bit for bit the fully resident one, and no work is repeated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ..intrinsics import int_as_float
+from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
+from .cache import PageCache
+from .pages import (HEADER_WORDS, NO_CHILD, NODE_WORDS, NODES_PER_PAGE_REF, TRIANGLE_WORDS, VERTEX_WORDS,
+                    PagedMesh)
+
+wp.set_module_options({"enable_backward": False})
+
+STACK_DEPTH = 64  # references a ray's stack holds (the top tree and one page's treelet, nearer child first)
+ACTIVE, PARKED, DONE = 0, 1, 2
+
+
+@wp.func
+def word_float(arena: wp.array(dtype=wp.uint32), i: int) -> float:
+    return int_as_float(int(arena[i]))
+
+
+@wp.func
+def page_box(arena: wp.array(dtype=wp.uint32), node_at: int, side: int):
+    base = node_at + side * 7
+    lo = wp.vec3(word_float(arena, base), word_float(arena, base + 1), word_float(arena, base + 2))
+    hi = wp.vec3(word_float(arena, base + 3), word_float(arena, base + 4), word_float(arena, base + 5))
+    return lo, hi
+
+
+@wp.func
+def page_vertex(arena: wp.array(dtype=wp.uint32), at: int, index: int) -> wp.vec3:
+    base = at + index * VERTEX_WORDS
+    return wp.vec3(word_float(arena, base), word_float(arena, base + 1), word_float(arena, base + 2))
+
+
+@wp.kernel
+def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3), t_min: float,
+                top_children: wp.array(dtype=wp.vec2i), top_lo: wp.array(dtype=wp.vec3),
+                top_hi: wp.array(dtype=wp.vec3), arena: wp.array(dtype=wp.uint32), page_words: int,
+                page_table: wp.array(dtype=int), referenced: wp.array(dtype=int),
+                stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int),
+                best_t: wp.array(dtype=float), best_triangle: wp.array(dtype=int), status: wp.array(dtype=int),
+                requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
+                overflow: wp.array(dtype=int)):
+    r = wp.tid()
+    if status[r] == DONE:
+        return
+    status[r] = ACTIVE
+    f = make_ray_frame(origins[r], directions[r])
+    sp = depth[r]
+    t_best = best_t[r]
+    hit = best_triangle[r]
+    while sp > 0:
+        sp -= 1
+        ref = stack_ref[r, sp]
+        if stack_t[r, sp] >= t_best:
+            continue
+        far_ref = int(0)
+        far_t = float(-1.0)
+        near_ref = int(0)
+        near_t = float(-1.0)
+        if ref >= 0:  # a top node: both children's boxes
+            pair = top_children[ref]
+            ta = intersect_box(f, top_lo[2 * ref], top_hi[2 * ref], t_min, t_best)
+            tb = intersect_box(f, top_lo[2 * ref + 1], top_hi[2 * ref + 1], t_min, t_best)
+            near_ref, near_t, far_ref, far_t = pair[0], ta, pair[1], tb
+        else:
+            code = -ref - 1
+            page = code // NODES_PER_PAGE_REF
+            local = code % NODES_PER_PAGE_REF
+            slot = page_table[page]
+            if slot < 0:  # absent: ask for it, park with the reference back on the stack
+                stack_ref[r, sp] = ref
+                sp += 1
+                if wp.atomic_cas(requested, page, 0, 1) == 0:
+                    k = wp.atomic_add(request_count, 0, 1)
+                    if k < requests.shape[0]:
+                        requests[k] = page
+                status[r] = PARKED
+                depth[r] = sp
+                best_t[r] = t_best
+                best_triangle[r] = hit
+                return
+            referenced[slot] = 1
+            base = slot * page_words
+            node_at = base + int(arena[base + 3]) + local * NODE_WORDS
+            tris_at = base + int(arena[base + 4])
+            verts_at = base + int(arena[base + 5])
+            for side in range(2):
+                child = int(arena[node_at + side * 7 + 6])
+                if child == NO_CHILD:
+                    continue
+                lo, hi = page_box(arena, node_at, side)
+                t_box = intersect_box(f, lo, hi, t_min, t_best)
+                if t_box < 0.0:
+                    continue
+                if child < 0:  # a leaf: its triangles now
+                    leaf = ~child
+                    first = leaf >> 4
+                    count = (leaf & 15) + 1
+                    for k in range(count):
+                        row = tris_at + (first + k) * TRIANGLE_WORDS
+                        corners = int(arena[row])
+                        a = page_vertex(arena, verts_at, corners & 1023)
+                        b = page_vertex(arena, verts_at, (corners >> 10) & 1023)
+                        c = page_vertex(arena, verts_at, (corners >> 20) & 1023)
+                        found, t, u, v = intersect_triangle(f, a, b, c, t_min, t_best)
+                        if found:
+                            t_best = t
+                            hit = int(arena[row + 1])
+                else:
+                    child_ref = -(1 + page * NODES_PER_PAGE_REF + child)
+                    if side == 0:
+                        near_ref, near_t = child_ref, t_box
+                    else:
+                        far_ref, far_t = child_ref, t_box
+        # push the farther of the two first, so the nearer is walked first
+        if near_t >= 0.0 and far_t >= 0.0 and far_t < near_t:
+            swap_ref = near_ref
+            swap_t = near_t
+            near_ref, near_t = far_ref, far_t
+            far_ref, far_t = swap_ref, swap_t
+        if far_t >= 0.0:
+            if sp < STACK_DEPTH:
+                stack_ref[r, sp] = far_ref
+                stack_t[r, sp] = far_t
+                sp += 1
+            else:
+                wp.atomic_add(overflow, 0, 1)
+        if near_t >= 0.0:
+            if sp < STACK_DEPTH:
+                stack_ref[r, sp] = near_ref
+                stack_t[r, sp] = near_t
+                sp += 1
+            else:
+                wp.atomic_add(overflow, 0, 1)
+    status[r] = DONE
+    depth[r] = 0
+    best_t[r] = t_best
+    best_triangle[r] = hit
+
+
+@wp.kernel
+def clear_requests(pages: wp.array(dtype=int), requested: wp.array(dtype=int)):
+    requested[pages[wp.tid()]] = 0
+
+
+@dataclass
+class PagedTraceStats:
+    rounds: int = 0  # launches (1: every page it needed was resident)
+    pages_requested: int = 0
+    parked_rays: int = 0  # ray-rounds spent parked
+
+
+class DevicePagedMesh:
+    """A paged mesh's top tree on the device (always resident)."""
+
+    def __init__(self, paged: PagedMesh, device):
+        device = wp.get_device(device)
+        n = max(len(paged.top_children), 1)
+        children = np.zeros((n, 2), np.int32)
+        lo = np.zeros((n, 2, 3), np.float32)
+        hi = np.zeros((n, 2, 3), np.float32)
+        children[: len(paged.top_children)] = paged.top_children
+        lo[: len(paged.top_children)] = paged.top_lo
+        hi[: len(paged.top_children)] = paged.top_hi
+        self.paged = paged
+        self.top_children = wp.array(children, dtype=wp.vec2i, device=device)
+        self.top_lo = wp.array(lo.reshape(-1, 3), dtype=wp.vec3, device=device)
+        self.top_hi = wp.array(hi.reshape(-1, 3), dtype=wp.vec3, device=device)
+        self.root = paged.root
+
+
+def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, directions: wp.array,
+                t_min: float = 0.0, t_max: float = 1.0e30, max_rounds: int = 100_000, on_upload=None):
+    """Closest hits (t, triangle id or -1) of the rays through ``cache``, uploading pages as the rays ask.
+    ``on_upload(pages, parked_pages)``, for tests: after each round's upload, the pages it loaded and the
+    pages the parked rays wait on."""
+    device = cache.device
+    n = int(origins.shape[0])
+    paged = mesh.paged
+    stack_ref = wp.zeros((n, STACK_DEPTH), dtype=int, device=device)
+    stack_t = wp.zeros((n, STACK_DEPTH), dtype=float, device=device)
+    stack_ref_host = np.zeros((n, STACK_DEPTH), np.int32)
+    stack_ref_host[:, 0] = mesh.root
+    stack_ref.assign(stack_ref_host)
+    depth = wp.full(n, 1, dtype=int, device=device)
+    best_t = wp.full(n, t_max, dtype=float, device=device)
+    best_triangle = wp.full(n, -1, dtype=int, device=device)
+    status = wp.zeros(n, dtype=int, device=device)
+    requested = wp.zeros(paged.page_count, dtype=int, device=device)
+    requests = wp.zeros(paged.page_count, dtype=int, device=device)
+    request_count = wp.zeros(1, dtype=int, device=device)
+    overflow = wp.zeros(1, dtype=int, device=device)
+    stats = PagedTraceStats()
+    while True:
+        wp.launch(trace_round, dim=n, device=device,
+                  inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
+                          paged.page_words, cache.page_table, cache.referenced, stack_ref, stack_t, depth, best_t,
+                          best_triangle, status, requested, requests, request_count, overflow])
+        stats.rounds += 1
+        count = int(request_count.numpy()[0])
+        if count == 0:
+            break
+        if stats.rounds >= max_rounds:
+            raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
+        pages = requests.numpy()[:count]
+        stats.pages_requested += count
+        stats.parked_rays += int((status.numpy() == PARKED).sum())
+        loaded = cache.upload(pages)
+        if on_upload is not None:
+            parked = status.numpy() == PARKED
+            tops = stack_ref.numpy()[parked, depth.numpy()[parked] - 1]
+            on_upload(pages[:loaded], np.unique((-tops - 1) // NODES_PER_PAGE_REF))
+        wp.launch(clear_requests, dim=count, inputs=[requests, requested], device=device)
+        request_count.zero_()
+    if int(overflow.numpy()[0]):
+        raise RuntimeError(f"{int(overflow.numpy()[0])} pushes overflowed the paged traversal's stack of "
+                           f"{STACK_DEPTH}")
+    return best_t, best_triangle, stats

@@ -1,0 +1,129 @@
+"""Out-of-core tracing (native/ooc): pages partition the mesh, a cache of a handful of pages traces bit for bit
+what a fully resident one does, the fully resident one agrees with Embree, eviction never drops a page a parked
+ray waits on, and a budget without room for one page is a clear error."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from native.bvh import build_triangle_bvh
+from native.errors import BudgetError
+from native.ooc.cache import PageCache
+from native.ooc.pages import (HEADER_WORDS, NO_CHILD, NODE_WORDS, TRIANGLE_WORDS, build_pages, unpack_page_ref)
+from native.ooc.trace import DevicePagedMesh, trace_paged
+from native.scene.procedural import displaced_grid, uv_sphere
+from tests.conftest import devices
+from tests.embree_reference import compare_with_embree
+
+PAGE_BYTES = 4096  # small pages: many of them on a test mesh
+
+
+def paged_mesh(device, positions, triangles, builder="hlbvh2", page_bytes=PAGE_BYTES):
+    tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=device),
+                              wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device), builder)
+    return build_pages(tree.to_host(), positions, triangles, page_bytes)
+
+
+def rays(positions, count, seed=0):
+    from tests.native.trace.test_traverse import random_rays
+
+    o, d = random_rays(np.random.default_rng(seed), positions, count)
+    return o, d
+
+
+def cast(paged, budget, device, o, d, **kw):
+    mesh = DevicePagedMesh(paged, device)
+    cache = PageCache(paged, budget, device)
+    t, tri, stats = trace_paged(mesh, cache, wp.array(o, dtype=wp.vec3, device=device),
+                                wp.array(d, dtype=wp.vec3, device=device), **kw)
+    return t.numpy(), tri.numpy(), stats, cache
+
+
+@pytest.mark.parametrize("builder", ["hlbvh2", "grid_sah"])
+def test_pages_partition_the_mesh_and_fit(builder):
+    positions, triangles = displaced_grid(48)
+    paged = paged_mesh("cpu", positions, triangles, builder)
+    seen = np.zeros(len(triangles), np.int64)
+    for words in paged.pages:
+        nodes, tris, verts, at_nodes, at_tris, at_verts = (int(x) for x in words[:6])
+        assert at_nodes == HEADER_WORDS and at_tris == at_nodes + NODE_WORDS * nodes
+        assert at_verts == at_tris + TRIANGLE_WORDS * tris and at_verts + 3 * verts <= paged.page_words
+        ids = words[at_tris:at_verts].reshape(-1, 2)[:, 1].astype(np.int64)
+        np.add.at(seen, ids, 1)
+        corners = words[at_tris:at_verts].reshape(-1, 2)[:, 0]
+        assert ((corners & 1023) < verts).all() and (((corners >> 20) & 1023) < verts).all()
+        refs = words[at_nodes:at_tris].reshape(-1, NODE_WORDS)[:, [6, 13]].view(np.int32)
+        inner = refs[(refs >= 0) & (refs != NO_CHILD)]
+        assert (inner < nodes).all()
+    assert (seen == 1).all(), f"{int((seen == 0).sum())} triangles in no page, {int((seen > 1).sum())} in two"
+    for ref in paged.top_children.reshape(-1):
+        if ref < 0:
+            page, node = unpack_page_ref(int(ref))
+            assert page < paged.page_count and node < int(paged.pages[page, 0])
+        else:
+            assert ref < len(paged.top_children)
+    assert paged.page_count > 20 and paged.bytes_per_triangle() < 80
+
+
+@pytest.mark.parametrize("device", devices())
+def test_a_fully_resident_cache_agrees_with_embree(device):
+    positions, triangles = uv_sphere(48, 96)
+    paged = paged_mesh(device, positions, triangles)
+    o, d = rays(positions, 20_000)
+    t, tri, stats, _ = cast(paged, 1 << 30, device, o, d)
+    assert stats.rounds == 2  # every page asked for in the first round, all resident for the second
+    report = compare_with_embree(positions, triangles, o, d, t, tri)
+    assert report["hits"] > 5000 and report["mismatches"] == 0, report
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("slots", [1, 3])
+def test_a_cache_of_a_handful_of_pages_is_bit_exact(device, slots):
+    """Parked rays resume from their own stacks, so the hits (distance and triangle) are the fully resident
+    cache's bit for bit, even with one slot: a ray whose walk needs every page still finishes."""
+    positions, triangles = displaced_grid(48)
+    paged = paged_mesh(device, positions, triangles)
+    o, d = rays(positions, 4000, seed=3)
+    t_full, tri_full, _, _ = cast(paged, 1 << 30, device, o, d)
+    t, tri, stats, cache = cast(paged, paged.top_bytes + slots * PAGE_BYTES, device, o, d)
+    assert cache.slot_count == slots and cache.stats.evictions > 0 and stats.rounds > 10
+    assert np.array_equal(t, t_full) and np.array_equal(tri, tri_full)
+
+
+@pytest.mark.parametrize("device", devices())
+def test_eviction_never_drops_a_page_a_parked_ray_waits_for(device):
+    """After every upload each page it loaded is resident (none loaded in a round is evicted in it): the rays
+    parked on it find it when they resume."""
+    positions, triangles = displaced_grid(40)
+    paged = paged_mesh(device, positions, triangles)
+    o, d = rays(positions, 3000, seed=5)
+    cache_box = {}
+
+    def check(pages, waiting):
+        table = cache_box["cache"].page_table.numpy()
+        assert (table[pages] >= 0).all(), "a page loaded this round is not resident"
+        assert len(np.intersect1d(pages, waiting)) > 0  # the parked rays wait on what was just loaded
+
+    mesh = DevicePagedMesh(paged, device)
+    cache = PageCache(paged, paged.top_bytes + 4 * PAGE_BYTES, device)
+    cache_box["cache"] = cache
+    trace_paged(mesh, cache, wp.array(o, dtype=wp.vec3, device=device), wp.array(d, dtype=wp.vec3, device=device),
+                on_upload=check)
+    assert cache.stats.uploads > 5
+
+
+def test_a_budget_without_room_for_one_page_is_named():
+    positions, triangles = displaced_grid(32)
+    paged = paged_mesh("cpu", positions, triangles)
+    with pytest.raises(BudgetError, match="not one 4 KiB page"):
+        PageCache(paged, paged.top_bytes + PAGE_BYTES - 1, "cpu")
+
+
+def test_a_page_too_small_for_one_leaf_is_named():
+    positions, triangles = displaced_grid(8)
+    tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3), wp.array(triangles.astype(np.int32),
+                                                                            dtype=wp.int32), "lbvh")
+    with pytest.raises(ValueError, match="cannot hold one leaf"):
+        build_pages(tree.to_host(), positions, triangles, page_bytes=128)
