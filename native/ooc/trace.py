@@ -19,8 +19,8 @@ import warp as wp
 from ..intrinsics import int_as_float
 from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
-from .pages import (HEADER_WORDS, NO_CHILD, NODE_WORDS, NODES_PER_PAGE_REF, TRIANGLE_WORDS, VERTEX_WORDS,
-                    PagedMesh)
+from .pages import (FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS,
+                    QUANTIZED_VERTEX_WORDS, TRIANGLE_WORDS, PagedMesh)
 
 wp.set_module_options({"enable_backward": False})
 
@@ -33,18 +33,65 @@ def word_float(arena: wp.array(dtype=wp.uint32), i: int) -> float:
     return int_as_float(int(arena[i]))
 
 
-@wp.func
-def page_box(arena: wp.array(dtype=wp.uint32), node_at: int, side: int):
-    base = node_at + side * 7
-    lo = wp.vec3(word_float(arena, base), word_float(arena, base + 1), word_float(arena, base + 2))
-    hi = wp.vec3(word_float(arena, base + 3), word_float(arena, base + 4), word_float(arena, base + 5))
-    return lo, hi
+@wp.struct
+class PageView:
+    """Where one resident page's parts start in the arena, and how its positions are stored."""
+
+    nodes_at: int
+    tris_at: int
+    verts_at: int
+    quantized: int
+    child_words: int
+    origin: wp.vec3  # quantized: O, the mesh's grid origin
+    step: float  # h
+    base: wp.vec3i  # the page's grid origin N
 
 
 @wp.func
-def page_vertex(arena: wp.array(dtype=wp.uint32), at: int, index: int) -> wp.vec3:
-    base = at + index * VERTEX_WORDS
-    return wp.vec3(word_float(arena, base), word_float(arena, base + 1), word_float(arena, base + 2))
+def page_view(arena: wp.array(dtype=wp.uint32), base: int) -> PageView:
+    v = PageView()
+    v.nodes_at = base + int(arena[base + 3])
+    v.tris_at = base + int(arena[base + 4])
+    v.verts_at = base + int(arena[base + 5])
+    v.quantized = int(arena[base + 6])
+    v.child_words = wp.where(v.quantized != 0, QUANTIZED_CHILD_WORDS, FLOAT_CHILD_WORDS)
+    v.origin = wp.vec3(word_float(arena, base + 8), word_float(arena, base + 9), word_float(arena, base + 10))
+    v.step = word_float(arena, base + 11)
+    v.base = wp.vec3i(int(arena[base + 12]), int(arena[base + 13]), int(arena[base + 14]))
+    return v
+
+
+@wp.func
+def on_grid(v: PageView, qx: int, qy: int, qz: int) -> wp.vec3:
+    """O + (N_page + q) h in float32: exact product, one rounding, the same in every page (pages.py)."""
+    return wp.vec3(float(v.base[0] + qx) * v.step + v.origin[0], float(v.base[1] + qy) * v.step + v.origin[1],
+                   float(v.base[2] + qz) * v.step + v.origin[2])
+
+
+@wp.func
+def page_child(arena: wp.array(dtype=wp.uint32), v: PageView, node: int, side: int):
+    """(lo, hi, reference) of a node's child."""
+    at = v.nodes_at + (2 * node + side) * v.child_words
+    if v.quantized != 0:
+        w0 = int(arena[at])
+        w1 = int(arena[at + 1])
+        w2 = int(arena[at + 2])
+        lo = on_grid(v, w0 & 65535, (w0 >> 16) & 65535, w1 & 65535)
+        hi = on_grid(v, (w1 >> 16) & 65535, w2 & 65535, (w2 >> 16) & 65535)
+        return lo, hi, int(arena[at + 3])
+    lo = wp.vec3(word_float(arena, at), word_float(arena, at + 1), word_float(arena, at + 2))
+    hi = wp.vec3(word_float(arena, at + 3), word_float(arena, at + 4), word_float(arena, at + 5))
+    return lo, hi, int(arena[at + 6])
+
+
+@wp.func
+def page_vertex(arena: wp.array(dtype=wp.uint32), v: PageView, index: int) -> wp.vec3:
+    if v.quantized != 0:
+        at = v.verts_at + index * QUANTIZED_VERTEX_WORDS
+        w0 = int(arena[at])
+        return on_grid(v, w0 & 65535, (w0 >> 16) & 65535, int(arena[at + 1]))
+    at = v.verts_at + index * FLOAT_VERTEX_WORDS
+    return wp.vec3(word_float(arena, at), word_float(arena, at + 1), word_float(arena, at + 2))
 
 
 @wp.kernel
@@ -96,15 +143,11 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 best_triangle[r] = hit
                 return
             referenced[slot] = 1
-            base = slot * page_words
-            node_at = base + int(arena[base + 3]) + local * NODE_WORDS
-            tris_at = base + int(arena[base + 4])
-            verts_at = base + int(arena[base + 5])
+            view = page_view(arena, slot * page_words)
             for side in range(2):
-                child = int(arena[node_at + side * 7 + 6])
+                lo, hi, child = page_child(arena, view, local, side)
                 if child == NO_CHILD:
                     continue
-                lo, hi = page_box(arena, node_at, side)
                 t_box = intersect_box(f, lo, hi, t_min, t_best)
                 if t_box < 0.0:
                     continue
@@ -113,11 +156,11 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                     first = leaf >> 4
                     count = (leaf & 15) + 1
                     for k in range(count):
-                        row = tris_at + (first + k) * TRIANGLE_WORDS
+                        row = view.tris_at + (first + k) * TRIANGLE_WORDS
                         corners = int(arena[row])
-                        a = page_vertex(arena, verts_at, corners & 1023)
-                        b = page_vertex(arena, verts_at, (corners >> 10) & 1023)
-                        c = page_vertex(arena, verts_at, (corners >> 20) & 1023)
+                        a = page_vertex(arena, view, corners & 1023)
+                        b = page_vertex(arena, view, (corners >> 10) & 1023)
+                        c = page_vertex(arena, view, (corners >> 20) & 1023)
                         found, t, u, v = intersect_triangle(f, a, b, c, t_min, t_best)
                         if found:
                             t_best = t

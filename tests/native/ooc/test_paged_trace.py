@@ -11,7 +11,7 @@ import warp as wp
 from native.bvh import build_triangle_bvh
 from native.errors import BudgetError
 from native.ooc.cache import PageCache
-from native.ooc.pages import (HEADER_WORDS, NO_CHILD, NODE_WORDS, TRIANGLE_WORDS, build_pages, unpack_page_ref)
+from native.ooc.pages import HEADER_WORDS, NO_CHILD, TRIANGLE_WORDS, build_pages, unpack_page_ref
 from native.ooc.trace import DevicePagedMesh, trace_paged
 from native.scene.procedural import displaced_grid, uv_sphere
 from tests.conftest import devices
@@ -20,10 +20,10 @@ from tests.embree_reference import compare_with_embree
 PAGE_BYTES = 4096  # small pages: many of them on a test mesh
 
 
-def paged_mesh(device, positions, triangles, builder="hlbvh2", page_bytes=PAGE_BYTES):
+def paged_mesh(device, positions, triangles, builder="hlbvh2", page_bytes=PAGE_BYTES, quantize=False):
     tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=device),
                               wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device), builder)
-    return build_pages(tree.to_host(), positions, triangles, page_bytes)
+    return build_pages(tree.to_host(), positions, triangles, page_bytes, quantize=quantize)
 
 
 def rays(positions, count, seed=0):
@@ -48,13 +48,13 @@ def test_pages_partition_the_mesh_and_fit(builder):
     seen = np.zeros(len(triangles), np.int64)
     for words in paged.pages:
         nodes, tris, verts, at_nodes, at_tris, at_verts = (int(x) for x in words[:6])
-        assert at_nodes == HEADER_WORDS and at_tris == at_nodes + NODE_WORDS * nodes
+        assert at_nodes == HEADER_WORDS and at_tris == at_nodes + 14 * nodes  # (float pages: 7 words a child)
         assert at_verts == at_tris + TRIANGLE_WORDS * tris and at_verts + 3 * verts <= paged.page_words
         ids = words[at_tris:at_verts].reshape(-1, 2)[:, 1].astype(np.int64)
         np.add.at(seen, ids, 1)
         corners = words[at_tris:at_verts].reshape(-1, 2)[:, 0]
         assert ((corners & 1023) < verts).all() and (((corners >> 20) & 1023) < verts).all()
-        refs = words[at_nodes:at_tris].reshape(-1, NODE_WORDS)[:, [6, 13]].view(np.int32)
+        refs = words[at_nodes:at_tris].reshape(-1, 14)[:, [6, 13]].view(np.int32)
         inner = refs[(refs >= 0) & (refs != NO_CHILD)]
         assert (inner < nodes).all()
     assert (seen == 1).all(), f"{int((seen == 0).sum())} triangles in no page, {int((seen > 1).sum())} in two"
@@ -80,11 +80,12 @@ def test_a_fully_resident_cache_agrees_with_embree(device):
 
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("slots", [1, 3])
-def test_a_cache_of_a_handful_of_pages_is_bit_exact(device, slots):
+@pytest.mark.parametrize("quantize", [False, True])
+def test_a_cache_of_a_handful_of_pages_is_bit_exact(device, slots, quantize):
     """Parked rays resume from their own stacks, so the hits (distance and triangle) are the fully resident
     cache's bit for bit, even with one slot: a ray whose walk needs every page still finishes."""
     positions, triangles = displaced_grid(48)
-    paged = paged_mesh(device, positions, triangles)
+    paged = paged_mesh(device, positions, triangles, quantize=quantize)
     o, d = rays(positions, 4000, seed=3)
     t_full, tri_full, _, _ = cast(paged, 1 << 30, device, o, d)
     t, tri, stats, cache = cast(paged, paged.top_bytes + slots * PAGE_BYTES, device, o, d)
@@ -127,3 +128,55 @@ def test_a_page_too_small_for_one_leaf_is_named():
                                                                             dtype=wp.int32), "lbvh")
     with pytest.raises(ValueError, match="cannot hold one leaf"):
         build_pages(tree.to_host(), positions, triangles, page_bytes=128)
+
+
+def closed_sphere(rings=24, segments=48):
+    """A uv sphere whose poles and seam share vertices (every edge has two triangles)."""
+    positions, triangles = uv_sphere(rings, segments)
+    key = np.round(positions.astype(np.float64), 6)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    triangles = inverse.reshape(-1)[triangles]
+    keep = (triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2]) & \
+        (triangles[:, 0] != triangles[:, 2])
+    return positions[first].astype(np.float32), triangles[keep]
+
+
+@pytest.mark.parametrize("device", devices())
+def test_quantized_pages_are_watertight_at_shared_edges_and_vertices(device):
+    """Rays from inside a closed sphere, aimed at every snapped vertex and every edge's midpoint (the points
+    where neighbouring triangles meet, each held by different pages): none leaks out. Shared vertices
+    dequantize to the same float in every page."""
+    positions, triangles = closed_sphere()
+    paged = paged_mesh(device, positions, triangles, page_bytes=2048, quantize=True)
+    assert paged.page_count > 10
+    snapped = paged.positions.astype(np.float64)
+    edges = np.unique(np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]),
+                              axis=1), axis=0)
+    targets = np.concatenate([snapped, 0.5 * (snapped[edges[:, 0]] + snapped[edges[:, 1]])])
+    centre = snapped.mean(axis=0)
+    directions = (targets - centre).astype(np.float32)
+    origins = np.repeat(centre[None].astype(np.float32), len(targets), axis=0)
+    t, tri, _, _ = cast(paged, 1 << 30, device, origins, directions)
+    assert (tri >= 0).all(), f"{int((tri < 0).sum())} of {len(tri)} rays leaked through shared edges or vertices"
+
+
+@pytest.mark.parametrize("device", devices())
+def test_quantized_pages_find_every_hit_of_the_unquantized_mesh(device):
+    """Snapping moves a vertex by at most half a grid step a coordinate: every ray that hits the float pages
+    hits the quantized ones, at a point within a few steps (grazing rays aside), for fewer bytes a triangle."""
+    positions, triangles = closed_sphere(48, 96)
+    exact = paged_mesh(device, positions, triangles)
+    quantized = paged_mesh(device, positions, triangles, quantize=True)
+    assert quantized.bytes_per_triangle() < 0.8 * exact.bytes_per_triangle()
+    step = quantized.grid_step
+    assert np.abs(quantized.positions - positions).max() <= 0.5 * step * (1 + 1e-3) + 1e-7
+    rng = np.random.default_rng(2)
+    o = (rng.standard_normal((20_000, 3)) * 3.0).astype(np.float32)
+    aim = positions[rng.integers(0, len(positions), len(o))] + 0.05 * rng.standard_normal((len(o), 3))
+    d = (aim - o).astype(np.float32)
+    t_ref, tri_ref, _, _ = cast(exact, 1 << 30, device, o, d)
+    t_q, tri_q, _, _ = cast(quantized, 1 << 30, device, o, d)
+    hit = tri_ref >= 0
+    assert hit.sum() > 10_000 and (tri_q[hit] >= 0).all(), f"{int((tri_q[hit] < 0).sum())} hits lost"
+    gap = np.linalg.norm((t_q[hit] - t_ref[hit])[:, None] * d[hit], axis=1)
+    assert np.quantile(gap, 0.99) < 8.0 * step, (np.quantile(gap, 0.99), step)
