@@ -102,7 +102,8 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int),
                 best_t: wp.array(dtype=float), best_triangle: wp.array(dtype=int), status: wp.array(dtype=int),
                 requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
-                overflow: wp.array(dtype=int)):
+                overflow: wp.array(dtype=int), visits: wp.array(dtype=int)):
+    """``visits``: [page nodes entered resident, page nodes found absent], summed once a ray a round."""
     r = wp.tid()
     if status[r] == DONE:
         return
@@ -111,6 +112,7 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
     sp = depth[r]
     t_best = best_t[r]
     hit = best_triangle[r]
+    entered = int(0)
     while sp > 0:
         sp -= 1
         ref = stack_ref[r, sp]
@@ -141,8 +143,11 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 depth[r] = sp
                 best_t[r] = t_best
                 best_triangle[r] = hit
+                wp.atomic_add(visits, 0, entered)
+                wp.atomic_add(visits, 1, 1)
                 return
             referenced[slot] = 1
+            entered += 1
             view = page_view(arena, slot * page_words)
             for side in range(2):
                 lo, hi, child = page_child(arena, view, local, side)
@@ -195,6 +200,8 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
     depth[r] = 0
     best_t[r] = t_best
     best_triangle[r] = hit
+    if entered > 0:
+        wp.atomic_add(visits, 0, entered)
 
 
 @wp.kernel
@@ -207,6 +214,13 @@ class PagedTraceStats:
     rounds: int = 0  # launches (1: every page it needed was resident)
     pages_requested: int = 0
     parked_rays: int = 0  # ray-rounds spent parked
+    page_visits: int = 0  # page nodes the rays entered with their page resident
+    page_faults: int = 0  # page nodes a ray found absent (and parked on)
+
+    @property
+    def hit_rate(self) -> float:
+        """Of the rays' steps into pages, the part that found the page resident."""
+        return self.page_visits / max(self.page_visits + self.page_faults, 1)
 
 
 class DevicePagedMesh:
@@ -249,12 +263,13 @@ def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, dire
     requests = wp.zeros(paged.page_count, dtype=int, device=device)
     request_count = wp.zeros(1, dtype=int, device=device)
     overflow = wp.zeros(1, dtype=int, device=device)
+    visits = wp.zeros(2, dtype=int, device=device)
     stats = PagedTraceStats()
     while True:
         wp.launch(trace_round, dim=n, device=device,
                   inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
                           paged.page_words, cache.page_table, cache.referenced, stack_ref, stack_t, depth, best_t,
-                          best_triangle, status, requested, requests, request_count, overflow])
+                          best_triangle, status, requested, requests, request_count, overflow, visits])
         stats.rounds += 1
         count = int(request_count.numpy()[0])
         if count == 0:
@@ -271,6 +286,7 @@ def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, dire
             on_upload(pages[:loaded], np.unique((-tops - 1) // NODES_PER_PAGE_REF))
         wp.launch(clear_requests, dim=count, inputs=[requests, requested], device=device)
         request_count.zero_()
+    stats.page_visits, stats.page_faults = (int(x) for x in visits.numpy())
     if int(overflow.numpy()[0]):
         raise RuntimeError(f"{int(overflow.numpy()[0])} pushes overflowed the paged traversal's stack of "
                            f"{STACK_DEPTH}")
