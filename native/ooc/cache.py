@@ -106,6 +106,8 @@ class PageCache:
         words = self.paged.page_words
         staging = self._staging.numpy().reshape(self.slot_count, words)
         staging[: len(requested)] = self.paged.pages[requested]
+        if self.paged.verify is not None:  # pages read from a file: each checked before it reaches the device
+            self.paged.verify(requested, staging[: len(requested)])
         n = len(requested) * words
         wp.copy(self._device_staging, self._staging, count=n)
         slot_array = wp.array(np.asarray(slots, np.int32), dtype=int, device=self.device)

@@ -71,6 +71,7 @@ class PagedMesh:
     quantized: bool
     positions: np.ndarray  # float32 [V, 3]: what the pages hold (the snapped positions when quantized)
     grid_step: float = 0.0  # h (quantized)
+    verify: object = None  # verify(page ids, their gathered words): a page file's checksum test (page_file.py)
 
     @property
     def page_words(self) -> int:

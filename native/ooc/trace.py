@@ -216,6 +216,7 @@ class PagedTraceStats:
     parked_rays: int = 0  # ray-rounds spent parked
     page_visits: int = 0  # page nodes the rays entered with their page resident
     page_faults: int = 0  # page nodes a ray found absent (and parked on)
+    cancelled: bool = False
 
     @property
     def hit_rate(self) -> float:
@@ -243,10 +244,13 @@ class DevicePagedMesh:
 
 
 def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, directions: wp.array,
-                t_min: float = 0.0, t_max: float = 1.0e30, max_rounds: int = 100_000, on_upload=None):
+                t_min: float = 0.0, t_max: float = 1.0e30, max_rounds: int = 100_000, on_upload=None,
+                cancelled=None):
     """Closest hits (t, triangle id or -1) of the rays through ``cache``, uploading pages as the rays ask.
     ``on_upload(pages, parked_pages)``, for tests: after each round's upload, the pages it loaded and the
-    pages the parked rays wait on."""
+    pages the parked rays wait on. ``cancelled()`` is asked between rounds: when it says so the loop stops,
+    ``stats.cancelled`` is set and the parked rays' state goes with this call (the cache keeps its pages, valid
+    for the next render); the hits returned are then incomplete."""
     device = cache.device
     n = int(origins.shape[0])
     paged = mesh.paged
@@ -273,6 +277,9 @@ def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, dire
         stats.rounds += 1
         count = int(request_count.numpy()[0])
         if count == 0:
+            break
+        if cancelled is not None and cancelled():
+            stats.cancelled = True
             break
         if stats.rounds >= max_rounds:
             raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")

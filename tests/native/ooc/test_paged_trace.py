@@ -180,3 +180,62 @@ def test_quantized_pages_find_every_hit_of_the_unquantized_mesh(device):
     assert hit.sum() > 10_000 and (tri_q[hit] >= 0).all(), f"{int((tri_q[hit] < 0).sum())} hits lost"
     gap = np.linalg.norm((t_q[hit] - t_ref[hit])[:, None] * d[hit], axis=1)
     assert np.quantile(gap, 0.99) < 8.0 * step, (np.quantile(gap, 0.99), step)
+
+
+@pytest.mark.parametrize("device", devices())
+def test_a_cancelled_trace_leaves_the_cache_usable_and_no_state_behind(device):
+    """Cancelled between rounds: the call ends with its parked rays (their state is the call's own), the cache
+    keeps valid pages, and the next trace through it is bit for bit the resident one; on CUDA the device
+    memory is back where it was before the cancelled call."""
+    import gc
+
+    positions, triangles = displaced_grid(40)
+    paged = paged_mesh(device, positions, triangles)
+    o, d = rays(positions, 2000, seed=9)
+    t_full, tri_full, _, _ = cast(paged, 1 << 30, device, o, d)
+    mesh = DevicePagedMesh(paged, device)
+    cache = PageCache(paged, paged.top_bytes + 3 * PAGE_BYTES, device)
+    wo, wd = wp.array(o, dtype=wp.vec3, device=device), wp.array(d, dtype=wp.vec3, device=device)
+    dev = wp.get_device(device)
+    gc.collect()
+    before = wp.get_mempool_used_mem_current(dev) if dev.is_cuda else 0
+    rounds = iter(range(1000))
+    _, _, stats = trace_paged(mesh, cache, wo, wd, cancelled=lambda: next(rounds) >= 3)
+    assert stats.cancelled and stats.rounds == 4
+    gc.collect()
+    if dev.is_cuda:
+        wp.synchronize_device(dev)
+        assert wp.get_mempool_used_mem_current(dev) <= before
+    t, tri, stats = trace_paged(mesh, cache, wo, wd)
+    assert not stats.cancelled and np.array_equal(t.numpy(), t_full) and np.array_equal(tri.numpy(), tri_full)
+
+
+def test_a_page_file_round_trips_and_a_corrupt_one_is_named(tmp_path):
+    """Saved and reopened memory-mapped, a paged mesh traces as before; a flipped byte in one page is caught
+    when that page is uploaded, naming the file and the page; a truncated file and a foreign one fail on open."""
+    from native.errors import SceneError
+    from native.ooc.page_file import PageFile, save_pages
+
+    positions, triangles = displaced_grid(32)
+    paged = paged_mesh("cpu", positions, triangles, quantize=True)
+    path = tmp_path / "mesh.pages"
+    save_pages(paged, path)
+    opened = PageFile(path).paged
+    o, d = rays(positions, 1500, seed=4)
+    t_ref, tri_ref, _, _ = cast(paged, 1 << 30, "cpu", o, d)
+    t, tri, _, _ = cast(opened, opened.top_bytes + 2 * PAGE_BYTES, "cpu", o, d)
+    assert np.array_equal(t, t_ref) and np.array_equal(tri, tri_ref)
+
+    raw = bytearray(path.read_bytes())
+    offset = len(raw) - paged.pages.nbytes // 2 - paged.top_bytes - paged.positions.nbytes  # inside the pages
+    raw[offset] ^= 0xFF
+    bad = tmp_path / "bad.pages"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(SceneError, match=r"bad.pages: corrupt: page \d+ does not match its checksum"):
+        cast(PageFile(bad).paged, 1 << 30, "cpu", o, d)
+    (tmp_path / "short.pages").write_bytes(path.read_bytes()[: len(raw) // 2])
+    with pytest.raises(SceneError, match="truncated"):
+        PageFile(tmp_path / "short.pages")
+    (tmp_path / "other.pages").write_bytes(b"not a page file at all")
+    with pytest.raises(SceneError, match="not a Lantern page file"):
+        PageFile(tmp_path / "other.pages")
