@@ -4,6 +4,9 @@ stack of references and entry distances, its best hit) and stops. The host then 
 (``cache.PageCache.upload``) and launches again; parked rays resume exactly where they stopped. The loop ends
 when a round requests nothing.
 
+Each round after the first runs only the rays that parked (their ids compacted on the host from the status
+array), so a small cache's many rounds cost in proportion to the rays still waiting, not to all of them.
+
 Why the state is kept, not restarted: a ray resumed from its own stack does the same box and triangle tests,
 in the same order, as if every page had been resident, so a render through a cache of a handful of pages is
 bit for bit the fully resident one, and no work is repeated.
@@ -102,9 +105,10 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int),
                 best_t: wp.array(dtype=float), best_triangle: wp.array(dtype=int), status: wp.array(dtype=int),
                 requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
-                overflow: wp.array(dtype=int), visits: wp.array(dtype=int)):
-    """``visits``: [page nodes entered resident, page nodes found absent], summed once a ray a round."""
-    r = wp.tid()
+                overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int)):
+    """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); ``visits``: [page
+    nodes entered resident, page nodes found absent], summed once a ray a round."""
+    r = ray_ids[wp.tid()]
     if status[r] == DONE:
         return
     status[r] = ACTIVE
@@ -268,12 +272,13 @@ def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, dire
     request_count = wp.zeros(1, dtype=int, device=device)
     overflow = wp.zeros(1, dtype=int, device=device)
     visits = wp.zeros(2, dtype=int, device=device)
+    ray_ids = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=device)
     stats = PagedTraceStats()
     while True:
-        wp.launch(trace_round, dim=n, device=device,
+        wp.launch(trace_round, dim=int(ray_ids.shape[0]), device=device,
                   inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
                           paged.page_words, cache.page_table, cache.referenced, stack_ref, stack_t, depth, best_t,
-                          best_triangle, status, requested, requests, request_count, overflow, visits])
+                          best_triangle, status, requested, requests, request_count, overflow, visits, ray_ids])
         stats.rounds += 1
         count = int(request_count.numpy()[0])
         if count == 0:
@@ -285,7 +290,9 @@ def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, dire
             raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
         pages = requests.numpy()[:count]
         stats.pages_requested += count
-        stats.parked_rays += int((status.numpy() == PARKED).sum())
+        parked_ids = np.flatnonzero(status.numpy() == PARKED).astype(np.int32)
+        stats.parked_rays += len(parked_ids)
+        ray_ids = wp.array(parked_ids, dtype=int, device=device)  # the next round runs the parked rays only
         loaded = cache.upload(pages)
         if on_upload is not None:
             parked = status.numpy() == PARKED
