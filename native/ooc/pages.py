@@ -100,16 +100,29 @@ class _Tree:
     def __init__(self, host: HostBvh2):
         self.children = host.children
         self.prim_order = host.prim_order
-        self.count: dict[int, int] = {}  # triangles under an internal node
-        order, stack = [], [0]
+        # One depth-first walk lists the triangles so that every internal node's are one slice of ``ordered``
+        # (``span``), and gives each node's triangle count.
+        chunks, self.span, self.count, self.depth = [], {}, {}, {0: 0}
+        at, order, stack = 0, [], [("node", 0)]
         while stack:
-            n = stack.pop()
-            order.append(n)
-            stack.extend(int(c) for c in self.children[n] if c >= 0)
-        self.post_order = order[::-1]
-        for n in self.post_order:
-            self.count[n] = sum(self.count[int(c)] if c >= 0 else len(self.leaf_triangles(c))
-                                for c in self.children[n])
+            kind, x = stack.pop()
+            if kind == "exit":
+                self.span[x] = (self.span[x], at)
+                self.count[x] = at - self.span[x][0]
+            elif kind == "leaf":
+                tris = self.leaf_triangles(x)
+                chunks.append(tris)
+                at += len(tris)
+            else:
+                self.span[x] = at
+                order.append(x)
+                stack.append(("exit", x))
+                for c in reversed(self.children[x]):  # (popped in order: child 0's triangles first)
+                    if c >= 0:
+                        self.depth[int(c)] = self.depth[x] + 1
+                    stack.append(("node", int(c)) if c >= 0 else ("leaf", int(c)))
+        self.ordered = np.concatenate(chunks)
+        self.post_order = order[::-1]  # (pre-order reversed: every node after its descendants)
 
     def leaf_triangles(self, child: int) -> np.ndarray:
         code = ~int(child)
@@ -119,26 +132,19 @@ class _Tree:
     def triangles_under(self, item: int) -> np.ndarray:
         if item < 0:
             return self.leaf_triangles(item)
-        out, stack = [], [item]
-        while stack:
-            n = stack.pop()
-            for c in self.children[n]:
-                if c >= 0:
-                    stack.append(int(c))
-                else:
-                    out.append(self.leaf_triangles(c))
-        return np.concatenate(out)
+        start, end = self.span[item]
+        return self.ordered[start:end]
 
     def collapsed_nodes(self, item: int) -> int:
         """Nodes a treelet rooted at ``item`` keeps once subtrees of LEAF_TRIANGLES are leaves."""
-        if item < 0 or self.count[item] <= LEAF_TRIANGLES:
+        if item < 0:
             return 1  # (one node holding the leaf)
-        total, stack = 0, [item]
-        while stack:
-            n = stack.pop()
-            total += 1
-            stack.extend(int(c) for c in self.children[n] if c >= 0 and self.count[int(c)] > LEAF_TRIANGLES)
-        return total
+        if not hasattr(self, "_collapsed"):
+            self._collapsed = {}
+            for n in self.post_order:  # children first
+                inner = [int(c) for c in self.children[n] if c >= 0 and self.count[int(c)] > LEAF_TRIANGLES]
+                self._collapsed[n] = 1 + sum(self._collapsed[c] for c in inner)
+        return 1 if self.count[item] <= LEAF_TRIANGLES else self._collapsed[item]
 
 
 def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
@@ -235,20 +241,32 @@ def dequantize(index: np.ndarray, origin: np.ndarray, step: np.float32) -> np.nd
 
 
 def _refit_boxes(tree: _Tree, host: HostBvh2, positions, triangles):
-    """Every child slot's box over ``positions`` (float32 [I, 2, 3]), bottom up."""
+    """Every child slot's box over ``positions`` (float32 [I, 2, 3]): leaf slots at once, then internal slots
+    a depth at a time from the deepest (numpy over each level)."""
     tri_lo = positions[triangles].min(axis=1)
     tri_hi = positions[triangles].max(axis=1)
-    nodes = len(host.children)
-    lo = np.zeros((nodes, 2, 3), np.float32)
-    hi = np.zeros((nodes, 2, 3), np.float32)
-    for n in tree.post_order:
+    children = tree.children
+    lo = np.zeros((len(children), 2, 3), np.float32)
+    hi = np.zeros((len(children), 2, 3), np.float32)
+    nodes = np.fromiter(tree.post_order, np.int64)
+    for side in range(2):
+        leaf = nodes[children[nodes, side] < 0]
+        code = ~children[leaf, side].astype(np.int64)
+        first, count = code >> LEAF_COUNT_BITS, (code & LEAF_COUNT_MASK) + 1
+        single = count == 1
+        tris = tree.prim_order[first[single]]
+        lo[leaf[single], side], hi[leaf[single], side] = tri_lo[tris], tri_hi[tris]
+        for n, f, k in zip(leaf[~single], first[~single], count[~single]):  # (builders emit one a leaf)
+            tris = tree.prim_order[f:f + k]
+            lo[n, side], hi[n, side] = tri_lo[tris].min(axis=0), tri_hi[tris].max(axis=0)
+    depth = np.array([tree.depth[int(n)] for n in nodes])
+    for d in range(int(depth.max()), -1, -1):
+        level = nodes[depth == d]
         for side in range(2):
-            c = int(tree.children[n, side])
-            if c >= 0:
-                lo[n, side], hi[n, side] = lo[c].min(axis=0), hi[c].max(axis=0)
-            else:
-                tris = tree.leaf_triangles(c)
-                lo[n, side], hi[n, side] = tri_lo[tris].min(axis=0), tri_hi[tris].max(axis=0)
+            c = children[level, side]
+            inner = c >= 0
+            lo[level[inner], side] = lo[c[inner]].min(axis=1)
+            hi[level[inner], side] = hi[c[inner]].max(axis=1)
     return lo, hi
 
 
