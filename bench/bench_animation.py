@@ -5,10 +5,10 @@ Strategies: rebuild every frame (HLBVH2; grid SAH), refit only, refit and a rota
 (``bvh/rotations.py``: the tree keeps every earlier frame's rotations), clusters every frame (``bvh/clusters.py``:
 the clustering paid on the first deformed frame, reported apart), and the policy (``render/update_policy.py``,
 HLBVH2 pool, planning for 320x240 at 1 sample (a viewport's pass) and at 16, the modes it chose counted; its
-trace constant is the device's default, as before a first render calibrates it). Per frame: ``GeometryPool.update`` wall time,
-the tree's SAH cost, and every ``STEP_EVERY`` frames the nodes and triangles a diffuse ray visits
-(``traversal_steps``: one bounce from a camera framing that frame's mesh). Sequences: the four generated ones
-and the captured horse, samba and fox from ``../shared/scenes`` where present.
+trace constant is the device's default, as before a first render calibrates it). Per frame:
+``GeometryPool.update`` wall time, the tree's SAH cost, and every ``STEP_EVERY`` frames the nodes and triangles
+a diffuse ray visits (``traversal_steps``: one bounce from a camera framing that frame's mesh). Sequences: the
+five generated ones and the captured horse, samba and fox from ``../shared/scenes`` where present.
 
     python3 build.py bench --sections animation [--scenes explosion,horse_gallop] [--gpu]
 """

@@ -81,12 +81,13 @@ def run(scene: str, width: int, height: int, page_kb: int, device_name: str) -> 
                 t, tri, stats = trace_paged(mesh, cache, wo, wd)
                 wp.synchronize_device(device)
                 row[name] = {"seconds": time.perf_counter() - start, "rounds": stats.rounds,
-                             "pages_moved": stats.pages_requested, "mb_moved": (cache.stats.bytes_uploaded - moved) / 2**20,
-                             "hit_rate": stats.hit_rate}
+                             "pages_moved": stats.pages_requested,
+                             "mb_moved": (cache.stats.bytes_uploaded - moved) / 2**20, "hit_rate": stats.hit_rate}
             hits = (t.numpy(), tri.numpy())
             if resident is None:
                 resident = hits
-            row["equal_to_resident"] = bool(np.array_equal(hits[0], resident[0]) and np.array_equal(hits[1], resident[1]))
+            row["equal_to_resident"] = bool(np.array_equal(hits[0], resident[0])
+                                            and np.array_equal(hits[1], resident[1]))
             fmt["budgets"].append(row)
             cache.release()
             print(f"  {scene} {'quantized' if quantize else 'float'} {100 * share:g}%: warm "

@@ -40,7 +40,7 @@ import warp as wp
 
 from ..intrinsics import load_float4_from_l2, store_float4, thread_fence
 from .builders import build_bvh
-from .layout import LEAF_COUNT_BITS, Bvh2, encode_leaf, half_area, leaf_count, leaf_first
+from .layout import Bvh2, encode_leaf, half_area, leaf_count, leaf_first
 from .refit import child_box, node_sah, reachable_leaf_slot
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
@@ -119,8 +119,8 @@ def reference_rows(node_parent: wp.array(dtype=int), rows: wp.array(dtype=float)
 
 @wp.kernel
 def collect_chosen(node_parent: wp.array(dtype=int), own: wp.array(dtype=int), rows: wp.array(dtype=float),
-                   reference: wp.array(dtype=float), seconds_per_excess: float, seconds_per_prim: float, seconds_per_subtree: float,
-                   count: wp.array(dtype=int), chosen: wp.array2d(dtype=float)):
+                   reference: wp.array(dtype=float), seconds_per_excess: float, seconds_per_prim: float,
+                   seconds_per_subtree: float, count: wp.array(dtype=int), chosen: wp.array2d(dtype=float)):
     """The knapsack's subtrees, the topmost nodes that take their own value, appended as (node, primitives,
     excess, value) rows (up to the array's capacity; ``count`` may pass it)."""
     node = wp.tid()
@@ -164,7 +164,8 @@ def find_segments(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=i
 def gather_segments(children: wp.array2d(dtype=int), node_parent: wp.array(dtype=int), segment: wp.array(dtype=int),
                     root_segment: wp.array(dtype=int), leaf_start: wp.array(dtype=int),
                     node_start: wp.array(dtype=int), leaf_fill: wp.array(dtype=int), node_fill: wp.array(dtype=int),
-                    leaf_positions: wp.array(dtype=int), node_ids: wp.array(dtype=int), bad_leaves: wp.array(dtype=int)):
+                    leaf_positions: wp.array(dtype=int), node_ids: wp.array(dtype=int),
+                    bad_leaves: wp.array(dtype=int)):
     """Per node: its id into its segment's node list (the root first) and its leaves' prim_order positions
     into the segment's leaf list."""
     node = wp.tid()

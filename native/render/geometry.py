@@ -9,8 +9,9 @@ holds views into them, so a refit writes straight into what the tracer reads. Pe
   ``update_policy`` picks refit, restructure (rotations of the refit tree, ``bvh/rotations.py``), a local
   rebuild of its exploded subtrees (``bvh/local_rebuild.py``), a rebuild over the mesh's triangle clusters
   (``bvh/clusters.py``, computed the first time and kept while the topology holds) or a full rebuild,
-  whichever costs least in update plus expected trace time; topology/added → rebuild. A mesh fully rebuilt again and again (same vertex and
-  triangle counts) replays a captured build from its second such rebuild on (``CAPTURE_REBUILDS``).
+  whichever costs least in update plus expected trace time; topology/added → rebuild. A mesh fully rebuilt
+  again and again (same vertex and triangle counts) replays a captured build from its second such rebuild on
+  (``CAPTURE_REBUILDS``).
 The top level is rebuilt every frame: it is small next to the meshes.
 """
 

@@ -20,9 +20,10 @@ rebuilt (their excess over the quality they had when built, measured on the refi
 ``FORECAST_MARGIN`` of it); SAH(restructure) is the refit SAH less a fraction of it: the larger of what
 the mesh's last rotation sweep removed (``ROTATION_GAIN`` for a tree not rotated since its last full build)
 and ``ROTATION_RECOVERY`` of what the refits added since the tree was last built or improved (rotations
-take an HLBVH2 tree below a fresh one's SAH on the captured animations, so a fresh tree is no floor); SAH(rebuild) is the cost right after the mesh's last full build,
-plus ``FORECAST_MARGIN`` (it was measured at another pose); SAH(clusters) is that times the ratio its last
-cluster tree had to it (``CLUSTER_SAH_RATIO`` before one is built); ``share`` is the part of the scene's rays
+take an HLBVH2 tree below a fresh one's SAH on the captured animations, so a fresh tree is no floor);
+SAH(rebuild) is the cost right after the mesh's last full build, plus ``FORECAST_MARGIN`` (it was measured at
+another pose); SAH(clusters) is that times the ratio its last cluster tree had to it (``CLUSTER_SAH_RATIO``
+before one is built); ``share`` is the part of the scene's rays
 expected to enter the mesh, its root box's surface area over the scene's (the geometric probability);
 ``trace_per_sah`` is seconds per pixel sample and SAH unit, fitted to each measured render
 (``observe_render``). The refit is already paid when the choice is made, so refit costs its trace time alone.

@@ -115,8 +115,9 @@ def test_split_trees_restructure_and_rebuild_locally_against_embree(device, mode
 @pytest.mark.parametrize("device", devices())
 def test_the_policy_rebuilds_locally_when_one_corner_explodes(device, rng):
     """Most of a fragment cloud holds still (kept, or rotated: a sweep gains on a fresh HLBVH2 tree too) while
-    one corner flies apart: the policy's cheapest choice is then the local rebuild (the whole tree's rebuild costs far more for the same gain), and it logs its numbers. A
-    viewport pass (320x240, 1 sample): the update's cost matters next to the trace's."""
+    one corner flies apart: the policy's cheapest choice is then the local rebuild (the whole tree's rebuild
+    costs far more for the same gain), and it logs its numbers. A viewport pass (320x240, 1 sample): the
+    update's cost matters next to the trace's."""
     positions, triangles = fragments(3000, rng, 0.05)
     scene = single_mesh_scene(positions, triangles)
     scene.settings.width, scene.settings.height, scene.settings.samples = 320, 240, 1
