@@ -42,6 +42,7 @@ from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 from ..trace.traverse import STACK_SIZE
 from .geometry_kernels import affine_inverse, compute_instance_bounds, gather_leaf_vertices, half_area
+from .ray_share import camera_coverage
 from .update_policy import (CLUSTER_SAH_RATIO, FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, ROTATION_GAIN,
                             LocalForecast, MeshDecision, UpdateCosts, choose)
 
@@ -277,11 +278,13 @@ class GeometryPool:
         slot.frame_boxes = (lo, hi)  # (the binary boxes too: restructure and local rebuild start from them)
 
     def _decide(self, refit: list[tuple[MeshArrays, MeshSlot, int]], sah_totals: wp.array,
-                pixel_samples: int) -> list[MeshDecision]:
+                scene: SceneArrays) -> list[MeshDecision]:
         """The update policy's choice for every refit mesh: one read-back of every refit mesh's SAH sum and of
         the pool's root boxes per frame, not two per mesh (each a synchronisation on a GPU)."""
         if not refit:
             return []
+        s = scene.settings
+        pixel_samples = s.width * s.height * s.samples
         with self._stage("refit: SAH check (read back)"):
             totals = sah_totals.numpy()
             boxes = self._pool["root_boxes"].numpy().reshape(-1, 2, 3).astype(np.float64)
@@ -293,7 +296,8 @@ class GeometryPool:
             box = boxes[row[mesh.key]]
             slot.sah_now = sah_from_total(totals[0, index], box, slot.bvh.prim_count)
             slot.root_excess = _root_excess(slot.root_reference, totals[0, index], totals[1, index])
-            slot.share = min(1.0, area(box[0], box[1]) / scene_area) if scene_area > 0 else 1.0
+            geometric = min(1.0, area(box[0], box[1]) / scene_area) if scene_area > 0 else 1.0
+            slot.share = max(geometric, camera_coverage(scene, index, box))  # (render/ray_share.py)
             decision = choose(mesh.key, slot.triangle_count, slot.sah_now, slot.sah_full, slot.cluster_ratio,
                               slot.clusters is not None, slot.share, pixel_samples, self.costs,
                               slot.rotation_gain, slot.sah_after_build,
@@ -375,8 +379,7 @@ class GeometryPool:
                 refit.append((mesh, slot, index))
             else:
                 (stats.rigid if mesh.key in moved else stats.unchanged).append(mesh.key)
-        s = scene.settings
-        stats.decisions = self._decide(refit, sah_totals, s.width * s.height * s.samples)
+        stats.decisions = self._decide(refit, sah_totals, scene)
         for (mesh, slot, index), decision in zip(refit, stats.decisions):
             if decision.mode == "rebuild":
                 self.slots[mesh.key] = self._timed_mode("rebuild", slot.triangle_count,

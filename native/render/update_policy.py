@@ -24,7 +24,8 @@ take an HLBVH2 tree below a fresh one's SAH on the captured animations, so a fre
 SAH(rebuild) is the cost right after the mesh's last full build, plus ``FORECAST_MARGIN`` (it was measured at
 another pose); SAH(clusters) is that times the ratio its last cluster tree had to it (``CLUSTER_SAH_RATIO``
 before one is built); ``share`` is the part of the scene's rays
-expected to enter the mesh, its root box's surface area over the scene's (the geometric probability);
+expected to enter the mesh: the larger of its root box's surface area over the scene's (the geometric
+probability) and the part of the image its instance boxes cover (``ray_share``);
 ``trace_per_sah`` is seconds per pixel sample and SAH unit, fitted to each measured render
 (``observe_render``). The refit is already paid when the choice is made, so refit costs its trace time alone.
 Per-triangle update times start from this repository's measurements (``DEFAULT_COSTS``) and follow the
