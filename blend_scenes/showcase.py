@@ -4,7 +4,7 @@ Khronos' FlightHelmet (textured glTF: base color, normal and occlusion-roughness
 Fox (skinned, walking) imported by Blender's own glTF importer from ``../shared/scenes``, the Stanford dragon
 in polished gold on a checkerboard floor, a brick wall behind them whose middle blows out towards the camera
 (``wall_breach``, baked to a PC2 cache: most of the mesh holds while one part explodes, so the per-frame BVH
-policy keeps, rotates and locally rebuilds its tree), lit by one of Blender's own HDRIs and a warm area light,
+policy keeps, rotates and locally rebuilds its tree), a small pennant rippling at the side (kept by refit), lit by one of Blender's own HDRIs and a warm area light,
 the camera drifting round. Any asset missing from ``../shared/scenes`` is left out with a note and the rest still
 renders (the dragon becomes a sphere).
 """
@@ -99,6 +99,21 @@ def _breached_wall(scene, frames: int, cache_dir: Path | None) -> None:
                                                               "Roughness": 0.8}))
 
 
+def _pennant() -> None:
+    """A small cloth pennant rippling gently at the side: a mesh that deforms a little every frame and draws few
+    rays, which the BVH policy keeps by refit alone."""
+    bpy.ops.mesh.primitive_grid_add(x_subdivisions=24, y_subdivisions=16, size=0.3, location=(1.35, 0.9, 0.75),
+                                    rotation=(math.pi / 2, 0.0, 0.3))
+    pennant = bpy.context.active_object
+    pennant.name = "pennant"
+    wave = pennant.modifiers.new("ripple", "WAVE")
+    # (Blender's pulse is exp(-(d x narrowness)^2) less its value at d = width: narrowness scales as 1 / width)
+    wave.height, wave.width, wave.narrowness, wave.speed = 0.008, 0.08, 2.25 / 0.08, 0.02
+    wave.use_cyclic, wave.use_normal, wave.time_offset = True, False, -20.0
+    pennant.data.materials.append(_principled_material("pennant", **{"Base Color": (0.1, 0.25, 0.6),
+                                                                   "Roughness": 0.6}))
+
+
 def build_showcase(frames: int = 8, width: int = 480, height: int = 270, samples: int = 16,
                    cache_dir: Path | None = None):
     """The demo in an empty file; returns (scene, notes on anything left out). ``cache_dir``: where the wall's
@@ -127,6 +142,7 @@ def build_showcase(frames: int = 8, width: int = 480, height: int = 270, samples
         for track in list(armature.animation_data.nla_tracks):
             armature.animation_data.nla_tracks.remove(track)
     _breached_wall(scene, frames, cache_dir)
+    _pennant()
     dragon = _dragon(notes)
     for frame, angle in ((1, -30.0), (frames, 10.0)):
         dragon.rotation_euler[2] = math.radians(angle)
