@@ -5,8 +5,8 @@ Fox (skinned, walking) imported by Blender's own glTF importer from ``../shared/
 in polished gold on a checkerboard floor, a brick wall behind them whose middle blows out towards the camera
 (``wall_breach``, baked to a PC2 cache: most of the mesh holds while one part explodes, so the per-frame BVH
 policy keeps, rotates and locally rebuilds its tree), a small pennant rippling at the side (kept by refit),
-lit by one of Blender's own HDRIs and a warm area light, the camera drifting round. Any asset missing from ``../shared/scenes`` is left out with a note and the rest still
-renders (the dragon becomes a sphere).
+lit by one of Blender's own HDRIs and a warm area light, the camera drifting round. Any asset missing from
+``../shared/scenes`` is left out with a note and the rest still renders (the dragon becomes a sphere).
 """
 
 from __future__ import annotations
