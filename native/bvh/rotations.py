@@ -36,6 +36,25 @@ def set_parent(node_parent: wp.array(dtype=int), child: int, node: int, side: in
 
 
 @wp.func
+def swap_with_nephew(node: int, side: int, k: int, children: wp.array(dtype=int), node_parent: wp.array(dtype=int),
+                     bounds: wp.array(dtype=float), reference: wp.array(dtype=float), mine: int, other: int,
+                     mine_lo: wp.vec3, mine_hi: wp.vec3, other_lo: wp.vec3, other_hi: wp.vec3):
+    """Rotations 0 and 1: N's child ``side`` (``mine``) trades places with child k of N's other child; the other
+    child's new box (``other_lo``, ``other_hi``) holds mine and its remaining child."""
+    g = load_int_from_l2(children, 2 * other + k)
+    g_lo, g_hi = load_child_box_coherent(bounds, other, k)
+    children[2 * node + side] = g
+    store_child_box(bounds, node, side, g_lo, g_hi)
+    children[2 * other + k] = mine
+    store_child_box(bounds, other, k, mine_lo, mine_hi)
+    store_child_box(bounds, node, 1 - side, other_lo, other_hi)
+    set_parent(node_parent, g, node, side)
+    set_parent(node_parent, mine, other, k)
+    if reference.shape[0] > 0:
+        reference[2 * other] = -1.0
+
+
+@wp.func
 def rotate_node(node: int, children: wp.array(dtype=int), node_parent: wp.array(dtype=int),
                 bounds: wp.array(dtype=float), reference: wp.array(dtype=float)) -> int:
     """The best of N's six rotations, if it lowers the SAH (module docstring); 1 if one was made. ``children``
@@ -53,20 +72,18 @@ def rotate_node(node: int, children: wp.array(dtype=int), node_parent: wp.array(
     new_b_lo = wp.vec3(0.0)
     new_b_hi = wp.vec3(0.0)
     for k in range(2):
-        if r >= 0:  # choice 0: L <-> R's child k; R becomes L + R's other child
-            o_lo, o_hi = load_child_box_coherent(bounds, r, 1 - k)
-            u_lo = wp.min(l_lo, o_lo)
-            u_hi = wp.max(l_hi, o_hi)
-            gain = half_area(r_lo, r_hi) - half_area(u_lo, u_hi)
-            if gain > best:
-                best, choice, k_best, new_a_lo, new_a_hi = gain, 0, k, u_lo, u_hi
-        if l >= 0:  # choice 1: R <-> L's child k; L becomes R + L's other child
-            o_lo, o_hi = load_child_box_coherent(bounds, l, 1 - k)
-            u_lo = wp.min(r_lo, o_lo)
-            u_hi = wp.max(r_hi, o_hi)
-            gain = half_area(l_lo, l_hi) - half_area(u_lo, u_hi)
-            if gain > best:
-                best, choice, k_best, new_a_lo, new_a_hi = gain, 1, k, u_lo, u_hi
+        for side in range(2):  # choice side: child side <-> the other child's child k
+            mine_lo = wp.where(side == 0, l_lo, r_lo)
+            mine_hi = wp.where(side == 0, l_hi, r_hi)
+            other = wp.where(side == 0, r, l)
+            if other >= 0:  # the other child becomes mine + its child 1 - k
+                o_lo, o_hi = load_child_box_coherent(bounds, other, 1 - k)
+                u_lo = wp.min(mine_lo, o_lo)
+                u_hi = wp.max(mine_hi, o_hi)
+                gain = half_area(wp.where(side == 0, r_lo, l_lo), wp.where(side == 0, r_hi, l_hi)) - \
+                    half_area(u_lo, u_hi)
+                if gain > best:
+                    best, choice, k_best, new_a_lo, new_a_hi = gain, side, k, u_lo, u_hi
         if l >= 0 and r >= 0:  # choice 2: L's child 0 <-> R's child k
             a_lo, a_hi = load_child_box_coherent(bounds, l, 0)
             a1_lo, a1_hi = load_child_box_coherent(bounds, l, 1)
@@ -84,31 +101,10 @@ def rotate_node(node: int, children: wp.array(dtype=int), node_parent: wp.array(
     if choice < 0:
         return 0
     k = k_best
-    keep = reference.shape[0] > 0
-    if choice == 0:
-        g = load_int_from_l2(children, 2 * r + k)
-        g_lo, g_hi = load_child_box_coherent(bounds, r, k)
-        children[2 * node] = g
-        store_child_box(bounds, node, 0, g_lo, g_hi)
-        children[2 * r + k] = l
-        store_child_box(bounds, r, k, l_lo, l_hi)
-        store_child_box(bounds, node, 1, new_a_lo, new_a_hi)
-        set_parent(node_parent, g, node, 0)
-        set_parent(node_parent, l, r, k)
-        if keep:
-            reference[2 * r] = -1.0
-    elif choice == 1:
-        g = load_int_from_l2(children, 2 * l + k)
-        g_lo, g_hi = load_child_box_coherent(bounds, l, k)
-        children[2 * node + 1] = g
-        store_child_box(bounds, node, 1, g_lo, g_hi)
-        children[2 * l + k] = r
-        store_child_box(bounds, l, k, r_lo, r_hi)
-        store_child_box(bounds, node, 0, new_a_lo, new_a_hi)
-        set_parent(node_parent, g, node, 1)
-        set_parent(node_parent, r, l, k)
-        if keep:
-            reference[2 * l] = -1.0
+    if choice < 2:
+        swap_with_nephew(node, choice, k, children, node_parent, bounds, reference,
+                         wp.where(choice == 0, l, r), wp.where(choice == 0, r, l),
+                         wp.where(choice == 0, l_lo, r_lo), wp.where(choice == 0, l_hi, r_hi), new_a_lo, new_a_hi)
     else:
         a = load_int_from_l2(children, 2 * l)
         b = load_int_from_l2(children, 2 * r + k)
@@ -122,7 +118,7 @@ def rotate_node(node: int, children: wp.array(dtype=int), node_parent: wp.array(
         store_child_box(bounds, node, 1, new_b_lo, new_b_hi)
         set_parent(node_parent, b, l, 0)
         set_parent(node_parent, a, r, k)
-        if keep:
+        if reference.shape[0] > 0:
             reference[2 * l] = -1.0
             reference[2 * r] = -1.0
     return 1

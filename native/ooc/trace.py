@@ -97,6 +97,20 @@ def page_vertex(arena: wp.array(dtype=wp.uint32), v: PageView, index: int) -> wp
     return wp.vec3(word_float(arena, at), word_float(arena, at + 1), word_float(arena, at + 2))
 
 
+@wp.func
+def push(stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), overflow: wp.array(dtype=int), r: int,
+         sp: int, ref: int, t: float) -> int:
+    """Push a child the ray entered (``t`` >= 0) onto its stack; a full stack counts an overflow."""
+    if t < 0.0:
+        return sp
+    if sp >= STACK_DEPTH:
+        wp.atomic_add(overflow, 0, 1)
+        return sp
+    stack_ref[r, sp] = ref
+    stack_t[r, sp] = t
+    return sp + 1
+
+
 @wp.kernel
 def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3), t_min: float,
                 top_children: wp.array(dtype=wp.vec2i), top_lo: wp.array(dtype=wp.vec3),
@@ -186,20 +200,8 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
             swap_t = near_t
             near_ref, near_t = far_ref, far_t
             far_ref, far_t = swap_ref, swap_t
-        if far_t >= 0.0:
-            if sp < STACK_DEPTH:
-                stack_ref[r, sp] = far_ref
-                stack_t[r, sp] = far_t
-                sp += 1
-            else:
-                wp.atomic_add(overflow, 0, 1)
-        if near_t >= 0.0:
-            if sp < STACK_DEPTH:
-                stack_ref[r, sp] = near_ref
-                stack_t[r, sp] = near_t
-                sp += 1
-            else:
-                wp.atomic_add(overflow, 0, 1)
+        sp = push(stack_ref, stack_t, overflow, r, sp, far_ref, far_t)
+        sp = push(stack_ref, stack_t, overflow, r, sp, near_ref, near_t)
     status[r] = DONE
     depth[r] = 0
     best_t[r] = t_best
