@@ -1,5 +1,6 @@
 """The device-side geometry of one scene, kept from frame to frame: per-mesh vertex and triangle
-buffers, per-mesh BVHs (bottom level), the top-level BVH over instances, and per-triangle shading data.
+buffers, per-mesh BVHs (bottom level), the top-level BVH over instances, and per-triangle shading data (what
+it keeps per mesh, ``MeshSlot``, and reports per frame, ``FrameStats``, are in ``mesh_slot.py``).
 
 This module owns every geometry buffer. Meshes live concatenated in pool arrays; each ``MeshSlot``
 holds views into them, so a refit writes straight into what the tracer reads. Per frame, each mesh's
@@ -20,7 +21,6 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 
 import numpy as np
 import warp as wp
@@ -29,22 +29,23 @@ from ..bvh import Bvh2, build_bvh, build_triangle_bvh, refit_bottom_up, triangle
 from ..bvh.builders import check_builder
 from ..bvh.captured import CAPTURABLE_BUILDERS, CapturedTriangleBuild
 from ..bvh.clusters import DeviceClusters, build_cluster_bvh, cluster_triangles, topology_signature
-from ..bvh.local_rebuild import (MIN_SUBTREE_PRIMS, ExplodedSubtrees, find_exploded, subtree_references,
-                                 rebuild_subtrees, refresh_references, value_of_excess)
+from ..bvh.local_rebuild import (MIN_SUBTREE_PRIMS, find_exploded, rebuild_subtrees, refresh_references,
+                                 subtree_references, value_of_excess)
 from ..bvh.rotations import rotate_tree
 from ..bvh.scratch import release_scratch, scratch_bytes
 from ..bvh.triangle_split import reference_boxes
 from ..bvh.refit import queue_sah_total, sah_cost_on_device, sah_from_total, tree_depth
 from ..bvh import wide
-from ..bvh.wide import WideBvh4, collapse_to_wide, refresh_wide
+from ..bvh.wide import collapse_to_wide, refresh_wide
 from ..errors import SceneError
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 from ..trace.traverse import STACK_SIZE
 from .geometry_kernels import affine_inverse, compute_instance_bounds, gather_leaf_vertices, half_area
+from .mesh_slot import FrameStats, MeshSlot, root_excess
 from .ray_share import camera_coverage
-from .update_policy import (CLUSTER_SAH_RATIO, FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, ROTATION_GAIN,
-                            LocalForecast, MeshDecision, UpdateCosts, choose)
+from .update_policy import (FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, LocalForecast, MeshDecision,
+                            UpdateCosts, choose)
 
 
 # Optional per-corner mesh attributes the shading kernels read: (MeshArrays field, device type, floats each).
@@ -55,66 +56,6 @@ CORNER_ATTRIBUTES = (("corner_normals", wp.vec3, 3), ("corner_uvs", wp.vec2, 2),
 # 6.32 -> 3.57 and 10.50 -> 7.47. The graph keeps the build's temporaries for the next replay, so only meshes
 # that have rebuilt so once already get one. (New positions are uploaded from pageable memory: a page-locked
 # staging copy measured no faster, H100 session 8: refit frames 3.33 / 3.13 ms pinned, 3.00 / 3.09 pageable.)
-
-
-@dataclass
-class MeshSlot:
-    key: str
-    vertex_count: int
-    triangle_count: int
-    bvh: Bvh2
-    wide: WideBvh4  # what the tracer walks; collapsed from bvh, boxes refreshed after each refit
-    positions: wp.array  # vec3 [V], view into the pool once packed
-    triangles: wp.array  # vec3i [T]
-    leaf_vertices: wp.array  # vec4 [3 * leaf slots]: each slot's triangle corners, in leaf order
-    sah_after_build: float  # SAH of the tree the slot holds, when it was built
-    has_normals: bool
-    depth: int = 0
-    rebuilds: int = 0  # rebuilt for a degraded refit, same counts, since the mesh's last topology change
-    captured: CapturedTriangleBuild | None = None  # its replayed build (CAPTURE_REBUILDS), from the second on
-    sah_full: float = 0.0  # SAH right after the mesh's last full build: the policy's forecast for another
-    clusters: DeviceClusters | None = None  # the topology's triangle clusters, once the mesh first deformed
-    cluster_ratio: float = CLUSTER_SAH_RATIO  # its last cluster tree's SAH over sah_full
-    share: float = 1.0  # part of the scene's rays expected to enter the mesh (update_policy), last estimate
-    sah_now: float = 0.0  # SAH of its tree as of this frame (refit trees move)
-    frames_since_full: int = 0  # deformed frames since its last full build (update_policy's probes)
-    probe_interval: int = PROBE_FRAMES
-    probed_refit_sah: float | None = None  # the refit SAH a probe rebuild is measured against
-    # Each node's subtree cost and leaf surface when its subtree was last built (bvh/local_rebuild.py): what a
-    # local rebuild's forecast measures the refit tree against.
-    reference: wp.array | None = None
-    root_reference: tuple[float, float] = (0.0, 0.0)  # the root's pair of it, on the host
-    rotation_gain: float = ROTATION_GAIN  # fraction of SAH its rotation sweeps removed (update_policy)
-    # Within one update, between the refit and the mode it leads to: this frame's primitive boxes and the
-    # subtrees a local rebuild would take (the binary boxes are kept meanwhile too).
-    frame_boxes: tuple | None = None
-    exploded: ExplodedSubtrees | None = None
-    root_excess: float = 0.0  # the refit tree's excess at its root (bvh/local_rebuild.py), this frame
-
-
-@dataclass
-class FrameStats:
-    """What one update did, for the per-frame log line and tests."""
-
-    built: list[str] = field(default_factory=list)
-    refit: list[str] = field(default_factory=list)
-    clustered: list[str] = field(default_factory=list)  # rebuilt over their triangle clusters
-    restructured: list[str] = field(default_factory=list)  # refit, then rotated
-    local: list[str] = field(default_factory=list)  # refit, then their exploded subtrees rebuilt
-    rigid: list[str] = field(default_factory=list)  # unchanged meshes whose instances moved (top level only)
-    unchanged: list[str] = field(default_factory=list)
-    decisions: list[MeshDecision] = field(default_factory=list)  # the policy's choice for each deformed mesh
-
-    def modes(self) -> str:
-        """How many meshes each update mode served, for the per-frame line and render stats."""
-        counts = [(len(self.built), "built"), (len(self.clustered), "clustered"), (len(self.local), "local"),
-                  (len(self.restructured), "restructured"), (len(self.refit), "refit"), (len(self.rigid), "rigid"),
-                  (len(self.unchanged), "unchanged")]
-        return " / ".join(f"{n} {name}" for n, name in counts)
-    removed: list[str] = field(default_factory=list)
-    bvh_seconds: float = 0.0
-    triangles: int = 0
-    instances: int = 0
 
 
 class GeometryPool:
@@ -295,7 +236,7 @@ class GeometryPool:
         for mesh, slot, index in refit:
             box = boxes[row[mesh.key]]
             slot.sah_now = sah_from_total(totals[0, index], box, slot.bvh.prim_count)
-            slot.root_excess = _root_excess(slot.root_reference, totals[0, index], totals[1, index])
+            slot.root_excess = root_excess(slot.root_reference, totals[0, index], totals[1, index])
             geometric = min(1.0, area(box[0], box[1]) / scene_area) if scene_area > 0 else 1.0
             slot.share = max(geometric, camera_coverage(scene, index, box))  # (render/ray_share.py)
             decision = choose(mesh.key, slot.triangle_count, slot.sah_now, slot.sah_full, slot.cluster_ratio,
@@ -633,12 +574,6 @@ class GeometryPool:
         self._tlas = None
         self.geometry = None
         release_scratch(self.device)  # the builders' kept temporaries (bvh/scratch.py)
-
-
-def _root_excess(root_reference: tuple[float, float], cost: float, leaf_surface: float) -> float:
-    """``local_rebuild``'s excess of a whole tree from its refit sums (0 without a reference)."""
-    k_ref, leaves_ref = root_reference
-    return cost - k_ref * leaf_surface / leaves_ref if k_ref > 0 and leaves_ref > 0 else 0.0
 
 
 def _gather_leaf_vertices(slot: MeshSlot) -> None:

@@ -29,7 +29,8 @@ from ..integrator.world import World, build_world
 from ..texture.scene_textures import SceneTextures
 from ..scene import Camera, SceneArrays, screen_window
 from .film import Film
-from .geometry import FrameStats, GeometryPool
+from .geometry import GeometryPool
+from .mesh_slot import FrameStats
 
 LAUNCH_TARGET_SECONDS = 0.08
 FIRST_LAUNCH_PIXELS = 1024
