@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import warp as wp
 
@@ -160,8 +161,9 @@ def pick_closure(c: Closures, material: int, u: float):
     return chosen, total
 
 
-def make_path_trace_kernel(features: SceneFeatures):
-    """The path-tracing kernel for scenes with ``features``; each combination compiles once."""
+def make_path_functions(features: SceneFeatures) -> SimpleNamespace:
+    """The path tracer's functions for scenes with ``features``: what a path does at a vertex (surface, material,
+    light samples, lights passed, MIS), for the integrator's stages."""
     HAS_LIGHTS = features.lights
     HAS_LIGHT_HITS = features.light_hits
     HAS_EMITTERS = features.emitters
@@ -295,13 +297,73 @@ def make_path_trace_kernel(features: SceneFeatures):
         return to_light, distance, emission, pdf_light, state
 
     @wp.func
-    def direct_light(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, b: Bsdf, albedo: wp.vec3,
-                     wi: wp.vec3, path: PathSettings, state: SampleState, stack: wp.array(dtype=int)):
-        """Next-event estimation: a shadow ray to every analytic light (or to one drawn by power, when there
-        are many), to one emissive triangle and to one direction of the environment map; sized lights,
-        emitters and the map weighted by MIS against the BSDF's pdf. The BSDF is ``b`` (``albedo``'s Lambertian in the diffuse-only kernel); lights below the surface
-        reach it through refraction lobes only. Returns (radiance, advanced random state)."""
-        out = wp.vec3(0.0)
+    def light_sample(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, b: Bsdf, albedo: wp.vec3,
+                     wi: wp.vec3, k: int, analytic: int, emitter_slot: int, state: SampleState):
+        """Next-event estimation's k-th shadow ray: to analytic light k (or one drawn by power, when there are
+        many), to one emissive triangle (``emitter_slot``) or to one direction of the environment map; sized
+        lights, emitters and the map weighted by MIS against the BSDF's pdf. The BSDF is ``b`` (``albedo``'s
+        Lambertian in the diffuse-only kernel); lights below the surface reach it through refraction lobes
+        only. Returns (origin, direction, distance, the radiance it brings if unoccluded, whether it needs a
+        shadow ray, advanced random state)."""
+        to_light = wp.vec3(0.0, 0.0, 1.0)
+        distance = float(RAY_T_MAX)
+        radiance = wp.vec3(0.0)  # arriving radiance over the sample's pdf
+        pdf_light = float(0.0)  # solid-angle pdf for MIS; 0: a delta light (or one no ray can hit)
+        shadowed = True
+        if k < analytic:
+            light = k
+            pmf = float(1.0)
+            if lights.shapes.sample_all == 0:
+                u_pick, state = next_sample(state)
+                light = wp.min(wp.lower_bound(lights.shapes.select_cdf, 0, lights.shapes.count, u_pick),
+                               lights.shapes.count - 1)
+                pmf = lights.shapes.select_pmf[light]
+            u1, u2, state = next_pair(state)
+            d, t, value, pdf, delta = sample_light(lights.shapes, light, sp.position, u1, u2)
+            if pdf > 0.0 and pmf > 0.0:
+                to_light = d
+                distance = wp.where(t < RAY_T_MAX, t * SHADOW_RAY_SHORTEN, RAY_T_MAX)
+                radiance = value / pmf
+                shadowed = lights.shapes.cast_shadow[light] != 0
+                if not delta and lights.shapes.hittable[light] != 0:
+                    pdf_light = pdf * pmf
+        elif k == emitter_slot:
+            to_light, distance, emission, pdf_light, state = sample_emitter(geo, sh, lights, sp.position, state)
+            if pdf_light > 0.0:
+                radiance = emission / pdf_light
+            distance = distance * SHADOW_RAY_SHORTEN
+        else:
+            if wp.static(HAS_WORLD_MAP):  # the environment, drawn from its map
+                u1, u2, state = next_pair(state)
+                d, sky, pdf = world_sample(sh.world, sh.textures, u1, u2)
+                if pdf > 0.0:
+                    to_light = d
+                    radiance = sky / pdf
+                    pdf_light = pdf
+        unshadowed = wp.vec3(0.0)
+        origin = offset_ray_origin(sp.position, sp.geometric_normal)
+        if radiance[0] > 0.0 or radiance[1] > 0.0 or radiance[2] > 0.0:
+            f = wp.vec3(0.0)
+            pdf_bsdf = float(0.0)
+            if wp.static(HAS_BSDF):
+                f, pdf_bsdf = bsdf_eval(b, wi, to_light)
+                if wp.dot(sp.geometric_normal, to_light) < 0.0:
+                    origin = offset_ray_origin(sp.position, -sp.geometric_normal)
+            else:
+                cos_s = wp.dot(sp.shading_normal, to_light)
+                if cos_s > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
+                    f = albedo * (cos_s / wp.pi)
+                    pdf_bsdf = cos_s / wp.pi
+            if pdf_light > 0.0:
+                f = f * power_heuristic(pdf_light, pdf_bsdf)
+            unshadowed = wp.cw_mul(f, radiance)
+        lit = unshadowed[0] > 0.0 or unshadowed[1] > 0.0 or unshadowed[2] > 0.0
+        return origin, to_light, distance, unshadowed, lit and shadowed, state
+
+    @wp.func
+    def light_sample_count(lights: Lights) -> wp.vec3i:
+        """(shadow rays per path vertex, how many go to analytic lights (the first ones), the emitter's slot
+        or -1); the environment map's, if any, comes last."""
         analytic = int(0)
         if wp.static(HAS_LIGHTS):
             analytic = wp.where(lights.shapes.sample_all != 0, lights.shapes.count, 1)
@@ -312,65 +374,21 @@ def make_path_trace_kernel(features: SceneFeatures):
             shadow_rays += 1
         if wp.static(HAS_WORLD_MAP):
             shadow_rays += 1
-        above = offset_ray_origin(sp.position, sp.geometric_normal)
-        below = offset_ray_origin(sp.position, -sp.geometric_normal)
-        for k in range(shadow_rays):
-            to_light = wp.vec3(0.0, 0.0, 1.0)
-            distance = float(RAY_T_MAX)
-            radiance = wp.vec3(0.0)  # arriving radiance over the sample's pdf
-            pdf_light = float(0.0)  # solid-angle pdf for MIS; 0: a delta light (or one no ray can hit)
-            shadowed = True
-            if k < analytic:
-                light = k
-                pmf = float(1.0)
-                if lights.shapes.sample_all == 0:
-                    u_pick, state = next_sample(state)
-                    light = wp.min(wp.lower_bound(lights.shapes.select_cdf, 0, lights.shapes.count, u_pick),
-                                   lights.shapes.count - 1)
-                    pmf = lights.shapes.select_pmf[light]
-                u1, u2, state = next_pair(state)
-                d, t, value, pdf, delta = sample_light(lights.shapes, light, sp.position, u1, u2)
-                if pdf > 0.0 and pmf > 0.0:
-                    to_light = d
-                    distance = wp.where(t < RAY_T_MAX, t * SHADOW_RAY_SHORTEN, RAY_T_MAX)
-                    radiance = value / pmf
-                    shadowed = lights.shapes.cast_shadow[light] != 0
-                    if not delta and lights.shapes.hittable[light] != 0:
-                        pdf_light = pdf * pmf
-            elif k == emitter_slot:
-                to_light, distance, emission, pdf_light, state = sample_emitter(geo, sh, lights, sp.position, state)
-                if pdf_light > 0.0:
-                    radiance = emission / pdf_light
-                distance = distance * SHADOW_RAY_SHORTEN
-            else:
-                if wp.static(HAS_WORLD_MAP):  # the environment, drawn from its map
-                    u1, u2, state = next_pair(state)
-                    d, sky, pdf = world_sample(sh.world, sh.textures, u1, u2)
-                    if pdf > 0.0:
-                        to_light = d
-                        radiance = sky / pdf
-                        pdf_light = pdf
-            if radiance[0] > 0.0 or radiance[1] > 0.0 or radiance[2] > 0.0:
-                f = wp.vec3(0.0)
-                pdf_bsdf = float(0.0)
-                origin = above
-                if wp.static(HAS_BSDF):
-                    f, pdf_bsdf = bsdf_eval(b, wi, to_light)
-                    if wp.dot(sp.geometric_normal, to_light) < 0.0:
-                        origin = below
-                else:
-                    cos_s = wp.dot(sp.shading_normal, to_light)
-                    if cos_s > 0.0 and wp.dot(sp.geometric_normal, to_light) > 0.0:
-                        f = albedo * (cos_s / wp.pi)
-                        pdf_bsdf = cos_s / wp.pi
-                if pdf_light > 0.0:
-                    f = f * power_heuristic(pdf_light, pdf_bsdf)
-                unshadowed = wp.cw_mul(f, radiance)
-                if unshadowed[0] > 0.0 or unshadowed[1] > 0.0 or unshadowed[2] > 0.0:
-                    if shadowed:
-                        unshadowed = wp.cw_mul(unshadowed, shadow_transmittance(geo, sh, origin, to_light, distance,
-                                                                                path.transparent_bounces, stack))
-                    out += unshadowed
+        return wp.vec3i(shadow_rays, analytic, emitter_slot)
+
+    @wp.func
+    def direct_light(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, b: Bsdf, albedo: wp.vec3,
+                     wi: wp.vec3, path: PathSettings, state: SampleState, stack: wp.array(dtype=int)):
+        """Every shadow ray of one vertex traced at once. Returns (radiance, advanced random state)."""
+        out = wp.vec3(0.0)
+        counts = light_sample_count(lights)
+        for k in range(counts[0]):
+            origin, to_light, distance, unshadowed, needs_ray, state = light_sample(
+                geo, sh, lights, sp, b, albedo, wi, k, counts[1], counts[2], state)
+            if needs_ray:
+                unshadowed = wp.cw_mul(unshadowed, shadow_transmittance(geo, sh, origin, to_light, distance,
+                                                                        path.transparent_bounces, stack))
+            out += unshadowed
         return out, state
 
     @wp.func
@@ -403,6 +421,43 @@ def make_path_trace_kernel(features: SceneFeatures):
         cos_l = -wp.dot(geometric_normal, d)
         pdf_light = luminance(emission) / lights.emitter_total_power * t * t / wp.max(wp.abs(cos_l), 1.0e-12)
         return power_heuristic(pdf_bsdf, pdf_light)
+
+    @wp.func
+    def vertex_bsdf(geo: SceneGeometry, sh: Shading, sp: SurfacePoint, wi: wp.vec3, cone: float,
+                    state: SampleState):
+        """The material at ``sp`` for a ray cone of width ``cone`` there (texture filtering): (False when it
+        has no closures, the BSDF of one closure drawn by weight (full kernel), the Lambertian albedo
+        (diffuse-only kernel), emission, advanced random state)."""
+        emission = sh.emission[sp.material]
+        albedo = wp.vec3(0.0)
+        b = Bsdf()
+        lod = sp.uv_lod_offset + wp.log2(wp.max(cone, 1.0e-30))
+        if wp.static(HAS_BSDF):
+            u_closure, state = next_sample(state)
+            k, scale = pick_closure(sh.closures, sp.material, u_closure)
+            if k < 0:
+                return False, b, albedo, emission, state
+            inputs = constant_inputs(sh.closures, k)
+            n = sp.shading_normal
+            if wp.static(HAS_TEXTURES):
+                inputs = textured_inputs(sh.closures, sh.closure_textures, sh.textures, k, sp.uv, lod)
+                if has_normal_map(sh.closure_textures, k) and sp.tangent_obj[3] != 0.0:
+                    mapped = normal_mapped(sh.closure_textures, sh.textures, k, sp.uv, lod, sp.normal_obj,
+                                           sp.tangent_obj)
+                    n_world = wp.transform_vector(wp.transpose(geo.world_to_object[sp.instance]), mapped)
+                    if wp.length(n_world) > 0.0:
+                        n = wp.normalize(n_world) * wp.where(sp.backfacing != 0, -1.0, 1.0)
+                if has_bump(sh.closure_textures, k):
+                    n = bumped_normal(sh.closure_textures, sh.textures, k, sp.uv, lod, n, sp.dpdu, sp.dpdv)
+            b = closure_bsdf(sh.closures, k, inputs, sh.tables, n, sp.shading_normal, sp.geometric_normal, wi,
+                             sp.backfacing != 0, scale)
+            emission = b.emission
+        else:
+            albedo = sh.base_color[sp.material]
+            if wp.static(HAS_TEXTURES):
+                albedo = material_albedo(sh.closures, sh.closure_textures, sh.textures, sp.material, sp.uv, lod)
+                emission = material_emission(sh.closures, sh.closure_textures, sh.textures, sp.material, sp.uv)
+        return True, b, albedo, emission, state
 
     @wp.func
     def path_radiance(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, direction: wp.vec3,
@@ -457,35 +512,9 @@ def make_path_trace_kernel(features: SceneFeatures):
             cone += cone_spread * hit.t
             sp = surface_at(geo, sh, hit.instance, hit.triangle, hit.b1, hit.b2, d)
             wi = -d
-            emission = sh.emission[sp.material]
-            albedo = wp.vec3(0.0)
-            b = Bsdf()
-            lod = sp.uv_lod_offset + wp.log2(wp.max(cone, 1.0e-30))
-            if wp.static(HAS_BSDF):
-                u_closure, state = next_sample(state)
-                k, scale = pick_closure(sh.closures, sp.material, u_closure)
-                if k < 0:
-                    break  # a material without closures: black, as in Cycles
-                inputs = constant_inputs(sh.closures, k)
-                n = sp.shading_normal
-                if wp.static(HAS_TEXTURES):
-                    inputs = textured_inputs(sh.closures, sh.closure_textures, sh.textures, k, sp.uv, lod)
-                    if has_normal_map(sh.closure_textures, k) and sp.tangent_obj[3] != 0.0:
-                        mapped = normal_mapped(sh.closure_textures, sh.textures, k, sp.uv, lod, sp.normal_obj,
-                                               sp.tangent_obj)
-                        n_world = wp.transform_vector(wp.transpose(geo.world_to_object[sp.instance]), mapped)
-                        if wp.length(n_world) > 0.0:
-                            n = wp.normalize(n_world) * wp.where(sp.backfacing != 0, -1.0, 1.0)
-                    if has_bump(sh.closure_textures, k):
-                        n = bumped_normal(sh.closure_textures, sh.textures, k, sp.uv, lod, n, sp.dpdu, sp.dpdv)
-                b = closure_bsdf(sh.closures, k, inputs, sh.tables, n, sp.shading_normal, sp.geometric_normal, wi,
-                                 sp.backfacing != 0, scale)
-                emission = b.emission
-            else:
-                albedo = sh.base_color[sp.material]
-                if wp.static(HAS_TEXTURES):
-                    albedo = material_albedo(sh.closures, sh.closure_textures, sh.textures, sp.material, sp.uv, lod)
-                    emission = material_emission(sh.closures, sh.closure_textures, sh.textures, sp.material, sp.uv)
+            found_bsdf, b, albedo, emission, state = vertex_bsdf(geo, sh, sp, wi, cone, state)
+            if not found_bsdf:
+                break  # a material without closures: black, as in Cycles
             if emission[0] > 0.0 or emission[1] > 0.0 or emission[2] > 0.0:
                 weight = float(1.0)
                 if wp.static(HAS_EMITTERS):
@@ -596,12 +625,19 @@ def make_path_trace_kernel(features: SceneFeatures):
         if path.film_transparent != 0:
             film_transparency[pixel] = film_transparency[pixel] + transparency
 
-    return wp.kernel(trace_paths, module="unique", enable_backward=False)
+    return SimpleNamespace(trace_ray=trace_ray, surface_at=surface_at, sample_emitter=sample_emitter,
+                           light_sample=light_sample, light_sample_count=light_sample_count,
+                           lights_along=lights_along, emitter_mis_weight=emitter_mis_weight, vertex_bsdf=vertex_bsdf,
+                           megakernel=wp.kernel(trace_paths, module="unique", enable_backward=False))
 
 
 @functools.lru_cache(maxsize=None)
+def path_functions(features: SceneFeatures) -> SimpleNamespace:
+    """By feature set, generated once per process (Cycles reloads kernels only when features change)."""
+    return make_path_functions(features)
+
+
 def path_trace_kernel(features: SceneFeatures) -> wp.Kernel:
-    """Kernels by feature set, generated once per process (Cycles reloads kernels only when features change).
-    Compiled uncapped (168 registers on sm_90): a register cap is untimed on a GPU (BENCHMARKS.md)."""
-    return make_path_trace_kernel(features)
+    """Compiled uncapped (168 registers on sm_90): a register cap is untimed on a GPU (BENCHMARKS.md)."""
+    return path_functions(features).megakernel
 

@@ -22,7 +22,8 @@ from ..integrator.lights import LightFeatures, Lights, build_lights
 from ..integrator.energy_tables import energy_tables
 from ..integrator.materials import material_features, pack_closures
 from ..integrator.camera_rays import CameraParams, trace_background
-from ..integrator.pathtracer import PathSettings, SceneFeatures, Shading, path_trace_kernel
+from ..integrator.pathtracer import PathSettings, SceneFeatures, Shading
+from ..integrator.wavefront import Wave, WaveBuffers, run_wave, shadow_slots, wavefront_kernels
 from ..integrator.sampling import blackman_harris_filter_table
 from ..integrator.texturing import any_textures, pack_closure_textures
 from ..integrator.world import World, build_world
@@ -34,6 +35,9 @@ from .mesh_slot import FrameStats
 
 LAUNCH_TARGET_SECONDS = 0.08
 FIRST_LAUNCH_PIXELS = 1024
+# Paths in flight per launch (the wavefront's state: about 0.5 KB a path): on a GPU enough to fill an H100
+# twice over; on the CPU more than a launch of LAUNCH_TARGET_SECONDS takes. Allocated once per image size.
+MAX_WAVE_PATHS = {"cuda": 1 << 19, "cpu": 1 << 16}
 # The camera's ray cones narrow by 1 / sqrt(samples per pixel), to at most this factor (pbrt-v4's 1/8).
 CONE_SCALE_FLOOR = 0.125
 DEFAULT_CAMERA = Camera(to_world=np.array([[1, 0, 0, 0], [0, 0, -1, -10], [0, 1, 0, 0], [0, 0, 0, 1]], np.float64))
@@ -79,6 +83,7 @@ class Renderer:
         self._pixels_per_launch = FIRST_LAUNCH_PIXELS
         self._cpu_workers = 1 if self.device.is_cuda else max(1, os.cpu_count() or 1)
         self._workers: ThreadPoolExecutor | None = None
+        self._waves: list[WaveBuffers] = []  # one per CPU worker (one on a GPU)
         self._loaded_kernels: set = set()
         self.last_stats: FrameStats | None = None
 
@@ -215,21 +220,29 @@ class Renderer:
             else:
                 self.film.sums.assign(np.tile(np.float32(self.scene.world_color) * seen, (pixel_count, 1)))
             return False, 0
-        kernel = path_trace_kernel(self.features())
+        features = self.features()
+        kernel = wavefront_kernels(features)["shade"]
         lights = self._lights
         path = self._path_settings()
         backup = (wp.clone(self.film.sums), wp.clone(self.film.transparency))
+        while len(self._waves) < self._cpu_workers:
+            self._waves.append(WaveBuffers(self.device))
+        wave_paths = min(MAX_WAVE_PATHS["cuda" if self.device.is_cuda else "cpu"], -(-pixel_count // len(self._waves)))
+        for buffers in self._waves:
+            buffers.ensure(wave_paths, shadow_slots(lights, features))
 
-        def launch(start: int, count: int) -> None:
-            wp.launch(kernel, dim=count, device=self.device,
-                      inputs=[self.pool.geometry, self._shading, lights, self._camera, self._filter_table, s.width,
-                              s.height, start, self.film.samples, samples, path, s.seed, self.film.sums,
-                              self.film.transparency])
+        def launch(start: int, count: int, worker: int = 0) -> None:
+            wave = Wave()
+            wave.width, wave.height, wave.pixel_start = s.width, s.height, start
+            wave.sample_start, wave.samples, wave.seed = self.film.samples, samples, s.seed
+            wave.slots, wave.cone_spread = shadow_slots(lights, features), self._camera.pixel_spread
+            run_wave(features, self._waves[worker], self.pool.geometry, self._shading, lights, self._camera,
+                     self._filter_table, path, wave, count, self.film.sums, self.film.transparency)
 
         first, launches = 0, 0
         while first < pixel_count:
             workers = self._cpu_workers if kernel in self._loaded_kernels else 1  # a first launch loads, alone
-            count = min(self._pixels_per_launch * workers, pixel_count - first)
+            count = min(self._pixels_per_launch * workers, pixel_count - first, wave_paths * workers)
             t0 = time.perf_counter()
             if workers == 1:
                 launch(first, count)
@@ -253,7 +266,7 @@ class Renderer:
             self._workers = ThreadPoolExecutor(self._cpu_workers, thread_name_prefix="lantern-cpu")
         bounds = np.linspace(first, first + count, workers + 1).astype(int)
         parts = [(int(a), int(b - a)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        for future in [self._workers.submit(launch, a, n) for a, n in parts]:
+        for future in [self._workers.submit(launch, a, n, worker) for worker, (a, n) in enumerate(parts)]:
             future.result()
 
     def _adapt_launch_size(self, pixel_samples: int, seconds: float, samples: int) -> None:
@@ -268,7 +281,7 @@ class Renderer:
     @property
     def device_bytes(self) -> int:
         return self.pool.nbytes + (self.film.nbytes if self.film else 0) + self._textures.nbytes + \
-            (self._tables.data.capacity if self._tables else 0)
+            (self._tables.data.capacity if self._tables else 0) + sum(w.nbytes for w in self._waves)
 
     def release(self) -> None:
         """Free every device buffer; the renderer can be updated again afterwards."""
@@ -279,6 +292,9 @@ class Renderer:
         self._lights = self._light_features = self._shading = self._camera = self._filter_table = None
         self._world = None
         self._textures.release()
+        for wave in self._waves:
+            wave.release()
+        self._waves = []
         self._tables = None
         self._filter_width = None
         self.scene = None

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .arrays import Camera, ChangeKind, Light, LightType, Material, MeshArrays, RenderSettings, SceneArrays
+from .arrays import Camera, ChangeKind, Closure, ClosureKind, Light, LightType, Material, MeshArrays, RenderSettings, \
+    SceneArrays
 
 
 def quad(corner: np.ndarray, edge_u: np.ndarray, edge_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -67,6 +68,30 @@ def cornell_box(width: int = 64, height: int = 64, samples: int = 16) -> SceneAr
     return SceneArrays(meshes, np.array([0, 1, 2, 2], np.int32), instances, list(CORNELL_MATERIALS), lights,
                        camera, (0.02, 0.02, 0.03),
                        RenderSettings(width=width, height=height, samples=samples, max_bounces=8))
+
+
+def material_box(width: int = 64, height: int = 64, samples: int = 16) -> SceneArrays:
+    """The Cornell box with a glass ball (smooth normals), a cut-out ball (alpha 0.4), a metal ball and an
+    area light added: every kernel feature but textures and the environment map."""
+    base = cornell_box(width, height, samples)
+    materials = list(base.materials) + [
+        Material("glass", closures=[Closure(ClosureKind.GLASS, base_color=(1, 1, 1), ior=1.45, roughness=0.05)]),
+        Material("cutout", closures=[Closure(base_color=(0.8, 0.3, 0.2), alpha=0.4, roughness=0.4)]),
+        Material("metal", closures=[Closure(base_color=(0.9, 0.8, 0.5), metallic=1.0, roughness=0.2)]),
+    ]
+    p, t = uv_sphere(16, 32, 0.3)
+    normals = (p[t] / np.linalg.norm(p[t], axis=2, keepdims=True)).astype(np.float32)
+    first = len(base.materials)
+    balls = [MeshArrays("glass_ball", p, t, np.full(len(t), first, np.int32), corner_normals=normals),
+             MeshArrays("cutout_ball", p, t, np.full(len(t), first + 1, np.int32)),
+             MeshArrays("metal_ball", p, t, np.full(len(t), first + 2, np.int32), corner_normals=normals)]
+    moved = np.repeat(np.eye(4, dtype=np.float32)[None, :3], 3, axis=0)
+    moved[:, :, 3] = [(0.3, -0.5, 0.4), (-0.4, -0.6, 1.5), (-0.5, -0.4, 0.35)]
+    meshes = list(base.meshes) + balls
+    area = Light("area", LightType.AREA, (40.0, 30.0, 20.0), position=(0.6, 0.2, 1.9), size_u=0.3, size_v=0.3)
+    return base.replace(meshes=meshes, instance_to_world=np.concatenate([base.instance_to_world, moved]),
+                        instance_mesh=np.concatenate([base.instance_mesh, np.arange(3, 6)]).astype(np.int32),
+                        materials=materials, lights=list(base.lights) + [area])
 
 
 def _translate_rotate(t, angle: float) -> np.ndarray:
