@@ -1,4 +1,5 @@
-"""Unidirectional path tracing with next-event estimation, one pixel per thread, in Cycles' conventions.
+"""Unidirectional path tracing with next-event estimation in Cycles' conventions: what a path does at a vertex.
+``wavefront`` runs these functions as stages over queues of paths.
 
 Per path vertex: the emission found by the scattered ray (emissive surfaces, and Blender's sized lights it
 passes: lights are transparent, as in Cycles), weighted by MIS (power heuristic) against light sampling;
@@ -15,9 +16,9 @@ Light units follow Cycles (``light_shapes``): a point light of power P (W) and r
 P/(4*pi) W/sr; a sun of strength S gives irradiance S (W/m^2) on a surface facing it; emission and world
 colors are radiance.
 
-The kernel is specialised by ``SceneFeatures`` (Cycles' kernel features): code for analytic lights (and for hitting them), emitters,
-smooth normals, GGX lobes, refraction, transparency or several closures is compiled only into kernels for
-scenes that have them; a scene of diffuse surfaces gets the diffuse-only kernel it always had.
+The functions are specialised by ``SceneFeatures`` (Cycles' kernel features): code for analytic lights (and
+for hitting them), emitters, smooth normals, GGX lobes, refraction, transparency or several closures is
+compiled only into kernels for scenes that have them; a scene of diffuse surfaces gets diffuse-only stages.
 """
 
 from __future__ import annotations
@@ -28,21 +29,18 @@ from types import SimpleNamespace
 
 import warp as wp
 
-from ..trace import NO_HIT, SceneGeometry, offset_ray_origin
-from ..trace.traverse import STACK_SIZE, trace_function
+from ..trace import SceneGeometry, offset_ray_origin
+from ..trace.traverse import trace_function
 from ..texture.device_textures import Textures
 from .energy_tables import EnergyTables
 from .light_shapes import FAR as LIGHT_FAR, LIGHT_SUN, intersect_light, light_pdf, sample_light
-from .camera_rays import CameraParams, camera_ray
 from .lights import Lights
 from .materials import MaterialFeatures
-from .sampling import (SampleState, hash_pixel, luminance, next_pair, next_sample, sample_cosine_hemisphere,
-                       sample_filter, sampler_init)
+from .sampling import SampleState, luminance, next_pair, next_sample
 from .texturing import (ClosureTextures, bumped_normal, has_bump, has_normal_map, material_albedo, material_emission,
-                        material_transparency, normal_mapped, textured_inputs, uv_footprint_lod)
-from .world import World, world_pdf, world_radiance, world_sample
-from .surface import LABEL_DIFFUSE, LABEL_REFLECT, LABEL_SINGULAR, LABEL_TRANSPARENT, Bsdf, Closures, bsdf_eval, \
-    bsdf_sample, closure_bsdf, constant_inputs
+                        normal_mapped, textured_inputs, uv_footprint_lod)
+from .world import World, world_sample
+from .surface import Bsdf, Closures, bsdf_eval, closure_bsdf, constant_inputs
 
 wp.set_module_options({"enable_backward": False})  # forward kernels only: no adjoints to compile
 
@@ -237,33 +235,6 @@ def make_path_functions(features: SceneFeatures) -> SimpleNamespace:
         return sp
 
     @wp.func
-    def shadow_transmittance(geo: SceneGeometry, sh: Shading, origin: wp.vec3, direction: wp.vec3, distance: float,
-                             transparent_bounces: int, stack: wp.array(dtype=int)) -> wp.vec3:
-        """What reaches ``distance`` along the ray: 0 when something opaque is in the way; through
-        transparent surfaces (up to ``transparent_bounces`` of them) their transparency's product."""
-        if wp.static(not HAS_TRANSPARENCY):
-            blocked = trace_ray(geo, origin, direction, 0.0, distance, True, stack)
-            return wp.where(blocked.instance == NO_HIT, wp.vec3(1.0), wp.vec3(0.0))
-        through = wp.vec3(1.0)
-        o = origin
-        left = distance
-        for _hop in range(transparent_bounces + 1):
-            hit = trace_ray(geo, o, direction, 0.0, left, False, stack)
-            if hit.instance == NO_HIT:
-                return through
-            sp = surface_at(geo, sh, hit.instance, hit.triangle, hit.b1, hit.b2, direction)
-            if wp.static(HAS_TEXTURES):  # alpha maps: the transparency where the shadow ray crosses
-                through = wp.cw_mul(through, material_transparency(sh.closures, sh.closure_textures, sh.textures,
-                                                                   sp.material, sp.uv, -1.0e6))
-            else:
-                through = wp.cw_mul(through, sh.transparency[sp.material])
-            if through[0] <= 0.0 and through[1] <= 0.0 and through[2] <= 0.0:
-                return wp.vec3(0.0)
-            o = offset_ray_origin(sp.position, -sp.geometric_normal)
-            left = left - hit.t
-        return wp.vec3(0.0)
-
-    @wp.func
     def sample_emitter(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, state: SampleState):
         """One point on one emissive triangle, by power: (direction, distance, emission, area pdf as solid
         angle, cosine at the light), distance 0 when it faces away."""
@@ -377,21 +348,6 @@ def make_path_functions(features: SceneFeatures) -> SimpleNamespace:
         return wp.vec3i(shadow_rays, analytic, emitter_slot)
 
     @wp.func
-    def direct_light(geo: SceneGeometry, sh: Shading, lights: Lights, sp: SurfacePoint, b: Bsdf, albedo: wp.vec3,
-                     wi: wp.vec3, path: PathSettings, state: SampleState, stack: wp.array(dtype=int)):
-        """Every shadow ray of one vertex traced at once. Returns (radiance, advanced random state)."""
-        out = wp.vec3(0.0)
-        counts = light_sample_count(lights)
-        for k in range(counts[0]):
-            origin, to_light, distance, unshadowed, needs_ray, state = light_sample(
-                geo, sh, lights, sp, b, albedo, wi, k, counts[1], counts[2], state)
-            if needs_ray:
-                unshadowed = wp.cw_mul(unshadowed, shadow_transmittance(geo, sh, origin, to_light, distance,
-                                                                        path.transparent_bounces, stack))
-            out += unshadowed
-        return out, state
-
-    @wp.func
     def lights_along(lights: Lights, o: wp.vec3, d: wp.vec3, t_min: float, t_max: float, escaped: bool,
                      camera_ray: bool, mis_origin: wp.vec3, mis_skip: bool, pdf_bsdf: float):
         """(radiance, count) of the sized lights a ray segment passes through before ``t_max`` (suns: when it
@@ -459,185 +415,13 @@ def make_path_functions(features: SceneFeatures) -> SimpleNamespace:
                 emission = material_emission(sh.closures, sh.closure_textures, sh.textures, sp.material, sp.uv)
         return True, b, albedo, emission, state
 
-    @wp.func
-    def path_radiance(geo: SceneGeometry, sh: Shading, lights: Lights, origin: wp.vec3, direction: wp.vec3,
-                      t_min: float, t_max: float, cone_width: float, cone_spread: float, path: PathSettings,
-                      state: SampleState, stack: wp.array(dtype=int)):
-        """(radiance, transparency seen by the camera for film alpha, random state). The ray cone (``cone_width``
-        at the origin, growing by ``cone_spread`` per unit length, kept through bounces) sets texture filtering."""
-        radiance = wp.vec3(0.0)
-        throughput = wp.vec3(1.0)
-        pdf_bsdf = float(0.0)
-        mis_skip = bool(True)  # the last scatter was singular (or the camera): emitters hit are not MIS-weighted
-        mis_t = float(0.0)  # distance since the last scatter (through transparent surfaces), for the light pdf
-        bounce = int(0)
-        diffuse = int(0)
-        glossy = int(0)
-        transmission = int(0)
-        transparent = int(0)
-        terminate_after = bool(False)  # no more scattering: only the next surface's emission (and transparency)
-        terminate_next = bool(False)  # stop after the next surface's emission
-        background_visible = bool(True)  # only transparent surfaces between the camera and here
-        film_transparency = float(0.0)
-        o = origin
-        d = direction
-        lo = t_min
-        hi = t_max
-        mis_origin = origin  # the last scattering point: where light sampling would have started
-        cone = float(cone_width)
-        while True:
-            hit = trace_ray(geo, o, d, lo, hi, False, stack)
-            escaped = hit.instance == NO_HIT
-            if wp.static(HAS_LIGHT_HITS):
-                found, lights_hit = lights_along(lights, o, d, lo, wp.where(escaped, hi, hit.t), escaped,
-                                                 background_visible, mis_origin, mis_skip, pdf_bsdf)
-                if lights_hit > 0:
-                    radiance += clamp_contribution(wp.cw_mul(throughput, found), bounce, path)
-                    if not escaped:  # each light passed counts as a transparent bounce, as in Cycles
-                        transparent += lights_hit
-                        if transparent >= path.transparent_bounces:
-                            break
-            if escaped:
-                if background_visible and path.film_transparent != 0:
-                    film_transparency = (throughput[0] + throughput[1] + throughput[2]) / 3.0
-                else:
-                    sky = sh.world.color
-                    if wp.static(HAS_WORLD_MAP):
-                        sky = world_radiance(sh.world, sh.textures, d)
-                        if not mis_skip:
-                            sky = sky * power_heuristic(pdf_bsdf, world_pdf(sh.world, d))
-                    radiance += clamp_contribution(wp.cw_mul(throughput, sky), bounce, path)
-                break
-            mis_t += hit.t
-            cone += cone_spread * hit.t
-            sp = surface_at(geo, sh, hit.instance, hit.triangle, hit.b1, hit.b2, d)
-            wi = -d
-            found_bsdf, b, albedo, emission, state = vertex_bsdf(geo, sh, sp, wi, cone, state)
-            if not found_bsdf:
-                break  # a material without closures: black, as in Cycles
-            if emission[0] > 0.0 or emission[1] > 0.0 or emission[2] > 0.0:
-                weight = float(1.0)
-                if wp.static(HAS_EMITTERS):
-                    if not mis_skip:
-                        weight = emitter_mis_weight(lights, sh.emission[sp.material], sp.geometric_normal, d, mis_t,
-                                                    pdf_bsdf)
-                radiance += clamp_contribution(wp.cw_mul(throughput, emission) * weight, bounce, path)
-            if terminate_next:
-                break
-            if wp.static(HAS_BSDF):
-                if terminate_after:  # past the bounce limits only transparency passes the ray on
-                    if b.transparent_s <= 0.0:
-                        break
-                    b.diffuse_s = 0.0
-                    b.specular_s = 0.0
-                    b.metal_s = 0.0
-                    b.glass_s = 0.0
-                    b.coat_s = 0.0
-                else:
-                    direct, state = direct_light(geo, sh, lights, sp, b, albedo, wi, path, state, stack)
-                    radiance += clamp_contribution(wp.cw_mul(throughput, direct), bounce, path)
-                u1, u2, state = next_pair(state)
-                u_lobe, state = next_sample(state)
-                wo, value, pdf, label = bsdf_sample(b, wi, u1, u2, u_lobe)
-                if pdf <= 0.0:
-                    break
-                throughput = wp.cw_mul(throughput, value / pdf)
-                if (label & LABEL_TRANSPARENT) != 0:
-                    transparent += 1
-                    terminate_next = transparent >= path.transparent_bounces
-                    o = offset_ray_origin(sp.position, -sp.geometric_normal)
-                    lo = 0.0
-                    hi = RAY_T_MAX
-                    continue
-                background_visible = False
-                bounce += 1
-                if (label & LABEL_REFLECT) != 0:
-                    if (label & LABEL_DIFFUSE) != 0:
-                        diffuse += 1
-                        terminate_after = terminate_after or diffuse > path.diffuse_bounces
-                    else:
-                        glossy += 1
-                        terminate_after = terminate_after or glossy > path.glossy_bounces
-                    o = offset_ray_origin(sp.position, sp.geometric_normal)
-                else:
-                    transmission += 1
-                    terminate_after = terminate_after or transmission > path.transmission_bounces
-                    o = offset_ray_origin(sp.position, -sp.geometric_normal)
-                terminate_after = terminate_after or bounce > path.max_bounces
-                mis_skip = (label & LABEL_SINGULAR) != 0
-                mis_origin = sp.position
-                pdf_bsdf = pdf
-                d = wo
-            else:
-                if bounce > path.max_bounces or diffuse > path.diffuse_bounces:
-                    break
-                direct, state = direct_light(geo, sh, lights, sp, b, albedo, wi, path, state, stack)
-                radiance += clamp_contribution(wp.cw_mul(throughput, direct), bounce, path)
-                u1, u2, state = next_pair(state)
-                d = sample_cosine_hemisphere(sp.shading_normal, u1, u2)
-                if wp.dot(d, sp.geometric_normal) <= 0.0:
-                    break
-                background_visible = False
-                mis_skip = False
-                mis_origin = sp.position
-                pdf_bsdf = wp.max(wp.dot(d, sp.shading_normal), 0.0) / wp.pi
-                throughput = wp.cw_mul(throughput, albedo)
-                o = offset_ray_origin(sp.position, sp.geometric_normal)
-                bounce += 1
-                diffuse += 1
-            if bounce >= ROULETTE_START_BOUNCE:
-                survive = wp.min(wp.max(throughput[0], wp.max(throughput[1], throughput[2])), 1.0)
-                u_survive, state = next_sample(state)
-                if survive <= 0.0 or u_survive >= survive:
-                    break
-                throughput = throughput / survive
-            mis_t = 0.0
-            lo = 0.0
-            hi = RAY_T_MAX
-        return radiance, film_transparency, state
-
-    def trace_paths(geo: SceneGeometry, sh: Shading, lights: Lights, cam: CameraParams,
-                    filter_table: wp.array(dtype=float), width: int, height: int, pixel_start: int,
-                    sample_start: int, samples: int, path: PathSettings, seed: int,
-                    film: wp.array(dtype=wp.vec3), film_transparency: wp.array(dtype=float)):
-        pixel = pixel_start + wp.tid()
-        if pixel >= width * height:
-            return
-        px = pixel % width
-        py = pixel // width  # row 0 is the bottom row, as in Blender's render buffers
-        pixel_seed = hash_pixel(seed, pixel)
-        total = wp.vec3(0.0)
-        transparency = float(0.0)
-        stack = wp.zeros(shape=STACK_SIZE, dtype=int)  # the traversal's, set up once for all samples' rays
-        for s in range(samples):
-            state = sampler_init(pixel_seed, sample_start + s)
-            u_x, u_y, state = next_pair(state)
-            fx = sample_filter(filter_table, u_x)
-            fy = sample_filter(filter_table, u_y)
-            u = 2.0 * (float(px) + 0.5 + fx) / float(width) - 1.0
-            v = 2.0 * (float(py) + 0.5 + fy) / float(height) - 1.0
-            o, d, t0, t1 = camera_ray(cam, u, v)
-            radiance, seen, state = path_radiance(geo, sh, lights, o, d, t0, t1, cam.pixel_width, cam.pixel_spread,
-                                                  path, state, stack)
-            total += radiance
-            transparency += seen
-        film[pixel] = film[pixel] + total
-        if path.film_transparent != 0:
-            film_transparency[pixel] = film_transparency[pixel] + transparency
-
     return SimpleNamespace(trace_ray=trace_ray, surface_at=surface_at, sample_emitter=sample_emitter,
                            light_sample=light_sample, light_sample_count=light_sample_count,
-                           lights_along=lights_along, emitter_mis_weight=emitter_mis_weight, vertex_bsdf=vertex_bsdf,
-                           megakernel=wp.kernel(trace_paths, module="unique", enable_backward=False))
+                           lights_along=lights_along, emitter_mis_weight=emitter_mis_weight, vertex_bsdf=vertex_bsdf)
 
 
 @functools.lru_cache(maxsize=None)
 def path_functions(features: SceneFeatures) -> SimpleNamespace:
     """By feature set, generated once per process (Cycles reloads kernels only when features change)."""
     return make_path_functions(features)
-
-
-def path_trace_kernel(features: SceneFeatures) -> wp.Kernel:
-    """Compiled uncapped (168 registers on sm_90): a register cap is untimed on a GPU (BENCHMARKS.md)."""
-    return path_functions(features).megakernel
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import functools
 
-import numpy as np
 import warp as wp
 
 from ..trace import NO_HIT, SceneGeometry, offset_ray_origin

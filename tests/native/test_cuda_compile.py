@@ -34,16 +34,18 @@ def test_kernel_module_compiles_for_cuda(name, tmp_path):
 
 
 def test_generated_kernels_compile_for_cuda(tmp_path):
-    """The per-scene path tracer (all features on) and the register-capped cast kernel live in modules of
-    their own."""
+    """The per-scene wavefront stages (diffuse only, and every feature on) and the register-capped cast kernel
+    live in modules of their own."""
     from native.integrator.materials import MaterialFeatures
-    from native.integrator.pathtracer import SceneFeatures, path_trace_kernel
+    from native.integrator.pathtracer import SceneFeatures
+    from native.integrator.wavefront import wavefront_kernels
     from native.trace.cast import cast_rays_kernel
 
     every_lobe = MaterialFeatures(glossy=True, transmission=True, transparency=True, mixed=True)
-    for kernel in (path_trace_kernel(SceneFeatures(True, True, True, True)), cast_rays_kernel,
-                   path_trace_kernel(SceneFeatures(True, True, True, True, every_lobe, True, True))):
-        assert ".entry" in compile_for_cuda(kernel.module, tmp_path)
+    for kernel in (wavefront_kernels(SceneFeatures(True, True, True, True))["shade"], cast_rays_kernel,
+                   wavefront_kernels(SceneFeatures(True, True, True, True, every_lobe, True, True))["shade"]):
+        ptx = compile_for_cuda(kernel.module, tmp_path)
+        assert ptx.count(".entry") == (1 if kernel is cast_rays_kernel else 6)
 
 
 def test_refit_reads_sibling_boxes_through_l2_in_vector_loads(tmp_path):
