@@ -327,6 +327,9 @@ def wavefront_kernels(features: SceneFeatures):
         if hit.instance == NO_HIT:
             shadows.result[slot] = wp.cw_mul(shadows.contribution[slot], shadows.through[slot])
             return
+        if wp.static(not HAS_TRANSPARENCY):
+            shadows.result[slot] = wp.vec3(0.0)
+            return
         d = shadows.direction[slot]
         sp = surface_at(geo, sh, hit.instance, hit.triangle, hit.b1, hit.b2, d)
         through = shadows.through[slot]
@@ -396,16 +399,16 @@ def wavefront_kernels(features: SceneFeatures):
                                     shadow_count)
 
     def trace_shadows(geo: SceneGeometry, shadows: ShadowRays, queue: wp.array(dtype=int),
-                      hits: wp.array(dtype=Hit), count: int, chunk: int):
-        """Opaque scenes resolve here (any hit: blocked or not); through transparent surfaces the closest
-        hit goes on to ``resolve_shadows``."""
+                      hits: wp.array(dtype=Hit), keep_hits: int, count: int, chunk: int):
+        """Opaque scenes resolve here (any hit: blocked or not) unless ``keep_hits`` (the paged layer has
+        its say first); through transparent surfaces the closest hit goes on to ``resolve_shadows``."""
         first = wp.tid() * chunk
         stack = wp.zeros(shape=STACK_SIZE, dtype=int)
         for j in range(wp.min(chunk, count - first)):
             slot = queue[first + j]
             hit = trace_ray(geo, shadows.origin[slot], shadows.direction[slot], 0.0, shadows.t_max[slot],
                             wp.static(not HAS_TRANSPARENCY), stack)
-            if wp.static(HAS_TRANSPARENCY):
+            if wp.static(HAS_TRANSPARENCY) or keep_hits != 0:
                 hits[slot] = hit
             elif hit.instance == NO_HIT:
                 shadows.result[slot] = shadows.contribution[slot]
@@ -430,6 +433,78 @@ def wavefront_kernels(features: SceneFeatures):
 
     make = functools.partial(wp.kernel, enable_backward=False, module=module)
     return {f.__name__: make(f) for f in (start_paths, trace_paths, shade, trace_shadows, resolve_shadows, finish)}
+
+
+@wp.func
+def layer_hit(hit: Hit, t: float, triangle: int, uv: wp.vec2, instance_first: wp.array(dtype=int),
+              instance_id: wp.array(dtype=int), instances: int) -> Hit:
+    """The paged layer's hit, nearer than ``hit`` by construction (its rays end there), named as the
+    resident traversal names hits: the instance (found by bisection over the layer's instance ranges) and the
+    triangle within its mesh."""
+    if triangle < 0:
+        return hit
+    lo = int(0)
+    hi = instances - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if instance_first[mid] <= triangle:
+            lo = mid
+        else:
+            hi = mid - 1
+    h = Hit()
+    h.t = t
+    h.instance = instance_id[lo]
+    h.triangle = triangle - instance_first[lo]
+    h.b1 = uv[0]
+    h.b2 = uv[1]
+    return h
+
+
+@wp.kernel
+def gather_path_rays(paths: wp.array(dtype=PathState), active: wp.array(dtype=int), hits: wp.array(dtype=Hit),
+                     origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
+                     t_min: wp.array(dtype=float), t_max: wp.array(dtype=float)):
+    """The live paths' rays for the paged layer, each ending at its resident hit."""
+    j = wp.tid()
+    i = active[j]
+    origins[j] = paths[i].origin
+    directions[j] = paths[i].direction
+    t_min[j] = paths[i].t_min
+    t_max[j] = wp.where(hits[i].instance == NO_HIT, paths[i].t_max, hits[i].t)
+
+
+@wp.kernel
+def merge_path_hits(active: wp.array(dtype=int), hits: wp.array(dtype=Hit), best_t: wp.array(dtype=float),
+                    best_triangle: wp.array(dtype=int), best_uv: wp.array(dtype=wp.vec2),
+                    instance_first: wp.array(dtype=int), instance_id: wp.array(dtype=int), instances: int):
+    j = wp.tid()
+    i = active[j]
+    hits[i] = layer_hit(hits[i], best_t[j], best_triangle[j], best_uv[j], instance_first, instance_id, instances)
+
+
+@wp.kernel
+def gather_shadow_rays(shadows: ShadowRays, queue: wp.array(dtype=int), hits: wp.array(dtype=Hit), any_hit: int,
+                       origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
+                       t_min: wp.array(dtype=float), t_max: wp.array(dtype=float)):
+    """Queued shadow rays for the paged layer: up to their resident hit (closest hit), or none at all for an
+    opaque scene's rays already blocked."""
+    j = wp.tid()
+    slot = queue[j]
+    origins[j] = shadows.origin[slot]
+    directions[j] = shadows.direction[slot]
+    t_min[j] = 0.0
+    blocked = hits[slot].instance != NO_HIT
+    t_max[j] = wp.where(blocked, wp.where(any_hit != 0, 0.0, hits[slot].t), shadows.t_max[slot])
+
+
+@wp.kernel
+def merge_shadow_hits(queue: wp.array(dtype=int), hits: wp.array(dtype=Hit), best_t: wp.array(dtype=float),
+                      best_triangle: wp.array(dtype=int), best_uv: wp.array(dtype=wp.vec2),
+                      instance_first: wp.array(dtype=int), instance_id: wp.array(dtype=int), instances: int):
+    j = wp.tid()
+    slot = queue[j]
+    hits[slot] = layer_hit(hits[slot], best_t[j], best_triangle[j], best_uv[j], instance_first, instance_id,
+                           instances)
 
 
 class WaveBuffers:
@@ -493,27 +568,48 @@ def feature_flags(features: SceneFeatures) -> tuple[bool, ...]:
 
 def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, sh: Shading, lights: Lights,
              cam: CameraParams, filter_table: wp.array, path: PathSettings, wave: Wave, count: int,
-             film: wp.array, film_transparency: wp.array) -> None:
-    """Render ``wave.samples`` samples of ``count`` pixels from ``wave.pixel_start`` into the film."""
+             film: wp.array, film_transparency: wp.array, layer=None, cancelled=None) -> bool:
+    """Render ``wave.samples`` samples of ``count`` pixels from ``wave.pixel_start`` into the film, tracing
+    the paged layer (``render.paged_layer.PagedLayer``, if any) after the resident geometry. False when
+    ``cancelled()`` stopped it between page rounds (the film then holds part of the wave)."""
     k = wavefront_kernels(features)
     buffers.ensure(count, wave.slots)
     b, device = buffers, buffers.device
     chunk = 1 if device.is_cuda else CPU_CHUNK
+    transparency = features.materials.transparency
 
     def stage(name: str, n: int, *inputs) -> None:
         wp.launch(k[name], dim=(n + chunk - 1) // chunk, inputs=[*inputs, n, chunk], device=device)
+
+    def through_layer(n: int, gather, gather_inputs, merge, merge_inputs) -> bool:
+        origins, directions, t_min, t_max = layer.rays(n)
+        wp.launch(gather, dim=n, inputs=[*gather_inputs, origins, directions, t_min, t_max], device=device)
+        if layer.trace(n, cancelled).cancelled:
+            return False
+        tracer = layer.tracer
+        wp.launch(merge, dim=n, device=device,
+                  inputs=[*merge_inputs, tracer.best_t, tracer.best_triangle, tracer.best_uv, layer.instance_first,
+                          layer.instance_id, layer.instance_count])
+        return True
 
     wp.launch(k["start_paths"], dim=count, inputs=[cam, filter_table, wave, b.paths, b.active], device=device)
     live = count
     while live > 0:
         stage("trace_paths", live, geo, b.paths, b.active, b.hits)
+        if layer is not None and not through_layer(live, gather_path_rays, [b.paths, b.active, b.hits],
+                                                   merge_path_hits, [b.active, b.hits]):
+            return False
         b.counts.zero_()
         stage("shade", live, geo, sh, lights, path, wave, b.paths, b.active, b.hits, b.shadows, b.shadow_queue,
               b.counts[1:])
         shadows = int(b.counts.numpy()[1])
         while shadows > 0:
-            stage("trace_shadows", shadows, geo, b.shadows, b.shadow_queue, b.shadow_hits)
-            if not features.materials.transparency:
+            stage("trace_shadows", shadows, geo, b.shadows, b.shadow_queue, b.shadow_hits, int(layer is not None))
+            if layer is not None and not through_layer(
+                    shadows, gather_shadow_rays, [b.shadows, b.shadow_queue, b.shadow_hits, int(not transparency)],
+                    merge_shadow_hits, [b.shadow_queue, b.shadow_hits]):
+                return False
+            if not transparency and layer is None:
                 break
             b.counts.zero_()
             stage("resolve_shadows", shadows, geo, sh, path, b.shadows, b.shadow_queue, b.shadow_hits,
@@ -525,3 +621,4 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
               b.next_active, b.counts[:1])
         b.active, b.next_active = b.next_active, b.active
         live = int(b.counts.numpy()[0])
+    return True

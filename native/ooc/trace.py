@@ -112,13 +112,27 @@ def push(stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), ove
 
 
 @wp.kernel
-def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3), t_min: float,
+def start_rays(root: int, t_max: wp.array(dtype=float), stack_ref: wp.array2d(dtype=int),
+               stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int), best_t: wp.array(dtype=float),
+               best_triangle: wp.array(dtype=int), status: wp.array(dtype=int)):
+    """Each ray of a batch at the root (entry distance 0), with no hit yet: the buffers hold the last batch's."""
+    r = wp.tid()
+    stack_ref[r, 0] = root
+    stack_t[r, 0] = 0.0
+    depth[r] = 1
+    best_t[r] = t_max[r]
+    best_triangle[r] = -1
+    status[r] = ACTIVE
+
+
+@wp.kernel
+def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3), t_min: wp.array(dtype=float),
                 top_children: wp.array(dtype=wp.vec2i), top_lo: wp.array(dtype=wp.vec3),
                 top_hi: wp.array(dtype=wp.vec3), arena: wp.array(dtype=wp.uint32), page_words: int,
                 page_table: wp.array(dtype=int), referenced: wp.array(dtype=int),
                 stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int),
-                best_t: wp.array(dtype=float), best_triangle: wp.array(dtype=int), status: wp.array(dtype=int),
-                requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
+                best_t: wp.array(dtype=float), best_triangle: wp.array(dtype=int), best_uv: wp.array(dtype=wp.vec2),
+                status: wp.array(dtype=int), requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
                 overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int)):
     """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); ``visits``: [page
     nodes entered resident, page nodes found absent], summed once a ray a round."""
@@ -127,9 +141,11 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
         return
     status[r] = ACTIVE
     f = make_ray_frame(origins[r], directions[r])
+    ray_t_min = t_min[r]
     sp = depth[r]
     t_best = best_t[r]
     hit = best_triangle[r]
+    uv = best_uv[r]
     entered = int(0)
     while sp > 0:
         sp -= 1
@@ -142,8 +158,8 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
         near_t = float(-1.0)
         if ref >= 0:  # a top node: both children's boxes
             pair = top_children[ref]
-            ta = intersect_box(f, top_lo[2 * ref], top_hi[2 * ref], t_min, t_best)
-            tb = intersect_box(f, top_lo[2 * ref + 1], top_hi[2 * ref + 1], t_min, t_best)
+            ta = intersect_box(f, top_lo[2 * ref], top_hi[2 * ref], ray_t_min, t_best)
+            tb = intersect_box(f, top_lo[2 * ref + 1], top_hi[2 * ref + 1], ray_t_min, t_best)
             near_ref, near_t, far_ref, far_t = pair[0], ta, pair[1], tb
         else:
             code = -ref - 1
@@ -161,6 +177,7 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 depth[r] = sp
                 best_t[r] = t_best
                 best_triangle[r] = hit
+                best_uv[r] = uv
                 wp.atomic_add(visits, 0, entered)
                 wp.atomic_add(visits, 1, 1)
                 return
@@ -171,7 +188,7 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 lo, hi, child = page_child(arena, view, local, side)
                 if child == NO_CHILD:
                     continue
-                t_box = intersect_box(f, lo, hi, t_min, t_best)
+                t_box = intersect_box(f, lo, hi, ray_t_min, t_best)
                 if t_box < 0.0:
                     continue
                 if child < 0:  # a leaf: its triangles now
@@ -184,10 +201,11 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                         a = page_vertex(arena, view, corners & 1023)
                         b = page_vertex(arena, view, (corners >> 10) & 1023)
                         c = page_vertex(arena, view, (corners >> 20) & 1023)
-                        found, t, u, v = intersect_triangle(f, a, b, c, t_min, t_best)
+                        found, t, u, v = intersect_triangle(f, a, b, c, ray_t_min, t_best)
                         if found:
                             t_best = t
                             hit = int(arena[row + 1])
+                            uv = wp.vec2(u, v)
                 else:
                     child_ref = -(1 + page * NODES_PER_PAGE_REF + child)
                     if side == 0:
@@ -206,6 +224,7 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
     depth[r] = 0
     best_t[r] = t_best
     best_triangle[r] = hit
+    best_uv[r] = uv
     if entered > 0:
         wp.atomic_add(visits, 0, entered)
 
@@ -249,61 +268,107 @@ class DevicePagedMesh:
         self.root = paged.root
 
 
+class PagedTracer:
+    """Closest hits through a page cache for batches of up to ``capacity`` rays (growing on demand), its
+    buffers kept from batch to batch: a ray's stack, best hit so far and status, and the round's requests."""
+
+    def __init__(self, mesh: DevicePagedMesh, cache: PageCache):
+        self.mesh, self.cache, self.device = mesh, cache, cache.device
+        pages = mesh.paged.page_count
+        zeros = lambda n, dtype: wp.zeros(n, dtype=dtype, device=self.device)
+        self.requested, self.requests, self.request_count = zeros(pages, int), zeros(pages, int), zeros(1, int)
+        self.overflow, self.visits = zeros(1, int), zeros(2, int)
+        self.capacity = 0
+
+    def _ensure(self, n: int) -> None:
+        if n <= self.capacity:
+            return
+        n = max(n, 2 * self.capacity)
+        d = self.device
+        self.stack_ref = wp.zeros((n, STACK_DEPTH), dtype=int, device=d)
+        self.stack_t = wp.zeros((n, STACK_DEPTH), dtype=float, device=d)
+        self.depth = wp.zeros(n, dtype=int, device=d)
+        self.best_t = wp.zeros(n, dtype=float, device=d)
+        self.best_triangle = wp.zeros(n, dtype=int, device=d)
+        self.best_uv = wp.zeros(n, dtype=wp.vec2, device=d)
+        self.status = wp.zeros(n, dtype=int, device=d)
+        self.all_rays = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d)
+        self.capacity = n
+
+    @property
+    def nbytes(self) -> int:
+        held = [self.requested, self.requests, self.request_count, self.overflow, self.visits]
+        if self.capacity:
+            held += [self.stack_ref, self.stack_t, self.depth, self.best_t, self.best_triangle, self.best_uv,
+                     self.status, self.all_rays]
+        return sum(a.capacity for a in held)
+
+    def trace(self, origins: wp.array, directions: wp.array, t_min: wp.array, t_max: wp.array, count: int,
+              max_rounds: int = 100_000, on_upload=None, cancelled=None) -> PagedTraceStats:
+        """Closest hits of the first ``count`` rays within [t_min, t_max) each, uploading pages as they ask:
+        ``best_t`` (t_max where none), ``best_triangle`` (-1 where none) and ``best_uv`` (barycentrics of
+        the second and third corners) hold them after. ``on_upload(pages, parked_pages)``, for tests: after
+        each round's upload, the pages it loaded and the pages the parked rays wait on. ``cancelled()`` is
+        asked between rounds: when it says so the loop stops and ``stats.cancelled`` is set; parked rays
+        keep no state beyond the call (the cache keeps its pages, valid for the next render)."""
+        stats = PagedTraceStats()
+        if count == 0:
+            return stats
+        self._ensure(count)
+        device, mesh, cache, paged = self.device, self.mesh, self.cache, self.mesh.paged
+        wp.launch(start_rays, dim=count, device=device,
+                  inputs=[mesh.root, t_max, self.stack_ref, self.stack_t, self.depth, self.best_t,
+                          self.best_triangle, self.status])
+        self.visits.zero_()
+        ray_ids, n = self.all_rays, count
+        while True:
+            wp.launch(trace_round, dim=n, device=device,
+                      inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
+                              paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t,
+                              self.depth, self.best_t, self.best_triangle, self.best_uv, self.status, self.requested,
+                              self.requests, self.request_count, self.overflow, self.visits, ray_ids])
+            stats.rounds += 1
+            requests = int(self.request_count.numpy()[0])
+            if requests == 0:
+                break
+            if cancelled is not None and cancelled():
+                stats.cancelled = True
+                self._clear_requests(requests)
+                break
+            if stats.rounds >= max_rounds:
+                self._clear_requests(requests)
+                raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
+            pages = self.requests.numpy()[:requests]
+            stats.pages_requested += requests
+            parked_ids = np.flatnonzero(self.status.numpy()[:count] == PARKED).astype(np.int32)
+            stats.parked_rays += len(parked_ids)
+            ray_ids, n = wp.array(parked_ids, dtype=int, device=device), len(parked_ids)  # the parked rays only
+            loaded = cache.upload(pages)
+            if on_upload is not None:
+                parked = self.status.numpy()[:count] == PARKED
+                tops = self.stack_ref.numpy()[:count][parked, self.depth.numpy()[:count][parked] - 1]
+                on_upload(pages[:loaded], np.unique((-tops - 1) // NODES_PER_PAGE_REF))
+            self._clear_requests(requests)
+        stats.page_visits, stats.page_faults = (int(x) for x in self.visits.numpy())
+        overflowed = int(self.overflow.numpy()[0])
+        if overflowed:
+            self.overflow.zero_()
+            raise RuntimeError(f"{overflowed} pushes overflowed the paged traversal's stack of {STACK_DEPTH}")
+        return stats
+
+    def _clear_requests(self, requests: int) -> None:
+        wp.launch(clear_requests, dim=requests, inputs=[self.requests, self.requested], device=self.device)
+        self.request_count.zero_()
+
+
 def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, directions: wp.array,
                 t_min: float = 0.0, t_max: float = 1.0e30, max_rounds: int = 100_000, on_upload=None,
                 cancelled=None):
-    """Closest hits (t, triangle id or -1) of the rays through ``cache``, uploading pages as the rays ask.
-    ``on_upload(pages, parked_pages)``, for tests: after each round's upload, the pages it loaded and the
-    pages the parked rays wait on. ``cancelled()`` is asked between rounds: when it says so the loop stops,
-    ``stats.cancelled`` is set and the parked rays' state goes with this call (the cache keeps its pages, valid
-    for the next render); the hits returned are then incomplete."""
-    device = cache.device
+    """One batch of rays through a fresh ``PagedTracer`` (tests, benchmarks): (hit distances, triangle ids or
+    -1, stats); the hits are incomplete when ``stats.cancelled``."""
     n = int(origins.shape[0])
-    paged = mesh.paged
-    stack_ref = wp.zeros((n, STACK_DEPTH), dtype=int, device=device)
-    stack_t = wp.zeros((n, STACK_DEPTH), dtype=float, device=device)
-    stack_ref_host = np.zeros((n, STACK_DEPTH), np.int32)
-    stack_ref_host[:, 0] = mesh.root
-    stack_ref.assign(stack_ref_host)
-    depth = wp.full(n, 1, dtype=int, device=device)
-    best_t = wp.full(n, t_max, dtype=float, device=device)
-    best_triangle = wp.full(n, -1, dtype=int, device=device)
-    status = wp.zeros(n, dtype=int, device=device)
-    requested = wp.zeros(paged.page_count, dtype=int, device=device)
-    requests = wp.zeros(paged.page_count, dtype=int, device=device)
-    request_count = wp.zeros(1, dtype=int, device=device)
-    overflow = wp.zeros(1, dtype=int, device=device)
-    visits = wp.zeros(2, dtype=int, device=device)
-    ray_ids = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=device)
-    stats = PagedTraceStats()
-    while True:
-        wp.launch(trace_round, dim=int(ray_ids.shape[0]), device=device,
-                  inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
-                          paged.page_words, cache.page_table, cache.referenced, stack_ref, stack_t, depth, best_t,
-                          best_triangle, status, requested, requests, request_count, overflow, visits, ray_ids])
-        stats.rounds += 1
-        count = int(request_count.numpy()[0])
-        if count == 0:
-            break
-        if cancelled is not None and cancelled():
-            stats.cancelled = True
-            break
-        if stats.rounds >= max_rounds:
-            raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
-        pages = requests.numpy()[:count]
-        stats.pages_requested += count
-        parked_ids = np.flatnonzero(status.numpy() == PARKED).astype(np.int32)
-        stats.parked_rays += len(parked_ids)
-        ray_ids = wp.array(parked_ids, dtype=int, device=device)  # the next round runs the parked rays only
-        loaded = cache.upload(pages)
-        if on_upload is not None:
-            parked = status.numpy() == PARKED
-            tops = stack_ref.numpy()[parked, depth.numpy()[parked] - 1]
-            on_upload(pages[:loaded], np.unique((-tops - 1) // NODES_PER_PAGE_REF))
-        wp.launch(clear_requests, dim=count, inputs=[requests, requested], device=device)
-        request_count.zero_()
-    stats.page_visits, stats.page_faults = (int(x) for x in visits.numpy())
-    if int(overflow.numpy()[0]):
-        raise RuntimeError(f"{int(overflow.numpy()[0])} pushes overflowed the paged traversal's stack of "
-                           f"{STACK_DEPTH}")
-    return best_t, best_triangle, stats
+    tracer = PagedTracer(mesh, cache)
+    lo = wp.full(n, t_min, dtype=float, device=cache.device)
+    hi = wp.full(n, t_max, dtype=float, device=cache.device)
+    stats = tracer.trace(origins, directions, lo, hi, n, max_rounds, on_upload, cancelled)
+    return tracer.best_t[:n], tracer.best_triangle[:n], stats

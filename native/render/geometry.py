@@ -42,7 +42,7 @@ from ..scene import ChangeKind, MeshArrays, SceneArrays
 from ..trace import SceneGeometry
 from ..trace.traverse import STACK_SIZE
 from .geometry_kernels import affine_inverse, compute_instance_bounds, gather_leaf_vertices, half_area
-from .mesh_slot import FrameStats, MeshSlot, root_excess
+from .mesh_slot import FrameStats, MeshSlot, NoTree, root_excess
 from .ray_share import camera_coverage
 from .update_policy import (FORECAST_MARGIN, MAX_PROBE_FRAMES, PROBE_FRAMES, LocalForecast, MeshDecision,
                             UpdateCosts, choose)
@@ -86,6 +86,10 @@ class GeometryPool:
         # whatever the model says (the decision still logs the model's numbers). None: the model decides.
         self.forced_mode: str | None = None
         self._instance_signature: tuple | None = None  # last frame's (mesh keys, instance meshes, transforms)
+        # Meshes whose trees are the paged layer's (the renderer chooses them: render/paged_layer.py); their
+        # slots keep vertices and triangles for shading, and the top level leaves their instances out.
+        self.paged_keys: set[str] = set()
+        self._resident_instances = 0
 
     # -- per mesh --------------------------------------------------------------------------------
     def _build_slot(self, mesh: MeshArrays) -> MeshSlot:
@@ -95,6 +99,14 @@ class GeometryPool:
         slot = self._slot_for_tree(mesh, positions, triangles, tree)
         slot.sah_full = slot.sah_after_build
         return slot
+
+    def _paged_slot(self, mesh: MeshArrays) -> MeshSlot:
+        positions = wp.array(mesh.positions, dtype=wp.vec3, device=self.device)
+        triangles = wp.array(mesh.triangles.astype(np.int32), dtype=wp.vec3i, device=self.device)
+        none = NoTree(self.device)
+        return MeshSlot(mesh.key, len(mesh.positions), mesh.triangle_count, none, none, positions, triangles,
+                        wp.zeros(0, dtype=wp.vec4, device=self.device), 0.0, mesh.corner_normals is not None,
+                        paged=True)
 
     def _cluster_slot(self, slot: MeshSlot, mesh: MeshArrays) -> MeshSlot:
         """A deformed mesh rebuilt over its triangle clusters (clustered first, at this frame's pose, when
@@ -310,7 +322,13 @@ class GeometryPool:
             slot = self.slots.get(mesh.key)
             changed_shape = slot is not None and (slot.vertex_count != len(mesh.positions)
                                                   or slot.triangle_count != mesh.triangle_count)
-            if slot is None or mesh.change in (ChangeKind.TOPOLOGY, ChangeKind.ADDED) or changed_shape:
+            if mesh.key in self.paged_keys:
+                if slot is None or not slot.paged or mesh.change != ChangeKind.UNCHANGED or changed_shape:
+                    self.slots[mesh.key] = self._paged_slot(mesh)
+                    repack = True
+                stats.paged.append(mesh.key)
+                continue
+            if slot is None or slot.paged or mesh.change in (ChangeKind.TOPOLOGY, ChangeKind.ADDED) or changed_shape:
                 self.slots[mesh.key] = self._build_slot(mesh)
                 stats.built.append(mesh.key)
                 repack = True
@@ -398,15 +416,17 @@ class GeometryPool:
             pool[name] = wp.empty(max(sum(sizes), 1), dtype=arrays[0].dtype, device=self.device)
             for a, off, size in zip(arrays, offsets[name], sizes):
                 wp.copy(pool[name], a, dest_offset=off, count=size)
+        def view(name: str, i: int, own: wp.array) -> wp.array:
+            """Slot i's part of pool array ``name`` (an empty array stays its own: a paged mesh's trees)."""
+            first, size = offsets[name][i], int(own.shape[0])
+            return pool[name][first:first + size] if size else own
+
         for i, s in enumerate(slots):
-            v, t = offsets["positions"][i], offsets["triangles"][i]
-            s.positions = pool["positions"][v:v + s.vertex_count]
-            s.triangles = pool["triangles"][t:t + s.triangle_count]
-            n, p = offsets["wide_nodes"][i], offsets["prim_order"][i]
-            s.wide.nodes = pool["wide_nodes"][n:n + s.wide.nodes.shape[0]]
-            s.bvh.prim_order = pool["prim_order"][p:p + s.bvh.prim_order.shape[0]]
-            lv = offsets["leaf_vertices"][i]
-            s.leaf_vertices = pool["leaf_vertices"][lv:lv + s.leaf_vertices.shape[0]]
+            s.positions = view("positions", i, s.positions)
+            s.triangles = view("triangles", i, s.triangles)
+            s.wide.nodes = view("wide_nodes", i, s.wide.nodes)
+            s.bvh.prim_order = view("prim_order", i, s.bvh.prim_order)
+            s.leaf_vertices = view("leaf_vertices", i, s.leaf_vertices)
         # Each mesh's root box lives in one pool array too (two vec3 a mesh, in order): refits write it in
         # place, and the top level reads every mesh's box from there, with no read-back per mesh per frame.
         root_boxes = wp.empty(2 * len(slots), dtype=wp.vec3, device=self.device)
@@ -485,17 +505,18 @@ class GeometryPool:
         same = (not repacked and self.geometry is not None and self._instance_key is not None
                 and self._instance_key[0] == tuple(self.order)
                 and np.array_equal(self._instance_key[1], scene.instance_mesh)
-                and np.array_equal(self._instance_key[2], scene.instance_to_world))
+                and np.array_equal(self._instance_key[2], scene.instance_to_world)
+                and self._instance_key[3] == frozenset(self.paged_keys))
         if same:
             lo, hi = self._instance_boxes
             wp.launch(compute_instance_bounds, dim=len(scene.instance_mesh), device=self.device,
                       inputs=[self._pool["root_boxes"].reshape((len(self.order), 2)), self._instances["mesh"],
                               self._instances["to_world"], lo, hi])
-            if self._tlas.node_count > 0:
+            if self._tlas.node_count > 0 and self._resident_instances:
                 refit_bottom_up(self._tlas, lo, hi)
             return
         self._instance_key = (tuple(self.order), np.array(scene.instance_mesh, copy=True),
-                              np.array(scene.instance_to_world, copy=True))
+                              np.array(scene.instance_to_world, copy=True), frozenset(self.paged_keys))
         n = len(scene.instance_mesh)
         index = {k: i for i, k in enumerate(self.order)}
         remap = np.array([index[m.key] for m in scene.meshes], np.int32)
@@ -515,7 +536,7 @@ class GeometryPool:
                   inputs=[self._pool["root_boxes"].reshape((len(self.order), 2)), self._instances["mesh"],
                           self._instances["to_world"], lo, hi])
         self._instance_boxes = (lo, hi)
-        self._tlas = build_bvh(lo, hi, "lbvh")  # traversal enters one instance per top-level leaf
+        self._tlas = self._top_level(scene, lo, hi)
         self._check_stack_depth()
         g = SceneGeometry()
         g.blas_nodes = self._pool["wide_nodes"]
@@ -533,6 +554,25 @@ class GeometryPool:
         g.instance_mesh = self._instances["mesh"]
         g.world_to_object = self._instances["world_to_object"]
         self.geometry = g
+
+    def _top_level(self, scene: SceneArrays, lo: wp.array, hi: wp.array) -> Bvh2:
+        """The top level over the instances of resident meshes (traversal enters one instance a leaf); its
+        leaves name instances by their index in the scene, so its refits read the full instance boxes. With
+        every instance paged, one leaf far beyond any ray's reach stands in."""
+        paged_mesh = np.array([m.key in self.paged_keys for m in scene.meshes], bool)
+        resident = np.flatnonzero(~paged_mesh[np.asarray(scene.instance_mesh)]).astype(np.int32)
+        self._resident_instances = len(resident)
+        if len(resident) == len(scene.instance_mesh):
+            return build_bvh(lo, hi, "lbvh")
+        if len(resident) == 0:
+            far = wp.array(np.full((1, 3), 3.0e37, np.float32), dtype=wp.vec3, device=self.device)
+            tree = build_bvh(far, far, "lbvh")
+            tree.prim_order.assign(np.zeros(1, np.int32))
+            return tree
+        tree = build_bvh(wp.array(lo.numpy()[resident], dtype=wp.vec3, device=self.device),
+                         wp.array(hi.numpy()[resident], dtype=wp.vec3, device=self.device), "lbvh")
+        tree.prim_order.assign(resident[tree.prim_order.numpy()])
+        return tree
 
     def _check_stack_depth(self) -> None:
         """Both levels share one traversal stack of STACK_SIZE entries: refuse a scene that could overflow it

@@ -48,6 +48,21 @@ class MeshSlot:
     frame_boxes: tuple | None = None
     exploded: ExplodedSubtrees | None = None
     root_excess: float = 0.0  # the refit tree's excess at its root (bvh/local_rebuild.py), this frame
+    paged: bool = False  # its tree lives in the paged layer (render/paged_layer.py): ``bvh`` and ``wide`` are NoTree
+
+
+class NoTree:
+    """A paged mesh's trees in the pool: empty, so packing, memory counts and the stack check pass over them;
+    the top level leaves the mesh's instances out (its tree is the paged layer's)."""
+
+    def __init__(self, device):
+        empty = lambda dtype: wp.zeros(0, dtype=dtype, device=device)
+        self.prim_order, self.children, self.node_parent, self.sources = (empty(int), empty(wp.vec2i), empty(int),
+                                                                          empty(int))
+        self.nodes = empty(wp.vec4)
+        self.root_box = wp.zeros(2, dtype=wp.vec3, device=device)
+        self.split_references = self.bounds = None
+        self.depth = 0
 
 
 @dataclass
@@ -61,13 +76,14 @@ class FrameStats:
     local: list[str] = field(default_factory=list)  # refit, then their exploded subtrees rebuilt
     rigid: list[str] = field(default_factory=list)  # unchanged meshes whose instances moved (top level only)
     unchanged: list[str] = field(default_factory=list)
+    paged: list[str] = field(default_factory=list)  # static meshes traced through the GPU cache
     decisions: list[MeshDecision] = field(default_factory=list)  # the policy's choice for each deformed mesh
 
     def modes(self) -> str:
         """How many meshes each update mode served, for the per-frame line and render stats."""
         counts = [(len(self.built), "built"), (len(self.clustered), "clustered"), (len(self.local), "local"),
                   (len(self.restructured), "restructured"), (len(self.refit), "refit"), (len(self.rigid), "rigid"),
-                  (len(self.unchanged), "unchanged")]
+                  (len(self.unchanged), "unchanged"), (len(self.paged), "paged")]
         return " / ".join(f"{n} {name}" for n, name in counts)
     removed: list[str] = field(default_factory=list)
     bvh_seconds: float = 0.0

@@ -32,6 +32,7 @@ from ..scene import Camera, SceneArrays, screen_window
 from .film import Film
 from .geometry import GeometryPool
 from .mesh_slot import FrameStats
+from .paged_layer import PagedLayer, PagingStats, choose_paged, layer_signature, tree_bytes
 
 LAUNCH_TARGET_SECONDS = 0.08
 FIRST_LAUNCH_PIXELS = 1024
@@ -86,6 +87,8 @@ class Renderer:
         self._waves: list[WaveBuffers] = []  # one per CPU worker (one on a GPU)
         self._loaded_kernels: set = set()
         self.last_stats: FrameStats | None = None
+        self.layer: PagedLayer | None = None  # the static meshes traced through the GPU cache, if any
+        self.last_paging: PagingStats | None = None  # what the layer did over the last render
 
     # -- scene -----------------------------------------------------------------------------------
     def update(self, scene: SceneArrays) -> FrameStats:
@@ -93,7 +96,11 @@ class Renderer:
         scene.validate()
         with wp.ScopedDevice(self.device):
             try:
+                budget = self.cache_budget_bytes(scene)
+                paged = choose_paged(scene, budget)
+                self.pool.paged_keys = set(paged)
                 stats = self.pool.update(scene)
+                self._update_layer(scene, paged, budget)
             except Exception:
                 self.release()  # half-updated geometry must not be rendered; the next update starts clean
                 raise
@@ -106,6 +113,25 @@ class Renderer:
             self.set_camera(scene.camera)
         self.last_stats = stats
         return stats
+
+    def cache_budget_bytes(self, scene: SceneArrays) -> int | None:
+        """The trees' device-memory budget: the scene's setting, or the GPU's free memory (none on the CPU)."""
+        mb = scene.settings.gpu_cache_budget_mb
+        if mb > 0:
+            return int(mb * 2**20)
+        if self.device.is_cuda:
+            return int(self.device.free_memory + self.pool.nbytes + (self.layer.nbytes if self.layer else 0))
+        return None
+
+    def _update_layer(self, scene: SceneArrays, paged: list[str], budget: int | None) -> None:
+        """Keep the paged layer while its meshes and their instances stay as they were; else rebuild it."""
+        if self.layer is not None and (not paged or self.layer.signature != layer_signature(scene, paged)):
+            self.layer.release()
+            self.layer = None
+        if paged and self.layer is None:
+            meshes = {m.key: m for m in scene.meshes}
+            resident = sum(tree_bytes(m.triangle_count) for k, m in meshes.items() if k not in paged)
+            self.layer = PagedLayer(scene, paged, budget - resident, self.pool.builder, self.device)
 
     def _make_world(self, scene: SceneArrays) -> World:
         m = scene.world_map
@@ -188,14 +214,18 @@ class Renderer:
         launches = 0
         kernels_before = len(self._loaded_kernels)
         for pass_samples in progressive_pass_sizes(total):
+            if self.layer is not None:
+                self.layer.begin_pass()
             cancelled, n = self._render_pass(pass_samples, should_stop)
             launches += n
             if cancelled:
+                self.last_paging = self.layer.end_render() if self.layer is not None else None
                 return RenderReport(self.film.samples, time.perf_counter() - start, True, launches)
             self.film.samples += pass_samples
             if on_pass is not None:
                 on_pass(self.film.samples)
         seconds = time.perf_counter() - start
+        self.last_paging = self.layer.end_render() if self.layer is not None else None
         s = self.scene.settings
         # The update policy's trace model follows measured speed (the whole render time: an upper bound on
         # what tracing costs, so the policy errs towards better trees), unless this render loaded a kernel
@@ -231,43 +261,45 @@ class Renderer:
         for buffers in self._waves:
             buffers.ensure(wave_paths, shadow_slots(lights, features))
 
-        def launch(start: int, count: int, worker: int = 0) -> None:
+        def launch(start: int, count: int, worker: int = 0) -> bool:
             wave = Wave()
             wave.width, wave.height, wave.pixel_start = s.width, s.height, start
             wave.sample_start, wave.samples, wave.seed = self.film.samples, samples, s.seed
             wave.slots, wave.cone_spread = shadow_slots(lights, features), self._camera.pixel_spread
-            run_wave(features, self._waves[worker], self.pool.geometry, self._shading, lights, self._camera,
-                     self._filter_table, path, wave, count, self.film.sums, self.film.transparency)
+            return run_wave(features, self._waves[worker], self.pool.geometry, self._shading, lights, self._camera,
+                            self._filter_table, path, wave, count, self.film.sums, self.film.transparency,
+                            self.layer, should_stop)
 
         first, launches = 0, 0
         while first < pixel_count:
-            workers = self._cpu_workers if kernel in self._loaded_kernels else 1  # a first launch loads, alone
+            # A first launch loads its kernels alone; the paged layer's cache serves one launch at a time.
+            workers = self._cpu_workers if kernel in self._loaded_kernels and self.layer is None else 1
             count = min(self._pixels_per_launch * workers, pixel_count - first, wave_paths * workers)
             t0 = time.perf_counter()
             if workers == 1:
-                launch(first, count)
+                finished = launch(first, count)
             else:
-                self._launch_in_parallel(launch, first, count, workers)
+                finished = self._launch_in_parallel(launch, first, count, workers)
             wp.synchronize_device(self.device)
             self._adapt_launch_size(count * samples // workers, time.perf_counter() - t0, samples)
             self._loaded_kernels.add(kernel)
             first += count
             launches += 1
-            if should_stop is not None and should_stop():
+            if not finished or (should_stop is not None and should_stop()):
                 self.film.sums.assign(backup[0])
                 self.film.transparency.assign(backup[1])
                 return True, launches
         return False, launches
 
-    def _launch_in_parallel(self, launch, first: int, count: int, workers: int) -> None:
+    def _launch_in_parallel(self, launch, first: int, count: int, workers: int) -> bool:
         """Warp's CPU backend runs a launch on one core but releases the GIL while it runs: disjoint pixel
         ranges launched from a thread pool use every core (the film's pixels are disjoint too)."""
         if self._workers is None:
             self._workers = ThreadPoolExecutor(self._cpu_workers, thread_name_prefix="lantern-cpu")
         bounds = np.linspace(first, first + count, workers + 1).astype(int)
         parts = [(int(a), int(b - a)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-        for future in [self._workers.submit(launch, a, n, worker) for worker, (a, n) in enumerate(parts)]:
-            future.result()
+        futures = [self._workers.submit(launch, a, n, worker) for worker, (a, n) in enumerate(parts)]
+        return all([future.result() for future in futures])
 
     def _adapt_launch_size(self, pixel_samples: int, seconds: float, samples: int) -> None:
         rate = pixel_samples / max(seconds, 1e-6)
@@ -281,11 +313,16 @@ class Renderer:
     @property
     def device_bytes(self) -> int:
         return self.pool.nbytes + (self.film.nbytes if self.film else 0) + self._textures.nbytes + \
-            (self._tables.data.capacity if self._tables else 0) + sum(w.nbytes for w in self._waves)
+            (self._tables.data.capacity if self._tables else 0) + sum(w.nbytes for w in self._waves) + \
+            (self.layer.nbytes if self.layer is not None else 0)
 
     def release(self) -> None:
         """Free every device buffer; the renderer can be updated again afterwards."""
         self.pool.release()
+        if self.layer is not None:
+            self.layer.release()
+            self.layer = None
+        self.last_paging = None
         if self.film is not None:
             self.film.release()
         self.film = None
