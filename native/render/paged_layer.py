@@ -9,7 +9,8 @@ mesh keeps its vertices, triangles and shading attributes resident (the shading 
 and triangle, as for any mesh); only its tree and leaf triangles, most of a mesh's bytes, are paged.
 
 Which meshes (``choose_paged``): none while every tree fits the budget (the loop then never runs); else the
-largest static meshes, until the resident trees take at most half the budget and the cache the rest.
+largest static meshes, as few as leave room beside the resident trees for a cache of ``MIN_CACHE_PAGES``
+pages; the cache takes all the budget the resident trees leave.
 """
 
 from __future__ import annotations
@@ -29,16 +30,23 @@ from ..scene import ChangeKind, SceneArrays
 # Resident tree bytes a triangle costs (four-wide nodes, leaf corners, binary tree kept for refits): the
 # pool's nbytes over its triangles, measured on the dragon and the Cornell box (HLBVH2): 150 and 170.
 TREE_BYTES_PER_TRIANGLE = 170
-RESIDENT_SHARE = 0.5  # of the budget, at most, for the resident trees once some meshes are paged
+MIN_CACHE_PAGES = 16  # page slots a cache keeps at least: a scene that leaves fewer pages more meshes
 
 
 def tree_bytes(triangles: int) -> int:
     return TREE_BYTES_PER_TRIANGLE * max(int(triangles), 1)
 
 
-def choose_paged(scene: SceneArrays, budget_bytes: int | None) -> list[str]:
+def minimum_cache_bytes(paged_triangles: int, page_bytes: int) -> int:
+    """What the cache needs at least: its top tree (about one node a page, 64 bytes; pages estimated at
+    ``TREE_BYTES_PER_TRIANGLE``) and ``MIN_CACHE_PAGES`` slots."""
+    pages = tree_bytes(paged_triangles) // page_bytes + 1
+    return 64 * pages + MIN_CACHE_PAGES * page_bytes
+
+
+def choose_paged(scene: SceneArrays, budget_bytes: int | None, page_bytes: int = DEFAULT_PAGE_BYTES) -> list[str]:
     """The meshes to page (module docstring). ``budget_bytes`` None: no budget, nothing paged. Raises
-    BudgetError when even with every static mesh paged the resident trees exceed the budget."""
+    BudgetError when even with every static mesh paged the resident trees leave no room for the cache."""
     if budget_bytes is None:
         return []
     used = set(int(i) for i in np.asarray(scene.instance_mesh))
@@ -48,18 +56,22 @@ def choose_paged(scene: SceneArrays, budget_bytes: int | None) -> list[str]:
         return []
     static = sorted((m for m in meshes if m.change in (ChangeKind.ADDED, ChangeKind.UNCHANGED)),
                     key=lambda m: -m.triangle_count)
-    paged, resident = [], total
+    paged, resident, paged_triangles = [], total, 0
     for m in static:
-        if resident <= RESIDENT_SHARE * budget_bytes:
+        if resident + minimum_cache_bytes(paged_triangles, page_bytes) <= budget_bytes:
             break
         paged.append(m.key)
         resident -= tree_bytes(m.triangle_count)
-    if resident > budget_bytes:
-        deforming = max((m for m in meshes if m.key not in paged), key=lambda m: m.triangle_count)
-        raise BudgetError(f"the GPU cache budget of {budget_bytes / 2**20:.1f} MiB cannot hold the trees of the "
-                          f"meshes that deform or move ({resident / 2**20:.1f} MiB, the largest '{deforming.key}'): "
-                          f"raise it, or make them static")
-    return paged
+        paged_triangles += m.triangle_count
+    if resident + minimum_cache_bytes(paged_triangles, page_bytes) > budget_bytes:
+        staying = [m for m in meshes if m.key not in paged]
+        largest = max(staying, key=lambda m: m.triangle_count).key if staying else None
+        what = f"the trees of the meshes that deform or move ({resident / 2**20:.1f} MiB, the largest " \
+               f"'{largest}')" if largest else "its page cache"
+        raise BudgetError(f"the GPU cache budget of {budget_bytes / 2**20:.1f} MiB cannot hold {what} and a "
+                          f"cache of {MIN_CACHE_PAGES} pages: raise it to at least "
+                          f"{(resident + minimum_cache_bytes(paged_triangles, page_bytes)) / 2**20:.1f} MiB")
+    return [m.key for m in scene.meshes if m.key in paged]
 
 
 @dataclass

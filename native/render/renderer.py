@@ -32,6 +32,7 @@ from ..scene import Camera, SceneArrays, screen_window
 from .film import Film
 from .geometry import GeometryPool
 from .mesh_slot import FrameStats
+from ..ooc.pages import DEFAULT_PAGE_BYTES
 from .paged_layer import PagedLayer, PagingStats, choose_paged, layer_signature, tree_bytes
 
 LAUNCH_TARGET_SECONDS = 0.08
@@ -88,6 +89,7 @@ class Renderer:
         self._loaded_kernels: set = set()
         self.last_stats: FrameStats | None = None
         self.layer: PagedLayer | None = None  # the static meshes traced through the GPU cache, if any
+        self.page_bytes = DEFAULT_PAGE_BYTES  # the layer's page size
         self.last_paging: PagingStats | None = None  # what the layer did over the last render
 
     # -- scene -----------------------------------------------------------------------------------
@@ -97,7 +99,7 @@ class Renderer:
         with wp.ScopedDevice(self.device):
             try:
                 budget = self.cache_budget_bytes(scene)
-                paged = choose_paged(scene, budget)
+                paged = choose_paged(scene, budget, self.page_bytes)
                 self.pool.paged_keys = set(paged)
                 stats = self.pool.update(scene)
                 self._update_layer(scene, paged, budget)
@@ -131,7 +133,7 @@ class Renderer:
         if paged and self.layer is None:
             meshes = {m.key: m for m in scene.meshes}
             resident = sum(tree_bytes(m.triangle_count) for k, m in meshes.items() if k not in paged)
-            self.layer = PagedLayer(scene, paged, budget - resident, self.pool.builder, self.device)
+            self.layer = PagedLayer(scene, paged, budget - resident, self.pool.builder, self.device, self.page_bytes)
 
     def _make_world(self, scene: SceneArrays) -> World:
         m = scene.world_map

@@ -1,0 +1,138 @@
+"""Rendering through the GPU cache (render/paged_layer.py): a budget below the scene's trees pages its largest
+static mesh, and the image is the fully resident render's, bit for bit, however few page slots the cache has;
+the layer and its pages live across unchanged frames; a cancelled render leaves no parked rays or requests;
+a budget that cannot hold what must stay resident is a clear error."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from native.errors import BudgetError
+from native.render.paged_layer import MIN_CACHE_PAGES, minimum_cache_bytes, tree_bytes
+from native.render.renderer import Renderer
+from native.scene import ChangeKind, MeshArrays
+from native.scene.procedural import displaced_grid, material_box
+from tests.conftest import devices
+
+PAGE_BYTES = 4096  # small pages: many of them on the test's terrain
+
+
+def terrain_scene(budget_mb: float, samples: int = 2, size: int = 32, transforms=None):
+    """The material box (glass, cut-out, metal, area light) with a displaced terrain of 16K triangles in it:
+    the one mesh large enough to page. ``transforms``: the terrain's instances (default one, identity)."""
+    scene = material_box(size, size, samples)
+    p, t = displaced_grid(90, seed=3)
+    p = ((p - p.mean(0)) / np.ptp(p, 0).max() * 1.2 + np.array([0.0, 0.3, 0.8])).astype(np.float32)
+    terrain = MeshArrays("terrain", p, t, np.zeros(len(t), np.int32))
+    if transforms is None:
+        transforms = [np.eye(4, dtype=np.float32)[:3]]
+    n = len(scene.meshes)
+    scene = scene.replace(meshes=list(scene.meshes) + [terrain],
+                          instance_to_world=np.concatenate([scene.instance_to_world, np.asarray(transforms,
+                                                                                                np.float32)]),
+                          instance_mesh=np.concatenate([scene.instance_mesh, [n] * len(transforms)]).astype(np.int32))
+    scene.settings = dataclasses.replace(scene.settings, gpu_cache_budget_mb=budget_mb)
+    return scene
+
+
+def render(device, scene, **kw):
+    r = Renderer(device)
+    r.page_bytes = PAGE_BYTES
+    stats = r.update(scene)
+    r.render(**kw)
+    return r, stats, r.image()
+
+
+def every_page_budget_mb() -> float:
+    """Just below the scene's trees: the terrain is paged, and its cache holds every page (the pages are
+    smaller than the resident tree they replace)."""
+    return (sum(tree_bytes(m.triangle_count) for m in terrain_scene(0.0).meshes) - 1) / 2**20
+
+
+def slots_budget_mb(pages: int) -> float:
+    """A budget that pages the terrain and leaves its cache about ``pages`` slots (at least the minimum)."""
+    scene = terrain_scene(0.0)
+    others = sum(tree_bytes(m.triangle_count) for m in scene.meshes if m.key != "terrain")
+    top = minimum_cache_bytes(scene.meshes[-1].triangle_count, PAGE_BYTES) - MIN_CACHE_PAGES * PAGE_BYTES
+    return (others + top + max(pages, MIN_CACHE_PAGES) * PAGE_BYTES) / 2**20
+
+
+@pytest.mark.parametrize("device", devices())
+def test_a_handful_of_page_slots_renders_the_resident_image_bit_for_bit(device):
+    r, _, resident = render(device, terrain_scene(0.0 if device == "cpu" else 1.0e6))
+    assert r.layer is None
+    r.release()
+    images, lines = [], []
+    for budget in (slots_budget_mb(MIN_CACHE_PAGES), every_page_budget_mb()):
+        r, stats, image = render(device, terrain_scene(budget))
+        assert stats.paged == ["terrain"] and r.layer is not None
+        assert (r.layer.cache.slot_count < r.layer.paged.page_count / 4) == (not images)
+        paging = r.last_paging
+        assert paging.pages == r.layer.paged.page_count and 0.0 < paging.hit_rate <= 1.0
+        lines.append(paging.line())
+        images.append(image)
+        r.release()
+    assert np.array_equal(images[0], images[1])  # few slots or all: the same hits, the same paths
+    assert np.array_equal(images[0], resident)  # (one identity instance: world space is object space)
+    assert "pages resident" in lines[0] and "hit rate" in lines[0]
+
+
+@pytest.mark.parametrize("device", devices())
+def test_paged_instances_are_named_as_resident_ones(device):
+    """Two transformed instances of the paged terrain: their hits map back to the right instance and
+    triangle (the image matches the resident render up to float rounding of the baked transforms)."""
+    a = np.eye(4, dtype=np.float32)[:3].copy()
+    b = np.array([[0.0, -1.0, 0.0, 0.2], [1.0, 0.0, 0.0, 0.1], [0.0, 0.0, 1.0, 0.5]], np.float32)
+    r, _, resident = render(device, terrain_scene(0.0 if device == "cpu" else 1.0e6, samples=8, transforms=[a, b]))
+    r.release()
+    r, stats, paged = render(device, terrain_scene(slots_budget_mb(MIN_CACHE_PAGES), samples=8, transforms=[a, b]))
+    assert stats.paged == ["terrain"] and r.layer.instance_count == 2
+    r.release()
+    rel = np.abs(paged[..., :3] - resident[..., :3]).mean() / resident[..., :3].mean()
+    assert rel < 0.02, rel
+
+
+@pytest.mark.parametrize("device", devices())
+def test_the_layer_and_its_pages_stay_across_unchanged_frames(device):
+    scene = terrain_scene(every_page_budget_mb())
+    r, _, first = render(device, scene)
+    layer, uploaded = r.layer, r.last_paging.pages_uploaded
+    assert uploaded > 0
+    for m in scene.meshes:
+        m.change = ChangeKind.UNCHANGED
+    r.update(scene)
+    r.render()
+    assert r.layer is layer and r.last_paging.pages_uploaded == 0  # every page it needs is still resident
+    assert r.last_paging.resident_fraction > 0
+    assert np.array_equal(r.image(), first)
+    r.release()
+
+
+@pytest.mark.parametrize("device", devices())
+def test_a_cancelled_render_leaves_no_parked_rays_or_requests(device):
+    r = Renderer(device)
+    r.page_bytes = PAGE_BYTES
+    r.update(terrain_scene(slots_budget_mb(MIN_CACHE_PAGES)))
+    asked = iter(range(1000))
+    report = r.render(should_stop=lambda: next(asked) >= 2)
+    assert report.cancelled
+    tracer = r.layer.tracer
+    assert int(tracer.request_count.numpy()[0]) == 0 and not tracer.requested.numpy().any()
+    r.set_camera(r.scene.camera)
+    r.render()  # the same renderer renders on, from a clean film
+    again = r.image()
+    r.release()
+    _, _, fresh = render(device, terrain_scene(slots_budget_mb(MIN_CACHE_PAGES)))
+    assert np.array_equal(again, fresh)
+
+
+def test_a_budget_without_room_for_the_deforming_meshes_names_one():
+    scene = terrain_scene(0.01)
+    scene.meshes[-1].change = ChangeKind.POSITIONS  # the terrain deforms: it cannot be paged
+    r = Renderer("cpu")
+    with pytest.raises(BudgetError, match="terrain"):
+        r.update(scene)
+    assert r.layer is None and r.device_bytes == 0
