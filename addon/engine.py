@@ -39,7 +39,11 @@ class LanternRenderEngine(bpy.types.RenderEngine):
         except errors.SceneError as e:
             self.report({"ERROR"}, f"Lantern: {e}")
             self.error_set(f"Lantern: {e}")
-        except (MemoryError, errors.BudgetError) as e:
+        except errors.BudgetError as e:  # the scene against the GPU Cache Budget the user set: say what to raise
+            release_all_sessions()
+            self.report({"ERROR"}, f"Lantern: {e}")
+            self.error_set(f"Lantern: {e}")
+        except MemoryError as e:
             release_all_sessions()
             self.report({"ERROR"}, f"Lantern: out of memory ({e}); cached scene data was released, render again")
         except Exception as e:  # the one boundary to Blender: report, never a traceback in its console
@@ -76,7 +80,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
             self.update_result(result)
             self.update_progress(samples / s.samples)
             self.update_stats("", f"Lantern | Sample {samples}/{s.samples} | {time.perf_counter() - started:.1f} s"
-                                  f" | BVH {stats.modes()} | Device memory {renderer.device_bytes / 2**20:.1f} MiB")
+                                  f" | BVH {stats.modes()} | Device memory {renderer.device_bytes / 2**20:.1f} MiB"
+                                  + (f" | {renderer.layer.snapshot().line()}" if renderer.layer is not None else ""))
 
         report = renderer.render(on_pass, self.test_break)
         self.end_result(result, cancel=report.cancelled)
@@ -85,7 +90,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
         print(f"Lantern frame {scene.frame_current}: {stats.triangles} triangles, {stats.modes()} meshes, "
               f"BVH {stats.bvh_seconds * 1e3:.1f} ms, export {export_seconds * 1e3:.1f} ms, "
               f"{report.samples} samples, render {report.seconds:.2f} s, device "
-              f"{core_device.describe(renderer.device)}{' (cancelled)' if report.cancelled else ''}", flush=True)
+              f"{core_device.describe(renderer.device)}{' (cancelled)' if report.cancelled else ''}"
+              + (f", {renderer.last_paging.line()}" if renderer.last_paging is not None else ""), flush=True)
 
     # -- rendered viewport ------------------------------------------------------------------------
     def view_update(self, context, depsgraph):

@@ -99,7 +99,8 @@ def render_settings(scene, lantern, viewport: bool = False) -> "S.RenderSettings
                             diffuse_bounces=lantern.diffuse_bounces, glossy_bounces=lantern.glossy_bounces,
                             transmission_bounces=lantern.transmission_bounces,
                             transparent_bounces=lantern.transparent_bounces, clamp_direct=lantern.clamp_direct,
-                            clamp_indirect=lantern.clamp_indirect, film_transparent=bool(r.film_transparent))
+                            clamp_indirect=lantern.clamp_indirect, film_transparent=bool(r.film_transparent),
+                            gpu_cache_budget_mb=float(lantern.gpu_cache_budget))
 
 
 class _FrameMeshes:

@@ -36,6 +36,7 @@ class LANTERN_PT_sampling(bpy.types.Panel):
         layout.prop(settings, "bvh_builder")
         layout.prop(settings, "viewport_bvh_builder")
         layout.prop(settings, "bvh_update")
+        layout.prop(settings, "gpu_cache_budget")
         layout.prop(settings, "seed")
         layout.prop(settings, "filter_width")
 

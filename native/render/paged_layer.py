@@ -15,6 +15,7 @@ pages; the cache takes all the budget the resident trees leave.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,10 +67,10 @@ def choose_paged(scene: SceneArrays, budget_bytes: int | None, page_bytes: int =
     if resident + minimum_cache_bytes(paged_triangles, page_bytes) > budget_bytes:
         staying = [m for m in meshes if m.key not in paged]
         largest = max(staying, key=lambda m: m.triangle_count).key if staying else None
-        what = f"the trees of the meshes that deform or move ({resident / 2**20:.1f} MiB, the largest " \
-               f"'{largest}')" if largest else "its page cache"
-        raise BudgetError(f"the GPU cache budget of {budget_bytes / 2**20:.1f} MiB cannot hold {what} and a "
-                          f"cache of {MIN_CACHE_PAGES} pages: raise it to at least "
+        beside = f" beside the trees of the meshes that deform or move ({resident / 2**20:.1f} MiB, the largest " \
+                 f"'{largest}')" if largest else ""
+        raise BudgetError(f"the GPU cache budget of {budget_bytes / 2**20:.1f} MiB cannot hold a page cache of "
+                          f"{MIN_CACHE_PAGES} pages of {page_bytes // 1024} KiB{beside}: raise it to at least "
                           f"{(resident + minimum_cache_bytes(paged_triangles, page_bytes)) / 2**20:.1f} MiB")
     return [m.key for m in scene.meshes if m.key in paged]
 
@@ -153,6 +154,7 @@ class PagedLayer:
         self.triangle_count = int(first[-1])
         self._capacity = 0
         self.stats = PagingStats(pages=self.paged.page_count)
+        self._uploaded_before = self._bytes_before = 0  # the cache's upload counts when this render began
 
     def rays(self, count: int):
         """The layer's ray batch arrays (origins, directions, t_min, t_max), at least ``count`` long."""
@@ -173,12 +175,18 @@ class PagedLayer:
     def begin_pass(self) -> None:
         self.stats.passes += 1
 
+    def snapshot(self) -> PagingStats:
+        """This render's stats so far (render stats while it runs)."""
+        now = dataclasses.replace(self.stats)
+        now.resident_pages = self.cache.resident
+        now.pages_uploaded = self.cache.stats.pages_uploaded - self._uploaded_before
+        now.bytes_uploaded = self.cache.stats.bytes_uploaded - self._bytes_before
+        return now
+
     def end_render(self) -> PagingStats:
-        """This render's stats (and a fresh count for the next)."""
-        done, self.stats = self.stats, PagingStats(pages=self.paged.page_count)
-        done.resident_pages = self.cache.resident
-        done.pages_uploaded = self.cache.stats.pages_uploaded - getattr(self, "_uploaded_before", 0)
-        done.bytes_uploaded = self.cache.stats.bytes_uploaded - getattr(self, "_bytes_before", 0)
+        """This render's stats, and a fresh count for the next."""
+        done = self.snapshot()
+        self.stats = PagingStats(pages=self.paged.page_count)
         self._uploaded_before, self._bytes_before = self.cache.stats.pages_uploaded, self.cache.stats.bytes_uploaded
         return done
 

@@ -147,3 +147,27 @@ def test_each_bvh_builder_renders_and_a_new_choice_rebuilds(lantern_addon, tmp_p
     reference = images["HLBVH2"]
     for choice, image in images.items():
         assert np.abs(image - reference).mean() <= 1e-3 * np.abs(reference).mean(), choice
+
+
+def test_a_gpu_cache_budget_below_the_scene_pages_static_meshes_and_renders_the_same_frame(lantern_addon, tmp_path):
+    """The demo frame and an 82K-triangle sphere under a GPU Cache Budget below their trees: the sphere goes
+    through the page cache, the frame renders (their instances baked into world space: the same image up to
+    float rounding), and the session reports the cache's work."""
+    from blend_scenes.scenes import build_demo
+    from native.render.paged_layer import tree_bytes
+
+    scene = build_demo(frames=1, width=24, height=24, samples=4)
+    bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=6, radius=0.3, location=(-0.4, -0.3, 0.4))  # 82K triangles
+    use_lantern(scene, 24, 24, 4)
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    resident = render_to_array(scene, "LANTERN", 3, tmp_path / "resident.exr")
+    renderer = final_session(scene).renderer
+    assert renderer.layer is None and not renderer.last_stats.paged
+    trees = sum(tree_bytes(m.triangle_count) for m in renderer.scene.meshes)
+    scene.lantern.gpu_cache_budget = 0.7 * trees / 2**20
+    paged = render_to_array(scene, "LANTERN", 3, tmp_path / "paged.exr")
+    renderer = final_session(scene).renderer
+    assert renderer.last_stats.paged and renderer.layer is not None
+    assert renderer.last_paging is not None and renderer.last_paging.pages_uploaded > 0
+    assert np.abs(paged - resident).mean() <= 0.02 * np.abs(resident).mean()
