@@ -77,22 +77,27 @@ class PageCache:
         return int((self.slot_page >= 0).sum())
 
     def _victims(self, count: int) -> list[int]:
-        """``count`` slots to fill: free ones first, then CLOCK over the referenced flags (one read-back)."""
-        free = [int(s) for s in np.flatnonzero(self.slot_page < 0)[:count]]
+        """``count`` slots to fill: free ones first, then CLOCK over the referenced flags (one read-back): the
+        hand takes unreferenced slots in order and clears the flags it passes; a second lap takes the slots
+        whose flags it cleared on the first."""
+        free = np.flatnonzero(self.slot_page < 0)[:count]
         if len(free) == count:
-            return free
+            return [int(s) for s in free]
+        need = count - len(free)
         referenced = self.referenced.numpy()
-        chosen = set(free)
-        while len(chosen) < count:
-            s = self.hand
-            self.hand = (self.hand + 1) % self.slot_count
-            if s in chosen:
-                continue
-            if referenced[s]:
-                referenced[s] = 0  # a second chance
-                continue
-            chosen.add(s)
+        order = (self.hand + np.arange(self.slot_count)) % self.slot_count
+        order = order[self.slot_page[order] >= 0]  # (the free slots are taken already)
+        unreferenced = order[referenced[order] == 0]
+        if len(unreferenced) >= need:
+            taken = unreferenced[:need]
+            passed = order[: int(np.flatnonzero(order == taken[-1])[0]) + 1]
+        else:
+            taken = np.concatenate([unreferenced, order[referenced[order] != 0][: need - len(unreferenced)]])
+            passed = order
+        referenced[passed] = 0
+        self.hand = int((taken[-1] + 1) % self.slot_count)
         self.referenced.assign(referenced)
+        chosen = [int(s) for s in free] + [int(s) for s in taken]
         return sorted(chosen, key=lambda s: (self.slot_page[s] >= 0, s))
 
     def upload(self, requested: np.ndarray) -> int:

@@ -133,9 +133,12 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int),
                 best_t: wp.array(dtype=float), best_triangle: wp.array(dtype=int), best_uv: wp.array(dtype=wp.vec2),
                 status: wp.array(dtype=int), requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
-                overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int)):
-    """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); ``visits``: [page
-    nodes entered resident, page nodes found absent], summed once a ray a round."""
+                overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int),
+                parked_ids: wp.array(dtype=int)):
+    """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); the rays that park
+    are listed in ``parked_ids`` (``request_count[1]`` of them: the next round's); ``request_count[0]``
+    counts the pages requested. ``visits``: [page nodes entered resident, page nodes found absent], summed
+    once a ray a round."""
     r = ray_ids[wp.tid()]
     if status[r] == DONE:
         return
@@ -174,6 +177,7 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                     if k < requests.shape[0]:
                         requests[k] = page
                 status[r] = PARKED
+                parked_ids[wp.atomic_add(request_count, 1, 1)] = r
                 depth[r] = sp
                 best_t[r] = t_best
                 best_triangle[r] = hit
@@ -276,7 +280,7 @@ class PagedTracer:
         self.mesh, self.cache, self.device = mesh, cache, cache.device
         pages = mesh.paged.page_count
         zeros = lambda n, dtype: wp.zeros(n, dtype=dtype, device=self.device)
-        self.requested, self.requests, self.request_count = zeros(pages, int), zeros(pages, int), zeros(1, int)
+        self.requested, self.requests, self.request_count = zeros(pages, int), zeros(pages, int), zeros(2, int)
         self.overflow, self.visits = zeros(1, int), zeros(2, int)
         self.capacity = 0
 
@@ -293,6 +297,7 @@ class PagedTracer:
         self.best_uv = wp.zeros(n, dtype=wp.vec2, device=d)
         self.status = wp.zeros(n, dtype=int, device=d)
         self.all_rays = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d)
+        self.parked = (wp.zeros(n, dtype=int, device=d), wp.zeros(n, dtype=int, device=d))  # two rounds' lists
         self.capacity = n
 
     @property
@@ -300,7 +305,7 @@ class PagedTracer:
         held = [self.requested, self.requests, self.request_count, self.overflow, self.visits]
         if self.capacity:
             held += [self.stack_ref, self.stack_t, self.depth, self.best_t, self.best_triangle, self.best_uv,
-                     self.status, self.all_rays]
+                     self.status, self.all_rays, *self.parked]
         return sum(a.capacity for a in held)
 
     def trace(self, origins: wp.array, directions: wp.array, t_min: wp.array, t_max: wp.array, count: int,
@@ -321,14 +326,16 @@ class PagedTracer:
                           self.best_triangle, self.status])
         self.visits.zero_()
         ray_ids, n = self.all_rays, count
+        self.request_count.zero_()
         while True:
+            parked_ids = self.parked[stats.rounds % 2]
             wp.launch(trace_round, dim=n, device=device,
                       inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
                               paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t,
                               self.depth, self.best_t, self.best_triangle, self.best_uv, self.status, self.requested,
-                              self.requests, self.request_count, self.overflow, self.visits, ray_ids])
+                              self.requests, self.request_count, self.overflow, self.visits, ray_ids, parked_ids])
             stats.rounds += 1
-            requests = int(self.request_count.numpy()[0])
+            requests, parked = (int(x) for x in self.request_count.numpy())  # the round's one read-back
             if requests == 0:
                 break
             if cancelled is not None and cancelled():
@@ -340,13 +347,12 @@ class PagedTracer:
                 raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
             pages = self.requests.numpy()[:requests]
             stats.pages_requested += requests
-            parked_ids = np.flatnonzero(self.status.numpy()[:count] == PARKED).astype(np.int32)
-            stats.parked_rays += len(parked_ids)
-            ray_ids, n = wp.array(parked_ids, dtype=int, device=device), len(parked_ids)  # the parked rays only
+            stats.parked_rays += parked
+            ray_ids, n = parked_ids, parked  # the next round runs the parked rays only
             loaded = cache.upload(pages)
             if on_upload is not None:
-                parked = self.status.numpy()[:count] == PARKED
-                tops = self.stack_ref.numpy()[:count][parked, self.depth.numpy()[:count][parked] - 1]
+                waiting = self.status.numpy()[:count] == PARKED
+                tops = self.stack_ref.numpy()[:count][waiting, self.depth.numpy()[:count][waiting] - 1]
                 on_upload(pages[:loaded], np.unique((-tops - 1) // NODES_PER_PAGE_REF))
             self._clear_requests(requests)
         stats.page_visits, stats.page_faults = (int(x) for x in self.visits.numpy())

@@ -31,6 +31,7 @@ from ..scene import ChangeKind, SceneArrays
 # Resident tree bytes a triangle costs (four-wide nodes, leaf corners, binary tree kept for refits): the
 # pool's nbytes over its triangles, measured on the dragon and the Cornell box (HLBVH2): 150 and 170.
 TREE_BYTES_PER_TRIANGLE = 170
+PAGED_BYTES_PER_TRIANGLE = 64  # float pages of 16 to 64 KiB: 60 on a 1M-triangle terrain, 16 KiB pages
 MIN_CACHE_PAGES = 16  # page slots a cache keeps at least: a scene that leaves fewer pages more meshes
 
 
@@ -39,10 +40,10 @@ def tree_bytes(triangles: int) -> int:
 
 
 def minimum_cache_bytes(paged_triangles: int, page_bytes: int) -> int:
-    """What the cache needs at least: its top tree (about one node a page, 64 bytes; pages estimated at
-    ``TREE_BYTES_PER_TRIANGLE``) and ``MIN_CACHE_PAGES`` slots."""
-    pages = tree_bytes(paged_triangles) // page_bytes + 1
-    return 64 * pages + MIN_CACHE_PAGES * page_bytes
+    """What the cache needs at least: its top tree (about one 56-byte node a page, pages of
+    ``PAGED_BYTES_PER_TRIANGLE``) and ``MIN_CACHE_PAGES`` slots."""
+    pages = PAGED_BYTES_PER_TRIANGLE * max(int(paged_triangles), 1) // page_bytes + 1
+    return 56 * pages + MIN_CACHE_PAGES * page_bytes
 
 
 def choose_paged(scene: SceneArrays, budget_bytes: int | None, page_bytes: int = DEFAULT_PAGE_BYTES) -> list[str]:
@@ -141,19 +142,27 @@ class PagedLayer:
                                   wp.array(triangles, dtype=wp.int32, device=self.device),
                                   "hlbvh2" if builder == "grid_sah" else builder).to_host()
         self.paged = build_pages(tree, positions, triangles, page_bytes, quantize=False)
-        if cache_bytes < self.paged.top_bytes + self.paged.page_words * 4:
-            raise BudgetError(f"the GPU cache budget leaves {cache_bytes / 2**20:.2f} MiB for the paged meshes "
-                              f"({', '.join(self.keys)}), less than their top tree and one page "
-                              f"({(self.paged.top_bytes + self.paged.page_words * 4) / 2**20:.2f} MiB): raise it")
         self.mesh = DevicePagedMesh(self.paged, self.device)
-        self.cache = PageCache(self.paged, cache_bytes, self.device)
-        self.tracer = PagedTracer(self.mesh, self.cache)
+        self.cache_bytes = 0
+        self.resize_cache(cache_bytes)
         self.instance_first = wp.array(np.asarray(first, np.int32), dtype=int, device=self.device)
         self.instance_id = wp.array(np.asarray(instances, np.int32), dtype=int, device=self.device)
         self.instance_count = len(instances)
         self.triangle_count = int(first[-1])
         self._capacity = 0
         self.stats = PagingStats(pages=self.paged.page_count)
+
+    def resize_cache(self, cache_bytes: int) -> None:
+        """A cache of ``cache_bytes`` (top tree and slots) in place of the current one, the pages kept."""
+        if cache_bytes < self.paged.top_bytes + self.paged.page_words * 4:
+            raise BudgetError(f"the GPU cache budget leaves {cache_bytes / 2**20:.2f} MiB for the paged meshes "
+                              f"({', '.join(self.keys)}), less than their top tree and one page "
+                              f"({(self.paged.top_bytes + self.paged.page_words * 4) / 2**20:.2f} MiB): raise it")
+        if getattr(self, "cache", None) is not None:
+            self.cache.release()
+        self.cache = PageCache(self.paged, cache_bytes, self.device)
+        self.tracer = PagedTracer(self.mesh, self.cache)
+        self.cache_bytes = cache_bytes
         self._uploaded_before = self._bytes_before = 0  # the cache's upload counts when this render began
 
     def rays(self, count: int):

@@ -130,10 +130,15 @@ class Renderer:
         if self.layer is not None and (not paged or self.layer.signature != layer_signature(scene, paged)):
             self.layer.release()
             self.layer = None
-        if paged and self.layer is None:
-            meshes = {m.key: m for m in scene.meshes}
-            resident = sum(tree_bytes(m.triangle_count) for k, m in meshes.items() if k not in paged)
+        if not paged:
+            return
+        resident = sum(tree_bytes(m.triangle_count) for m in scene.meshes if m.key not in paged)
+        if self.layer is None:
             self.layer = PagedLayer(scene, paged, budget - resident, self.pool.builder, self.device, self.page_bytes)
+        else:  # a new budget set, or free memory fallen below the cache: a new cache over the same pages
+            fixed = scene.settings.gpu_cache_budget_mb > 0
+            if self.layer.cache_bytes > budget - resident or (fixed and self.layer.cache_bytes != budget - resident):
+                self.layer.resize_cache(budget - resident)
 
     def _make_world(self, scene: SceneArrays) -> World:
         m = scene.world_map

@@ -1,0 +1,116 @@
+"""Path tracing through the GPU cache (issue 22's goal table): a generated terrain of ``--triangles`` (one static
+mesh, the whole view), 1 sample a pixel, 3 bounces, sun and sky, rendered with every tree resident and then
+with cache budgets from 100% down to 0.5% of its paged size, same run. Per budget: seconds of a warm pass
+(the second; the first fills the cache), page rounds, pages and MB moved per pass, the page hit rate, and the
+image's difference from the resident render (relMSE; 0 when the paged hits are the resident ones).
+
+    .venv/bin/python -m bench.bench_paged_render [--triangles 1000000] [--width 256] [--height 192] [--device cpu]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+BUDGETS = (1.0, 0.5, 0.1, 0.02, 0.005)
+HOST_TO_DEVICE_GBS = 46.0  # pinned, the H100 machine (issue 22): what the moved bytes cost there
+
+
+def terrain_scene(triangles: int, width: int, height: int):
+    from native.scene import Camera, Light, LightType, Material, MeshArrays, RenderSettings, SceneArrays
+    from native.scene.procedural import displaced_grid, look_at
+
+    n = int(np.sqrt(triangles / 2)) + 1
+    p, t = displaced_grid(n, seed=7)
+    p = (p * np.array([50.0, 50.0, 40.0], np.float32)).astype(np.float32)
+    mesh = MeshArrays("terrain", p, t, np.zeros(len(t), np.int32))
+    camera = Camera(to_world=look_at((0.0, -60.0, 35.0), (0.0, 0.0, 0.0)), lens_mm=35.0)
+    sun = Light("sun", LightType.SUN, (3.0, 2.9, 2.7), direction=(0.4, 0.5, -0.75), angle=0.02)
+    settings = RenderSettings(width=width, height=height, samples=1, max_bounces=3, filter_width=1.5)
+    return SceneArrays([mesh], np.zeros(1, np.int32), np.eye(4, dtype=np.float32)[None, :3],
+                       [Material("ground", (0.6, 0.55, 0.5))], [sun], camera, (0.3, 0.4, 0.6), settings)
+
+
+def warm_pass(r, camera) -> float:
+    import warp as wp
+
+    r.set_camera(camera)
+    r.render(samples=1)  # the first pass fills the cache
+    r.set_camera(camera)
+    wp.synchronize_device(r.device)
+    start = time.perf_counter()
+    r.render(samples=1)
+    wp.synchronize_device(r.device)
+    return time.perf_counter() - start
+
+
+def run(triangles: int, width: int, height: int, page_kb: int, device: str) -> dict:
+    from native.render.paged_layer import tree_bytes
+    from native.render.renderer import Renderer
+
+    scene = terrain_scene(triangles, width, height)
+    r = Renderer(device)
+    r.page_bytes = page_kb * 1024
+    r.update(scene)
+    resident_s = warm_pass(r, scene.camera)
+    resident = r.image()[..., :3].astype(np.float64)
+    result = {"triangles": scene.meshes[0].triangle_count, "pixels": width * height, "page_kb": page_kb,
+              "device": str(r.device), "resident_trees_mb": tree_bytes(scene.meshes[0].triangle_count) / 2**20,
+              "resident_s": resident_s, "budgets": []}
+    print(f"  resident: {resident_s:.3f} s a pass", flush=True)
+    r.release()
+    r = Renderer(device)
+    r.page_bytes = page_kb * 1024
+    for share in BUDGETS:
+        if r.layer is None:  # the first budget builds the pages; the others resize the cache over them
+            scene.settings = dataclasses.replace(scene.settings, gpu_cache_budget_mb=(
+                tree_bytes(scene.meshes[0].triangle_count) - 1) / 2**20)
+            start = time.perf_counter()
+            r.update(scene)
+            result["page_build_s"] = time.perf_counter() - start
+            paged = r.layer.paged
+            result.update(pages=paged.page_count, paged_mb=paged.paged_bytes / 2**20, top_mb=paged.top_bytes / 2**20,
+                          bytes_per_triangle=paged.bytes_per_triangle())
+        budget = paged.top_bytes + max(1, int(round(share * paged.page_count))) * paged.page_words * 4
+        scene.settings = dataclasses.replace(scene.settings, gpu_cache_budget_mb=budget / 2**20)
+        for m in scene.meshes:
+            m.change = m.change.__class__.UNCHANGED
+        r.update(scene)
+        seconds = warm_pass(r, scene.camera)
+        stats = r.last_paging
+        image = r.image()[..., :3].astype(np.float64)
+        row = {"share": share, "slots": r.layer.cache.slot_count, "warm_s": seconds, "slowdown": seconds / resident_s,
+               "rounds": stats.rounds, "pages_moved": stats.pages_uploaded, "mb_moved": stats.bytes_uploaded / 2**20,
+               "transfer_s_at_46gbs": stats.bytes_uploaded / (HOST_TO_DEVICE_GBS * 1e9), "hit_rate": stats.hit_rate,
+               "relmse_to_resident": float(((image - resident) ** 2 / (resident ** 2 + 0.01)).mean())}
+        result["budgets"].append(row)
+        print(f"  {100 * share:g}%: {row['slots']} slots, {seconds:.3f} s ({row['slowdown']:.2f}x), "
+              f"{row['rounds']} rounds, {row['pages_moved']} pages ({row['mb_moved']:.1f} MB), hit rate "
+              f"{row['hit_rate']:.3f}, relMSE {row['relmse_to_resident']:.2g}", flush=True)
+    r.release()
+    return result
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--triangles", type=int, default=1_000_000)
+    ap.add_argument("--width", type=int, default=256)
+    ap.add_argument("--height", type=int, default=192)
+    ap.add_argument("--page-kb", type=int, default=16)
+    ap.add_argument("--device", default="auto")
+    ap.add_argument("--out", default="out/bench")
+    args = ap.parse_args(argv)
+    result = run(args.triangles, args.width, args.height, args.page_kb, args.device)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "paged_render.json").write_text(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
