@@ -132,7 +132,8 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 page_table: wp.array(dtype=int), referenced: wp.array(dtype=int),
                 stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int),
                 best_t: wp.array(dtype=float), best_triangle: wp.array(dtype=int), best_uv: wp.array(dtype=wp.vec2),
-                status: wp.array(dtype=int), requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
+                status: wp.array(dtype=int), requested: wp.array(dtype=int), demand: wp.array(dtype=int),
+                requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
                 overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int),
                 parked_ids: wp.array(dtype=int)):
     """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); the rays that park
@@ -176,6 +177,7 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                     k = wp.atomic_add(request_count, 0, 1)
                     if k < requests.shape[0]:
                         requests[k] = page
+                wp.atomic_add(demand, page, 1)
                 status[r] = PARKED
                 parked_ids[wp.atomic_add(request_count, 1, 1)] = r
                 depth[r] = sp
@@ -234,8 +236,14 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
 
 
 @wp.kernel
-def clear_requests(pages: wp.array(dtype=int), requested: wp.array(dtype=int)):
+def gather_demand(pages: wp.array(dtype=int), demand: wp.array(dtype=int), out: wp.array(dtype=int)):
+    out[wp.tid()] = demand[pages[wp.tid()]]
+
+
+@wp.kernel
+def clear_requests(pages: wp.array(dtype=int), requested: wp.array(dtype=int), demand: wp.array(dtype=int)):
     requested[pages[wp.tid()]] = 0
+    demand[pages[wp.tid()]] = 0
 
 
 @dataclass
@@ -281,6 +289,7 @@ class PagedTracer:
         pages = mesh.paged.page_count
         zeros = lambda n, dtype: wp.zeros(n, dtype=dtype, device=self.device)
         self.requested, self.requests, self.request_count = zeros(pages, int), zeros(pages, int), zeros(2, int)
+        self.demand, self.request_demand = zeros(pages, int), zeros(pages, int)  # rays parked on each page
         self.overflow, self.visits = zeros(1, int), zeros(2, int)
         self.capacity = 0
 
@@ -302,7 +311,8 @@ class PagedTracer:
 
     @property
     def nbytes(self) -> int:
-        held = [self.requested, self.requests, self.request_count, self.overflow, self.visits]
+        held = [self.requested, self.requests, self.request_count, self.overflow, self.visits, self.demand,
+                self.request_demand]
         if self.capacity:
             held += [self.stack_ref, self.stack_t, self.depth, self.best_t, self.best_triangle, self.best_uv,
                      self.status, self.all_rays, *self.parked]
@@ -333,7 +343,8 @@ class PagedTracer:
                       inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
                               paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t,
                               self.depth, self.best_t, self.best_triangle, self.best_uv, self.status, self.requested,
-                              self.requests, self.request_count, self.overflow, self.visits, ray_ids, parked_ids])
+                              self.demand, self.requests, self.request_count, self.overflow, self.visits, ray_ids,
+                              parked_ids])
             stats.rounds += 1
             requests, parked = (int(x) for x in self.request_count.numpy())  # the round's one read-back
             if requests == 0:
@@ -346,6 +357,10 @@ class PagedTracer:
                 self._clear_requests(requests)
                 raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
             pages = self.requests.numpy()[:requests]
+            if requests > cache.slot_count:  # more pages asked than slots: the ones most rays wait on first
+                wp.launch(gather_demand, dim=requests, inputs=[self.requests, self.demand, self.request_demand],
+                          device=device)
+                pages = pages[np.argsort(-self.request_demand.numpy()[:requests], kind="stable")]
             stats.pages_requested += requests
             stats.parked_rays += parked
             ray_ids, n = parked_ids, parked  # the next round runs the parked rays only
@@ -363,7 +378,8 @@ class PagedTracer:
         return stats
 
     def _clear_requests(self, requests: int) -> None:
-        wp.launch(clear_requests, dim=requests, inputs=[self.requests, self.requested], device=self.device)
+        wp.launch(clear_requests, dim=requests, inputs=[self.requests, self.requested, self.demand],
+                  device=self.device)
         self.request_count.zero_()
 
 
