@@ -49,7 +49,7 @@ def warm_pass(r, camera) -> float:
     return time.perf_counter() - start
 
 
-def run(triangles: int, width: int, height: int, page_kb: int, device: str) -> dict:
+def run(triangles: int, width: int, height: int, page_kb: int, device: str, budgets=BUDGETS) -> dict:
     from native.render.paged_layer import tree_bytes
     from native.render.renderer import Renderer
 
@@ -66,7 +66,7 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str) -> d
     r.release()
     r = Renderer(device)
     r.page_bytes = page_kb * 1024
-    for share in BUDGETS:
+    for share in budgets:
         if r.layer is None:  # the first budget builds the pages; the others resize the cache over them
             scene.settings = dataclasses.replace(scene.settings, gpu_cache_budget_mb=(
                 tree_bytes(scene.meshes[0].triangle_count) - 1) / 2**20)
@@ -103,9 +103,10 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=192)
     ap.add_argument("--page-kb", type=int, default=16)
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--budgets", type=float, nargs="+", default=list(BUDGETS), help="shares of the paged size")
     ap.add_argument("--out", default="out/bench")
     args = ap.parse_args(argv)
-    result = run(args.triangles, args.width, args.height, args.page_kb, args.device)
+    result = run(args.triangles, args.width, args.height, args.page_kb, args.device, args.budgets)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "paged_render.json").write_text(json.dumps(result, indent=1))
