@@ -581,10 +581,10 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
     def stage(name: str, n: int, *inputs) -> None:
         wp.launch(k[name], dim=(n + chunk - 1) // chunk, inputs=[*inputs, n, chunk], device=device)
 
-    def through_layer(n: int, gather, gather_inputs, merge, merge_inputs) -> bool:
+    def through_layer(n: int, gather, gather_inputs, merge, merge_inputs, any_hit: bool = False) -> bool:
         origins, directions, t_min, t_max = layer.rays(n)
         wp.launch(gather, dim=n, inputs=[*gather_inputs, origins, directions, t_min, t_max], device=device)
-        if layer.trace(n, cancelled).cancelled:
+        if layer.trace(n, cancelled, any_hit).cancelled:
             return False
         tracer = layer.tracer
         wp.launch(merge, dim=n, device=device,
@@ -607,7 +607,7 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
             stage("trace_shadows", shadows, geo, b.shadows, b.shadow_queue, b.shadow_hits, int(layer is not None))
             if layer is not None and not through_layer(
                     shadows, gather_shadow_rays, [b.shadows, b.shadow_queue, b.shadow_hits, int(not transparency)],
-                    merge_shadow_hits, [b.shadow_queue, b.shadow_hits]):
+                    merge_shadow_hits, [b.shadow_queue, b.shadow_hits], not transparency):
                 return False
             if not transparency and layer is None:
                 break

@@ -135,8 +135,9 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 status: wp.array(dtype=int), requested: wp.array(dtype=int), demand: wp.array(dtype=int),
                 requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
                 overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int),
-                parked_ids: wp.array(dtype=int)):
-    """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); the rays that park
+                parked_ids: wp.array(dtype=int), any_hit: int):
+    """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); with ``any_hit`` a ray
+    ends at the first triangle it hits (shadow rays). The rays that park
     are listed in ``parked_ids`` (``request_count[1]`` of them: the next round's); ``request_count[0]``
     counts the pages requested. ``visits``: [page nodes entered resident, page nodes found absent], summed
     once a ray a round."""
@@ -212,6 +213,13 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                             t_best = t
                             hit = int(arena[row + 1])
                             uv = wp.vec2(u, v)
+                            if any_hit != 0:  # a shadow ray: any hit will do
+                                sp = 0
+                                near_t = -1.0
+                                far_t = -1.0
+                                break
+                    if any_hit != 0 and hit >= 0:
+                        break
                 else:
                     child_ref = -(1 + page * NODES_PER_PAGE_REF + child)
                     if side == 0:
@@ -319,8 +327,9 @@ class PagedTracer:
         return sum(a.capacity for a in held)
 
     def trace(self, origins: wp.array, directions: wp.array, t_min: wp.array, t_max: wp.array, count: int,
-              max_rounds: int = 100_000, on_upload=None, cancelled=None) -> PagedTraceStats:
-        """Closest hits of the first ``count`` rays within [t_min, t_max) each, uploading pages as they ask:
+              max_rounds: int = 100_000, on_upload=None, cancelled=None, any_hit: bool = False) -> PagedTraceStats:
+        """Closest hits (``any_hit``: any hit) of the first ``count`` rays within [t_min, t_max) each, uploading
+        pages as they ask:
         ``best_t`` (t_max where none), ``best_triangle`` (-1 where none) and ``best_uv`` (barycentrics of
         the second and third corners) hold them after. ``on_upload(pages, parked_pages)``, for tests: after
         each round's upload, the pages it loaded and the pages the parked rays wait on. ``cancelled()`` is
@@ -344,7 +353,7 @@ class PagedTracer:
                               paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t,
                               self.depth, self.best_t, self.best_triangle, self.best_uv, self.status, self.requested,
                               self.demand, self.requests, self.request_count, self.overflow, self.visits, ray_ids,
-                              parked_ids])
+                              parked_ids, int(any_hit)])
             stats.rounds += 1
             requests, parked = (int(x) for x in self.request_count.numpy())  # the round's one read-back
             if requests == 0:

@@ -175,9 +175,9 @@ class PagedLayer:
             self._capacity = n
         return self._rays
 
-    def trace(self, count: int, cancelled=None) -> PagedTraceStats:
+    def trace(self, count: int, cancelled=None, any_hit: bool = False) -> PagedTraceStats:
         origins, directions, t_min, t_max = self._rays
-        trace = self.tracer.trace(origins, directions, t_min, t_max, count, cancelled=cancelled)
+        trace = self.tracer.trace(origins, directions, t_min, t_max, count, cancelled=cancelled, any_hit=any_hit)
         self.stats.add(trace)
         return trace
 
