@@ -14,16 +14,17 @@ from native.errors import BudgetError
 from native.render.paged_layer import MIN_CACHE_PAGES, minimum_cache_bytes, tree_bytes
 from native.render.renderer import Renderer
 from native.scene import ChangeKind, MeshArrays
-from native.scene.procedural import displaced_grid, material_box
+from native.scene.procedural import cornell_box, displaced_grid, material_box
 from tests.conftest import devices
 
 PAGE_BYTES = 4096  # small pages: many of them on the test's terrain
 
 
-def terrain_scene(budget_mb: float, samples: int = 2, size: int = 32, transforms=None):
+def terrain_scene(budget_mb: float, samples: int = 2, size: int = 32, transforms=None, base=material_box):
     """The material box (glass, cut-out, metal, area light) with a displaced terrain of 16K triangles in it:
-    the one mesh large enough to page. ``transforms``: the terrain's instances (default one, identity)."""
-    scene = material_box(size, size, samples)
+    the one mesh large enough to page. ``transforms``: the terrain's instances (default one, identity);
+    ``base``: the scene around it (the Cornell box: every surface opaque, shadow rays any-hit)."""
+    scene = base(size, size, samples)
     p, t = displaced_grid(90, seed=3)
     p = ((p - p.mean(0)) / np.ptp(p, 0).max() * 1.2 + np.array([0.0, 0.3, 0.8])).astype(np.float32)
     terrain = MeshArrays("terrain", p, t, np.zeros(len(t), np.int32))
@@ -46,28 +47,29 @@ def render(device, scene, **kw):
     return r, stats, r.image()
 
 
-def every_page_budget_mb() -> float:
+def every_page_budget_mb(base=material_box) -> float:
     """Just below the scene's trees: the terrain is paged, and its cache holds every page (the pages are
     smaller than the resident tree they replace)."""
-    return (sum(tree_bytes(m.triangle_count) for m in terrain_scene(0.0).meshes) - 1) / 2**20
+    return (sum(tree_bytes(m.triangle_count) for m in terrain_scene(0.0, base=base).meshes) - 1) / 2**20
 
 
-def slots_budget_mb(pages: int) -> float:
+def slots_budget_mb(pages: int, base=material_box) -> float:
     """A budget that pages the terrain and leaves its cache about ``pages`` slots (at least the minimum)."""
-    scene = terrain_scene(0.0)
+    scene = terrain_scene(0.0, base=base)
     others = sum(tree_bytes(m.triangle_count) for m in scene.meshes if m.key != "terrain")
     top = minimum_cache_bytes(scene.meshes[-1].triangle_count, PAGE_BYTES) - MIN_CACHE_PAGES * PAGE_BYTES
     return (others + top + max(pages, MIN_CACHE_PAGES) * PAGE_BYTES) / 2**20
 
 
 @pytest.mark.parametrize("device", devices())
-def test_a_handful_of_page_slots_renders_the_resident_image_bit_for_bit(device):
-    r, _, resident = render(device, terrain_scene(0.0 if device == "cpu" else 1.0e6))
+@pytest.mark.parametrize("base", [material_box, cornell_box], ids=["transparent", "opaque"])
+def test_a_handful_of_page_slots_renders_the_resident_image_bit_for_bit(device, base):
+    r, _, resident = render(device, terrain_scene(0.0 if device == "cpu" else 1.0e6, base=base))
     assert r.layer is None
     r.release()
     images, lines = [], []
-    for budget in (slots_budget_mb(MIN_CACHE_PAGES), every_page_budget_mb()):
-        r, stats, image = render(device, terrain_scene(budget))
+    for budget in (slots_budget_mb(MIN_CACHE_PAGES, base), every_page_budget_mb(base)):
+        r, stats, image = render(device, terrain_scene(budget, base=base))
         assert stats.paged == ["terrain"] and r.layer is not None
         assert (r.layer.cache.slot_count < r.layer.paged.page_count / 4) == (not images)
         paging = r.last_paging
