@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import engine, properties, ui
+from . import engine, kernels, properties, ui
 from .session import release_all_sessions
 
 
@@ -20,6 +20,7 @@ def register():
     bpy.utils.register_class(engine.LanternRenderEngine)
     ui.register()
     bpy.app.handlers.load_pre.append(_release_on_file_change)
+    kernels.start()  # compile in the background now, not in front of the first render
 
 
 def unregister():

@@ -9,6 +9,7 @@ import bpy
 
 from .core import device as core_device
 from .core import errors
+from . import kernels
 from .export_scene import ExportMessages, export_depsgraph, render_settings
 from .properties import BVH_BUILDER_NAMES, BVH_UPDATE_MODES, DEVICE_NAMES
 from .session import acquire_session, release_all_sessions
@@ -34,6 +35,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
     # -- final renders (F12, animations, headless) ---------------------------------------------------
     def render(self, depsgraph):
         scene = depsgraph.scene
+        if not kernels.wait(lambda line: self.update_stats("", line), self.test_break):
+            return  # (cancelled while the kernels were being prepared: nothing held)
         try:
             self._render_frame(depsgraph, scene)
         except errors.SceneError as e:
@@ -50,6 +53,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
             message = f"Lantern: {type(e).__name__}: {e}"
             self.report({"ERROR"}, message)
             self.error_set(message)
+        finally:
+            kernels.release()  # the kernels' preparation goes on between renders
 
     def _render_frame(self, depsgraph, scene):
         lantern = scene.lantern

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import bpy
 
+from . import kernels
+
 ENGINE_ID = "LANTERN"
 
 
@@ -23,6 +25,9 @@ class LANTERN_PT_sampling(bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         layout.prop(settings, "device")
+        preparing = kernels.status_line()
+        if preparing:
+            layout.label(text=preparing, icon="TIME")
         layout.prop(settings, "samples")
         layout.prop(settings, "preview_samples")
         layout.prop(settings, "max_bounces")

@@ -9,6 +9,7 @@ import weakref
 
 import numpy as np
 
+from . import kernels
 from .core import scene as S
 from .export_scene import ExportMessages, export_depsgraph, render_settings
 from .properties import BVH_BUILDER_NAMES, DEVICE_NAMES
@@ -47,6 +48,13 @@ class ViewportSession:
 
     def update_scene(self, context, depsgraph) -> None:
         self.stop()
+        kernels.wait()  # (the kernels a first render needs; the rest of the preparation waits meanwhile)
+        try:
+            self._update_scene(context, depsgraph)
+        finally:
+            kernels.release()
+
+    def _update_scene(self, context, depsgraph) -> None:
         region = context.region
         scene = depsgraph.scene
         settings = render_settings(scene, scene.lantern, viewport=True)
@@ -95,7 +103,12 @@ class ViewportSession:
             if engine is not None:
                 engine.tag_redraw()
 
-        renderer.render(on_pass, self._stop.is_set)
+        if not kernels.wait(cancelled=self._stop.is_set):  # no preparation compiling beside the viewport's
+            return
+        try:
+            renderer.render(on_pass, self._stop.is_set)
+        finally:
+            kernels.release()
 
     def draw(self, context, depsgraph) -> None:
         if not self._scene_ready:

@@ -10,11 +10,7 @@ import importlib
 import pytest
 import warp as wp
 
-KERNEL_MODULES = ["native.integrator.energy_tables", "native.bvh.lbvh", "native.bvh.hlbvh2", "native.bvh.grid_sah", "native.bvh.grid_cells",
-                  "native.bvh.grid_levels", "native.bvh.grid_small_nodes", "native.bvh.grid_one_block",
-                  "native.bvh.triangle_split", "native.bvh.refit", "native.bvh.wide", "native.bvh.wide_sah",
-                  "native.bvh.climb", "native.bvh.level_loop", "native.bvh.rotations", "native.bvh.local_rebuild",
-                  "native.ooc.cache", "native.ooc.trace", "native.render.geometry_kernels"]
+from native.warmup import KERNEL_MODULES  # noqa: E402  (every module with kernels, one list)
 
 
 def compile_for_cuda(module: wp.context.Module, tmp_path) -> str:
