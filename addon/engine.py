@@ -35,8 +35,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
     # -- final renders (F12, animations, headless) ---------------------------------------------------
     def render(self, depsgraph):
         scene = depsgraph.scene
-        if not kernels.wait(lambda line: self.update_stats("", line), self.test_break):
-            return  # (cancelled while the kernels were being prepared: nothing held)
+        if not kernels.prepare(on_wait=lambda line: self.update_stats("", line), cancelled=self.test_break):
+            return  # (cancelled while the kernels were being prepared)
         try:
             self._render_frame(depsgraph, scene)
         except errors.SceneError as e:
@@ -53,8 +53,6 @@ class LanternRenderEngine(bpy.types.RenderEngine):
             message = f"Lantern: {type(e).__name__}: {e}"
             self.report({"ERROR"}, message)
             self.error_set(message)
-        finally:
-            kernels.release()  # the kernels' preparation goes on between renders
 
     def _render_frame(self, depsgraph, scene):
         lantern = scene.lantern
@@ -73,6 +71,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
         renderer = session.renderer
         renderer.pool.forced_mode = BVH_UPDATE_MODES[lantern.bvh_update]
         stats = renderer.update(arrays)
+        if not kernels.prepare(renderer, lambda line: self.update_stats("", line), self.test_break):
+            return
         for text in renderer.warnings:  # images that could not be read (rendered magenta), NaN texels
             self.report({"WARNING"}, text)
         s = arrays.settings

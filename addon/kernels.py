@@ -1,6 +1,6 @@
 """The kernels' background preparation (the core's ``warmup``), started when the add-on registers so that the
-first render after an install or an update does not wait on compilation in front of a frozen image.
-``LANTERN_WARMUP=0`` turns it off (each kernel then compiles on first use, as before)."""
+first render after an install or an update does not wait on compilation in front of a frozen image; a render
+asks it for its own modules first. ``LANTERN_WARMUP=0`` turns it off (each kernel then compiles on first use)."""
 
 from __future__ import annotations
 
@@ -32,20 +32,12 @@ def status_line() -> str | None:
     return f"Lantern: {_warmup.status.line()}"
 
 
-def wait(on_wait=None, cancelled=None) -> bool:
-    """Block until the kernels a first render needs are ready (a render that started early would compile them
-    again beside the preparation), then hold the rest of the preparation until ``release``. ``on_wait(line)``
-    is called a few times a second meanwhile; False (and nothing held) when ``cancelled()`` said stop first."""
-    while _warmup is not None and not _warmup.wait_essential(0.25):
-        if on_wait is not None:
-            on_wait(status_line() or "")
-        if cancelled is not None and cancelled():
-            return False
-    if _warmup is not None:
-        _warmup.hold()
-    return True
-
-
-def release() -> None:
-    if _warmup is not None:
-        _warmup.release()
+def prepare(renderer=None, on_wait=None, cancelled=None) -> bool:
+    """Wait for the kernel modules every render needs, and with ``renderer`` (updated with its scene) for its
+    scene's stages, each compiled by the preparation first if it has not been yet. False when ``cancelled()``
+    said stop first; True at once when the preparation is off or its device is not the renderer's."""
+    if _warmup is None or (renderer is not None and renderer.device != _warmup.device):
+        return True
+    features = renderer.features() if renderer is not None and renderer.pool.geometry is not None else None
+    return _warmup.prepare_render(features, cancelled=cancelled,
+                                  on_wait=None if on_wait is None else lambda line: on_wait(f"Lantern: {line}"))

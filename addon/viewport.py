@@ -48,13 +48,7 @@ class ViewportSession:
 
     def update_scene(self, context, depsgraph) -> None:
         self.stop()
-        kernels.wait()  # (the kernels a first render needs; the rest of the preparation waits meanwhile)
-        try:
-            self._update_scene(context, depsgraph)
-        finally:
-            kernels.release()
-
-    def _update_scene(self, context, depsgraph) -> None:
+        kernels.prepare()  # (the kernel modules every update and render needs, compiled first)
         region = context.region
         scene = depsgraph.scene
         settings = render_settings(scene, scene.lantern, viewport=True)
@@ -103,12 +97,9 @@ class ViewportSession:
             if engine is not None:
                 engine.tag_redraw()
 
-        if not kernels.wait(cancelled=self._stop.is_set):  # no preparation compiling beside the viewport's
+        if not kernels.prepare(renderer, cancelled=self._stop.is_set):  # this scene's stages, compiled first
             return
-        try:
-            renderer.render(on_pass, self._stop.is_set)
-        finally:
-            kernels.release()
+        renderer.render(on_pass, self._stop.is_set)
 
     def draw(self, context, depsgraph) -> None:
         if not self._scene_ready:

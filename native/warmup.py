@@ -5,8 +5,8 @@ first render needs them.
 Why: with an empty kernel cache the first render of a 15.7K-triangle sphere under a point light (320x240, 16
 samples, this 2-core CPU) took 15.5 s against 0.73 s once compiled: the stages 7.8 s, the refit 3.2 s, the grid
 SAH builder's modules 3.8 s. Compiling runs in native code that releases the GIL, so Blender stays responsive
-while it runs; a render that starts before it ends waits for it (``wait``) instead of compiling the same
-modules again beside it.
+while it runs; a render that starts before it ends asks for its own modules first (``Warmup.prepare``) instead of
+compiling them again beside it.
 
 Feature sets beyond ``LIKELY_FEATURES`` (textures, glass, emitters, ...) still compile on first use.
 """
@@ -14,6 +14,7 @@ Feature sets beyond ``LIKELY_FEATURES`` (textures, glass, emitters, ...) still c
 from __future__ import annotations
 
 import importlib
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,13 +28,16 @@ from .integrator.pathtracer import SceneFeatures
 KERNEL_MODULES = ["native.render.geometry_kernels", "native.bvh.triangle_split", "native.bvh.grid_cells",
                   "native.bvh.grid_levels", "native.bvh.grid_small_nodes", "native.bvh.grid_one_block",
                   "native.bvh.grid_sah", "native.bvh.level_loop", "native.bvh.wide", "native.bvh.wide_sah",
-                  "native.bvh.refit", "native.bvh.climb", "native.bvh.lbvh", "native.integrator.camera_rays",
-                  "native.integrator.energy_tables", "native.bvh.local_rebuild", "native.bvh.hlbvh2",
+                  "native.bvh.refit", "native.bvh.climb", "native.bvh.local_rebuild", "native.bvh.lbvh",
+                  "native.bvh.hlbvh2", "native.integrator.camera_rays", "native.integrator.energy_tables",
                   "native.bvh.rotations", "native.integrator.wavefront", "native.ooc.cache",
                   "native.ooc.trace"]
+ESSENTIAL_MODULES = KERNEL_MODULES.index("native.integrator.energy_tables") + 1  # what any render loads
 GLOSSY = MaterialFeatures(glossy=True, transmission=False, transparency=False, mixed=False)
-# Blender's default scene (Principled BSDF, a point light of radius 0.1), then the same shaded smooth.
-LIKELY_FEATURES = [SceneFeatures(True, True, False, False, GLOSSY), SceneFeatures(True, True, False, True, GLOSSY)]
+# Blender's default scene (Principled BSDF, a point light of radius 0.1); a new object without a material under
+# it (diffuse only); the default material shaded smooth.
+LIKELY_FEATURES = [SceneFeatures(True, True, False, False, GLOSSY), SceneFeatures(True, True, False, False),
+                   SceneFeatures(True, True, False, True, GLOSSY)]
 
 
 @dataclass
@@ -57,80 +61,104 @@ def warm_modules(features: list[SceneFeatures] = LIKELY_FEATURES) -> list:
 
     modules = [wp.get_module(importlib.import_module(name).__name__) for name in KERNEL_MODULES]
     stages = [wavefront_kernels(f)["shade"].module for f in features]
-    first = KERNEL_MODULES.index("native.integrator.energy_tables") + 1
-    return modules[:first] + stages[:1] + modules[first:] + stages[1:]
+    return modules[:ESSENTIAL_MODULES] + stages[:1] + modules[ESSENTIAL_MODULES:] + stages[1:]
 
 
 class Warmup:
-    """Loads ``warm_modules(features)`` for ``device`` on a daemon thread; ``status`` says how far it is.
+    """Loads ``warm_modules(features)`` for ``device`` on ``workers`` daemon threads (compiles release the GIL,
+    so two modules compile side by side on two cores); ``status`` says how far it is.
 
-    A render waits for the modules a first render needs (``wait_essential``: up to the first stage module) and
-    then ``hold``s the rest while it runs, so the two never compile side by side; ``release`` lets it go on."""
+    A render asks for what it needs (``prepare``: its modules go to the front of the queue, and it waits on
+    them) instead of compiling them itself beside the preparation: a module is never loaded twice, and a render
+    that starts early waits only for its own modules, compiled by every worker at once."""
 
-    def __init__(self, device, features: list[SceneFeatures] = LIKELY_FEATURES):
+    def __init__(self, device, features: list[SceneFeatures] = LIKELY_FEATURES, workers: int | None = None):
         self.device = wp.get_device(device)
         self.features = features
+        self.workers = workers or max(1, min(4, os.cpu_count() or 1))
         self.status = WarmupStatus()
-        self._done = threading.Event()
-        self._essential = threading.Event()
-        self._running = threading.Event()  # cleared by ``hold``
-        self._running.set()
-        self._between = threading.Event()  # set while no module is loading
-        self._between.set()
-        self._holds = 0
-        self._hold_lock = threading.Lock()
-        self._thread: threading.Thread | None = None
+        self._lock = threading.Condition()
+        self._queue: list = []  # modules not started, the next one first
+        self._loaded: dict[str, threading.Event] = {}  # name -> set once loaded (or failed)
+        self._active = 0
+        self._started = time.perf_counter()
+        self._threads: list[threading.Thread] = []
 
     def start(self) -> "Warmup":
-        self._thread = threading.Thread(target=self._run, name="lantern-warmup", daemon=True)
-        self._thread.start()
+        with self._lock:
+            for module in warm_modules(self.features):
+                self._enqueue(module, front=False)
+        for i in range(self.workers):
+            thread = threading.Thread(target=self._work, name=f"lantern-warmup-{i}", daemon=True)
+            thread.start()
+            self._threads.append(thread)
         return self
 
-    def _run(self) -> None:
-        start = time.perf_counter()
-        try:
-            modules = warm_modules(self.features)
-            essential = KERNEL_MODULES.index("native.integrator.energy_tables") + 2  # through the first stages
-            self.status.total = len(modules)
-            for i, module in enumerate(modules):
-                if i == essential:
-                    self._essential.set()
-                self._running.wait()
-                self._between.clear()
+    def _enqueue(self, module, front: bool) -> threading.Event:
+        event = self._loaded.get(module.name)
+        if event is None:
+            event = self._loaded[module.name] = threading.Event()
+            self.status.total += 1
+        if not event.is_set() and not getattr(event, "started", False):
+            if module in self._queue:
+                self._queue.remove(module)
+            self._queue.insert(0 if front else len(self._queue), module)
+            self._lock.notify()
+        return event
+
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while not self._queue:
+                    self._lock.wait()
+                module = self._queue.pop(0)
+                event = self._loaded[module.name]
+                event.started = True
+                self._active += 1
                 self.status.current = module.name.rsplit(".", 1)[-1]
-                try:  # (Warp's CPU launches load their module at block_dim 1: the same executable)
-                    module.load(self.device, block_dim=1 if self.device.is_cpu else None)
-                except Exception as e:  # a module that fails here fails again, with its message, where used
-                    self.status.errors.append(f"{module.name}: {type(e).__name__}: {e}")
-                finally:
-                    self._between.set()
+            try:  # (Warp's CPU launches load their module at block_dim 1: the same executable)
+                module.load(self.device, block_dim=1 if self.device.is_cpu else None)
+            except Exception as e:  # a module that fails here fails again, with its message, where used
+                self.status.errors.append(f"{module.name}: {type(e).__name__}: {e}")
+            with self._lock:
+                self._active -= 1
                 self.status.done += 1
-        finally:
-            self.status.seconds = time.perf_counter() - start
-            self._essential.set()
-            self._done.set()
+                self.status.seconds = time.perf_counter() - self._started
+                event.set()
+
+    def prepare(self, modules: list, timeout: float | None = None, cancelled=None, on_wait=None) -> bool:
+        """Load ``modules`` (Warp modules) first and wait for them: True once loaded, False when ``timeout``
+        passed or ``cancelled()`` said stop. ``on_wait(status line)`` a few times a second meanwhile."""
+        with self._lock:
+            events = [self._enqueue(m, front=True) for m in reversed(modules)]
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        for event in events:
+            while not event.wait(0.25):
+                if on_wait is not None:
+                    on_wait(self.status.line())
+                if (cancelled is not None and cancelled()) or (deadline is not None and time.perf_counter() > deadline):
+                    return False
+        return True
+
+    def prepare_render(self, features: SceneFeatures | None = None, **wait) -> bool:
+        """The kernel modules every render needs, and the stages of ``features`` if given."""
+        modules = [wp.get_module(name) for name in KERNEL_MODULES[:ESSENTIAL_MODULES]]
+        if features is not None:
+            from .integrator.wavefront import wavefront_kernels
+
+            modules.append(wavefront_kernels(features)["shade"].module)
+        return self.prepare(modules, **wait)
 
     @property
     def finished(self) -> bool:
-        return self._done.is_set()
+        with self._lock:
+            return not self._queue and self._active == 0
 
     def wait(self, timeout: float | None = None) -> bool:
-        """Until every module is loaded (True) or ``timeout`` seconds passed (False)."""
-        return self._done.wait(timeout)
-
-    def wait_essential(self, timeout: float | None = None) -> bool:
-        """Until the modules a first render needs are loaded (True) or ``timeout`` seconds passed (False)."""
-        return self._essential.wait(timeout)
-
-    def hold(self) -> None:
-        """Pause before the next module and wait out the one loading now (holds nest)."""
-        with self._hold_lock:
-            self._holds += 1
-            self._running.clear()
-        self._between.wait()
-
-    def release(self) -> None:
-        with self._hold_lock:
-            self._holds = max(0, self._holds - 1)
-            if self._holds == 0:
-                self._running.set()
+        """Until every queued module is loaded (True) or ``timeout`` seconds passed (False)."""
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        while not self.finished:
+            if deadline is not None and time.perf_counter() > deadline:
+                return False
+            time.sleep(0.05)
+        return True
