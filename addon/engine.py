@@ -37,6 +37,7 @@ class LanternRenderEngine(bpy.types.RenderEngine):
         scene = depsgraph.scene
         if not kernels.prepare(on_wait=lambda line: self.update_stats("", line), cancelled=self.test_break):
             return  # (cancelled while the kernels were being prepared)
+        kernels.hold()
         try:
             self._render_frame(depsgraph, scene)
         except errors.SceneError as e:
@@ -53,6 +54,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
             message = f"Lantern: {type(e).__name__}: {e}"
             self.report({"ERROR"}, message)
             self.error_set(message)
+        finally:
+            kernels.release()  # the preparation goes on between renders
 
     def _render_frame(self, depsgraph, scene):
         lantern = scene.lantern

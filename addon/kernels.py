@@ -41,3 +41,14 @@ def prepare(renderer=None, on_wait=None, cancelled=None) -> bool:
     features = renderer.features() if renderer is not None and renderer.pool.geometry is not None else None
     return _warmup.prepare_render(features, cancelled=cancelled,
                                   on_wait=None if on_wait is None else lambda line: on_wait(f"Lantern: {line}"))
+
+
+def hold() -> None:
+    """Pause the background preparation while a render runs (on a CPU it would take the render's cores)."""
+    if _warmup is not None:
+        _warmup.hold()
+
+
+def release() -> None:
+    if _warmup is not None:
+        _warmup.release()

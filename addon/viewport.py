@@ -99,7 +99,11 @@ class ViewportSession:
 
         if not kernels.prepare(renderer, cancelled=self._stop.is_set):  # this scene's stages, compiled first
             return
-        renderer.render(on_pass, self._stop.is_set)
+        kernels.hold()
+        try:
+            renderer.render(on_pass, self._stop.is_set)
+        finally:
+            kernels.release()
 
     def draw(self, context, depsgraph) -> None:
         if not self._scene_ready:

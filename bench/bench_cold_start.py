@@ -3,7 +3,10 @@ registered (which starts preparing kernels), then F12 of Suzanne (subdivided twi
 point light at 320x240, 16 samples: at once, and after the preparation has finished, each in a fresh process,
 against the second F12 of the same process (warm).
 
-    .venv/bin/python -m bench.bench_cold_start
+    .venv/bin/python -m bench.bench_cold_start [--native --device cuda]
+
+``--native`` (the GPU machine, which has no Blender): the same in the core alone, a 15.7K-triangle sphere under a
+point light in the default Principled material, ``native.warmup.Warmup`` in place of the add-on's registration.
 """
 
 from __future__ import annotations
@@ -51,24 +54,75 @@ CHILD = textwrap.dedent("""
 """)
 
 
-def run(mode: str) -> dict:
+NATIVE_CHILD = textwrap.dedent("""
+    import json, sys, time
+    sys.path.insert(0, sys.argv[1])
+    mode, device = sys.argv[2], sys.argv[3]
+    import numpy as np
+    import warp as wp
+    wp.config.quiet = True
+    from native.render.renderer import Renderer
+    from native.scene import Camera, Closure, Light, LightType, Material, MeshArrays, RenderSettings, SceneArrays
+    from native.scene.procedural import look_at, uv_sphere
+    from native.warmup import Warmup
+    p, t = uv_sphere(90, 88, 1.0)
+    scene = SceneArrays([MeshArrays("sphere", p, t, np.zeros(len(t), np.int32))], np.zeros(1, np.int32),
+                        np.eye(4, dtype=np.float32)[None, :3],
+                        [Material("principled", closures=[Closure(base_color=(0.8, 0.8, 0.8), roughness=0.5)])],
+                        [Light("point", LightType.POINT, (1000.0,) * 3, position=(4, -4, 6), radius=0.1)],
+                        Camera(to_world=look_at((0, -6, 2), (0, 0, 0))), (0.05, 0.05, 0.05),
+                        RenderSettings(width=320, height=240, samples=16))
+    t_start = time.perf_counter()
+    warmup = Warmup(device).start() if mode != "none" else None
+    if mode == "after":
+        warmup.wait()
+    times = []
+    for _ in range(2):
+        start = time.perf_counter()
+        r = Renderer(device, "grid_sah")
+        if warmup is not None:
+            warmup.prepare_render()
+        r.update(scene)
+        if warmup is not None:
+            warmup.prepare_render(r.features())
+            warmup.hold()  # (as the add-on does while a render runs)
+        r.render()
+        wp.synchronize_device(r.device)
+        if warmup is not None:
+            warmup.release()
+        r.release()
+        times.append(time.perf_counter() - start)
+    print(json.dumps({"first_f12_s": times[0], "second_f12_s": times[1],
+                      "warmup_s": warmup.status.seconds if warmup is not None and warmup.finished else None}))
+""")
+
+
+def run(mode: str, native: bool = False, device: str = "cpu") -> dict:
     env = dict(os.environ, WARP_CACHE_PATH=tempfile.mkdtemp(prefix="lantern-cold-"))
-    out = subprocess.run([sys.executable, "-c", CHILD, str(ROOT), mode], capture_output=True, text=True, env=env,
-                         timeout=1800)
+    args = [NATIVE_CHILD, str(ROOT), mode, device] if native else [CHILD, str(ROOT), mode]
+    out = subprocess.run([sys.executable, "-c", *args], capture_output=True, text=True, env=env, timeout=1800)
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-3000:])
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--native", action="store_true")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", default=str(ROOT / "out" / "bench"))
+    args = ap.parse_args()
     rows = {}
-    for mode in ("at_once", "after"):
-        rows[mode] = run(mode)
+    for mode in (("none", "at_once", "after") if args.native else ("at_once", "after")):
+        rows[mode] = run(mode, args.native, args.device)
         r = rows[mode]
         print(f"{mode}: first F12 {r['first_f12_s']:.2f} s, second {r['second_f12_s']:.2f} s "
               f"({r['first_f12_s'] / r['second_f12_s']:.2f}x), warmup {r['warmup_s']}", flush=True)
-    (ROOT / "out" / "bench").mkdir(parents=True, exist_ok=True)
-    (ROOT / "out" / "bench" / "cold_start.json").write_text(json.dumps(rows, indent=1))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"cold_start{'_native' if args.native else ''}_{args.device}.json").write_text(json.dumps(rows, indent=1))
     return 0
 
 

@@ -68,9 +68,9 @@ class Warmup:
     """Loads ``warm_modules(features)`` for ``device`` on ``workers`` daemon threads (compiles release the GIL,
     so two modules compile side by side on two cores); ``status`` says how far it is.
 
-    A render asks for what it needs (``prepare``: its modules go to the front of the queue, and it waits on
-    them) instead of compiling them itself beside the preparation: a module is never loaded twice, and a render
-    that starts early waits only for its own modules, compiled by every worker at once."""
+    A render asks for what it needs (``prepare``): it loads those no worker has started itself and waits for
+    the ones a worker is loading, so a module is never loaded twice and a render that starts early waits only
+    for its own modules."""
 
     def __init__(self, device, features: list[SceneFeatures] = LIKELY_FEATURES, workers: int | None = None):
         self.device = wp.get_device(device)
@@ -79,6 +79,8 @@ class Warmup:
         self.status = WarmupStatus()
         self._lock = threading.Condition()
         self._queue: list = []  # modules not started, the next one first
+        self._requested: list = []  # modules a preparing render asked for and has not reached yet
+        self._preparing = 0  # renders preparing or running now: the workers then load only what they asked for
         self._loaded: dict[str, threading.Event] = {}  # name -> set once loaded (or failed)
         self._active = 0
         self._started = time.perf_counter()
@@ -109,36 +111,82 @@ class Warmup:
     def _work(self) -> None:
         while True:
             with self._lock:
-                while not self._queue:
-                    self._lock.wait()
-                module = self._queue.pop(0)
-                event = self._loaded[module.name]
-                event.started = True
-                self._active += 1
-                self.status.current = module.name.rsplit(".", 1)[-1]
-            try:  # (Warp's CPU launches load their module at block_dim 1: the same executable)
-                module.load(self.device, block_dim=1 if self.device.is_cpu else None)
-            except Exception as e:  # a module that fails here fails again, with its message, where used
-                self.status.errors.append(f"{module.name}: {type(e).__name__}: {e}")
-            with self._lock:
-                self._active -= 1
-                self.status.done += 1
-                self.status.seconds = time.perf_counter() - self._started
-                event.set()
+                while not self._requested and (self._preparing or not self._queue):
+                    self._lock.wait()  # (while a render prepares, only the modules it asked for)
+                module = (self._requested or self._queue).pop(0)
+                event = self._take(module)
+            self._load(module, event)
+
+    def _take(self, module) -> threading.Event:
+        """Mark ``module`` started by the caller (lock held)."""
+        event = self._loaded[module.name]
+        event.started = True
+        self._active += 1
+        self.status.current = module.name.rsplit(".", 1)[-1]
+        return event
+
+    def _load(self, module, event: threading.Event) -> None:
+        try:  # (Warp's CPU launches load their module at block_dim 1: the same executable)
+            module.load(self.device, block_dim=1 if self.device.is_cpu else None)
+        except Exception as e:  # a module that fails here fails again, with its message, where used
+            self.status.errors.append(f"{module.name}: {type(e).__name__}: {e}")
+        with self._lock:
+            self._active -= 1
+            self.status.done += 1
+            self.status.seconds = time.perf_counter() - self._started
+            event.set()
 
     def prepare(self, modules: list, timeout: float | None = None, cancelled=None, on_wait=None) -> bool:
-        """Load ``modules`` (Warp modules) first and wait for them: True once loaded, False when ``timeout``
-        passed or ``cancelled()`` said stop. ``on_wait(status line)`` a few times a second meanwhile."""
-        with self._lock:
-            events = [self._enqueue(m, front=True) for m in reversed(modules)]
+        """Load ``modules`` (Warp modules) and wait for them, the background work paused meanwhile: the caller
+        loads each one nobody has started (the workers help with the rest of its list), and waits for those
+        already loading. True once all are loaded, False when ``timeout`` passed or ``cancelled()`` said stop.
+        ``on_wait(status line)`` meanwhile."""
         deadline = None if timeout is None else time.perf_counter() + timeout
-        for event in events:
-            while not event.wait(0.25):
-                if on_wait is not None:
-                    on_wait(self.status.line())
-                if (cancelled is not None and cancelled()) or (deadline is not None and time.perf_counter() > deadline):
-                    return False
-        return True
+        with self._lock:
+            self._preparing += 1
+            events = [self._enqueue(m, front=True) for m in modules]
+            for module, event in zip(modules, events):
+                if module in self._queue:
+                    self._queue.remove(module)
+                if not event.is_set() and not getattr(event, "started", False) and module not in self._requested:
+                    self._requested.append(module)
+            self._lock.notify_all()
+        try:
+            for module, event in zip(modules, events):
+                with self._lock:
+                    mine = module in self._requested
+                    if mine:
+                        self._requested.remove(module)
+                        self._take(module)
+                if mine:
+                    self._load(module, event)
+                    continue
+                while not event.wait(0.25):
+                    if on_wait is not None:
+                        on_wait(self.status.line())
+                    if (cancelled is not None and cancelled()) or \
+                            (deadline is not None and time.perf_counter() > deadline):
+                        return False
+            return True
+        finally:
+            with self._lock:
+                self._preparing -= 1
+                for module in modules:  # what this call gave up on goes back to the background
+                    if module in self._requested:
+                        self._requested.remove(module)
+                        self._queue.insert(0, module)
+                self._lock.notify_all()
+
+    def hold(self) -> None:
+        """Pause the background work (the module loading now finishes) while a render runs: on a CPU its
+        compiles would take the render's cores. Holds nest; ``release`` each."""
+        with self._lock:
+            self._preparing += 1
+
+    def release(self) -> None:
+        with self._lock:
+            self._preparing = max(0, self._preparing - 1)
+            self._lock.notify_all()
 
     def prepare_render(self, features: SceneFeatures | None = None, **wait) -> bool:
         """The kernel modules every render needs, and the stages of ``features`` if given."""
@@ -152,7 +200,7 @@ class Warmup:
     @property
     def finished(self) -> bool:
         with self._lock:
-            return not self._queue and self._active == 0
+            return not self._queue and not self._requested and self._active == 0
 
     def wait(self, timeout: float | None = None) -> bool:
         """Until every queued module is loaded (True) or ``timeout`` seconds passed (False)."""
