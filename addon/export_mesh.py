@@ -33,6 +33,8 @@ class MeshRecord:
     corner_normals: np.ndarray | None = None  # float32 [T,3,3] as last sent (None: flat)
     corner_uvs: np.ndarray | None = None  # float32 [T,3,2] as last sent
     corner_tangents: np.ndarray | None = None  # float32 [T,3,4] as last sent
+    arrays: MeshArrays | None = None  # what was last sent, whole: an update that left the mesh alone resends it
+    reuse_key: tuple | None = None  # (material slots, UVs read, tangents read) it was sent with
 
 
 def _read(collection, attribute: str, count: int, dtype, width: int = 1) -> np.ndarray:
@@ -159,6 +161,7 @@ def export_mesh(key: str, mesh, slot_to_material: np.ndarray, record: MeshRecord
     record.material_indices, record.corner_normals = materials, normals
     record.corner_uvs, record.corner_tangents = uv, frames
     arrays = MeshArrays(key, positions, record.triangles, materials, normals, uv, frames, change=change)
+    record.arrays = arrays
     return arrays, record
 
 

@@ -7,6 +7,7 @@ collected per object as messages; the object is left out and the rest of the fra
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,9 +27,12 @@ FALLBACK_MATERIAL = S.Material("Lantern fallback", (0.8, 0.8, 0.8))
 
 @dataclass
 class ExportCache:
-    """Per-scene export state kept across frames (owned by the add-on's scene session)."""
+    """Per-scene export state kept across frames (owned by the add-on's scene session). ``read`` and
+    ``reused`` count the last export's meshes read from Blender and resent as they were."""
 
     meshes: dict[str, MeshRecord] = field(default_factory=dict)
+    read: int = 0
+    reused: int = 0
 
 
 @dataclass
@@ -152,10 +156,13 @@ class _FrameMeshes:
 
 
 def export_depsgraph(depsgraph, cache: ExportCache, settings, messages: ExportMessages,
-                     is_cancelled=lambda: False):
-    """The frame's SceneArrays. Meshes seen in an earlier frame carry their ChangeKind."""
+                     is_cancelled=lambda: False, geometry_changed: set[str] | None = None):
+    """The frame's SceneArrays. Meshes seen in an earlier frame carry their ChangeKind. ``geometry_changed``
+    (the viewport's, from ``depsgraph.updates``: ``changed_mesh_keys``): the mesh keys whose geometry may have
+    changed since the last export; every other mesh exported before is resent unread. None: read them all."""
     materials = MaterialTable(messages)
     frame = _FrameMeshes(cache, materials, messages)
+    cache.read = cache.reused = 0
     bulk_instancers = set()
     for obj in depsgraph.objects:
         bulk = bulk_instances(obj) if obj.type == "MESH" else None
@@ -178,7 +185,7 @@ def export_depsgraph(depsgraph, cache: ExportCache, settings, messages: ExportMe
         if obj.type != "MESH" and obj.type not in CONVERTIBLE_TYPES:
             continue
         key = mesh_key(instance)
-        index = frame.mesh(key, lambda: _export_object_mesh(obj, key, cache, materials, messages))
+        index = frame.mesh(key, lambda: _export_object_mesh(obj, key, cache, materials, messages, geometry_changed))
         if index is not None:
             frame.add_instance(index, instance.matrix_world)
     for key in list(cache.meshes):
@@ -197,8 +204,38 @@ def export_depsgraph(depsgraph, cache: ExportCache, settings, messages: ExportMe
                          color, settings, textures=materials.textures.textures, world_map=world_map)
 
 
-def _export_object_mesh(obj, key: str, cache: ExportCache, materials: MaterialTable, messages: ExportMessages):
-    """Export one object's evaluated mesh; None (with a message) when it cannot be rendered."""
+def changed_mesh_keys(depsgraph) -> set[str] | None:
+    """The mesh keys (``mesh_key``) whose geometry ``depsgraph.updates`` says may have changed: objects whose
+    geometry was updated, under both the object's and its mesh data's key. None (read every mesh) when a
+    mesh datablock changed without an update of an object using it: which evaluated meshes it reaches is not
+    listed then."""
+    import bpy
+
+    keys: set[str] = set()
+    meshes: set[str] = set()
+    for update in depsgraph.updates:
+        block = update.id
+        if isinstance(block, bpy.types.Object):
+            if update.is_updated_geometry:
+                keys.add("obj:" + block.original.name_full)
+                if block.type == "MESH" and block.data is not None:
+                    keys.add("data:" + block.data.original.name_full)
+        elif isinstance(block, bpy.types.Mesh) and update.is_updated_geometry:
+            meshes.add("data:" + block.original.name_full)
+    return keys if meshes <= keys else None  # (an edited mesh arrives with its objects' updates)
+
+
+def _export_object_mesh(obj, key: str, cache: ExportCache, materials: MaterialTable, messages: ExportMessages,
+                        geometry_changed: set[str] | None = None):
+    """Export one object's evaluated mesh; None (with a message) when it cannot be rendered. A mesh whose
+    geometry did not change (``geometry_changed``) and whose materials read what they did is resent unread."""
+    record = cache.meshes.get(key)
+    if geometry_changed is not None and key not in geometry_changed and record is not None \
+            and record.arrays is not None:
+        slots = materials.slots(obj)
+        if record.reuse_key == _reuse_key(slots, materials.needs(slots)):
+            cache.reused += 1
+            return dataclasses.replace(record.arrays, change=S.ChangeKind.UNCHANGED)
     converted = obj.type != "MESH"
     mesh = obj.to_mesh() if converted else obj.data
     try:
@@ -220,7 +257,9 @@ def _checked_mesh(mesh, key, owner: str, slots, cache: ExportCache, materials: M
         messages.infos.append(f"{owner}: mesh has no faces; left out")
         return None
     uvs, tangents = materials.needs(slots)
+    cache.read += 1
     arrays, record = export_mesh(key, mesh, slots, cache.meshes.get(key), uvs, tangents, owner, messages.warnings)
+    record.reuse_key = _reuse_key(slots, (uvs, tangents))
     problem = S.mesh_problem(arrays, len(materials.materials))
     if problem:
         messages.warnings.append(f"{owner}: {problem}; left out")
@@ -228,3 +267,7 @@ def _checked_mesh(mesh, key, owner: str, slots, cache: ExportCache, materials: M
         return None
     cache.meshes[key] = record
     return arrays
+
+
+def _reuse_key(slots: np.ndarray, needs: tuple[bool, bool]) -> tuple:
+    return np.asarray(slots, np.int32).tobytes(), bool(needs[0]), bool(needs[1])

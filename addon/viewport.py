@@ -11,7 +11,7 @@ import numpy as np
 
 from . import kernels
 from .core import scene as S
-from .export_scene import ExportMessages, export_depsgraph, render_settings
+from .export_scene import ExportMessages, changed_mesh_keys, export_depsgraph, render_settings
 from .properties import BVH_BUILDER_NAMES, DEVICE_NAMES
 from .session import acquire_session
 
@@ -55,7 +55,10 @@ class ViewportSession:
         settings.width, settings.height = max(1, region.width), max(1, region.height)
         settings.samples = scene.lantern.preview_samples or UNLIMITED_VIEWPORT_SAMPLES
         messages = ExportMessages()
-        arrays = export_depsgraph(depsgraph, self.session.export_cache, settings, messages)
+        # After the first export, only the meshes depsgraph.updates names are read again: moving an object
+        # re-reads no mesh, editing one reads that one.
+        changed = changed_mesh_keys(depsgraph) if self._scene_ready else None
+        arrays = export_depsgraph(depsgraph, self.session.export_cache, settings, messages, geometry_changed=changed)
         engine = self._engine()
         for text in messages.warnings:
             if engine is not None:

@@ -102,7 +102,7 @@ def run(mode: str, native: bool = False, device: str = "cpu") -> dict:
     args = [NATIVE_CHILD, str(ROOT), mode, device] if native else [CHILD, str(ROOT), mode]
     out = subprocess.run([sys.executable, "-c", *args], capture_output=True, text=True, env=env, timeout=1800)
     if out.returncode != 0:
-        raise RuntimeError(out.stderr[-3000:])
+        raise RuntimeError(f"{mode} exited {out.returncode}: {out.stderr[-3000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

@@ -54,12 +54,18 @@ class WarmupStatus:
         return f"preparing kernels {self.done + 1}/{self.total} ({self.current})"
 
 
+def kernel_module(name: str):
+    """The Warp module of ``KERNEL_MODULES`` entry ``name``, imported under this package's own name (``native``
+    in a checkout, ``bl_ext.<repo>.lantern.native`` in the installed extension)."""
+    return wp.get_module(importlib.import_module("." + name.split(".", 1)[1], __package__).__name__)
+
+
 def warm_modules(features: list[SceneFeatures] = LIKELY_FEATURES) -> list:
     """The Warp modules to load: the kernel modules in order, the stages of ``features`` after the modules a
     render needs first."""
     from .integrator.wavefront import wavefront_kernels
 
-    modules = [wp.get_module(importlib.import_module(name).__name__) for name in KERNEL_MODULES]
+    modules = [kernel_module(name) for name in KERNEL_MODULES]
     stages = [wavefront_kernels(f)["shade"].module for f in features]
     return modules[:ESSENTIAL_MODULES] + stages[:1] + modules[ESSENTIAL_MODULES:] + stages[1:]
 
@@ -126,8 +132,9 @@ class Warmup:
         return event
 
     def _load(self, module, event: threading.Event) -> None:
-        try:  # (Warp's CPU launches load their module at block_dim 1: the same executable)
-            module.load(self.device, block_dim=1 if self.device.is_cpu else None)
+        try:  # (a thread's CUDA context made current first; Warp's CPU launches load at block_dim 1)
+            with wp.ScopedDevice(self.device):
+                module.load(self.device, block_dim=1 if self.device.is_cpu else None)
         except Exception as e:  # a module that fails here fails again, with its message, where used
             self.status.errors.append(f"{module.name}: {type(e).__name__}: {e}")
         with self._lock:
@@ -190,7 +197,7 @@ class Warmup:
 
     def prepare_render(self, features: SceneFeatures | None = None, **wait) -> bool:
         """The kernel modules every render needs, and the stages of ``features`` if given."""
-        modules = [wp.get_module(name) for name in KERNEL_MODULES[:ESSENTIAL_MODULES]]
+        modules = [kernel_module(name) for name in KERNEL_MODULES[:ESSENTIAL_MODULES]]
         if features is not None:
             from .integrator.wavefront import wavefront_kernels
 
