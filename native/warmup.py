@@ -14,13 +14,13 @@ Feature sets beyond ``LIKELY_FEATURES`` (textures, glass, emitters, ...) still c
 from __future__ import annotations
 
 import importlib
-import os
 import threading
 import time
 from dataclasses import dataclass, field
 
 import warp as wp
 
+from .bvh.grid_one_block import ONE_BLOCK_THREADS
 from .integrator.materials import MaterialFeatures
 from .integrator.pathtracer import SceneFeatures
 
@@ -32,6 +32,9 @@ KERNEL_MODULES = ["native.render.geometry_kernels", "native.bvh.triangle_split",
                   "native.bvh.hlbvh2", "native.integrator.camera_rays", "native.integrator.energy_tables",
                   "native.bvh.rotations", "native.integrator.wavefront", "native.ooc.cache",
                   "native.ooc.trace"]
+# Modules whose CUDA launches name their own block size (a module loads once per block size).
+CUDA_BLOCK_DIMS = {"grid_one_block": ONE_BLOCK_THREADS}
+LOAD_LOCK = threading.Lock()  # every module load of the preparation, whichever thread runs it
 ESSENTIAL_MODULES = KERNEL_MODULES.index("native.integrator.energy_tables") + 1  # what any render loads
 GLOSSY = MaterialFeatures(glossy=True, transmission=False, transparency=False, mixed=False)
 # Blender's default scene (Principled BSDF, a point light of radius 0.1); a new object without a material under
@@ -71,17 +74,17 @@ def warm_modules(features: list[SceneFeatures] = LIKELY_FEATURES) -> list:
 
 
 class Warmup:
-    """Loads ``warm_modules(features)`` for ``device`` on ``workers`` daemon threads (compiles release the GIL,
-    so two modules compile side by side on two cores); ``status`` says how far it is.
+    """Loads ``warm_modules(features)`` for ``device`` on a daemon thread, one module at a time (``LOAD_LOCK``);
+    ``status`` says how far it is.
 
     A render asks for what it needs (``prepare``): it loads those no worker has started itself and waits for
     the ones a worker is loading, so a module is never loaded twice and a render that starts early waits only
     for its own modules."""
 
-    def __init__(self, device, features: list[SceneFeatures] = LIKELY_FEATURES, workers: int | None = None):
+    def __init__(self, device, features: list[SceneFeatures] = LIKELY_FEATURES, workers: int = 1):
         self.device = wp.get_device(device)
         self.features = features
-        self.workers = workers or max(1, min(4, os.cpu_count() or 1))
+        self.workers = workers
         self.status = WarmupStatus()
         self._lock = threading.Condition()
         self._queue: list = []  # modules not started, the next one first
@@ -132,9 +135,10 @@ class Warmup:
         return event
 
     def _load(self, module, event: threading.Event) -> None:
-        try:  # (a thread's CUDA context made current first; Warp's CPU launches load at block_dim 1)
-            with wp.ScopedDevice(self.device):
-                module.load(self.device, block_dim=1 if self.device.is_cpu else None)
+        try:  # one load at a time: Warp's CUDA module loads from two threads at once crashed (H200)
+            with LOAD_LOCK, wp.ScopedDevice(self.device):  # (Warp's CPU launches load at block_dim 1)
+                module.load(self.device, block_dim=1 if self.device.is_cpu else
+                            CUDA_BLOCK_DIMS.get(module.name.rsplit(".", 1)[-1]))
         except Exception as e:  # a module that fails here fails again, with its message, where used
             self.status.errors.append(f"{module.name}: {type(e).__name__}: {e}")
         with self._lock:
@@ -142,6 +146,7 @@ class Warmup:
             self.status.done += 1
             self.status.seconds = time.perf_counter() - self._started
             event.set()
+            self._lock.notify_all()
 
     def prepare(self, modules: list, timeout: float | None = None, cancelled=None, on_wait=None) -> bool:
         """Load ``modules`` (Warp modules) and wait for them, the background work paused meanwhile: the caller
@@ -185,10 +190,13 @@ class Warmup:
                 self._lock.notify_all()
 
     def hold(self) -> None:
-        """Pause the background work (the module loading now finishes) while a render runs: on a CPU its
-        compiles would take the render's cores. Holds nest; ``release`` each."""
+        """Pause the background work while a render runs, once the module loading now has finished: on a CPU
+        its compiles would take the render's cores, and a render's launches may load modules of their own.
+        Holds nest; ``release`` each."""
         with self._lock:
             self._preparing += 1
+            while self._active:
+                self._lock.wait()
 
     def release(self) -> None:
         with self._lock:

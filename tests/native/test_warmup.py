@@ -1,7 +1,7 @@
 """Kernels prepared in the background (native/warmup.py), with an empty kernel cache: an update and render that
 ask for their modules first (``prepare_render``: the kernel modules, then the scene's stages) compile nothing
 themselves, and the first render takes about as long as a second one; every module of the preparation loads,
-none twice, on two workers at once."""
+none twice."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ CHILD = textwrap.dedent("""
                         [Light("point", LightType.POINT, (1000.0,) * 3, position=(4, -4, 6), radius=0.1)],
                         Camera(to_world=look_at((0, -6, 2), (0, 0, 0))), (0.05, 0.05, 0.05),
                         RenderSettings(width=32, height=24, samples=4))
-    warmup = Warmup("cpu", workers=2).start()
+    warmup = Warmup("cpu").start()
     assert warmup.prepare_render(timeout=600)
     times = []
     for _ in range(2):
