@@ -6,6 +6,8 @@
     python3 build.py test      set up, then run the test suite (CPU; GPU tests run where Warp sees CUDA)
     python3 build.py bench     the benchmarks BENCHMARKS.md shows (bench/suite.py; --gpu on CUDA), tables + JSON
     python3 build.py package   Blender extension zips per platform under dist/
+    python3 build.py farm scene.blend --frames 1-240 [--scheduler tcp://host:8786] [--workers N] [--device GPU|CPU]
+                               render an animation on Dask in chunks of frames (native/farm/cli.py)
 
 Every command but setup re-executes itself inside .venv, so it works from a fresh clone.
 """
@@ -79,7 +81,18 @@ def package(args: list[str]) -> int:
     return build_extensions(ROOT, ROOT / "dist", args)
 
 
-COMMANDS = {"demo": demo, "test": test, "bench": bench, "package": package}
+def farm(args: list[str]) -> int:
+    from native.farm.cli import main as farm_main
+
+    def export_frames(*export_args):
+        from addon.export_frames import export_frames as export
+
+        return export(*export_args)
+
+    return farm_main(args, ROOT, export_frames)
+
+
+COMMANDS = {"demo": demo, "test": test, "bench": bench, "package": package, "farm": farm}
 
 
 def main(argv: list[str]) -> int:
