@@ -58,8 +58,9 @@ def write_atomically(path: Path, image: np.ndarray) -> None:
 
 
 def render_chunk(scenes: str, images: str, first: int, last: int, device: str = "cpu",
-                 builder: str = "hlbvh2") -> list[dict]:
-    """Render the frames of first..last not on disk yet; one log row a frame rendered."""
+                 builder: str = "hlbvh2", cpu_threads: int | None = None) -> list[dict]:
+    """Render the frames of first..last not on disk yet; one log row a frame rendered. ``cpu_threads``: the
+    CPU backend's launch threads (default every core; a machine's farm workers share its cores)."""
     from ..render.renderer import Renderer
 
     scenes, images = Path(scenes), Path(images)
@@ -68,6 +69,8 @@ def render_chunk(scenes: str, images: str, first: int, last: int, device: str = 
     if not todo:
         return rows
     renderer = Renderer(device, builder)
+    if cpu_threads is not None and not renderer.device.is_cuda:
+        renderer._cpu_workers = max(1, cpu_threads)
     previous = None  # (a fresh renderer builds every mesh at its first frame)
     try:
         for frame in todo:

@@ -7,6 +7,7 @@ ones. Progress is a tqdm bar with the ETA, a line a frame as it lands, and a sum
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,8 +66,10 @@ def render_farm(scenes: str, images: str, first: int, last: int, workers: int = 
         workers_now = max(1, len(client.scheduler_info()["workers"]))
         report.chunk = chunk or chunk_size(len(todo), workers_now, STARTUP_S, FRAME_S)
         ranges = _ranges(todo, report.chunk)
-        futures = [client.submit(render_chunk, str(scenes), str(images), a, b, device, builder, retries=RETRIES,
-                                 key=f"lantern-frames-{a}-{b}", pure=False) for a, b in ranges]
+        # Worker processes of one machine share its cores: a LocalCluster's each take their share.
+        threads = max(1, (os.cpu_count() or 1) // workers_now) if cluster is not None else None
+        futures = [client.submit(render_chunk, str(scenes), str(images), a, b, device, builder, threads,
+                                 retries=RETRIES, key=f"lantern-frames-{a}-{b}", pure=False) for a, b in ranges]
         bar = _bar(len(todo), progress)
         for future in as_completed(futures):
             try:
