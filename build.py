@@ -81,15 +81,38 @@ def package(args: list[str]) -> int:
     return build_extensions(ROOT, ROOT / "dist", args)
 
 
+class _Blender:
+    """The farm's Blender side (bpy imported only when a .blend is given)."""
+
+    @staticmethod
+    def export_frames(*args):
+        from addon.export_frames import export_frames
+
+        return export_frames(*args)
+
+    @staticmethod
+    def blend_range(*args):
+        from addon.export_frames import blend_range
+
+        return blend_range(*args)
+
+    @staticmethod
+    def render_blend_chunk(*args):
+        import re
+
+        if "bpy" not in sys.modules:
+            # A farm worker inherits its parent's sys.path, with Blender's script folders once the parent had
+            # imported bpy: their ``bpy`` package would shadow the bpy module (Blender adds them back itself).
+            sys.path[:] = [p for p in sys.path if not re.search(r"bpy[/\\][0-9]+\.[0-9]+[/\\]scripts", p)]
+        from addon.farm_worker import render_blend_chunk
+
+        return render_blend_chunk(*args)
+
+
 def farm(args: list[str]) -> int:
     from native.farm.cli import main as farm_main
 
-    def export_frames(*export_args):
-        from addon.export_frames import export_frames as export
-
-        return export(*export_args)
-
-    return farm_main(args, ROOT, export_frames)
+    return farm_main(args, ROOT, _Blender)
 
 
 COMMANDS = {"demo": demo, "test": test, "bench": bench, "package": package, "farm": farm}

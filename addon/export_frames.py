@@ -24,6 +24,14 @@ def frame_range(blend: Path, first: int | None, last: int | None) -> tuple[int, 
     return first, last
 
 
+def blend_range(blend: Path, first: int | None, last: int | None) -> tuple[int, int]:
+    """Open ``blend`` and check the frame range against its scene's (the farm's Blender-fed workers)."""
+    if not blend.is_file():
+        raise FileNotFoundError(f"no such .blend file: {blend}")
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    return frame_range(blend, first, last)
+
+
 def export_frames(blend: Path, folder: Path, first: int | None = None, last: int | None = None,
                   scene_path=None) -> tuple[int, int, list[str]]:
     """Open ``blend`` and write the scene file of every frame first..last missing from ``folder``; returns the

@@ -22,7 +22,9 @@ def parse_frames(text: str | None) -> tuple[int | None, int | None]:
         raise SystemExit(f"farm: --frames wants FIRST-LAST (e.g. 1-240), not '{text}'") from None
 
 
-def main(argv: list[str], root: Path, exporter=None) -> int:
+def main(argv: list[str], root: Path, blender=None) -> int:
+    """``blender`` (build.py's, where bpy is installed): ``export_frames(blend, folder, first, last,
+    scene_path)``, ``blend_range(blend, first, last)`` and the chunk task ``render_blend_chunk``."""
     ap = argparse.ArgumentParser(prog="build.py farm", description=__doc__.split("\n\n")[0])
     ap.add_argument("blend", help="a .blend, or a folder of exported scene files (frame_00001.npz, ...)")
     ap.add_argument("--frames")
@@ -30,6 +32,9 @@ def main(argv: list[str], root: Path, exporter=None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes")
     ap.add_argument("--device", default="CPU", choices=("GPU", "CPU"))
     ap.add_argument("--out", help="default: out/farm/<blend name>")
+    ap.add_argument("--feed", default="files", choices=("files", "blender"),
+                    help="files: export every frame once here, workers render the scene files without Blender; "
+                         "blender: each worker opens the .blend in headless Blender and exports as it renders")
     args = ap.parse_args(argv)
     blend = Path(args.blend).resolve()
     out = Path(args.out) if args.out else root / "out" / "farm" / blend.stem
@@ -42,16 +47,20 @@ def main(argv: list[str], root: Path, exporter=None) -> int:
             scenes = blend
             if first is None:
                 raise ValueError(f"{blend}: give --frames for a folder of scene files")
-        elif exporter is None:
+        elif blender is None:
             raise ValueError(f"{blend}: exporting a .blend needs Blender (bpy): run 'python3 build.py farm' where "
                              f"it is installed, or pass a folder of exported scene files")
+        elif args.feed == "blender":
+            scenes = blend
+            first, last = blender.blend_range(blend, first, last)
         else:
             scenes = out / "scenes"
-            first, last, warnings = exporter(blend, scenes, first, last, scene_path)
+            first, last, warnings = blender.export_frames(blend, scenes, first, last, scene_path)
             for line in warnings:
                 print(f"farm: {line}")
         report = render_farm(str(scenes), str(out / "frames"), first, last, workers=args.workers,
                              scheduler=args.scheduler, device="cuda" if args.device == "GPU" else "cpu",
+                             task=blender.render_blend_chunk if args.feed == "blender" and blender else None,
                              on_start=lambda link: print(f"farm: Dask dashboard {link}", flush=True))
     except (FileNotFoundError, ValueError, OSError, TimeoutError) as e:
         print(f"farm: {e}", file=sys.stderr)

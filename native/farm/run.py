@@ -36,15 +36,19 @@ def missing_frames(images: Path, first: int, last: int) -> list[int]:
 
 def render_farm(scenes: str, images: str, first: int, last: int, workers: int = 2, scheduler: str | None = None,
                 device: str = "cpu", builder: str = "hlbvh2", chunk: int | None = None, progress: bool = True,
-                client=None, on_start=None) -> FarmReport:
+                client=None, on_start=None, task=None) -> FarmReport:
     """Render frames first..last of the exported animation in ``scenes`` into ``images``. ``on_start(link)``
-    is told the Dask dashboard's address once the cluster is up."""
+    is told the Dask dashboard's address once the cluster is up. ``task``: what renders a chunk, called as
+    ``render_chunk`` is (default: ``render_chunk`` over scene files; the add-on's ``render_blend_chunk``
+    exports from a .blend in each worker, ``scenes`` then being the .blend)."""
     from distributed import Client, LocalCluster, as_completed
 
     scenes, images = Path(scenes), Path(images)
-    for frame in range(first, last + 1):
-        if not scene_path(scenes, frame).exists():
-            raise FileNotFoundError(f"frame {frame}: no scene file {scene_path(scenes, frame)} (export it first)")
+    if task is None:
+        task = render_chunk
+        for frame in range(first, last + 1):
+            if not scene_path(scenes, frame).exists():
+                raise FileNotFoundError(f"frame {frame}: no scene file {scene_path(scenes, frame)} (export it first)")
     report = FarmReport()
     todo = missing_frames(images, first, last)
     report.skipped = [f for f in range(first, last + 1) if f not in todo]
@@ -68,7 +72,7 @@ def render_farm(scenes: str, images: str, first: int, last: int, workers: int = 
         ranges = _ranges(todo, report.chunk)
         # Worker processes of one machine share its cores: a LocalCluster's each take their share.
         threads = max(1, (os.cpu_count() or 1) // workers_now) if cluster is not None else None
-        futures = [client.submit(render_chunk, str(scenes), str(images), a, b, device, builder, threads,
+        futures = [client.submit(task, str(scenes), str(images), a, b, device, builder, threads,
                                  retries=RETRIES, key=f"lantern-frames-{a}-{b}", pure=False) for a, b in ranges]
         bar = _bar(len(todo), progress)
         for future in as_completed(futures):

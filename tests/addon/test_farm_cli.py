@@ -49,3 +49,31 @@ def test_bad_input_is_one_clear_line(blend, tmp_path, capsys):
     assert farm(blend, "--frames", "1-1", "--scheduler", "tcp://127.0.0.1:9", "--out", tmp_path / "c") == 2
     err = capsys.readouterr().err
     assert err.startswith("farm:") and len(err.strip().splitlines()) == 1
+
+
+def test_blender_fed_workers_render_what_the_scene_files_render(blend, tmp_path):
+    """The other feeding mode: each worker opens the .blend in headless Blender and exports as it renders; the
+    same exporter and renderer, so the same frames as the scene files'."""
+    import numpy as np
+
+    from native.imageio import read_image
+
+    files, fed = tmp_path / "files", tmp_path / "fed"
+    assert farm(blend, "--frames", "1-3", "--workers", "2", "--out", files) == 0
+    assert farm(blend, "--frames", "1-3", "--workers", "2", "--feed", "blender", "--out", fed) == 0
+    for i in (1, 2, 3):
+        name = f"frame_0000{i}.exr"
+        assert np.array_equal(read_image(str(files / "frames" / name)), read_image(str(fed / "frames" / name)))
+
+
+def test_gpu_asked_on_a_worker_without_one_is_a_clear_failure(blend, tmp_path, capsys):
+    from native.device import pick_device
+
+    try:
+        pick_device("cuda")
+        pytest.skip("this machine has a GPU")
+    except RuntimeError:
+        pass
+    assert farm(blend, "--frames", "1-1", "--device", "GPU", "--workers", "1", "--out", tmp_path / "gpu") == 1
+    err = capsys.readouterr().err
+    assert "no CUDA GPU" in err and len(err.strip().splitlines()) == 1

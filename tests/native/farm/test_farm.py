@@ -122,3 +122,31 @@ def test_the_chunk_size_balances_start_up_against_frames():
 def test_a_missing_scene_file_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="frame 1"):
         render_farm(str(tmp_path / "none"), str(tmp_path / "out"), 1, 2, progress=False)
+
+
+def disk_full_at(frame_full: int):
+    """Patch, in a worker, the image write so that the disk is full from frame ``frame_full`` on."""
+    import errno
+
+    import native.farm.chunk as chunk
+
+    original = chunk.write_atomically
+
+    def write(path, image):
+        if int(path.stem.split("_")[1]) >= frame_full:
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        original(path, image)
+
+    chunk.write_atomically = write
+
+
+def test_a_full_disk_is_a_clear_failure_that_keeps_the_finished_frames(animation):
+    from distributed import Client, LocalCluster
+
+    out = animation / "full"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as c, \
+            Client(c) as client:
+        client.run(disk_full_at, 4)
+        with pytest.raises(RuntimeError, match="No space left on device"):
+            render_farm(str(animation / "scenes"), str(out), 1, FRAMES, chunk=FRAMES, progress=False, client=client)
+    assert sorted(p.name for p in out.iterdir()) == [f"frame_0000{i}.exr" for i in (1, 2, 3)]
