@@ -77,3 +77,11 @@ def test_gpu_asked_on_a_worker_without_one_is_a_clear_failure(blend, tmp_path, c
     assert farm(blend, "--frames", "1-1", "--device", "GPU", "--workers", "1", "--out", tmp_path / "gpu") == 1
     err = capsys.readouterr().err
     assert "no CUDA GPU" in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_existing_scheduler_renders_the_frames(blend, tmp_path, capsys):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        assert farm(blend, "--frames", "2-3", "--scheduler", cluster.scheduler_address, "--out", tmp_path / "s") == 0
+    assert sorted(p.name for p in (tmp_path / "s" / "frames").iterdir()) == ["frame_00002.exr", "frame_00003.exr"]
