@@ -31,9 +31,7 @@ def render_blend_chunk(blend: str, images: str, first: int, last: int, device: s
         register()
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     scene = bpy.context.scene
-    renderer = renderer_module.Renderer(device, builder)
-    if cpu_threads is not None and not renderer.device.is_cuda:
-        renderer._cpu_workers = max(1, cpu_threads)
+    renderer = renderer_module.Renderer(device, builder, cpu_threads)
     cache = ExportCache()
     try:
         for frame in todo:

@@ -68,9 +68,7 @@ def render_chunk(scenes: str, images: str, first: int, last: int, device: str = 
     rows = []
     if not todo:
         return rows
-    renderer = Renderer(device, builder)
-    if cpu_threads is not None and not renderer.device.is_cuda:
-        renderer._cpu_workers = max(1, cpu_threads)
+    renderer = Renderer(device, builder, cpu_threads)
     previous = None  # (a fresh renderer builds every mesh at its first frame)
     try:
         for frame in todo:

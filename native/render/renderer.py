@@ -66,8 +66,9 @@ def progressive_pass_sizes(total: int) -> list[int]:
 
 
 class Renderer:
-    def __init__(self, device: str | wp.Device = "auto", builder: str = "hlbvh2"):
-        """``builder``: the mesh trees' BVH builder (``bvh.builders``)."""
+    def __init__(self, device: str | wp.Device = "auto", builder: str = "hlbvh2", cpu_threads: int | None = None):
+        """``builder``: the mesh trees' BVH builder (``bvh.builders``); ``cpu_threads``: the CPU backend's
+        launch threads (default one a core; a machine's farm workers share its cores)."""
         self.device = device if isinstance(device, wp.Device) else pick_device(device)
         self.pool = GeometryPool(self.device, builder)
         self.scene: SceneArrays | None = None
@@ -83,7 +84,7 @@ class Renderer:
         self._filter_table: wp.array | None = None
         self._filter_width: float | None = None
         self._pixels_per_launch = FIRST_LAUNCH_PIXELS
-        self._cpu_workers = 1 if self.device.is_cuda else max(1, os.cpu_count() or 1)
+        self._cpu_workers = 1 if self.device.is_cuda else max(1, cpu_threads or os.cpu_count() or 1)
         self._workers: ThreadPoolExecutor | None = None
         self._waves: list[WaveBuffers] = []  # one per CPU worker (one on a GPU)
         self._loaded_kernels: set = set()
