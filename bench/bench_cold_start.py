@@ -22,9 +22,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = textwrap.dedent("""
-    import json, sys, time
+    import json, os, sys, time
     sys.path.insert(0, sys.argv[1])
     wait_first = sys.argv[2] == "after"
+    if sys.argv[2] == "none":
+        os.environ["LANTERN_WARMUP"] = "0"
     import bpy
     import addon
     t_register = time.perf_counter()
@@ -43,6 +45,7 @@ CHILD = textwrap.dedent("""
     from addon import kernels
     if wait_first:
         kernels._warmup.wait()
+    warmup = kernels._warmup
     prepared = time.perf_counter() - t_register
     times = []
     for _ in range(2):
@@ -50,7 +53,7 @@ CHILD = textwrap.dedent("""
         bpy.ops.render.render()
         times.append(time.perf_counter() - start)
     print(json.dumps({"first_f12_s": times[0], "second_f12_s": times[1], "since_register_s": prepared,
-                      "warmup_s": kernels._warmup.status.seconds if kernels._warmup.finished else None}))
+                      "warmup_s": warmup.status.seconds if warmup is not None and warmup.finished else None}))
 """)
 
 
@@ -115,7 +118,7 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "out" / "bench"))
     args = ap.parse_args()
     rows = {}
-    for mode in (("none", "at_once", "after") if args.native else ("at_once", "after")):
+    for mode in ("none", "at_once", "after"):
         rows[mode] = run(mode, args.native, args.device)
         r = rows[mode]
         print(f"{mode}: first F12 {r['first_f12_s']:.2f} s, second {r['second_f12_s']:.2f} s "

@@ -190,12 +190,13 @@ class Warmup:
                 self._lock.notify_all()
 
     def hold(self) -> None:
-        """Pause the background work while a render runs, once the module loading now has finished: on a CPU
-        its compiles would take the render's cores, and a render's launches may load modules of their own.
-        Holds nest; ``release`` each."""
+        """Pause the background work while a render runs: its compiles would take the render's cores. On a GPU
+        the hold also waits out the module loading now (a render's launches may load modules of their own, and
+        two CUDA loads at once crashed); on the CPU the render starts at once beside it. Holds nest; ``release``
+        each."""
         with self._lock:
             self._preparing += 1
-            while self._active:
+            while self._active and self.device.is_cuda:
                 self._lock.wait()
 
     def release(self) -> None:
