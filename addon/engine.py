@@ -35,8 +35,8 @@ class LanternRenderEngine(bpy.types.RenderEngine):
     # -- final renders (F12, animations, headless) ---------------------------------------------------
     def render(self, depsgraph):
         scene = depsgraph.scene
-        if not kernels.prepare(on_wait=lambda line: self.update_stats("", line), cancelled=self.test_break):
-            return  # (cancelled while the kernels were being prepared)
+        # No background module starts while this render runs; what it needs and the preparation has not loaded
+        # yet it loads itself as it goes (waiting for its scene's stages if the preparation is loading them).
         kernels.hold()
         try:
             self._render_frame(depsgraph, scene)

@@ -48,7 +48,13 @@ class ViewportSession:
 
     def update_scene(self, context, depsgraph) -> None:
         self.stop()
-        kernels.prepare()  # (the kernel modules every update and render needs, compiled first)
+        kernels.hold()  # (its BVH updates may load kernel modules: none of the preparation's beside them)
+        try:
+            self._update_scene(context, depsgraph)
+        finally:
+            kernels.release()
+
+    def _update_scene(self, context, depsgraph) -> None:
         region = context.region
         scene = depsgraph.scene
         settings = render_settings(scene, scene.lantern, viewport=True)
@@ -100,11 +106,10 @@ class ViewportSession:
             if engine is not None:
                 engine.tag_redraw()
 
-        if not kernels.prepare(renderer, cancelled=self._stop.is_set):  # this scene's stages, compiled first
-            return
-        kernels.hold()
+        kernels.hold()  # (before preparing: no background module starts in between)
         try:
-            renderer.render(on_pass, self._stop.is_set)
+            if kernels.prepare(renderer, cancelled=self._stop.is_set):  # this scene's stages, compiled first
+                renderer.render(on_pass, self._stop.is_set)
         finally:
             kernels.release()
 

@@ -84,11 +84,10 @@ NATIVE_CHILD = textwrap.dedent("""
         start = time.perf_counter()
         r = Renderer(device, "grid_sah")
         if warmup is not None:
-            warmup.prepare_render()
+            warmup.hold()  # (as the add-on does from the start of a render)
         r.update(scene)
         if warmup is not None:
             warmup.prepare_render(r.features())
-            warmup.hold()  # (as the add-on does while a render runs)
         r.render()
         wp.synchronize_device(r.device)
         if warmup is not None:
