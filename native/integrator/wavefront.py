@@ -474,12 +474,13 @@ def gather_path_rays(paths: wp.array(dtype=PathState), active: wp.array(dtype=in
 
 
 @wp.kernel
-def merge_path_hits(active: wp.array(dtype=int), hits: wp.array(dtype=Hit), best_t: wp.array(dtype=float),
-                    best_triangle: wp.array(dtype=int), best_uv: wp.array(dtype=wp.vec2),
-                    instance_first: wp.array(dtype=int), instance_id: wp.array(dtype=int), instances: int):
+def merge_layer_hits(queue: wp.array(dtype=int), hits: wp.array(dtype=Hit), best_t: wp.array(dtype=float),
+                     best_triangle: wp.array(dtype=int), best_uv: wp.array(dtype=wp.vec2),
+                     instance_first: wp.array(dtype=int), instance_id: wp.array(dtype=int), instances: int):
+    """The layer's hits of a gathered batch into ``hits`` at the queue's indices (path slots or shadow slots)."""
     j = wp.tid()
-    i = active[j]
-    hits[i] = layer_hit(hits[i], best_t[j], best_triangle[j], best_uv[j], instance_first, instance_id, instances)
+    k = queue[j]
+    hits[k] = layer_hit(hits[k], best_t[j], best_triangle[j], best_uv[j], instance_first, instance_id, instances)
 
 
 @wp.kernel
@@ -495,16 +496,6 @@ def gather_shadow_rays(shadows: ShadowRays, queue: wp.array(dtype=int), hits: wp
     t_min[j] = 0.0
     blocked = hits[slot].instance != NO_HIT
     t_max[j] = wp.where(blocked, wp.where(any_hit != 0, 0.0, hits[slot].t), shadows.t_max[slot])
-
-
-@wp.kernel
-def merge_shadow_hits(queue: wp.array(dtype=int), hits: wp.array(dtype=Hit), best_t: wp.array(dtype=float),
-                      best_triangle: wp.array(dtype=int), best_uv: wp.array(dtype=wp.vec2),
-                      instance_first: wp.array(dtype=int), instance_id: wp.array(dtype=int), instances: int):
-    j = wp.tid()
-    slot = queue[j]
-    hits[slot] = layer_hit(hits[slot], best_t[j], best_triangle[j], best_uv[j], instance_first, instance_id,
-                           instances)
 
 
 class WaveBuffers:
@@ -581,14 +572,14 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
     def stage(name: str, n: int, *inputs) -> None:
         wp.launch(k[name], dim=(n + chunk - 1) // chunk, inputs=[*inputs, n, chunk], device=device)
 
-    def through_layer(n: int, gather, gather_inputs, merge, merge_inputs, any_hit: bool = False) -> bool:
+    def through_layer(n: int, gather, gather_inputs, queue, hits, any_hit: bool = False) -> bool:
         origins, directions, t_min, t_max = layer.rays(n)
         wp.launch(gather, dim=n, inputs=[*gather_inputs, origins, directions, t_min, t_max], device=device)
         if layer.trace(n, cancelled, any_hit).cancelled:
             return False
         tracer = layer.tracer
-        wp.launch(merge, dim=n, device=device,
-                  inputs=[*merge_inputs, tracer.best_t, tracer.best_triangle, tracer.best_uv, layer.instance_first,
+        wp.launch(merge_layer_hits, dim=n, device=device,
+                  inputs=[queue, hits, tracer.best_t, tracer.best_triangle, tracer.best_uv, layer.instance_first,
                           layer.instance_id, layer.instance_count])
         return True
 
@@ -596,8 +587,8 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
     live = count
     while live > 0:
         stage("trace_paths", live, geo, b.paths, b.active, b.hits)
-        if layer is not None and not through_layer(live, gather_path_rays, [b.paths, b.active, b.hits],
-                                                   merge_path_hits, [b.active, b.hits]):
+        if layer is not None and not through_layer(live, gather_path_rays, [b.paths, b.active, b.hits], b.active,
+                                                   b.hits):
             return False
         b.counts.zero_()
         stage("shade", live, geo, sh, lights, path, wave, b.paths, b.active, b.hits, b.shadows, b.shadow_queue,
@@ -607,7 +598,7 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
             stage("trace_shadows", shadows, geo, b.shadows, b.shadow_queue, b.shadow_hits, int(layer is not None))
             if layer is not None and not through_layer(
                     shadows, gather_shadow_rays, [b.shadows, b.shadow_queue, b.shadow_hits, int(not transparency)],
-                    merge_shadow_hits, [b.shadow_queue, b.shadow_hits], not transparency):
+                    b.shadow_queue, b.shadow_hits, not transparency):
                 return False
             if not transparency and layer is None:
                 break
