@@ -4,14 +4,17 @@ that one ray's walk touches few pages, under a small top tree that always stays 
 Why this layout: a ray that enters a treelet finishes it inside one page, so a page fault costs one upload and the
 ray's next fault is in another part of the scene. The cut is top down over the tree a builder made: a node
 whose subtree (nodes, triangles, their distinct vertices) fits in a page is a treelet root; the nodes above the
-roots are the top tree. Treelets are packed into pages in depth-first order, so neighbours share pages.
+roots are the top tree. Treelets are packed into pages in depth-first order, so neighbours share pages. The
+builder is numpy over whole levels and ranges (a Python loop only over treelets: a few hundred thousand at 100M
+triangles).
 Subtrees of at most ``LEAF_TRIANGLES`` triangles become one leaf (fewer nodes a page).
 
 Quantized pages (``quantize=True``) store positions as 16-bit offsets on one grid for the whole mesh: a
 vertex is O + N h with N integer (O the mesh box's low corner, h a power of two, N below 2^24 so the float
 result of the one formula every page uses is the same), and a page keeps N less its own origin in 16 bits. A
 vertex shared by several pages therefore dequantizes to the same float in all of them: intersection stays
-watertight. h is the smallest power of two that fits every page's extent in 16 bits. The snapped mesh is what
+watertight. h is the smallest power of two that fits the widest treelet in 16 bits, and no page is packed wider
+than that (the packer starts a new page instead). The snapped mesh is what
 is traced: every box (nodes in pages, 16-bit grid offsets rounded outwards, and the float top tree) is refit
 from the snapped triangles, so no hit of the snapped mesh is lost.
 
@@ -94,57 +97,63 @@ class PagedMesh:
         return (self.paged_bytes + self.top_bytes) / max(self.triangle_count, 1)
 
 
+def _spans(starts: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The indices of the ranges [starts, starts + lengths) one after another, and where each range begins in
+    that list (numpy's concatenated aranges)."""
+    lengths = np.asarray(lengths, np.int64)
+    offsets = np.cumsum(lengths) - lengths
+    index = np.arange(int(lengths.sum()), dtype=np.int64) - np.repeat(offsets - np.asarray(starts, np.int64), lengths)
+    return index, offsets
+
+
+def _leaf_count(code: np.ndarray) -> np.ndarray:
+    return ((~code.astype(np.int64)) & LEAF_COUNT_MASK) + 1
+
+
 class _Tree:
-    """The builder's tree as the pager sees it: internal nodes, and leaves as triangle lists."""
+    """The builder's tree as the pager sees it, in flat arrays (numpy over a level at a time, so a tree of
+    100M triangles takes seconds): each reachable node's depth, triangle count and collapsed node count, and
+    ``ordered``, the triangles depth first, so that every node's and every child slot's triangles are one range
+    of it (``start``, ``slot_start``/``slot_count``)."""
 
     def __init__(self, host: HostBvh2):
-        self.children = host.children
-        self.prim_order = host.prim_order
-        # One depth-first walk lists the triangles so that every internal node's are one slice of ``ordered``
-        # (``span``), and gives each node's triangle count.
-        chunks, self.span, self.count, self.depth = [], {}, {}, {0: 0}
-        at, order, stack = 0, [], [("node", 0)]
-        while stack:
-            kind, x = stack.pop()
-            if kind == "exit":
-                self.span[x] = (self.span[x], at)
-                self.count[x] = at - self.span[x][0]
-            elif kind == "leaf":
-                tris = self.leaf_triangles(x)
-                chunks.append(tris)
-                at += len(tris)
-            else:
-                self.span[x] = at
-                order.append(x)
-                stack.append(("exit", x))
-                for c in reversed(self.children[x]):  # (popped in order: child 0's triangles first)
-                    if c >= 0:
-                        self.depth[int(c)] = self.depth[x] + 1
-                    stack.append(("node", int(c)) if c >= 0 else ("leaf", int(c)))
-        self.ordered = np.concatenate(chunks)
-        self.post_order = order[::-1]  # (pre-order reversed: every node after its descendants)
-
-    def leaf_triangles(self, child: int) -> np.ndarray:
-        code = ~int(child)
-        first, count = code >> LEAF_COUNT_BITS, (code & LEAF_COUNT_MASK) + 1
-        return self.prim_order[first:first + count]
-
-    def triangles_under(self, item: int) -> np.ndarray:
-        if item < 0:
-            return self.leaf_triangles(item)
-        start, end = self.span[item]
-        return self.ordered[start:end]
-
-    def collapsed_nodes(self, item: int) -> int:
-        """Nodes a treelet rooted at ``item`` keeps once subtrees of LEAF_TRIANGLES are leaves."""
-        if item < 0:
-            return 1  # (one node holding the leaf)
-        if not hasattr(self, "_collapsed"):
-            self._collapsed = {}
-            for n in self.post_order:  # children first
-                inner = [int(c) for c in self.children[n] if c >= 0 and self.count[int(c)] > LEAF_TRIANGLES]
-                self._collapsed[n] = 1 + sum(self._collapsed[c] for c in inner)
-        return 1 if self.count[item] <= LEAF_TRIANGLES else self._collapsed[item]
+        children = self.children = np.asarray(host.children, np.int64)
+        size = len(children)
+        self.depth = np.full(size, -1, np.int64)
+        self.levels, frontier = [], np.zeros(1, np.int64)
+        while len(frontier):
+            self.depth[frontier] = len(self.levels)
+            self.levels.append(frontier)
+            kids = children[frontier].reshape(-1)
+            frontier = kids[kids >= 0]
+        self.count = np.zeros(size, np.int64)
+        self.collapsed = np.ones(size, np.int64)  # nodes a treelet keeps of the subtree (LEAF_TRIANGLES collapse)
+        self.slot_count = np.zeros((size, 2), np.int64)
+        for level in reversed(self.levels):
+            kids = children[level]
+            inner = kids >= 0
+            slot = np.where(inner, self.count[np.maximum(kids, 0)], _leaf_count(kids))
+            self.slot_count[level] = slot
+            self.count[level] = slot.sum(axis=1)
+            big = inner & (slot > LEAF_TRIANGLES)
+            self.collapsed[level] = 1 + np.where(big, self.collapsed[np.maximum(kids, 0)], 0).sum(axis=1)
+        self.start = np.zeros(size, np.int64)
+        self.slot_start = np.zeros((size, 2), np.int64)
+        for level in self.levels:
+            self.slot_start[level, 0] = self.start[level]
+            self.slot_start[level, 1] = self.start[level] + self.slot_count[level, 0]
+            kids = children[level]
+            inner = kids >= 0
+            self.start[kids[inner]] = self.slot_start[level][inner]
+        nodes = np.concatenate(self.levels)
+        leaf_node, leaf_side = np.nonzero(children[nodes] < 0)
+        leaf_node = nodes[leaf_node]
+        code = ~children[leaf_node, leaf_side]
+        into, _ = _spans(self.slot_start[leaf_node, leaf_side], _leaf_count(~code))
+        source, _ = _spans(code >> LEAF_COUNT_BITS, _leaf_count(~code))
+        self.ordered = np.zeros(int(self.count[0]), np.int64)
+        self.ordered[into] = np.asarray(host.prim_order, np.int64)[source]
+        self.leaf_node, self.leaf_side = leaf_node, leaf_side
 
 
 def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
@@ -153,83 +162,162 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     page_words = page_bytes // 4
     child_words = QUANTIZED_CHILD_WORDS if quantize else FLOAT_CHILD_WORDS
     vertex_words = QUANTIZED_VERTEX_WORDS if quantize else FLOAT_VERTEX_WORDS
-    node_words = 2 * child_words
     capacity = page_words - HEADER_WORDS
-    smallest = node_words + LEAF_TRIANGLES * (TRIANGLE_WORDS + 3 * vertex_words)
+    smallest = 2 * child_words + LEAF_TRIANGLES * (TRIANGLE_WORDS + 3 * vertex_words)
     if capacity < smallest:
         raise ValueError(f"a page of {page_bytes} bytes cannot hold one leaf: use at least "
                          f"{4 * (HEADER_WORDS + smallest)}")
     positions = np.asarray(positions, np.float32)
     triangles = np.asarray(triangles, np.int64).reshape(-1, 3)
     tree = _Tree(host)
-
-    def fitting(item: int):
-        tris = tree.triangles_under(item)
-        vertices = len(np.unique(triangles[tris]))
-        nodes = tree.collapsed_nodes(item)
-        words = nodes * node_words + len(tris) * TRIANGLE_WORDS + vertices * vertex_words
-        ok = words <= capacity and vertices <= MAX_PAGE_VERTICES and nodes < NODES_PER_PAGE_REF
-        return (words, vertices) if ok else None
-
-    # Top-down cut: a child whose subtree fits is a treelet; the others are top nodes.
-    treelets: list[tuple[int, int, int]] = []  # (node, or a leaf's code; words; vertices), depth first
-    top_nodes: list[int] = []
-    root_fit = fitting(0)
-    stack = [] if root_fit is not None else [0]
-    if root_fit is not None:
-        treelets.append((0, *root_fit))
-    while stack:
-        node = stack.pop()
-        top_nodes.append(node)
-        for c in reversed(tree.children[node]):  # (reversed: the children leave the stack in order)
-            fit = fitting(int(c))
-            if fit is None:
-                stack.append(int(c))
-            else:
-                treelets.append((int(c), *fit))
-    pages_content: list[list[int]] = [[]]
-    used, used_vertices = 0, 0
-    for item, words, vertices in treelets:  # packed depth first
-        if pages_content[-1] and (used + words > capacity or used_vertices + vertices > MAX_PAGE_VERTICES):
-            pages_content.append([])
-            used, used_vertices = 0, 0
-        pages_content[-1].append(item)
-        used, used_vertices = used + words, used_vertices + vertices
-    page_of = {item: p for p, items in enumerate(pages_content) for item in items}
+    corners = triangles[tree.ordered].reshape(-1)
+    treelets = _cut(tree, corners, capacity, child_words, vertex_words)
+    step = _grid_step(positions, triangles, tree, treelets) if quantize else None
+    page_of, page_start, page_end = _pack(treelets, capacity, step)
+    # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
+    page_tris = page_end - page_start
+    corner_page = np.repeat(np.arange(len(page_start), dtype=np.int64), 3 * page_tris)
+    vertex_count = max(len(positions), 1)
+    keys, local = np.unique(corner_page * vertex_count + corners, return_inverse=True)
+    del corner_page
+    vertex_page, vertex_ids = keys // vertex_count, keys % vertex_count
+    del keys
+    page_vertices = np.bincount(vertex_page, minlength=len(page_start))
+    first_vertex = np.cumsum(page_vertices) - page_vertices
+    local = local.reshape(-1) - np.repeat(first_vertex, 3 * page_tris)
     grid = None
     if quantize:
-        positions, grid = _snap(positions, triangles, tree, pages_content)
-    lo, hi = _refit_boxes(tree, host, positions, triangles)
-    pages = np.zeros((len(pages_content), page_words), np.uint32)
-    local_root: dict[int, int] = {}
-    for p, items in enumerate(pages_content):
-        local_root.update(_write_page(pages[p], tree, items, positions, triangles, lo, hi, grid))
-    top_index = {n: i for i, n in enumerate(top_nodes)}
-    top_children = np.zeros((len(top_nodes), 2), np.int32)
-    top_lo = np.zeros((len(top_nodes), 2, 3), np.float32)
-    top_hi = np.zeros((len(top_nodes), 2, 3), np.float32)
-    for i, node in enumerate(top_nodes):
-        for side in range(2):
-            c = int(tree.children[node, side])
-            top_children[i, side] = top_index[c] if c in top_index else page_ref(page_of[c], local_root[c])
-            top_lo[i, side], top_hi[i, side] = lo[node, side], hi[node, side]
-    root = 0 if top_nodes else page_ref(page_of[0], local_root[0])
+        positions, grid = _snap(positions, step)
+    lo, hi = _refit_boxes(tree, positions, triangles)
+    nodes = _page_nodes(tree, treelets, page_of, page_start, positions, triangles, lo, hi)
+    pages = np.zeros((len(page_start), page_words), np.uint32)
+    _write(pages, nodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local, tree.ordered,
+           positions, grid)
+    top_children, top_lo, top_hi = _top_tree(tree, treelets, page_of, nodes, lo, hi)
+    root = 0 if len(top_children) else page_ref(int(page_of[0]), int(nodes.treelet_root[0]))
     return PagedMesh(pages, top_children, top_lo, top_hi, root, len(triangles), quantize, positions,
                      0.0 if grid is None else grid[1])
 
 
-def _snap(positions, triangles, tree: _Tree, pages_content):
-    """Positions on the mesh's grid (module docstring) and the grid (O, h)."""
+class _Treelets:
+    """The cut: treelet roots (a node, or a leaf's child slot) depth first, and the top nodes above them."""
+
+    def __init__(self, parent, side, node, start, count, nodes, vertices, words, top_nodes):
+        order = np.argsort(start, kind="stable")
+        self.parent, self.side, self.node = parent[order], side[order], node[order]  # node -1: a leaf slot
+        self.start, self.count, self.nodes = start[order], count[order], nodes[order]
+        self.vertices, self.words = vertices[order], words[order]
+        self.top_nodes = top_nodes
+
+    def __len__(self) -> int:
+        return len(self.start)
+
+
+def _cut(tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, vertex_words: int) -> _Treelets:
+    """Top down: a child slot whose subtree (collapsed nodes, triangles, distinct vertices) fits in a page is a
+    treelet; the nodes above the treelets are the top tree. Fitting is monotone (a subtree's parts are at most
+    its parent's), so a level at a time only the children of nodes that did not fit are tried.
+
+    Distinct vertices of a range of ``ordered`` triangles: the corners whose previous use of the same vertex
+    (``previous``, one stable sort of all corners) lies before the range."""
+    order = np.argsort(corners, kind="stable")
+    previous = np.full(len(corners), -1, np.int64)
+    same = corners[order[1:]] == corners[order[:-1]]
+    previous[order[1:][same]] = order[:-1][same]
+    del order, same
+    node_words = 2 * child_words
+
+    def fits(start, count, nodes):
+        words = nodes * node_words + count * TRIANGLE_WORDS
+        vertices = np.zeros(len(start), np.int64)
+        maybe = np.flatnonzero((words + 3 * vertex_words <= capacity) & (nodes < NODES_PER_PAGE_REF))
+        if len(maybe):
+            index, offsets = _spans(3 * start[maybe], 3 * count[maybe])
+            new = previous[index] < np.repeat(3 * start[maybe], 3 * count[maybe])
+            vertices[maybe] = np.add.reduceat(new, offsets)
+        words = words + vertices * vertex_words
+        ok = np.zeros(len(start), bool)
+        ok[maybe] = (words[maybe] <= capacity) & (vertices[maybe] <= MAX_PAGE_VERTICES)
+        return ok, vertices, words
+
+    collapsed = lambda node, count: np.where(count > LEAF_TRIANGLES, tree.collapsed[np.maximum(node, 0)], 1)
+    root_count = tree.count[:1]
+    ok, vertices, words = fits(np.zeros(1, np.int64), root_count, collapsed(np.zeros(1, np.int64), root_count))
+    none = np.full(1, -1, np.int64)
+    if ok[0]:
+        return _Treelets(none, none, np.zeros(1, np.int64), np.zeros(1, np.int64), root_count,
+                         collapsed(np.zeros(1, np.int64), root_count), vertices, words, np.zeros(0, np.int64))
+    found, top, frontier = [], [], np.zeros(1, np.int64)
+    while len(frontier):
+        top.append(frontier)
+        parent = np.repeat(frontier, 2)
+        side = np.tile(np.arange(2, dtype=np.int64), len(frontier))
+        child = tree.children[parent, side]
+        start, count = tree.slot_start[parent, side], tree.slot_count[parent, side]
+        node = np.where(child >= 0, child, -1)
+        ok, vertices, words = fits(start, count, collapsed(node, count))
+        if (~ok & (node < 0)).any():
+            raise ValueError("a leaf of the tree does not fit in one page: use larger pages")
+        found.append((parent[ok], side[ok], node[ok], start[ok], count[ok], collapsed(node[ok], count[ok]),
+                      vertices[ok], words[ok]))
+        frontier = node[~ok]
+    parts = [np.concatenate(p) for p in zip(*found)]
+    top_nodes = np.concatenate(top)
+    top_nodes = top_nodes[np.lexsort((tree.depth[top_nodes], tree.start[top_nodes]))]  # depth first
+    return _Treelets(*parts, top_nodes)
+
+
+def _treelet_boxes(positions, triangles, tree: _Tree, treelets: _Treelets):
+    """Each treelet's box over the unsnapped positions (float64 [T, 3] lo and hi)."""
+    corner_positions = positions[triangles[tree.ordered]].astype(np.float64)
+    lo = np.minimum.reduceat(corner_positions.min(axis=1), treelets.start, axis=0)
+    hi = np.maximum.reduceat(corner_positions.max(axis=1), treelets.start, axis=0)
+    return lo, hi
+
+
+def _grid_step(positions, triangles, tree: _Tree, treelets: _Treelets) -> float:
+    """h: the smallest power of two that holds the widest treelet in 16-bit offsets (two steps to spare for
+    the rounding) and keeps every grid index below GRID_LIMIT. Pages hold several treelets; the packer keeps
+    each page within the same extent, so one page spanning distant treelets cannot coarsen every page's grid."""
+    lo, hi = _treelet_boxes(positions, triangles, tree, treelets)
+    treelets.box = (lo, hi)
+    widest = float((hi - lo).max())
+    span = float((positions.max(axis=0) - positions.min(axis=0)).max())
+    step = 2.0 ** np.ceil(np.log2(max(widest, 1e-30) / (QUANTIZED_RANGE - 2)))
+    return float(max(step, 2.0 ** np.ceil(np.log2(max(span, 1e-30) / (GRID_LIMIT - 2)))))
+
+
+def _pack(treelets: _Treelets, capacity: int, step: float | None):
+    """Treelets into pages in depth-first order, a new page when the next one does not fit: its words, its
+    vertex count (the treelets' sum: an upper bound, shared ones are stored once) and, quantized on grid
+    ``step``, the page's extent. Returns each treelet's page and each page's range of ``ordered`` triangles
+    (treelets partition it, so a page's triangles are one range)."""
+    page_of = np.zeros(len(treelets), np.int64)
+    page, used, used_vertices = 0, 0, 0
+    widest = np.inf if step is None else (QUANTIZED_RANGE - 2) * step
+    boxes = zip(*(b.tolist() for b in treelets.box)) if step is not None else ((None, None) for _ in page_of)
+    page_lo = page_hi = None
+    for i, (words, vertices, (lo, hi)) in enumerate(zip(treelets.words.tolist(), treelets.vertices.tolist(),
+                                                        boxes)):
+        if step is not None and used:
+            joined_lo, joined_hi = list(map(min, page_lo, lo)), list(map(max, page_hi, hi))
+            too_wide = max(b - a for a, b in zip(joined_lo, joined_hi)) > widest
+        else:
+            joined_lo, joined_hi, too_wide = lo, hi, False
+        if used and (too_wide or used + words > capacity or used_vertices + vertices > MAX_PAGE_VERTICES):
+            page, used, used_vertices = page + 1, 0, 0
+            joined_lo, joined_hi = lo, hi
+        page_of[i] = page
+        used, used_vertices = used + words, used_vertices + vertices
+        page_lo, page_hi = joined_lo, joined_hi
+    first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
+    last = np.r_[first[1:], len(page_of)] - 1
+    return page_of, treelets.start[first], treelets.start[last] + treelets.count[last]
+
+
+def _snap(positions, step: float):
+    """Positions on the mesh's grid of ``step`` (module docstring) and the grid (O, h, N)."""
     origin = positions.min(axis=0).astype(np.float32)
-    extent = 0.0
-    for items in pages_content:
-        tris = np.concatenate([tree.triangles_under(i) for i in items])
-        corners = positions[triangles[tris].reshape(-1)]
-        extent = max(extent, float((corners.max(axis=0) - corners.min(axis=0)).max()))
-    span = float((positions.max(axis=0) - origin).max())
-    # the smallest power of two that keeps every page within 16 bits (with one step of rounding to spare)
-    step = 2.0 ** np.ceil(np.log2(max(extent, 1e-30) / (QUANTIZED_RANGE - 2)))
-    step = max(step, 2.0 ** np.ceil(np.log2(max(span, 1e-30) / (GRID_LIMIT - 2))))
     index = np.rint((positions.astype(np.float64) - origin) / step).astype(np.int64)
     snapped = dequantize(index, origin, np.float32(step))
     return snapped, (origin, np.float32(step), index)
@@ -240,110 +328,157 @@ def dequantize(index: np.ndarray, origin: np.ndarray, step: np.float32) -> np.nd
     return (index.astype(np.float32) * np.float32(step) + origin.astype(np.float32)).astype(np.float32)
 
 
-def _refit_boxes(tree: _Tree, host: HostBvh2, positions, triangles):
-    """Every child slot's box over ``positions`` (float32 [I, 2, 3]): leaf slots at once, then internal slots
-    a depth at a time from the deepest (numpy over each level)."""
-    tri_lo = positions[triangles].min(axis=1)
-    tri_hi = positions[triangles].max(axis=1)
+def _refit_boxes(tree: _Tree, positions, triangles):
+    """Every child slot's box over ``positions`` (float32 [I, 2, 3]): leaf slots at once (min/max over their
+    ranges of ``ordered``), then internal slots a level at a time from the deepest."""
+    corner_positions = positions[triangles[tree.ordered]]
+    tri_lo, tri_hi = corner_positions.min(axis=1), corner_positions.max(axis=1)
+    del corner_positions
     children = tree.children
     lo = np.zeros((len(children), 2, 3), np.float32)
     hi = np.zeros((len(children), 2, 3), np.float32)
-    nodes = np.fromiter(tree.post_order, np.int64)
-    for side in range(2):
-        leaf = nodes[children[nodes, side] < 0]
-        code = ~children[leaf, side].astype(np.int64)
-        first, count = code >> LEAF_COUNT_BITS, (code & LEAF_COUNT_MASK) + 1
-        single = count == 1
-        tris = tree.prim_order[first[single]]
-        lo[leaf[single], side], hi[leaf[single], side] = tri_lo[tris], tri_hi[tris]
-        for n, f, k in zip(leaf[~single], first[~single], count[~single]):  # (builders emit one a leaf)
-            tris = tree.prim_order[f:f + k]
-            lo[n, side], hi[n, side] = tri_lo[tris].min(axis=0), tri_hi[tris].max(axis=0)
-    depth = np.array([tree.depth[int(n)] for n in nodes])
-    for d in range(int(depth.max()), -1, -1):
-        level = nodes[depth == d]
-        for side in range(2):
-            c = children[level, side]
+    starts = tree.slot_start[tree.leaf_node, tree.leaf_side]
+    order = np.argsort(starts)  # leaf slots partition ``ordered``: their starts, sorted, delimit them
+    node, side = tree.leaf_node[order], tree.leaf_side[order]
+    lo[node, side] = np.minimum.reduceat(tri_lo, starts[order], axis=0)
+    hi[node, side] = np.maximum.reduceat(tri_hi, starts[order], axis=0)
+    for level in reversed(tree.levels):
+        for s in range(2):
+            c = children[level, s]
             inner = c >= 0
-            lo[level[inner], side] = lo[c[inner]].min(axis=1)
-            hi[level[inner], side] = hi[c[inner]].max(axis=1)
+            lo[level[inner], s] = lo[c[inner]].min(axis=1)
+            hi[level[inner], s] = hi[c[inner]].max(axis=1)
     return lo, hi
 
 
-def _write_page(words: np.ndarray, tree: _Tree, items: list[int], positions: np.ndarray, triangles: np.ndarray,
-                lo: np.ndarray, hi: np.ndarray, grid) -> dict[int, int]:
-    """Serialise a page's treelets (module docstring); returns each treelet's local root index."""
-    nodes: list[list] = []  # per local node: [(lo, hi, ref), (lo, hi, ref)]
-    tris: list[int] = []
-    roots: dict[int, int] = {}
+class _PageNodes:
+    """Every page's nodes: the treelets' collapsed internal nodes (a node with more than LEAF_TRIANGLES
+    triangles), depth first in page order, and one node for each treelet that is a single leaf. Per node: its
+    page, local index, and per child slot the box and the reference (a local node, a leaf of the page's
+    triangles, or NO_CHILD)."""
 
-    def leaf(tri_ids) -> int:
-        first = len(tris)
-        tris.extend(int(t) for t in tri_ids)
-        return ~((first << LEAF_COUNT_BITS) | (len(tri_ids) - 1))
+    def __init__(self, page, local, box_lo, box_hi, refs, treelet_root):
+        self.page, self.local, self.box_lo, self.box_hi, self.refs = page, local, box_lo, box_hi, refs
+        self.treelet_root = treelet_root  # each treelet's root: its local index in its page
 
-    def emit(node: int) -> int:
-        """Local index of ``node``'s collapsed copy (children emitted after it, depth first)."""
-        index = len(nodes)
-        nodes.append([None, None])
-        for side in range(2):
-            c = int(tree.children[node, side])
-            box = (lo[node, side], hi[node, side])
-            if c < 0 or tree.count[c] <= LEAF_TRIANGLES:
-                nodes[index][side] = (*box, leaf(tree.triangles_under(c)))
-            else:
-                nodes[index][side] = (*box, emit(c))
-        return index
+    def per_page(self, pages: int) -> np.ndarray:
+        return np.bincount(self.page, minlength=pages)
 
-    for item in items:
-        if item < 0 or tree.count[item] <= LEAF_TRIANGLES:  # a treelet of one leaf: one node holding it
-            tri_ids = tree.triangles_under(item)
-            corners = positions[triangles[tri_ids].reshape(-1)]
-            box_lo, box_hi = corners.min(axis=0), corners.max(axis=0)
-            roots[item] = len(nodes)
-            nodes.append([(box_lo, box_hi, leaf(tri_ids)), (box_lo, box_hi, NO_CHILD)])
-        else:
-            roots[item] = emit(item)
-    tri_ids = np.asarray(tris, np.int64)
-    vertex_ids, local = np.unique(triangles[tri_ids].reshape(-1), return_inverse=True)
-    local = local.reshape(-1, 3)
+
+def _leaf_ref(first: np.ndarray, count: np.ndarray) -> np.ndarray:
+    return ~((first << LEAF_COUNT_BITS) | (count - 1))
+
+
+def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, positions, triangles, lo, hi) -> _PageNodes:
+    children = tree.children
+    # which treelet each internal node belongs to (-1: a top node), top down from the treelet roots
+    treelet_of = np.full(len(children), -1, np.int64)
+    inner_roots = treelets.node >= 0
+    treelet_of[treelets.node[inner_roots]] = np.flatnonzero(inner_roots)
+    for level in tree.levels:
+        member = level[treelet_of[level] >= 0]
+        for s in range(2):
+            c = children[member, s]
+            treelet_of[c[c >= 0]] = treelet_of[member[c >= 0]]
+    kept = np.flatnonzero((treelet_of >= 0) & (tree.count > LEAF_TRIANGLES) & (tree.depth >= 0))
+    single = np.flatnonzero((treelets.node < 0) | (treelets.count <= LEAF_TRIANGLES))
+    # one list: kept nodes then single-leaf treelets; depth first in each page (by range start, then depth)
+    page = np.concatenate([page_of[treelet_of[kept]], page_of[single]])
+    start = np.concatenate([tree.start[kept], treelets.start[single]])
+    depth = np.concatenate([tree.depth[kept], np.full(len(single), -1, np.int64)])
+    order = np.lexsort((depth, start, page))
+    local = np.empty(len(order), np.int64)
+    counts = np.bincount(page, minlength=len(page_start))
+    local[order] = np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)
+    local_kept = np.full(len(children), -1, np.int64)
+    local_kept[kept] = local[: len(kept)]
+    box_lo = np.zeros((len(order), 2, 3), np.float32)
+    box_hi = np.zeros((len(order), 2, 3), np.float32)
+    refs = np.full((len(order), 2), NO_CHILD, np.int64)
+    k = len(kept)
+    box_lo[:k], box_hi[:k] = lo[kept], hi[kept]
+    base = page_start[page[:k]]
+    for s in range(2):
+        c = children[kept, s]
+        big = (c >= 0) & (tree.slot_count[kept, s] > LEAF_TRIANGLES)
+        leaf = _leaf_ref(tree.slot_start[kept, s] - base, tree.slot_count[kept, s])
+        refs[:k, s] = np.where(big, local_kept[np.maximum(c, 0)], leaf)
+    if len(single):  # one node holding the treelet's leaf: its box over the (snapped) triangles
+        index, offsets = _spans(treelets.start[single], treelets.count[single])
+        corner_positions = positions[triangles[tree.ordered[index]]]
+        box_lo[k:, 0] = box_lo[k:, 1] = np.minimum.reduceat(corner_positions.min(axis=1), offsets, axis=0)
+        box_hi[k:, 0] = box_hi[k:, 1] = np.maximum.reduceat(corner_positions.max(axis=1), offsets, axis=0)
+        refs[k:, 0] = _leaf_ref(treelets.start[single] - page_start[page[k:]], treelets.count[single])
+    root = np.where(inner_roots, local_kept[np.maximum(treelets.node, 0)], -1)
+    root[single] = local[k:]
+    return _PageNodes(page, local, box_lo, box_hi, refs, root)
+
+
+def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local,
+           ordered, positions, grid) -> None:
+    """Serialise every page at once (module docstring's layout)."""
+    page_count, page_words = pages.shape
     child_words = FLOAT_CHILD_WORDS if grid is None else QUANTIZED_CHILD_WORDS
     vertex_words = FLOAT_VERTEX_WORDS if grid is None else QUANTIZED_VERTEX_WORDS
-    at_nodes = HEADER_WORDS
-    at_tris = at_nodes + 2 * child_words * len(nodes)
-    at_verts = at_tris + TRIANGLE_WORDS * len(tris)
-    end = at_verts + vertex_words * len(vertex_ids)
-    assert end <= len(words) and len(vertex_ids) <= MAX_PAGE_VERTICES, "page overflow"
-    words[:7] = [len(nodes), len(tris), len(vertex_ids), at_nodes, at_tris, at_verts, int(grid is not None)]
-    rows = np.zeros((len(nodes), 2, child_words), np.uint32)
-    refs = np.array([[pair[0][2], pair[1][2]] for pair in nodes], np.int64).astype(np.int32).view(np.uint32)
-    box_lo = np.array([[pair[0][0], pair[1][0]] for pair in nodes], np.float32)
-    box_hi = np.array([[pair[0][1], pair[1][1]] for pair in nodes], np.float32)
+    node_count = nodes.per_page(page_count)
+    at_tris = HEADER_WORDS + 2 * child_words * node_count
+    at_verts = at_tris + TRIANGLE_WORDS * page_tris
+    end = at_verts + vertex_words * page_vertices
+    assert (end <= page_words).all() and (page_vertices <= MAX_PAGE_VERTICES).all(), "page overflow"
+    pages[:, :7] = np.stack([node_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
+                             at_verts, np.full(page_count, int(grid is not None))], axis=1)
+    flat = pages.reshape(-1)
+    rows = np.zeros((len(nodes.page), 2, child_words), np.uint32)
+    refs = nodes.refs.astype(np.int32).view(np.uint32)
     if grid is None:
-        rows[..., 0:3] = box_lo.view(np.uint32)
-        rows[..., 3:6] = box_hi.view(np.uint32)
+        rows[..., 0:3] = nodes.box_lo.view(np.uint32)
+        rows[..., 3:6] = nodes.box_hi.view(np.uint32)
         rows[..., 6] = refs
-        words[at_verts:end] = positions[vertex_ids].view(np.uint32).reshape(-1)
+        vertex_rows = positions[vertex_ids].view(np.uint32)
     else:
         origin, step, index = grid
+        vertex_page = np.repeat(np.arange(page_count), page_vertices)
         page_index = index[vertex_ids]
-        base = page_index.min(axis=0)
-        offsets = page_index - base
+        base = np.minimum.reduceat(page_index, first_vertex, axis=0)
+        offsets = page_index - base[vertex_page]
         assert offsets.max() <= QUANTIZED_RANGE, "a page wider than its grid"
-        words[8:11] = origin.astype(np.float32).view(np.uint32)
-        words[11] = np.float32(step).view(np.uint32)
-        words[12:15] = base.astype(np.int64).astype(np.uint32)
+        pages[:, 8:11] = origin.astype(np.float32).view(np.uint32)
+        pages[:, 11] = np.float32(step).view(np.uint32)
+        pages[:, 12:15] = base.astype(np.uint32)
         # boxes on the grid, rounded outwards (a box over snapped vertices sits on grid points already)
-        q_lo = np.clip(np.floor((box_lo.astype(np.float64) - origin) / step) - base, 0, QUANTIZED_RANGE)
-        q_hi = np.clip(np.ceil((box_hi.astype(np.float64) - origin) / step) - base, 0, QUANTIZED_RANGE)
+        node_base = base[nodes.page][:, None, :]
+        q_lo = np.clip(np.floor((nodes.box_lo.astype(np.float64) - origin) / step) - node_base, 0, QUANTIZED_RANGE)
+        q_hi = np.clip(np.ceil((nodes.box_hi.astype(np.float64) - origin) / step) - node_base, 0, QUANTIZED_RANGE)
         q_lo, q_hi = q_lo.astype(np.uint32), q_hi.astype(np.uint32)
         rows[..., 0] = q_lo[..., 0] | (q_lo[..., 1] << 16)
         rows[..., 1] = q_lo[..., 2] | (q_hi[..., 0] << 16)
         rows[..., 2] = q_hi[..., 1] | (q_hi[..., 2] << 16)
         rows[..., 3] = refs
-        vertex_rows = np.stack([offsets[:, 0] | (offsets[:, 1] << 16), offsets[:, 2]], axis=1)
-        words[at_verts:end] = vertex_rows.astype(np.uint32).reshape(-1)
-    words[at_nodes:at_tris] = rows.reshape(-1)
-    packed = (local[:, 0] | (local[:, 1] << 10) | (local[:, 2] << 20)).astype(np.uint32)
-    words[at_tris:at_verts] = np.stack([packed, tri_ids.astype(np.uint32)], axis=1).reshape(-1)
-    return roots
+        vertex_rows = np.stack([offsets[:, 0] | (offsets[:, 1] << 16), offsets[:, 2]], axis=1).astype(np.uint32)
+    row_words = 2 * child_words
+    at = nodes.page * page_words + HEADER_WORDS + nodes.local * row_words
+    flat[(at[:, None] + np.arange(row_words)).reshape(-1)] = rows.reshape(-1)
+    packed = (local[0::3] | (local[1::3] << 10) | (local[2::3] << 20)).astype(np.uint32)
+    tri_page = np.repeat(np.arange(page_count), page_tris)
+    within = np.arange(len(ordered)) - np.repeat(page_start, page_tris)
+    at = tri_page * page_words + at_tris[tri_page] + TRIANGLE_WORDS * within
+    flat[at] = packed
+    flat[at + 1] = ordered.astype(np.uint32)
+    vertex_page = np.repeat(np.arange(page_count), page_vertices)
+    within = np.arange(len(vertex_ids)) - np.repeat(first_vertex, page_vertices)
+    at = vertex_page * page_words + at_verts[vertex_page] + vertex_words * within
+    flat[(at[:, None] + np.arange(vertex_words)).reshape(-1)] = vertex_rows.reshape(-1)
+
+
+def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, hi):
+    top = treelets.top_nodes
+    top_index = np.full(len(tree.children), -1, np.int64)
+    top_index[top] = np.arange(len(top))
+    top_children = np.zeros((len(top), 2), np.int64)
+    for s in range(2):
+        c = tree.children[top, s]
+        top_children[:, s] = np.where(c >= 0, top_index[np.maximum(c, 0)], 0)
+    in_top = treelets.parent >= 0
+    refs = -(1 + page_of * NODES_PER_PAGE_REF + nodes.treelet_root)
+    top_children[top_index[treelets.parent[in_top]], treelets.side[in_top]] = refs[in_top]
+    return (top_children.astype(np.int32), lo[top].astype(np.float32), hi[top].astype(np.float32))
