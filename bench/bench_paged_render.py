@@ -50,7 +50,8 @@ def warm_pass(r, camera) -> float:
 
 
 def run(triangles: int, width: int, height: int, page_kb: int, device: str, budgets=BUDGETS,
-        quantize: bool = True) -> dict:
+        quantize: bool = True, defers=(None,), save=lambda result: None) -> dict:
+    """The table's rows; ``save(result)`` after each, so a run cut short keeps the rows it finished."""
     from native.render.paged_layer import MIN_CACHE_PAGES, minimum_cache_bytes, tree_bytes
     from native.render.renderer import Renderer
 
@@ -64,6 +65,7 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
               "device": str(r.device), "resident_trees_mb": tree_bytes(scene.meshes[0].triangle_count) / 2**20,
               "resident_s": resident_s, "budgets": []}
     print(f"  resident: {resident_s:.3f} s a pass", flush=True)
+    save(result)
     r.release()
     r = Renderer(device)
     r.page_bytes = page_kb * 1024
@@ -76,6 +78,7 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
             start = time.perf_counter()
             r.update(scene)
             result["page_build_s"] = time.perf_counter() - start
+            print(f"  layer (tree and pages) built in {result['page_build_s']:.1f} s", flush=True)
             paged = r.layer.paged
             result.update(pages=paged.page_count, paged_mb=paged.paged_bytes / 2**20, top_mb=paged.top_bytes / 2**20,
                           bytes_per_triangle=paged.bytes_per_triangle())
@@ -87,18 +90,24 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
         for m in scene.meshes:
             m.change = m.change.__class__.UNCHANGED
         r.update(scene)
-        seconds = warm_pass(r, scene.camera)
-        stats = r.last_paging
-        image = r.image()[..., :3].astype(np.float64)
-        row = {"share": share, "cache_share": r.layer.cache.slot_count / paged.page_count,
-               "slots": r.layer.cache.slot_count, "warm_s": seconds, "slowdown": seconds / resident_s,
-               "rounds": stats.rounds, "pages_moved": stats.pages_uploaded, "mb_moved": stats.bytes_uploaded / 2**20,
-               "transfer_s_at_46gbs": stats.bytes_uploaded / (HOST_TO_DEVICE_GBS * 1e9), "hit_rate": stats.hit_rate,
-               "relmse_to_resident": float(((image - resident) ** 2 / (resident ** 2 + 0.01)).mean())}
-        result["budgets"].append(row)
-        print(f"  {100 * share:g}%: {row['slots']} slots, {seconds:.3f} s ({row['slowdown']:.2f}x), "
-              f"{row['rounds']} rounds, {row['pages_moved']} pages ({row['mb_moved']:.1f} MB), hit rate "
-              f"{row['hit_rate']:.3f}, relMSE {row['relmse_to_resident']:.2g}", flush=True)
+        for defer in defers:  # (None: the tracer's own DEFER_PAGES)
+            if defer is not None:
+                r.layer.tracer.defer_pages = defer
+            seconds = warm_pass(r, scene.camera)
+            stats = r.last_paging
+            image = r.image()[..., :3].astype(np.float64)
+            row = {"share": share, "cache_share": r.layer.cache.slot_count / paged.page_count,
+                   "slots": r.layer.cache.slot_count, "defer": r.layer.tracer.defer_pages, "warm_s": seconds,
+                   "slowdown": seconds / resident_s, "rounds": stats.rounds, "pages_moved": stats.pages_uploaded,
+                   "mb_moved": stats.bytes_uploaded / 2**20,
+                   "transfer_s_at_46gbs": stats.bytes_uploaded / (HOST_TO_DEVICE_GBS * 1e9), "hit_rate": stats.hit_rate,
+                   "relmse_to_resident": float(((image - resident) ** 2 / (resident ** 2 + 0.01)).mean())}
+            result["budgets"].append(row)
+            save(result)
+            print(f"  {100 * share:g}% defer {row['defer']}: {row['slots']} slots, {seconds:.3f} s "
+                  f"({row['slowdown']:.2f}x), {row['rounds']} rounds, {row['pages_moved']} pages "
+                  f"({row['mb_moved']:.1f} MB), hit rate {row['hit_rate']:.3f}, relMSE "
+                  f"{row['relmse_to_resident']:.2g}", flush=True)
     r.release()
     return result
 
@@ -112,15 +121,18 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="auto")
     ap.add_argument("--budgets", type=float, nargs="+", default=list(BUDGETS), help="shares of the paged size")
     ap.add_argument("--pages", default="quantized", choices=["quantized", "float", "both"])
+    ap.add_argument("--defer", type=int, nargs="+", default=[None],
+                    help="absent pages a ray sets aside before it parks (ooc/trace.py), each in the same run")
     ap.add_argument("--out", default="out/bench")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for kind in (["float", "quantized"] if args.pages == "both" else [args.pages]):
         print(f"{kind} pages:", flush=True)
-        result = run(args.triangles, args.width, args.height, args.page_kb, args.device, args.budgets,
-                     quantize=kind == "quantized")
-        (out / f"paged_render{'' if kind == 'quantized' else '_float'}.json").write_text(json.dumps(result, indent=1))
+        path = out / f"paged_render{'' if kind == 'quantized' else '_float'}.json"
+        run(args.triangles, args.width, args.height, args.page_kb, args.device, args.budgets,
+            quantize=kind == "quantized", defers=args.defer,
+            save=lambda result: path.write_text(json.dumps(result, indent=1)))
     return 0
 
 

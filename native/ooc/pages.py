@@ -15,8 +15,8 @@ result of the one formula every page uses is the same), and a page keeps N less 
 vertex shared by several pages therefore dequantizes to the same float in all of them: intersection stays
 watertight. h is the smallest power of two that fits the widest treelet in 16 bits, and no page is packed wider
 than that (the packer starts a new page instead). The snapped mesh is what
-is traced: every box (nodes in pages, 16-bit grid offsets rounded outwards, and the float top tree) is refit
-from the snapped triangles, so no hit of the snapped mesh is lost.
+is traced: every box (nodes in pages as 16-bit grid offsets, the float top tree) is the builder's snapped
+outwards by more than the vertices move (``_snap``), so no hit of the snapped mesh is lost.
 
 A page is ``page_words`` 32-bit words:
     header   [node count, triangle count, vertex count, nodes at, triangles at, vertices at, quantized, 0,
@@ -50,6 +50,8 @@ NO_CHILD = 0x7FFFFFFF
 QUANTIZED_RANGE = 65535  # largest 16-bit offset from a page's origin
 GRID_LIMIT = 1 << 24  # grid indices below this are exact in float32
 DEFAULT_PAGE_BYTES = 64 * 1024
+SNAP_SPARE = 1.0e-3  # grid steps a box is widened beyond h/2: float32 rounding of the snapped points
+WIDE_PAGES = 0.01  # pages a quantized packing may leave narrower than its capacity to keep the grid fine
 
 
 def page_ref(page: int, node: int) -> int:
@@ -172,7 +174,8 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     tree = _Tree(host)
     corners = triangles[tree.ordered].reshape(-1)
     treelets = _cut(tree, corners, capacity, child_words, vertex_words)
-    step = _grid_step(positions, triangles, tree, treelets) if quantize else None
+    lo, hi = _slot_boxes(host, treelets)
+    step = _grid_step(positions, treelets, capacity) if quantize else None
     page_of, page_start, page_end = _pack(treelets, capacity, step)
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
@@ -187,12 +190,13 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     local = local.reshape(-1) - np.repeat(first_vertex, 3 * page_tris)
     grid = None
     if quantize:
-        positions, grid = _snap(positions, step)
-    lo, hi = _refit_boxes(tree, positions, triangles)
-    nodes = _page_nodes(tree, treelets, page_of, page_start, positions, triangles, lo, hi)
+        positions, grid, lo, hi = _snap(positions, step, lo, hi)
+    nodes = _page_nodes(tree, treelets, page_of, page_start, lo, hi)
     pages = np.zeros((len(page_start), page_words), np.uint32)
     _write(pages, nodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local, tree.ordered,
            positions, grid)
+    if grid is not None:  # the top tree's float boxes: the grid points the snapped boxes sit on
+        lo, hi = dequantize(lo, grid[0], grid[1]), dequantize(hi, grid[0], grid[1])
     top_children, top_lo, top_hi = _top_tree(tree, treelets, page_of, nodes, lo, hi)
     root = 0 if len(top_children) else page_ref(int(page_of[0]), int(nodes.treelet_root[0]))
     return PagedMesh(pages, top_children, top_lo, top_hi, root, len(triangles), quantize, positions,
@@ -267,23 +271,35 @@ def _cut(tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, vert
     return _Treelets(*parts, top_nodes)
 
 
-def _treelet_boxes(positions, triangles, tree: _Tree, treelets: _Treelets):
-    """Each treelet's box over the unsnapped positions (float64 [T, 3] lo and hi)."""
-    corner_positions = positions[triangles[tree.ordered]].astype(np.float64)
-    lo = np.minimum.reduceat(corner_positions.min(axis=1), treelets.start, axis=0)
-    hi = np.maximum.reduceat(corner_positions.max(axis=1), treelets.start, axis=0)
+def _slot_boxes(host: HostBvh2, treelets: _Treelets):
+    """Every child slot's box, float32 [I, 2, 3] lo and hi, from the builder's tree (its boxes are the exact
+    min and max of their triangles' corners, as the tests check); and each treelet's (``treelets.box``)."""
+    b = host.bounds
+    lo = np.empty((len(b), 2, 3), np.float32)
+    hi = np.empty((len(b), 2, 3), np.float32)
+    lo[:, 0, 0], hi[:, 0, 0], lo[:, 0, 1], hi[:, 0, 1] = b[:, 0, 0], b[:, 0, 1], b[:, 0, 2], b[:, 0, 3]
+    lo[:, 1, 0], hi[:, 1, 0], lo[:, 1, 1], hi[:, 1, 1] = b[:, 1, 0], b[:, 1, 1], b[:, 1, 2], b[:, 1, 3]
+    lo[:, 0, 2], hi[:, 0, 2], lo[:, 1, 2], hi[:, 1, 2] = b[:, 2, 0], b[:, 2, 1], b[:, 2, 2], b[:, 2, 3]
+    root = treelets.parent < 0  # (the whole tree: both root slots)
+    parent, side = np.maximum(treelets.parent, 0), np.maximum(treelets.side, 0)
+    t_lo, t_hi = lo[parent, side], hi[parent, side]
+    t_lo[root], t_hi[root] = lo[0].min(axis=0), hi[0].max(axis=0)
+    treelets.box = (t_lo, t_hi)
     return lo, hi
 
 
-def _grid_step(positions, triangles, tree: _Tree, treelets: _Treelets) -> float:
-    """h: the smallest power of two that holds the widest treelet in 16-bit offsets (two steps to spare for
-    the rounding) and keeps every grid index below GRID_LIMIT. Pages hold several treelets; the packer keeps
-    each page within the same extent, so one page spanning distant treelets cannot coarsen every page's grid."""
-    lo, hi = _treelet_boxes(positions, triangles, tree, treelets)
-    treelets.box = (lo, hi)
-    widest = float((hi - lo).max())
+def _grid_step(positions, treelets: _Treelets, capacity: int) -> float:
+    """h: the smallest power of two whose 16-bit offsets (two steps spare for rounding) span the widest treelet
+    and the pages of a first packing without an extent limit, all but their widest ``WIDE_PAGES`` share;
+    those few are packed again narrower (``_pack``), so that one page spanning distant treelets does not
+    coarsen every page's grid. And every grid index below GRID_LIMIT."""
+    lo, hi = (b.astype(np.float64) for b in treelets.box)
+    page_of, _, _ = _pack(treelets, capacity, None)
+    first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
+    page_extent = (np.maximum.reduceat(hi, first, axis=0) - np.minimum.reduceat(lo, first, axis=0)).max(axis=1)
+    wide = max(float((hi - lo).max()), float(np.quantile(page_extent, 1.0 - WIDE_PAGES)))
     span = float((positions.max(axis=0) - positions.min(axis=0)).max())
-    step = 2.0 ** np.ceil(np.log2(max(widest, 1e-30) / (QUANTIZED_RANGE - 2)))
+    step = 2.0 ** np.ceil(np.log2(max(wide, 1e-30) / (QUANTIZED_RANGE - 2)))
     return float(max(step, 2.0 ** np.ceil(np.log2(max(span, 1e-30) / (GRID_LIMIT - 2)))))
 
 
@@ -315,40 +331,23 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None):
     return page_of, treelets.start[first], treelets.start[last] + treelets.count[last]
 
 
-def _snap(positions, step: float):
-    """Positions on the mesh's grid of ``step`` (module docstring) and the grid (O, h, N)."""
+def _snap(positions, step: float, lo, hi):
+    """Positions on the mesh's grid of ``step`` (module docstring), the grid (O, h, N), and the slot boxes as
+    grid indices, rounded outwards by half a step more than the vertices' rounding moves them: a builder's
+    box may bound clipped parts of triangles (split references), whose snapped points then lie within h/2 of
+    it, so the box holds every hit of the snapped mesh it held unsnapped (at most one step looser)."""
     origin = positions.min(axis=0).astype(np.float32)
-    index = np.rint((positions.astype(np.float64) - origin) / step).astype(np.int64)
+    grid = lambda x: (x.astype(np.float64) - origin) / step
+    index = np.rint(grid(positions)).astype(np.int64)
     snapped = dequantize(index, origin, np.float32(step))
-    return snapped, (origin, np.float32(step), index)
+    spare = 0.5 + SNAP_SPARE
+    return snapped, (origin, np.float32(step), index), np.floor(grid(lo) - spare).astype(np.int64), \
+        np.ceil(grid(hi) + spare).astype(np.int64)
 
 
 def dequantize(index: np.ndarray, origin: np.ndarray, step: np.float32) -> np.ndarray:
     """O + N h in float32, as the tracer computes it (one product, one sum, each rounded once)."""
     return (index.astype(np.float32) * np.float32(step) + origin.astype(np.float32)).astype(np.float32)
-
-
-def _refit_boxes(tree: _Tree, positions, triangles):
-    """Every child slot's box over ``positions`` (float32 [I, 2, 3]): leaf slots at once (min/max over their
-    ranges of ``ordered``), then internal slots a level at a time from the deepest."""
-    corner_positions = positions[triangles[tree.ordered]]
-    tri_lo, tri_hi = corner_positions.min(axis=1), corner_positions.max(axis=1)
-    del corner_positions
-    children = tree.children
-    lo = np.zeros((len(children), 2, 3), np.float32)
-    hi = np.zeros((len(children), 2, 3), np.float32)
-    starts = tree.slot_start[tree.leaf_node, tree.leaf_side]
-    order = np.argsort(starts)  # leaf slots partition ``ordered``: their starts, sorted, delimit them
-    node, side = tree.leaf_node[order], tree.leaf_side[order]
-    lo[node, side] = np.minimum.reduceat(tri_lo, starts[order], axis=0)
-    hi[node, side] = np.maximum.reduceat(tri_hi, starts[order], axis=0)
-    for level in reversed(tree.levels):
-        for s in range(2):
-            c = children[level, s]
-            inner = c >= 0
-            lo[level[inner], s] = lo[c[inner]].min(axis=1)
-            hi[level[inner], s] = hi[c[inner]].max(axis=1)
-    return lo, hi
 
 
 class _PageNodes:
@@ -369,7 +368,7 @@ def _leaf_ref(first: np.ndarray, count: np.ndarray) -> np.ndarray:
     return ~((first << LEAF_COUNT_BITS) | (count - 1))
 
 
-def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, positions, triangles, lo, hi) -> _PageNodes:
+def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, lo, hi) -> _PageNodes:
     children = tree.children
     # which treelet each internal node belongs to (-1: a top node), top down from the treelet roots
     treelet_of = np.full(len(children), -1, np.int64)
@@ -392,8 +391,8 @@ def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, positions
     local[order] = np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)
     local_kept = np.full(len(children), -1, np.int64)
     local_kept[kept] = local[: len(kept)]
-    box_lo = np.zeros((len(order), 2, 3), np.float32)
-    box_hi = np.zeros((len(order), 2, 3), np.float32)
+    box_lo = np.zeros((len(order), 2, 3), lo.dtype)  # (grid indices when quantized)
+    box_hi = np.zeros((len(order), 2, 3), hi.dtype)
     refs = np.full((len(order), 2), NO_CHILD, np.int64)
     k = len(kept)
     box_lo[:k], box_hi[:k] = lo[kept], hi[kept]
@@ -403,11 +402,13 @@ def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, positions
         big = (c >= 0) & (tree.slot_count[kept, s] > LEAF_TRIANGLES)
         leaf = _leaf_ref(tree.slot_start[kept, s] - base, tree.slot_count[kept, s])
         refs[:k, s] = np.where(big, local_kept[np.maximum(c, 0)], leaf)
-    if len(single):  # one node holding the treelet's leaf: its box over the (snapped) triangles
-        index, offsets = _spans(treelets.start[single], treelets.count[single])
-        corner_positions = positions[triangles[tree.ordered[index]]]
-        box_lo[k:, 0] = box_lo[k:, 1] = np.minimum.reduceat(corner_positions.min(axis=1), offsets, axis=0)
-        box_hi[k:, 0] = box_hi[k:, 1] = np.maximum.reduceat(corner_positions.max(axis=1), offsets, axis=0)
+    if len(single):  # one node holding the treelet's leaf, with the box its parent holds for it
+        parent, side = np.maximum(treelets.parent[single], 0), np.maximum(treelets.side[single], 0)
+        one_lo, one_hi = lo[parent, side], hi[parent, side]
+        root = treelets.parent[single] < 0  # (the whole tree one leaf: both root slots)
+        one_lo[root], one_hi[root] = lo[0].min(axis=0), hi[0].max(axis=0)
+        box_lo[k:, 0] = box_lo[k:, 1] = one_lo
+        box_hi[k:, 0] = box_hi[k:, 1] = one_hi
         refs[k:, 0] = _leaf_ref(treelets.start[single] - page_start[page[k:]], treelets.count[single])
     root = np.where(inner_roots, local_kept[np.maximum(treelets.node, 0)], -1)
     root[single] = local[k:]
@@ -445,10 +446,10 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
         pages[:, 8:11] = origin.astype(np.float32).view(np.uint32)
         pages[:, 11] = np.float32(step).view(np.uint32)
         pages[:, 12:15] = base.astype(np.uint32)
-        # boxes on the grid, rounded outwards (a box over snapped vertices sits on grid points already)
         node_base = base[nodes.page][:, None, :]
-        q_lo = np.clip(np.floor((nodes.box_lo.astype(np.float64) - origin) / step) - node_base, 0, QUANTIZED_RANGE)
-        q_hi = np.clip(np.ceil((nodes.box_hi.astype(np.float64) - origin) / step) - node_base, 0, QUANTIZED_RANGE)
+        # (a box reaching past the page's vertices is clipped to them: the page's triangles lie within)
+        q_lo = np.clip(nodes.box_lo - node_base, 0, QUANTIZED_RANGE)
+        q_hi = np.clip(nodes.box_hi - node_base, 0, QUANTIZED_RANGE)
         q_lo, q_hi = q_lo.astype(np.uint32), q_hi.astype(np.uint32)
         rows[..., 0] = q_lo[..., 0] | (q_lo[..., 1] << 16)
         rows[..., 1] = q_lo[..., 2] | (q_hi[..., 0] << 16)

@@ -20,7 +20,7 @@ import numpy as np
 import warp as wp
 
 from ..kernel_options import KERNEL_OPTIONS
-from ..intrinsics import int_as_float
+from ..intrinsics import float_as_int, int_as_float
 from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
 from .pages import (FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS,
@@ -30,6 +30,10 @@ wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
 STACK_DEPTH = 64  # references a ray's stack holds (the top tree and one page's treelet, nearer child first)
 ACTIVE, PARKED, DONE = 0, 1, 2
+DEFER_PAGES = 8  # absent pages a ray sets aside in a round before it parks (bench/bench_paged_render.py --defer)
+MAX_DEFERRED = 8  # absent pages a ray may set aside in one round (``defer_pages`` of them) before it parks
+deferred_refs = wp.types.vector(length=MAX_DEFERRED, dtype=wp.int32)
+deferred_ts = wp.types.vector(length=MAX_DEFERRED, dtype=wp.float32)
 
 
 @wp.func
@@ -112,6 +116,25 @@ def push(stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), ove
     return sp + 1
 
 
+@wp.func
+def request_page(requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
+                 demand: wp.array(dtype=int), page: int):
+    """Ask for ``page`` (listed once a round however many rays ask) and count one more ray waiting on it."""
+    if wp.atomic_cas(requested, page, 0, 1) == 0:
+        k = wp.atomic_add(request_count, 0, 1)
+        if k < requests.shape[0]:
+            requests[k] = page
+    wp.atomic_add(demand, page, 1)
+
+
+@wp.func
+def just_above(t: float) -> float:
+    """The next float above a positive ``t``: a triangle test's bound that admits a tie at ``t``."""
+    if t >= 3.0e38:  # (the largest floats and infinity stay: one more would be infinity or a NaN)
+        return t
+    return int_as_float(float_as_int(t) + 1)
+
+
 @wp.kernel
 def start_rays(root: int, t_max: wp.array(dtype=float), stack_ref: wp.array2d(dtype=int),
                stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int), best_t: wp.array(dtype=float),
@@ -136,12 +159,17 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 status: wp.array(dtype=int), requested: wp.array(dtype=int), demand: wp.array(dtype=int),
                 requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
                 overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int),
-                parked_ids: wp.array(dtype=int), any_hit: int):
+                parked_ids: wp.array(dtype=int), any_hit: int, defer_pages: int):
     """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); with ``any_hit`` a ray
-    ends at the first triangle it hits (shadow rays). The rays that park
-    are listed in ``parked_ids`` (``request_count[1]`` of them: the next round's); ``request_count[0]``
-    counts the pages requested. ``visits``: [page nodes entered resident, page nodes found absent], summed
-    once a ray a round."""
+    ends at the first triangle it hits (shadow rays). A ray that meets an absent page requests it and sets it
+    aside, walking on through the rest of its stack (``defer_pages`` of them; then, or when nothing else is
+    left, it parks with them back on its stack): a small cache then serves a ray from whichever of its pages
+    are resident, and a round asks for several pages a ray, so far fewer rounds. Pages are then entered out
+    of near-to-far order, so equal distances go to the lower triangle id and boxes are culled only when
+    strictly farther than the best hit: the result does not depend on which pages were resident when.
+    The rays that park are listed in ``parked_ids`` (``request_count[1]`` of them: the next round's);
+    ``request_count[0]`` counts the pages requested. ``visits``: [page nodes entered resident, absent pages
+    met], summed once a ray a round."""
     r = ray_ids[wp.tid()]
     if status[r] == DONE:
         return
@@ -153,10 +181,15 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
     hit = best_triangle[r]
     uv = best_uv[r]
     entered = int(0)
+    absent = int(0)
+    deferred = int(0)
+    held_refs = deferred_refs()
+    held_ts = deferred_ts()
     while sp > 0:
         sp -= 1
         ref = stack_ref[r, sp]
-        if stack_t[r, sp] >= t_best:
+        entry = stack_t[r, sp]
+        if entry > t_best:
             continue
         far_ref = int(0)
         far_t = float(-1.0)
@@ -172,23 +205,16 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
             page = code // NODES_PER_PAGE_REF
             local = code % NODES_PER_PAGE_REF
             slot = page_table[page]
-            if slot < 0:  # absent: ask for it, park with the reference back on the stack
-                stack_ref[r, sp] = ref
-                sp += 1
-                if wp.atomic_cas(requested, page, 0, 1) == 0:
-                    k = wp.atomic_add(request_count, 0, 1)
-                    if k < requests.shape[0]:
-                        requests[k] = page
-                wp.atomic_add(demand, page, 1)
-                status[r] = PARKED
-                parked_ids[wp.atomic_add(request_count, 1, 1)] = r
-                depth[r] = sp
-                best_t[r] = t_best
-                best_triangle[r] = hit
-                best_uv[r] = uv
-                wp.atomic_add(visits, 0, entered)
-                wp.atomic_add(visits, 1, 1)
-                return
+            if slot < 0:  # absent: ask for it, and set it aside or park
+                absent += 1
+                request_page(requested, requests, request_count, demand, page)
+                if deferred < defer_pages:
+                    held_refs[deferred] = ref
+                    held_ts[deferred] = entry
+                    deferred += 1
+                    continue
+                sp += 1  # (the reference back on the stack)
+                break
             referenced[slot] = 1
             entered += 1
             view = page_view(arena, slot * page_words)
@@ -209,13 +235,15 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                         a = page_vertex(arena, view, corners & 1023)
                         b = page_vertex(arena, view, (corners >> 10) & 1023)
                         c = page_vertex(arena, view, (corners >> 20) & 1023)
-                        found, t, u, v = intersect_triangle(f, a, b, c, ray_t_min, t_best)
-                        if found:
+                        found, t, u, v = intersect_triangle(f, a, b, c, ray_t_min, just_above(t_best))
+                        triangle = int(arena[row + 1])
+                        if found and (t < t_best or (hit >= 0 and triangle < hit)):
                             t_best = t
-                            hit = int(arena[row + 1])
+                            hit = triangle
                             uv = wp.vec2(u, v)
                             if any_hit != 0:  # a shadow ray: any hit will do
                                 sp = 0
+                                deferred = 0
                                 near_t = -1.0
                                 far_t = -1.0
                                 break
@@ -235,13 +263,24 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
             far_ref, far_t = swap_ref, swap_t
         sp = push(stack_ref, stack_t, overflow, r, sp, far_ref, far_t)
         sp = push(stack_ref, stack_t, overflow, r, sp, near_ref, near_t)
-    status[r] = DONE
-    depth[r] = 0
+    if absent > 0:
+        wp.atomic_add(visits, 1, absent)
+    if entered > 0:
+        wp.atomic_add(visits, 0, entered)
+    if sp > 0 or deferred > 0:  # park: the pages set aside back on the stack, the nearest on top
+        for j in range(deferred):
+            i = deferred - 1 - j
+            if held_ts[i] <= t_best:
+                sp = push(stack_ref, stack_t, overflow, r, sp, held_refs[i], held_ts[i])
+    if sp > 0:
+        status[r] = PARKED
+        parked_ids[wp.atomic_add(request_count, 1, 1)] = r
+    else:
+        status[r] = DONE
+    depth[r] = sp
     best_t[r] = t_best
     best_triangle[r] = hit
     best_uv[r] = uv
-    if entered > 0:
-        wp.atomic_add(visits, 0, entered)
 
 
 @wp.kernel
@@ -301,6 +340,7 @@ class PagedTracer:
         self.demand, self.request_demand = zeros(pages, int), zeros(pages, int)  # rays parked on each page
         self.overflow, self.visits = zeros(1, int), zeros(2, int)
         self.capacity = 0
+        self.defer_pages = DEFER_PAGES
 
     def _ensure(self, n: int) -> None:
         if n <= self.capacity:
@@ -354,7 +394,7 @@ class PagedTracer:
                               paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t,
                               self.depth, self.best_t, self.best_triangle, self.best_uv, self.status, self.requested,
                               self.demand, self.requests, self.request_count, self.overflow, self.visits, ray_ids,
-                              parked_ids, int(any_hit)])
+                              parked_ids, int(any_hit), self.defer_pages])
             stats.rounds += 1
             requests, parked = (int(x) for x in self.request_count.numpy())  # the round's one read-back
             if requests == 0:
