@@ -66,15 +66,19 @@ def reduce_centroid_bounds(prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(d
 def compute_morton_codes(prim_lo: wp.array(dtype=wp.vec3), prim_hi: wp.array(dtype=wp.vec3),
                          centroid_lo: wp.array(dtype=wp.vec3), centroid_hi: wp.array(dtype=wp.vec3),
                          keys: wp.array(dtype=int), values: wp.array(dtype=int)):
+    """One scale on every axis (the centroids' largest extent): per-axis scales stretch a flat scene's thin
+    axis (a terrain 100 x 100 x 6 gets 17 times the resolution in height), and the curve then jumps between
+    heights instead of following the surface: 2.2 distinct vertices a triangle in runs of 400 consecutive
+    triangles of such a terrain, against 1.03 with one scale (bench numbers in BENCHMARKS.md)."""
     i = wp.tid()
     lo = centroid_lo[0]
     extent = centroid_hi[0] - lo
-    inv = wp.vec3(0.0)
-    for k in range(3):
-        if extent[k] > 0.0:
-            inv[k] = 1.0 / extent[k]
+    widest = wp.max(wp.max(extent[0], extent[1]), extent[2])
+    inv = float(0.0)
+    if widest > 0.0:
+        inv = 1.0 / widest
     c = 0.5 * (prim_lo[i] + prim_hi[i])
-    keys[i] = morton_code_30(wp.cw_mul(c - lo, inv))
+    keys[i] = morton_code_30((c - lo) * inv)
     values[i] = i
 
 

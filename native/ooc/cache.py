@@ -1,11 +1,14 @@
 """A fixed device-memory budget split into page slots, a page table on the device, and CLOCK eviction.
 
 Why CLOCK: an LRU needs a timestamp written on every page use and a sort at eviction; CLOCK needs one
-"referenced" flag a slot, which the traversal sets when a ray enters the page, and a hand the host advances at
-eviction, clearing flags as it passes: pages a pass keeps using survive, pages no ray came back to go first.
-Pages requested in a round are never evicted in that round (they are not resident yet), and a round loads at
-most one page a slot, so every round lets the rays waiting on the pages it loaded move on: the loop ends even
-when one ray's walk needs more pages than the cache holds.
+"referenced" flag a slot, which the traversal sets when a ray enters the page (and the upload when it loads
+one), and a hand the host advances at eviction, clearing flags as it passes: pages a pass keeps using survive,
+pages no ray came back to go first. Pages requested in a round are never evicted in that round (they are not
+resident yet), and a round loads at most one page a slot, so every round lets the rays waiting on the pages it
+loaded move on: the loop ends even when one ray's walk needs more pages than the cache holds.
+
+A round's host work is in proportion to the pages it loads, not to the cache: the hand reads back and clears
+only the window of flags it passes (a cache of 100M triangles has 300K slots and a round may load 30).
 
 Uploads: the host gathers the round's pages into one page-locked staging buffer, one copy moves it to the
 device, one kernel scatters the pages into their slots and the page table follows.
@@ -24,6 +27,8 @@ from .pages import PagedMesh
 
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
+CLOCK_WINDOW = 4096  # flags the hand reads back at least at a time
+
 
 @wp.kernel
 def scatter_pages(staging: wp.array(dtype=wp.uint32), slots: wp.array(dtype=int), page_words: int,
@@ -34,9 +39,17 @@ def scatter_pages(staging: wp.array(dtype=wp.uint32), slots: wp.array(dtype=int)
 
 
 @wp.kernel
-def point_table(pages: wp.array(dtype=int), slots: wp.array(dtype=int), page_table: wp.array(dtype=int)):
+def load_slots(pages: wp.array(dtype=int), slots: wp.array(dtype=int), page_table: wp.array(dtype=int),
+               referenced: wp.array(dtype=int)):
+    """The loaded pages into the table, their slots marked used (a hand's lap within one upload passes them)."""
     i = wp.tid()
     page_table[pages[i]] = slots[i]
+    referenced[slots[i]] = 1
+
+
+@wp.kernel
+def absent_pages(pages: wp.array(dtype=int), page_table: wp.array(dtype=int)):
+    page_table[pages[wp.tid()]] = -1
 
 
 @dataclass
@@ -67,6 +80,7 @@ class PageCache:
         self.page_table = wp.full(paged.page_count, -1, dtype=int, device=self.device)
         self.referenced = wp.zeros(self.slot_count, dtype=int, device=self.device)
         self.slot_page = np.full(self.slot_count, -1, np.int64)  # host mirror: which page each slot holds
+        self.filled = 0  # slots [0, filled) hold a page (slots are taken in order and never emptied)
         self.hand = 0
         pinned = self.device.is_cuda
         self._staging = wp.empty(self.slot_count * words, dtype=wp.uint32, device="cpu", pinned=pinned)
@@ -75,31 +89,43 @@ class PageCache:
 
     @property
     def resident(self) -> int:
-        return int((self.slot_page >= 0).sum())
+        return self.filled
 
-    def _victims(self, count: int) -> list[int]:
-        """``count`` slots to fill: free ones first, then CLOCK over the referenced flags (one read-back): the
-        hand takes unreferenced slots in order and clears the flags it passes; a second lap takes the slots
-        whose flags it cleared on the first."""
-        free = np.flatnonzero(self.slot_page < 0)[:count]
-        if len(free) == count:
-            return [int(s) for s in free]
-        need = count - len(free)
-        referenced = self.referenced.numpy()
-        order = (self.hand + np.arange(self.slot_count)) % self.slot_count
-        order = order[self.slot_page[order] >= 0]  # (the free slots are taken already)
-        unreferenced = order[referenced[order] == 0]
-        if len(unreferenced) >= need:
+    def _flags(self, start: int, length: int) -> np.ndarray:
+        """The referenced flags of slots start, start + 1, ... (``length``, wrapping), read back."""
+        first = min(length, self.slot_count - start)
+        parts = [self.referenced[start:start + first].numpy()]
+        if length > first:
+            parts.append(self.referenced[: length - first].numpy())
+        return np.concatenate(parts)
+
+    def _clear(self, start: int, length: int) -> None:
+        first = min(length, self.slot_count - start)
+        self.referenced[start:start + first].zero_()
+        if length > first:
+            self.referenced[: length - first].zero_()
+
+    def _victims(self, count: int) -> np.ndarray:
+        """``count`` slots to fill: free ones first, then CLOCK: the hand takes unreferenced slots in order and
+        clears the flags it passes, a window of flags at a time (the slots it takes are marked used when
+        loaded, so one upload never takes a slot twice)."""
+        free = min(count, self.slot_count - self.filled)
+        chosen = [np.arange(self.filled, self.filled + free)]
+        self.filled += free
+        need = count - free
+        while need > 0:
+            start, length = self.hand, min(self.slot_count, max(4 * need, CLOCK_WINDOW))
+            window = (start + np.arange(length)) % self.slot_count
+            open_slot = self._flags(start, length) == 0
+            open_slot &= ~np.isin(window, np.concatenate(chosen))  # (a second lap meets this call's picks)
+            unreferenced = np.flatnonzero(open_slot)
+            passed = length if len(unreferenced) < need else int(unreferenced[need - 1]) + 1
             taken = unreferenced[:need]
-            passed = order[: int(np.flatnonzero(order == taken[-1])[0]) + 1]
-        else:
-            taken = np.concatenate([unreferenced, order[referenced[order] != 0][: need - len(unreferenced)]])
-            passed = order
-        referenced[passed] = 0
-        self.hand = int((taken[-1] + 1) % self.slot_count)
-        self.referenced.assign(referenced)
-        chosen = [int(s) for s in free] + [int(s) for s in taken]
-        return sorted(chosen, key=lambda s: (self.slot_page[s] >= 0, s))
+            chosen.append(window[taken])
+            self._clear(start, passed)
+            self.hand = (start + passed) % self.slot_count
+            need -= len(taken)
+        return np.concatenate(chosen)
 
     def upload(self, requested: np.ndarray) -> int:
         """Bring in the requested pages (absent ones, at most a slot each; the rest wait for a later round);
@@ -108,7 +134,8 @@ class PageCache:
         if len(requested) == 0:
             return 0
         slots = self._victims(len(requested))
-        evicted = [int(self.slot_page[s]) for s in slots if self.slot_page[s] >= 0]
+        evicted = self.slot_page[slots]
+        evicted = evicted[evicted >= 0]
         words = self.paged.page_words
         staging = self._staging.numpy().reshape(self.slot_count, words)
         staging[: len(requested)] = self.paged.pages[requested]
@@ -116,18 +143,16 @@ class PageCache:
             self.paged.verify(requested, staging[: len(requested)])
         n = len(requested) * words
         wp.copy(self._device_staging, self._staging, count=n)
-        slot_array = wp.array(np.asarray(slots, np.int32), dtype=int, device=self.device)
+        slot_array = wp.array(slots.astype(np.int32), dtype=int, device=self.device)
         wp.launch(scatter_pages, dim=n, inputs=[self._device_staging, slot_array, words, self.arena],
                   device=self.device)
-        if evicted:
-            gone = wp.array(np.asarray(evicted, np.int32), dtype=int, device=self.device)
-            wp.launch(point_table, dim=len(evicted), device=self.device,
-                      inputs=[gone, wp.full(len(evicted), -1, dtype=int, device=self.device), self.page_table])
-        wp.launch(point_table, dim=len(requested), device=self.device,
+        if len(evicted):
+            wp.launch(absent_pages, dim=len(evicted), device=self.device,
+                      inputs=[wp.array(evicted.astype(np.int32), dtype=int, device=self.device), self.page_table])
+        wp.launch(load_slots, dim=len(requested), device=self.device,
                   inputs=[wp.array(requested.astype(np.int32), dtype=int, device=self.device), slot_array,
-                          self.page_table])
-        for s, page in zip(slots, requested):
-            self.slot_page[s] = page
+                          self.page_table, self.referenced])
+        self.slot_page[slots] = requested
         self.stats.pages_uploaded += len(requested)
         self.stats.bytes_uploaded += n * 4
         self.stats.evictions += len(evicted)

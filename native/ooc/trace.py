@@ -406,11 +406,11 @@ class PagedTracer:
             if stats.rounds >= max_rounds:
                 self._clear_requests(requests)
                 raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
-            pages = self.requests.numpy()[:requests]
+            pages = self.requests[:requests].numpy()  # (only the round's requests cross: O(pages loaded))
             if requests > cache.slot_count:  # more pages asked than slots: the ones most rays wait on first
                 wp.launch(gather_demand, dim=requests, inputs=[self.requests, self.demand, self.request_demand],
                           device=device)
-                pages = pages[np.argsort(-self.request_demand.numpy()[:requests], kind="stable")]
+                pages = pages[np.argsort(-self.request_demand[:requests].numpy(), kind="stable")]
             stats.pages_requested += requests
             stats.parked_rays += parked
             ray_ids, n = parked_ids, parked  # the next round runs the parked rays only

@@ -105,6 +105,8 @@ def test_eviction_never_drops_a_page_a_parked_ray_waits_for(device):
     def check(pages, waiting):
         table = cache_box["cache"].page_table.numpy()
         assert (table[pages] >= 0).all(), "a page loaded this round is not resident"
+        slots = table[table >= 0]
+        assert len(np.unique(slots)) == len(slots), "two pages in one slot"
         assert len(np.intersect1d(pages, waiting)) > 0  # the parked rays wait on what was just loaded
 
     mesh = DevicePagedMesh(paged, device)
