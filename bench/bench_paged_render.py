@@ -36,6 +36,10 @@ def terrain_scene(triangles: int, width: int, height: int):
                        [Material("ground", (0.6, 0.55, 0.5))], [sun], camera, (0.3, 0.4, 0.6), settings)
 
 
+def relmse(image: np.ndarray, reference: np.ndarray) -> float:
+    return float(((image - reference) ** 2 / (reference ** 2 + 0.01)).mean())
+
+
 def warm_pass(r, camera) -> float:
     import warp as wp
 
@@ -61,10 +65,21 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
     r.update(scene)
     resident_s = warm_pass(r, scene.camera)
     resident = r.image()[..., :3].astype(np.float64)
+    # the noise floor the paged images' difference is judged against: the resident render with the next seed
+    scene.settings = dataclasses.replace(scene.settings, seed=scene.settings.seed + 1)
+    for m in scene.meshes:
+        m.change = m.change.__class__.UNCHANGED
+    r.update(scene)
+    warm_pass(r, scene.camera)
+    noise_relmse = relmse(r.image()[..., :3].astype(np.float64), resident)
+    scene.settings = dataclasses.replace(scene.settings, seed=scene.settings.seed - 1)
+    for m in scene.meshes:
+        m.change = m.change.__class__.ADDED
     result = {"triangles": scene.meshes[0].triangle_count, "pixels": width * height, "page_kb": page_kb,
               "device": str(r.device), "resident_trees_mb": tree_bytes(scene.meshes[0].triangle_count) / 2**20,
-              "resident_s": resident_s, "budgets": []}
-    print(f"  resident: {resident_s:.3f} s a pass", flush=True)
+              "resident_s": resident_s, "noise_relmse": noise_relmse, "budgets": []}
+    print(f"  resident: {resident_s:.3f} s a pass; another seed's resident image: relMSE {noise_relmse:.2g}",
+          flush=True)
     save(result)
     r.release()
     r = Renderer(device)
@@ -101,7 +116,7 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
                    "slowdown": seconds / resident_s, "rounds": stats.rounds, "pages_moved": stats.pages_uploaded,
                    "mb_moved": stats.bytes_uploaded / 2**20,
                    "transfer_s_at_46gbs": stats.bytes_uploaded / (HOST_TO_DEVICE_GBS * 1e9), "hit_rate": stats.hit_rate,
-                   "relmse_to_resident": float(((image - resident) ** 2 / (resident ** 2 + 0.01)).mean())}
+                   "relmse_to_resident": relmse(image, resident)}
             result["budgets"].append(row)
             save(result)
             print(f"  {100 * share:g}% defer {row['defer']}: {row['slots']} slots, {seconds:.3f} s "
