@@ -1,10 +1,16 @@
-"""Path tracing through the GPU cache (issue 22's goal table): a generated terrain of ``--triangles`` (one static
-mesh, the whole view), 1 sample a pixel, 3 bounces, sun and sky, rendered with every tree resident and then
+"""Path tracing through the GPU cache (issue 22's goal table): a generated scene of ``--triangles`` (one static
+mesh), 1 sample a pixel, 3 bounces, sun and sky, rendered with every tree resident and then
 with cache budgets from 100% down to 0.5% of its paged size, same run. Per budget: seconds of a warm pass
 (the second; the first fills the cache), page rounds, pages and MB moved per pass, the page hit rate, and the
 image's difference from the resident render (relMSE; 0 when the paged hits are the resident ones).
 
-    .venv/bin/python -m bench.bench_paged_render [--triangles 1000000] [--width 256] [--height 192] [--device cpu]
+    .venv/bin/python -m bench.bench_paged_render [--scene terrain|field] [--triangles 1000000] [--width 256]
+        [--height 192] [--device cpu]
+
+The two scenes are the two ends of what a view needs of a scene: ``terrain``, a rough height field seen from
+above, every triangle of it in view (a pass touches every page); ``field``, boulders of 250K triangles each on a
+plain, seen from the ground among them (the nearer hide most of the rest and every boulder's far side, as the
+reference work's airliner hides its inside): a pass needs a small part of the pages.
 """
 
 from __future__ import annotations
@@ -19,6 +25,57 @@ import numpy as np
 
 BUDGETS = (1.0, 0.5, 0.1, 0.02, 0.005)
 HOST_TO_DEVICE_GBS = 46.0  # pinned, the H100 machine (issue 22): what the moved bytes cost there
+
+
+BOULDER_TRIANGLES = 250_000
+
+
+def boulder_field(triangles: int) -> tuple[np.ndarray, np.ndarray]:
+    """k x k boulders (displaced, stretched, turned copies of one UV sphere) on a jittered grid with a spacing of
+    10, on a ground of two triangles: at least ``triangles`` triangles, deterministic."""
+    from native.scene.procedural import uv_sphere
+
+    k = max(1, int(np.ceil(np.sqrt(triangles / BOULDER_TRIANGLES))))
+    segments = int(np.ceil(np.sqrt(max(triangles - 2, 1) / (k * k))))
+    base, base_tris = uv_sphere(max(segments // 2, 3), segments)
+    rng = np.random.default_rng(11)
+    positions, tris = [], []
+    for i in range(k * k):
+        phase = rng.uniform(0.0, 2.0 * np.pi, 3)
+        bumps = 1.0 + 0.18 * np.sin(3.0 * base[:, 0] + phase[0]) * np.sin(4.0 * base[:, 1] + phase[1]) \
+            * np.sin(5.0 * base[:, 2] + phase[2])
+        scale = rng.uniform(2.0, 4.2) * np.array([1.0, rng.uniform(0.6, 1.0), rng.uniform(0.5, 0.9)])
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        c, s_ = np.cos(angle), np.sin(angle)
+        turn = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        centre = np.array([(i % k - (k - 1) / 2) * 10.0 + rng.uniform(-2.5, 2.5),
+                           (i // k - (k - 1) / 2) * 10.0 + rng.uniform(-2.5, 2.5), 0.0])
+        p = (base * bumps[:, None] * scale) @ turn.T + centre
+        p[:, 2] += scale[2] * 0.6
+        tris.append(base_tris.astype(np.int64) + sum(len(q) for q in positions))
+        positions.append(p.astype(np.float32))
+    half = 5.0 * k + 10.0
+    ground = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]], np.float32)
+    tris.append(np.array([[0, 1, 2], [0, 2, 3]]) + sum(len(q) for q in positions))
+    positions.append(ground)
+    return np.concatenate(positions), np.concatenate(tris).astype(np.uint32)
+
+
+def field_scene(triangles: int, width: int, height: int):
+    from native.scene import Camera, Light, LightType, Material, MeshArrays, RenderSettings, SceneArrays
+    from native.scene.procedural import look_at
+
+    p, t = boulder_field(triangles)
+    k = int(np.ceil(np.sqrt(triangles / BOULDER_TRIANGLES)))
+    mesh = MeshArrays("field", p, t, np.zeros(len(t), np.int32))
+    camera = Camera(to_world=look_at((3.0, -5.0 * k - 9.0, 3.5), (0.0, 0.0, 1.5)), lens_mm=28.0)
+    sun = Light("sun", LightType.SUN, (3.0, 2.9, 2.7), direction=(0.4, 0.5, -0.75), angle=0.02)
+    settings = RenderSettings(width=width, height=height, samples=1, max_bounces=3, filter_width=1.5)
+    return SceneArrays([mesh], np.zeros(1, np.int32), np.eye(4, dtype=np.float32)[None, :3],
+                       [Material("rock", (0.5, 0.45, 0.4))], [sun], camera, (0.3, 0.4, 0.6), settings)
+
+
+SCENES = {"terrain": lambda *a: terrain_scene(*a), "field": lambda *a: field_scene(*a)}
 
 
 def terrain_scene(triangles: int, width: int, height: int):
@@ -54,12 +111,12 @@ def warm_pass(r, camera) -> float:
 
 
 def run(triangles: int, width: int, height: int, page_kb: int, device: str, budgets=BUDGETS,
-        quantize: bool = True, defers=(None,), save=lambda result: None) -> dict:
+        quantize: bool = True, defers=(None,), save=lambda result: None, scene_name: str = "terrain") -> dict:
     """The table's rows; ``save(result)`` after each, so a run cut short keeps the rows it finished."""
     from native.render.paged_layer import MIN_CACHE_PAGES, minimum_cache_bytes, tree_bytes
     from native.render.renderer import Renderer
 
-    scene = terrain_scene(triangles, width, height)
+    scene = SCENES[scene_name](triangles, width, height)
     r = Renderer(device)
     r.page_bytes = page_kb * 1024
     r.update(scene)
@@ -75,7 +132,7 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
     scene.settings = dataclasses.replace(scene.settings, seed=scene.settings.seed - 1)
     for m in scene.meshes:
         m.change = m.change.__class__.ADDED
-    result = {"triangles": scene.meshes[0].triangle_count, "pixels": width * height, "page_kb": page_kb,
+    result = {"scene": scene_name, "triangles": scene.meshes[0].triangle_count, "pixels": width * height, "page_kb": page_kb,
               "device": str(r.device), "resident_trees_mb": tree_bytes(scene.meshes[0].triangle_count) / 2**20,
               "resident_s": resident_s, "noise_relmse": noise_relmse, "budgets": []}
     print(f"  resident: {resident_s:.3f} s a pass; another seed's resident image: relMSE {noise_relmse:.2g}",
@@ -129,6 +186,7 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--scene", default="terrain", choices=sorted(SCENES))
     ap.add_argument("--triangles", type=int, default=1_000_000)
     ap.add_argument("--width", type=int, default=256)
     ap.add_argument("--height", type=int, default=192)
@@ -144,9 +202,9 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     for kind in (["float", "quantized"] if args.pages == "both" else [args.pages]):
         print(f"{kind} pages:", flush=True)
-        path = out / f"paged_render{'' if kind == 'quantized' else '_float'}.json"
+        path = out / f"paged_render_{args.scene}{'' if kind == 'quantized' else '_float'}.json"
         run(args.triangles, args.width, args.height, args.page_kb, args.device, args.budgets,
-            quantize=kind == "quantized", defers=args.defer,
+            quantize=kind == "quantized", defers=args.defer, scene_name=args.scene,
             save=lambda result: path.write_text(json.dumps(result, indent=1)))
     return 0
 
