@@ -10,12 +10,16 @@ loaded move on: the loop ends even when one ray's walk needs more pages than the
 A round's host work is in proportion to the pages it loads, not to the cache: the hand reads back and clears
 only the window of flags it passes (a cache of 100M triangles has 300K slots and a round may load 30).
 
-Uploads: the host gathers the round's pages into one page-locked staging buffer, one copy moves it to the
-device, one kernel scatters the pages into their slots and the page table follows.
+Uploads: the host gathers the round's pages into one page-locked staging buffer (``np.take`` straight into it,
+on several threads: numpy's take releases the GIL, and one thread's gather, not the copy, was most of a round's
+time on the H100 machine), one copy moves it to the device, one kernel scatters the pages into their slots and
+the page table follows.
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +32,24 @@ from .pages import PagedMesh
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
 CLOCK_WINDOW = 4096  # flags the hand reads back at least at a time
+GATHER_THREADS = min(8, os.cpu_count() or 1)
+GATHER_CHUNK_BYTES = 4 << 20  # a gather smaller than this stays on the calling thread
+_gather_pool: ThreadPoolExecutor | None = None
+
+
+def gather_pages(pages: np.ndarray, ids: np.ndarray, out: np.ndarray) -> None:
+    """``out[i] = pages[ids[i]]``, on several threads when it is large."""
+    global _gather_pool
+    parts = min(GATHER_THREADS, max(1, int(len(ids) * pages.shape[1] * 4 // GATHER_CHUNK_BYTES)))
+    if parts == 1:
+        np.take(pages, ids, axis=0, out=out)
+        return
+    if _gather_pool is None:
+        _gather_pool = ThreadPoolExecutor(GATHER_THREADS, thread_name_prefix="lantern-pages")
+    bounds = np.linspace(0, len(ids), parts + 1).astype(np.int64)
+    done = [_gather_pool.submit(np.take, pages, ids[a:b], 0, out[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+    for f in done:
+        f.result()
 
 
 @wp.kernel
@@ -138,7 +160,7 @@ class PageCache:
         evicted = evicted[evicted >= 0]
         words = self.paged.page_words
         staging = self._staging.numpy().reshape(self.slot_count, words)
-        staging[: len(requested)] = self.paged.pages[requested]
+        gather_pages(self.paged.pages, requested, staging[: len(requested)])
         if self.paged.verify is not None:  # pages read from a file: each checked before it reaches the device
             self.paged.verify(requested, staging[: len(requested)])
         n = len(requested) * words
