@@ -21,9 +21,11 @@ def plot(runs: dict[str, dict], png: Path) -> None:
 
     figure, (slow_ax, pages_ax) = plt.subplots(1, 2, figsize=(10, 3.8))
     for label, run in runs.items():
-        shares = [100 * b["share"] for b in run["budgets"]]
-        slow_ax.plot(shares, [b["slowdown"] for b in run["budgets"]], "o-", label=label)
-        pages_ax.plot(shares, [b["pages_moved"] for b in run["budgets"]], "o-", label=label)
+        defer = max((b.get("defer") or 0) for b in run["budgets"])  # (a --defer sweep: the tracer's own rows)
+        rows = [b for b in run["budgets"] if (b.get("defer") or 0) == defer]
+        shares = [100 * b["share"] for b in rows]
+        slow_ax.plot(shares, [b["slowdown"] for b in rows], "o-", label=label)
+        pages_ax.plot(shares, [b["pages_moved"] for b in rows], "o-", label=label)
     slow_ax.axhline(3.0, color="grey", linestyle="--", label="goal at 0.5%: 3x")
     for ax, title in ((slow_ax, "warm pass / fully resident render"), (pages_ax, "pages moved a pass")):
         ax.set_xscale("log")
@@ -40,14 +42,17 @@ def plot(runs: dict[str, dict], png: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--json", nargs="+", default=[str(ROOT / "docs" / f"paged_render_{run}.json") for run in
-                                                 ("cpu", "cpu_float", "h100", "h100_float")])
+                                                 ("h100_field_100m", "h200_100m", "h100_terrain_10m",
+                                                  "cpu_field_10m", "cpu_10m")])
     ap.add_argument("--png", default=str(ROOT / "paged_render.png"))
     args = ap.parse_args()
     runs = {}
     for path in args.json:
         run = json.loads(Path(path).read_text())
-        kind = "quantized" if run.get("quantized", False) else "float"
-        runs[f"{run['device']}, {kind} pages, {run['triangles'] / 1e6:.1f}M triangles, {run['pixels']} px"] = run
+        stem = Path(path).stem  # (the card is in the file's name: the JSON knows only "cuda:0")
+        device = next((card.upper() for card in ("h100", "h200") if card in stem), "CPU" if run["device"] == "cpu"
+                      else run["device"])
+        runs[f"{run.get('scene', 'terrain')} {run['triangles'] / 1e6:.0f}M, {device}, {run['pixels']} px"] = run
     plot(runs, Path(args.png))
     return 0
 
