@@ -4,8 +4,9 @@ that one ray's walk touches few pages, under a small top tree that always stays 
 Why this layout: a ray that enters a treelet finishes it inside one page, so a page fault costs one upload and the
 ray's next fault is in another part of the scene. The cut is top down over the tree a builder made: a node
 whose subtree (nodes, triangles, their distinct vertices) fits in a page is a treelet root; the nodes above the
-roots are the top tree. Treelets are packed into pages in depth-first order, so neighbours share pages. The
-builder is numpy over whole levels and ranges (a Python loop only over treelets: a few hundred thousand at 100M
+roots are the top tree. Treelets are packed into pages in depth-first order, so neighbours share pages; one
+that does not fit where an eighth of a page or more is left is split into its two subtrees (its root joins the top
+tree), so pages are about 90% full rather than 70%. The builder is numpy over whole levels and ranges (a Python loop only over treelets: a few hundred thousand at 100M
 triangles).
 Subtrees of at most ``LEAF_TRIANGLES`` triangles become one leaf (fewer nodes a page).
 
@@ -51,6 +52,7 @@ QUANTIZED_RANGE = 65535  # largest 16-bit offset from a page's origin
 GRID_LIMIT = 1 << 24  # grid indices below this are exact in float32
 DEFAULT_PAGE_BYTES = 64 * 1024
 SNAP_SPARE = 1.0e-3  # grid steps a box is widened beyond h/2: float32 rounding of the snapped points
+SPLIT_FILL = 8  # the packer splits a treelet that does not fit when at least 1/SPLIT_FILL of the page is free
 WIDE_PAGES = 0.01  # pages a quantized packing may leave narrower than its capacity to keep the grid fine
 
 
@@ -176,7 +178,8 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     treelets = _cut(tree, corners, capacity, child_words, vertex_words)
     lo, hi = _slot_boxes(host, treelets)
     step = _grid_step(positions, treelets, capacity) if quantize else None
-    page_of, page_start, page_end = _pack(treelets, capacity, step)
+    splitter = _Splitter(tree, treelets.previous, lo, hi, 2 * child_words, vertex_words)
+    treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, splitter)
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
     corner_page = np.repeat(np.arange(len(page_start), dtype=np.int64), 3 * page_tris)
@@ -249,8 +252,10 @@ def _cut(tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, vert
     ok, vertices, words = fits(np.zeros(1, np.int64), root_count, collapsed(np.zeros(1, np.int64), root_count))
     none = np.full(1, -1, np.int64)
     if ok[0]:
-        return _Treelets(none, none, np.zeros(1, np.int64), np.zeros(1, np.int64), root_count,
-                         collapsed(np.zeros(1, np.int64), root_count), vertices, words, np.zeros(0, np.int64))
+        one = _Treelets(none, none, np.zeros(1, np.int64), np.zeros(1, np.int64), root_count,
+                        collapsed(np.zeros(1, np.int64), root_count), vertices, words, np.zeros(0, np.int64))
+        one.previous = previous
+        return one
     found, top, frontier = [], [], np.zeros(1, np.int64)
     while len(frontier):
         top.append(frontier)
@@ -268,7 +273,9 @@ def _cut(tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, vert
     parts = [np.concatenate(p) for p in zip(*found)]
     top_nodes = np.concatenate(top)
     top_nodes = top_nodes[np.lexsort((tree.depth[top_nodes], tree.start[top_nodes]))]  # depth first
-    return _Treelets(*parts, top_nodes)
+    treelets = _Treelets(*parts, top_nodes)
+    treelets.previous = previous  # (the packer's splits count their subtrees' vertices with it)
+    return treelets
 
 
 def _slot_boxes(host: HostBvh2, treelets: _Treelets):
@@ -294,7 +301,7 @@ def _grid_step(positions, treelets: _Treelets, capacity: int) -> float:
     those few are packed again narrower (``_pack``), so that one page spanning distant treelets does not
     coarsen every page's grid. And every grid index below GRID_LIMIT."""
     lo, hi = (b.astype(np.float64) for b in treelets.box)
-    page_of, _, _ = _pack(treelets, capacity, None)
+    _, page_of, _, _ = _pack(treelets, capacity, None)
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
     page_extent = (np.maximum.reduceat(hi, first, axis=0) - np.minimum.reduceat(lo, first, axis=0)).max(axis=1)
     wide = max(float((hi - lo).max()), float(np.quantile(page_extent, 1.0 - WIDE_PAGES)))
@@ -303,32 +310,76 @@ def _grid_step(positions, treelets: _Treelets, capacity: int) -> float:
     return float(max(step, 2.0 ** np.ceil(np.log2(max(span, 1e-30) / (GRID_LIMIT - 2)))))
 
 
-def _pack(treelets: _Treelets, capacity: int, step: float | None):
+def _pack(treelets: _Treelets, capacity: int, step: float | None, split=None):
     """Treelets into pages in depth-first order, a new page when the next one does not fit: its words, its
     vertex count (the treelets' sum: an upper bound, shared ones are stored once) and, quantized on grid
-    ``step``, the page's extent. Returns each treelet's page and each page's range of ``ordered`` triangles
-    (treelets partition it, so a page's triangles are one range)."""
-    page_of = np.zeros(len(treelets), np.int64)
+    ``step``, the page's extent. With ``split`` (``_Splitter``), a treelet that does not fit where at least
+    1/SPLIT_FILL of the page is free is split into its two subtrees instead (its root joins the top tree), and
+    those are tried in its place: pages fill up (70% full without, on the terrains). Returns the treelets as
+    packed, each one's page, and each page's range of ``ordered`` triangles (treelets partition it, so a page's
+    triangles are one range)."""
+    lo_rows, hi_rows = (b.tolist() for b in treelets.box) if step is not None else ([None] * len(treelets),) * 2
+    fields = zip(treelets.parent.tolist(), treelets.side.tolist(), treelets.node.tolist(), treelets.start.tolist(),
+                 treelets.count.tolist(), treelets.nodes.tolist(), treelets.vertices.tolist(),
+                 treelets.words.tolist(), lo_rows, hi_rows)
+    work = list(fields)[::-1]  # (popped from the end: depth first)
+    packed, page_of, split_nodes = [], [], []
     page, used, used_vertices = 0, 0, 0
     widest = np.inf if step is None else (QUANTIZED_RANGE - 2) * step
-    boxes = zip(*(b.tolist() for b in treelets.box)) if step is not None else ((None, None) for _ in page_of)
     page_lo = page_hi = None
-    for i, (words, vertices, (lo, hi)) in enumerate(zip(treelets.words.tolist(), treelets.vertices.tolist(),
-                                                        boxes)):
+    while work:
+        item = work.pop()
+        words, vertices, lo, hi = item[7], item[6], item[8], item[9]
         if step is not None and used:
             joined_lo, joined_hi = list(map(min, page_lo, lo)), list(map(max, page_hi, hi))
             too_wide = max(b - a for a, b in zip(joined_lo, joined_hi)) > widest
         else:
             joined_lo, joined_hi, too_wide = lo, hi, False
         if used and (too_wide or used + words > capacity or used_vertices + vertices > MAX_PAGE_VERTICES):
+            if split is not None and item[2] >= 0 and item[4] > LEAF_TRIANGLES and \
+                    capacity - used >= capacity // SPLIT_FILL:
+                split_nodes.append(item[2])
+                work.extend(split.children(item[2])[::-1])
+                continue
             page, used, used_vertices = page + 1, 0, 0
             joined_lo, joined_hi = lo, hi
-        page_of[i] = page
+        packed.append(item)
+        page_of.append(page)
         used, used_vertices = used + words, used_vertices + vertices
         page_lo, page_hi = joined_lo, joined_hi
+    page_of = np.asarray(page_of, np.int64)
+    columns = [np.asarray(c, np.int64) for c in list(zip(*packed))[:8]]
+    top_nodes = treelets.top_nodes
+    if split_nodes:
+        top_nodes = np.concatenate([top_nodes, split_nodes])
+        top_nodes = top_nodes[np.lexsort((split.tree.depth[top_nodes], split.tree.start[top_nodes]))]
+    out = _Treelets(*columns, top_nodes)  # (already depth first: its sort keeps the order)
+    out.box = (np.asarray([p[8] for p in packed]), np.asarray([p[9] for p in packed])) if step is not None \
+        else treelets.box
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
     last = np.r_[first[1:], len(page_of)] - 1
-    return page_of, treelets.start[first], treelets.start[last] + treelets.count[last]
+    return out, page_of, out.start[first], out.start[last] + out.count[last]
+
+
+class _Splitter:
+    """A treelet's two subtrees as packable items (parent, side, node or -1, start, count, collapsed nodes,
+    distinct vertices, words, box lo, box hi), for ``_pack``."""
+
+    def __init__(self, tree: _Tree, previous, lo, hi, node_words: int, vertex_words: int):
+        self.tree, self.previous, self.lo, self.hi = tree, previous, lo, hi
+        self.node_words, self.vertex_words = node_words, vertex_words
+
+    def children(self, node: int) -> list[tuple]:
+        tree, items = self.tree, []
+        for side in range(2):
+            c = int(tree.children[node, side])
+            start, count = int(tree.slot_start[node, side]), int(tree.slot_count[node, side])
+            nodes = int(tree.collapsed[c]) if c >= 0 and count > LEAF_TRIANGLES else 1
+            vertices = int((self.previous[3 * start:3 * (start + count)] < 3 * start).sum())
+            words = nodes * self.node_words + count * TRIANGLE_WORDS + vertices * self.vertex_words
+            items.append((node, side, c if c >= 0 else -1, start, count, nodes, vertices, words,
+                          self.lo[node, side].tolist(), self.hi[node, side].tolist()))
+        return items
 
 
 def _snap(positions, step: float, lo, hi):

@@ -65,6 +65,9 @@ def test_pages_partition_the_mesh_and_fit(builder):
         else:
             assert ref < len(paged.top_children)
     assert paged.page_count > 20 and paged.bytes_per_triangle() < 80
+    header = paged.pages[:, :3].astype(np.int64)  # nodes, triangles, vertices
+    used = HEADER_WORDS + 14 * header[:, 0] + TRIANGLE_WORDS * header[:, 1] + 3 * header[:, 2]
+    assert used[:-1].mean() > 0.8 * paged.page_words  # the packer splits treelets to fill pages (70% without)
 
 
 @pytest.mark.parametrize("device", devices())
