@@ -31,7 +31,7 @@ from ..scene import ChangeKind, SceneArrays
 # Resident tree bytes a triangle costs (four-wide nodes, leaf corners, binary tree kept for refits): the
 # pool's nbytes over its triangles, measured on the dragon and the Cornell box (HLBVH2): 150 and 170.
 TREE_BYTES_PER_TRIANGLE = 170
-PAGED_BYTES_PER_TRIANGLE = 64  # at most, pages of 16 to 64 KiB: 60 float, 35 quantized on a 1M-triangle terrain
+PAGED_BYTES_PER_TRIANGLE = 64  # at most, pages of 16 to 64 KiB: 40 float, 20-30 quantized (terrains, boulders)
 MIN_CACHE_PAGES = 16  # page slots a cache keeps at least: a scene that leaves fewer pages more meshes
 
 

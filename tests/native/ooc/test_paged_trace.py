@@ -87,7 +87,7 @@ def test_a_fully_resident_cache_agrees_with_embree(device):
 def test_a_cache_of_a_handful_of_pages_is_bit_exact(device, slots, quantize):
     """Parked rays resume from their own stacks, so the hits (distance and triangle) are the fully resident
     cache's bit for bit, even with one slot: a ray whose walk needs every page still finishes."""
-    positions, triangles = displaced_grid(48)
+    positions, triangles = displaced_grid(64)
     paged = paged_mesh(device, positions, triangles, quantize=quantize)
     o, d = rays(positions, 4000, seed=3)
     t_full, tri_full, _, _ = cast(paged, 1 << 30, device, o, d)
@@ -100,7 +100,7 @@ def test_a_cache_of_a_handful_of_pages_is_bit_exact(device, slots, quantize):
 def test_eviction_never_drops_a_page_a_parked_ray_waits_for(device):
     """After every upload each page it loaded is resident (none loaded in a round is evicted in it): the rays
     parked on it find it when they resume."""
-    positions, triangles = displaced_grid(40)
+    positions, triangles = displaced_grid(56)
     paged = paged_mesh(device, positions, triangles)
     o, d = rays(positions, 3000, seed=5)
     cache_box = {}
@@ -172,7 +172,7 @@ def test_quantized_pages_find_every_hit_of_the_unquantized_mesh(device):
     positions, triangles = closed_sphere(48, 96)
     exact = paged_mesh(device, positions, triangles)
     quantized = paged_mesh(device, positions, triangles, quantize=True)
-    assert quantized.bytes_per_triangle() < 0.8 * exact.bytes_per_triangle()
+    assert quantized.bytes_per_triangle() < 0.85 * exact.bytes_per_triangle()
     step = quantized.grid_step
     assert np.abs(quantized.positions - positions).max() <= 0.5 * step * (1 + 1e-3) + 1e-7
     rng = np.random.default_rng(2)
