@@ -6,18 +6,19 @@ ray's next fault is in another part of the scene. The cut is top down over the t
 whose subtree (nodes, triangles, their distinct vertices) fits in a page is a treelet root; the nodes above the
 roots are the top tree. Treelets are packed into pages in depth-first order, so neighbours share pages; one
 that does not fit where an eighth of a page or more is left is split into its two subtrees (its root joins the top
-tree), so pages are about 90% full rather than 70%. The builder is numpy over whole levels and ranges (a Python loop only over treelets: a few hundred thousand at 100M
-triangles).
-Subtrees of at most ``LEAF_TRIANGLES`` triangles become one leaf (fewer nodes a page).
+tree), so pages are about 90% full rather than 70%. Subtrees of at most ``LEAF_TRIANGLES`` triangles become one
+leaf (fewer nodes a page). The builder is numpy over whole levels and ranges, with a Python loop only over
+treelets (a few hundred thousand at 100M triangles).
 
 Quantized pages (``quantize=True``) store positions as 16-bit offsets on one grid for the whole mesh: a
 vertex is O + N h with N integer (O the mesh box's low corner, h a power of two, N below 2^24 so the float
 result of the one formula every page uses is the same), and a page keeps N less its own origin in 16 bits. A
 vertex shared by several pages therefore dequantizes to the same float in all of them: intersection stays
-watertight. h is the smallest power of two that fits the widest treelet in 16 bits, and no page is packed wider
-than that (the packer starts a new page instead). The snapped mesh is what
-is traced: every box (nodes in pages as 16-bit grid offsets, the float top tree) is the builder's snapped
-outwards by more than the vertices move (``_snap``), so no hit of the snapped mesh is lost.
+watertight. h is the smallest power of two that fits in 16 bits the widest treelet and all but the widest
+``WIDE_PAGES`` of the pages a first packing makes; the packer then starts a new page rather than pack one wider
+(so one page across two distant treelets does not coarsen every page's grid). The snapped mesh is what is
+traced: every box (nodes in pages as 16-bit grid offsets, the float top tree) is the builder's snapped outwards
+by more than the vertices move (``_snap``), so no hit of the snapped mesh is lost.
 
 A page is ``page_words`` 32-bit words:
     header   [node count, triangle count, vertex count, nodes at, triangles at, vertices at, quantized, 0,

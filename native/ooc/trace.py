@@ -394,7 +394,7 @@ class PagedTracer:
                               paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t,
                               self.depth, self.best_t, self.best_triangle, self.best_uv, self.status, self.requested,
                               self.demand, self.requests, self.request_count, self.overflow, self.visits, ray_ids,
-                              parked_ids, int(any_hit), self.defer_pages])
+                              parked_ids, int(any_hit), min(max(int(self.defer_pages), 0), MAX_DEFERRED)])
             stats.rounds += 1
             requests, parked = (int(x) for x in self.request_count.numpy())  # the round's one read-back
             if requests == 0:
