@@ -29,7 +29,9 @@ A page is ``page_words`` 32-bit words:
              hi.y|hi.z (4 words a child)
     triangles 2 words each: the three corners' vertex indices in this page (10 bits each) and the mesh's
              triangle id
-    vertices 3 words each (float bits), or 2 quantized (x | y << 16, z)
+    vertices 3 words each (float bits), or quantized three 16-bit halves x, y, z each, packed two vertices to 3
+             words (vertex w's halves are the vertex block's 3w, 3w + 1, 3w + 2; an even half is a word's low 16
+             bits)
 References in the top tree and on the traversal stack: a top node t >= 0, or ``page_ref(page, node)`` < 0.
 """
 
@@ -44,7 +46,8 @@ from ..bvh.layout import HostBvh2, LEAF_COUNT_BITS, LEAF_COUNT_MASK
 HEADER_WORDS = 16
 TRIANGLE_WORDS = 2
 FLOAT_CHILD_WORDS, QUANTIZED_CHILD_WORDS = 7, 4
-FLOAT_VERTEX_WORDS, QUANTIZED_VERTEX_WORDS = 3, 2
+FLOAT_VERTEX_WORDS = 3
+FLOAT_VERTEX_HALVES, QUANTIZED_VERTEX_HALVES = 6, 3  # 16-bit halves of a word a vertex takes
 LEAF_TRIANGLES = 8  # a subtree of at most this many triangles is one leaf
 MAX_PAGE_VERTICES = 1 << 10  # a corner's index in its page has 10 bits
 NODES_PER_PAGE_REF = 1 << 12  # page_ref packs the page's node index in 12 bits
@@ -55,6 +58,11 @@ DEFAULT_PAGE_BYTES = 64 * 1024
 SNAP_SPARE = 1.0e-3  # grid steps a box is widened beyond h/2: float32 rounding of the snapped points
 SPLIT_FILL = 8  # the packer splits a treelet that does not fit when at least 1/SPLIT_FILL of the page is free
 WIDE_PAGES = 0.01  # pages a quantized packing may leave narrower than its capacity to keep the grid fine
+
+
+def vertex_words(count, halves: int):
+    """Words ``count`` vertices of ``halves`` 16-bit halves each take (two quantized vertices share 3 words)."""
+    return (count * halves + 1) // 2
 
 
 def page_ref(page: int, node: int) -> int:
@@ -166,9 +174,9 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     """Cut ``host`` (a builder's tree over ``triangles``) into pages of ``page_bytes`` (module docstring)."""
     page_words = page_bytes // 4
     child_words = QUANTIZED_CHILD_WORDS if quantize else FLOAT_CHILD_WORDS
-    vertex_words = QUANTIZED_VERTEX_WORDS if quantize else FLOAT_VERTEX_WORDS
+    halves = QUANTIZED_VERTEX_HALVES if quantize else FLOAT_VERTEX_HALVES
     capacity = page_words - HEADER_WORDS
-    smallest = 2 * child_words + LEAF_TRIANGLES * (TRIANGLE_WORDS + 3 * vertex_words)
+    smallest = 2 * child_words + LEAF_TRIANGLES * TRIANGLE_WORDS + vertex_words(3 * LEAF_TRIANGLES, halves)
     if capacity < smallest:
         raise ValueError(f"a page of {page_bytes} bytes cannot hold one leaf: use at least "
                          f"{4 * (HEADER_WORDS + smallest)}")
@@ -176,10 +184,10 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     triangles = np.asarray(triangles, np.int64).reshape(-1, 3)
     tree = _Tree(host)
     corners = triangles[tree.ordered].reshape(-1)
-    treelets = _cut(tree, corners, capacity, child_words, vertex_words)
+    treelets = _cut(tree, corners, capacity, child_words, halves)
     lo, hi = _slot_boxes(host, treelets)
     step = _grid_step(positions, treelets, capacity) if quantize else None
-    splitter = _Splitter(tree, treelets.previous, lo, hi, 2 * child_words, vertex_words)
+    splitter = _Splitter(tree, treelets.previous, lo, hi, 2 * child_words, halves)
     treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, splitter)
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
@@ -221,7 +229,7 @@ class _Treelets:
         return len(self.start)
 
 
-def _cut(tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, vertex_words: int) -> _Treelets:
+def _cut(tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, halves: int) -> _Treelets:
     """Top down: a child slot whose subtree (collapsed nodes, triangles, distinct vertices) fits in a page is a
     treelet; the nodes above the treelets are the top tree. Fitting is monotone (a subtree's parts are at most
     its parent's), so a level at a time only the children of nodes that did not fit are tried.
@@ -238,12 +246,12 @@ def _cut(tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, vert
     def fits(start, count, nodes):
         words = nodes * node_words + count * TRIANGLE_WORDS
         vertices = np.zeros(len(start), np.int64)
-        maybe = np.flatnonzero((words + 3 * vertex_words <= capacity) & (nodes < NODES_PER_PAGE_REF))
+        maybe = np.flatnonzero((words + vertex_words(3, halves) <= capacity) & (nodes < NODES_PER_PAGE_REF))
         if len(maybe):
             index, offsets = _spans(3 * start[maybe], 3 * count[maybe])
             new = previous[index] < np.repeat(3 * start[maybe], 3 * count[maybe])
             vertices[maybe] = np.add.reduceat(new, offsets)
-        words = words + vertices * vertex_words
+        words = words + vertex_words(vertices, halves)
         ok = np.zeros(len(start), bool)
         ok[maybe] = (words[maybe] <= capacity) & (vertices[maybe] <= MAX_PAGE_VERTICES)
         return ok, vertices, words
@@ -366,9 +374,9 @@ class _Splitter:
     """A treelet's two subtrees as packable items (parent, side, node or -1, start, count, collapsed nodes,
     distinct vertices, words, box lo, box hi), for ``_pack``."""
 
-    def __init__(self, tree: _Tree, previous, lo, hi, node_words: int, vertex_words: int):
+    def __init__(self, tree: _Tree, previous, lo, hi, node_words: int, halves: int):
         self.tree, self.previous, self.lo, self.hi = tree, previous, lo, hi
-        self.node_words, self.vertex_words = node_words, vertex_words
+        self.node_words, self.halves = node_words, halves
 
     def children(self, node: int) -> list[tuple]:
         tree, items = self.tree, []
@@ -377,7 +385,7 @@ class _Splitter:
             start, count = int(tree.slot_start[node, side]), int(tree.slot_count[node, side])
             nodes = int(tree.collapsed[c]) if c >= 0 and count > LEAF_TRIANGLES else 1
             vertices = int((self.previous[3 * start:3 * (start + count)] < 3 * start).sum())
-            words = nodes * self.node_words + count * TRIANGLE_WORDS + vertices * self.vertex_words
+            words = nodes * self.node_words + count * TRIANGLE_WORDS + vertex_words(vertices, self.halves)
             items.append((node, side, c if c >= 0 else -1, start, count, nodes, vertices, words,
                           self.lo[node, side].tolist(), self.hi[node, side].tolist()))
         return items
@@ -472,11 +480,11 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
     """Serialise every page at once (module docstring's layout)."""
     page_count, page_words = pages.shape
     child_words = FLOAT_CHILD_WORDS if grid is None else QUANTIZED_CHILD_WORDS
-    vertex_words = FLOAT_VERTEX_WORDS if grid is None else QUANTIZED_VERTEX_WORDS
+    halves = FLOAT_VERTEX_HALVES if grid is None else QUANTIZED_VERTEX_HALVES
     node_count = nodes.per_page(page_count)
     at_tris = HEADER_WORDS + 2 * child_words * node_count
     at_verts = at_tris + TRIANGLE_WORDS * page_tris
-    end = at_verts + vertex_words * page_vertices
+    end = at_verts + vertex_words(page_vertices, halves)
     assert (end <= page_words).all() and (page_vertices <= MAX_PAGE_VERTICES).all(), "page overflow"
     pages[:, :7] = np.stack([node_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
                              at_verts, np.full(page_count, int(grid is not None))], axis=1)
@@ -507,7 +515,7 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
         rows[..., 1] = q_lo[..., 2] | (q_hi[..., 0] << 16)
         rows[..., 2] = q_hi[..., 1] | (q_hi[..., 2] << 16)
         rows[..., 3] = refs
-        vertex_rows = np.stack([offsets[:, 0] | (offsets[:, 1] << 16), offsets[:, 2]], axis=1).astype(np.uint32)
+        vertex_rows = offsets.astype(np.uint32)  # (three 16-bit halves a vertex, written below)
     row_words = 2 * child_words
     at = nodes.page * page_words + HEADER_WORDS + nodes.local * row_words
     flat[(at[:, None] + np.arange(row_words)).reshape(-1)] = rows.reshape(-1)
@@ -519,8 +527,16 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
     flat[at + 1] = ordered.astype(np.uint32)
     vertex_page = np.repeat(np.arange(page_count), page_vertices)
     within = np.arange(len(vertex_ids)) - np.repeat(first_vertex, page_vertices)
-    at = vertex_page * page_words + at_verts[vertex_page] + vertex_words * within
-    flat[(at[:, None] + np.arange(vertex_words)).reshape(-1)] = vertex_rows.reshape(-1)
+    if grid is None:
+        at = vertex_page * page_words + at_verts[vertex_page] + FLOAT_VERTEX_WORDS * within
+        flat[(at[:, None] + np.arange(FLOAT_VERTEX_WORDS)).reshape(-1)] = vertex_rows.reshape(-1)
+    else:  # vertex w's halves are the page's 3w, 3w + 1, 3w + 2: half h in word h // 2, low 16 bits when h is even
+        half = (3 * within[:, None] + np.arange(3)).reshape(-1)
+        at = np.repeat(vertex_page * page_words + at_verts[vertex_page], 3) + half // 2
+        value = vertex_rows.reshape(-1)
+        low = half % 2 == 0
+        flat[at[low]] = value[low]
+        flat[at[~low]] |= value[~low] << 16  # (each word's high half once: no index repeats)
 
 
 def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, hi):

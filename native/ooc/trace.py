@@ -24,7 +24,7 @@ from ..intrinsics import float_as_int, int_as_float
 from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
 from .pages import (FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS,
-                    QUANTIZED_VERTEX_WORDS, TRIANGLE_WORDS, PagedMesh)
+                    TRIANGLE_WORDS, PagedMesh)
 
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
@@ -93,11 +93,17 @@ def page_child(arena: wp.array(dtype=wp.uint32), v: PageView, node: int, side: i
 
 
 @wp.func
+def page_half(arena: wp.array(dtype=wp.uint32), at: int, half: int) -> int:
+    """16-bit half ``half`` of the words from ``at``: the low bits of word half // 2 when it is even."""
+    return (int(arena[at + half // 2]) >> ((half % 2) * 16)) & 65535
+
+
+@wp.func
 def page_vertex(arena: wp.array(dtype=wp.uint32), v: PageView, index: int) -> wp.vec3:
-    if v.quantized != 0:
-        at = v.verts_at + index * QUANTIZED_VERTEX_WORDS
-        w0 = int(arena[at])
-        return on_grid(v, w0 & 65535, (w0 >> 16) & 65535, int(arena[at + 1]))
+    if v.quantized != 0:  # three 16-bit halves from half 3 * index of the vertex block (pages.py)
+        h = 3 * index
+        return on_grid(v, page_half(arena, v.verts_at, h), page_half(arena, v.verts_at, h + 1),
+                       page_half(arena, v.verts_at, h + 2))
     at = v.verts_at + index * FLOAT_VERTEX_WORDS
     return wp.vec3(word_float(arena, at), word_float(arena, at + 1), word_float(arena, at + 2))
 

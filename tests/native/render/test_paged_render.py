@@ -66,7 +66,7 @@ def slots_budget_mb(pages: int, base=material_box) -> float:
 # Quantized pages against the resident render (relMSE, Cycles' weighting): their triangles are the snapped ones,
 # within half a grid step (about 1e-6 of the terrain's size) of the float ones. Measured at 32x32 x 2 samples:
 # 1.1e-6 (transparent) and 1e-8 (opaque) at 64x64 x 16; the Monte Carlo noise of these images is above 1e-2.
-QUANTIZED_RELMSE = 1e-4
+QUANTIZED_NOISE_SHARE = 0.01  # quantized pages' relMSE to the resident image, at most this share of the noise's
 
 
 def relmse(a, b) -> float:
@@ -78,9 +78,11 @@ def relmse(a, b) -> float:
 @pytest.mark.parametrize("base", [material_box, cornell_box], ids=["transparent", "opaque"])
 @pytest.mark.parametrize("quantize", [False, True], ids=["float", "quantized"])
 def test_a_handful_of_page_slots_renders_the_resident_image(device, base, quantize):
-    """Float pages: the resident image bit for bit; quantized pages: within QUANTIZED_RELMSE. Either way few
-    slots render what every slot renders, bit for bit (the same hits, the same paths)."""
-    r, _, resident = render(device, terrain_scene(0.0 if device == "cpu" else 1.0e6, base=base))
+    """Float pages: the resident image bit for bit; quantized pages: within QUANTIZED_NOISE_SHARE of the noise (the
+    resident image's relMSE to the same render with the next seed). Either way few slots render what every slot
+    renders, bit for bit (the same hits, the same paths)."""
+    no_paging = 0.0 if device == "cpu" else 1.0e6
+    r, _, resident = render(device, terrain_scene(no_paging, base=base))
     assert r.layer is None
     r.release()
     images, lines = [], []
@@ -96,7 +98,12 @@ def test_a_handful_of_page_slots_renders_the_resident_image(device, base, quanti
         r.release()
     assert np.array_equal(images[0], images[1])  # few slots or all: the same hits, the same paths
     if quantize:
-        assert 0.0 < relmse(images[0], resident) < QUANTIZED_RELMSE
+        scene = terrain_scene(no_paging, base=base)
+        scene.settings = dataclasses.replace(scene.settings, seed=scene.settings.seed + 1)
+        r, _, other_seed = render(device, scene)
+        r.release()
+        noise = relmse(other_seed, resident)
+        assert 0.0 < relmse(images[0], resident) < QUANTIZED_NOISE_SHARE * noise, (relmse(images[0], resident), noise)
     else:
         assert np.array_equal(images[0], resident)  # (one identity instance: world space is object space)
     assert "pages resident" in lines[0] and "hit rate" in lines[0]
