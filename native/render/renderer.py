@@ -41,6 +41,10 @@ FIRST_LAUNCH_PIXELS = 1024
 # Paths in flight per launch (the wavefront's state: about 0.5 KB a path): on a GPU enough to fill an H100
 # twice over; on the CPU more than a launch of LAUNCH_TARGET_SECONDS takes. Allocated once per image size.
 MAX_WAVE_PATHS = {"cuda": 1 << 19, "cpu": 1 << 16}
+# With a page cache smaller than its pages every launch streams its own working set through the cache again, so a
+# paged render launches as few waves as this allows (cancelling is still asked between page rounds): 1024x768 in
+# one launch on a GPU (about 0.4 GB of path state), 512x512 on the CPU.
+PAGED_WAVE_PATHS = {"cuda": 1 << 21, "cpu": 1 << 18}
 # The camera's ray cones narrow by 1 / sqrt(samples per pixel), to at most this factor (pbrt-v4's 1/8).
 CONE_SCALE_FLOOR = 0.125
 DEFAULT_CAMERA = Camera(to_world=np.array([[1, 0, 0, 0], [0, 0, -1, -10], [0, 1, 0, 0], [0, 0, 0, 1]], np.float64))
@@ -270,7 +274,9 @@ class Renderer:
         backup = (wp.clone(self.film.sums), wp.clone(self.film.transparency))
         while len(self._waves) < self._cpu_workers:
             self._waves.append(WaveBuffers(self.device))
-        wave_paths = min(MAX_WAVE_PATHS["cuda" if self.device.is_cuda else "cpu"], -(-pixel_count // len(self._waves)))
+        kind = "cuda" if self.device.is_cuda else "cpu"
+        streaming = self.layer is not None and self.layer.cache.slot_count < self.layer.paged.page_count
+        wave_paths = min((PAGED_WAVE_PATHS if streaming else MAX_WAVE_PATHS)[kind], -(-pixel_count // len(self._waves)))
         for buffers in self._waves:
             buffers.ensure(wave_paths, shadow_slots(lights, features))
 
@@ -287,7 +293,8 @@ class Renderer:
         while first < pixel_count:
             # A first launch loads its kernels alone; the paged layer's cache serves one launch at a time.
             workers = self._cpu_workers if kernel in self._loaded_kernels and self.layer is None else 1
-            count = min(self._pixels_per_launch * workers, pixel_count - first, wave_paths * workers)
+            count = min(self._pixels_per_launch * workers if not streaming else pixel_count, pixel_count - first,
+                        wave_paths * workers)
             t0 = time.perf_counter()
             if workers == 1:
                 finished = launch(first, count)
