@@ -73,7 +73,10 @@ class LanternRenderEngine(bpy.types.RenderEngine):
         export_seconds = time.perf_counter() - t0
         renderer = session.renderer
         renderer.pool.forced_mode = BVH_UPDATE_MODES[lantern.bvh_update]
-        stats = renderer.update(arrays)
+        try:
+            stats = renderer.update(arrays, lambda line: self.update_stats("", line), self.test_break)
+        except errors.Cancelled:  # Esc while a huge scene's pages were built: nothing half-built is kept
+            return
         if not kernels.prepare(renderer, lambda line: self.update_stats("", line), self.test_break):
             return
         for text in renderer.warnings:  # images that could not be read (rendered magenta), NaN texels

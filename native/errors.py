@@ -12,3 +12,7 @@ class SceneError(ValueError):
 
 class BudgetError(MemoryError):
     """The scene does not fit the device memory or cache budget the user set."""
+
+
+class Cancelled(Exception):
+    """The user stopped the work (a render's Esc) between two of its steps; nothing half-built is kept."""

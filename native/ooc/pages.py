@@ -170,8 +170,10 @@ class _Tree:
 
 
 def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
-                page_bytes: int = DEFAULT_PAGE_BYTES, quantize: bool = False) -> PagedMesh:
-    """Cut ``host`` (a builder's tree over ``triangles``) into pages of ``page_bytes`` (module docstring)."""
+                page_bytes: int = DEFAULT_PAGE_BYTES, quantize: bool = False, on_step=None) -> PagedMesh:
+    """Cut ``host`` (a builder's tree over ``triangles``) into pages of ``page_bytes`` (module docstring).
+    ``on_step(what)`` is told before each stage (a scene of 100M triangles takes minutes; it may raise to stop)."""
+    step_to = on_step or (lambda what: None)
     page_words = page_bytes // 4
     child_words = QUANTIZED_CHILD_WORDS if quantize else FLOAT_CHILD_WORDS
     halves = QUANTIZED_VERTEX_HALVES if quantize else FLOAT_VERTEX_HALVES
@@ -182,12 +184,15 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
                          f"{4 * (HEADER_WORDS + smallest)}")
     positions = np.asarray(positions, np.float32)
     triangles = np.asarray(triangles, np.int64).reshape(-1, 3)
+    step_to("reading the tree")
     tree = _Tree(host)
     corners = triangles[tree.ordered].reshape(-1)
+    step_to("cutting it into treelets")
     treelets = _cut(tree, corners, capacity, child_words, halves)
     lo, hi = _slot_boxes(host, treelets)
     step = _grid_step(positions, treelets, capacity) if quantize else None
     splitter = _Splitter(tree, treelets.previous, lo, hi, 2 * child_words, halves)
+    step_to("packing the pages")
     treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, splitter)
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
@@ -203,6 +208,7 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     grid = None
     if quantize:
         positions, grid, lo, hi = _snap(positions, step, lo, hi)
+    step_to("writing the pages")
     nodes = _page_nodes(tree, treelets, page_of, page_start, lo, hi)
     pages = np.zeros((len(page_start), page_words), np.uint32)
     _write(pages, nodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local, tree.ordered,

@@ -22,7 +22,7 @@ import numpy as np
 import warp as wp
 
 from ..bvh import build_triangle_bvh
-from ..errors import BudgetError
+from ..errors import BudgetError, Cancelled
 from ..ooc.cache import PageCache
 from ..ooc.pages import DEFAULT_PAGE_BYTES, build_pages
 from ..ooc.trace import DevicePagedMesh, PagedTracer, PagedTraceStats
@@ -117,12 +117,23 @@ class PagedLayer:
     built from, so a frame that leaves them unchanged keeps the layer and its resident pages."""
 
     def __init__(self, scene: SceneArrays, keys: list[str], cache_bytes: int, builder: str, device,
-                 page_bytes: int = DEFAULT_PAGE_BYTES, quantize: bool = True):
+                 page_bytes: int = DEFAULT_PAGE_BYTES, quantize: bool = True, on_status=None, cancelled=None):
+        """``on_status(line)`` hears each stage of the build (minutes at 100M triangles); ``cancelled()`` is
+        asked between them, and when it says so the build stops with ``errors.Cancelled``."""
+        triangles_paged = sum(m.triangle_count for m in scene.meshes if m.key in set(keys))
+
+        def step(what: str) -> None:
+            if cancelled is not None and cancelled():
+                raise Cancelled(f"paging {', '.join(keys)} cancelled while {what}")
+            if on_status is not None:
+                on_status(f"Lantern | GPU cache: paging {triangles_paged:,} triangles: {what}")
+
         self.device = wp.get_device(device)
         self.keys = list(keys)
         self.signature = layer_signature(scene, self.keys)
         index = {m.key: i for i, m in enumerate(scene.meshes)}
         chosen = {index[k] for k in self.keys}
+        step("baking the instances")
         positions, triangles, first, instances = [], [], [0], []
         vertex_base = 0
         for i, mesh_index in enumerate(np.asarray(scene.instance_mesh)):
@@ -138,10 +149,11 @@ class PagedLayer:
             instances.append(i)
         positions = np.concatenate(positions)
         triangles = np.concatenate(triangles).astype(np.int32)
+        step("building the tree")
         tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=self.device),
                                   wp.array(triangles, dtype=wp.int32, device=self.device),
                                   "hlbvh2" if builder == "grid_sah" else builder).to_host()
-        self.paged = build_pages(tree, positions, triangles, page_bytes, quantize=quantize)
+        self.paged = build_pages(tree, positions, triangles, page_bytes, quantize=quantize, on_step=step)
         self.mesh = DevicePagedMesh(self.paged, self.device)
         self.cache_bytes = 0
         self.resize_cache(cache_bytes)

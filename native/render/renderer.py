@@ -100,8 +100,10 @@ class Renderer:
         self.last_paging: PagingStats | None = None  # what the layer did over the last render
 
     # -- scene -----------------------------------------------------------------------------------
-    def update(self, scene: SceneArrays) -> FrameStats:
-        """Apply one frame. Raises SceneError (before touching device state) if the scene is invalid."""
+    def update(self, scene: SceneArrays, on_status=None, cancelled=None) -> FrameStats:
+        """Apply one frame. Raises SceneError (before touching device state) if the scene is invalid.
+        ``on_status(line)`` and ``cancelled()``: for the paged layer's build, the one step that can take minutes
+        (``errors.Cancelled`` when stopped; the renderer is then released, as after any failed update)."""
         scene.validate()
         with wp.ScopedDevice(self.device):
             try:
@@ -109,7 +111,7 @@ class Renderer:
                 paged = choose_paged(scene, budget, self.page_bytes)
                 self.pool.paged_keys = set(paged)
                 stats = self.pool.update(scene)
-                self._update_layer(scene, paged, budget)
+                self._update_layer(scene, paged, budget, on_status, cancelled)
                 self.pool.set_spawn_offsets({} if self.layer is None else
                                             {k: self.layer.spawn_offset for k in self.layer.keys})
             except Exception:
@@ -134,7 +136,8 @@ class Renderer:
             return int(self.device.free_memory + self.pool.nbytes + (self.layer.nbytes if self.layer else 0))
         return None
 
-    def _update_layer(self, scene: SceneArrays, paged: list[str], budget: int | None) -> None:
+    def _update_layer(self, scene: SceneArrays, paged: list[str], budget: int | None, on_status=None,
+                      cancelled=None) -> None:
         """Keep the paged layer while its meshes and their instances stay as they were; else rebuild it."""
         if self.layer is not None and (not paged or self.layer.signature != layer_signature(scene, paged)):
             self.layer.release()
@@ -144,7 +147,7 @@ class Renderer:
         resident = sum(tree_bytes(m.triangle_count) for m in scene.meshes if m.key not in paged)
         if self.layer is None:
             self.layer = PagedLayer(scene, paged, budget - resident, self.pool.builder, self.device, self.page_bytes,
-                                    self.quantize_pages)
+                                    self.quantize_pages, on_status, cancelled)
         else:  # a new budget set, or free memory fallen below the cache: a new cache over the same pages
             fixed = scene.settings.gpu_cache_budget_mb > 0
             if self.layer.cache_bytes > budget - resident or (fixed and self.layer.cache_bytes != budget - resident):

@@ -158,6 +158,43 @@ def test_a_cancelled_render_leaves_no_parked_rays_or_requests(device):
     assert np.array_equal(again, fresh)
 
 
+@pytest.mark.parametrize("reported, stopped_at", [("building the tree", "reading the tree"),
+                                                   ("packing the pages", "writing the pages")])
+def test_paging_reports_its_stages_and_a_cancel_between_them_keeps_nothing(reported, stopped_at):
+    """A huge scene's pages take minutes to build: each stage is reported, Esc between two stops the update
+    with Cancelled and leaves no device memory, and the next update pages and renders as if none had run."""
+    from native.errors import Cancelled
+
+    alive = warp_bytes_alive()
+    lines = []
+    r = Renderer("cpu")
+    r.page_bytes = PAGE_BYTES
+    with pytest.raises(Cancelled, match=f"while {stopped_at}"):  # (asked as each stage begins)
+        r.update(terrain_scene(slots_budget_mb(MIN_CACHE_PAGES)), lines.append,
+                 lambda: bool(lines) and lines[-1].endswith(reported))
+    assert r.layer is None and r.device_bytes == 0 and warp_bytes_alive() <= alive
+    assert [line.split(": ")[-1] for line in lines][:2] == ["baking the instances", "building the tree"]
+    assert all(line.startswith("Lantern | GPU cache: paging 15,842 triangles: ") for line in lines)  # (the terrain)
+    lines.clear()
+    r.update(terrain_scene(slots_budget_mb(MIN_CACHE_PAGES)), lines.append, lambda: False)
+    assert lines[-1].endswith("writing the pages")
+    r.render()
+    again = r.image()
+    r.release()
+    _, _, fresh = render("cpu", terrain_scene(slots_budget_mb(MIN_CACHE_PAGES)))
+    assert np.array_equal(again, fresh)
+
+
+def warp_bytes_alive() -> int:
+    """Bytes of the Warp arrays alive now (the garbage collector's view): what a stopped update must not leave."""
+    import gc
+
+    import warp as wp
+
+    gc.collect()
+    return sum(getattr(a, "capacity", 0) or 0 for a in gc.get_objects() if isinstance(a, wp.array))
+
+
 def test_a_budget_without_room_for_the_deforming_meshes_names_one():
     scene = terrain_scene(0.01)
     scene.meshes[-1].change = ChangeKind.POSITIONS  # the terrain deforms: it cannot be paged
