@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import BudgetError, SceneError
+from ..errors import BudgetError, Cancelled, SceneError
 from ..scene import Camera, ChangeKind, SceneArrays
 
 # The coarsest pass has at most this many pixels along its longer side (Cycles' "start resolution", 64).
@@ -184,6 +184,8 @@ class InteractiveRender:
                     self._apply(submission)
                     if self.renderer.scene is None or self._size is None or self._render(generation):
                         self._reached(generation)  # (nothing to render yet is a reached target too)
+            except Cancelled:  # closed while a paged layer was built: the renderer released it, nothing to say
+                pass
             except (SceneError, BudgetError) as e:
                 self._fail(str(e))
             except MemoryError as e:
@@ -210,8 +212,8 @@ class InteractiveRender:
         self._camera = submission.camera or self._camera
         self._size = submission.size or self._size
         self._samples = submission.samples or self._samples
-        if submission.scene is not None:
-            self.renderer.update(submission.scene)
+        if submission.scene is not None:  # (a huge scene's page build stops between its stages on close)
+            self.renderer.update(submission.scene, cancelled=lambda: self._closing)
             with self._cond:
                 self._warnings.extend(self.renderer.warnings)
 

@@ -166,3 +166,39 @@ def test_a_replaced_frame_passes_its_changes_on():
     merged = [m.change for m in carried_changes(older, newer).meshes]
     assert merged[:3] == [ChangeKind.POSITIONS, ChangeKind.ADDED, ChangeKind.SHADING]
     assert all(c == ChangeKind.UNCHANGED for c in merged[3:])
+
+
+def test_closing_stops_a_paged_layer_build_between_its_stages(monkeypatch):
+    """A scene that pages takes minutes to cut into pages at 100M triangles: closing the viewport stops the
+    worker at the build's next stage (errors.Cancelled, no message), not at its end, and keeps nothing."""
+    import native.render.paged_layer as paged_layer
+    from tests.native.render.test_paged_render import MIN_CACHE_PAGES, slots_budget_mb, terrain_scene
+
+    stages = []
+    real = paged_layer.build_pages
+
+    def slow_build(*args, on_step, **kw):  # a build whose stages each take a second
+        def step(what):
+            stages.append(what)
+            time.sleep(1.0)
+            on_step(what)
+        return real(*args, on_step=step, **kw)
+
+    monkeypatch.setattr(paged_layer, "build_pages", slow_build)
+    live = InteractiveRender(Renderer("cpu"))
+    live.renderer.page_bytes = 4096
+    try:
+        base = terrain_scene(slots_budget_mb(MIN_CACHE_PAGES), size=24)
+        live.submit(scene=base, camera=base.camera, size=(24, 24), samples=2)
+        deadline = time.perf_counter() + 60.0
+        while not stages and time.perf_counter() < deadline:
+            time.sleep(0.01)
+        assert stages, "the worker never began paging"
+        t0 = time.perf_counter()
+        live.close()
+        assert time.perf_counter() - t0 < 2.5 and len(stages) < 4  # (four stages: at least four seconds)
+        assert not live._thread.is_alive() and not live.take_errors()
+        assert live.renderer.layer is None and live.renderer.device_bytes == 0
+    finally:
+        live.close()
+        live.renderer.release()
