@@ -40,12 +40,12 @@ def tree_bytes(triangles: int) -> int:
 
 
 def minimum_cache_bytes(paged_triangles: int, page_bytes: int) -> int:
-    """What the cache needs at least: its top tree and ``MIN_CACHE_PAGES`` slots. The top tree is estimated as one
-    56-byte node for each page the mesh would take at ``PAGED_BYTES_PER_TRIANGLE``: 0.22 bytes a triangle at
-    16 KiB pages, against 0.25 measured (1M-triangle grid: 4,514 top nodes over 1,210 quantized pages, about
+    """What the cache needs at least: its top tree and ``MIN_CACHE_PAGES`` slots. The top tree is estimated as two
+    56-byte nodes for each page the mesh would take at ``PAGED_BYTES_PER_TRIANGLE``: 0.44 bytes a triangle at
+    16 KiB pages, above the 0.25 measured (1M-triangle grid: 4,514 top nodes over 1,210 quantized pages, about
     3.7 a page since the packer splits treelets to fill pages)."""
     pages = PAGED_BYTES_PER_TRIANGLE * max(int(paged_triangles), 1) // page_bytes + 1
-    return 56 * pages + MIN_CACHE_PAGES * page_bytes
+    return 2 * 56 * pages + MIN_CACHE_PAGES * page_bytes
 
 
 def choose_paged(scene: SceneArrays, budget_bytes: int | None, page_bytes: int = DEFAULT_PAGE_BYTES) -> list[str]:
