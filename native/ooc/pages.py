@@ -187,13 +187,13 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     step_to("reading the tree")
     tree = _Tree(host)
     corners = triangles[tree.ordered].reshape(-1)
+    lo, hi = _slot_boxes(host)
     step_to("cutting it into treelets")
-    treelets = _cut(tree, corners, capacity, child_words, halves)
-    lo, hi = _slot_boxes(host, treelets)
+    sizer = _Sizer(tree, corners, capacity, child_words, halves)
+    treelets = _cut(tree, sizer, lo, hi)
     step = _grid_step(positions, treelets, capacity) if quantize else None
-    splitter = _Splitter(tree, treelets.previous, lo, hi, 2 * child_words, halves)
     step_to("packing the pages")
-    treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, splitter)
+    treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, _Splitter(tree, sizer, lo, hi))
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
     corner_page = np.repeat(np.arange(len(page_start), dtype=np.int64), 3 * page_tris)
@@ -224,90 +224,103 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
 class _Treelets:
     """The cut: treelet roots (a node, or a leaf's child slot) depth first, and the top nodes above them."""
 
-    def __init__(self, parent, side, node, start, count, nodes, vertices, words, top_nodes):
+    def __init__(self, parent, side, node, start, count, nodes, vertices, words, box_lo, box_hi, top_nodes):
         order = np.argsort(start, kind="stable")
         self.parent, self.side, self.node = parent[order], side[order], node[order]  # node -1: a leaf slot
         self.start, self.count, self.nodes = start[order], count[order], nodes[order]
         self.vertices, self.words = vertices[order], words[order]
+        self.box = (box_lo[order], box_hi[order])  # (unsnapped: the packer's extents)
         self.top_nodes = top_nodes
 
     def __len__(self) -> int:
         return len(self.start)
 
 
-def _cut(tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, halves: int) -> _Treelets:
-    """Top down: a child slot whose subtree (collapsed nodes, triangles, distinct vertices) fits in a page is a
-    treelet; the nodes above the treelets are the top tree. Fitting is monotone (a subtree's parts are at most
-    its parent's), so a level at a time only the children of nodes that did not fit are tried.
+class _Sizer:
+    """What a treelet rooted at a child slot takes in a page: the nodes it keeps, its distinct vertices and its
+    words. Distinct vertices of a range of ``ordered`` triangles are the corners whose previous use of the same
+    vertex (``previous``, one stable sort of all corners) lies before the range."""
 
-    Distinct vertices of a range of ``ordered`` triangles: the corners whose previous use of the same vertex
-    (``previous``, one stable sort of all corners) lies before the range."""
-    order = np.argsort(corners, kind="stable")
-    previous = np.full(len(corners), -1, np.int64)
-    same = corners[order[1:]] == corners[order[:-1]]
-    previous[order[1:][same]] = order[:-1][same]
-    del order, same
-    node_words = 2 * child_words
+    def __init__(self, tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, halves: int):
+        order = np.argsort(corners, kind="stable")
+        self.previous = np.full(len(corners), -1, np.int64)
+        same = corners[order[1:]] == corners[order[:-1]]
+        self.previous[order[1:][same]] = order[:-1][same]
+        self.tree, self.capacity, self.node_words, self.halves = tree, capacity, 2 * child_words, halves
 
-    def fits(start, count, nodes):
-        words = nodes * node_words + count * TRIANGLE_WORDS
+    def nodes(self, node, count):
+        """Its collapsed internal nodes, or one node holding a leaf (a leaf slot, or LEAF_TRIANGLES or fewer)."""
+        return np.where((node >= 0) & (count > LEAF_TRIANGLES), self.tree.collapsed[np.maximum(node, 0)], 1)
+
+    def vertices(self, start, count):
+        index, offsets = _spans(3 * start, 3 * count)
+        return np.add.reduceat(self.previous[index] < np.repeat(3 * start, 3 * count), offsets)
+
+    def words(self, nodes, count, vertices):
+        return nodes * self.node_words + count * TRIANGLE_WORDS + vertex_words(vertices, self.halves)
+
+    def fit(self, node, start, count):
+        """(fits in a page, nodes, vertices, words) of each slot; vertices are counted only where the rest fits."""
+        nodes = self.nodes(node, count)
         vertices = np.zeros(len(start), np.int64)
-        maybe = np.flatnonzero((words + vertex_words(3, halves) <= capacity) & (nodes < NODES_PER_PAGE_REF))
+        maybe = np.flatnonzero((self.words(nodes, count, 3) <= self.capacity) & (nodes < NODES_PER_PAGE_REF))
         if len(maybe):
-            index, offsets = _spans(3 * start[maybe], 3 * count[maybe])
-            new = previous[index] < np.repeat(3 * start[maybe], 3 * count[maybe])
-            vertices[maybe] = np.add.reduceat(new, offsets)
-        words = words + vertex_words(vertices, halves)
+            vertices[maybe] = self.vertices(start[maybe], count[maybe])
+        words = self.words(nodes, count, vertices)
         ok = np.zeros(len(start), bool)
-        ok[maybe] = (words[maybe] <= capacity) & (vertices[maybe] <= MAX_PAGE_VERTICES)
-        return ok, vertices, words
+        ok[maybe] = (words[maybe] <= self.capacity) & (vertices[maybe] <= MAX_PAGE_VERTICES)
+        return ok, nodes, vertices, words
 
-    collapsed = lambda node, count: np.where(count > LEAF_TRIANGLES, tree.collapsed[np.maximum(node, 0)], 1)
-    root_count = tree.count[:1]
-    ok, vertices, words = fits(np.zeros(1, np.int64), root_count, collapsed(np.zeros(1, np.int64), root_count))
-    none = np.full(1, -1, np.int64)
+
+def _cut(tree: _Tree, sizer: _Sizer, lo, hi) -> _Treelets:
+    """Top down: a child slot whose subtree (kept nodes, triangles, distinct vertices) fits in a page is a
+    treelet; the nodes above the treelets are the top tree. Fitting is monotone (a subtree's parts are at most
+    its parent's), so a level at a time only the children of nodes that did not fit are tried. ``lo``, ``hi``:
+    the slot boxes (``_slot_boxes``)."""
+    root = np.zeros(1, np.int64)
+    ok, nodes, vertices, words = sizer.fit(root, root, tree.count[:1])
     if ok[0]:
-        one = _Treelets(none, none, np.zeros(1, np.int64), np.zeros(1, np.int64), root_count,
-                        collapsed(np.zeros(1, np.int64), root_count), vertices, words, np.zeros(0, np.int64))
-        one.previous = previous
-        return one
-    found, top, frontier = [], [], np.zeros(1, np.int64)
+        none = np.full(1, -1, np.int64)
+        return _Treelets(none, none, root, root, tree.count[:1], nodes, vertices, words,
+                         *_treelet_boxes(none, none, lo, hi), np.zeros(0, np.int64))
+    found, top, frontier = [], [], root
     while len(frontier):
         top.append(frontier)
         parent = np.repeat(frontier, 2)
         side = np.tile(np.arange(2, dtype=np.int64), len(frontier))
         child = tree.children[parent, side]
-        start, count = tree.slot_start[parent, side], tree.slot_count[parent, side]
         node = np.where(child >= 0, child, -1)
-        ok, vertices, words = fits(start, count, collapsed(node, count))
+        start, count = tree.slot_start[parent, side], tree.slot_count[parent, side]
+        ok, nodes, vertices, words = sizer.fit(node, start, count)
         if (~ok & (node < 0)).any():
             raise ValueError("a leaf of the tree does not fit in one page: use larger pages")
-        found.append((parent[ok], side[ok], node[ok], start[ok], count[ok], collapsed(node[ok], count[ok]),
-                      vertices[ok], words[ok]))
+        found.append((parent[ok], side[ok], node[ok], start[ok], count[ok], nodes[ok], vertices[ok], words[ok]))
         frontier = node[~ok]
     parts = [np.concatenate(p) for p in zip(*found)]
     top_nodes = np.concatenate(top)
     top_nodes = top_nodes[np.lexsort((tree.depth[top_nodes], tree.start[top_nodes]))]  # depth first
-    treelets = _Treelets(*parts, top_nodes)
-    treelets.previous = previous  # (the packer's splits count their subtrees' vertices with it)
-    return treelets
+    return _Treelets(*parts, *_treelet_boxes(parts[0], parts[1], lo, hi), top_nodes)
 
 
-def _slot_boxes(host: HostBvh2, treelets: _Treelets):
+def _slot_boxes(host: HostBvh2):
     """Every child slot's box, float32 [I, 2, 3] lo and hi, from the builder's tree (its boxes are the exact
-    min and max of their triangles' corners, as the tests check); and each treelet's (``treelets.box``)."""
+    min and max of their triangles' corners, as the tests check)."""
     b = host.bounds
     lo = np.empty((len(b), 2, 3), np.float32)
     hi = np.empty((len(b), 2, 3), np.float32)
     lo[:, 0, 0], hi[:, 0, 0], lo[:, 0, 1], hi[:, 0, 1] = b[:, 0, 0], b[:, 0, 1], b[:, 0, 2], b[:, 0, 3]
     lo[:, 1, 0], hi[:, 1, 0], lo[:, 1, 1], hi[:, 1, 1] = b[:, 1, 0], b[:, 1, 1], b[:, 1, 2], b[:, 1, 3]
     lo[:, 0, 2], hi[:, 0, 2], lo[:, 1, 2], hi[:, 1, 2] = b[:, 2, 0], b[:, 2, 1], b[:, 2, 2], b[:, 2, 3]
-    root = treelets.parent < 0  # (the whole tree: both root slots)
-    parent, side = np.maximum(treelets.parent, 0), np.maximum(treelets.side, 0)
-    t_lo, t_hi = lo[parent, side], hi[parent, side]
-    t_lo[root], t_hi[root] = lo[0].min(axis=0), hi[0].max(axis=0)
-    treelets.box = (t_lo, t_hi)
     return lo, hi
+
+
+def _treelet_boxes(parent, side, lo, hi):
+    """Boxes of treelets rooted at child slots (``parent``, ``side``): the slot's box, or, for the whole tree
+    (parent -1), both root slots'."""
+    root = parent < 0
+    t_lo, t_hi = lo[np.maximum(parent, 0), np.maximum(side, 0)], hi[np.maximum(parent, 0), np.maximum(side, 0)]
+    t_lo[root], t_hi[root] = lo[0].min(axis=0), hi[0].max(axis=0)
+    return t_lo, t_hi
 
 
 def _grid_step(positions, treelets: _Treelets, capacity: int) -> float:
@@ -333,7 +346,7 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, split=None):
     those are tried in its place: pages fill up (70% full without, on the terrains). Returns the treelets as
     packed, each one's page, and each page's range of ``ordered`` triangles (treelets partition it, so a page's
     triangles are one range)."""
-    lo_rows, hi_rows = (b.tolist() for b in treelets.box) if step is not None else ([None] * len(treelets),) * 2
+    lo_rows, hi_rows = (b.tolist() for b in treelets.box)
     fields = zip(treelets.parent.tolist(), treelets.side.tolist(), treelets.node.tolist(), treelets.start.tolist(),
                  treelets.count.tolist(), treelets.nodes.tolist(), treelets.vertices.tolist(),
                  treelets.words.tolist(), lo_rows, hi_rows)
@@ -368,33 +381,30 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, split=None):
     if split_nodes:
         top_nodes = np.concatenate([top_nodes, split_nodes])
         top_nodes = top_nodes[np.lexsort((split.tree.depth[top_nodes], split.tree.start[top_nodes]))]
-    out = _Treelets(*columns, top_nodes)  # (already depth first: its sort keeps the order)
-    out.box = (np.asarray([p[8] for p in packed]), np.asarray([p[9] for p in packed])) if step is not None \
-        else treelets.box
+    boxes = (np.asarray([p[8] for p in packed]).reshape(-1, 3), np.asarray([p[9] for p in packed]).reshape(-1, 3))
+    out = _Treelets(*columns, *boxes, top_nodes)  # (already depth first: its sort keeps the order)
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
     last = np.r_[first[1:], len(page_of)] - 1
     return out, page_of, out.start[first], out.start[last] + out.count[last]
 
 
 class _Splitter:
-    """A treelet's two subtrees as packable items (parent, side, node or -1, start, count, collapsed nodes,
-    distinct vertices, words, box lo, box hi), for ``_pack``."""
+    """A treelet's two subtrees as packable items (parent, side, node or -1, start, count, kept nodes, distinct
+    vertices, words, box lo, box hi), for ``_pack``."""
 
-    def __init__(self, tree: _Tree, previous, lo, hi, node_words: int, halves: int):
-        self.tree, self.previous, self.lo, self.hi = tree, previous, lo, hi
-        self.node_words, self.halves = node_words, halves
+    def __init__(self, tree: _Tree, sizer: _Sizer, lo, hi):
+        self.tree, self.sizer, self.lo, self.hi = tree, sizer, lo, hi
 
     def children(self, node: int) -> list[tuple]:
-        tree, items = self.tree, []
-        for side in range(2):
-            c = int(tree.children[node, side])
-            start, count = int(tree.slot_start[node, side]), int(tree.slot_count[node, side])
-            nodes = int(tree.collapsed[c]) if c >= 0 and count > LEAF_TRIANGLES else 1
-            vertices = int((self.previous[3 * start:3 * (start + count)] < 3 * start).sum())
-            words = nodes * self.node_words + count * TRIANGLE_WORDS + vertex_words(vertices, self.halves)
-            items.append((node, side, c if c >= 0 else -1, start, count, nodes, vertices, words,
-                          self.lo[node, side].tolist(), self.hi[node, side].tolist()))
-        return items
+        tree, sizer = self.tree, self.sizer
+        child = tree.children[node]
+        child = np.where(child >= 0, child, -1)
+        start, count = tree.slot_start[node], tree.slot_count[node]
+        nodes, vertices = sizer.nodes(child, count), sizer.vertices(start, count)
+        words = sizer.words(nodes, count, vertices)
+        return [(node, side, int(child[side]), int(start[side]), int(count[side]), int(nodes[side]),
+                 int(vertices[side]), int(words[side]), self.lo[node, side].tolist(), self.hi[node, side].tolist())
+                for side in range(2)]
 
 
 def _snap(positions, step: float, lo, hi):
@@ -469,10 +479,7 @@ def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, lo, hi) -
         leaf = _leaf_ref(tree.slot_start[kept, s] - base, tree.slot_count[kept, s])
         refs[:k, s] = np.where(big, local_kept[np.maximum(c, 0)], leaf)
     if len(single):  # one node holding the treelet's leaf, with the box its parent holds for it
-        parent, side = np.maximum(treelets.parent[single], 0), np.maximum(treelets.side[single], 0)
-        one_lo, one_hi = lo[parent, side], hi[parent, side]
-        root = treelets.parent[single] < 0  # (the whole tree one leaf: both root slots)
-        one_lo[root], one_hi[root] = lo[0].min(axis=0), hi[0].max(axis=0)
+        one_lo, one_hi = _treelet_boxes(treelets.parent[single], treelets.side[single], lo, hi)
         box_lo[k:, 0] = box_lo[k:, 1] = one_lo
         box_hi[k:, 0] = box_hi[k:, 1] = one_hi
         refs[k:, 0] = _leaf_ref(treelets.start[single] - page_start[page[k:]], treelets.count[single])
@@ -495,6 +502,7 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
     pages[:, :7] = np.stack([node_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
                              at_verts, np.full(page_count, int(grid is not None))], axis=1)
     flat = pages.reshape(-1)
+    vertex_page = np.repeat(np.arange(page_count), page_vertices)
     rows = np.zeros((len(nodes.page), 2, child_words), np.uint32)
     refs = nodes.refs.astype(np.int32).view(np.uint32)
     if grid is None:
@@ -504,7 +512,6 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
         vertex_rows = positions[vertex_ids].view(np.uint32)
     else:
         origin, step, index = grid
-        vertex_page = np.repeat(np.arange(page_count), page_vertices)
         page_index = index[vertex_ids]
         base = np.minimum.reduceat(page_index, first_vertex, axis=0)
         offsets = page_index - base[vertex_page]
@@ -531,7 +538,6 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
     at = tri_page * page_words + at_tris[tri_page] + TRIANGLE_WORDS * within
     flat[at] = packed
     flat[at + 1] = ordered.astype(np.uint32)
-    vertex_page = np.repeat(np.arange(page_count), page_vertices)
     within = np.arange(len(vertex_ids)) - np.repeat(first_vertex, page_vertices)
     if grid is None:
         at = vertex_page * page_words + at_verts[vertex_page] + FLOAT_VERTEX_WORDS * within
@@ -554,6 +560,6 @@ def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, 
         c = tree.children[top, s]
         top_children[:, s] = np.where(c >= 0, top_index[np.maximum(c, 0)], 0)
     in_top = treelets.parent >= 0
-    refs = -(1 + page_of * NODES_PER_PAGE_REF + nodes.treelet_root)
+    refs = page_ref(page_of, nodes.treelet_root)
     top_children[top_index[treelets.parent[in_top]], treelets.side[in_top]] = refs[in_top]
     return (top_children.astype(np.int32), lo[top].astype(np.float32), hi[top].astype(np.float32))
