@@ -113,19 +113,18 @@ class PageCache:
     def resident(self) -> int:
         return self.filled
 
-    def _flags(self, start: int, length: int) -> np.ndarray:
-        """The referenced flags of slots start, start + 1, ... (``length``, wrapping), read back."""
+    def _wrapped(self, start: int, length: int) -> list[slice]:
+        """Slots start, start + 1, ... (``length`` of them, past the last back to 0) as at most two slices."""
         first = min(length, self.slot_count - start)
-        parts = [self.referenced[start:start + first].numpy()]
-        if length > first:
-            parts.append(self.referenced[: length - first].numpy())
-        return np.concatenate(parts)
+        return [slice(start, start + first)] + ([slice(0, length - first)] if length > first else [])
+
+    def _flags(self, start: int, length: int) -> np.ndarray:
+        """The referenced flags of those slots, read back."""
+        return np.concatenate([self.referenced[part].numpy() for part in self._wrapped(start, length)])
 
     def _clear(self, start: int, length: int) -> None:
-        first = min(length, self.slot_count - start)
-        self.referenced[start:start + first].zero_()
-        if length > first:
-            self.referenced[: length - first].zero_()
+        for part in self._wrapped(start, length):
+            self.referenced[part].zero_()
 
     def _victims(self, count: int) -> np.ndarray:
         """``count`` slots to fill: free ones first, then CLOCK: the hand takes unreferenced slots in order and
