@@ -173,6 +173,11 @@ class PagedLayer:
         / 2 in all), so twice that keeps them clear of it; float pages hold the true surface (0)."""
         return float(self.paged.grid_step) * 3.0 ** 0.5 if self.paged.quantized else 0.0
 
+    @property
+    def streaming(self) -> bool:
+        """Whether its cache has fewer slots than it has pages: a pass then streams pages through it."""
+        return self.cache.slot_count < self.paged.page_count
+
     def resize_cache(self, cache_bytes: int) -> None:
         """A cache of ``cache_bytes`` (top tree and slots) in place of the current one, the pages kept."""
         if cache_bytes < self.paged.top_bytes + self.paged.page_words * 4:

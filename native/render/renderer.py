@@ -278,7 +278,7 @@ class Renderer:
         while len(self._waves) < self._cpu_workers:
             self._waves.append(WaveBuffers(self.device))
         kind = "cuda" if self.device.is_cuda else "cpu"
-        streaming = self.layer is not None and self.layer.cache.slot_count < self.layer.paged.page_count
+        streaming = self.layer is not None and self.layer.streaming
         wave_paths = min((PAGED_WAVE_PATHS if streaming else MAX_WAVE_PATHS)[kind], -(-pixel_count // len(self._waves)))
         for buffers in self._waves:
             buffers.ensure(wave_paths, shadow_slots(lights, features))
@@ -296,8 +296,8 @@ class Renderer:
         while first < pixel_count:
             # A first launch loads its kernels alone; the paged layer's cache serves one launch at a time.
             workers = self._cpu_workers if kernel in self._loaded_kernels and self.layer is None else 1
-            count = min(self._pixels_per_launch * workers if not streaming else pixel_count, pixel_count - first,
-                        wave_paths * workers)
+            per_launch = pixel_count if streaming else self._pixels_per_launch * workers
+            count = min(per_launch, pixel_count - first, wave_paths * workers)
             t0 = time.perf_counter()
             if workers == 1:
                 finished = launch(first, count)
