@@ -30,16 +30,21 @@ HOST_TO_DEVICE_GBS = 46.0  # pinned, the H100 machine (issue 22): what the moved
 BOULDER_TRIANGLES = 250_000
 
 
+def boulder_rows(triangles: int) -> int:
+    """k: the field's k x k boulders of about BOULDER_TRIANGLES each."""
+    return max(1, int(np.ceil(np.sqrt(triangles / BOULDER_TRIANGLES))))
+
+
 def boulder_field(triangles: int) -> tuple[np.ndarray, np.ndarray]:
     """k x k boulders (displaced, stretched, turned copies of one UV sphere) on a jittered grid with a spacing of
     10, on a ground of two triangles: at least ``triangles`` triangles, deterministic."""
     from native.scene.procedural import uv_sphere
 
-    k = max(1, int(np.ceil(np.sqrt(triangles / BOULDER_TRIANGLES))))
+    k = boulder_rows(triangles)
     segments = int(np.ceil(np.sqrt(max(triangles - 2, 1) / (k * k))))
     base, base_tris = uv_sphere(max(segments // 2, 3), segments)
     rng = np.random.default_rng(11)
-    positions, tris = [], []
+    positions, tris, vertices = [], [], 0
     for i in range(k * k):
         phase = rng.uniform(0.0, 2.0 * np.pi, 3)
         bumps = 1.0 + 0.18 * np.sin(3.0 * base[:, 0] + phase[0]) * np.sin(4.0 * base[:, 1] + phase[1]) \
@@ -52,45 +57,45 @@ def boulder_field(triangles: int) -> tuple[np.ndarray, np.ndarray]:
                            (i // k - (k - 1) / 2) * 10.0 + rng.uniform(-2.5, 2.5), 0.0])
         p = (base * bumps[:, None] * scale) @ turn.T + centre
         p[:, 2] += scale[2] * 0.6
-        tris.append(base_tris.astype(np.int64) + sum(len(q) for q in positions))
+        tris.append(base_tris.astype(np.int64) + vertices)
         positions.append(p.astype(np.float32))
+        vertices += len(p)
     half = 5.0 * k + 10.0
     ground = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]], np.float32)
-    tris.append(np.array([[0, 1, 2], [0, 2, 3]]) + sum(len(q) for q in positions))
+    tris.append(np.array([[0, 1, 2], [0, 2, 3]]) + vertices)
     positions.append(ground)
     return np.concatenate(positions), np.concatenate(tris).astype(np.uint32)
 
 
-def field_scene(triangles: int, width: int, height: int):
+def sunlit_scene(key: str, positions, triangles, color, eye, target, lens_mm: float, width: int, height: int):
+    """One static mesh of one diffuse material under a sun and a sky, 1 sample a pixel, 3 bounces."""
     from native.scene import Camera, Light, LightType, Material, MeshArrays, RenderSettings, SceneArrays
     from native.scene.procedural import look_at
 
-    p, t = boulder_field(triangles)
-    k = int(np.ceil(np.sqrt(triangles / BOULDER_TRIANGLES)))
-    mesh = MeshArrays("field", p, t, np.zeros(len(t), np.int32))
-    camera = Camera(to_world=look_at((3.0, -5.0 * k - 9.0, 3.5), (0.0, 0.0, 1.5)), lens_mm=28.0)
+    mesh = MeshArrays(key, positions, triangles, np.zeros(len(triangles), np.int32))
+    camera = Camera(to_world=look_at(eye, target), lens_mm=lens_mm)
     sun = Light("sun", LightType.SUN, (3.0, 2.9, 2.7), direction=(0.4, 0.5, -0.75), angle=0.02)
     settings = RenderSettings(width=width, height=height, samples=1, max_bounces=3, filter_width=1.5)
     return SceneArrays([mesh], np.zeros(1, np.int32), np.eye(4, dtype=np.float32)[None, :3],
-                       [Material("rock", (0.5, 0.45, 0.4))], [sun], camera, (0.3, 0.4, 0.6), settings)
+                       [Material(key, color)], [sun], camera, (0.3, 0.4, 0.6), settings)
 
 
-SCENES = {"terrain": lambda *a: terrain_scene(*a), "field": lambda *a: field_scene(*a)}
+def field_scene(triangles: int, width: int, height: int):
+    p, t = boulder_field(triangles)
+    k = boulder_rows(triangles)
+    return sunlit_scene("field", p, t, (0.5, 0.45, 0.4), (3.0, -5.0 * k - 9.0, 3.5), (0.0, 0.0, 1.5), 28.0, width,
+                        height)
 
 
 def terrain_scene(triangles: int, width: int, height: int):
-    from native.scene import Camera, Light, LightType, Material, MeshArrays, RenderSettings, SceneArrays
-    from native.scene.procedural import displaced_grid, look_at
+    from native.scene.procedural import displaced_grid
 
-    n = int(np.sqrt(triangles / 2)) + 1
-    p, t = displaced_grid(n, seed=7)
+    p, t = displaced_grid(int(np.sqrt(triangles / 2)) + 1, seed=7)
     p = (p * np.array([50.0, 50.0, 40.0], np.float32)).astype(np.float32)
-    mesh = MeshArrays("terrain", p, t, np.zeros(len(t), np.int32))
-    camera = Camera(to_world=look_at((0.0, -60.0, 35.0), (0.0, 0.0, 0.0)), lens_mm=35.0)
-    sun = Light("sun", LightType.SUN, (3.0, 2.9, 2.7), direction=(0.4, 0.5, -0.75), angle=0.02)
-    settings = RenderSettings(width=width, height=height, samples=1, max_bounces=3, filter_width=1.5)
-    return SceneArrays([mesh], np.zeros(1, np.int32), np.eye(4, dtype=np.float32)[None, :3],
-                       [Material("ground", (0.6, 0.55, 0.5))], [sun], camera, (0.3, 0.4, 0.6), settings)
+    return sunlit_scene("terrain", p, t, (0.6, 0.55, 0.5), (0.0, -60.0, 35.0), (0.0, 0.0, 0.0), 35.0, width, height)
+
+
+SCENES = {"terrain": terrain_scene, "field": field_scene}
 
 
 def relmse(image: np.ndarray, reference: np.ndarray) -> float:
