@@ -31,7 +31,7 @@ wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 STACK_DEPTH = 64  # references a ray's stack holds (the top tree and one page's treelet, nearer child first)
 ACTIVE, PARKED, DONE = 0, 1, 2
 DEFER_PAGES = 8  # absent pages a ray sets aside in a round before it parks (bench/bench_paged_render.py --defer)
-MAX_DEFERRED = 8  # absent pages a ray may set aside in one round (``defer_pages`` of them) before it parks
+MAX_DEFERRED = 8  # the kernel's room for them (a ray's registers); the tracer clamps defer_pages to it
 deferred_refs = wp.types.vector(length=MAX_DEFERRED, dtype=wp.int32)
 deferred_ts = wp.types.vector(length=MAX_DEFERRED, dtype=wp.float32)
 
@@ -273,11 +273,10 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
         wp.atomic_add(visits, 1, absent)
     if entered > 0:
         wp.atomic_add(visits, 0, entered)
-    if sp > 0 or deferred > 0:  # park: the pages set aside back on the stack, the nearest on top
-        for j in range(deferred):
-            i = deferred - 1 - j
-            if held_ts[i] <= t_best:
-                sp = push(stack_ref, stack_t, overflow, r, sp, held_refs[i], held_ts[i])
+    for j in range(deferred):  # the pages set aside back on the stack, the nearest on top
+        i = deferred - 1 - j
+        if held_ts[i] <= t_best:
+            sp = push(stack_ref, stack_t, overflow, r, sp, held_refs[i], held_ts[i])
     if sp > 0:
         status[r] = PARKED
         parked_ids[wp.atomic_add(request_count, 1, 1)] = r
