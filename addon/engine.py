@@ -92,7 +92,9 @@ class LanternRenderEngine(bpy.types.RenderEngine):
             self.update_progress(samples / s.samples)
             self.update_stats("", f"Lantern | Sample {samples}/{s.samples} | {time.perf_counter() - started:.1f} s"
                                   f" | BVH {stats.modes()} | Device memory {renderer.device_bytes / 2**20:.1f} MiB"
-                                  + (f" | {renderer.layer.snapshot().line()}" if renderer.layer is not None else ""))
+                                  + (f" | {renderer.layer.snapshot().line()}" if renderer.layer is not None else "")
+                                  + (f" | {renderer.texture_cache.snapshot().line()}"
+                                     if renderer.texture_cache is not None else ""))
 
         report = renderer.render(on_pass, self.test_break)
         self.end_result(result, cancel=report.cancelled)
@@ -102,7 +104,9 @@ class LanternRenderEngine(bpy.types.RenderEngine):
               f"BVH {stats.bvh_seconds * 1e3:.1f} ms, export {export_seconds * 1e3:.1f} ms, "
               f"{report.samples} samples, render {report.seconds:.2f} s, device "
               f"{core_device.describe(renderer.device)}{' (cancelled)' if report.cancelled else ''}"
-              + (f", {renderer.last_paging.line()}" if renderer.last_paging is not None else ""), flush=True)
+              + (f", {renderer.last_paging.line()}" if renderer.last_paging is not None else "")
+              + (f", {renderer.last_texture_paging.line()}" if renderer.last_texture_paging is not None else ""),
+              flush=True)
 
     # -- rendered viewport ------------------------------------------------------------------------
     def view_update(self, context, depsgraph):

@@ -61,9 +61,10 @@ class LanternSceneSettings(bpy.types.PropertyGroup):
                ("REBUILD", "Rebuild", "Rebuild every deformed mesh's tree every frame, as Cycles does")],
         default="AUTO")
     gpu_cache_budget: bpy.props.FloatProperty(
-        name="GPU Cache Budget", description="Device memory for the meshes' BVHs, in MB (0: the GPU's free memory). "
-                                             "Static meshes whose BVHs do not fit are paged through a cache of what "
-                                             "is left, so a scene larger than the GPU still renders",
+        name="GPU Cache Budget", description="Device memory for the meshes' BVHs and the textures, in MB (0: the GPU's "
+                                             "free memory). Textures and static meshes' BVHs that do not fit are "
+                                             "paged through caches of what is left, so a scene larger than the GPU "
+                                             "still renders",
         default=0.0, min=0.0, soft_max=1 << 17, unit="NONE")
     seed: bpy.props.IntProperty(name="Seed", description="Seed of the random numbers", default=0)
     filter_width: bpy.props.FloatProperty(name="Filter Width", description="Blackman-Harris pixel filter width",

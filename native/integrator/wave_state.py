@@ -104,6 +104,12 @@ class WaveBuffers:
         self.shadow_hits = zeros(m, dtype=Hit)
         self.shadow_queue, self.next_shadow_queue = zeros(m, dtype=int), zeros(m, dtype=int)
         self.counts = zeros(2, dtype=int)  # [next paths, next shadow rays]
+        # work that met an absent texture tile (texture.device_textures): each lane's flag, and two queues
+        # (a launch over one fills the other) of the paths or shadow slots to do again after a round
+        work = max(n, m)
+        self.missed = zeros(work, dtype=int)
+        self.retry = (zeros(work, dtype=int), zeros(work, dtype=int))
+        self.retry_count = zeros(1, dtype=int)
         self.capacity, self.slots = n, slots
 
     @property
@@ -111,14 +117,14 @@ class WaveBuffers:
         if not self.capacity:
             return 0
         arrays = [self.paths, self.hits, self.active, self.next_active, self.shadow_hits, self.shadow_queue,
-                  self.next_shadow_queue, self.counts]
+                  self.next_shadow_queue, self.counts, self.missed, *self.retry, self.retry_count]
         s = self.shadows
         arrays += [s.origin, s.direction, s.through, s.contribution, s.result, s.t_max, s.hops]
         return sum(a.capacity for a in arrays)
 
     def release(self) -> None:
         for name in ("paths", "hits", "active", "next_active", "shadows", "shadow_hits", "shadow_queue",
-                     "next_shadow_queue", "counts"):
+                     "next_shadow_queue", "counts", "missed", "retry", "retry_count"):
             self.__dict__.pop(name, None)
         self.capacity = self.slots = 0
 

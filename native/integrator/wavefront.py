@@ -28,6 +28,7 @@ import functools
 import warp as wp
 
 from ..kernel_options import KERNEL_OPTIONS
+from ..texture.device_textures import for_work, work_missed
 from ..trace import NO_HIT, SceneGeometry
 from ..trace.traverse import STACK_SIZE, Hit
 from .camera_rays import CameraParams, camera_ray
@@ -58,6 +59,7 @@ def wavefront_kernels(features: SceneFeatures):
     HAS_EMITTERS = features.emitters
     HAS_TEXTURES = features.textures
     HAS_WORLD_MAP = features.world_map
+    READS_TEXTURES = HAS_TEXTURES or HAS_WORLD_MAP  # (the shading stage reads the world's map too)
     HAS_BSDF = not features.materials.diffuse_only
     HAS_TRANSPARENCY = features.materials.transparency
     module = wp.get_module(f"{__name__}.stages_" + "".join("1" if f else "0" for f in feature_flags(features)))
@@ -105,8 +107,9 @@ def wavefront_kernels(features: SceneFeatures):
 
     @wp.func
     def shade_vertex(geo: SceneGeometry, sh: Shading, lights: Lights, path: PathSettings, wave: Wave, p: PathState,
-                     hit: Hit, index: int, shadows: ShadowRays, shadow_queue: wp.array(dtype=int),
-                     shadow_count: wp.array(dtype=int)) -> PathState:
+                     hit: Hit, index: int, shadows: ShadowRays) -> PathState:
+        """The path's next state; its shadow rays written to its slots (``hops`` 0 where one is to be traced,
+        -1 where the light's contribution is known: ``shade`` queues them once the work is kept)."""
         o = p.origin
         d = p.direction
         state = p.rng
@@ -186,8 +189,8 @@ def wavefront_kernels(features: SceneFeatures):
                     shadows.contribution[slot] = unshadowed
                     shadows.hops[slot] = 0
                     shadows.result[slot] = wp.vec3(0.0)
-                    shadow_queue[wp.atomic_add(shadow_count, 0, 1)] = slot
                 else:
+                    shadows.hops[slot] = -1
                     shadows.result[slot] = unshadowed
             p.direct_weight = p.throughput
             p.direct_bounce = p.bounce
@@ -279,6 +282,8 @@ def wavefront_kernels(features: SceneFeatures):
         if wp.static(HAS_TEXTURES):  # alpha maps: the transparency where the shadow ray crosses
             through = wp.cw_mul(through, material_transparency(sh.closures, sh.closure_textures, sh.textures,
                                                                sp.material, sp.uv, -1.0e6))
+            if work_missed(sh.textures):  # (done again once its tiles are in: nothing written)
+                return
         else:
             through = wp.cw_mul(through, sh.transparency[sp.material])
         hops = shadows.hops[slot] + 1
@@ -334,12 +339,25 @@ def wavefront_kernels(features: SceneFeatures):
     def shade(geo: SceneGeometry, sh: Shading, lights: Lights, path: PathSettings, wave: Wave,
               paths: wp.array(dtype=PathState), active: wp.array(dtype=int), hits: wp.array(dtype=Hit),
               shadows: ShadowRays, shadow_queue: wp.array(dtype=int), shadow_count: wp.array(dtype=int),
+              missed: wp.array(dtype=int), retry: wp.array(dtype=int), retry_count: wp.array(dtype=int),
               count: int, chunk: int):
+        """Each path's vertex; one that met an absent texture tile is kept as it was and queued in ``retry``."""
         first = wp.tid() * chunk
+        s = sh
         for j in range(wp.min(chunk, count - first)):
             i = active[first + j]
-            paths[i] = shade_vertex(geo, sh, lights, path, wave, paths[i], hits[i], i, shadows, shadow_queue,
-                                    shadow_count)
+            if wp.static(READS_TEXTURES):
+                s.textures = for_work(sh.textures, missed, wp.tid(), i)
+            p = shade_vertex(geo, s, lights, path, wave, paths[i], hits[i], i, shadows)
+            if wp.static(READS_TEXTURES):
+                if work_missed(s.textures):
+                    retry[wp.atomic_add(retry_count, 0, 1)] = i
+                    continue
+            paths[i] = p
+            if p.direct_bounce != NO_DIRECT:
+                for k in range(wave.slots):
+                    if shadows.hops[i * wave.slots + k] == 0:
+                        shadow_queue[wp.atomic_add(shadow_count, 0, 1)] = i * wave.slots + k
 
     def trace_shadows(geo: SceneGeometry, shadows: ShadowRays, queue: wp.array(dtype=int),
                       hits: wp.array(dtype=Hit), keep_hits: int, count: int, chunk: int):
@@ -358,11 +376,18 @@ def wavefront_kernels(features: SceneFeatures):
 
     def resolve_shadows(geo: SceneGeometry, sh: Shading, path: PathSettings, shadows: ShadowRays,
                         queue: wp.array(dtype=int), hits: wp.array(dtype=Hit), next_queue: wp.array(dtype=int),
-                        next_count: wp.array(dtype=int), count: int, chunk: int):
+                        next_count: wp.array(dtype=int), missed: wp.array(dtype=int), retry: wp.array(dtype=int),
+                        retry_count: wp.array(dtype=int), count: int, chunk: int):
         first = wp.tid() * chunk
+        s = sh
         for j in range(wp.min(chunk, count - first)):
             slot = queue[first + j]
-            resolve_one(geo, sh, path, shadows, slot, hits[slot], next_queue, next_count)
+            if wp.static(HAS_TEXTURES):
+                s.textures = for_work(sh.textures, missed, wp.tid(), slot)
+            resolve_one(geo, s, path, shadows, slot, hits[slot], next_queue, next_count)
+            if wp.static(HAS_TEXTURES):
+                if work_missed(s.textures):
+                    retry[wp.atomic_add(retry_count, 0, 1)] = slot
 
     def finish(cam: CameraParams, filter_table: wp.array(dtype=float), path: PathSettings, wave: Wave,
                paths: wp.array(dtype=PathState), active: wp.array(dtype=int), shadows: ShadowRays,
@@ -443,18 +468,42 @@ def gather_shadow_rays(shadows: ShadowRays, queue: wp.array(dtype=int), hits: wp
 
 def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, sh: Shading, lights: Lights,
              cam: CameraParams, filter_table: wp.array, path: PathSettings, wave: Wave, count: int,
-             film: wp.array, film_transparency: wp.array, layer=None, cancelled=None) -> bool:
+             film: wp.array, film_transparency: wp.array, layer=None, cancelled=None, textures=None) -> bool:
     """Render ``wave.samples`` samples of ``count`` pixels from ``wave.pixel_start`` into the film, tracing
-    the paged layer (``render.paged_layer.PagedLayer``, if any) after the resident geometry. False when
-    ``cancelled()`` stopped it between page rounds (the film then holds part of the wave)."""
+    the paged layer (``render.paged_layer.PagedLayer``, if any) after the resident geometry and loading the
+    texture tiles (``textures``: the ``ooc.texture_cache.TextureCache`` behind ``sh.textures``) that shading
+    asks for. False when ``cancelled()`` stopped it between page rounds (the film then holds part of the
+    wave)."""
     k = wavefront_kernels(features)
     buffers.ensure(count, wave.slots)
     b, device = buffers, buffers.device
     chunk = 1 if device.is_cuda else CPU_CHUNK
     transparency = features.materials.transparency
+    streaming = textures is not None and textures.streaming
 
     def stage(name: str, n: int, *inputs) -> None:
         wp.launch(k[name], dim=(n + chunk - 1) // chunk, inputs=[*inputs, n, chunk], device=device)
+
+    def texture_stage(name: str, n: int, queue, inputs) -> bool:
+        """``stage`` over ``queue`` (its inputs around it), and while any of its work waited on texture tiles,
+        a round of uploads and that work again (``ooc.texture_cache``). False when cancelled between rounds."""
+        rounds = 0
+        while True:
+            if streaming:
+                textures.begin_launch()
+            b.retry_count.zero_()
+            stage(name, n, *inputs(queue), b.missed, b.retry[rounds % 2], b.retry_count)
+            if not streaming:
+                return True
+            waiting = int(b.retry_count.numpy()[0])
+            if waiting == 0:
+                return True
+            if cancelled is not None and cancelled():
+                textures.clear_requests()
+                return False
+            textures.serve()
+            queue, n = b.retry[rounds % 2], waiting
+            rounds += 1
 
     def through_layer(n: int, gather, gather_inputs, queue, hits, any_hit: bool = False) -> bool:
         origins, directions, t_min, t_max = layer.rays(n)
@@ -475,8 +524,9 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
                                                    b.hits):
             return False
         b.counts.zero_()
-        stage("shade", live, geo, sh, lights, path, wave, b.paths, b.active, b.hits, b.shadows, b.shadow_queue,
-              b.counts[1:])
+        if not texture_stage("shade", live, b.active, lambda queue: [
+                geo, sh, lights, path, wave, b.paths, queue, b.hits, b.shadows, b.shadow_queue, b.counts[1:]]):
+            return False
         shadows = int(b.counts.numpy()[1])
         while shadows > 0:
             stage("trace_shadows", shadows, geo, b.shadows, b.shadow_queue, b.shadow_hits, int(layer is not None))
@@ -487,8 +537,9 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
             if not transparency and layer is None:
                 break
             b.counts.zero_()
-            stage("resolve_shadows", shadows, geo, sh, path, b.shadows, b.shadow_queue, b.shadow_hits,
-                  b.next_shadow_queue, b.counts[1:])
+            if not texture_stage("resolve_shadows", shadows, b.shadow_queue, lambda queue: [
+                    geo, sh, path, b.shadows, queue, b.shadow_hits, b.next_shadow_queue, b.counts[1:]]):
+                return False
             b.shadow_queue, b.next_shadow_queue = b.next_shadow_queue, b.shadow_queue
             shadows = int(b.counts.numpy()[1])
         b.counts.zero_()

@@ -34,6 +34,8 @@ from .film import Film
 from .geometry import GeometryPool
 from .mesh_slot import FrameStats
 from ..ooc.pages import DEFAULT_PAGE_BYTES
+from .budget import scene_tree_bytes, split_budget
+from ..ooc.texture_cache import TextureStats
 from .paged_layer import PagedLayer, PagingStats, choose_paged, layer_signature, tree_bytes
 
 LAUNCH_TARGET_SECONDS = 0.08
@@ -98,6 +100,16 @@ class Renderer:
         self.page_bytes = DEFAULT_PAGE_BYTES  # the layer's page size
         self.quantize_pages = True  # the layer's positions as 16-bit offsets (ooc/pages.py; False: float)
         self.last_paging: PagingStats | None = None  # what the layer did over the last render
+        self.last_texture_paging: TextureStats | None = None  # what the texture cache did, when it streams
+
+    @property
+    def texture_tile_side(self) -> int:
+        """Texels along a texture tile's side (``ooc.texture_tiles``; tests make them small)."""
+        return self._textures.side
+
+    @texture_tile_side.setter
+    def texture_tile_side(self, side: int) -> None:
+        self._textures.side = side
 
     # -- scene -----------------------------------------------------------------------------------
     def update(self, scene: SceneArrays, on_status=None, cancelled=None) -> FrameStats:
@@ -108,10 +120,14 @@ class Renderer:
         with wp.ScopedDevice(self.device):
             try:
                 budget = self.cache_budget_bytes(scene)
-                paged = choose_paged(scene, budget, self.page_bytes)
+                self._textures.load(scene)
+                tree_budget, texture_budget = split_budget(budget, scene_tree_bytes(scene), self._textures.tiled_bytes,
+                                                           self._textures.tiled.tile_bytes)
+                paged = choose_paged(scene, tree_budget, self.page_bytes)
                 self.pool.paged_keys = set(paged)
                 stats = self.pool.update(scene)
-                self._update_layer(scene, paged, budget, on_status, cancelled)
+                self._update_layer(scene, paged, tree_budget, on_status, cancelled)
+                textures = self._textures.place(texture_budget, scene.settings.gpu_cache_budget_mb > 0)
                 self.pool.set_spawn_offsets({} if self.layer is None else
                                             {k: self.layer.spawn_offset for k in self.layer.keys})
             except Exception:
@@ -119,7 +135,6 @@ class Renderer:
                 raise
             self.scene = scene
             self._lights, self._light_features = build_lights(scene, self.device)
-            textures = self._textures.update(scene)
             self.warnings = list(self._textures.warnings)
             self._world = self._make_world(scene)
             self._shading = self._make_shading(scene, textures) if self.pool.geometry is not None else None
@@ -128,12 +143,14 @@ class Renderer:
         return stats
 
     def cache_budget_bytes(self, scene: SceneArrays) -> int | None:
-        """The trees' device-memory budget: the scene's setting, or the GPU's free memory (none on the CPU)."""
+        """The device-memory budget of trees and texture tiles: the scene's setting, or the GPU's free memory
+        (none on the CPU)."""
         mb = scene.settings.gpu_cache_budget_mb
         if mb > 0:
             return int(mb * 2**20)
         if self.device.is_cuda:
-            return int(self.device.free_memory + self.pool.nbytes + (self.layer.nbytes if self.layer else 0))
+            return int(self.device.free_memory + self.pool.nbytes + (self.layer.nbytes if self.layer else 0)
+                       + self._textures.nbytes)
         return None
 
     def _update_layer(self, scene: SceneArrays, paged: list[str], budget: int | None, on_status=None,
@@ -238,14 +255,16 @@ class Renderer:
                 self.layer.begin_pass()
             cancelled, n = self._render_pass(pass_samples, should_stop)
             launches += n
+            if self._textures_stream:
+                self._textures.cache.end_pass()
             if cancelled:
-                self.last_paging = self.layer.end_render() if self.layer is not None else None
+                self._end_paging()
                 return RenderReport(self.film.samples, time.perf_counter() - start, True, launches)
             self.film.samples += pass_samples
             if on_pass is not None:
                 on_pass(self.film.samples)
         seconds = time.perf_counter() - start
-        self.last_paging = self.layer.end_render() if self.layer is not None else None
+        self._end_paging()
         s = self.scene.settings
         # The update policy's trace model follows measured speed (the whole render time: an upper bound on
         # what tracing costs, so the policy errs towards better trees), unless this render loaded a kernel
@@ -253,6 +272,19 @@ class Renderer:
         if len(self._loaded_kernels) == kernels_before:
             self.pool.observe_render(seconds, s.width * s.height * total)
         return RenderReport(self.film.samples, seconds, False, launches)
+
+    @property
+    def _textures_stream(self) -> bool:
+        return self._textures.cache is not None and self._textures.cache.streaming
+
+    @property
+    def texture_cache(self):
+        """The texture cache (``ooc.texture_cache.TextureCache``) when it streams, for render stats; else None."""
+        return self._textures.cache if self._textures_stream else None
+
+    def _end_paging(self) -> None:
+        self.last_paging = self.layer.end_render() if self.layer is not None else None
+        self.last_texture_paging = self._textures.cache.end_render() if self._textures_stream else None
 
     def _render_pass(self, samples: int, should_stop: Callable[[], bool] | None) -> tuple[bool, int]:
         """One pass over every pixel; False-then-count, or True when stopped (the pass is dropped)."""
@@ -264,9 +296,7 @@ class Renderer:
             if s.film_transparent:
                 self.film.transparency.fill_(float(seen))
             elif self.scene.world_map is not None:
-                wp.launch(trace_background, dim=pixel_count, device=self.device,
-                          inputs=[self._world, self._textures.textures, self._camera, self._filter_table, s.width,
-                                  s.height, self.film.samples, samples, s.seed, self.film.sums])
+                return not self._background(samples, should_stop), 0
             else:
                 self.film.sums.assign(np.tile(np.float32(self.scene.world_color) * seen, (pixel_count, 1)))
             return False, 0
@@ -279,6 +309,7 @@ class Renderer:
             self._waves.append(WaveBuffers(self.device))
         kind = "cuda" if self.device.is_cuda else "cpu"
         streaming = self.layer is not None and self.layer.streaming
+        streams = self.layer is not None or self._textures_stream  # one launch at a time: the caches serve one
         wave_paths = min((PAGED_WAVE_PATHS if streaming else MAX_WAVE_PATHS)[kind], -(-pixel_count // len(self._waves)))
         for buffers in self._waves:
             buffers.ensure(wave_paths, shadow_slots(lights, features))
@@ -290,12 +321,12 @@ class Renderer:
             wave.slots, wave.cone_spread = shadow_slots(lights, features), self._camera.pixel_spread
             return run_wave(features, self._waves[worker], self.pool.geometry, self._shading, lights, self._camera,
                             self._filter_table, path, wave, count, self.film.sums, self.film.transparency,
-                            self.layer, should_stop)
+                            self.layer, should_stop, self._textures.cache)
 
         first, launches = 0, 0
         while first < pixel_count:
-            # A first launch loads its kernels alone; the paged layer's cache serves one launch at a time.
-            workers = self._cpu_workers if kernel in self._loaded_kernels and self.layer is None else 1
+            # A first launch loads its kernels alone.
+            workers = self._cpu_workers if kernel in self._loaded_kernels and not streams else 1
             per_launch = pixel_count if streaming else self._pixels_per_launch * workers
             count = min(per_launch, pixel_count - first, wave_paths * workers)
             t0 = time.perf_counter()
@@ -313,6 +344,35 @@ class Renderer:
                 self.film.transparency.assign(backup[1])
                 return True, launches
         return False, launches
+
+    def _background(self, samples: int, should_stop) -> bool:
+        """The environment map seen by every pixel (no geometry), the pixels that waited on texture tiles
+        again after each round; False when stopped between rounds (the film is then as it was)."""
+        s, cache = self.scene.settings, self._textures.cache
+        pixel_count = s.width * s.height
+        queue = wp.array(np.arange(pixel_count, dtype=np.int32), dtype=int, device=self.device)
+        retry = (wp.zeros(pixel_count, dtype=int, device=self.device), wp.zeros(pixel_count, dtype=int,
+                                                                              device=self.device))
+        missed, waiting = wp.zeros(pixel_count, dtype=int, device=self.device), wp.zeros(1, dtype=int,
+                                                                                       device=self.device)
+        n, rounds, before = pixel_count, 0, wp.clone(self.film.sums) if cache.streaming else None
+        while n:
+            if cache.streaming:
+                cache.begin_launch()
+            waiting.zero_()
+            wp.launch(trace_background, dim=n, device=self.device,
+                      inputs=[self._world, cache.textures, self._camera, self._filter_table, s.width, s.height,
+                              self.film.samples, samples, s.seed, self.film.sums, queue, missed, retry[rounds % 2],
+                              waiting])
+            n = int(waiting.numpy()[0]) if cache.streaming else 0
+            if n and should_stop is not None and should_stop():
+                cache.clear_requests()
+                self.film.sums.assign(before)
+                return False
+            if n:
+                cache.serve()
+                queue, rounds = retry[rounds % 2], rounds + 1
+        return True
 
     def _launch_in_parallel(self, launch, first: int, count: int, workers: int) -> bool:
         """Warp's CPU backend runs a launch on one core but releases the GIL while it runs: disjoint pixel
@@ -346,6 +406,7 @@ class Renderer:
             self.layer.release()
             self.layer = None
         self.last_paging = None
+        self.last_texture_paging = None
         if self.film is not None:
             self.film.release()
         self.film = None

@@ -263,8 +263,9 @@ class RenderSettings:
     clamp_direct: float = 0.0
     clamp_indirect: float = 0.0
     film_transparent: bool = False
-    # Device memory for the meshes' trees, in MiB: the static meshes' trees beyond it are paged through a cache
-    # of what is left (render/paged_layer.py). 0: automatic (the GPU's free memory; no limit on the CPU).
+    # Device memory for the meshes' trees and the texture tiles, in MiB (render/budget.py splits it): the static
+    # meshes' trees and the tiles beyond it are paged through caches of what is left (render/paged_layer.py,
+    # ooc/texture_cache.py). 0: automatic (the GPU's free memory; no limit on the CPU).
     gpu_cache_budget_mb: float = 0.0
 
 

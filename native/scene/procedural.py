@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .arrays import Camera, ChangeKind, Closure, ClosureKind, Light, LightType, Material, MeshArrays, RenderSettings, \
-    SceneArrays
+    SceneArrays, Texture, TextureInput, WorldMap
 
 
 def quad(corner: np.ndarray, edge_u: np.ndarray, edge_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -100,6 +100,63 @@ def _translate_rotate(t, angle: float) -> np.ndarray:
     m[:2, :2] = [[c, -s], [s, c]]
     m[:3, 3] = t
     return m
+
+
+def noise_texture(size: int, seed: int, channels: int = 4) -> np.ndarray:
+    """A deterministic float32 [size, size, channels] image in [0, 1]: value noise at four octaves, so every
+    MIP level differs from the next."""
+    rng = np.random.default_rng(seed)
+    image = np.zeros((size, size, channels))
+    for octave in range(4):
+        cells = max(2, size >> (5 - octave))
+        grid = rng.uniform(0, 1, (cells, cells, channels))
+        image += np.kron(grid, np.ones((-(-size // cells),) * 2 + (1,)))[:size, :size] / 2 ** (octave + 1)
+    return np.clip(image / 0.9375, 0.0, 1.0).astype(np.float32)
+
+
+def textured_box(width: int = 64, height: int = 64, samples: int = 16, texture_size: int = 128) -> SceneArrays:
+    """The material box with textures on everything new in it: a floor tile of base color, roughness and a
+    tangent-space normal map (repeated 3 x 3 times), a ball with a bump map, a leaf cut out by an alpha map (its
+    shadow rays read it) and an environment map seen through the open side. Six ``texture_size`` images."""
+    base = material_box(width, height, samples)
+    n = len(base.materials)
+    size = texture_size
+    normal = noise_texture(size, 4, 3) * np.array([0.4, 0.4, 0.0], np.float32) + np.array([0.3, 0.3, 1.0],
+                                                                                           np.float32)
+    alpha = noise_texture(size, 6, 4)
+    alpha[..., 3] = (alpha[..., 3] > 0.5).astype(np.float32)
+    textures = [Texture("floor_color", pixels=noise_texture(size, 1), colorspace="sRGB", alpha_mode="none"),
+                Texture("floor_rough", pixels=noise_texture(size, 2), colorspace="Non-Color", alpha_mode="none"),
+                Texture("floor_normal", pixels=np.clip(normal, 0, 1), colorspace="Non-Color", alpha_mode="none"),
+                Texture("ball_height", pixels=noise_texture(size, 3), colorspace="Non-Color", alpha_mode="none"),
+                Texture("leaf", pixels=alpha, colorspace="sRGB", alpha_mode="straight"),
+                Texture("sky", pixels=noise_texture(size, 7) * 2.0, colorspace="Linear Rec.709", alpha_mode="none")]
+    materials = list(base.materials) + [
+        Material("floor", closures=[Closure(textures={"base_color": TextureInput(0), "roughness": TextureInput(1, "r"),
+                                                      "normal": TextureInput(2, "rgb", (1.0, 1.0, 1.0))})]),
+        Material("bumpy", closures=[Closure(base_color=(0.7, 0.7, 0.8), roughness=0.3,
+                                            textures={"bump": TextureInput(3, "r", (0.05, 1.0, 1.0))})]),
+        Material("leaf", closures=[Closure(textures={"base_color": TextureInput(4), "alpha": TextureInput(4, "a")})]),
+    ]
+    fp, ft = quad(np.array([-0.9, -0.9, 0.01]), np.array([1.8, 0.0, 0.0]), np.array([0.0, 1.8, 0.0]))
+    corner_uv = np.array([[0, 0], [3, 0], [3, 3], [0, 3]], np.float32)
+    floor = MeshArrays("floor_tile", fp, ft, np.full(2, n, np.int32), corner_uvs=corner_uv[ft],
+                       corner_tangents=np.tile(np.array([1, 0, 0, 1], np.float32), (2, 3, 1)))
+    bp, bt = uv_sphere(16, 32, 0.25)
+    bp = bp + np.array([0.45, 0.3, 0.3], np.float32)
+    centred = bp - np.array([0.45, 0.3, 0.3], np.float32)
+    sphere_uv = np.stack([0.5 + np.arctan2(centred[:, 1], centred[:, 0]) / (2 * np.pi),
+                          np.arccos(np.clip(centred[:, 2] / 0.25, -1, 1)) / np.pi], -1).astype(np.float32)
+    ball = MeshArrays("bumpy_ball", bp, bt, np.full(len(bt), n + 1, np.int32), corner_uvs=sphere_uv[bt])
+    lp, lt = quad(np.array([-0.6, 0.2, 0.5]), np.array([0.7, 0.0, 0.0]), np.array([0.0, -0.2, 0.7]))
+    leaf = MeshArrays("leaf", lp, lt, np.full(2, n + 2, np.int32),
+                      corner_uvs=np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)[lt])
+    meshes = list(base.meshes) + [floor, ball, leaf]
+    first = len(base.meshes)
+    return base.replace(meshes=meshes, materials=materials, textures=textures, world_map=WorldMap(5, (0.5, 0.5, 0.6)),
+                        instance_to_world=np.concatenate([base.instance_to_world,
+                                                          np.repeat(np.eye(4, dtype=np.float32)[None, :3], 3, 0)]),
+                        instance_mesh=np.concatenate([base.instance_mesh, np.arange(first, first + 3)]).astype(np.int32))
 
 
 def box_mesh(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,10 +1,15 @@
 """The scene's textures on the device, and their filtered lookup.
 
-All MIP levels of all textures sit in one float16 RGBA array (``mip_cache`` made them, scene-linear and
-premultiplied where the image has alpha; 8-bit sRGB images sRGB-encoded, decoded after filtering as Cycles
-does); a level table gives each level's offset and size. A lookup is
-trilinear: bilinear in the two MIP levels around the requested level of detail, blended. The level of
-detail is ``lod_base`` (log2 of the footprint's width in UV units, from the ray cone) plus log2 of the
+All MIP levels of all textures are float16 RGBA (``mip_cache`` made them, scene-linear and premultiplied where
+the image has alpha; 8-bit sRGB images sRGB-encoded, decoded after filtering as Cycles does), cut into tiles
+(``ooc.texture_tiles``) that live in the slots of a page cache (``ooc.texture_cache``): a texel is read through
+the tile's page table entry. When every tile fits, every tile is resident and a lookup does nothing more; when
+not (``streaming``), a lookup that meets an absent tile asks for it, marks its lane ``missed`` and reads zero,
+and the stage that looked it up throws that work away and does it again once the tile is loaded (the wavefront
+integrator's shading and shadow stages), so the image is the resident one, bit for bit.
+
+A lookup is trilinear: bilinear in the two MIP levels around the requested level of detail, blended. The level
+of detail is ``lod_base`` (log2 of the footprint's width in UV units, from the ray cone) plus log2 of the
 texture's size. Closest interpolation reads level 0 without filtering, as Blender's Closest does.
 
 Extension follows Blender: Repeat wraps, Extend clamps to the edge texel, Clip reads transparent black
@@ -15,7 +20,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import warp as wp
 
 from ..kernel_options import KERNEL_OPTIONS
@@ -32,12 +36,19 @@ CLOSEST = 1
 EXTENSIONS = {"repeat": REPEAT, "extend": EXTEND, "clip": CLIP, "mirror": MIRROR}
 INTERPOLATIONS = {"linear": LINEAR, "closest": CLOSEST, "cubic": LINEAR, "smart": LINEAR}
 NO_FILTER_LOD = -1.0e6  # lod_base for unfiltered (level 0) lookups
+NOT_REQUESTED = 2147483647  # a tile's request key when no work asked for it
 
 
 @wp.struct
 class Textures:
-    texels: wp.array(dtype=wp.vec4h)
-    level_offset: wp.array(dtype=int)
+    texels: wp.array(dtype=wp.vec4h)  # the cache's slots, tile_texels each
+    tile_texels: int
+    tile_slot: wp.array(dtype=int)  # page table: each tile's slot, -1 while absent
+    level_tile_first: wp.array(dtype=int)  # per level (ooc/texture_tiles.py: where a texel is)
+    level_tiles_x: wp.array(dtype=int)
+    level_shift: wp.array(dtype=int)
+    level_pitch: wp.array(dtype=int)
+    level_base: wp.array(dtype=int)
     level_width: wp.array(dtype=int)
     level_height: wp.array(dtype=int)
     first_level: wp.array(dtype=int)  # per texture
@@ -49,6 +60,15 @@ class Textures:
     # 2 premultiplied
     log2_size: wp.array(dtype=float)  # 0.5 log2(width x height) of level 0
     count: int
+    streaming: int  # 1: some tiles absent; lookups keep the books below
+    referenced: wp.array(dtype=int)  # per slot: CLOCK's flag (ooc/cache.py)
+    touched: wp.array(dtype=int)  # per slot: the lowest work key that read it in this launch
+    requested: wp.array(dtype=int)  # per tile: the lowest work key that asked for it (NOT_REQUESTED: none)
+    requests: wp.array(dtype=int)  # the launch's requested tiles, each once
+    request_count: wp.array(dtype=int)
+    missed: wp.array(dtype=int)  # per lane: 1 when its current work met an absent tile
+    lane: int  # the thread doing the current work (set by the stage for each piece of work)
+    key: int  # the current work's key: a round loads the tiles of the lowest keys first
 
 
 @dataclass
@@ -61,33 +81,34 @@ class TextureBinding:
     unassociate: bool = True
 
 
-def build_textures(bindings: list[TextureBinding], device) -> Textures:
-    """Pack ``bindings``' MIP chains into one device struct (one dummy texel when there are none)."""
-    t = Textures()
-    offsets, widths, heights, first, counts, blocks = [], [], [], [], [], []
-    total = 0
-    for b in bindings:
-        first.append(len(offsets))
-        counts.append(len(b.chain.levels))
-        for level in b.chain.levels:
-            offsets.append(total)
-            heights.append(level.shape[0])
-            widths.append(level.shape[1])
-            blocks.append(level.reshape(-1, 4))
-            total += level.shape[0] * level.shape[1]
-    texels = np.concatenate(blocks) if blocks else np.zeros((1, 4), np.float16)
-    ints = lambda values: wp.array(np.asarray(values or [0], np.int32), dtype=int, device=device)
-    t.texels = wp.array(texels.astype(np.float16), dtype=wp.vec4h, device=device)
-    t.level_offset, t.level_width, t.level_height = ints(offsets), ints(widths), ints(heights)
-    t.first_level, t.level_count = ints(first), ints(counts)
-    t.interpolation = ints([INTERPOLATIONS.get(b.interpolation.lower(), LINEAR) for b in bindings])
-    t.extension = ints([EXTENSIONS.get(b.extension.lower(), REPEAT) for b in bindings])
-    t.associated = ints([int(b.chain.associated and b.unassociate) for b in bindings])
-    t.srgb = ints([(2 if b.chain.associated else 1) if b.chain.srgb_encoded else 0 for b in bindings])
-    t.log2_size = wp.array(np.asarray([0.5 * np.log2(b.chain.width * b.chain.height) for b in bindings] or [0.0],
-                                      np.float32), dtype=float, device=device)
-    t.count = len(bindings)
-    return t
+@wp.func
+def for_work(t: Textures, missed: wp.array(dtype=int), lane: int, key: int) -> Textures:
+    """``t`` for one piece of a stage's work (a shading point, a shadow ray's hop): its lane's miss flag
+    cleared, read back by ``work_missed`` after the work."""
+    w = t
+    w.missed = missed
+    w.lane = lane
+    w.key = key
+    if t.streaming != 0:
+        missed[lane] = 0
+    return w
+
+
+@wp.func
+def work_missed(t: Textures) -> bool:
+    if t.streaming == 0:
+        return False
+    return t.missed[t.lane] != 0
+
+
+@wp.func
+def ask_for_tile(t: Textures, tile: int):
+    """Record that the current work needs ``tile`` (listed once a launch; its key the lowest asking)."""
+    if wp.atomic_min(t.requested, tile, t.key) == NOT_REQUESTED:
+        k = wp.atomic_add(t.request_count, 0, 1)
+        if k < t.requests.shape[0]:
+            t.requests[k] = tile
+    t.missed[t.lane] = 1
 
 
 @wp.func
@@ -110,7 +131,18 @@ def wrap_index(i: int, n: int, mode: int) -> int:
 def texel(t: Textures, level: int, x: int, y: int) -> wp.vec4:
     if x < 0 or y < 0:
         return wp.vec4(0.0)
-    h = t.texels[t.level_offset[level] + y * t.level_width[level] + x]
+    shift = t.level_shift[level]
+    tile = t.level_tile_first[level] + (y >> shift) * t.level_tiles_x[level] + (x >> shift)
+    slot = t.tile_slot[tile]
+    if slot < 0:
+        ask_for_tile(t, tile)
+        return wp.vec4(0.0)
+    if t.streaming != 0:
+        if t.referenced[slot] == 0:
+            t.referenced[slot] = 1
+        wp.atomic_min(t.touched, slot, t.key)
+    mask = (1 << shift) - 1
+    h = t.texels[slot * t.tile_texels + t.level_base[level] + (y & mask) * t.level_pitch[level] + (x & mask)]
     return wp.vec4(float(h[0]), float(h[1]), float(h[2]), float(h[3]))
 
 

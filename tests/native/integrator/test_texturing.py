@@ -8,7 +8,8 @@ import warp as wp
 
 from native.integrator.texturing import ClosureTextures, bumped_normal, normal_mapped, pack_closure_textures
 from native.scene import Closure, Material, SceneArrays, Texture, TextureInput
-from native.texture.device_textures import TextureBinding, Textures, build_textures
+from native.ooc.texture_cache import build_textures
+from native.texture.device_textures import TextureBinding, Textures
 from native.texture.mip_cache import load_mip_chain
 from tests.conftest import devices
 

@@ -13,7 +13,8 @@ from native.integrator.world import World, build_world, direction_to_uv, world_p
 from native.render.renderer import Renderer
 from native.scene import Camera, CameraType, Material, MeshArrays, RenderSettings, SceneArrays, Texture, WorldMap
 from native.scene.procedural import look_at, quad
-from native.texture.device_textures import TextureBinding, Textures, build_textures
+from native.ooc.texture_cache import build_textures
+from native.texture.device_textures import TextureBinding, Textures
 from native.texture.mip_cache import load_mip_chain
 from tests.conftest import devices
 

@@ -12,8 +12,8 @@ import warp as wp
 
 pytest.importorskip("OpenImageIO")  # (absent on the GPU machine: images are read here)
 
-from native.texture.device_textures import CLIP, EXTEND, MIRROR, REPEAT, TextureBinding, Textures, build_textures, \
-    texture_lookup
+from native.ooc.texture_cache import build_textures
+from native.texture.device_textures import CLIP, EXTEND, MIRROR, REPEAT, TextureBinding, Textures, texture_lookup
 from native.texture.mip_cache import MISSING_COLOR, cache_dir, load_mip_chain
 from tests.conftest import devices
 
@@ -155,12 +155,15 @@ def reference_bilinear(level: np.ndarray, mode: int, u: np.ndarray, v: np.ndarra
 
 @pytest.mark.parametrize("device", devices())
 @pytest.mark.parametrize("extension", ["repeat", "extend", "clip", "mirror"])
-def test_trilinear_lookup_matches_numpy(device, extension):
+@pytest.mark.parametrize("side", [8, 64], ids=["tiled", "packed"])
+def test_trilinear_lookup_matches_numpy(device, extension, side):
+    """Through tiles of 8 (level 0 a 8 x 4 grid of them, its right column and bottom row padded: 64 x 36 is not
+    a multiple of 8 high) and through one packed tail tile."""
     rng = np.random.default_rng(5)
-    pixels = rng.uniform(0, 1, (32, 64, 4)).astype(np.float32)
+    pixels = rng.uniform(0, 1, (36, 64, 4)).astype(np.float32)
     chain = load_mip_chain("noise", "Non-Color", pixels=pixels, alpha_mode="channel_packed")
     t = build_textures([TextureBinding(load_mip_chain("other", "Non-Color", pixels=pixels[:4, :4])),
-                        TextureBinding(chain, "linear", extension)], device)
+                        TextureBinding(chain, "linear", extension)], device, side)
     n = 4000
     uv = rng.uniform(-1.5, 2.5, (n, 2))
     lod_base = rng.uniform(-12.0, 0.0, n)  # from finer than a texel to the whole image
@@ -170,7 +173,7 @@ def test_trilinear_lookup_matches_numpy(device, extension):
                       wp.array(lod_base.astype(np.float32), dtype=float, device=device), out])
     levels = [level.astype(np.float64) for level in chain.levels]
     mode = {"repeat": REPEAT, "extend": EXTEND, "clip": CLIP, "mirror": MIRROR}[extension]
-    lod = np.clip(lod_base + 0.5 * np.log2(64 * 32), 0, len(levels) - 1)
+    lod = np.clip(lod_base + 0.5 * np.log2(64 * 36), 0, len(levels) - 1)
     l0 = np.floor(lod).astype(int)
     blend = (lod - l0)[:, None]
     expected = np.zeros((n, 4))
