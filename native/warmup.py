@@ -29,9 +29,9 @@ KERNEL_MODULES = ["native.render.geometry_kernels", "native.bvh.triangle_split",
                   "native.bvh.grid_levels", "native.bvh.grid_small_nodes", "native.bvh.grid_one_block",
                   "native.bvh.grid_sah", "native.bvh.level_loop", "native.bvh.wide", "native.bvh.wide_sah",
                   "native.bvh.refit", "native.bvh.climb", "native.bvh.local_rebuild", "native.bvh.lbvh",
-                  "native.bvh.hlbvh2", "native.integrator.camera_rays", "native.render.film",
+                  "native.bvh.hlbvh2", "native.integrator.camera_rays", "native.render.film", "native.ooc.cache",
                   "native.integrator.energy_tables", "native.bvh.rotations", "native.integrator.wavefront",
-                  "native.ooc.cache", "native.ooc.trace"]
+                  "native.ooc.trace", "native.ooc.texture_cache"]
 # Modules whose CUDA launches name their own block size (a module loads once per block size).
 CUDA_BLOCK_DIMS = {"grid_one_block": ONE_BLOCK_THREADS}
 LOAD_LOCK = threading.Lock()  # every module load of the preparation, whichever thread runs it

@@ -6,7 +6,7 @@ from __future__ import annotations
 import warp as wp
 
 from ..kernel_options import KERNEL_OPTIONS
-from ..texture.device_textures import Textures, for_work, work_missed
+from ..texture.device_textures import TextureWork, Textures, for_work, requeue, work_missed
 from .sampling import hash_pixel, next_pair, sample_filter, sampler_init
 from .world import World, world_radiance
 
@@ -46,12 +46,11 @@ def camera_ray(cam: CameraParams, u: float, v: float):
 @wp.kernel
 def trace_background(world: World, textures: Textures, cam: CameraParams, filter_table: wp.array(dtype=float),
                      width: int, height: int, sample_start: int, samples: int, seed: int,
-                     film: wp.array(dtype=wp.vec3), pixels: wp.array(dtype=int), missed: wp.array(dtype=int),
-                     retry: wp.array(dtype=int), retry_count: wp.array(dtype=int)):
+                     film: wp.array(dtype=wp.vec3), pixels: wp.array(dtype=int), waits: TextureWork):
     """A scene without geometry under an environment map: each camera ray of ``pixels`` sees the map; a
     pixel whose texels were not all resident adds nothing and is queued in ``retry`` (device_textures)."""
     pixel = pixels[wp.tid()]
-    t = for_work(textures, missed, wp.tid(), pixel)
+    t = for_work(textures, waits, wp.tid(), pixel)
     px = pixel % width
     py = pixel // width
     pixel_seed = hash_pixel(seed, pixel)
@@ -65,6 +64,6 @@ def trace_background(world: World, textures: Textures, cam: CameraParams, filter
                                   2.0 * (float(py) + 0.5 + fy) / float(height) - 1.0)
         total += world_radiance(world, t, d)
     if work_missed(t):
-        retry[wp.atomic_add(retry_count, 0, 1)] = pixel
+        requeue(waits, pixel)
         return
     film[pixel] = film[pixel] + total

@@ -9,6 +9,7 @@ import functools
 
 import warp as wp
 
+from ..texture.device_textures import TextureWork
 from ..trace.traverse import Hit
 from .lights import Lights
 from .pathtracer import SceneFeatures
@@ -111,6 +112,13 @@ class WaveBuffers:
         self.retry = (zeros(work, dtype=int), zeros(work, dtype=int))
         self.retry_count = zeros(1, dtype=int)
         self.capacity, self.slots = n, slots
+
+    def texture_work(self, rounds: int) -> TextureWork:
+        """A texture-reading stage's launch after ``rounds`` rounds: it reads one retry queue (the caller's)
+        and fills the other; its reads tracked after the first (``texture.device_textures``)."""
+        w = TextureWork()
+        w.missed, w.retry, w.retry_count, w.track = self.missed, self.retry[rounds % 2], self.retry_count, int(rounds > 0)
+        return w
 
     @property
     def nbytes(self) -> int:

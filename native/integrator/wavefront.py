@@ -28,7 +28,7 @@ import functools
 import warp as wp
 
 from ..kernel_options import KERNEL_OPTIONS
-from ..texture.device_textures import for_work, work_missed
+from ..texture.device_textures import TextureWork, for_work, requeue, work_missed
 from ..trace import NO_HIT, SceneGeometry
 from ..trace.traverse import STACK_SIZE, Hit
 from .camera_rays import CameraParams, camera_ray
@@ -339,19 +339,18 @@ def wavefront_kernels(features: SceneFeatures):
     def shade(geo: SceneGeometry, sh: Shading, lights: Lights, path: PathSettings, wave: Wave,
               paths: wp.array(dtype=PathState), active: wp.array(dtype=int), hits: wp.array(dtype=Hit),
               shadows: ShadowRays, shadow_queue: wp.array(dtype=int), shadow_count: wp.array(dtype=int),
-              missed: wp.array(dtype=int), retry: wp.array(dtype=int), retry_count: wp.array(dtype=int),
-              count: int, chunk: int):
+              waits: TextureWork, count: int, chunk: int):
         """Each path's vertex; one that met an absent texture tile is kept as it was and queued in ``retry``."""
         first = wp.tid() * chunk
         s = sh
         for j in range(wp.min(chunk, count - first)):
             i = active[first + j]
             if wp.static(READS_TEXTURES):
-                s.textures = for_work(sh.textures, missed, wp.tid(), i)
+                s.textures = for_work(sh.textures, waits, wp.tid(), i)
             p = shade_vertex(geo, s, lights, path, wave, paths[i], hits[i], i, shadows)
             if wp.static(READS_TEXTURES):
                 if work_missed(s.textures):
-                    retry[wp.atomic_add(retry_count, 0, 1)] = i
+                    requeue(waits, i)
                     continue
             paths[i] = p
             if p.direct_bounce != NO_DIRECT:
@@ -376,18 +375,17 @@ def wavefront_kernels(features: SceneFeatures):
 
     def resolve_shadows(geo: SceneGeometry, sh: Shading, path: PathSettings, shadows: ShadowRays,
                         queue: wp.array(dtype=int), hits: wp.array(dtype=Hit), next_queue: wp.array(dtype=int),
-                        next_count: wp.array(dtype=int), missed: wp.array(dtype=int), retry: wp.array(dtype=int),
-                        retry_count: wp.array(dtype=int), count: int, chunk: int):
+                        next_count: wp.array(dtype=int), waits: TextureWork, count: int, chunk: int):
         first = wp.tid() * chunk
         s = sh
         for j in range(wp.min(chunk, count - first)):
             slot = queue[first + j]
             if wp.static(HAS_TEXTURES):
-                s.textures = for_work(sh.textures, missed, wp.tid(), slot)
+                s.textures = for_work(sh.textures, waits, wp.tid(), slot)
             resolve_one(geo, s, path, shadows, slot, hits[slot], next_queue, next_count)
             if wp.static(HAS_TEXTURES):
                 if work_missed(s.textures):
-                    retry[wp.atomic_add(retry_count, 0, 1)] = slot
+                    requeue(waits, slot)
 
     def finish(cam: CameraParams, filter_table: wp.array(dtype=float), path: PathSettings, wave: Wave,
                paths: wp.array(dtype=PathState), active: wp.array(dtype=int), shadows: ShadowRays,
@@ -489,10 +487,8 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
         a round of uploads and that work again (``ooc.texture_cache``). False when cancelled between rounds."""
         rounds = 0
         while True:
-            if streaming:
-                textures.begin_launch()
             b.retry_count.zero_()
-            stage(name, n, *inputs(queue), b.missed, b.retry[rounds % 2], b.retry_count)
+            stage(name, n, *inputs(queue), b.texture_work(rounds))
             if not streaming:
                 return True
             waiting = int(b.retry_count.numpy()[0])

@@ -5,8 +5,11 @@ work asked for.
 Why rounds differ from geometry's: a ray waits on one page at a time, so any page loaded lets it take a step; a
 shading point needs all its texels at once (several textures, two MIP levels, up to four tiles a bilinear
 footprint), and its work is thrown away and done again while any is absent. So a round loads the tiles of the
-lowest-keyed waiting work first, and evicts none of the slots that work already read in the launch
-(``touched``): the lowest-keyed work finishes as soon as its tiles fit in the cache together, then the next.
+lowest-keyed waiting work first, and evicts none of the slots that work read in the launch (``touched``): the
+lowest-keyed work finishes as soon as its tiles fit in the cache together, then the next. Reads are tracked
+only in the launches after a round (``Textures.track``), which run waiting work alone: tracking every read of a
+first launch (eight atomics a trilinear lookup) cost an H100 a third of a pass that waited on nothing, and its
+first round then protects nothing, which only delays the guarantee by a round.
 ``MIN_TEXTURE_SLOTS`` is far above what one shading point reads (eight tiles a trilinear lookup, a handful of
 lookups), so a cache that small still makes progress.
 
@@ -115,11 +118,6 @@ class TextureCache:
         t.missed = wp.zeros(1, dtype=int, device=d)  # (each stage gives its own lanes' flags: for_work)
         return t
 
-    def begin_launch(self) -> None:
-        """Before a stage launch that looks textures up: its reads are the only ones a round protects."""
-        if self.streaming:
-            self.textures.touched.fill_(NOT_REQUESTED)
-
     def serve(self) -> int:
         """One round after a launch whose work waited: load the tiles it asked for, those of the lowest work
         keys first (module docstring), and clear the requests; how many tiles were loaded."""
@@ -138,6 +136,7 @@ class TextureCache:
         loaded = cache.upload(tiles[order], protect)
         wp.launch(clear_tile_requests, dim=asked, inputs=[t.requests, t.requested], device=self.device)
         t.request_count.zero_()
+        t.touched.fill_(NOT_REQUESTED)  # (the next launch's reads are the next round's to protect)
         self._stats.rounds += 1
         if loaded == 0:
             raise BudgetError(f"one shading point needs more texture tiles than the cache's {cache.slot_count} "

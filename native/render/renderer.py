@@ -36,6 +36,7 @@ from .mesh_slot import FrameStats
 from ..ooc.pages import DEFAULT_PAGE_BYTES
 from .budget import scene_tree_bytes, split_budget
 from ..ooc.texture_cache import TextureStats
+from ..texture.device_textures import TextureWork
 from .paged_layer import PagedLayer, PagingStats, choose_paged, layer_signature, tree_bytes
 
 LAUNCH_TARGET_SECONDS = 0.08
@@ -351,19 +352,16 @@ class Renderer:
         s, cache = self.scene.settings, self._textures.cache
         pixel_count = s.width * s.height
         queue = wp.array(np.arange(pixel_count, dtype=np.int32), dtype=int, device=self.device)
-        retry = (wp.zeros(pixel_count, dtype=int, device=self.device), wp.zeros(pixel_count, dtype=int,
-                                                                              device=self.device))
-        missed, waiting = wp.zeros(pixel_count, dtype=int, device=self.device), wp.zeros(1, dtype=int,
-                                                                                       device=self.device)
+        zeros = lambda n: wp.zeros(n, dtype=int, device=self.device)
+        retry, missed, waiting = (zeros(pixel_count), zeros(pixel_count)), zeros(pixel_count), zeros(1)
         n, rounds, before = pixel_count, 0, wp.clone(self.film.sums) if cache.streaming else None
         while n:
-            if cache.streaming:
-                cache.begin_launch()
+            waits = TextureWork()
+            waits.missed, waits.retry, waits.retry_count, waits.track = missed, retry[rounds % 2], waiting, int(rounds > 0)
             waiting.zero_()
             wp.launch(trace_background, dim=n, device=self.device,
                       inputs=[self._world, cache.textures, self._camera, self._filter_table, s.width, s.height,
-                              self.film.samples, samples, s.seed, self.film.sums, queue, missed, retry[rounds % 2],
-                              waiting])
+                              self.film.samples, samples, s.seed, self.film.sums, queue, waits])
             n = int(waiting.numpy()[0]) if cache.streaming else 0
             if n and should_stop is not None and should_stop():
                 cache.clear_requests()

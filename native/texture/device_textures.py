@@ -69,6 +69,18 @@ class Textures:
     missed: wp.array(dtype=int)  # per lane: 1 when its current work met an absent tile
     lane: int  # the thread doing the current work (set by the stage for each piece of work)
     key: int  # the current work's key: a round loads the tiles of the lowest keys first
+    track: int  # 1: record the slots the work reads in ``touched`` (launches after a round: see texture_cache)
+
+
+@wp.struct
+class TextureWork:
+    """What a stage launch that looks textures up keeps for work that meets absent tiles: each lane's flag, the
+    queue of work to do again after the round, and whether its reads are tracked (``Textures.track``)."""
+
+    missed: wp.array(dtype=int)
+    retry: wp.array(dtype=int)
+    retry_count: wp.array(dtype=int)
+    track: int
 
 
 @dataclass
@@ -82,16 +94,23 @@ class TextureBinding:
 
 
 @wp.func
-def for_work(t: Textures, missed: wp.array(dtype=int), lane: int, key: int) -> Textures:
+def for_work(t: Textures, work: TextureWork, lane: int, key: int) -> Textures:
     """``t`` for one piece of a stage's work (a shading point, a shadow ray's hop): its lane's miss flag
     cleared, read back by ``work_missed`` after the work."""
     w = t
-    w.missed = missed
+    w.missed = work.missed
     w.lane = lane
     w.key = key
+    w.track = work.track
     if t.streaming != 0:
-        missed[lane] = 0
+        work.missed[lane] = 0
     return w
+
+
+@wp.func
+def requeue(work: TextureWork, item: int):
+    """Queue ``item`` (a path, a shadow slot, a pixel) to be done again after the round."""
+    work.retry[wp.atomic_add(work.retry_count, 0, 1)] = item
 
 
 @wp.func
@@ -140,7 +159,8 @@ def texel(t: Textures, level: int, x: int, y: int) -> wp.vec4:
     if t.streaming != 0:
         if t.referenced[slot] == 0:
             t.referenced[slot] = 1
-        wp.atomic_min(t.touched, slot, t.key)
+        if t.track != 0:
+            wp.atomic_min(t.touched, slot, t.key)
     mask = (1 << shift) - 1
     h = t.texels[slot * t.tile_texels + t.level_base[level] + (y & mask) * t.level_pitch[level] + (x & mask)]
     return wp.vec4(float(h[0]), float(h[1]), float(h[2]), float(h[3]))

@@ -67,7 +67,6 @@ def test_a_round_loads_the_lowest_key_first_and_keeps_what_it_read():
     assert cache.streaming and cache.cache.slot_count == MIN_TEXTURE_SLOTS
     cache.cache.upload(np.arange(MIN_TEXTURE_SLOTS))  # the cache full: tiles 0..255 in slots 0..255
     t = cache.textures
-    cache.begin_launch()
     # work of key 3 read slots 0..9 and asks for tiles 300..309; work of key 7 read slots 10..19 and asks for
     # tiles 400..655, listed first
     touched = np.full(MIN_TEXTURE_SLOTS, NOT_REQUESTED, np.int32)
