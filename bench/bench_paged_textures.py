@@ -100,7 +100,8 @@ def two_passes(r, camera):
     return times[0], first, times[1]
 
 
-def run(rows: int, size: int, width: int, height: int, device: str, budgets=BUDGETS, save=lambda result: None):
+def run(rows: int, size: int, width: int, height: int, device: str, budgets=BUDGETS, save=lambda result: None,
+        side: int | None = None):
     from native.ooc.texture_cache import MIN_TEXTURE_SLOTS
     from native.render.budget import scene_tree_bytes
     from native.render.renderer import Renderer
@@ -108,6 +109,8 @@ def run(rows: int, size: int, width: int, height: int, device: str, budgets=BUDG
     numpy_chains = numpy_chains_without_oiio()
     scene = gallery_scene(rows, size, width, height)
     r = Renderer(device)
+    if side:
+        r.texture_tile_side = side
     start = time.perf_counter()
     r.update(scene)
     load_s = time.perf_counter() - start
@@ -162,13 +165,14 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=192)
     ap.add_argument("--device", default="auto")
     ap.add_argument("--budgets", type=float, nargs="+", default=list(BUDGETS), help="shares of the tiles")
+    ap.add_argument("--side", type=int, default=None, help="texels a tile's side (default the renderer's)")
     ap.add_argument("--out", default="out/bench")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "paged_textures.json"
     save = lambda result: path.write_text(json.dumps(result, indent=1))
-    run(args.rows, args.size, args.width, args.height, args.device, args.budgets, save)
+    run(args.rows, args.size, args.width, args.height, args.device, args.budgets, save, args.side)
     print(f"wrote {path}")
     return 0
 

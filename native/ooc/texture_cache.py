@@ -35,7 +35,6 @@ from .texture_tiles import TILE_SIDE, TiledTextures, tile_textures
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
 MIN_TEXTURE_SLOTS = 256  # tiles a texture cache holds at least (8 MiB of 64 x 64 tiles)
-MAX_TEXTURE_ROUNDS = 100_000  # rounds a stage may wait on tiles before it is called stuck (it cannot be)
 
 
 @wp.kernel
@@ -151,6 +150,11 @@ class TextureCache:
         if asked:
             wp.launch(clear_tile_requests, dim=asked, inputs=[t.requests, t.requested], device=self.device)
         t.request_count.zero_()
+
+    @property
+    def rounds(self) -> int:
+        """Rounds served since the render began."""
+        return self._stats.rounds
 
     def end_pass(self) -> None:
         self._stats.passes += 1

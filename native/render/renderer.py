@@ -48,6 +48,13 @@ MAX_WAVE_PATHS = {"cuda": 1 << 19, "cpu": 1 << 16}
 # paged render launches as few waves as this allows (cancelling is still asked between page rounds): 1024x768 in
 # one launch on a GPU (about 0.4 GB of path state), 512x512 on the CPU.
 PAGED_WAVE_PATHS = {"cuda": 1 << 21, "cpu": 1 << 18}
+# While texture tiles stream, the opposite holds: a launch's shading points wait together on the tiles the whole
+# launch reads, so a launch whose pixels read more tiles than the cache holds thrashes (an H100 at 1024x768 in two
+# launches, a cache of a fifth of the view's tiles: 100 rounds, 17 times the view's tiles moved a pass, where
+# this CPU's launches of 80 ms took 22 rounds and 1.2 times). Such launches shrink (halve) until each waits at
+# most this many rounds, and grow back (double) while they wait on none.
+TEXTURE_ROUNDS_PER_LAUNCH = 2
+MIN_TEXTURE_LAUNCH_PIXELS = 4096
 # The camera's ray cones narrow by 1 / sqrt(samples per pixel), to at most this factor (pbrt-v4's 1/8).
 CONE_SCALE_FLOOR = 0.125
 DEFAULT_CAMERA = Camera(to_world=np.array([[1, 0, 0, 0], [0, 0, -1, -10], [0, 1, 0, 0], [0, 0, 0, 1]], np.float64))
@@ -92,6 +99,7 @@ class Renderer:
         self._filter_table: wp.array | None = None
         self._filter_width: float | None = None
         self._pixels_per_launch = FIRST_LAUNCH_PIXELS
+        self._texture_launch_pixels = 1 << 30  # while textures stream (TEXTURE_ROUNDS_PER_LAUNCH)
         self._cpu_workers = 1 if self.device.is_cuda else max(1, cpu_threads or os.cpu_count() or 1)
         self._workers: ThreadPoolExecutor | None = None
         self._waves: list[WaveBuffers] = []  # one per CPU worker (one on a GPU)
@@ -329,14 +337,24 @@ class Renderer:
             # A first launch loads its kernels alone.
             workers = self._cpu_workers if kernel in self._loaded_kernels and not streams else 1
             per_launch = pixel_count if streaming else self._pixels_per_launch * workers
+            if self._textures_stream and not streaming:
+                per_launch = min(per_launch, self._texture_launch_pixels)
             count = min(per_launch, pixel_count - first, wave_paths * workers)
             t0 = time.perf_counter()
+            rounds = self._textures.cache.rounds
             if workers == 1:
                 finished = launch(first, count)
             else:
                 finished = self._launch_in_parallel(launch, first, count, workers)
             wp.synchronize_device(self.device)
             self._adapt_launch_size(count * samples // workers, time.perf_counter() - t0, samples)
+            if self._textures_stream:
+                waited = self._textures.cache.rounds - rounds
+                if waited > TEXTURE_ROUNDS_PER_LAUNCH:
+                    self._texture_launch_pixels = max(min(count, self._texture_launch_pixels) // 2,
+                                                      MIN_TEXTURE_LAUNCH_PIXELS)
+                elif waited == 0:
+                    self._texture_launch_pixels = min(2 * self._texture_launch_pixels, 1 << 30)
             self._loaded_kernels.add(kernel)
             first += count
             launches += 1
