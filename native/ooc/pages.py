@@ -21,14 +21,17 @@ traced: every box (nodes in pages as 16-bit grid offsets, the float top tree) is
 by more than the vertices move (``_snap``), so no hit of the snapped mesh is lost.
 
 A page is ``page_words`` 32-bit words:
-    header   [node count, triangle count, vertex count, nodes at, triangles at, vertices at, quantized, 0,
-              O xyz (float bits), h (float bits), page origin N xyz, 0]
+    header   [node count, triangle count, vertex count, nodes at, triangles at, vertices at, quantized,
+              ids delta-coded, O xyz (float bits), h (float bits), page origin N xyz, lowest triangle id]
     nodes    per child: its box, then its reference: >= 0 a node of this page, < 0 a leaf ~(first triangle << 4 |
              (count - 1)) of this page's triangles, ``NO_CHILD`` none (a treelet of one leaf). The box is lo xyz,
              hi xyz as float bits (7 words a child), or, quantized, 16-bit offsets lo.x|lo.y, lo.z|hi.x,
              hi.y|hi.z (4 words a child)
-    triangles 2 words each: the three corners' vertex indices in this page (10 bits each) and the mesh's
-             triangle id
+    triangles a word each: the three corners' vertex indices in this page (10 bits each); then their mesh
+             triangle ids: when the page's ids span at most ID_DELTA_RANGE, 16-bit offsets from the lowest (two a
+             word, an even one in the low bits), else a word each: 6 bytes a triangle, not 8, where a page's
+             triangles are close in the mesh's order (a mesh of many parts, each ordered by its own surface: 94%
+             of the boulder field's pages at 16 KiB; a height field's rows are too long for it)
     vertices 3 words each (float bits), or quantized three 16-bit halves x, y, z each, packed two vertices to 3
              words (vertex w's halves are the vertex block's 3w, 3w + 1, 3w + 2; an even half is a word's low 16
              bits)
@@ -44,7 +47,8 @@ import numpy as np
 from ..bvh.layout import HostBvh2, LEAF_COUNT_BITS, LEAF_COUNT_MASK
 
 HEADER_WORDS = 16
-TRIANGLE_WORDS = 2
+CORNER_WORDS = 1  # a triangle's corners: one word
+ID_DELTA_RANGE = 65535  # the widest span of a page's triangle ids that 16-bit offsets hold
 FLOAT_CHILD_WORDS, QUANTIZED_CHILD_WORDS = 7, 4
 FLOAT_VERTEX_WORDS = 3
 FLOAT_VERTEX_HALVES, QUANTIZED_VERTEX_HALVES = 6, 3  # 16-bit halves of a word a vertex takes
@@ -58,6 +62,23 @@ DEFAULT_PAGE_BYTES = 64 * 1024
 SNAP_SPARE = 1.0e-3  # grid steps a box is widened beyond h/2: float32 rounding of the snapped points
 SPLIT_FILL = 8  # the packer splits a treelet that does not fit when at least 1/SPLIT_FILL of the page is free
 WIDE_PAGES = 0.01  # pages a quantized packing may leave narrower than its capacity to keep the grid fine
+
+
+def triangle_words(count, wide):
+    """Words ``count`` triangles take, their ids delta-coded unless ``wide`` (their ids span more than
+    ID_DELTA_RANGE)."""
+    return CORNER_WORDS * count + np.where(wide, count, (count + 1) // 2)
+
+
+def triangle_ids(words: np.ndarray) -> np.ndarray:
+    """A page's triangle ids, in its order (host decode of the layout, for tests and tools)."""
+    n, at_tris = int(words[1]), int(words[4])
+    at = at_tris + CORNER_WORDS * n
+    if int(words[7]) == 0:
+        return words[at:at + n].astype(np.int64)
+    halves = words[at:at + (n + 1) // 2].astype(np.int64)
+    offsets = np.stack([halves & 65535, halves >> 16], axis=1).reshape(-1)[:n]
+    return int(words[15]) + offsets
 
 
 def vertex_words(count, halves: int):
@@ -178,7 +199,7 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     child_words = QUANTIZED_CHILD_WORDS if quantize else FLOAT_CHILD_WORDS
     halves = QUANTIZED_VERTEX_HALVES if quantize else FLOAT_VERTEX_HALVES
     capacity = page_words - HEADER_WORDS
-    smallest = 2 * child_words + LEAF_TRIANGLES * TRIANGLE_WORDS + vertex_words(3 * LEAF_TRIANGLES, halves)
+    smallest = 2 * child_words + int(triangle_words(LEAF_TRIANGLES, True)) + vertex_words(3 * LEAF_TRIANGLES, halves)
     if capacity < smallest:
         raise ValueError(f"a page of {page_bytes} bytes cannot hold one leaf: use at least "
                          f"{4 * (HEADER_WORDS + smallest)}")
@@ -190,10 +211,11 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     lo, hi = _slot_boxes(host)
     step_to("cutting it into treelets")
     sizer = _Sizer(tree, corners, capacity, child_words, halves)
+    ids = tree.ordered.astype(np.int64)
     treelets = _cut(tree, sizer, lo, hi)
-    step = _grid_step(positions, treelets, capacity) if quantize else None
+    step = _grid_step(positions, treelets, capacity, ids) if quantize else None
     step_to("packing the pages")
-    treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, _Splitter(tree, sizer, lo, hi))
+    treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, ids, _Splitter(tree, sizer, lo, hi))
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
     corner_page = np.repeat(np.arange(len(page_start), dtype=np.int64), 3 * page_tris)
@@ -256,20 +278,35 @@ class _Sizer:
         index, offsets = _spans(3 * start, 3 * count)
         return np.add.reduceat(self.previous[index] < np.repeat(3 * start, 3 * count), offsets)
 
-    def words(self, nodes, count, vertices):
-        return nodes * self.node_words + count * TRIANGLE_WORDS + vertex_words(vertices, self.halves)
+    def wide(self, start, count):
+        """Whether each range's triangle ids span more than ID_DELTA_RANGE (so they take a word each)."""
+        low, high = _id_range(self.tree.ordered, start, count)
+        return high - low > ID_DELTA_RANGE
+
+    def words(self, nodes, count, vertices, wide):
+        return nodes * self.node_words + triangle_words(count, wide) + vertex_words(vertices, self.halves)
 
     def fit(self, node, start, count):
-        """(fits in a page, nodes, vertices, words) of each slot; vertices are counted only where the rest fits."""
+        """(fits in a page, nodes, vertices, words) of each slot; vertices and id spans are counted only where
+        the rest fits."""
         nodes = self.nodes(node, count)
         vertices = np.zeros(len(start), np.int64)
-        maybe = np.flatnonzero((self.words(nodes, count, 3) <= self.capacity) & (nodes < NODES_PER_PAGE_REF))
+        wide = np.ones(len(start), bool)
+        maybe = np.flatnonzero((self.words(nodes, count, 3, False) <= self.capacity) & (nodes < NODES_PER_PAGE_REF))
         if len(maybe):
             vertices[maybe] = self.vertices(start[maybe], count[maybe])
-        words = self.words(nodes, count, vertices)
+            wide[maybe] = self.wide(start[maybe], count[maybe])
+        words = self.words(nodes, count, vertices, wide)
         ok = np.zeros(len(start), bool)
         ok[maybe] = (words[maybe] <= self.capacity) & (vertices[maybe] <= MAX_PAGE_VERTICES)
         return ok, nodes, vertices, words
+
+
+def _id_range(ids: np.ndarray, start, count):
+    """The lowest and highest of ``ids`` in each range [start, start + count) (counts above 0)."""
+    index, offsets = _spans(start, count)
+    picked = ids[index]
+    return np.minimum.reduceat(picked, offsets), np.maximum.reduceat(picked, offsets)
 
 
 def _cut(tree: _Tree, sizer: _Sizer, lo, hi) -> _Treelets:
@@ -323,13 +360,13 @@ def _treelet_boxes(parent, side, lo, hi):
     return t_lo, t_hi
 
 
-def _grid_step(positions, treelets: _Treelets, capacity: int) -> float:
+def _grid_step(positions, treelets: _Treelets, capacity: int, ids: np.ndarray) -> float:
     """h: the smallest power of two whose 16-bit offsets (two steps spare for rounding) span the widest treelet
     and the pages of a first packing without an extent limit, all but their widest ``WIDE_PAGES`` share;
     those few are packed again narrower (``_pack``), so that one page spanning distant treelets does not
     coarsen every page's grid. And every grid index below GRID_LIMIT."""
     lo, hi = (b.astype(np.float64) for b in treelets.box)
-    _, page_of, _, _ = _pack(treelets, capacity, None)
+    _, page_of, _, _ = _pack(treelets, capacity, None, ids)
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
     page_extent = (np.maximum.reduceat(hi, first, axis=0) - np.minimum.reduceat(lo, first, axis=0)).max(axis=1)
     wide = max(float((hi - lo).max()), float(np.quantile(page_extent, 1.0 - WIDE_PAGES)))
@@ -338,43 +375,51 @@ def _grid_step(positions, treelets: _Treelets, capacity: int) -> float:
     return float(max(step, 2.0 ** np.ceil(np.log2(max(span, 1e-30) / (GRID_LIMIT - 2)))))
 
 
-def _pack(treelets: _Treelets, capacity: int, step: float | None, split=None):
+def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: np.ndarray, split=None):
     """Treelets into pages in depth-first order, a new page when the next one does not fit: its words, its
-    vertex count (the treelets' sum: an upper bound, shared ones are stored once) and, quantized on grid
-    ``step``, the page's extent. With ``split`` (``_Splitter``), a treelet that does not fit where at least
+    vertex count (the treelets' sum: an upper bound, shared ones are stored once), its triangle ``ids``' words
+    (delta-coded while the page's ids span at most ID_DELTA_RANGE, a word each once a treelet far from the
+    others in ids joins) and, quantized on grid ``step``, the page's extent. With ``split`` (``_Splitter``), a treelet that does not fit where at least
     1/SPLIT_FILL of the page is free is split into its two subtrees instead (its root joins the top tree), and
     those are tried in its place: pages fill up (70% full without, on the terrains). Returns the treelets as
     packed, each one's page, and each page's range of ``ordered`` triangles (treelets partition it, so a page's
     triangles are one range)."""
     lo_rows, hi_rows = (b.tolist() for b in treelets.box)
+    id_lo, id_hi = _id_range(ids, treelets.start, treelets.count)
     fields = zip(treelets.parent.tolist(), treelets.side.tolist(), treelets.node.tolist(), treelets.start.tolist(),
                  treelets.count.tolist(), treelets.nodes.tolist(), treelets.vertices.tolist(),
-                 treelets.words.tolist(), lo_rows, hi_rows)
+                 treelets.words.tolist(), lo_rows, hi_rows, id_lo.tolist(), id_hi.tolist())
     work = list(fields)[::-1]  # (popped from the end: depth first)
     packed, page_of, split_nodes = [], [], []
-    page, used, used_vertices = 0, 0, 0
+    page, used, used_vertices, used_triangles = 0, 0, 0, 0  # (used: words less the triangle ids')
     widest = np.inf if step is None else (QUANTIZED_RANGE - 2) * step
     page_lo = page_hi = None
+    page_ids = (0, 0)
+    id_words = lambda count, low, high: count if high - low > ID_DELTA_RANGE else (count + 1) // 2
     while work:
         item = work.pop()
-        words, vertices, lo, hi = item[7], item[6], item[8], item[9]
+        vertices, lo, hi, count = item[6], item[8], item[9], item[4]
+        words = item[7] - id_words(count, item[10], item[11])
         if step is not None and used:
             joined_lo, joined_hi = list(map(min, page_lo, lo)), list(map(max, page_hi, hi))
             too_wide = max(b - a for a, b in zip(joined_lo, joined_hi)) > widest
         else:
             joined_lo, joined_hi, too_wide = lo, hi, False
-        if used and (too_wide or used + words > capacity or used_vertices + vertices > MAX_PAGE_VERTICES):
-            if split is not None and item[2] >= 0 and item[4] > LEAF_TRIANGLES and \
-                    capacity - used >= capacity // SPLIT_FILL:
+        # the page's ids: delta-coded while they span at most ID_DELTA_RANGE, a word each once they do not
+        joined_ids = (min(page_ids[0], item[10]), max(page_ids[1], item[11])) if used else (item[10], item[11])
+        ids = id_words(used_triangles + count, *joined_ids)
+        if used and (too_wide or used + words + ids > capacity or used_vertices + vertices > MAX_PAGE_VERTICES):
+            if split is not None and item[2] >= 0 and count > LEAF_TRIANGLES and \
+                    capacity - used - id_words(used_triangles, *page_ids) >= capacity // SPLIT_FILL:
                 split_nodes.append(item[2])
                 work.extend(split.children(item[2])[::-1])
                 continue
-            page, used, used_vertices = page + 1, 0, 0
-            joined_lo, joined_hi = lo, hi
+            page, used, used_vertices, used_triangles = page + 1, 0, 0, 0
+            joined_lo, joined_hi, joined_ids = lo, hi, (item[10], item[11])
         packed.append(item)
         page_of.append(page)
-        used, used_vertices = used + words, used_vertices + vertices
-        page_lo, page_hi = joined_lo, joined_hi
+        used, used_vertices, used_triangles = used + words, used_vertices + vertices, used_triangles + count
+        page_lo, page_hi, page_ids = joined_lo, joined_hi, joined_ids
     page_of = np.asarray(page_of, np.int64)
     columns = [np.asarray(c, np.int64) for c in list(zip(*packed))[:8]]
     top_nodes = treelets.top_nodes
@@ -401,10 +446,11 @@ class _Splitter:
         child = np.where(child >= 0, child, -1)
         start, count = tree.slot_start[node], tree.slot_count[node]
         nodes, vertices = sizer.nodes(child, count), sizer.vertices(start, count)
-        words = sizer.words(nodes, count, vertices)
+        id_lo, id_hi = _id_range(tree.ordered, start, count)
+        words = sizer.words(nodes, count, vertices, id_hi - id_lo > ID_DELTA_RANGE)
         return [(node, side, int(child[side]), int(start[side]), int(count[side]), int(nodes[side]),
-                 int(vertices[side]), int(words[side]), self.lo[node, side].tolist(), self.hi[node, side].tolist())
-                for side in range(2)]
+                 int(vertices[side]), int(words[side]), self.lo[node, side].tolist(), self.hi[node, side].tolist(),
+                 int(id_lo[side]), int(id_hi[side])) for side in range(2)]
 
 
 def _snap(positions, step: float, lo, hi):
@@ -495,12 +541,16 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
     child_words = FLOAT_CHILD_WORDS if grid is None else QUANTIZED_CHILD_WORDS
     halves = FLOAT_VERTEX_HALVES if grid is None else QUANTIZED_VERTEX_HALVES
     node_count = nodes.per_page(page_count)
+    id_low, id_high = _id_range(ordered.astype(np.int64), page_start, page_tris)
+    delta = id_high - id_low <= ID_DELTA_RANGE
     at_tris = HEADER_WORDS + 2 * child_words * node_count
-    at_verts = at_tris + TRIANGLE_WORDS * page_tris
+    at_ids = at_tris + CORNER_WORDS * page_tris
+    at_verts = at_tris + triangle_words(page_tris, ~delta)
     end = at_verts + vertex_words(page_vertices, halves)
     assert (end <= page_words).all() and (page_vertices <= MAX_PAGE_VERTICES).all(), "page overflow"
-    pages[:, :7] = np.stack([node_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
-                             at_verts, np.full(page_count, int(grid is not None))], axis=1)
+    pages[:, :8] = np.stack([node_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
+                             at_verts, np.full(page_count, int(grid is not None)), delta.astype(np.int64)], axis=1)
+    pages[:, 15] = id_low.astype(np.uint32)
     flat = pages.reshape(-1)
     vertex_page = np.repeat(np.arange(page_count), page_vertices)
     rows = np.zeros((len(nodes.page), 2, child_words), np.uint32)
@@ -535,9 +585,16 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
     packed = (local[0::3] | (local[1::3] << 10) | (local[2::3] << 20)).astype(np.uint32)
     tri_page = np.repeat(np.arange(page_count), page_tris)
     within = np.arange(len(ordered)) - np.repeat(page_start, page_tris)
-    at = tri_page * page_words + at_tris[tri_page] + TRIANGLE_WORDS * within
-    flat[at] = packed
-    flat[at + 1] = ordered.astype(np.uint32)
+    flat[tri_page * page_words + at_tris[tri_page] + CORNER_WORDS * within] = packed
+    coded = delta[tri_page]
+    full = np.flatnonzero(~coded)
+    flat[tri_page[full] * page_words + at_ids[tri_page[full]] + within[full]] = ordered[full].astype(np.uint32)
+    short = np.flatnonzero(coded)  # offset k in word k // 2 of the id block, the low 16 bits when k is even
+    offset = (ordered[short].astype(np.int64) - id_low[tri_page[short]]).astype(np.uint32)
+    at = tri_page[short] * page_words + at_ids[tri_page[short]] + within[short] // 2
+    low = within[short] % 2 == 0
+    flat[at[low]] = offset[low]
+    flat[at[~low]] |= offset[~low] << 16
     within = np.arange(len(vertex_ids)) - np.repeat(first_vertex, page_vertices)
     if grid is None:
         at = vertex_page * page_words + at_verts[vertex_page] + FLOAT_VERTEX_WORDS * within

@@ -150,6 +150,7 @@ class TextureCache:
         if asked:
             wp.launch(clear_tile_requests, dim=asked, inputs=[t.requests, t.requested], device=self.device)
         t.request_count.zero_()
+        t.touched.fill_(NOT_REQUESTED)
 
     @property
     def rounds(self) -> int:

@@ -23,8 +23,8 @@ from ..kernel_options import KERNEL_OPTIONS
 from ..intrinsics import float_as_int, int_as_float
 from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
-from .pages import (FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS,
-                    TRIANGLE_WORDS, PagedMesh)
+from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, NO_CHILD, NODES_PER_PAGE_REF,
+                    QUANTIZED_CHILD_WORDS, PagedMesh)
 
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
@@ -47,6 +47,9 @@ class PageView:
 
     nodes_at: int
     tris_at: int
+    ids_at: int  # the triangle ids' block: 16-bit offsets from id_base (id_delta 1), or a word each
+    id_delta: int
+    id_base: int
     verts_at: int
     quantized: int
     child_words: int
@@ -60,6 +63,9 @@ def page_view(arena: wp.array(dtype=wp.uint32), base: int) -> PageView:
     v = PageView()
     v.nodes_at = base + int(arena[base + 3])
     v.tris_at = base + int(arena[base + 4])
+    v.ids_at = v.tris_at + CORNER_WORDS * int(arena[base + 1])
+    v.id_delta = int(arena[base + 7])
+    v.id_base = int(arena[base + 15])
     v.verts_at = base + int(arena[base + 5])
     v.quantized = int(arena[base + 6])
     v.child_words = wp.where(v.quantized != 0, QUANTIZED_CHILD_WORDS, FLOAT_CHILD_WORDS)
@@ -96,6 +102,13 @@ def page_child(arena: wp.array(dtype=wp.uint32), v: PageView, node: int, side: i
 def page_half(arena: wp.array(dtype=wp.uint32), at: int, half: int) -> int:
     """16-bit half ``half`` of the words from ``at``: the low bits of word half // 2 when it is even."""
     return (int(arena[at + half // 2]) >> ((half % 2) * 16)) & 65535
+
+
+@wp.func
+def page_triangle_id(arena: wp.array(dtype=wp.uint32), v: PageView, index: int) -> int:
+    if v.id_delta != 0:
+        return v.id_base + page_half(arena, v.ids_at, index)
+    return int(arena[v.ids_at + index])
 
 
 @wp.func
@@ -236,13 +249,12 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                     first = leaf >> 4
                     count = (leaf & 15) + 1
                     for k in range(count):
-                        row = view.tris_at + (first + k) * TRIANGLE_WORDS
-                        corners = int(arena[row])
+                        corners = int(arena[view.tris_at + (first + k) * CORNER_WORDS])
                         a = page_vertex(arena, view, corners & 1023)
                         b = page_vertex(arena, view, (corners >> 10) & 1023)
                         c = page_vertex(arena, view, (corners >> 20) & 1023)
                         found, t, u, v = intersect_triangle(f, a, b, c, ray_t_min, just_above(t_best))
-                        triangle = int(arena[row + 1])
+                        triangle = page_triangle_id(arena, view, first + k)
                         if found and (t < t_best or (hit >= 0 and triangle < hit)):
                             t_best = t
                             hit = triangle

@@ -55,9 +55,27 @@ PAGED_WAVE_PATHS = {"cuda": 1 << 21, "cpu": 1 << 18}
 # most this many rounds, and grow back (double) while they wait on none.
 TEXTURE_ROUNDS_PER_LAUNCH = 2
 MIN_TEXTURE_LAUNCH_PIXELS = 4096
+RESERVE_SPARE_BYTES = 512 << 20  # (render_reserve_bytes: the lights, the shading arrays, the allocator's slack)
 # The camera's ray cones narrow by 1 / sqrt(samples per pixel), to at most this factor (pbrt-v4's 1/8).
 CONE_SCALE_FLOOR = 0.125
 DEFAULT_CAMERA = Camera(to_world=np.array([[1, 0, 0, 0], [0, 0, -1, -10], [0, 1, 0, 0], [0, 0, 0, 1]], np.float64))
+
+
+def render_reserve_bytes(scene: SceneArrays) -> int:
+    """Device memory an automatic budget leaves free for what a render allocates after the caches: the film and
+    the wave state (at most ``PAGED_WAVE_PATHS`` paths of about 0.5 KB) with room to spare."""
+    s = scene.settings
+    return RESERVE_SPARE_BYTES + PAGED_WAVE_PATHS["cuda"] * 512 + 2 * s.width * s.height * 16
+
+
+def next_texture_launch(limit: int, count: int, rounds: int) -> int:
+    """The pixels a launch may take while textures stream, after one of ``count`` pixels waited ``rounds``
+    rounds under ``limit`` (TEXTURE_ROUNDS_PER_LAUNCH)."""
+    if rounds > TEXTURE_ROUNDS_PER_LAUNCH:
+        return max(min(count, limit) // 2, MIN_TEXTURE_LAUNCH_PIXELS)
+    if rounds == 0:
+        return min(2 * limit, 1 << 30)
+    return limit
 
 
 @dataclass
@@ -152,14 +170,14 @@ class Renderer:
         return stats
 
     def cache_budget_bytes(self, scene: SceneArrays) -> int | None:
-        """The device-memory budget of trees and texture tiles: the scene's setting, or the GPU's free memory
-        (none on the CPU)."""
+        """The device-memory budget of trees and texture tiles: the scene's setting, or the GPU's free memory less
+        what the render needs beside them (``render_reserve_bytes``; none on the CPU)."""
         mb = scene.settings.gpu_cache_budget_mb
         if mb > 0:
             return int(mb * 2**20)
         if self.device.is_cuda:
-            return int(self.device.free_memory + self.pool.nbytes + (self.layer.nbytes if self.layer else 0)
-                       + self._textures.nbytes)
+            held = self.pool.nbytes + (self.layer.nbytes if self.layer else 0) + self._textures.nbytes
+            return max(int(self.device.free_memory + held - render_reserve_bytes(scene)), 0)
         return None
 
     def _update_layer(self, scene: SceneArrays, paged: list[str], budget: int | None, on_status=None,
@@ -349,12 +367,8 @@ class Renderer:
             wp.synchronize_device(self.device)
             self._adapt_launch_size(count * samples // workers, time.perf_counter() - t0, samples)
             if self._textures_stream:
-                waited = self._textures.cache.rounds - rounds
-                if waited > TEXTURE_ROUNDS_PER_LAUNCH:
-                    self._texture_launch_pixels = max(min(count, self._texture_launch_pixels) // 2,
-                                                      MIN_TEXTURE_LAUNCH_PIXELS)
-                elif waited == 0:
-                    self._texture_launch_pixels = min(2 * self._texture_launch_pixels, 1 << 30)
+                self._texture_launch_pixels = next_texture_launch(self._texture_launch_pixels, count,
+                                                                  self._textures.cache.rounds - rounds)
             self._loaded_kernels.add(kernel)
             first += count
             launches += 1

@@ -11,7 +11,7 @@ import warp as wp
 from native.bvh import build_triangle_bvh
 from native.errors import BudgetError
 from native.ooc.cache import PageCache
-from native.ooc.pages import HEADER_WORDS, NO_CHILD, TRIANGLE_WORDS, build_pages, unpack_page_ref
+from native.ooc.pages import HEADER_WORDS, NO_CHILD, build_pages, triangle_ids, triangle_words, unpack_page_ref
 from native.ooc.trace import DevicePagedMesh, trace_paged
 from native.scene.procedural import displaced_grid, uv_sphere
 from tests.conftest import devices
@@ -49,10 +49,12 @@ def test_pages_partition_the_mesh_and_fit(builder):
     for words in paged.pages:
         nodes, tris, verts, at_nodes, at_tris, at_verts = (int(x) for x in words[:6])
         assert at_nodes == HEADER_WORDS and at_tris == at_nodes + 14 * nodes  # (float pages: 7 words a child)
-        assert at_verts == at_tris + TRIANGLE_WORDS * tris and at_verts + 3 * verts <= paged.page_words
-        ids = words[at_tris:at_verts].reshape(-1, 2)[:, 1].astype(np.int64)
+        delta = bool(words[7])
+        assert at_verts == at_tris + triangle_words(tris, not delta) and at_verts + 3 * verts <= paged.page_words
+        ids = triangle_ids(words)
+        assert not delta or ids.max() - ids.min() <= 65535
         np.add.at(seen, ids, 1)
-        corners = words[at_tris:at_verts].reshape(-1, 2)[:, 0]
+        corners = words[at_tris:at_tris + tris]
         assert ((corners & 1023) < verts).all() and (((corners >> 20) & 1023) < verts).all()
         refs = words[at_nodes:at_tris].reshape(-1, 14)[:, [6, 13]].view(np.int32)
         inner = refs[(refs >= 0) & (refs != NO_CHILD)]
@@ -65,8 +67,9 @@ def test_pages_partition_the_mesh_and_fit(builder):
         else:
             assert ref < len(paged.top_children)
     assert paged.page_count > 20 and paged.bytes_per_triangle() < 80
-    header = paged.pages[:, :3].astype(np.int64)  # nodes, triangles, vertices
-    used = HEADER_WORDS + 14 * header[:, 0] + TRIANGLE_WORDS * header[:, 1] + 3 * header[:, 2]
+    header = paged.pages[:, :8].astype(np.int64)  # nodes, triangles, vertices, ..., ids delta-coded
+    assert header[:, 7].mean() > 0.9  # a grid's treelets span few ids: nearly every page codes them in 16 bits
+    used = HEADER_WORDS + 14 * header[:, 0] + triangle_words(header[:, 1], header[:, 7] == 0) + 3 * header[:, 2]
     assert used[:-1].mean() > 0.8 * paged.page_words  # the packer splits treelets to fill pages (70% without)
 
 
@@ -79,6 +82,26 @@ def test_a_fully_resident_cache_agrees_with_embree(device):
     assert stats.rounds == 2  # every page asked for in the first round, all resident for the second
     report = compare_with_embree(positions, triangles, o, d, t, tri)
     assert report["hits"] > 5000 and report["mismatches"] == 0, report
+
+
+@pytest.mark.parametrize("device", devices())
+def test_scrambled_triangle_ids_take_a_word_each_and_hit_as_embree(device):
+    """A mesh whose triangle order has nothing to do with space (ids shuffled over 80K triangles): its
+    treelets' ids span more than 16-bit offsets hold, so pages store them whole, and the hits name the same
+    triangles as Embree's."""
+    positions, triangles = displaced_grid(201)
+    shuffled = triangles[np.random.default_rng(4).permutation(len(triangles))]
+    paged = paged_mesh(device, positions, shuffled)
+    coded = paged.pages[:, 7].astype(bool)
+    assert coded.mean() < 0.1  # nearly every page's ids are whole words
+    seen = np.zeros(len(shuffled), np.int64)
+    for words in paged.pages:
+        np.add.at(seen, triangle_ids(words), 1)
+    assert (seen == 1).all()
+    o, d = rays(positions, 10_000, seed=5)
+    t, tri, _, _ = cast(paged, 1 << 30, device, o, d)
+    report = compare_with_embree(positions, shuffled, o, d, t, tri)
+    assert report["hits"] > 3000 and report["mismatches"] == 0, report
 
 
 @pytest.mark.parametrize("device", devices())

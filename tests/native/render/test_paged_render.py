@@ -22,11 +22,11 @@ PAGE_BYTES = 4096  # small pages: many of them on the test's terrain
 
 
 def terrain_scene(budget_mb: float, samples: int = 2, size: int = 32, transforms=None, base=material_box):
-    """The material box (glass, cut-out, metal, area light) with a displaced terrain of 16K triangles in it:
+    """The material box (glass, cut-out, metal, area light) with a displaced terrain of 24K triangles in it:
     the one mesh large enough to page. ``transforms``: the terrain's instances (default one, identity);
     ``base``: the scene around it (the Cornell box: every surface opaque, shadow rays any-hit)."""
     scene = base(size, size, samples)
-    p, t = displaced_grid(90, seed=3)
+    p, t = displaced_grid(110, seed=3)
     p = ((p - p.mean(0)) / np.ptp(p, 0).max() * 1.2 + np.array([0.0, 0.3, 0.8])).astype(np.float32)
     terrain = MeshArrays("terrain", p, t, np.zeros(len(t), np.int32))
     if transforms is None:
@@ -174,7 +174,7 @@ def test_paging_reports_its_stages_and_a_cancel_between_them_keeps_nothing(repor
                  lambda: bool(lines) and lines[-1].endswith(reported))
     assert r.layer is None and r.device_bytes == 0 and warp_bytes_alive() <= alive
     assert [line.split(": ")[-1] for line in lines][:2] == ["baking the instances", "building the tree"]
-    assert all(line.startswith("Lantern | GPU cache: paging 15,842 triangles: ") for line in lines)  # (the terrain)
+    assert all(line.startswith("Lantern | GPU cache: paging 23,762 triangles: ") for line in lines)  # (the terrain)
     lines.clear()
     r.update(terrain_scene(slots_budget_mb(MIN_CACHE_PAGES)), lines.append, lambda: False)
     assert lines[-1].endswith("writing the pages")

@@ -14,7 +14,7 @@ import pytest
 from native.errors import BudgetError
 from native.ooc.texture_cache import MIN_TEXTURE_SLOTS
 from native.render.budget import scene_tree_bytes
-from native.render.renderer import Renderer
+from native.render.renderer import MIN_TEXTURE_LAUNCH_PIXELS, TEXTURE_ROUNDS_PER_LAUNCH, Renderer, next_texture_launch
 from native.scene import SceneArrays
 from native.scene.procedural import textured_box
 from tests.conftest import devices
@@ -96,3 +96,14 @@ def test_a_budget_below_the_texture_cache_minimum_is_a_clear_error():
     r.texture_tile_side = SIDE
     with pytest.raises(BudgetError, match=f"cannot hold a texture cache of {MIN_TEXTURE_SLOTS} tiles"):
         r.update(small)
+
+
+def test_launches_shrink_while_they_wait_on_many_texture_rounds_and_grow_back():
+    limit = 1 << 30  # none yet: the first launch takes what the wave allows
+    limit = next_texture_launch(limit, 786_432, TEXTURE_ROUNDS_PER_LAUNCH + 1)
+    assert limit == 393_216
+    limit = next_texture_launch(limit, 393_216, 50)
+    assert limit == 196_608
+    assert next_texture_launch(limit, 10_000, TEXTURE_ROUNDS_PER_LAUNCH) == limit  # a short last launch: kept
+    assert next_texture_launch(limit, 10_000, 0) == 2 * limit
+    assert next_texture_launch(MIN_TEXTURE_LAUNCH_PIXELS, MIN_TEXTURE_LAUNCH_PIXELS, 99) == MIN_TEXTURE_LAUNCH_PIXELS
