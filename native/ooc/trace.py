@@ -23,8 +23,8 @@ from ..kernel_options import KERNEL_OPTIONS
 from ..intrinsics import float_as_int, int_as_float
 from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
-from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, NO_CHILD, NODES_PER_PAGE_REF,
-                    QUANTIZED_CHILD_WORDS, PagedMesh)
+from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, HEADER_WORDS, NO_CHILD,
+                    NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, PagedMesh)
 
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
@@ -47,9 +47,6 @@ class PageView:
 
     nodes_at: int
     tris_at: int
-    ids_at: int  # the triangle ids' block: 16-bit offsets from id_base (id_delta 1), or a word each
-    id_delta: int
-    id_base: int
     verts_at: int
     quantized: int
     child_words: int
@@ -63,9 +60,6 @@ def page_view(arena: wp.array(dtype=wp.uint32), base: int) -> PageView:
     v = PageView()
     v.nodes_at = base + int(arena[base + 3])
     v.tris_at = base + int(arena[base + 4])
-    v.ids_at = v.tris_at + CORNER_WORDS * int(arena[base + 1])
-    v.id_delta = int(arena[base + 7])
-    v.id_base = int(arena[base + 15])
     v.verts_at = base + int(arena[base + 5])
     v.quantized = int(arena[base + 6])
     v.child_words = wp.where(v.quantized != 0, QUANTIZED_CHILD_WORDS, FLOAT_CHILD_WORDS)
@@ -106,9 +100,13 @@ def page_half(arena: wp.array(dtype=wp.uint32), at: int, half: int) -> int:
 
 @wp.func
 def page_triangle_id(arena: wp.array(dtype=wp.uint32), v: PageView, index: int) -> int:
-    if v.id_delta != 0:
-        return v.id_base + page_half(arena, v.ids_at, index)
-    return int(arena[v.ids_at + index])
+    """The mesh's id of the page's triangle ``index`` (pages.py: 16-bit offsets from the page's lowest id, or a
+    word each), read from the header only for a hit: a page entered reads no more than its parts' offsets."""
+    base = v.nodes_at - HEADER_WORDS
+    ids_at = v.tris_at + CORNER_WORDS * int(arena[base + 1])
+    if int(arena[base + 7]) != 0:
+        return int(arena[base + 15]) + page_half(arena, ids_at, index)
+    return int(arena[ids_at + index])
 
 
 @wp.func
@@ -254,7 +252,9 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                         b = page_vertex(arena, view, (corners >> 10) & 1023)
                         c = page_vertex(arena, view, (corners >> 20) & 1023)
                         found, t, u, v = intersect_triangle(f, a, b, c, ray_t_min, just_above(t_best))
-                        triangle = page_triangle_id(arena, view, first + k)
+                        triangle = int(-1)
+                        if found:  # (its id read only for a hit)
+                            triangle = page_triangle_id(arena, view, first + k)
                         if found and (t < t_best or (hit >= 0 and triangle < hit)):
                             t_best = t
                             hit = triangle
