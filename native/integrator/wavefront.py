@@ -9,6 +9,9 @@ into stages, each one kernel over a compacted queue of the paths (or shadow rays
   wait for absent pages (``native/ooc``) can park rays there without the other stages knowing;
 - **shade** does everything ``pathtracer`` defines for a vertex: lights passed, emission with MIS, next-event
   estimation (its shadow rays queued, one slot each, not traced), the BSDF's sample and Russian roulette;
+  it and the shadow stages are the ones that read textures: while texture tiles stream (``ooc.texture_cache``),
+  a path or shadow slot whose lookups met an absent tile keeps its state, is queued, and is done again after a
+  round of uploads (``run_wave``'s ``texture_stage``), so streaming changes no image;
 - **shadow rays** are traced (any hit; closest hit through transparent surfaces, whose transparency tints
   them, hop by hop, each hop one more round of the two shadow stages);
 - **finish** adds each vertex's direct light (its slots summed in order, then clamped, as Cycles does),

@@ -28,15 +28,15 @@ from ..integrator.wavefront import run_wave, wavefront_kernels
 from ..integrator.sampling import blackman_harris_filter_table
 from ..integrator.texturing import any_textures, pack_closure_textures
 from ..integrator.world import World, build_world
-from ..texture.scene_textures import SceneTextures
+from ..ooc.pages import DEFAULT_PAGE_BYTES
+from ..ooc.texture_cache import TextureStats
 from ..scene import Camera, SceneArrays, screen_window
+from ..texture.device_textures import TextureWork
+from ..texture.scene_textures import SceneTextures
+from .budget import scene_tree_bytes, split_budget
 from .film import Film
 from .geometry import GeometryPool
 from .mesh_slot import FrameStats
-from ..ooc.pages import DEFAULT_PAGE_BYTES
-from .budget import scene_tree_bytes, split_budget
-from ..ooc.texture_cache import TextureStats
-from ..texture.device_textures import TextureWork
 from .paged_layer import PagedLayer, PagingStats, choose_paged, layer_signature, tree_bytes
 
 LAUNCH_TARGET_SECONDS = 0.08
