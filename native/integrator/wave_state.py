@@ -9,7 +9,7 @@ import functools
 
 import warp as wp
 
-from ..texture.device_textures import TextureWork
+from ..texture.device_textures import WorkQueues
 from ..trace.traverse import Hit
 from .lights import Lights
 from .pathtracer import SceneFeatures
@@ -105,34 +105,22 @@ class WaveBuffers:
         self.shadow_hits = zeros(m, dtype=Hit)
         self.shadow_queue, self.next_shadow_queue = zeros(m, dtype=int), zeros(m, dtype=int)
         self.counts = zeros(2, dtype=int)  # [next paths, next shadow rays]
-        # work that met an absent texture tile (texture.device_textures): each lane's flag, and two queues
-        # (a launch over one fills the other) of the paths or shadow slots to do again after a round
-        work = max(n, m)
-        self.missed = zeros(work, dtype=int)
-        self.retry = (zeros(work, dtype=int), zeros(work, dtype=int))
-        self.retry_count = zeros(1, dtype=int)
+        self.texture_queues = WorkQueues(max(n, m), self.device)  # paths or shadow slots that wait on tiles
         self.capacity, self.slots = n, slots
-
-    def texture_work(self, rounds: int) -> TextureWork:
-        """A texture-reading stage's launch after ``rounds`` rounds: it reads one retry queue (the caller's)
-        and fills the other; its reads tracked after the first (``texture.device_textures``)."""
-        w = TextureWork()
-        w.missed, w.retry, w.retry_count, w.track = self.missed, self.retry[rounds % 2], self.retry_count, int(rounds > 0)
-        return w
 
     @property
     def nbytes(self) -> int:
         if not self.capacity:
             return 0
         arrays = [self.paths, self.hits, self.active, self.next_active, self.shadow_hits, self.shadow_queue,
-                  self.next_shadow_queue, self.counts, self.missed, *self.retry, self.retry_count]
+                  self.next_shadow_queue, self.counts, *self.texture_queues.arrays]
         s = self.shadows
         arrays += [s.origin, s.direction, s.through, s.contribution, s.result, s.t_max, s.hops]
         return sum(a.capacity for a in arrays)
 
     def release(self) -> None:
         for name in ("paths", "hits", "active", "next_active", "shadows", "shadow_hits", "shadow_queue",
-                     "next_shadow_queue", "counts", "missed", "retry", "retry_count"):
+                     "next_shadow_queue", "counts", "texture_queues"):
             self.__dict__.pop(name, None)
         self.capacity = self.slots = 0
 

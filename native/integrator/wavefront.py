@@ -480,29 +480,18 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
     b, device = buffers, buffers.device
     chunk = 1 if device.is_cuda else CPU_CHUNK
     transparency = features.materials.transparency
-    streaming = textures is not None and textures.streaming
 
     def stage(name: str, n: int, *inputs) -> None:
         wp.launch(k[name], dim=(n + chunk - 1) // chunk, inputs=[*inputs, n, chunk], device=device)
 
     def texture_stage(name: str, n: int, queue, inputs) -> bool:
-        """``stage`` over ``queue`` (its inputs around it), and while any of its work waited on texture tiles,
-        a round of uploads and that work again (``ooc.texture_cache``). False when cancelled between rounds."""
-        rounds = 0
-        while True:
-            b.retry_count.zero_()
-            stage(name, n, *inputs(queue), b.texture_work(rounds))
-            if not streaming:
-                return True
-            waiting = int(b.retry_count.numpy()[0])
-            if waiting == 0:
-                return True
-            if cancelled is not None and cancelled():
-                textures.clear_requests()
-                return False
-            textures.serve()
-            queue, n = b.retry[rounds % 2], waiting
-            rounds += 1
+        """``stage`` over ``queue`` (its inputs around it), with the texture cache's rounds for work that
+        waited on tiles. False when cancelled between rounds."""
+        launch = lambda q, count, work: stage(name, count, *inputs(q), work)
+        if textures is None:
+            launch(queue, n, b.texture_queues.work(0))
+            return True
+        return textures.with_rounds(launch, queue, n, b.texture_queues, cancelled)
 
     def through_layer(n: int, gather, gather_inputs, queue, hits, any_hit: bool = False) -> bool:
         origins, directions, t_min, t_max = layer.rays(n)

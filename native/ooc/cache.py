@@ -15,10 +15,9 @@ on several threads: numpy's take releases the GIL, and one thread's gather, not 
 time on the H100 machine), one copy moves it to the device, one kernel scatters the pages into their slots and
 the page table follows.
 
-The same cache serves geometry pages (``ooc.pages.PagedMesh``) and texture tiles (``ooc.texture_tiles``): it
-needs of its source only the host pages (``pages``, uint32 [count, page_words]), ``page_count``,
-``page_words``, ``top_bytes`` (what stays resident beside the slots) and ``verify`` (a check of gathered pages,
-or None). A caller whose waiting work needs several pages at once (a shading point's texels) names the slots
+The same cache serves geometry pages (``ooc.pages.PagedMesh``) and texture tiles (``ooc.texture_tiles``), both
+``PageSource``s: it needs of its source only the host pages (``pages``, uint32 [count, page_words]), ``top_bytes``
+(what stays resident beside the slots) and ``verify`` (a check of gathered pages, or None). A caller whose waiting work needs several pages at once (a shading point's texels) names the slots
 that work already holds (``protect``): the round's eviction passes them by.
 """
 
@@ -33,6 +32,7 @@ import warp as wp
 
 from ..kernel_options import KERNEL_OPTIONS
 from ..errors import BudgetError
+from .page_source import PageSource
 
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
@@ -96,7 +96,7 @@ class PageCache:
     paged mesh's top tree) and page slots. ``storage_dtype``: the type the slots are read as on the device
     (``storage``; ``arena`` is the same memory as words, which the uploads write)."""
 
-    def __init__(self, paged, budget_bytes: int, device, storage_dtype=wp.uint32):
+    def __init__(self, paged: PageSource, budget_bytes: int, device, storage_dtype=wp.uint32):
         self.device = wp.get_device(device)
         self.paged = paged
         page_bytes = paged.page_words * 4
@@ -204,6 +204,11 @@ class PageCache:
         self.stats.evictions += len(evicted)
         self.stats.uploads += 1
         return len(requested)
+
+    @property
+    def nbytes(self) -> int:
+        """Its device memory: the slots, the page table, the flags and the staging buffer."""
+        return sum(a.capacity for a in (self.storage, self.page_table, self.referenced, self._device_staging))
 
     def release(self) -> None:
         for name in ("arena", "storage", "page_table", "referenced", "_staging", "_device_staging"):

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..bvh.layout import HostBvh2, LEAF_COUNT_BITS, LEAF_COUNT_MASK
+from .page_source import PageSource
 
 HEADER_WORDS = 16
 CORNER_WORDS = 1  # a triangle's corners: one word
@@ -96,7 +97,7 @@ def unpack_page_ref(ref: int) -> tuple[int, int]:
 
 
 @dataclass
-class PagedMesh:
+class PagedMesh(PageSource):
     """A mesh cut into pages (host arrays: the pages are what the cache uploads, the top tree stays resident)."""
 
     pages: np.ndarray  # uint32 [P, page_words]
@@ -109,14 +110,6 @@ class PagedMesh:
     positions: np.ndarray  # float32 [V, 3]: what the pages hold (the snapped positions when quantized)
     grid_step: float = 0.0  # h (quantized)
     verify: object = None  # verify(page ids, their gathered words): a page file's checksum test (page_file.py)
-
-    @property
-    def page_words(self) -> int:
-        return int(self.pages.shape[1])
-
-    @property
-    def page_count(self) -> int:
-        return int(self.pages.shape[0])
 
     @property
     def paged_bytes(self) -> int:

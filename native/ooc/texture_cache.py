@@ -28,7 +28,7 @@ import warp as wp
 from ..errors import BudgetError
 from ..kernel_options import KERNEL_OPTIONS
 from ..texture.device_textures import EXTENSIONS, INTERPOLATIONS, LINEAR, NOT_REQUESTED, REPEAT, TextureBinding, \
-    Textures
+    Textures, WorkQueues
 from .cache import PageCache
 from .texture_tiles import TILE_SIDE, TiledTextures, tile_textures
 
@@ -117,6 +117,25 @@ class TextureCache:
         t.missed = wp.zeros(1, dtype=int, device=d)  # (each stage gives its own lanes' flags: for_work)
         return t
 
+    def with_rounds(self, launch, queue, count: int, queues: WorkQueues, cancelled=None) -> bool:
+        """``launch(queue, count, work)`` (a stage over ``count`` entries of ``queue``, its ``TextureWork``), and
+        while any of its work waited on tiles, a round (``serve``) and a launch over that work alone. False
+        when ``cancelled()`` said so between rounds (the requests are then forgotten)."""
+        rounds = 0
+        while True:
+            queues.retry_count.zero_()
+            launch(queue, count, queues.work(rounds))
+            if not self.streaming:
+                return True
+            count = int(queues.retry_count.numpy()[0])
+            if count == 0:
+                return True
+            if cancelled is not None and cancelled():
+                self.clear_requests()
+                return False
+            self.serve()
+            queue, rounds = queues.retry[rounds % 2], rounds + 1
+
     def serve(self) -> int:
         """One round after a launch whose work waited: load the tiles it asked for, those of the lowest work
         keys first (module docstring), and clear the requests; how many tiles were loaded."""
@@ -179,8 +198,7 @@ class TextureCache:
     @property
     def nbytes(self) -> int:
         t = self.textures
-        held = [t.texels, t.tile_slot, t.referenced, t.touched, t.requested, t.requests, self.cache._device_staging]
-        return sum(a.capacity for a in held)
+        return self.cache.nbytes + sum(a.capacity for a in (t.touched, t.requested, t.requests))
 
     def release(self) -> None:
         self.cache.release()

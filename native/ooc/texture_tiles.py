@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..texture.mip_cache import MipChain
+from .page_source import PageSource
 
 TILE_SIDE = 64  # texels along a tile's side: 64 x 64 x 8 bytes = 32 KiB a tile
 PACKED_SHIFT = 30  # a packed level's shift: no level index reaches 2^30
@@ -28,7 +29,7 @@ TEXEL_WORDS = 2  # 32-bit words a texel (four float16 channels)
 
 
 @dataclass
-class TiledTextures:
+class TiledTextures(PageSource):
     """The tiles (host pages) and, per level of every chain, where its texels are; per scene texture, its
     levels (``first_level``, ``level_count``)."""
 
@@ -45,14 +46,6 @@ class TiledTextures:
     level_count: np.ndarray
     top_bytes: int = 0  # nothing besides the tiles stays resident (the level tables are a few bytes a level)
     verify: object = None
-
-    @property
-    def page_words(self) -> int:
-        return int(self.pages.shape[1])
-
-    @property
-    def page_count(self) -> int:
-        return int(self.pages.shape[0])
 
     @property
     def tile_bytes(self) -> int:

@@ -227,10 +227,9 @@ class PagedLayer:
 
     @property
     def nbytes(self) -> int:
-        held = [self.mesh.top_children, self.mesh.top_lo, self.mesh.top_hi, self.cache.arena, self.cache.page_table,
-                self.cache.referenced, self.cache._device_staging, self.instance_first, self.instance_id]
+        held = [self.mesh.top_children, self.mesh.top_lo, self.mesh.top_hi, self.instance_first, self.instance_id]
         rays = list(self._rays) if self._capacity else []
-        return sum(a.capacity for a in held + rays) + self.tracer.nbytes
+        return sum(a.capacity for a in held + rays) + self.cache.nbytes + self.tracer.nbytes
 
     def release(self) -> None:
         self.cache.release()

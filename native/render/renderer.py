@@ -31,7 +31,7 @@ from ..integrator.world import World, build_world
 from ..ooc.pages import DEFAULT_PAGE_BYTES
 from ..ooc.texture_cache import TextureStats
 from ..scene import Camera, SceneArrays, screen_window
-from ..texture.device_textures import TextureWork
+from ..texture.device_textures import WorkQueues
 from ..texture.scene_textures import SceneTextures
 from .budget import scene_tree_bytes, split_budget
 from .film import Film
@@ -384,24 +384,16 @@ class Renderer:
         s, cache = self.scene.settings, self._textures.cache
         pixel_count = s.width * s.height
         queue = wp.array(np.arange(pixel_count, dtype=np.int32), dtype=int, device=self.device)
-        zeros = lambda n: wp.zeros(n, dtype=int, device=self.device)
-        retry, missed, waiting = (zeros(pixel_count), zeros(pixel_count)), zeros(pixel_count), zeros(1)
-        n, rounds, before = pixel_count, 0, wp.clone(self.film.sums) if cache.streaming else None
-        while n:
-            waits = TextureWork()
-            waits.missed, waits.retry, waits.retry_count, waits.track = missed, retry[rounds % 2], waiting, int(rounds > 0)
-            waiting.zero_()
-            wp.launch(trace_background, dim=n, device=self.device,
+        before = wp.clone(self.film.sums) if cache.streaming else None
+
+        def launch(pixels, count: int, work) -> None:
+            wp.launch(trace_background, dim=count, device=self.device,
                       inputs=[self._world, cache.textures, self._camera, self._filter_table, s.width, s.height,
-                              self.film.samples, samples, s.seed, self.film.sums, queue, waits])
-            n = int(waiting.numpy()[0]) if cache.streaming else 0
-            if n and should_stop is not None and should_stop():
-                cache.clear_requests()
-                self.film.sums.assign(before)
-                return False
-            if n:
-                cache.serve()
-                queue, rounds = retry[rounds % 2], rounds + 1
+                              self.film.samples, samples, s.seed, self.film.sums, pixels, work])
+
+        if not cache.with_rounds(launch, queue, pixel_count, WorkQueues(pixel_count, self.device), should_stop):
+            self.film.sums.assign(before)
+            return False
         return True
 
     def _launch_in_parallel(self, launch, first: int, count: int, workers: int) -> bool:

@@ -83,6 +83,28 @@ class TextureWork:
     track: int
 
 
+class WorkQueues:
+    """The device arrays a texture-reading stage's rounds use (``ooc.texture_cache.TextureCache.with_rounds``):
+    each lane's miss flag, two retry queues (a launch over one fills the other) and the count of the one filled;
+    ``work(rounds)`` is the launch's ``TextureWork``."""
+
+    def __init__(self, size: int, device):
+        zeros = lambda n: wp.zeros(n, dtype=int, device=device)
+        self.missed, self.retry, self.retry_count = zeros(size), (zeros(size), zeros(size)), zeros(1)
+
+    def work(self, rounds: int) -> TextureWork:
+        """A launch after ``rounds`` rounds: it fills retry queue ``rounds % 2``; its reads tracked after the
+        first (``Textures.track``)."""
+        w = TextureWork()
+        w.missed, w.retry, w.retry_count, w.track = self.missed, self.retry[rounds % 2], self.retry_count, \
+            int(rounds > 0)
+        return w
+
+    @property
+    def arrays(self) -> list:
+        return [self.missed, *self.retry, self.retry_count]
+
+
 @dataclass
 class TextureBinding:
     """How one scene texture is read (Blender's Image Texture node settings)."""
