@@ -18,8 +18,9 @@ import numpy as np
 from ..errors import SceneError
 from .pages import PagedMesh
 
-MAGIC = b"LANTERN-PAGES-1\n"
+MAGIC = b"LANTERN-PAGES-2\n"  # (2: pages may store no ids, ``ID_IMPLICIT``; the triangle order says whose)
 ARRAYS = ("pages", "top_children", "top_lo", "top_hi", "positions")
+OPTIONAL = ("triangle_order",)  # saved where the paged mesh has it
 ALIGN = 64
 
 
@@ -30,7 +31,8 @@ def page_checksums(pages: np.ndarray) -> list[int]:
 def save_pages(paged: PagedMesh, path: Path) -> None:
     """Write ``paged`` to ``path`` (through a temporary file, renamed once complete)."""
     path = Path(path)
-    arrays = {name: np.ascontiguousarray(getattr(paged, name)) for name in ARRAYS}
+    arrays = {name: np.ascontiguousarray(getattr(paged, name)) for name in ARRAYS + OPTIONAL
+              if getattr(paged, name) is not None}
     entries, offset = {}, 0
     for name, a in arrays.items():
         offset = -(-offset // ALIGN) * ALIGN
@@ -63,7 +65,7 @@ class PageFile:
             start = -(-(len(MAGIC) + 8 + length) // ALIGN) * ALIGN
             size = self.path.stat().st_size
             arrays = {}
-            for name in ARRAYS:
+            for name in ARRAYS + tuple(n for n in OPTIONAL if n in header["arrays"]):
                 e = header["arrays"][name]
                 dtype, shape = np.dtype(e["dtype"]), tuple(e["shape"])
                 end = start + e["offset"] + dtype.itemsize * int(np.prod(shape))
@@ -79,7 +81,7 @@ class PageFile:
             raise SceneError(self.path.name, f"{len(self.checksums)} checksums for {arrays['pages'].shape[0]} pages")
         self.paged = PagedMesh(arrays["pages"], arrays["top_children"], arrays["top_lo"], arrays["top_hi"],
                                int(header["root"]), int(header["triangle_count"]), bool(header["quantized"]),
-                               arrays["positions"], float(header["grid_step"]))
+                               arrays["positions"], float(header["grid_step"]), arrays.get("triangle_order"))
         self.paged.verify = self.verify
 
     def verify(self, page_ids: np.ndarray, gathered: np.ndarray) -> None:

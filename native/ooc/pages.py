@@ -22,16 +22,17 @@ by more than the vertices move (``_snap``), so no hit of the snapped mesh is los
 
 A page is ``page_words`` 32-bit words:
     header   [node count, triangle count, vertex count, nodes at, triangles at, vertices at, quantized,
-              ids delta-coded, O xyz (float bits), h (float bits), page origin N xyz, lowest triangle id]
+              id coding, O xyz (float bits), h (float bits), page origin N xyz, lowest triangle id]
     nodes    per child: its box, then its reference: >= 0 a node of this page, < 0 a leaf ~(first triangle << 4 |
              (count - 1)) of this page's triangles, ``NO_CHILD`` none (a treelet of one leaf). The box is lo xyz,
              hi xyz as float bits (7 words a child), or, quantized, 16-bit offsets lo.x|lo.y, lo.z|hi.x,
              hi.y|hi.z (4 words a child)
     triangles a word each: the three corners' vertex indices in this page (10 bits each); then their mesh
-             triangle ids: when the page's ids span at most ID_DELTA_RANGE, 16-bit offsets from the lowest (two a
-             word, an even one in the low bits), else a word each: 6 bytes a triangle, not 8, where a page's
-             triangles are close in the mesh's order (a mesh of many parts, each ordered by its own surface: 94%
-             of the boulder field's pages at 16 KiB; a height field's rows are too long for it)
+             triangle ids, coded as header word 7 says: ``ID_IMPLICIT``, none: the page's triangles are the ids
+             lowest, lowest + 1, ... in order (a mesh renumbered in page order, ``build_pages``' ``ids``: 4 bytes
+             a triangle); ``ID_DELTAS``, the page's ids span at most ID_DELTA_RANGE: 16-bit offsets from the
+             lowest, two a word, an even one in the low bits (6 bytes; a mesh of many parts, each ordered by its
+             own surface: 94% of the boulder field's pages at 16 KiB); else ``ID_WORDS``, a word each (8 bytes)
     vertices 3 words each (float bits), or quantized three 16-bit halves x, y, z each, packed two vertices to 3
              words (vertex w's halves are the vertex block's 3w, 3w + 1, 3w + 2; an even half is a word's low 16
              bits)
@@ -50,6 +51,7 @@ from .page_source import PageSource
 HEADER_WORDS = 16
 CORNER_WORDS = 1  # a triangle's corners: one word
 ID_DELTA_RANGE = 65535  # the widest span of a page's triangle ids that 16-bit offsets hold
+ID_WORDS, ID_DELTAS, ID_IMPLICIT = 0, 1, 2  # a page's id coding (header word 7)
 FLOAT_CHILD_WORDS, QUANTIZED_CHILD_WORDS = 7, 4
 FLOAT_VERTEX_WORDS = 3
 FLOAT_VERTEX_HALVES, QUANTIZED_VERTEX_HALVES = 6, 3  # 16-bit halves of a word a vertex takes
@@ -65,17 +67,23 @@ SPLIT_FILL = 8  # the packer splits a treelet that does not fit when at least 1/
 WIDE_PAGES = 0.01  # pages a quantized packing may leave narrower than its capacity to keep the grid fine
 
 
-def triangle_words(count, wide):
-    """Words ``count`` triangles take, their ids delta-coded unless ``wide`` (their ids span more than
-    ID_DELTA_RANGE)."""
-    return CORNER_WORDS * count + np.where(wide, count, (count + 1) // 2)
+def id_words(count, coding):
+    """Words the ids of ``count`` triangles take in ``coding`` (ID_WORDS, ID_DELTAS, ID_IMPLICIT)."""
+    return np.where(coding == ID_WORDS, count, np.where(coding == ID_DELTAS, (count + 1) // 2, 0))
+
+
+def triangle_words(count, coding):
+    """Words ``count`` triangles take, their ids in ``coding``."""
+    return CORNER_WORDS * count + id_words(count, coding)
 
 
 def triangle_ids(words: np.ndarray) -> np.ndarray:
     """A page's triangle ids, in its order (host decode of the layout, for tests and tools)."""
     n, at_tris = int(words[1]), int(words[4])
     at = at_tris + CORNER_WORDS * n
-    if int(words[7]) == 0:
+    if int(words[7]) == ID_IMPLICIT:
+        return int(words[15]) + np.arange(n, dtype=np.int64)
+    if int(words[7]) == ID_WORDS:
         return words[at:at + n].astype(np.int64)
     halves = words[at:at + (n + 1) // 2].astype(np.int64)
     offsets = np.stack([halves & 65535, halves >> 16], axis=1).reshape(-1)[:n]
@@ -109,6 +117,9 @@ class PagedMesh(PageSource):
     quantized: bool
     positions: np.ndarray  # float32 [V, 3]: what the pages hold (the snapped positions when quantized)
     grid_step: float = 0.0  # h (quantized)
+    # int64 [T]: the triangle each id the pages hold named before ``build_pages`` renumbered ranges of them
+    # in page order (None: ids are the triangles' own)
+    triangle_order: np.ndarray | None = None
     verify: object = None  # verify(page ids, their gathered words): a page file's checksum test (page_file.py)
 
     @property
@@ -184,15 +195,21 @@ class _Tree:
 
 
 def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
-                page_bytes: int = DEFAULT_PAGE_BYTES, quantize: bool = False, on_step=None) -> PagedMesh:
+                page_bytes: int = DEFAULT_PAGE_BYTES, quantize: bool = False, on_step=None,
+                renumber: list[tuple[int, int]] = ()) -> PagedMesh:
     """Cut ``host`` (a builder's tree over ``triangles``) into pages of ``page_bytes`` (module docstring).
-    ``on_step(what)`` is told before each stage (a scene of 100M triangles takes minutes; it may raise to stop)."""
+    ``on_step(what)`` is told before each stage (a scene of 100M triangles takes minutes; it may raise to stop).
+    ``renumber``: ranges [start, end) of triangle ids (sorted, apart) whose triangles the pages name by new ids
+    start, start + 1, ... in page order, so that their pages store no ids (``ID_IMPLICIT``);
+    ``PagedMesh.triangle_order`` says which triangle each new id is (the caller reorders its shading arrays
+    to match). A range is one mesh's instance: its ids stay its own."""
     step_to = on_step or (lambda what: None)
     page_words = page_bytes // 4
     child_words = QUANTIZED_CHILD_WORDS if quantize else FLOAT_CHILD_WORDS
     halves = QUANTIZED_VERTEX_HALVES if quantize else FLOAT_VERTEX_HALVES
     capacity = page_words - HEADER_WORDS
-    smallest = 2 * child_words + int(triangle_words(LEAF_TRIANGLES, True)) + vertex_words(3 * LEAF_TRIANGLES, halves)
+    smallest = 2 * child_words + int(triangle_words(LEAF_TRIANGLES, ID_WORDS)) + \
+        vertex_words(3 * LEAF_TRIANGLES, halves)
     if capacity < smallest:
         raise ValueError(f"a page of {page_bytes} bytes cannot hold one leaf: use at least "
                          f"{4 * (HEADER_WORDS + smallest)}")
@@ -203,12 +220,13 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     corners = triangles[tree.ordered].reshape(-1)
     lo, hi = _slot_boxes(host)
     step_to("cutting it into treelets")
-    sizer = _Sizer(tree, corners, capacity, child_words, halves)
-    ids = tree.ordered.astype(np.int64)
+    sizer = _Sizer(tree, corners, capacity, child_words, halves, _IdCoding(_renumbered(tree.ordered, renumber)))
     treelets = _cut(tree, sizer, lo, hi)
-    step = _grid_step(positions, treelets, capacity, ids) if quantize else None
+    coding = sizer.ids
+    step = _grid_step(positions, treelets, capacity, coding) if quantize else None
     step_to("packing the pages")
-    treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, ids, _Splitter(tree, sizer, lo, hi))
+    treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, coding,
+                                                    _Splitter(tree, sizer, lo, hi))
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
     corner_page = np.repeat(np.arange(len(page_start), dtype=np.int64), 3 * page_tris)
@@ -226,14 +244,61 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     step_to("writing the pages")
     nodes = _page_nodes(tree, treelets, page_of, page_start, lo, hi)
     pages = np.zeros((len(page_start), page_words), np.uint32)
-    _write(pages, nodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local, tree.ordered,
+    _write(pages, nodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local, coding,
            positions, grid)
     if grid is not None:  # the top tree's float boxes: the grid points the snapped boxes sit on
         lo, hi = dequantize(lo, grid[0], grid[1]), dequantize(hi, grid[0], grid[1])
     top_children, top_lo, top_hi = _top_tree(tree, treelets, page_of, nodes, lo, hi)
     root = 0 if len(top_children) else page_ref(int(page_of[0]), int(nodes.treelet_root[0]))
+    order = None
+    if renumber:
+        order = np.arange(len(triangles), dtype=np.int64)
+        order[coding.ids] = tree.ordered
     return PagedMesh(pages, top_children, top_lo, top_hi, root, len(triangles), quantize, positions,
-                     0.0 if grid is None else grid[1])
+                     0.0 if grid is None else grid[1], order)
+
+
+def _renumbered(ordered: np.ndarray, ranges: list[tuple[int, int]]) -> np.ndarray:
+    """The id each depth-first triangle (``ordered``) is stored under: in each of ``ranges``, the range's ids in
+    depth-first order; elsewhere its own."""
+    ids = ordered.astype(np.int64)
+    if not ranges:
+        return ids
+    starts, ends = (np.asarray(column, np.int64) for column in zip(*ranges))
+    which = np.searchsorted(starts, ordered, side="right") - 1
+    inside = np.flatnonzero((which >= 0) & (ordered < ends[np.maximum(which, 0)]))
+    group = which[inside]
+    by_group = np.argsort(group, kind="stable")  # (depth first within each range)
+    counts = np.bincount(group, minlength=len(starts))
+    rank = np.arange(len(inside)) - np.repeat(np.cumsum(counts) - counts, counts)
+    ids[inside[by_group]] = starts[group[by_group]] + rank
+    return ids
+
+
+class _IdCoding:
+    """How a range of the depth-first triangles stores its ``ids``: none where they count up by one
+    (``breaks``, a prefix count of the places they do not, finds that in two reads), 16-bit offsets where they
+    span at most ID_DELTA_RANGE, else a word each."""
+
+    def __init__(self, ids: np.ndarray):
+        self.ids = ids
+        self.breaks = np.cumsum(np.r_[0, ids[1:] != ids[:-1] + 1]).astype(np.int64)
+
+    def coding(self, start, end, low, high):
+        """The coding of ranges [start, end) (end > start) whose ids' lowest and highest are ``low``, ``high``."""
+        implicit = self.breaks[np.asarray(end) - 1] == self.breaks[start]
+        return np.where(implicit, ID_IMPLICIT, np.where(np.asarray(high) - low <= ID_DELTA_RANGE, ID_DELTAS, ID_WORDS))
+
+    def of(self, start, count):
+        """Each range's coding, from its start and count."""
+        low, high = _id_range(self.ids, start, count)
+        return self.coding(start, start + count, low, high)
+
+    def words_one(self, start: int, end: int, low: int, high: int) -> int:
+        """The words one range's ids take (``coding`` and ``id_words`` for one, in the packer's loop)."""
+        if self.breaks[end - 1] == self.breaks[start]:
+            return 0
+        return (end - start + 1) // 2 if high - low <= ID_DELTA_RANGE else end - start
 
 
 class _Treelets:
@@ -256,7 +321,9 @@ class _Sizer:
     words. Distinct vertices of a range of ``ordered`` triangles are the corners whose previous use of the same
     vertex (``previous``, one stable sort of all corners) lies before the range."""
 
-    def __init__(self, tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, halves: int):
+    def __init__(self, tree: _Tree, corners: np.ndarray, capacity: int, child_words: int, halves: int,
+                 ids: "_IdCoding"):
+        self.ids = ids
         order = np.argsort(corners, kind="stable")
         self.previous = np.full(len(corners), -1, np.int64)
         same = corners[order[1:]] == corners[order[:-1]]
@@ -271,25 +338,21 @@ class _Sizer:
         index, offsets = _spans(3 * start, 3 * count)
         return np.add.reduceat(self.previous[index] < np.repeat(3 * start, 3 * count), offsets)
 
-    def wide(self, start, count):
-        """Whether each range's triangle ids span more than ID_DELTA_RANGE (so they take a word each)."""
-        low, high = _id_range(self.tree.ordered, start, count)
-        return high - low > ID_DELTA_RANGE
-
-    def words(self, nodes, count, vertices, wide):
-        return nodes * self.node_words + triangle_words(count, wide) + vertex_words(vertices, self.halves)
+    def words(self, nodes, count, vertices, coding):
+        return nodes * self.node_words + triangle_words(count, coding) + vertex_words(vertices, self.halves)
 
     def fit(self, node, start, count):
-        """(fits in a page, nodes, vertices, words) of each slot; vertices and id spans are counted only where
+        """(fits in a page, nodes, vertices, words) of each slot; vertices and id codings are counted only where
         the rest fits."""
         nodes = self.nodes(node, count)
         vertices = np.zeros(len(start), np.int64)
-        wide = np.ones(len(start), bool)
-        maybe = np.flatnonzero((self.words(nodes, count, 3, False) <= self.capacity) & (nodes < NODES_PER_PAGE_REF))
+        coding = np.full(len(start), ID_WORDS, np.int64)
+        maybe = np.flatnonzero((self.words(nodes, count, 3, ID_IMPLICIT) <= self.capacity) &
+                               (nodes < NODES_PER_PAGE_REF))
         if len(maybe):
             vertices[maybe] = self.vertices(start[maybe], count[maybe])
-            wide[maybe] = self.wide(start[maybe], count[maybe])
-        words = self.words(nodes, count, vertices, wide)
+            coding[maybe] = self.ids.of(start[maybe], count[maybe])
+        words = self.words(nodes, count, vertices, coding)
         ok = np.zeros(len(start), bool)
         ok[maybe] = (words[maybe] <= self.capacity) & (vertices[maybe] <= MAX_PAGE_VERTICES)
         return ok, nodes, vertices, words
@@ -353,7 +416,7 @@ def _treelet_boxes(parent, side, lo, hi):
     return t_lo, t_hi
 
 
-def _grid_step(positions, treelets: _Treelets, capacity: int, ids: np.ndarray) -> float:
+def _grid_step(positions, treelets: _Treelets, capacity: int, ids: _IdCoding) -> float:
     """h: the smallest power of two whose 16-bit offsets (two steps spare for rounding) span the widest treelet
     and the pages of a first packing without an extent limit, all but their widest ``WIDE_PAGES`` share;
     those few are packed again narrower (``_pack``), so that one page spanning distant treelets does not
@@ -368,17 +431,17 @@ def _grid_step(positions, treelets: _Treelets, capacity: int, ids: np.ndarray) -
     return float(max(step, 2.0 ** np.ceil(np.log2(max(span, 1e-30) / (GRID_LIMIT - 2)))))
 
 
-def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: np.ndarray, split=None):
+def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding, split=None):
     """Treelets into pages in depth-first order, a new page when the next one does not fit: its words, its
-    vertex count (the treelets' sum: an upper bound, shared ones are stored once), its triangle ``ids``' words
-    (delta-coded while the page's ids span at most ID_DELTA_RANGE, a word each once a treelet far from the
-    others in ids joins) and, quantized on grid ``step``, the page's extent. With ``split`` (``_Splitter``), a treelet that does not fit where at least
+    vertex count (the treelets' sum: an upper bound, shared ones are stored once), its triangle ids' words
+    (``ids``: none while they count up by one, delta-coded while they span at most ID_DELTA_RANGE, a word each
+    once a treelet far from the others in ids joins) and, quantized on grid ``step``, the page's extent. With ``split`` (``_Splitter``), a treelet that does not fit where at least
     1/SPLIT_FILL of the page is free is split into its two subtrees instead (its root joins the top tree), and
     those are tried in its place: pages fill up (70% full without, on the terrains). Returns the treelets as
     packed, each one's page, and each page's range of ``ordered`` triangles (treelets partition it, so a page's
     triangles are one range)."""
     lo_rows, hi_rows = (b.tolist() for b in treelets.box)
-    id_lo, id_hi = _id_range(ids, treelets.start, treelets.count)
+    id_lo, id_hi = _id_range(ids.ids, treelets.start, treelets.count)
     fields = zip(treelets.parent.tolist(), treelets.side.tolist(), treelets.node.tolist(), treelets.start.tolist(),
                  treelets.count.tolist(), treelets.nodes.tolist(), treelets.vertices.tolist(),
                  treelets.words.tolist(), lo_rows, hi_rows, id_lo.tolist(), id_hi.tolist())
@@ -387,32 +450,32 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: np.ndarra
     page, used, used_vertices, used_triangles = 0, 0, 0, 0  # (used: words less the triangle ids')
     widest = np.inf if step is None else (QUANTIZED_RANGE - 2) * step
     page_lo = page_hi = None
-    page_ids = (0, 0)
-    id_words = lambda count, low, high: count if high - low > ID_DELTA_RANGE else (count + 1) // 2
+    page_ids, page_begin = (0, 0), 0  # the page's lowest and highest id, and its first depth-first triangle
     while work:
         item = work.pop()
-        vertices, lo, hi, count = item[6], item[8], item[9], item[4]
-        words = item[7] - id_words(count, item[10], item[11])
+        vertices, lo, hi, start, count = item[6], item[8], item[9], item[3], item[4]
+        words = item[7] - ids.words_one(start, start + count, item[10], item[11])
         if step is not None and used:
             joined_lo, joined_hi = list(map(min, page_lo, lo)), list(map(max, page_hi, hi))
             too_wide = max(b - a for a, b in zip(joined_lo, joined_hi)) > widest
         else:
             joined_lo, joined_hi, too_wide = lo, hi, False
-        # the page's ids: delta-coded while they span at most ID_DELTA_RANGE, a word each once they do not
         joined_ids = (min(page_ids[0], item[10]), max(page_ids[1], item[11])) if used else (item[10], item[11])
-        ids = id_words(used_triangles + count, *joined_ids)
-        if used and (too_wide or used + words + ids > capacity or used_vertices + vertices > MAX_PAGE_VERTICES):
+        begin = page_begin if used else start
+        id_words_joined = ids.words_one(begin, start + count, *joined_ids)
+        if used and (too_wide or used + words + id_words_joined > capacity or
+                     used_vertices + vertices > MAX_PAGE_VERTICES):
             if split is not None and item[2] >= 0 and count > LEAF_TRIANGLES and \
-                    capacity - used - id_words(used_triangles, *page_ids) >= capacity // SPLIT_FILL:
+                    capacity - used - ids.words_one(page_begin, start, *page_ids) >= capacity // SPLIT_FILL:
                 split_nodes.append(item[2])
                 work.extend(split.children(item[2])[::-1])
                 continue
             page, used, used_vertices, used_triangles = page + 1, 0, 0, 0
-            joined_lo, joined_hi, joined_ids = lo, hi, (item[10], item[11])
+            joined_lo, joined_hi, joined_ids, begin = lo, hi, (item[10], item[11]), start
         packed.append(item)
         page_of.append(page)
         used, used_vertices, used_triangles = used + words, used_vertices + vertices, used_triangles + count
-        page_lo, page_hi, page_ids = joined_lo, joined_hi, joined_ids
+        page_lo, page_hi, page_ids, page_begin = joined_lo, joined_hi, joined_ids, begin
     page_of = np.asarray(page_of, np.int64)
     columns = [np.asarray(c, np.int64) for c in list(zip(*packed))[:8]]
     top_nodes = treelets.top_nodes
@@ -439,8 +502,8 @@ class _Splitter:
         child = np.where(child >= 0, child, -1)
         start, count = tree.slot_start[node], tree.slot_count[node]
         nodes, vertices = sizer.nodes(child, count), sizer.vertices(start, count)
-        id_lo, id_hi = _id_range(tree.ordered, start, count)
-        words = sizer.words(nodes, count, vertices, id_hi - id_lo > ID_DELTA_RANGE)
+        id_lo, id_hi = _id_range(sizer.ids.ids, start, count)
+        words = sizer.words(nodes, count, vertices, sizer.ids.coding(start, start + count, id_lo, id_hi))
         return [(node, side, int(child[side]), int(start[side]), int(count[side]), int(nodes[side]),
                  int(vertices[side]), int(words[side]), self.lo[node, side].tolist(), self.hi[node, side].tolist(),
                  int(id_lo[side]), int(id_hi[side])) for side in range(2)]
@@ -528,21 +591,22 @@ def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, lo, hi) -
 
 
 def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local,
-           ordered, positions, grid) -> None:
+           coding: _IdCoding, positions, grid) -> None:
     """Serialise every page at once (module docstring's layout)."""
     page_count, page_words = pages.shape
     child_words = FLOAT_CHILD_WORDS if grid is None else QUANTIZED_CHILD_WORDS
     halves = FLOAT_VERTEX_HALVES if grid is None else QUANTIZED_VERTEX_HALVES
     node_count = nodes.per_page(page_count)
-    id_low, id_high = _id_range(ordered.astype(np.int64), page_start, page_tris)
-    delta = id_high - id_low <= ID_DELTA_RANGE
+    ordered = coding.ids
+    id_low, id_high = _id_range(ordered, page_start, page_tris)
+    page_coding = coding.coding(page_start, page_start + page_tris, id_low, id_high)
     at_tris = HEADER_WORDS + 2 * child_words * node_count
     at_ids = at_tris + CORNER_WORDS * page_tris
-    at_verts = at_tris + triangle_words(page_tris, ~delta)
+    at_verts = at_tris + triangle_words(page_tris, page_coding)
     end = at_verts + vertex_words(page_vertices, halves)
     assert (end <= page_words).all() and (page_vertices <= MAX_PAGE_VERTICES).all(), "page overflow"
     pages[:, :8] = np.stack([node_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
-                             at_verts, np.full(page_count, int(grid is not None)), delta.astype(np.int64)], axis=1)
+                             at_verts, np.full(page_count, int(grid is not None)), page_coding], axis=1)
     pages[:, 15] = id_low.astype(np.uint32)
     flat = pages.reshape(-1)
     vertex_page = np.repeat(np.arange(page_count), page_vertices)
@@ -579,10 +643,10 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
     tri_page = np.repeat(np.arange(page_count), page_tris)
     within = np.arange(len(ordered)) - np.repeat(page_start, page_tris)
     flat[tri_page * page_words + at_tris[tri_page] + CORNER_WORDS * within] = packed
-    coded = delta[tri_page]
-    full = np.flatnonzero(~coded)
+    tri_coding = page_coding[tri_page]
+    full = np.flatnonzero(tri_coding == ID_WORDS)
     flat[tri_page[full] * page_words + at_ids[tri_page[full]] + within[full]] = ordered[full].astype(np.uint32)
-    short = np.flatnonzero(coded)  # offset k in word k // 2 of the id block, the low 16 bits when k is even
+    short = np.flatnonzero(tri_coding == ID_DELTAS)  # offset k in word k // 2, the low 16 bits when k is even
     offset = (ordered[short].astype(np.int64) - id_low[tri_page[short]]).astype(np.uint32)
     at = tri_page[short] * page_words + at_ids[tri_page[short]] + within[short] // 2
     low = within[short] % 2 == 0

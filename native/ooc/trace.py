@@ -23,7 +23,7 @@ from ..kernel_options import KERNEL_OPTIONS
 from ..intrinsics import float_as_int, int_as_float
 from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
-from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, HEADER_WORDS, NO_CHILD,
+from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, HEADER_WORDS, ID_DELTAS, ID_IMPLICIT, NO_CHILD,
                     NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, PagedMesh)
 
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
@@ -100,11 +100,15 @@ def page_half(arena: wp.array(dtype=wp.uint32), at: int, half: int) -> int:
 
 @wp.func
 def page_triangle_id(arena: wp.array(dtype=wp.uint32), v: PageView, index: int) -> int:
-    """The mesh's id of the page's triangle ``index`` (pages.py: 16-bit offsets from the page's lowest id, or a
-    word each), read from the header only for a hit: a page entered reads no more than its parts' offsets."""
+    """The mesh's id of the page's triangle ``index`` (pages.py: none, the page's lowest id plus ``index``;
+    16-bit offsets from the lowest; or a word each), read from the header only for a hit: a page entered reads
+    no more than its parts' offsets."""
     base = v.nodes_at - HEADER_WORDS
+    coding = int(arena[base + 7])
+    if coding == ID_IMPLICIT:
+        return int(arena[base + 15]) + index
     ids_at = v.tris_at + CORNER_WORDS * int(arena[base + 1])
-    if int(arena[base + 7]) != 0:
+    if coding == ID_DELTAS:
         return int(arena[base + 15]) + page_half(arena, ids_at, index)
     return int(arena[ids_at + index])
 

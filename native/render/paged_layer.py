@@ -8,6 +8,11 @@ such meshes stay in the resident part of the budget, where the per-frame update 
 mesh keeps its vertices, triangles and shading attributes resident (the shading stage reads them by instance
 and triangle, as for any mesh); only its tree and leaf triangles, most of a mesh's bytes, are paged.
 
+A mesh with one instance is renumbered in page order (``build_pages``' ``renumber``): its pages then store
+no triangle ids (4 of the 17 bytes a triangle of the boulder field), and the rest of the renderer reads the
+mesh with its triangles in that order (``renumbered``), so a hit's triangle is the same one everywhere. A mesh
+with several instances keeps its order: one order cannot be every instance's page order.
+
 Which meshes (``choose_paged``): none while every tree fits the budget (the loop then never runs); else the
 largest static meshes, as few as leave room beside the resident trees for a cache of ``MIN_CACHE_PAGES``
 pages; the cache takes all the budget the resident trees leave.
@@ -26,7 +31,7 @@ from ..errors import BudgetError, Cancelled
 from ..ooc.cache import PageCache
 from ..ooc.pages import DEFAULT_PAGE_BYTES, build_pages
 from ..ooc.trace import DevicePagedMesh, PagedTracer, PagedTraceStats
-from ..scene import ChangeKind, SceneArrays
+from ..scene import ChangeKind, MeshArrays, SceneArrays
 
 # Resident tree bytes a triangle costs (four-wide nodes, leaf corners, binary tree kept for refits): the
 # pool's nbytes over its triangles, measured on the dragon and the Cornell box (HLBVH2): 150 and 170.
@@ -137,6 +142,7 @@ class PagedLayer:
         chosen = {index[k] for k in self.keys}
         step("baking the instances")
         positions, triangles, first, instances = [], [], [0], []
+        instance_count = np.bincount(np.asarray(scene.instance_mesh, np.int64), minlength=len(scene.meshes))
         vertex_base = 0
         for i, mesh_index in enumerate(np.asarray(scene.instance_mesh)):
             if int(mesh_index) not in chosen:
@@ -155,7 +161,20 @@ class PagedLayer:
         tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=self.device),
                                   wp.array(triangles, dtype=wp.int32, device=self.device),
                                   "hlbvh2" if builder == "grid_sah" else builder).to_host()
-        self.paged = build_pages(tree, positions, triangles, page_bytes, quantize=quantize, on_step=step)
+        single = [j for j, i in enumerate(instances) if instance_count[int(scene.instance_mesh[i])] == 1]
+        self.paged = build_pages(tree, positions, triangles, page_bytes, quantize=quantize, on_step=step,
+                                 renumber=[(first[j], first[j + 1]) for j in single])
+        del tree, positions, triangles
+        step("renumbering the meshes' triangles")
+        # each renumbered mesh in its new order; the first frame's copies say ADDED, so the geometry pool uploads
+        # them in place of a slot it holds in another order (a layer rebuilt for moved instances)
+        self._orders: dict[str, np.ndarray] = {}
+        self._renumbered: dict[str, MeshArrays] = {}
+        for j in single:
+            mesh = scene.meshes[int(scene.instance_mesh[instances[j]])]
+            self._orders[mesh.key] = self.paged.triangle_order[first[j]:first[j + 1]] - first[j]
+            self._renumbered[mesh.key] = mesh.with_triangle_order(self._orders[mesh.key], ChangeKind.ADDED)
+        self.paged.triangle_order = None  # (host memory: the orders hold what is needed of it)
         self.mesh = DevicePagedMesh(self.paged, self.device)
         self.cache_bytes = 0
         self.resize_cache(cache_bytes)
@@ -165,6 +184,24 @@ class PagedLayer:
         self.triangle_count = int(first[-1])
         self._capacity = 0
         self.stats = PagingStats(pages=self.paged.page_count)
+
+    def renumbered(self, scene: SceneArrays) -> SceneArrays:
+        """``scene`` with this layer's renumbered meshes in their page order: what the geometry pool, the lights
+        and shading read. Called once a frame: the first call's copies are the layer's new ones (ADDED), later
+        ones keep them while their mesh is unchanged."""
+        if not self._orders:
+            return scene
+        meshes = []
+        for mesh in scene.meshes:
+            order = self._orders.get(mesh.key)
+            if order is not None:
+                copy = self._renumbered[mesh.key]
+                if copy.change != ChangeKind.ADDED:  # (not the layer's first frame)
+                    copy = copy if mesh.change == ChangeKind.UNCHANGED else mesh.with_triangle_order(order)
+                self._renumbered[mesh.key] = dataclasses.replace(copy, change=ChangeKind.UNCHANGED)
+                mesh = copy
+            meshes.append(mesh)
+        return dataclasses.replace(scene, meshes=meshes)
 
     @property
     def spawn_offset(self) -> float:

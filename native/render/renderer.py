@@ -151,9 +151,11 @@ class Renderer:
                 tree_budget, texture_budget = split_budget(budget, scene_tree_bytes(scene), self._textures.tiled_bytes,
                                                            self._textures.tiled.tile_bytes)
                 paged = choose_paged(scene, tree_budget, self.page_bytes)
+                self._update_layer(scene, paged, tree_budget, on_status, cancelled)
+                if self.layer is not None:  # (its meshes in page order from here on: paged_layer.py)
+                    scene = self.layer.renumbered(scene)
                 self.pool.paged_keys = set(paged)
                 stats = self.pool.update(scene)
-                self._update_layer(scene, paged, tree_budget, on_status, cancelled)
                 textures = self._textures.place(texture_budget, scene.settings.gpu_cache_budget_mb > 0)
                 self.pool.set_spawn_offsets({} if self.layer is None else
                                             {k: self.layer.spawn_offset for k in self.layer.keys})

@@ -48,6 +48,15 @@ class MeshArrays:
     def triangle_count(self) -> int:
         return int(self.triangles.shape[0])
 
+    def with_triangle_order(self, order: np.ndarray, change: ChangeKind | None = None) -> "MeshArrays":
+        """This mesh with triangle i the one that was ``order[i]``, every per-triangle array with it (the
+        paged layer's meshes are renumbered in page order: render/paged_layer.py); its vertices are shared."""
+        take = lambda values: None if values is None else values[order]
+        return dataclasses.replace(self, triangles=self.triangles[order], material_indices=self.material_indices[order],
+                                   corner_normals=take(self.corner_normals), corner_uvs=take(self.corner_uvs),
+                                   corner_tangents=take(self.corner_tangents),
+                                   change=self.change if change is None else change)
+
 
 class ClosureKind(str, Enum):
     """The shader nodes a material's closures come from (Cycles' closure types)."""

@@ -11,7 +11,8 @@ import warp as wp
 from native.bvh import build_triangle_bvh
 from native.errors import BudgetError
 from native.ooc.cache import PageCache
-from native.ooc.pages import HEADER_WORDS, NO_CHILD, build_pages, triangle_ids, triangle_words, unpack_page_ref
+from native.ooc.pages import (HEADER_WORDS, ID_DELTAS, ID_IMPLICIT, ID_WORDS, NO_CHILD, build_pages, triangle_ids,
+                              triangle_words, unpack_page_ref)
 from native.ooc.trace import DevicePagedMesh, trace_paged
 from native.scene.procedural import displaced_grid, uv_sphere
 from tests.conftest import devices
@@ -20,10 +21,10 @@ from tests.embree_reference import compare_with_embree
 PAGE_BYTES = 4096  # small pages: many of them on a test mesh
 
 
-def paged_mesh(device, positions, triangles, builder="hlbvh2", page_bytes=PAGE_BYTES, quantize=False):
+def paged_mesh(device, positions, triangles, builder="hlbvh2", page_bytes=PAGE_BYTES, quantize=False, renumber=()):
     tree = build_triangle_bvh(wp.array(positions, dtype=wp.vec3, device=device),
                               wp.array(triangles.astype(np.int32), dtype=wp.int32, device=device), builder)
-    return build_pages(tree.to_host(), positions, triangles, page_bytes, quantize=quantize)
+    return build_pages(tree.to_host(), positions, triangles, page_bytes, quantize=quantize, renumber=renumber)
 
 
 def rays(positions, count, seed=0):
@@ -49,10 +50,10 @@ def test_pages_partition_the_mesh_and_fit(builder):
     for words in paged.pages:
         nodes, tris, verts, at_nodes, at_tris, at_verts = (int(x) for x in words[:6])
         assert at_nodes == HEADER_WORDS and at_tris == at_nodes + 14 * nodes  # (float pages: 7 words a child)
-        delta = bool(words[7])
-        assert at_verts == at_tris + triangle_words(tris, not delta) and at_verts + 3 * verts <= paged.page_words
+        coding = int(words[7])
+        assert at_verts == at_tris + triangle_words(tris, coding) and at_verts + 3 * verts <= paged.page_words
         ids = triangle_ids(words)
-        assert not delta or ids.max() - ids.min() <= 65535
+        assert coding != ID_DELTAS or ids.max() - ids.min() <= 65535
         np.add.at(seen, ids, 1)
         corners = words[at_tris:at_tris + tris]
         assert ((corners & 1023) < verts).all() and (((corners >> 20) & 1023) < verts).all()
@@ -67,9 +68,9 @@ def test_pages_partition_the_mesh_and_fit(builder):
         else:
             assert ref < len(paged.top_children)
     assert paged.page_count > 20 and paged.bytes_per_triangle() < 80
-    header = paged.pages[:, :8].astype(np.int64)  # nodes, triangles, vertices, ..., ids delta-coded
-    assert header[:, 7].mean() > 0.9  # a grid's treelets span few ids: nearly every page codes them in 16 bits
-    used = HEADER_WORDS + 14 * header[:, 0] + triangle_words(header[:, 1], header[:, 7] == 0) + 3 * header[:, 2]
+    header = paged.pages[:, :8].astype(np.int64)  # nodes, triangles, vertices, ..., id coding
+    assert (header[:, 7] == ID_DELTAS).mean() > 0.9  # a grid's treelets span few ids: nearly all 16-bit offsets
+    used = HEADER_WORDS + 14 * header[:, 0] + triangle_words(header[:, 1], header[:, 7]) + 3 * header[:, 2]
     assert used[:-1].mean() > 0.8 * paged.page_words  # the packer splits treelets to fill pages (70% without)
 
 
@@ -92,7 +93,7 @@ def test_scrambled_triangle_ids_take_a_word_each_and_hit_as_embree(device):
     positions, triangles = displaced_grid(201)
     shuffled = triangles[np.random.default_rng(4).permutation(len(triangles))]
     paged = paged_mesh(device, positions, shuffled)
-    coded = paged.pages[:, 7].astype(bool)
+    coded = paged.pages[:, 7] != ID_WORDS
     assert coded.mean() < 0.1  # nearly every page's ids are whole words
     seen = np.zeros(len(shuffled), np.int64)
     for words in paged.pages:
@@ -102,6 +103,47 @@ def test_scrambled_triangle_ids_take_a_word_each_and_hit_as_embree(device):
     t, tri, _, _ = cast(paged, 1 << 30, device, o, d)
     report = compare_with_embree(positions, shuffled, o, d, t, tri)
     assert report["hits"] > 3000 and report["mismatches"] == 0, report
+
+
+@pytest.mark.parametrize("device", devices())
+@pytest.mark.parametrize("quantize", [False, True])
+def test_renumbered_ranges_store_no_ids_and_hit_as_embree(device, quantize):
+    """Two "instances" (ranges of the ids) renumbered in page order and a shuffled rest left alone: the
+    renumbered ranges' pages store no ids (their triangles count up from the page's lowest), every id stays in
+    its range, ``triangle_order`` names each id's triangle, and through it the hits are Embree's."""
+    parts, triangles, vertices = [], [], 0
+    for offset, (p, t) in zip(([-3.0, 0, 0], [3.0, 0, 0], [0, 0, -2.0]), (uv_sphere(40, 50), uv_sphere(30, 80),
+                                                                       displaced_grid(50))):
+        parts.append(np.asarray(p, np.float32) + np.float32(offset))
+        triangles.append(np.asarray(t, np.int64) + vertices)
+        vertices += len(p)
+    positions = np.concatenate(parts)
+    a, b = len(triangles[0]), len(triangles[0]) + len(triangles[1])
+    triangles = np.concatenate(triangles)
+    triangles[b:] = triangles[b:][np.random.default_rng(2).permutation(len(triangles) - b)]  # (whole words)
+    ranges = [(0, a), (a, b)]
+    plain = paged_mesh(device, positions, triangles, quantize=quantize)
+    paged = paged_mesh(device, positions, triangles, quantize=quantize, renumber=ranges)
+    order = paged.triangle_order
+    assert plain.triangle_order is None and np.array_equal(np.sort(order), np.arange(len(triangles)))
+    assert np.array_equal(order[b:], np.arange(b, len(triangles)))  # outside the ranges: their own ids
+    for start, end in ranges:
+        assert np.array_equal(np.sort(order[start:end]), np.arange(start, end))
+    coding = paged.pages[:, 7]
+    ids = [triangle_ids(words) for words in paged.pages]
+    inside = np.array([i.max() < b for i in ids])
+    assert (coding[inside] == ID_IMPLICIT).mean() > 0.9 and (coding[~inside] != ID_IMPLICIT).all()
+    for c, i in zip(coding, ids):
+        assert c != ID_IMPLICIT or np.array_equal(i, i[0] + np.arange(len(i)))
+    assert paged.paged_bytes < plain.paged_bytes
+    o, d = rays(positions, 10_000, seed=6)
+    t, tri, _, _ = cast(paged, 1 << 30, device, o, d)
+    t_plain, tri_plain, _, _ = cast(plain, 1 << 30, device, o, d)
+    hit = tri >= 0
+    assert np.array_equal(t, t_plain) and np.array_equal(order[tri[hit]], tri_plain[hit])
+    if not quantize:
+        report = compare_with_embree(positions, triangles, o, d, t, np.where(hit, order[np.maximum(tri, 0)], -1))
+        assert report["hits"] > 3000 and report["mismatches"] == 0, report
 
 
 @pytest.mark.parametrize("device", devices())
@@ -240,7 +282,8 @@ def test_a_cancelled_trace_leaves_the_cache_usable_and_no_state_behind(device):
 
 def test_a_page_file_round_trips_and_a_corrupt_one_is_named(tmp_path):
     """Saved and reopened memory-mapped, a paged mesh traces as before; a flipped byte in one page is caught
-    when that page is uploaded, naming the file and the page; a truncated file and a foreign one fail on open."""
+    when that page is uploaded, naming the file and the page; a truncated file and a foreign one fail on open.
+    A renumbered mesh's file keeps its triangle order."""
     from native.errors import SceneError
     from native.ooc.page_file import PageFile, save_pages
 
@@ -253,6 +296,13 @@ def test_a_page_file_round_trips_and_a_corrupt_one_is_named(tmp_path):
     t_ref, tri_ref, _, _ = cast(paged, 1 << 30, "cpu", o, d)
     t, tri, _, _ = cast(opened, opened.top_bytes + 2 * PAGE_BYTES, "cpu", o, d)
     assert np.array_equal(t, t_ref) and np.array_equal(tri, tri_ref)
+    assert opened.triangle_order is None
+    renumbered = paged_mesh("cpu", positions, triangles, quantize=True, renumber=[(0, len(triangles))])
+    save_pages(renumbered, tmp_path / "renumbered.pages")
+    reopened = PageFile(tmp_path / "renumbered.pages").paged  # (its pages store no ids: the order says whose)
+    assert np.array_equal(reopened.triangle_order, renumbered.triangle_order)
+    t, tri, _, _ = cast(reopened, 1 << 30, "cpu", o, d)
+    assert np.array_equal(t, t_ref) and np.array_equal(reopened.triangle_order[tri[tri >= 0]], tri_ref[tri >= 0])
 
     raw = bytearray(path.read_bytes())
     offset = len(raw) - paged.pages.nbytes // 2 - paged.top_bytes - paged.positions.nbytes  # inside the pages

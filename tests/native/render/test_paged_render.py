@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from native.errors import BudgetError
+from native.ooc.pages import ID_IMPLICIT
 from native.render.paged_layer import MIN_CACHE_PAGES, minimum_cache_bytes, tree_bytes
 from native.render.renderer import Renderer
 from native.scene import ChangeKind, MeshArrays
@@ -28,7 +29,14 @@ def terrain_scene(budget_mb: float, samples: int = 2, size: int = 32, transforms
     scene = base(size, size, samples)
     p, t = displaced_grid(110, seed=3)
     p = ((p - p.mean(0)) / np.ptp(p, 0).max() * 1.2 + np.array([0.0, 0.3, 0.8])).astype(np.float32)
-    terrain = MeshArrays("terrain", p, t, np.zeros(len(t), np.int32))
+    # per-triangle materials in bands of the mesh's order and smooth corner normals: the renumbered copy the
+    # renderer reads (the layer's page order) must carry them with its triangles, or the image changes
+    face = np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
+    normals = np.zeros_like(p)
+    for corner in range(3):
+        np.add.at(normals, t[:, corner], face)
+    normals = (normals / np.linalg.norm(normals, axis=1, keepdims=True))[t].astype(np.float32)
+    terrain = MeshArrays("terrain", p, t, ((np.arange(len(t)) // 97) % 3).astype(np.int32), corner_normals=normals)
     if transforms is None:
         transforms = [np.eye(4, dtype=np.float32)[:3]]
     n = len(scene.meshes)
@@ -89,6 +97,7 @@ def test_a_handful_of_page_slots_renders_the_resident_image(device, base, quanti
     for budget in (slots_budget_mb(MIN_CACHE_PAGES, base), every_page_budget_mb(base)):
         r, stats, image = render(device, terrain_scene(budget, base=base), quantize=quantize)
         assert r.layer.paged.quantized == quantize
+        assert (r.layer.paged.pages[:, 7] == ID_IMPLICIT).mean() > 0.9  # (one instance: renumbered, no ids)
         assert stats.paged == ["terrain"] and r.layer is not None
         assert (r.layer.cache.slot_count < r.layer.paged.page_count / 4) == (not images)
         paging = r.last_paging
@@ -119,6 +128,7 @@ def test_paged_instances_are_named_as_resident_ones(device):
     r.release()
     r, stats, paged = render(device, terrain_scene(slots_budget_mb(MIN_CACHE_PAGES), samples=8, transforms=[a, b]))
     assert stats.paged == ["terrain"] and r.layer.instance_count == 2
+    assert not (r.layer.paged.pages[:, 7] == ID_IMPLICIT).any()  # (two instances: the mesh's own order)
     r.release()
     rel = np.abs(paged[..., :3] - resident[..., :3]).mean() / resident[..., :3].mean()
     assert rel < 0.02, rel
@@ -138,6 +148,26 @@ def test_the_layer_and_its_pages_stay_across_unchanged_frames(device):
     assert r.last_paging.resident_fraction > 0
     assert np.array_equal(r.image(), first)
     r.release()
+
+
+@pytest.mark.parametrize("device", devices())
+def test_a_moved_paged_instance_renders_its_new_page_order(device):
+    """The terrain's one instance moves while the mesh stays: the layer is built again, its new tree orders the
+    triangles anew, and the geometry the renderer shades from follows (the image is a fresh render's)."""
+    turned = np.array([[0.0, -1.0, 0.0, 0.1], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]], np.float32)
+    budget = slots_budget_mb(MIN_CACHE_PAGES)
+    r, _, _ = render(device, terrain_scene(budget))
+    first = r.layer
+    scene = terrain_scene(budget, transforms=[turned])
+    for m in scene.meshes:
+        m.change = ChangeKind.UNCHANGED
+    r.update(scene)
+    assert r.layer is not first
+    r.render()
+    moved = r.image()
+    r.release()
+    _, _, fresh = render(device, terrain_scene(budget, transforms=[turned]))
+    assert np.array_equal(moved, fresh)
 
 
 @pytest.mark.parametrize("device", devices())
@@ -177,7 +207,7 @@ def test_paging_reports_its_stages_and_a_cancel_between_them_keeps_nothing(repor
     assert all(line.startswith("Lantern | GPU cache: paging 23,762 triangles: ") for line in lines)  # (the terrain)
     lines.clear()
     r.update(terrain_scene(slots_budget_mb(MIN_CACHE_PAGES)), lines.append, lambda: False)
-    assert lines[-1].endswith("writing the pages")
+    assert lines[-1].endswith("renumbering the meshes' triangles")
     r.render()
     again = r.image()
     r.release()
