@@ -6,9 +6,11 @@ ray's next fault is in another part of the scene. The cut is top down over the t
 whose subtree (nodes, triangles, their distinct vertices) fits in a page is a treelet root; the nodes above the
 roots are the top tree. Treelets are packed into pages in depth-first order, so neighbours share pages; one
 that does not fit where an eighth of a page or more is left is split into its two subtrees (its root joins the top
-tree), so pages are about 90% full rather than 70%. Subtrees of at most ``LEAF_TRIANGLES`` triangles become one
-leaf (fewer nodes a page). The builder is numpy over whole levels and ranges, with a Python loop only over
-treelets (a few hundred thousand at 100M triangles).
+tree), so pages are about 90% full rather than 70%. Subtrees of at most ``LEAF_TRIANGLES`` (16) triangles
+become one leaf: half the nodes of 8-triangle leaves (1M boulder field: 11.5 bytes a triangle against 14.6, 17%
+fewer pages moved at the smallest cache, for 3% more time a resident ray; 8% on the 1M terrain; this CPU). The
+builder is numpy over whole levels and ranges, with a Python loop only over treelets (a few hundred thousand at
+100M triangles).
 
 Quantized pages (``quantize=True``) store positions as 16-bit offsets on one grid for the whole mesh: a
 vertex is O + N h with N integer (O the mesh box's low corner, h a power of two, N below 2^24 so the float
@@ -55,7 +57,7 @@ ID_WORDS, ID_DELTAS, ID_IMPLICIT = 0, 1, 2  # a page's id coding (header word 7)
 FLOAT_CHILD_WORDS, QUANTIZED_CHILD_WORDS = 7, 4
 FLOAT_VERTEX_WORDS = 3
 FLOAT_VERTEX_HALVES, QUANTIZED_VERTEX_HALVES = 6, 3  # 16-bit halves of a word a vertex takes
-LEAF_TRIANGLES = 8  # a subtree of at most this many triangles is one leaf
+LEAF_TRIANGLES = 16  # a subtree of at most this many triangles is one leaf (the most a leaf reference holds)
 MAX_PAGE_VERTICES = 1 << 10  # a corner's index in its page has 10 bits
 NODES_PER_PAGE_REF = 1 << 12  # page_ref packs the page's node index in 12 bits
 NO_CHILD = 0x7FFFFFFF
