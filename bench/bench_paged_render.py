@@ -162,7 +162,7 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
         # (a cache keeps at least MIN_CACHE_PAGES slots: a share below that gets the minimum, its row says so)
         slots = max(MIN_CACHE_PAGES, int(round(share * paged.page_count)))
         budget = max(paged.top_bytes + slots * paged.page_words * 4,  # (the renderer's floor for it, too)
-                     minimum_cache_bytes(scene.meshes[0].triangle_count, paged.page_words * 4))
+                     minimum_cache_bytes(scene.meshes[0].triangle_count, paged.page_words * 4, paged.top_bytes))
         scene.settings = dataclasses.replace(scene.settings, gpu_cache_budget_mb=budget / 2**20)
         for m in scene.meshes:
             m.change = m.change.__class__.UNCHANGED

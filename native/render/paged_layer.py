@@ -44,18 +44,24 @@ def tree_bytes(triangles: int) -> int:
     return TREE_BYTES_PER_TRIANGLE * max(int(triangles), 1)
 
 
-def minimum_cache_bytes(paged_triangles: int, page_bytes: int) -> int:
-    """What the cache needs at least: its top tree and ``MIN_CACHE_PAGES`` slots. The top tree is estimated as two
-    56-byte nodes for each page the mesh would take at ``PAGED_BYTES_PER_TRIANGLE``: 0.44 bytes a triangle at
-    16 KiB pages, above the 0.25 measured (1M-triangle grid: 4,514 top nodes over 1,210 quantized pages, about
-    3.7 a page since the packer splits treelets to fill pages)."""
+def minimum_cache_bytes(paged_triangles: int, page_bytes: int, top_bytes: int | None = None) -> int:
+    """What the cache needs at least: its top tree and ``MIN_CACHE_PAGES`` slots. ``top_bytes``: the top tree's
+    size where its pages exist (a layer kept from an earlier frame); before, it is estimated as two 56-byte
+    nodes for each page the mesh would take at ``PAGED_BYTES_PER_TRIANGLE``: 0.44 bytes a triangle at 16 KiB
+    pages, above the 0.14-0.24 measured (1M and 10M field and terrain). The estimate alone would keep 2.6% of
+    the 100M field's pages as the least cache, not 0.5%."""
+    if top_bytes is not None:
+        return int(top_bytes) + MIN_CACHE_PAGES * page_bytes
     pages = PAGED_BYTES_PER_TRIANGLE * max(int(paged_triangles), 1) // page_bytes + 1
     return 2 * 56 * pages + MIN_CACHE_PAGES * page_bytes
 
 
-def choose_paged(scene: SceneArrays, budget_bytes: int | None, page_bytes: int = DEFAULT_PAGE_BYTES) -> list[str]:
-    """The meshes to page (module docstring). ``budget_bytes`` None: no budget, nothing paged. Raises
-    BudgetError when even with every static mesh paged the resident trees leave no room for the cache."""
+def choose_paged(scene: SceneArrays, budget_bytes: int | None, page_bytes: int = DEFAULT_PAGE_BYTES,
+                 built: tuple[set[str], int] | None = None) -> list[str]:
+    """The meshes to page (module docstring). ``budget_bytes`` None: no budget, nothing paged. ``built``: the
+    meshes of a layer that is still valid and its top tree's bytes (that set's cache floor is then known, not
+    estimated). Raises BudgetError when even with every static mesh paged the resident trees leave no room for
+    the cache."""
     if budget_bytes is None:
         return []
     used = set(int(i) for i in np.asarray(scene.instance_mesh))
@@ -66,20 +72,22 @@ def choose_paged(scene: SceneArrays, budget_bytes: int | None, page_bytes: int =
     static = sorted((m for m in meshes if m.change in (ChangeKind.ADDED, ChangeKind.UNCHANGED)),
                     key=lambda m: -m.triangle_count)
     paged, resident, paged_triangles = [], total, 0
+    floor = lambda: minimum_cache_bytes(paged_triangles, page_bytes,
+                                        built[1] if built is not None and set(paged) == built[0] else None)
     for m in static:
-        if resident + minimum_cache_bytes(paged_triangles, page_bytes) <= budget_bytes:
+        if resident + floor() <= budget_bytes:
             break
         paged.append(m.key)
         resident -= tree_bytes(m.triangle_count)
         paged_triangles += m.triangle_count
-    if resident + minimum_cache_bytes(paged_triangles, page_bytes) > budget_bytes:
+    if resident + floor() > budget_bytes:
         staying = [m for m in meshes if m.key not in paged]
         largest = max(staying, key=lambda m: m.triangle_count).key if staying else None
         beside = f" beside the trees of the meshes that deform or move ({resident / 2**20:.1f} MiB, the largest " \
                  f"'{largest}')" if largest else ""
         raise BudgetError(f"the GPU cache budget of {budget_bytes / 2**20:.1f} MiB cannot hold a page cache of "
                           f"{MIN_CACHE_PAGES} pages of {page_bytes // 1024} KiB{beside}: raise it to at least "
-                          f"{(resident + minimum_cache_bytes(paged_triangles, page_bytes)) / 2**20:.1f} MiB")
+                          f"{(resident + floor()) / 2**20:.1f} MiB")
     return [m.key for m in scene.meshes if m.key in paged]
 
 

@@ -150,7 +150,9 @@ class Renderer:
                 self._textures.load(scene)
                 tree_budget, texture_budget = split_budget(budget, scene_tree_bytes(scene), self._textures.tiled_bytes,
                                                            self._textures.tiled.tile_bytes)
-                paged = choose_paged(scene, tree_budget, self.page_bytes)
+                built = None if self.layer is None or self.layer.signature != layer_signature(scene, self.layer.keys) \
+                    else (set(self.layer.keys), self.layer.paged.top_bytes)
+                paged = choose_paged(scene, tree_budget, self.page_bytes, built)
                 self._update_layer(scene, paged, tree_budget, on_status, cancelled)
                 if self.layer is not None:  # (its meshes in page order from here on: paged_layer.py)
                     scene = self.layer.renumbered(scene)

@@ -150,6 +150,28 @@ def test_the_layer_and_its_pages_stay_across_unchanged_frames(device):
     r.release()
 
 
+def test_a_kept_layer_takes_budgets_down_to_its_real_top_tree_and_the_least_cache():
+    """Before the pages exist the cache's floor is an estimate (conservative: its top tree is 2-3 times the real
+    one); once a layer is built, a budget down to its real top tree and MIN_CACHE_PAGES slots keeps it, and
+    one byte less pages more meshes."""
+    scene = terrain_scene(every_page_budget_mb())
+    r, _, _ = render("cpu", scene)
+    layer = r.layer
+    others = sum(tree_bytes(m.triangle_count) for m in scene.meshes if m.key != "terrain")
+    least = others + layer.paged.top_bytes + MIN_CACHE_PAGES * PAGE_BYTES
+    assert least < others + minimum_cache_bytes(layer.triangle_count, PAGE_BYTES)  # (below the estimate)
+    for m in scene.meshes:
+        m.change = ChangeKind.UNCHANGED
+    scene.settings = dataclasses.replace(scene.settings, gpu_cache_budget_mb=least / 2**20)
+    r.update(scene)
+    r.render()
+    assert r.layer is layer and r.layer.cache.slot_count == MIN_CACHE_PAGES
+    scene.settings = dataclasses.replace(scene.settings, gpu_cache_budget_mb=(least - 1) / 2**20)
+    r.update(scene)  # (one byte less: the terrain's layer no longer fits beside the other trees; more are paged)
+    assert r.layer is not layer and "terrain" in r.layer.keys and len(r.layer.keys) > 1
+    r.release()
+
+
 @pytest.mark.parametrize("device", devices())
 def test_a_moved_paged_instance_renders_its_new_page_order(device):
     """The terrain's one instance moves while the mesh stays: the layer is built again, its new tree orders the
