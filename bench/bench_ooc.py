@@ -49,7 +49,7 @@ def run(scene: str, width: int, height: int, page_kb: int, device_name: str) -> 
     from bench.bench_bvh import SCENES
     from native.bvh import build_triangle_bvh
     from native.ooc.cache import PageCache
-    from native.ooc.pages import build_pages
+    from native.ooc.page_builder import build_pages
     from native.ooc.trace import DevicePagedMesh, trace_paged
 
     device = wp.get_device(device_name)

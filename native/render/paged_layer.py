@@ -1,5 +1,5 @@
 """The scene's paged layer: the static meshes whose trees the GPU cache budget cannot hold beside the others,
-their instances baked into world space under one tree that is cut into pages (``ooc.pages``) and traced
+their instances baked into world space under one tree that is cut into pages (``ooc.page_builder``) and traced
 through a fixed-size page cache (``ooc.cache``, ``ooc.trace``).
 
 Why baked and static: the layer's tree is built once, on the host side of the cache, and its pages only move
@@ -29,7 +29,8 @@ import warp as wp
 from ..bvh import build_triangle_bvh
 from ..errors import BudgetError, Cancelled
 from ..ooc.cache import PageCache
-from ..ooc.pages import DEFAULT_PAGE_BYTES, build_pages
+from ..ooc.page_builder import build_pages
+from ..ooc.pages import DEFAULT_PAGE_BYTES
 from ..ooc.trace import DevicePagedMesh, PagedTracer, PagedTraceStats
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 

@@ -11,8 +11,9 @@ import warp as wp
 from native.bvh import build_triangle_bvh
 from native.errors import BudgetError
 from native.ooc.cache import PageCache
-from native.ooc.pages import (HEADER_WORDS, ID_DELTAS, ID_IMPLICIT, ID_WORDS, NO_CHILD, build_pages, triangle_ids,
-                              triangle_words, unpack_page_ref)
+from native.ooc.page_builder import build_pages
+from native.ooc.pages import (HEADER_WORDS, ID_DELTAS, ID_IMPLICIT, ID_WORDS, NO_CHILD, triangle_ids, triangle_words,
+                              unpack_page_ref)
 from native.ooc.trace import DevicePagedMesh, trace_paged
 from native.scene.procedural import displaced_grid, uv_sphere
 from tests.conftest import devices
