@@ -341,7 +341,9 @@ class Renderer:
         kind = "cuda" if self.device.is_cuda else "cpu"
         streaming = self.layer is not None and self.layer.streaming
         streams = self.layer is not None or self._textures_stream  # one launch at a time: the caches serve one
-        wave_paths = min((PAGED_WAVE_PATHS if streaming else MAX_WAVE_PATHS)[kind], -(-pixel_count // len(self._waves)))
+        # (the pixels split over the waves that run at once: one while a cache streams, so a pass is one launch)
+        running = 1 if streams else len(self._waves)
+        wave_paths = min((PAGED_WAVE_PATHS if streaming else MAX_WAVE_PATHS)[kind], -(-pixel_count // running))
         for buffers in self._waves:
             buffers.ensure(wave_paths, shadow_slots(lights, features))
 
