@@ -17,8 +17,9 @@ the page table follows.
 
 The same cache serves geometry pages (``ooc.pages.PagedMesh``) and texture tiles (``ooc.texture_tiles``), both
 ``PageSource``s: it needs of its source only the host pages (``pages``, uint32 [count, page_words]), ``top_bytes``
-(what stays resident beside the slots) and ``verify`` (a check of gathered pages, or None). A caller whose waiting work needs several pages at once (a shading point's texels) names the slots
-that work already holds (``protect``): the round's eviction passes them by.
+(what stays resident beside the slots) and ``verify`` (a check of gathered pages, or None). A caller whose waiting
+work needs several pages at once (a shading point's texels) names the slots that work already holds (``protect``):
+the round's eviction passes them by.
 """
 
 from __future__ import annotations

@@ -335,9 +335,9 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
     """Treelets into pages in depth-first order, a new page when the next one does not fit: its words, its
     vertex count (the treelets' sum: an upper bound, shared ones are stored once), its triangle ids' words
     (``ids``: none while they count up by one, delta-coded while they span at most ID_DELTA_RANGE, a word each
-    once a treelet far from the others in ids joins) and, quantized on grid ``step``, the page's extent. With ``split`` (``_Splitter``), a treelet that does not fit where at least
-    1/SPLIT_FILL of the page is free is split into its two subtrees instead (its root joins the top tree), and
-    those are tried in its place: pages fill up (70% full without, on the terrains). Returns the treelets as
+    once a treelet far from the others in ids joins) and, quantized on grid ``step``, the page's extent. With
+    ``split`` (``_Splitter``), a treelet that does not fit where at least 1/SPLIT_FILL of the page is free is
+    split into its two subtrees instead (its root joins the top tree), and those are tried in its place: pages fill up (70% full without, on the terrains). Returns the treelets as
     packed, each one's page, and each page's range of ``ordered`` triangles (treelets partition it, so a page's
     triangles are one range)."""
     lo_rows, hi_rows = (b.tolist() for b in treelets.box)

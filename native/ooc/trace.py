@@ -23,8 +23,8 @@ from ..kernel_options import KERNEL_OPTIONS
 from ..intrinsics import float_as_int, int_as_float
 from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
-from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, HEADER_WORDS, ID_DELTAS, ID_IMPLICIT, NO_CHILD,
-                    NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, PagedMesh)
+from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, HEADER_WORDS, ID_DELTAS, ID_IMPLICIT,
+                    NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, PagedMesh)
 
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 

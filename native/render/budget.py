@@ -1,9 +1,10 @@
 """The GPU cache budget split between the meshes' trees and the texture tiles.
 
-Everything resident when both fit, and the textures whenever they take little of the budget (a sixteenth). Else the trees stay resident when they fit beside a texture cache of its
-minimum size, and the textures stream in what the trees leave: a tree that does not fit is paged, which costs
-every ray, where an absent tile costs only the shading points that read it. When neither fits, each gets the
-budget's share its size asks (the same fraction of each resident), the texture cache at least its minimum.
+Everything resident when both fit, and the textures whenever they take little of the budget (a sixteenth). Else the
+trees stay resident when they fit beside a texture cache of its minimum size, and the textures stream in what the
+trees leave: a tree that does not fit is paged, which costs every ray, where an absent tile costs only the shading
+points that read it. When neither fits, each gets the budget's share its size asks (the same fraction of each
+resident), the texture cache at least its minimum.
 """
 
 from __future__ import annotations

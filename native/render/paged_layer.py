@@ -9,9 +9,11 @@ mesh keeps its vertices, triangles and shading attributes resident (the shading 
 and triangle, as for any mesh); only its tree and leaf triangles, most of a mesh's bytes, are paged.
 
 A mesh with one instance is renumbered in page order (``build_pages``' ``renumber``): its pages then store
-no triangle ids (4 of the 17 bytes a triangle of the boulder field), and the rest of the renderer reads the
-mesh with its triangles in that order (``renumbered``), so a hit's triangle is the same one everywhere. A mesh
-with several instances keeps its order: one order cannot be every instance's page order.
+no triangle ids (2.35 of the 1M boulder field's 16.92 bytes a triangle, 3.25 of the terrain's 20.19), and the
+rest of the renderer reads the mesh with its triangles in that order (``renumbered``), so a hit's triangle is
+the same one everywhere. The layer holds that copy of the mesh's per-triangle arrays (host memory: its
+triangles, materials and corner attributes once more). A mesh with several instances keeps its order: one
+order cannot be every instance's page order.
 
 Which meshes (``choose_paged``): none while every tree fits the budget (the loop then never runs); else the
 largest static meshes, as few as leave room beside the resident trees for a cache of ``MIN_CACHE_PAGES``
