@@ -97,6 +97,7 @@ class WaveBuffers:
         self.paths = zeros(n, dtype=PathState)
         self.hits = zeros(n, dtype=Hit)
         self.active, self.next_active = zeros(n, dtype=int), zeros(n, dtype=int)
+        self.fresh = zeros(n, dtype=int)  # paths finish regenerated: their camera rays not traced yet
         s = ShadowRays()
         s.origin, s.direction, s.through = zeros(m, dtype=wp.vec3), zeros(m, dtype=wp.vec3), zeros(m, dtype=wp.vec3)
         s.contribution, s.result = zeros(m, dtype=wp.vec3), zeros(m, dtype=wp.vec3)
@@ -104,7 +105,8 @@ class WaveBuffers:
         self.shadows = s
         self.shadow_hits = zeros(m, dtype=Hit)
         self.shadow_queue, self.next_shadow_queue = zeros(m, dtype=int), zeros(m, dtype=int)
-        self.counts = zeros(2, dtype=int)  # [next paths, next shadow rays]
+        self.counts = zeros(2, dtype=int)  # [-, next shadow rays] (shade's and the shadow stages')
+        self.path_counts = zeros(2, dtype=int)  # [next paths, regenerated paths] (finish's)
         self.texture_queues = WorkQueues(max(n, m), self.device)  # paths or shadow slots that wait on tiles
         self.capacity, self.slots = n, slots
 
@@ -112,15 +114,16 @@ class WaveBuffers:
     def nbytes(self) -> int:
         if not self.capacity:
             return 0
-        arrays = [self.paths, self.hits, self.active, self.next_active, self.shadow_hits, self.shadow_queue,
-                  self.next_shadow_queue, self.counts, *self.texture_queues.arrays]
+        arrays = [self.paths, self.hits, self.active, self.next_active, self.fresh, self.shadow_hits,
+                  self.shadow_queue, self.next_shadow_queue, self.counts, self.path_counts,
+                  *self.texture_queues.arrays]
         s = self.shadows
         arrays += [s.origin, s.direction, s.through, s.contribution, s.result, s.t_max, s.hops]
         return sum(a.capacity for a in arrays)
 
     def release(self) -> None:
-        for name in ("paths", "hits", "active", "next_active", "shadows", "shadow_hits", "shadow_queue",
-                     "next_shadow_queue", "counts", "texture_queues"):
+        for name in ("paths", "hits", "active", "next_active", "fresh", "shadows", "shadow_hits", "shadow_queue",
+                     "next_shadow_queue", "counts", "path_counts", "texture_queues"):
             self.__dict__.pop(name, None)
         self.capacity = self.slots = 0
 

@@ -303,7 +303,7 @@ def wavefront_kernels(features: SceneFeatures):
     def finish_one(cam: CameraParams, filter_table: wp.array(dtype=float), path: PathSettings, wave: Wave,
                    p: PathState, i: int, shadows: ShadowRays, film: wp.array(dtype=wp.vec3),
                    film_transparency: wp.array(dtype=float), next_active: wp.array(dtype=int),
-                   next_count: wp.array(dtype=int)) -> PathState:
+                   next_count: wp.array(dtype=int), fresh: wp.array(dtype=int)) -> PathState:
         if p.direct_bounce != NO_DIRECT:
             direct = wp.vec3(0.0)
             for k in range(wave.slots):
@@ -319,6 +319,7 @@ def wavefront_kernels(features: SceneFeatures):
                     film_transparency[p.pixel] = film_transparency[p.pixel] + transparency
                 return p
             p = begin_sample(cam, filter_table, wave, p.pixel, p.sample + 1, total, transparency)
+            fresh[wp.atomic_add(next_count, 1, 1)] = i  # (its camera ray not traced yet: run_wave's paged flow)
         next_active[wp.atomic_add(next_count, 0, 1)] = i
         return p
 
@@ -336,6 +337,8 @@ def wavefront_kernels(features: SceneFeatures):
         stack = wp.zeros(shape=STACK_SIZE, dtype=int)
         for j in range(wp.min(chunk, count - first)):
             i = active[first + j]
+            if paths[i].done != 0:  # (ended at its last vertex: run_wave's paged flow traces before finish)
+                continue
             hits[i] = trace_ray(geo, paths[i].origin, paths[i].direction, paths[i].t_min, paths[i].t_max, False,
                                 stack)
 
@@ -393,12 +396,14 @@ def wavefront_kernels(features: SceneFeatures):
     def finish(cam: CameraParams, filter_table: wp.array(dtype=float), path: PathSettings, wave: Wave,
                paths: wp.array(dtype=PathState), active: wp.array(dtype=int), shadows: ShadowRays,
                film: wp.array(dtype=wp.vec3), film_transparency: wp.array(dtype=float),
-               next_active: wp.array(dtype=int), next_count: wp.array(dtype=int), count: int, chunk: int):
+               next_active: wp.array(dtype=int), next_count: wp.array(dtype=int), fresh: wp.array(dtype=int),
+               count: int, chunk: int):
+        """``next_count``: [live paths, the regenerated among them, listed in ``fresh``]."""
         first = wp.tid() * chunk
         for j in range(wp.min(chunk, count - first)):
             i = active[first + j]
             paths[i] = finish_one(cam, filter_table, path, wave, paths[i], i, shadows, film, film_transparency,
-                                  next_active, next_count)
+                                  next_active, next_count, fresh)
 
     make = functools.partial(wp.kernel, enable_backward=False, module=module)
     return {f.__name__: make(f) for f in (start_paths, trace_paths, shade, trace_shadows, resolve_shadows, finish)}
@@ -433,13 +438,13 @@ def layer_hit(hit: Hit, t: float, triangle: int, uv: wp.vec2, instance_first: wp
 def gather_path_rays(paths: wp.array(dtype=PathState), active: wp.array(dtype=int), hits: wp.array(dtype=Hit),
                      origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3),
                      t_min: wp.array(dtype=float), t_max: wp.array(dtype=float)):
-    """The live paths' rays for the paged layer, each ending at its resident hit."""
+    """The live paths' rays for the paged layer, each ending at its resident hit (an ended path's: none)."""
     j = wp.tid()
     i = active[j]
     origins[j] = paths[i].origin
     directions[j] = paths[i].direction
-    t_min[j] = paths[i].t_min
-    t_max[j] = wp.where(hits[i].instance == NO_HIT, paths[i].t_max, hits[i].t)
+    t_min[j] = wp.where(paths[i].done != 0, 1.0, paths[i].t_min)
+    t_max[j] = wp.where(paths[i].done != 0, 0.0, wp.where(hits[i].instance == NO_HIT, paths[i].t_max, hits[i].t))
 
 
 @wp.kernel
@@ -493,16 +498,88 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
             return True
         return textures.with_rounds(launch, queue, n, b.texture_queues, cancelled)
 
-    def through_layer(n: int, gather, gather_inputs, queue, hits, any_hit: bool = False) -> bool:
+    def through_layer(n: int, batches) -> bool:
+        """One paged trace of the layer's rays: ``batches`` of (count, gather kernel, its inputs, queue, hits),
+        gathered one after another into the layer's ray arrays (a batch of shadow rays first: the any-hit ones,
+        in an opaque scene) and merged back into each batch's hits. False when cancelled between rounds."""
         origins, directions, t_min, t_max = layer.rays(n)
-        wp.launch(gather, dim=n, inputs=[*gather_inputs, origins, directions, t_min, t_max], device=device)
+        at = 0
+        for count, gather, gather_inputs, _, _ in batches:
+            if count:
+                wp.launch(gather, dim=count, device=device, inputs=[*gather_inputs, origins[at:], directions[at:],
+                                                                      t_min[at:], t_max[at:]])
+            at += count
+        any_hit = batches[0][0] if batches[0][1] is gather_shadow_rays and not transparency else 0
         if layer.trace(n, cancelled, any_hit).cancelled:
             return False
-        tracer = layer.tracer
-        wp.launch(merge_layer_hits, dim=n, device=device,
-                  inputs=[queue, hits, tracer.best_t, tracer.best_triangle, tracer.best_uv, layer.instance_first,
-                          layer.instance_id, layer.instance_count])
+        tracer, at = layer.tracer, 0
+        for count, _, _, queue, hits in batches:
+            if count:
+                wp.launch(merge_layer_hits, dim=count, device=device,
+                          inputs=[queue, hits, tracer.best_t[at:], tracer.best_triangle[at:], tracer.best_uv[at:],
+                                  layer.instance_first, layer.instance_id, layer.instance_count])
+            at += count
         return True
+
+    def path_batch(n: int, queue):
+        return n, gather_path_rays, [b.paths, queue, b.hits], queue, b.hits
+
+    def shadow_batch(n: int):
+        return n, gather_shadow_rays, [b.shadows, b.shadow_queue, b.shadow_hits, int(not transparency)], \
+            b.shadow_queue, b.shadow_hits
+
+    def resolve(shadows: int) -> int:
+        """The traced shadow rays' results (or their next hops through transparent surfaces): how many hop on,
+        -1 when cancelled between texture rounds."""
+        b.counts.zero_()
+        if not texture_stage("resolve_shadows", shadows, b.shadow_queue, lambda queue: [
+                geo, sh, path, b.shadows, queue, b.shadow_hits, b.next_shadow_queue, b.counts[1:]]):
+            return -1
+        b.shadow_queue, b.next_shadow_queue = b.next_shadow_queue, b.shadow_queue
+        return int(b.counts.numpy()[1])
+
+    wp.launch(k["start_paths"], dim=count, inputs=[cam, filter_table, wave, b.paths, b.active], device=device)
+    live = count
+    # Paths whose next rays still need tracing: all of them at first. With the paged layer, a vertex's shadow
+    # rays and its continuing paths' next rays cross the layer in one paged trace (their rounds overlap, and
+    # they start from the same surfaces, so from the same pages), leaving only the regenerated paths' camera
+    # rays (``fresh``) for the next vertex's trace.
+    untraced, untraced_queue = live, b.active
+    while live > 0:
+        if untraced:
+            stage("trace_paths", untraced, geo, b.paths, untraced_queue, b.hits)
+            if layer is not None and not through_layer(untraced, [path_batch(untraced, untraced_queue)]):
+                return False
+        b.counts.zero_()
+        if not texture_stage("shade", live, b.active, lambda queue: [
+                geo, sh, lights, path, wave, b.paths, queue, b.hits, b.shadows, b.shadow_queue, b.counts[1:]]):
+            return False
+        shadows = int(b.counts.numpy()[1])
+        if layer is not None:  # the shadow rays' first hop and the paths' next rays, through the layer at once
+            if shadows:
+                stage("trace_shadows", shadows, geo, b.shadows, b.shadow_queue, b.shadow_hits, 1)
+            stage("trace_paths", live, geo, b.paths, b.active, b.hits)
+            if not through_layer(shadows + live, [shadow_batch(shadows), path_batch(live, b.active)]):
+                return False
+            shadows = resolve(shadows) if shadows else 0
+            if shadows < 0:
+                return False
+        while shadows > 0:  # (hops through transparent surfaces; without the layer, every shadow ray)
+            stage("trace_shadows", shadows, geo, b.shadows, b.shadow_queue, b.shadow_hits, int(layer is not None))
+            if layer is not None and not through_layer(shadows, [shadow_batch(shadows)]):
+                return False
+            if not transparency and layer is None:
+                break
+            shadows = resolve(shadows)
+            if shadows < 0:
+                return False
+        b.path_counts.zero_()
+        stage("finish", live, cam, filter_table, path, wave, b.paths, b.active, b.shadows, film, film_transparency,
+              b.next_active, b.path_counts, b.fresh)
+        b.active, b.next_active = b.next_active, b.active
+        live, regenerated = (int(x) for x in b.path_counts.numpy())
+        untraced, untraced_queue = (regenerated, b.fresh) if layer is not None else (live, b.active)
+    return True
 
     wp.launch(k["start_paths"], dim=count, inputs=[cam, filter_table, wave, b.paths, b.active], device=device)
     live = count

@@ -180,9 +180,9 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 status: wp.array(dtype=int), requested: wp.array(dtype=int), demand: wp.array(dtype=int),
                 requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
                 overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int),
-                parked_ids: wp.array(dtype=int), any_hit: int, defer_pages: int):
-    """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); with ``any_hit`` a ray
-    ends at the first triangle it hits (shadow rays). A ray that meets an absent page requests it and sets it
+                parked_ids: wp.array(dtype=int), any_hit_rays: int, defer_pages: int):
+    """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); the first
+    ``any_hit_rays`` of the batch end at the first triangle they hit (shadow rays), the others at the closest. A ray that meets an absent page requests it and sets it
     aside, walking on through the rest of its stack (``defer_pages`` of them; then, or when nothing else is
     left, it parks with them back on its stack): a small cache then serves a ray from whichever of its pages
     are resident, and a round asks for several pages a ray, so far fewer rounds. Pages are then entered out
@@ -194,6 +194,7 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
     r = ray_ids[wp.tid()]
     if status[r] == DONE:
         return
+    any_hit = int(r < any_hit_rays)
     status[r] = ACTIVE
     f = make_ray_frame(origins[r], directions[r])
     ray_t_min = t_min[r]
@@ -389,9 +390,9 @@ class PagedTracer:
         return sum(a.capacity for a in held)
 
     def trace(self, origins: wp.array, directions: wp.array, t_min: wp.array, t_max: wp.array, count: int,
-              max_rounds: int = 100_000, on_upload=None, cancelled=None, any_hit: bool = False) -> PagedTraceStats:
-        """Closest hits (``any_hit``: any hit) of the first ``count`` rays within [t_min, t_max) each, uploading
-        pages as they ask:
+              max_rounds: int = 100_000, on_upload=None, cancelled=None, any_hit_rays: int = 0) -> PagedTraceStats:
+        """Closest hits of the first ``count`` rays within [t_min, t_max) each (any hit for the first
+        ``any_hit_rays`` of them: shadow rays traced beside closest-hit ones), uploading pages as they ask:
         ``best_t`` (t_max where none), ``best_triangle`` (-1 where none) and ``best_uv`` (barycentrics of
         the second and third corners) hold them after. ``on_upload(pages, parked_pages)``, for tests: after
         each round's upload, the pages it loaded and the pages the parked rays wait on. ``cancelled()`` is
@@ -415,7 +416,7 @@ class PagedTracer:
                               paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t,
                               self.depth, self.best_t, self.best_triangle, self.best_uv, self.status, self.requested,
                               self.demand, self.requests, self.request_count, self.overflow, self.visits, ray_ids,
-                              parked_ids, int(any_hit), min(max(int(self.defer_pages), 0), MAX_DEFERRED)])
+                              parked_ids, int(any_hit_rays), min(max(int(self.defer_pages), 0), MAX_DEFERRED)])
             stats.rounds += 1
             requests, parked = (int(x) for x in self.request_count.numpy())  # the round's one read-back
             if requests == 0:

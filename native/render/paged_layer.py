@@ -249,9 +249,11 @@ class PagedLayer:
             self._capacity = n
         return self._rays
 
-    def trace(self, count: int, cancelled=None, any_hit: bool = False) -> PagedTraceStats:
+    def trace(self, count: int, cancelled=None, any_hit_rays: int = 0) -> PagedTraceStats:
+        """The first ``count`` of its ray batch (``rays``); the first ``any_hit_rays`` of them end at any hit."""
         origins, directions, t_min, t_max = self._rays
-        trace = self.tracer.trace(origins, directions, t_min, t_max, count, cancelled=cancelled, any_hit=any_hit)
+        trace = self.tracer.trace(origins, directions, t_min, t_max, count, cancelled=cancelled,
+                                  any_hit_rays=any_hit_rays)
         self.stats.add(trace)
         return trace
 

@@ -87,6 +87,31 @@ def test_a_fully_resident_cache_agrees_with_embree(device):
 
 
 @pytest.mark.parametrize("device", devices())
+def test_a_batch_traces_any_hit_rays_beside_closest_hit_ones(device):
+    """The first ``any_hit_rays`` of a batch (shadow rays, traced beside the paths' next rays) end at a hit
+    wherever the closest-hit trace finds one and nowhere else; the rest are the closest-hit trace's, bit for bit,
+    through a cache of three slots as through every page."""
+    from native.ooc.trace import PagedTracer
+
+    positions, triangles = displaced_grid(64)
+    paged = paged_mesh(device, positions, triangles, quantize=True)
+    o, d = rays(positions, 4000, seed=7)
+    t_full, tri_full, _, _ = cast(paged, 1 << 30, device, o, d)
+    for budget in (1 << 30, paged.top_bytes + 3 * PAGE_BYTES):
+        tracer = PagedTracer(DevicePagedMesh(paged, device), PageCache(paged, budget, device))
+        n = len(o)
+        stats = tracer.trace(wp.array(o, dtype=wp.vec3, device=device), wp.array(d, dtype=wp.vec3, device=device),
+                             wp.zeros(n, dtype=float, device=device), wp.full(n, 1.0e30, dtype=float, device=device),
+                             n, any_hit_rays=1500)
+        t, tri = tracer.best_t.numpy()[:n], tracer.best_triangle.numpy()[:n]
+        assert np.array_equal(tri[:1500] >= 0, tri_full[:1500] >= 0) and (tri_full[:1500] >= 0).sum() > 300
+        assert (t[:1500][tri[:1500] >= 0] >= t_full[:1500][tri[:1500] >= 0]).all()
+        assert (t[:1500] > t_full[:1500]).sum() > 100  # (they stopped at the first hit found, not the closest)
+        assert np.array_equal(t[1500:], t_full[1500:]) and np.array_equal(tri[1500:], tri_full[1500:])
+        assert budget == 1 << 30 or stats.rounds > 5
+
+
+@pytest.mark.parametrize("device", devices())
 def test_scrambled_triangle_ids_take_a_word_each_and_hit_as_embree(device):
     """A mesh whose triangle order has nothing to do with space (ids shuffled over 80K triangles): its
     treelets' ids span more than 16-bit offsets hold, so pages store them whole, and the hits name the same
