@@ -13,7 +13,9 @@ into stages, each one kernel over a compacted queue of the paths (or shadow rays
   a path or shadow slot whose lookups met an absent tile keeps its state, is queued, and is done again after a
   round of uploads (``run_wave``'s ``texture_stage``), so streaming changes no image;
 - **shadow rays** are traced (any hit; closest hit through transparent surfaces, whose transparency tints
-  them, hop by hop, each hop one more round of the two shadow stages);
+  them, hop by hop, each hop one more round of the two shadow stages); with the paged layer a vertex's shadow
+  rays (their first hop) and its continuing paths' next rays cross the layer in one paged trace, before finish,
+  so that their page rounds overlap and the pages they share move once;
 - **finish** adds each vertex's direct light (its slots summed in order, then clamped, as Cycles does),
   retires a finished sample into the pixel's total and starts the pixel's next sample in the same path slot
   (regeneration keeps the wave full), or writes the pixel when its last sample is done; live paths are
