@@ -1,0 +1,1 @@
+"""Path tracing: sampling, lights, and the feature-specialised path tracing kernel."""

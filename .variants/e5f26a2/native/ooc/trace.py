@@ -1,0 +1,463 @@
+"""Closest-hit tracing through a paged mesh: rays walk the resident top tree and the resident pages; a ray that
+needs an absent page records a request (one per page a round), parks with its whole traversal state (its
+stack of references and entry distances, its best hit) and stops. The host then uploads the requested pages
+(``cache.PageCache.upload``) and launches again; parked rays resume exactly where they stopped. The loop ends
+when a round requests nothing.
+
+Each round after the first runs only the rays that parked (their ids compacted on the host from the status
+array), so a small cache's many rounds cost in proportion to the rays still waiting, not to all of them.
+
+Why the state is kept, not restarted: a ray resumed from its own stack does the same box and triangle tests,
+in the same order, as if every page had been resident, so a render through a cache of a handful of pages is
+bit for bit the fully resident one, and no work is repeated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ..kernel_options import KERNEL_OPTIONS
+from ..intrinsics import float_as_int, int_as_float
+from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
+from .cache import PageCache
+from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, HEADER_WORDS, NO_CHILD,
+                    NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, PagedMesh)
+
+wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
+
+STACK_DEPTH = 64  # references a ray's stack holds (the top tree and one page's treelet, nearer child first)
+ACTIVE, PARKED, DONE = 0, 1, 2
+DEFER_PAGES = 8  # absent pages a ray sets aside in a round before it parks (bench/bench_paged_render.py --defer)
+MAX_DEFERRED = 8  # the kernel's room for them (a ray's registers); the tracer clamps defer_pages to it
+deferred_refs = wp.types.vector(length=MAX_DEFERRED, dtype=wp.int32)
+deferred_ts = wp.types.vector(length=MAX_DEFERRED, dtype=wp.float32)
+
+
+@wp.func
+def word_float(arena: wp.array(dtype=wp.uint32), i: int) -> float:
+    return int_as_float(int(arena[i]))
+
+
+@wp.struct
+class PageView:
+    """Where one resident page's parts start in the arena, and how its positions are stored."""
+
+    nodes_at: int
+    tris_at: int
+    verts_at: int
+    quantized: int
+    child_words: int
+    origin: wp.vec3  # quantized: O, the mesh's grid origin
+    step: float  # h
+    base: wp.vec3i  # the page's grid origin N
+
+
+@wp.func
+def page_view(arena: wp.array(dtype=wp.uint32), base: int) -> PageView:
+    v = PageView()
+    v.nodes_at = base + int(arena[base + 3])
+    v.tris_at = base + int(arena[base + 4])
+    v.verts_at = base + int(arena[base + 5])
+    v.quantized = int(arena[base + 6])
+    v.child_words = wp.where(v.quantized != 0, QUANTIZED_CHILD_WORDS, FLOAT_CHILD_WORDS)
+    v.origin = wp.vec3(word_float(arena, base + 8), word_float(arena, base + 9), word_float(arena, base + 10))
+    v.step = word_float(arena, base + 11)
+    v.base = wp.vec3i(int(arena[base + 12]), int(arena[base + 13]), int(arena[base + 14]))
+    return v
+
+
+@wp.func
+def on_grid(v: PageView, qx: int, qy: int, qz: int) -> wp.vec3:
+    """O + (N_page + q) h in float32: exact product, one rounding, the same in every page (pages.py)."""
+    return wp.vec3(float(v.base[0] + qx) * v.step + v.origin[0], float(v.base[1] + qy) * v.step + v.origin[1],
+                   float(v.base[2] + qz) * v.step + v.origin[2])
+
+
+@wp.func
+def page_child(arena: wp.array(dtype=wp.uint32), v: PageView, node: int, side: int):
+    """(lo, hi, reference) of a node's child."""
+    at = v.nodes_at + (2 * node + side) * v.child_words
+    if v.quantized != 0:
+        w0 = int(arena[at])
+        w1 = int(arena[at + 1])
+        w2 = int(arena[at + 2])
+        lo = on_grid(v, w0 & 65535, (w0 >> 16) & 65535, w1 & 65535)
+        hi = on_grid(v, (w1 >> 16) & 65535, w2 & 65535, (w2 >> 16) & 65535)
+        return lo, hi, int(arena[at + 3])
+    lo = wp.vec3(word_float(arena, at), word_float(arena, at + 1), word_float(arena, at + 2))
+    hi = wp.vec3(word_float(arena, at + 3), word_float(arena, at + 4), word_float(arena, at + 5))
+    return lo, hi, int(arena[at + 6])
+
+
+@wp.func
+def page_half(arena: wp.array(dtype=wp.uint32), at: int, half: int) -> int:
+    """16-bit half ``half`` of the words from ``at``: the low bits of word half // 2 when it is even."""
+    return (int(arena[at + half // 2]) >> ((half % 2) * 16)) & 65535
+
+
+@wp.func
+def page_triangle_id(arena: wp.array(dtype=wp.uint32), v: PageView, index: int) -> int:
+    """The mesh's id of the page's triangle ``index`` (pages.py: 16-bit offsets from the page's lowest id, or a
+    word each), read from the header only for a hit: a page entered reads no more than its parts' offsets."""
+    base = v.nodes_at - HEADER_WORDS
+    ids_at = v.tris_at + CORNER_WORDS * int(arena[base + 1])
+    if int(arena[base + 7]) != 0:
+        return int(arena[base + 15]) + page_half(arena, ids_at, index)
+    return int(arena[ids_at + index])
+
+
+@wp.func
+def page_vertex(arena: wp.array(dtype=wp.uint32), v: PageView, index: int) -> wp.vec3:
+    if v.quantized != 0:  # three 16-bit halves from half 3 * index of the vertex block (pages.py)
+        h = 3 * index
+        return on_grid(v, page_half(arena, v.verts_at, h), page_half(arena, v.verts_at, h + 1),
+                       page_half(arena, v.verts_at, h + 2))
+    at = v.verts_at + index * FLOAT_VERTEX_WORDS
+    return wp.vec3(word_float(arena, at), word_float(arena, at + 1), word_float(arena, at + 2))
+
+
+@wp.func
+def push(stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), overflow: wp.array(dtype=int), r: int,
+         sp: int, ref: int, t: float) -> int:
+    """Push a child the ray entered (``t`` >= 0) onto its stack; a full stack counts an overflow."""
+    if t < 0.0:
+        return sp
+    if sp >= STACK_DEPTH:
+        wp.atomic_add(overflow, 0, 1)
+        return sp
+    stack_ref[r, sp] = ref
+    stack_t[r, sp] = t
+    return sp + 1
+
+
+@wp.func
+def request_page(requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
+                 demand: wp.array(dtype=int), page: int):
+    """Ask for ``page`` (listed once a round however many rays ask) and count one more ray waiting on it."""
+    if wp.atomic_cas(requested, page, 0, 1) == 0:
+        k = wp.atomic_add(request_count, 0, 1)
+        if k < requests.shape[0]:
+            requests[k] = page
+    wp.atomic_add(demand, page, 1)
+
+
+@wp.func
+def just_above(t: float) -> float:
+    """The next float above a positive ``t``: a triangle test's bound that admits a tie at ``t``."""
+    if t >= 3.0e38:  # (the largest floats and infinity stay: one more would be infinity or a NaN)
+        return t
+    return int_as_float(float_as_int(t) + 1)
+
+
+@wp.kernel
+def start_rays(root: int, t_max: wp.array(dtype=float), stack_ref: wp.array2d(dtype=int),
+               stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int), best_t: wp.array(dtype=float),
+               best_triangle: wp.array(dtype=int), status: wp.array(dtype=int)):
+    """Each ray of a batch at the root (entry distance 0), with no hit yet: the buffers hold the last batch's."""
+    r = wp.tid()
+    stack_ref[r, 0] = root
+    stack_t[r, 0] = 0.0
+    depth[r] = 1
+    best_t[r] = t_max[r]
+    best_triangle[r] = -1
+    status[r] = ACTIVE
+
+
+@wp.kernel
+def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3), t_min: wp.array(dtype=float),
+                top_children: wp.array(dtype=wp.vec2i), top_lo: wp.array(dtype=wp.vec3),
+                top_hi: wp.array(dtype=wp.vec3), arena: wp.array(dtype=wp.uint32), page_words: int,
+                page_table: wp.array(dtype=int), referenced: wp.array(dtype=int),
+                stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int),
+                best_t: wp.array(dtype=float), best_triangle: wp.array(dtype=int), best_uv: wp.array(dtype=wp.vec2),
+                status: wp.array(dtype=int), requested: wp.array(dtype=int), demand: wp.array(dtype=int),
+                requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
+                overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int),
+                parked_ids: wp.array(dtype=int), any_hit: int, defer_pages: int):
+    """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); with ``any_hit`` a ray
+    ends at the first triangle it hits (shadow rays). A ray that meets an absent page requests it and sets it
+    aside, walking on through the rest of its stack (``defer_pages`` of them; then, or when nothing else is
+    left, it parks with them back on its stack): a small cache then serves a ray from whichever of its pages
+    are resident, and a round asks for several pages a ray, so far fewer rounds. Pages are then entered out
+    of near-to-far order, so equal distances go to the lower triangle id and boxes are culled only when
+    strictly farther than the best hit: the result does not depend on which pages were resident when.
+    The rays that park are listed in ``parked_ids`` (``request_count[1]`` of them: the next round's);
+    ``request_count[0]`` counts the pages requested. ``visits``: [page nodes entered resident, absent pages
+    met], summed once a ray a round."""
+    r = ray_ids[wp.tid()]
+    if status[r] == DONE:
+        return
+    status[r] = ACTIVE
+    f = make_ray_frame(origins[r], directions[r])
+    ray_t_min = t_min[r]
+    sp = depth[r]
+    t_best = best_t[r]
+    hit = best_triangle[r]
+    uv = best_uv[r]
+    entered = int(0)
+    absent = int(0)
+    deferred = int(0)
+    held_refs = deferred_refs()
+    held_ts = deferred_ts()
+    while sp > 0:
+        sp -= 1
+        ref = stack_ref[r, sp]
+        entry = stack_t[r, sp]
+        if entry > t_best:
+            continue
+        far_ref = int(0)
+        far_t = float(-1.0)
+        near_ref = int(0)
+        near_t = float(-1.0)
+        if ref >= 0:  # a top node: both children's boxes
+            pair = top_children[ref]
+            ta = intersect_box(f, top_lo[2 * ref], top_hi[2 * ref], ray_t_min, t_best)
+            tb = intersect_box(f, top_lo[2 * ref + 1], top_hi[2 * ref + 1], ray_t_min, t_best)
+            near_ref, near_t, far_ref, far_t = pair[0], ta, pair[1], tb
+        else:
+            code = -ref - 1
+            page = code // NODES_PER_PAGE_REF
+            local = code % NODES_PER_PAGE_REF
+            slot = page_table[page]
+            if slot < 0:  # absent: ask for it, and set it aside or park
+                absent += 1
+                request_page(requested, requests, request_count, demand, page)
+                if deferred < defer_pages:
+                    held_refs[deferred] = ref
+                    held_ts[deferred] = entry
+                    deferred += 1
+                    continue
+                sp += 1  # (the reference back on the stack)
+                break
+            referenced[slot] = 1
+            entered += 1
+            view = page_view(arena, slot * page_words)
+            for side in range(2):
+                lo, hi, child = page_child(arena, view, local, side)
+                if child == NO_CHILD:
+                    continue
+                t_box = intersect_box(f, lo, hi, ray_t_min, t_best)
+                if t_box < 0.0:
+                    continue
+                if child < 0:  # a leaf: its triangles now
+                    leaf = ~child
+                    first = leaf >> 4
+                    count = (leaf & 15) + 1
+                    for k in range(count):
+                        corners = int(arena[view.tris_at + (first + k) * CORNER_WORDS])
+                        a = page_vertex(arena, view, corners & 1023)
+                        b = page_vertex(arena, view, (corners >> 10) & 1023)
+                        c = page_vertex(arena, view, (corners >> 20) & 1023)
+                        found, t, u, v = intersect_triangle(f, a, b, c, ray_t_min, just_above(t_best))
+                        triangle = int(-1)
+                        if found:  # (its id read only for a hit)
+                            triangle = page_triangle_id(arena, view, first + k)
+                        if found and (t < t_best or (hit >= 0 and triangle < hit)):
+                            t_best = t
+                            hit = triangle
+                            uv = wp.vec2(u, v)
+                            if any_hit != 0:  # a shadow ray: any hit will do
+                                sp = 0
+                                deferred = 0
+                                near_t = -1.0
+                                far_t = -1.0
+                                break
+                    if any_hit != 0 and hit >= 0:
+                        break
+                else:
+                    child_ref = -(1 + page * NODES_PER_PAGE_REF + child)
+                    if side == 0:
+                        near_ref, near_t = child_ref, t_box
+                    else:
+                        far_ref, far_t = child_ref, t_box
+        # push the farther of the two first, so the nearer is walked first
+        if near_t >= 0.0 and far_t >= 0.0 and far_t < near_t:
+            swap_ref = near_ref
+            swap_t = near_t
+            near_ref, near_t = far_ref, far_t
+            far_ref, far_t = swap_ref, swap_t
+        sp = push(stack_ref, stack_t, overflow, r, sp, far_ref, far_t)
+        sp = push(stack_ref, stack_t, overflow, r, sp, near_ref, near_t)
+    if absent > 0:
+        wp.atomic_add(visits, 1, absent)
+    if entered > 0:
+        wp.atomic_add(visits, 0, entered)
+    for j in range(deferred):  # the pages set aside back on the stack, the nearest on top
+        i = deferred - 1 - j
+        if held_ts[i] <= t_best:
+            sp = push(stack_ref, stack_t, overflow, r, sp, held_refs[i], held_ts[i])
+    if sp > 0:
+        status[r] = PARKED
+        parked_ids[wp.atomic_add(request_count, 1, 1)] = r
+    else:
+        status[r] = DONE
+    depth[r] = sp
+    best_t[r] = t_best
+    best_triangle[r] = hit
+    best_uv[r] = uv
+
+
+@wp.kernel
+def gather_demand(pages: wp.array(dtype=int), demand: wp.array(dtype=int), out: wp.array(dtype=int)):
+    out[wp.tid()] = demand[pages[wp.tid()]]
+
+
+@wp.kernel
+def clear_requests(pages: wp.array(dtype=int), requested: wp.array(dtype=int), demand: wp.array(dtype=int)):
+    requested[pages[wp.tid()]] = 0
+    demand[pages[wp.tid()]] = 0
+
+
+@dataclass
+class PagedTraceStats:
+    rounds: int = 0  # launches (1: every page it needed was resident)
+    pages_requested: int = 0
+    parked_rays: int = 0  # ray-rounds spent parked
+    page_visits: int = 0  # page nodes the rays entered with their page resident
+    page_faults: int = 0  # page nodes a ray found absent (and parked on)
+    cancelled: bool = False
+
+    @property
+    def hit_rate(self) -> float:
+        """Of the rays' steps into pages, the part that found the page resident."""
+        return self.page_visits / max(self.page_visits + self.page_faults, 1)
+
+
+class DevicePagedMesh:
+    """A paged mesh's top tree on the device (always resident)."""
+
+    def __init__(self, paged: PagedMesh, device):
+        device = wp.get_device(device)
+        n = max(len(paged.top_children), 1)
+        children = np.zeros((n, 2), np.int32)
+        lo = np.zeros((n, 2, 3), np.float32)
+        hi = np.zeros((n, 2, 3), np.float32)
+        children[: len(paged.top_children)] = paged.top_children
+        lo[: len(paged.top_children)] = paged.top_lo
+        hi[: len(paged.top_children)] = paged.top_hi
+        self.paged = paged
+        self.top_children = wp.array(children, dtype=wp.vec2i, device=device)
+        self.top_lo = wp.array(lo.reshape(-1, 3), dtype=wp.vec3, device=device)
+        self.top_hi = wp.array(hi.reshape(-1, 3), dtype=wp.vec3, device=device)
+        self.root = paged.root
+
+
+class PagedTracer:
+    """Closest hits through a page cache for batches of up to ``capacity`` rays (growing on demand), its
+    buffers kept from batch to batch: a ray's stack, best hit so far and status, and the round's requests."""
+
+    def __init__(self, mesh: DevicePagedMesh, cache: PageCache):
+        self.mesh, self.cache, self.device = mesh, cache, cache.device
+        pages = mesh.paged.page_count
+        zeros = lambda n, dtype: wp.zeros(n, dtype=dtype, device=self.device)
+        self.requested, self.requests, self.request_count = zeros(pages, int), zeros(pages, int), zeros(2, int)
+        self.demand, self.request_demand = zeros(pages, int), zeros(pages, int)  # rays parked on each page
+        self.overflow, self.visits = zeros(1, int), zeros(2, int)
+        self.capacity = 0
+        self.defer_pages = DEFER_PAGES
+
+    def _ensure(self, n: int) -> None:
+        if n <= self.capacity:
+            return
+        n = max(n, 2 * self.capacity)
+        d = self.device
+        self.stack_ref = wp.zeros((n, STACK_DEPTH), dtype=int, device=d)
+        self.stack_t = wp.zeros((n, STACK_DEPTH), dtype=float, device=d)
+        self.depth = wp.zeros(n, dtype=int, device=d)
+        self.best_t = wp.zeros(n, dtype=float, device=d)
+        self.best_triangle = wp.zeros(n, dtype=int, device=d)
+        self.best_uv = wp.zeros(n, dtype=wp.vec2, device=d)
+        self.status = wp.zeros(n, dtype=int, device=d)
+        self.all_rays = wp.array(np.arange(n, dtype=np.int32), dtype=int, device=d)
+        self.parked = (wp.zeros(n, dtype=int, device=d), wp.zeros(n, dtype=int, device=d))  # two rounds' lists
+        self.capacity = n
+
+    @property
+    def nbytes(self) -> int:
+        held = [self.requested, self.requests, self.request_count, self.overflow, self.visits, self.demand,
+                self.request_demand]
+        if self.capacity:
+            held += [self.stack_ref, self.stack_t, self.depth, self.best_t, self.best_triangle, self.best_uv,
+                     self.status, self.all_rays, *self.parked]
+        return sum(a.capacity for a in held)
+
+    def trace(self, origins: wp.array, directions: wp.array, t_min: wp.array, t_max: wp.array, count: int,
+              max_rounds: int = 100_000, on_upload=None, cancelled=None, any_hit: bool = False) -> PagedTraceStats:
+        """Closest hits (``any_hit``: any hit) of the first ``count`` rays within [t_min, t_max) each, uploading
+        pages as they ask:
+        ``best_t`` (t_max where none), ``best_triangle`` (-1 where none) and ``best_uv`` (barycentrics of
+        the second and third corners) hold them after. ``on_upload(pages, parked_pages)``, for tests: after
+        each round's upload, the pages it loaded and the pages the parked rays wait on. ``cancelled()`` is
+        asked between rounds: when it says so the loop stops and ``stats.cancelled`` is set; parked rays
+        keep no state beyond the call (the cache keeps its pages, valid for the next render)."""
+        stats = PagedTraceStats()
+        if count == 0:
+            return stats
+        self._ensure(count)
+        device, mesh, cache, paged = self.device, self.mesh, self.cache, self.mesh.paged
+        wp.launch(start_rays, dim=count, device=device,
+                  inputs=[mesh.root, t_max, self.stack_ref, self.stack_t, self.depth, self.best_t,
+                          self.best_triangle, self.status])
+        self.visits.zero_()
+        ray_ids, n = self.all_rays, count
+        self.request_count.zero_()
+        while True:
+            parked_ids = self.parked[stats.rounds % 2]
+            wp.launch(trace_round, dim=n, device=device,
+                      inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
+                              paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t,
+                              self.depth, self.best_t, self.best_triangle, self.best_uv, self.status, self.requested,
+                              self.demand, self.requests, self.request_count, self.overflow, self.visits, ray_ids,
+                              parked_ids, int(any_hit), min(max(int(self.defer_pages), 0), MAX_DEFERRED)])
+            stats.rounds += 1
+            requests, parked = (int(x) for x in self.request_count.numpy())  # the round's one read-back
+            if requests == 0:
+                break
+            if cancelled is not None and cancelled():
+                stats.cancelled = True
+                self._clear_requests(requests)
+                break
+            if stats.rounds >= max_rounds:
+                self._clear_requests(requests)
+                raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
+            pages = self.requests[:requests].numpy()  # (only the round's requests cross: O(pages loaded))
+            if requests > cache.slot_count:  # more pages asked than slots: the ones most rays wait on first
+                wp.launch(gather_demand, dim=requests, inputs=[self.requests, self.demand, self.request_demand],
+                          device=device)
+                pages = pages[np.argsort(-self.request_demand[:requests].numpy(), kind="stable")]
+            stats.pages_requested += requests
+            stats.parked_rays += parked
+            ray_ids, n = parked_ids, parked  # the next round runs the parked rays only
+            loaded = cache.upload(pages)
+            if on_upload is not None:
+                waiting = self.status.numpy()[:count] == PARKED
+                tops = self.stack_ref.numpy()[:count][waiting, self.depth.numpy()[:count][waiting] - 1]
+                on_upload(pages[:loaded], np.unique((-tops - 1) // NODES_PER_PAGE_REF))
+            self._clear_requests(requests)
+        stats.page_visits, stats.page_faults = (int(x) for x in self.visits.numpy())
+        overflowed = int(self.overflow.numpy()[0])
+        if overflowed:
+            self.overflow.zero_()
+            raise RuntimeError(f"{overflowed} pushes overflowed the paged traversal's stack of {STACK_DEPTH}")
+        return stats
+
+    def _clear_requests(self, requests: int) -> None:
+        wp.launch(clear_requests, dim=requests, inputs=[self.requests, self.requested, self.demand],
+                  device=self.device)
+        self.request_count.zero_()
+
+
+def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, directions: wp.array,
+                t_min: float = 0.0, t_max: float = 1.0e30, max_rounds: int = 100_000, on_upload=None,
+                cancelled=None):
+    """One batch of rays through a fresh ``PagedTracer`` (tests, benchmarks): (hit distances, triangle ids or
+    -1, stats); the hits are incomplete when ``stats.cancelled``."""
+    n = int(origins.shape[0])
+    tracer = PagedTracer(mesh, cache)
+    lo = wp.full(n, t_min, dtype=float, device=cache.device)
+    hi = wp.full(n, t_max, dtype=float, device=cache.device)
+    stats = tracer.trace(origins, directions, lo, hi, n, max_rounds, on_upload, cancelled)
+    return tracer.best_t[:n], tracer.best_triangle[:n], stats

@@ -1,0 +1,215 @@
+"""A fixed device-memory budget split into page slots, a page table on the device, and CLOCK eviction.
+
+Why CLOCK: an LRU needs a timestamp written on every page use and a sort at eviction; CLOCK needs one
+"referenced" flag a slot, which the traversal sets when a ray enters the page (and the upload when it loads
+one), and a hand the host advances at eviction, clearing flags as it passes: pages a pass keeps using survive,
+pages no ray came back to go first. Pages requested in a round are never evicted in that round (they are not
+resident yet), and a round loads at most one page a slot, so every round lets the rays waiting on the pages it
+loaded move on: the loop ends even when one ray's walk needs more pages than the cache holds.
+
+A round's host work is in proportion to the pages it loads, not to the cache: the hand reads back and clears
+only the window of flags it passes (a cache of 100M triangles has 300K slots and a round may load 30).
+
+Uploads: the host gathers the round's pages into one page-locked staging buffer (``np.take`` straight into it,
+on several threads: numpy's take releases the GIL, and one thread's gather, not the copy, was most of a round's
+time on the H100 machine), one copy moves it to the device, one kernel scatters the pages into their slots and
+the page table follows.
+
+The same cache serves geometry pages (``ooc.pages.PagedMesh``) and texture tiles (``ooc.texture_tiles``), both
+``PageSource``s: it needs of its source only the host pages (``pages``, uint32 [count, page_words]), ``top_bytes``
+(what stays resident beside the slots) and ``verify`` (a check of gathered pages, or None). A caller whose waiting work needs several pages at once (a shading point's texels) names the slots
+that work already holds (``protect``): the round's eviction passes them by.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from ..kernel_options import KERNEL_OPTIONS
+from ..errors import BudgetError
+from .page_source import PageSource
+
+wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
+
+CLOCK_WINDOW = 4096  # flags the hand reads back at least at a time
+STAGING_BYTES = 64 << 20  # pages a copy moves at most: an upload larger than this goes in several (a staging
+# buffer as large as the cache would double the device memory the budget allows)
+GATHER_THREADS = min(8, os.cpu_count() or 1)
+GATHER_CHUNK_BYTES = 4 << 20  # a gather smaller than this stays on the calling thread
+_gather_pool: ThreadPoolExecutor | None = None
+
+
+def gather_pages(pages: np.ndarray, ids: np.ndarray, out: np.ndarray) -> None:
+    """``out[i] = pages[ids[i]]``, on several threads when it is large."""
+    global _gather_pool
+    parts = min(GATHER_THREADS, max(1, int(len(ids) * pages.shape[1] * 4 // GATHER_CHUNK_BYTES)))
+    if parts == 1:
+        np.take(pages, ids, axis=0, out=out)
+        return
+    if _gather_pool is None:
+        _gather_pool = ThreadPoolExecutor(GATHER_THREADS, thread_name_prefix="lantern-pages")
+    bounds = np.linspace(0, len(ids), parts + 1).astype(np.int64)
+    done = [_gather_pool.submit(np.take, pages, ids[a:b], 0, out[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+    for f in done:
+        f.result()
+
+
+@wp.kernel
+def scatter_pages(staging: wp.array(dtype=wp.uint32), slots: wp.array(dtype=int), page_words: int,
+                  arena: wp.array(dtype=wp.uint32)):
+    i = wp.tid()
+    k = i // page_words
+    arena[slots[k] * page_words + i % page_words] = staging[i]
+
+
+@wp.kernel
+def load_slots(pages: wp.array(dtype=int), slots: wp.array(dtype=int), page_table: wp.array(dtype=int),
+               referenced: wp.array(dtype=int)):
+    """The loaded pages into the table, their slots marked used (a hand's lap within one upload passes them)."""
+    i = wp.tid()
+    page_table[pages[i]] = slots[i]
+    referenced[slots[i]] = 1
+
+
+@wp.kernel
+def absent_pages(pages: wp.array(dtype=int), page_table: wp.array(dtype=int)):
+    page_table[pages[wp.tid()]] = -1
+
+
+@dataclass
+class CacheStats:
+    """What the cache did, for render stats and benchmarks."""
+
+    pages_uploaded: int = 0
+    bytes_uploaded: int = 0
+    evictions: int = 0
+    uploads: int = 0  # rounds that uploaded something
+
+
+class PageCache:
+    """``budget_bytes`` of device memory for one page source (module docstring): what it keeps resident (a
+    paged mesh's top tree) and page slots. ``storage_dtype``: the type the slots are read as on the device
+    (``storage``; ``arena`` is the same memory as words, which the uploads write)."""
+
+    def __init__(self, paged: PageSource, budget_bytes: int, device, storage_dtype=wp.uint32):
+        self.device = wp.get_device(device)
+        self.paged = paged
+        page_bytes = paged.page_words * 4
+        self.slot_count = int((budget_bytes - paged.top_bytes) // page_bytes)
+        if self.slot_count < 1:
+            raise BudgetError(f"a GPU cache budget of {budget_bytes / 2**20:.2f} MiB holds the top tree "
+                              f"({paged.top_bytes / 2**20:.2f} MiB) but not one {page_bytes // 1024} KiB page: "
+                              f"raise it to at least {(paged.top_bytes + page_bytes) / 2**20:.2f} MiB")
+        self.slot_count = min(self.slot_count, paged.page_count)
+        words = paged.page_words
+        word_bytes = wp.types.type_size_in_bytes(storage_dtype)
+        if (words * 4) % word_bytes:
+            raise ValueError(f"pages of {words} words do not hold a whole number of {storage_dtype.__name__}")
+        self.storage = wp.zeros(self.slot_count * words * 4 // word_bytes, dtype=storage_dtype, device=self.device)
+        self.arena = self.storage if storage_dtype is wp.uint32 else wp.array(
+            ptr=self.storage.ptr, dtype=wp.uint32, shape=(self.slot_count * words,), device=self.device,
+            capacity=self.storage.capacity)
+        self.page_table = wp.full(paged.page_count, -1, dtype=int, device=self.device)
+        self.referenced = wp.zeros(self.slot_count, dtype=int, device=self.device)
+        self.slot_page = np.full(self.slot_count, -1, np.int64)  # host mirror: which page each slot holds
+        self.filled = 0  # slots [0, filled) hold a page (slots are taken in order and never emptied)
+        self.hand = 0
+        pinned = self.device.is_cuda
+        self.staging_pages = min(self.slot_count, max(1, STAGING_BYTES // page_bytes))
+        self._staging = wp.empty(self.staging_pages * words, dtype=wp.uint32, device="cpu", pinned=pinned)
+        self._device_staging = wp.empty(self.staging_pages * words, dtype=wp.uint32, device=self.device)
+        self.stats = CacheStats()
+
+    @property
+    def resident(self) -> int:
+        return self.filled
+
+    def _wrapped(self, start: int, length: int) -> list[slice]:
+        """Slots start, start + 1, ... (``length`` of them, past the last back to 0) as at most two slices."""
+        first = min(length, self.slot_count - start)
+        return [slice(start, start + first)] + ([slice(0, length - first)] if length > first else [])
+
+    def _flags(self, start: int, length: int) -> np.ndarray:
+        """The referenced flags of those slots, read back."""
+        return np.concatenate([self.referenced[part].numpy() for part in self._wrapped(start, length)])
+
+    def _clear(self, start: int, length: int) -> None:
+        for part in self._wrapped(start, length):
+            self.referenced[part].zero_()
+
+    def _victims(self, count: int, protect: np.ndarray | None = None) -> np.ndarray:
+        """``count`` slots to fill: free ones first, then CLOCK: the hand takes unreferenced slots in order and
+        clears the flags it passes, a window of flags at a time (the slots it takes are marked used when
+        loaded, so one upload never takes a slot twice); never a slot ``protect`` (bool per slot) marks."""
+        free = min(count, self.slot_count - self.filled)
+        chosen = [np.arange(self.filled, self.filled + free)]
+        self.filled += free
+        need = count - free
+        while need > 0:
+            start, length = self.hand, min(self.slot_count, max(4 * need, CLOCK_WINDOW))
+            window = (start + np.arange(length)) % self.slot_count
+            open_slot = self._flags(start, length) == 0
+            open_slot &= ~np.isin(window, np.concatenate(chosen))  # (a second lap meets this call's picks)
+            if protect is not None:
+                open_slot &= ~protect[window]
+            unreferenced = np.flatnonzero(open_slot)
+            passed = length if len(unreferenced) < need else int(unreferenced[need - 1]) + 1
+            taken = unreferenced[:need]
+            chosen.append(window[taken])
+            self._clear(start, passed)
+            self.hand = (start + passed) % self.slot_count
+            need -= len(taken)
+        return np.concatenate(chosen)
+
+    def upload(self, requested: np.ndarray, protect: np.ndarray | None = None) -> int:
+        """Bring in the requested pages (absent ones, at most a slot each, in the order given; the rest wait
+        for a later round), evicting none of the slots ``protect`` (bool per slot) marks; returns how many
+        were loaded."""
+        room = self.slot_count - (int(np.count_nonzero(protect[: self.filled])) if protect is not None else 0)
+        requested = np.asarray(requested, np.int64)[: max(room, 0)]
+        if len(requested) == 0:
+            return 0
+        slots = self._victims(len(requested), protect)
+        evicted = self.slot_page[slots]
+        evicted = evicted[evicted >= 0]
+        words = self.paged.page_words
+        staging = self._staging.numpy().reshape(self.staging_pages, words)
+        for a in range(0, len(requested), self.staging_pages):
+            chunk = requested[a:a + self.staging_pages]
+            if a:  # the last chunk's copy reads the staging buffer until it is done
+                wp.synchronize_device(self.device)
+            gather_pages(self.paged.pages, chunk, staging[: len(chunk)])
+            if self.paged.verify is not None:  # pages read from a file: each checked before it reaches the device
+                self.paged.verify(chunk, staging[: len(chunk)])
+            n = len(chunk) * words
+            wp.copy(self._device_staging, self._staging, count=n)
+            wp.launch(scatter_pages, dim=n, device=self.device,
+                      inputs=[self._device_staging, wp.array(slots[a:a + len(chunk)].astype(np.int32), dtype=int,
+                                                             device=self.device), words, self.arena])
+        slot_array = wp.array(slots.astype(np.int32), dtype=int, device=self.device)
+        if len(evicted):
+            wp.launch(absent_pages, dim=len(evicted), device=self.device,
+                      inputs=[wp.array(evicted.astype(np.int32), dtype=int, device=self.device), self.page_table])
+        wp.launch(load_slots, dim=len(requested), device=self.device,
+                  inputs=[wp.array(requested.astype(np.int32), dtype=int, device=self.device), slot_array,
+                          self.page_table, self.referenced])
+        self.slot_page[slots] = requested
+        self.stats.pages_uploaded += len(requested)
+        self.stats.bytes_uploaded += len(requested) * words * 4
+        self.stats.evictions += len(evicted)
+        self.stats.uploads += 1
+        return len(requested)
+
+    @property
+    def nbytes(self) -> int:
+        """Its device memory: the slots, the page table, the flags and the staging buffer."""
+        return sum(a.capacity for a in (self.storage, self.page_table, self.referenced, self._device_staging))
+
+    def release(self) -> None:
+        for name in ("arena", "storage", "page_table", "referenced", "_staging", "_device_staging"):
+            setattr(self, name, None)
