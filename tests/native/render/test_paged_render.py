@@ -150,6 +150,19 @@ def test_the_layer_and_its_pages_stay_across_unchanged_frames(device):
     r.release()
 
 
+def test_a_streaming_pass_is_one_launch_on_every_cpu_worker_count():
+    """While a cache streams, a pass is one launch (each launch would stream its own pages again), however many
+    CPU workers the renderer keeps: the waves were once sized for all of them, so two workers made two launches."""
+    for workers in (1, 2):
+        r = Renderer("cpu", cpu_threads=workers)
+        r.page_bytes = PAGE_BYTES
+        r.update(terrain_scene(slots_budget_mb(MIN_CACHE_PAGES), samples=1))
+        assert r.layer.streaming
+        report = r.render()
+        assert report.launches == 1, (workers, report.launches)
+        r.release()
+
+
 def test_a_kept_layer_takes_budgets_down_to_its_real_top_tree_and_the_least_cache():
     """Before the pages exist the cache's floor is an estimate (conservative: its top tree is 2-3 times the real
     one); once a layer is built, a budget down to its real top tree and MIN_CACHE_PAGES slots keeps it, and
