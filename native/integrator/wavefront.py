@@ -582,36 +582,3 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
         live, regenerated = (int(x) for x in b.path_counts.numpy())
         untraced, untraced_queue = (regenerated, b.fresh) if layer is not None else (live, b.active)
     return True
-
-    wp.launch(k["start_paths"], dim=count, inputs=[cam, filter_table, wave, b.paths, b.active], device=device)
-    live = count
-    while live > 0:
-        stage("trace_paths", live, geo, b.paths, b.active, b.hits)
-        if layer is not None and not through_layer(live, gather_path_rays, [b.paths, b.active, b.hits], b.active,
-                                                   b.hits):
-            return False
-        b.counts.zero_()
-        if not texture_stage("shade", live, b.active, lambda queue: [
-                geo, sh, lights, path, wave, b.paths, queue, b.hits, b.shadows, b.shadow_queue, b.counts[1:]]):
-            return False
-        shadows = int(b.counts.numpy()[1])
-        while shadows > 0:
-            stage("trace_shadows", shadows, geo, b.shadows, b.shadow_queue, b.shadow_hits, int(layer is not None))
-            if layer is not None and not through_layer(
-                    shadows, gather_shadow_rays, [b.shadows, b.shadow_queue, b.shadow_hits, int(not transparency)],
-                    b.shadow_queue, b.shadow_hits, not transparency):
-                return False
-            if not transparency and layer is None:
-                break
-            b.counts.zero_()
-            if not texture_stage("resolve_shadows", shadows, b.shadow_queue, lambda queue: [
-                    geo, sh, path, b.shadows, queue, b.shadow_hits, b.next_shadow_queue, b.counts[1:]]):
-                return False
-            b.shadow_queue, b.next_shadow_queue = b.next_shadow_queue, b.shadow_queue
-            shadows = int(b.counts.numpy()[1])
-        b.counts.zero_()
-        stage("finish", live, cam, filter_table, path, wave, b.paths, b.active, b.shadows, film, film_transparency,
-              b.next_active, b.counts[:1])
-        b.active, b.next_active = b.next_active, b.active
-        live = int(b.counts.numpy()[0])
-    return True

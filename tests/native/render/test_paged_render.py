@@ -150,6 +150,19 @@ def test_the_layer_and_its_pages_stay_across_unchanged_frames(device):
     r.release()
 
 
+def test_paths_regenerated_within_a_pass_trace_their_camera_rays_through_the_layer():
+    """A pass of two samples a pixel starts each pixel's second sample in its path slot (finish regenerates it):
+    that camera ray is traced through the layer on its own, after the merged shadow and path trace, and the image
+    is the resident one bit for bit (float pages)."""
+    r, _, resident = render("cpu", terrain_scene(0.0, samples=4, base=cornell_box))
+    r.release()
+    r, _, paged = render("cpu", terrain_scene(slots_budget_mb(MIN_CACHE_PAGES, cornell_box), samples=4,
+                                              base=cornell_box), quantize=False)
+    assert r.layer is not None and r.layer.streaming
+    r.release()
+    assert np.array_equal(paged, resident)
+
+
 def test_a_streaming_pass_is_one_launch_on_every_cpu_worker_count():
     """While a cache streams, a pass is one launch (each launch would stream its own pages again), however many
     CPU workers the renderer keeps: the waves were once sized for all of them, so two workers made two launches."""
