@@ -33,6 +33,7 @@ LEAF_TRIANGLES = 16  # a subtree of at most this many triangles is one leaf (the
 SNAP_SPARE = 1.0e-3  # grid steps a box is widened beyond h/2: float32 rounding of the snapped points
 SPLIT_FILL = 8  # the packer splits a treelet that does not fit when at least 1/SPLIT_FILL of the page is free
 WIDE_PAGES = 0.01  # pages a quantized packing may leave narrower than its capacity to keep the grid fine
+WIDE_LEAF = 4.0  # a leaf wider than this many typical (median) pages goes to a float page, off the grid
 
 
 def _spans(starts: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -123,10 +124,10 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     sizer = _Sizer(tree, corners, capacity, child_words, halves, _IdCoding(_renumbered(tree.ordered, renumber)))
     treelets = _cut(tree, sizer, lo, hi)
     coding = sizer.ids
-    step = _grid_step(positions, treelets, capacity, coding) if quantize else None
+    step = _grid_step(positions, treelets, capacity, coding, tree, lo, hi) if quantize else None
     step_to("packing the pages")
-    treelets, page_of, page_start, page_end = _pack(treelets, capacity, step, coding,
-                                                    _Splitter(tree, sizer, lo, hi))
+    treelets, page_of, page_start, page_end, float_page = _pack(treelets, capacity, step, coding,
+                                                                _Splitter(tree, sizer, lo, hi))
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
     corner_page = np.repeat(np.arange(len(page_start), dtype=np.int64), 3 * page_tris)
@@ -145,7 +146,7 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     nodes = _page_nodes(tree, treelets, page_of, page_start, lo, hi)
     pages = np.zeros((len(page_start), page_words), np.uint32)
     _write(pages, nodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local, coding,
-           positions, grid)
+           positions, grid, float_page)
     if grid is not None:  # the top tree's float boxes: the grid points the snapped boxes sit on
         lo, hi = dequantize(lo, grid[0], grid[1]), dequantize(hi, grid[0], grid[1])
     top_children, top_lo, top_hi = _top_tree(tree, treelets, page_of, nodes, lo, hi)
@@ -316,16 +317,32 @@ def _treelet_boxes(parent, side, lo, hi):
     return t_lo, t_hi
 
 
-def _grid_step(positions, treelets: _Treelets, capacity: int, ids: _IdCoding) -> float:
+def _grid_step(positions, treelets: _Treelets, capacity: int, ids: _IdCoding, tree: _Tree, lo, hi) -> float:
     """h: the smallest power of two whose 16-bit offsets (two steps spare for rounding) span the widest treelet
-    and the pages of a first packing without an extent limit, all but their widest ``WIDE_PAGES`` share;
-    those few are packed again narrower (``_pack``), so that one page spanning distant treelets does not
-    coarsen every page's grid. And every grid index below GRID_LIMIT."""
-    lo, hi = (b.astype(np.float64) for b in treelets.box)
-    _, page_of, _, _ = _pack(treelets, capacity, None, ids)
+    and all but the widest ``WIDE_PAGES`` of the pages a first packing makes without an extent limit (those are
+    packed again narrower, ``_pack``, so that one page across distant treelets does not coarsen every page's
+    grid). Where some of the builder's leaves are wider than ``WIDE_LEAF`` median pages (a few huge triangles: a
+    ground beside boulders), the extents are measured without them and those leaves go to float pages, so that
+    they do not coarsen the grid either. And every grid index below GRID_LIMIT. (``lo``, ``hi``: slot boxes.)"""
+    t_lo, t_hi = (b.astype(np.float64) for b in treelets.box)
+    _, page_of, _, _, _ = _pack(treelets, capacity, None, ids)
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
-    page_extent = (np.maximum.reduceat(hi, first, axis=0) - np.minimum.reduceat(lo, first, axis=0)).max(axis=1)
-    wide = max(float((hi - lo).max()), float(np.quantile(page_extent, 1.0 - WIDE_PAGES)))
+    page_extent = (np.maximum.reduceat(t_hi, first, axis=0) - np.minimum.reduceat(t_lo, first, axis=0)).max(axis=1)
+    widest = float((t_hi - t_lo).max())
+    leaf_lo = lo[tree.leaf_node, tree.leaf_side].astype(np.float64)
+    leaf_hi = hi[tree.leaf_node, tree.leaf_side].astype(np.float64)
+    narrow = (leaf_hi - leaf_lo).max(axis=1) <= WIDE_LEAF * float(np.median(page_extent))
+    if not narrow.all():  # the extents over the narrow leaves only
+        leaf_page = page_of[np.searchsorted(treelets.start, tree.slot_start[tree.leaf_node, tree.leaf_side],
+                                            side="right") - 1][narrow]
+        page_lo = np.full((len(first), 3), np.inf)
+        page_hi = np.full((len(first), 3), -np.inf)
+        np.minimum.at(page_lo, leaf_page, leaf_lo[narrow])
+        np.maximum.at(page_hi, leaf_page, leaf_hi[narrow])
+        held = np.unique(leaf_page)
+        page_extent = (page_hi[held] - page_lo[held]).max(axis=1)
+        widest = float((leaf_hi[narrow] - leaf_lo[narrow]).max())
+    wide = max(widest, float(np.quantile(page_extent, 1.0 - WIDE_PAGES)))
     span = float((positions.max(axis=0) - positions.min(axis=0)).max())
     step = 2.0 ** np.ceil(np.log2(max(wide, 1e-30) / (QUANTIZED_RANGE - 2)))
     return float(max(step, 2.0 ** np.ceil(np.log2(max(span, 1e-30) / (GRID_LIMIT - 2)))))
@@ -351,9 +368,27 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
     widest = np.inf if step is None else (QUANTIZED_RANGE - 2) * step
     page_lo = page_hi = None
     page_ids, page_begin = (0, 0), 0  # the page's lowest and highest id, and its first depth-first triangle
+    float_pages, page_float = [], False  # (pages of leaves wider than 16 bits on the grid: float positions)
     while work:
         item = work.pop()
         vertices, lo, hi, start, count = item[6], item[8], item[9], item[3], item[4]
+        if max(b - a for a, b in zip(lo, hi)) > widest:  # split down to its leaves, which go to float pages
+            if item[2] >= 0 and count > LEAF_TRIANGLES:
+                split_nodes.append(item[2])
+                work.extend(split.children(item[2])[::-1])
+                continue
+            words = _float_words(item) - ids.words_one(start, start + count, item[10], item[11]) + count
+            if used and (not page_float or used + words > capacity or
+                         used_vertices + vertices > MAX_PAGE_VERTICES):
+                page, used, used_vertices, used_triangles = page + 1, 0, 0, 0
+            packed.append(item)
+            page_of.append(page)
+            float_pages.append(page)
+            used, used_vertices, used_triangles, page_float = used + words, used_vertices + vertices, \
+                used_triangles + count, True  # (its ids counted a word each: the most they take)
+            continue
+        if used and page_float:
+            page, used, used_vertices, used_triangles, page_float = page + 1, 0, 0, 0, False
         words = item[7] - ids.words_one(start, start + count, item[10], item[11])
         if step is not None and used:
             joined_lo, joined_hi = list(map(min, page_lo, lo)), list(map(max, page_hi, hi))
@@ -386,7 +421,17 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
     out = _Treelets(*columns, *boxes, top_nodes)  # (already depth first: its sort keeps the order)
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
     last = np.r_[first[1:], len(page_of)] - 1
-    return out, page_of, out.start[first], out.start[last] + out.count[last]
+    float_page = np.zeros(len(first), bool)
+    float_page[np.asarray(float_pages, np.int64)] = True
+    return out, page_of, out.start[first], out.start[last] + out.count[last], float_page
+
+
+def _float_words(item) -> int:
+    """The words a packable item (``_Splitter``'s fields) takes in a float page: its words less its quantized
+    nodes and vertices, plus float ones."""
+    nodes, vertices, words = item[5], item[6], item[7]
+    return words - nodes * 2 * (QUANTIZED_CHILD_WORDS - FLOAT_CHILD_WORDS) - vertex_words(vertices, QUANTIZED_VERTEX_HALVES) \
+        + vertex_words(vertices, FLOAT_VERTEX_HALVES)
 
 
 class _Splitter:
@@ -486,11 +531,14 @@ def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, lo, hi) -
 
 
 def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local,
-           coding: _IdCoding, positions, grid) -> None:
-    """Serialise every page at once (module docstring's layout)."""
+           coding: _IdCoding, positions, grid, float_page) -> None:
+    """Serialise every page at once (``pages.py``'s layout): quantized pages on ``grid`` (O, h, N), and float
+    pages where ``grid`` is None or ``float_page`` says (leaves wider than 16 bits on the grid: their boxes
+    the grid points, their vertices the snapped positions, so they meet the quantized pages watertight)."""
     page_count, page_words = pages.shape
-    child_words = FLOAT_CHILD_WORDS if grid is None else QUANTIZED_CHILD_WORDS
-    halves = FLOAT_VERTEX_HALVES if grid is None else QUANTIZED_VERTEX_HALVES
+    is_float = np.ones(page_count, bool) if grid is None else np.asarray(float_page, bool)
+    child_words = np.where(is_float, FLOAT_CHILD_WORDS, QUANTIZED_CHILD_WORDS)
+    halves = np.where(is_float, FLOAT_VERTEX_HALVES, QUANTIZED_VERTEX_HALVES)
     node_count = nodes.per_page(page_count)
     ordered = coding.ids
     id_low, id_high = _id_range(ordered, page_start, page_tris)
@@ -501,39 +549,55 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
     end = at_verts + vertex_words(page_vertices, halves)
     assert (end <= page_words).all() and (page_vertices <= MAX_PAGE_VERTICES).all(), "page overflow"
     pages[:, :8] = np.stack([node_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
-                             at_verts, np.full(page_count, int(grid is not None)), page_coding], axis=1)
+                             at_verts, (~is_float).astype(np.int64), page_coding], axis=1)
     pages[:, 15] = id_low.astype(np.uint32)
     flat = pages.reshape(-1)
     vertex_page = np.repeat(np.arange(page_count), page_vertices)
-    rows = np.zeros((len(nodes.page), 2, child_words), np.uint32)
     refs = nodes.refs.astype(np.int32).view(np.uint32)
-    if grid is None:
-        rows[..., 0:3] = nodes.box_lo.view(np.uint32)
-        rows[..., 3:6] = nodes.box_hi.view(np.uint32)
-        rows[..., 6] = refs
-        vertex_rows = positions[vertex_ids].view(np.uint32)
-    else:
+    node_float = is_float[nodes.page]
+    box_lo, box_hi = nodes.box_lo, nodes.box_hi
+    if grid is not None:  # (float nodes: the grid points their indices name, as the top tree's)
         origin, step, index = grid
+        box_lo = dequantize(box_lo[node_float], origin, step)
+        box_hi = dequantize(box_hi[node_float], origin, step)
+    rows = np.zeros((int(node_float.sum()), 2, FLOAT_CHILD_WORDS), np.uint32)
+    rows[..., 0:3] = box_lo.astype(np.float32).view(np.uint32)
+    rows[..., 3:6] = box_hi.astype(np.float32).view(np.uint32)
+    rows[..., 6] = refs[node_float]
+    _write_rows(flat, nodes.page[node_float] * page_words + HEADER_WORDS + nodes.local[node_float] * 2 *
+                FLOAT_CHILD_WORDS, rows)
+    vertex_float = is_float[vertex_page]
+    within = np.arange(len(vertex_ids)) - np.repeat(first_vertex, page_vertices)
+    at = vertex_page * page_words + at_verts[vertex_page] + FLOAT_VERTEX_WORDS * within
+    _write_rows(flat, at[vertex_float], positions[vertex_ids[vertex_float]].view(np.uint32))
+    if grid is not None and not is_float.all():
         page_index = index[vertex_ids]
         base = np.minimum.reduceat(page_index, first_vertex, axis=0)
         offsets = page_index - base[vertex_page]
-        assert offsets.max() <= QUANTIZED_RANGE, "a page wider than its grid"
+        assert offsets[~vertex_float].max() <= QUANTIZED_RANGE, "a page wider than its grid"
         pages[:, 8:11] = origin.astype(np.float32).view(np.uint32)
         pages[:, 11] = np.float32(step).view(np.uint32)
         pages[:, 12:15] = base.astype(np.uint32)
-        node_base = base[nodes.page][:, None, :]
+        quantized = ~node_float
+        node_base = base[nodes.page[quantized]][:, None, :]
         # (a box reaching past the page's vertices is clipped to them: the page's triangles lie within)
-        q_lo = np.clip(nodes.box_lo - node_base, 0, QUANTIZED_RANGE)
-        q_hi = np.clip(nodes.box_hi - node_base, 0, QUANTIZED_RANGE)
-        q_lo, q_hi = q_lo.astype(np.uint32), q_hi.astype(np.uint32)
+        q_lo = np.clip(nodes.box_lo[quantized] - node_base, 0, QUANTIZED_RANGE).astype(np.uint32)
+        q_hi = np.clip(nodes.box_hi[quantized] - node_base, 0, QUANTIZED_RANGE).astype(np.uint32)
+        rows = np.zeros((int(quantized.sum()), 2, QUANTIZED_CHILD_WORDS), np.uint32)
         rows[..., 0] = q_lo[..., 0] | (q_lo[..., 1] << 16)
         rows[..., 1] = q_lo[..., 2] | (q_hi[..., 0] << 16)
         rows[..., 2] = q_hi[..., 1] | (q_hi[..., 2] << 16)
-        rows[..., 3] = refs
-        vertex_rows = offsets.astype(np.uint32)  # (three 16-bit halves a vertex, written below)
-    row_words = 2 * child_words
-    at = nodes.page * page_words + HEADER_WORDS + nodes.local * row_words
-    flat[(at[:, None] + np.arange(row_words)).reshape(-1)] = rows.reshape(-1)
+        rows[..., 3] = refs[quantized]
+        _write_rows(flat, nodes.page[quantized] * page_words + HEADER_WORDS + nodes.local[quantized] * 2 *
+                    QUANTIZED_CHILD_WORDS, rows)
+        # vertex w's halves are the page's 3w, 3w + 1, 3w + 2: half h in word h // 2, low 16 bits when h is even
+        q = ~vertex_float
+        half = (3 * within[q][:, None] + np.arange(3)).reshape(-1)
+        at = np.repeat(vertex_page[q] * page_words + at_verts[vertex_page[q]], 3) + half // 2
+        value = offsets[q].astype(np.uint32).reshape(-1)
+        low = half % 2 == 0
+        flat[at[low]] = value[low]
+        flat[at[~low]] |= value[~low] << 16  # (each word's high half once: no index repeats)
     packed = (local[0::3] | (local[1::3] << 10) | (local[2::3] << 20)).astype(np.uint32)
     tri_page = np.repeat(np.arange(page_count), page_tris)
     within = np.arange(len(ordered)) - np.repeat(page_start, page_tris)
@@ -547,17 +611,12 @@ def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_v
     low = within[short] % 2 == 0
     flat[at[low]] = offset[low]
     flat[at[~low]] |= offset[~low] << 16
-    within = np.arange(len(vertex_ids)) - np.repeat(first_vertex, page_vertices)
-    if grid is None:
-        at = vertex_page * page_words + at_verts[vertex_page] + FLOAT_VERTEX_WORDS * within
-        flat[(at[:, None] + np.arange(FLOAT_VERTEX_WORDS)).reshape(-1)] = vertex_rows.reshape(-1)
-    else:  # vertex w's halves are the page's 3w, 3w + 1, 3w + 2: half h in word h // 2, low 16 bits when h is even
-        half = (3 * within[:, None] + np.arange(3)).reshape(-1)
-        at = np.repeat(vertex_page * page_words + at_verts[vertex_page], 3) + half // 2
-        value = vertex_rows.reshape(-1)
-        low = half % 2 == 0
-        flat[at[low]] = value[low]
-        flat[at[~low]] |= value[~low] << 16  # (each word's high half once: no index repeats)
+
+
+def _write_rows(flat: np.ndarray, at: np.ndarray, rows: np.ndarray) -> None:
+    """Each row of ``rows`` (its words, flattened) at its word offset ``at`` of the pages."""
+    width = int(np.prod(rows.shape[1:])) if rows.ndim > 1 else 1
+    flat[(np.asarray(at)[:, None] + np.arange(width)).reshape(-1)] = rows.reshape(-1)
 
 
 def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, hi):

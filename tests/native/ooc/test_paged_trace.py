@@ -278,6 +278,56 @@ def test_quantized_pages_find_every_hit_of_the_unquantized_mesh(device):
     assert np.quantile(gap, 0.99) < 8.0 * step, (np.quantile(gap, 0.99), step)
 
 
+def detail_on_a_huge_ground():
+    """A fine height field (2 x 2, 6,962 triangles) whose border fans out to a square 200 wide: the fan's 236
+    triangles share the field's border vertices and are far wider than 16 bits hold on the field's grid (the
+    one grid's indices below 2^24 still bound it: 200 / 2^24, about the field's own step)."""
+    n = 60
+    positions, triangles = displaced_grid(n)
+    border = np.r_[np.arange(n - 1), (n - 1) + n * np.arange(n - 1), n * n - 1 - np.arange(n - 1),
+                   n * (n - 1) - n * np.arange(n - 1)]  # counter-clockwise, each edge's first vertex
+    far = np.array([[100.0, 100.0, 0.0], [-100.0, 100.0, 0.0], [-100.0, -100.0, 0.0], [100.0, -100.0, 0.0]],
+                   np.float32)
+    corner = np.array([2, 3, 0, 1])[np.repeat(np.arange(4), n - 1)]  # (the far corner behind each side)
+    fan = np.stack([border, np.roll(border, -1), len(positions) + corner], axis=1)
+    return np.concatenate([positions, far]), np.concatenate([triangles, fan]).astype(np.uint32)
+
+
+@pytest.mark.parametrize("device", devices())
+def test_leaves_too_wide_for_16_bits_go_to_float_pages_and_stay_watertight(device):
+    """A huge ground does not coarsen the grid of the detail beside it: its leaves go to float pages on the
+    detail's grid (their vertices the snapped points, so the pages meet watertight at the shared border), the
+    grid step stays the detail's own, every hit of the unquantized mesh is found, and one slot traces what all
+    slots do, bit for bit."""
+    positions, triangles = detail_on_a_huge_ground()
+    quantized = paged_mesh(device, positions, triangles, page_bytes=2048, quantize=True)
+    detail = paged_mesh(device, *displaced_grid(60), page_bytes=2048, quantize=True)
+    assert quantized.grid_step <= 2 * detail.grid_step  # (the fan's pages would need 200 / 65,533)
+    float_pages = quantized.pages[:, 6] == 0
+    assert 0 < float_pages.sum() < quantized.page_count / 4
+    ground = set(range(len(triangles) - 4 * 59, len(triangles)))
+    assert set(np.concatenate([triangle_ids(w) for w in quantized.pages[float_pages]]).tolist()) <= ground
+    snapped = quantized.positions.astype(np.float64)
+    border = triangles[len(triangles) - 4 * 59:, 0]  # (in order around the field)
+    targets = np.concatenate([snapped[border], 0.5 * (snapped[border] + snapped[np.roll(border, 1)])])
+    o = (targets + np.array([0.013, -0.007, 2.0])).astype(np.float32)
+    d = (targets - o).astype(np.float32)
+    t, tri, _, _ = cast(quantized, 1 << 30, device, o, d)
+    assert (tri >= 0).all(), f"{int((tri < 0).sum())} of {len(tri)} rays leaked where float and quantized pages meet"
+    exact = paged_mesh(device, positions, triangles, page_bytes=2048)
+    rng = np.random.default_rng(3)
+    o = np.concatenate([rng.uniform(-1.5, 1.5, (6000, 2)), np.full((6000, 1), 1.0)], axis=1).astype(np.float32)
+    d = np.concatenate([0.2 * rng.standard_normal((6000, 2)), -np.ones((6000, 1))], axis=1).astype(np.float32)
+    t_ref, tri_ref, _, _ = cast(exact, 1 << 30, device, o, d)
+    t_q, tri_q, _, _ = cast(quantized, 1 << 30, device, o, d)
+    hit = tri_ref >= 0  # (the fan leaves gaps at the square's corners)
+    assert hit.mean() > 0.8 and (tri_q[hit] >= 0).all()
+    gap = np.abs(t_q[hit] - t_ref[hit]) * np.linalg.norm(d[hit], axis=1)
+    assert np.quantile(gap, 0.99) < 8.0 * quantized.grid_step
+    t_one, tri_one, stats, _ = cast(quantized, quantized.top_bytes + 2048, device, o, d)
+    assert stats.rounds > 5 and np.array_equal(t_one, t_q) and np.array_equal(tri_one, tri_q)
+
+
 @pytest.mark.parametrize("device", devices())
 def test_a_cancelled_trace_leaves_the_cache_usable_and_no_state_behind(device):
     """Cancelled between rounds: the call ends with its parked rays (their state is the call's own), the cache
