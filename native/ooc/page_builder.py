@@ -14,7 +14,8 @@ builder is numpy over whole levels and ranges, with a Python loop only over tree
 Quantized pages (``quantize=True``; ``pages.py``: one grid O + N h for the whole mesh): h is the smallest power
 of two that fits in 16 bits the widest treelet and all but the widest ``WIDE_PAGES`` of the pages a first packing
 makes; the packer then starts a new page rather than pack one wider (so one page across two distant treelets does
-not coarsen every page's grid). The snapped mesh is what is traced: every box (nodes in pages as 16-bit grid
+not coarsen every page's grid). Leaves far wider than a page (``WIDE_LEAF``: a ground beside boulders) are left
+out of that measure and go to float pages, which hold the snapped positions, so they meet the rest watertight. The snapped mesh is what is traced: every box (nodes in pages as 16-bit grid
 offsets, the float top tree) is the builder's snapped outwards by more than the vertices move (``_snap``), so no
 hit of the snapped mesh is lost.
 """

@@ -5,7 +5,9 @@ a small top tree that always stays resident.
 Quantized pages store positions as 16-bit offsets on one grid for the whole mesh: a vertex is O + N h with N
 integer (O the mesh box's low corner, h a power of two, N below GRID_LIMIT so the float result of the one formula
 every page uses, ``dequantize``, is the same), and a page keeps N less its own origin in 16 bits. A vertex shared
-by several pages therefore dequantizes to the same float in all of them: intersection stays watertight.
+by several pages therefore dequantizes to the same float in all of them: intersection stays watertight. A
+quantized mesh's few leaves too wide for 16 bits on its grid are float pages (header word 6 is 0) holding the
+grid's points, so they meet the quantized ones watertight too.
 
 A page is ``page_words`` 32-bit words:
     header   [node count, triangle count, vertex count, nodes at, triangles at, vertices at, quantized,
