@@ -25,25 +25,18 @@ from __future__ import annotations
 import numpy as np
 
 from ..bvh.layout import HostBvh2, LEAF_COUNT_BITS, LEAF_COUNT_MASK
-from .pages import (CORNER_WORDS, DEFAULT_PAGE_BYTES, FLOAT_CHILD_WORDS, FLOAT_VERTEX_HALVES, FLOAT_VERTEX_WORDS,
-                    GRID_LIMIT, HEADER_WORDS, ID_DELTA_RANGE, ID_DELTAS, ID_IMPLICIT, ID_WORDS, MAX_PAGE_VERTICES,
-                    NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, QUANTIZED_RANGE, QUANTIZED_VERTEX_HALVES,
-                    PagedMesh, dequantize, page_ref, triangle_words, vertex_words)
+from .pages import (DEFAULT_PAGE_BYTES, FLOAT_CHILD_WORDS, FLOAT_VERTEX_HALVES, GRID_LIMIT, HEADER_WORDS,
+                    ID_DELTA_RANGE, ID_DELTAS, ID_IMPLICIT, ID_WORDS, MAX_PAGE_VERTICES, NO_CHILD,
+                    NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, QUANTIZED_RANGE, QUANTIZED_VERTEX_HALVES, PagedMesh,
+                    dequantize, page_ref, triangle_words, vertex_words)
+from .page_writer import write_pages
+from .ranges import id_range, spans
 
 LEAF_TRIANGLES = 16  # a subtree of at most this many triangles is one leaf (the most a leaf reference holds)
 SNAP_SPARE = 1.0e-3  # grid steps a box is widened beyond h/2: float32 rounding of the snapped points
 SPLIT_FILL = 8  # the packer splits a treelet that does not fit when at least 1/SPLIT_FILL of the page is free
 WIDE_PAGES = 0.01  # pages a quantized packing may leave narrower than its capacity to keep the grid fine
 WIDE_LEAF = 4.0  # a leaf wider than this many typical (median) pages goes to a float page, off the grid
-
-
-def _spans(starts: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The indices of the ranges [starts, starts + lengths) one after another, and where each range begins in
-    that list (numpy's concatenated aranges)."""
-    lengths = np.asarray(lengths, np.int64)
-    offsets = np.cumsum(lengths) - lengths
-    index = np.arange(int(lengths.sum()), dtype=np.int64) - np.repeat(offsets - np.asarray(starts, np.int64), lengths)
-    return index, offsets
 
 
 def _leaf_count(code: np.ndarray) -> np.ndarray:
@@ -89,8 +82,8 @@ class _Tree:
         leaf_node, leaf_side = np.nonzero(children[nodes] < 0)
         leaf_node = nodes[leaf_node]
         code = ~children[leaf_node, leaf_side]
-        into, _ = _spans(self.slot_start[leaf_node, leaf_side], _leaf_count(~code))
-        source, _ = _spans(code >> LEAF_COUNT_BITS, _leaf_count(~code))
+        into, _ = spans(self.slot_start[leaf_node, leaf_side], _leaf_count(~code))
+        source, _ = spans(code >> LEAF_COUNT_BITS, _leaf_count(~code))
         self.ordered = np.zeros(int(self.count[0]), np.int64)
         self.ordered[into] = np.asarray(host.prim_order, np.int64)[source]
         self.leaf_node, self.leaf_side = leaf_node, leaf_side
@@ -146,8 +139,8 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     step_to("writing the pages")
     nodes = _page_nodes(tree, treelets, page_of, page_start, lo, hi)
     pages = np.zeros((len(page_start), page_words), np.uint32)
-    _write(pages, nodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local, coding,
-           positions, grid, float_page)
+    write_pages(pages, nodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local, coding,
+                positions, grid, float_page)
     if grid is not None:  # the top tree's float boxes: the grid points the snapped boxes sit on
         lo, hi = dequantize(lo, grid[0], grid[1]), dequantize(hi, grid[0], grid[1])
     top_children, top_lo, top_hi = _top_tree(tree, treelets, page_of, nodes, lo, hi)
@@ -193,7 +186,7 @@ class _IdCoding:
 
     def of(self, start, count):
         """Each range's coding, from its start and count."""
-        low, high = _id_range(self.ids, start, count)
+        low, high = id_range(self.ids, start, count)
         return self.coding(start, start + count, low, high)
 
     def words_one(self, start: int, end: int, low: int, high: int) -> int:
@@ -237,7 +230,7 @@ class _Sizer:
         return np.where((node >= 0) & (count > LEAF_TRIANGLES), self.tree.collapsed[np.maximum(node, 0)], 1)
 
     def vertices(self, start, count):
-        index, offsets = _spans(3 * start, 3 * count)
+        index, offsets = spans(3 * start, 3 * count)
         return np.add.reduceat(self.previous[index] < np.repeat(3 * start, 3 * count), offsets)
 
     def words(self, nodes, count, vertices, coding):
@@ -258,13 +251,6 @@ class _Sizer:
         ok = np.zeros(len(start), bool)
         ok[maybe] = (words[maybe] <= self.capacity) & (vertices[maybe] <= MAX_PAGE_VERTICES)
         return ok, nodes, vertices, words
-
-
-def _id_range(ids: np.ndarray, start, count):
-    """The lowest and highest of ``ids`` in each range [start, start + count) (counts above 0)."""
-    index, offsets = _spans(start, count)
-    picked = ids[index]
-    return np.minimum.reduceat(picked, offsets), np.maximum.reduceat(picked, offsets)
 
 
 def _cut(tree: _Tree, sizer: _Sizer, lo, hi) -> _Treelets:
@@ -359,7 +345,7 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
     packed, each one's page, and each page's range of ``ordered`` triangles (treelets partition it, so a page's
     triangles are one range)."""
     lo_rows, hi_rows = (b.tolist() for b in treelets.box)
-    id_lo, id_hi = _id_range(ids.ids, treelets.start, treelets.count)
+    id_lo, id_hi = id_range(ids.ids, treelets.start, treelets.count)
     fields = zip(treelets.parent.tolist(), treelets.side.tolist(), treelets.node.tolist(), treelets.start.tolist(),
                  treelets.count.tolist(), treelets.nodes.tolist(), treelets.vertices.tolist(),
                  treelets.words.tolist(), lo_rows, hi_rows, id_lo.tolist(), id_hi.tolist())
@@ -448,7 +434,7 @@ class _Splitter:
         child = np.where(child >= 0, child, -1)
         start, count = tree.slot_start[node], tree.slot_count[node]
         nodes, vertices = sizer.nodes(child, count), sizer.vertices(start, count)
-        id_lo, id_hi = _id_range(sizer.ids.ids, start, count)
+        id_lo, id_hi = id_range(sizer.ids.ids, start, count)
         words = sizer.words(nodes, count, vertices, sizer.ids.coding(start, start + count, id_lo, id_hi))
         return [(node, side, int(child[side]), int(start[side]), int(count[side]), int(nodes[side]),
                  int(vertices[side]), int(words[side]), self.lo[node, side].tolist(), self.hi[node, side].tolist(),
@@ -529,95 +515,6 @@ def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, lo, hi) -
     root = np.where(inner_roots, local_kept[np.maximum(treelets.node, 0)], -1)
     root[single] = local[k:]
     return _PageNodes(page, local, box_lo, box_hi, refs, root)
-
-
-def _write(pages, nodes: _PageNodes, page_start, page_tris, first_vertex, page_vertices, vertex_ids, local,
-           coding: _IdCoding, positions, grid, float_page) -> None:
-    """Serialise every page at once (``pages.py``'s layout): quantized pages on ``grid`` (O, h, N), and float
-    pages where ``grid`` is None or ``float_page`` says (leaves wider than 16 bits on the grid: their boxes
-    the grid points, their vertices the snapped positions, so they meet the quantized pages watertight)."""
-    page_count, page_words = pages.shape
-    is_float = np.ones(page_count, bool) if grid is None else np.asarray(float_page, bool)
-    child_words = np.where(is_float, FLOAT_CHILD_WORDS, QUANTIZED_CHILD_WORDS)
-    halves = np.where(is_float, FLOAT_VERTEX_HALVES, QUANTIZED_VERTEX_HALVES)
-    node_count = nodes.per_page(page_count)
-    ordered = coding.ids
-    id_low, id_high = _id_range(ordered, page_start, page_tris)
-    page_coding = coding.coding(page_start, page_start + page_tris, id_low, id_high)
-    at_tris = HEADER_WORDS + 2 * child_words * node_count
-    at_ids = at_tris + CORNER_WORDS * page_tris
-    at_verts = at_tris + triangle_words(page_tris, page_coding)
-    end = at_verts + vertex_words(page_vertices, halves)
-    assert (end <= page_words).all() and (page_vertices <= MAX_PAGE_VERTICES).all(), "page overflow"
-    pages[:, :8] = np.stack([node_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
-                             at_verts, (~is_float).astype(np.int64), page_coding], axis=1)
-    pages[:, 15] = id_low.astype(np.uint32)
-    flat = pages.reshape(-1)
-    vertex_page = np.repeat(np.arange(page_count), page_vertices)
-    refs = nodes.refs.astype(np.int32).view(np.uint32)
-    node_float = is_float[nodes.page]
-    box_lo, box_hi = nodes.box_lo, nodes.box_hi
-    if grid is not None:  # (float nodes: the grid points their indices name, as the top tree's)
-        origin, step, index = grid
-        box_lo = dequantize(box_lo[node_float], origin, step)
-        box_hi = dequantize(box_hi[node_float], origin, step)
-    rows = np.zeros((int(node_float.sum()), 2, FLOAT_CHILD_WORDS), np.uint32)
-    rows[..., 0:3] = box_lo.astype(np.float32).view(np.uint32)
-    rows[..., 3:6] = box_hi.astype(np.float32).view(np.uint32)
-    rows[..., 6] = refs[node_float]
-    _write_rows(flat, nodes.page[node_float] * page_words + HEADER_WORDS + nodes.local[node_float] * 2 *
-                FLOAT_CHILD_WORDS, rows)
-    vertex_float = is_float[vertex_page]
-    within = np.arange(len(vertex_ids)) - np.repeat(first_vertex, page_vertices)
-    at = vertex_page * page_words + at_verts[vertex_page] + FLOAT_VERTEX_WORDS * within
-    _write_rows(flat, at[vertex_float], positions[vertex_ids[vertex_float]].view(np.uint32))
-    if grid is not None and not is_float.all():
-        page_index = index[vertex_ids]
-        base = np.minimum.reduceat(page_index, first_vertex, axis=0)
-        offsets = page_index - base[vertex_page]
-        assert offsets[~vertex_float].max() <= QUANTIZED_RANGE, "a page wider than its grid"
-        pages[:, 8:11] = origin.astype(np.float32).view(np.uint32)
-        pages[:, 11] = np.float32(step).view(np.uint32)
-        pages[:, 12:15] = base.astype(np.uint32)
-        quantized = ~node_float
-        node_base = base[nodes.page[quantized]][:, None, :]
-        # (a box reaching past the page's vertices is clipped to them: the page's triangles lie within)
-        q_lo = np.clip(nodes.box_lo[quantized] - node_base, 0, QUANTIZED_RANGE).astype(np.uint32)
-        q_hi = np.clip(nodes.box_hi[quantized] - node_base, 0, QUANTIZED_RANGE).astype(np.uint32)
-        rows = np.zeros((int(quantized.sum()), 2, QUANTIZED_CHILD_WORDS), np.uint32)
-        rows[..., 0] = q_lo[..., 0] | (q_lo[..., 1] << 16)
-        rows[..., 1] = q_lo[..., 2] | (q_hi[..., 0] << 16)
-        rows[..., 2] = q_hi[..., 1] | (q_hi[..., 2] << 16)
-        rows[..., 3] = refs[quantized]
-        _write_rows(flat, nodes.page[quantized] * page_words + HEADER_WORDS + nodes.local[quantized] * 2 *
-                    QUANTIZED_CHILD_WORDS, rows)
-        # vertex w's halves are the page's 3w, 3w + 1, 3w + 2: half h in word h // 2, low 16 bits when h is even
-        q = ~vertex_float
-        half = (3 * within[q][:, None] + np.arange(3)).reshape(-1)
-        at = np.repeat(vertex_page[q] * page_words + at_verts[vertex_page[q]], 3) + half // 2
-        value = offsets[q].astype(np.uint32).reshape(-1)
-        low = half % 2 == 0
-        flat[at[low]] = value[low]
-        flat[at[~low]] |= value[~low] << 16  # (each word's high half once: no index repeats)
-    packed = (local[0::3] | (local[1::3] << 10) | (local[2::3] << 20)).astype(np.uint32)
-    tri_page = np.repeat(np.arange(page_count), page_tris)
-    within = np.arange(len(ordered)) - np.repeat(page_start, page_tris)
-    flat[tri_page * page_words + at_tris[tri_page] + CORNER_WORDS * within] = packed
-    tri_coding = page_coding[tri_page]
-    full = np.flatnonzero(tri_coding == ID_WORDS)
-    flat[tri_page[full] * page_words + at_ids[tri_page[full]] + within[full]] = ordered[full].astype(np.uint32)
-    short = np.flatnonzero(tri_coding == ID_DELTAS)  # offset k in word k // 2, the low 16 bits when k is even
-    offset = (ordered[short].astype(np.int64) - id_low[tri_page[short]]).astype(np.uint32)
-    at = tri_page[short] * page_words + at_ids[tri_page[short]] + within[short] // 2
-    low = within[short] % 2 == 0
-    flat[at[low]] = offset[low]
-    flat[at[~low]] |= offset[~low] << 16
-
-
-def _write_rows(flat: np.ndarray, at: np.ndarray, rows: np.ndarray) -> None:
-    """Each row of ``rows`` (its words, flattened) at its word offset ``at`` of the pages."""
-    width = int(np.prod(rows.shape[1:])) if rows.ndim > 1 else 1
-    flat[(np.asarray(at)[:, None] + np.arange(width)).reshape(-1)] = rows.reshape(-1)
 
 
 def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, hi):
