@@ -1,1 +1,0 @@
-"""Path tracing: sampling, lights, and the feature-specialised path tracing kernel."""

@@ -1,1 +1,0 @@
-"""Renderer state kept from frame to frame: geometry pool, film, progressive passes, the registry."""
