@@ -105,7 +105,7 @@ class WaveBuffers:
         self.shadows = s
         self.shadow_hits = zeros(m, dtype=Hit)
         self.shadow_queue, self.next_shadow_queue = zeros(m, dtype=int), zeros(m, dtype=int)
-        self.counts = zeros(2, dtype=int)  # [-, next shadow rays] (shade's and the shadow stages')
+        self.shadow_count = zeros(1, dtype=int)  # next shadow rays (shade's and the shadow stages')
         self.path_counts = zeros(2, dtype=int)  # [next paths, regenerated paths] (finish's)
         self.texture_queues = WorkQueues(max(n, m), self.device)  # paths or shadow slots that wait on tiles
         self.capacity, self.slots = n, slots
@@ -115,7 +115,7 @@ class WaveBuffers:
         if not self.capacity:
             return 0
         arrays = [self.paths, self.hits, self.active, self.next_active, self.fresh, self.shadow_hits,
-                  self.shadow_queue, self.next_shadow_queue, self.counts, self.path_counts,
+                  self.shadow_queue, self.next_shadow_queue, self.shadow_count, self.path_counts,
                   *self.texture_queues.arrays]
         s = self.shadows
         arrays += [s.origin, s.direction, s.through, s.contribution, s.result, s.t_max, s.hops]
@@ -123,7 +123,7 @@ class WaveBuffers:
 
     def release(self) -> None:
         for name in ("paths", "hits", "active", "next_active", "fresh", "shadows", "shadow_hits", "shadow_queue",
-                     "next_shadow_queue", "counts", "path_counts", "texture_queues"):
+                     "next_shadow_queue", "shadow_count", "path_counts", "texture_queues"):
             self.__dict__.pop(name, None)
         self.capacity = self.slots = 0
 

@@ -533,12 +533,12 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
     def resolve(shadows: int) -> int:
         """The traced shadow rays' results (or their next hops through transparent surfaces): how many hop on,
         -1 when cancelled between texture rounds."""
-        b.counts.zero_()
+        b.shadow_count.zero_()
         if not texture_stage("resolve_shadows", shadows, b.shadow_queue, lambda queue: [
-                geo, sh, path, b.shadows, queue, b.shadow_hits, b.next_shadow_queue, b.counts[1:]]):
+                geo, sh, path, b.shadows, queue, b.shadow_hits, b.next_shadow_queue, b.shadow_count]):
             return -1
         b.shadow_queue, b.next_shadow_queue = b.next_shadow_queue, b.shadow_queue
-        return int(b.counts.numpy()[1])
+        return int(b.shadow_count.numpy()[0])
 
     wp.launch(k["start_paths"], dim=count, inputs=[cam, filter_table, wave, b.paths, b.active], device=device)
     live = count
@@ -552,11 +552,11 @@ def run_wave(features: SceneFeatures, buffers: WaveBuffers, geo: SceneGeometry, 
             stage("trace_paths", untraced, geo, b.paths, untraced_queue, b.hits)
             if layer is not None and not through_layer(untraced, [path_batch(untraced, untraced_queue)]):
                 return False
-        b.counts.zero_()
+        b.shadow_count.zero_()
         if not texture_stage("shade", live, b.active, lambda queue: [
-                geo, sh, lights, path, wave, b.paths, queue, b.hits, b.shadows, b.shadow_queue, b.counts[1:]]):
+                geo, sh, lights, path, wave, b.paths, queue, b.hits, b.shadows, b.shadow_queue, b.shadow_count]):
             return False
-        shadows = int(b.counts.numpy()[1])
+        shadows = int(b.shadow_count.numpy()[0])
         if layer is not None:  # the shadow rays' first hop and the paths' next rays, through the layer at once
             if shadows:
                 stage("trace_shadows", shadows, geo, b.shadows, b.shadow_queue, b.shadow_hits, 1)
