@@ -42,7 +42,7 @@ def plot(runs: dict[str, dict], png: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--json", nargs="+", default=[str(ROOT / "docs" / f"paged_render_{run}.json") for run in
-                                                 ("h100_field_100m", "h200_100m", "h200_field_10m", "h200_terrain_10m",
+                                                 ("h100_field_100m", "h200_100m", "h200_terrain_10m",
                                                   "cpu_field_10m", "cpu_10m")])
     ap.add_argument("--png", default=str(ROOT / "paged_render.png"))
     args = ap.parse_args()
