@@ -115,9 +115,27 @@ def warm_pass(r, camera) -> float:
     return time.perf_counter() - start
 
 
+def profiled_pass(r, camera) -> dict:
+    """One more pass with the paged tracer's round profile on (``PagedTracer.profile``: the device synchronized
+    after each part of a round, so its total runs above the warm pass): seconds a part, the pass's own."""
+    import warp as wp
+
+    r.set_camera(camera)
+    r.layer.tracer.profile = profile = {}
+    wp.synchronize_device(r.device)
+    start = time.perf_counter()
+    r.render(samples=1)
+    wp.synchronize_device(r.device)
+    profile["pass"] = time.perf_counter() - start
+    r.layer.tracer.profile = None
+    return profile
+
+
 def run(triangles: int, width: int, height: int, page_kb: int, device: str, budgets=BUDGETS,
-        quantize: bool = True, defers=(None,), save=lambda result: None, scene_name: str = "terrain") -> dict:
-    """The table's rows; ``save(result)`` after each, so a run cut short keeps the rows it finished."""
+        quantize: bool = True, defers=(None,), save=lambda result: None, scene_name: str = "terrain",
+        profile: bool = False) -> dict:
+    """The table's rows; ``save(result)`` after each, so a run cut short keeps the rows it finished.
+    ``profile``: each row also gets a profiled pass (``profiled_pass``)."""
     from native.render.paged_layer import MIN_CACHE_PAGES, minimum_cache_bytes, tree_bytes
     from native.render.renderer import Renderer
 
@@ -179,6 +197,10 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
                    "mb_moved": stats.bytes_uploaded / 2**20,
                    "transfer_s_at_46gbs": stats.bytes_uploaded / (HOST_TO_DEVICE_GBS * 1e9), "hit_rate": stats.hit_rate,
                    "relmse_to_resident": relmse(image, resident)}
+            if profile:
+                row["profile_s"] = profiled_pass(r, scene.camera)
+                print("    profile: " + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in row["profile_s"].items()),
+                      flush=True)
             result["budgets"].append(row)
             save(result)
             print(f"  {100 * share:g}% defer {row['defer']}: {row['slots']} slots, {seconds:.3f} s "
@@ -201,6 +223,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pages", default="quantized", choices=["quantized", "float", "both"])
     ap.add_argument("--defer", type=int, nargs="+", default=[None],
                     help="absent pages a ray sets aside before it parks (ooc/trace.py), each in the same run")
+    ap.add_argument("--profile", action="store_true", help="a profiled pass a row: the seconds of each part of "
+                    "the paged rounds (the device synchronized after each)")
     ap.add_argument("--out", default="out/bench")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -209,7 +233,7 @@ def main(argv=None) -> int:
         print(f"{kind} pages:", flush=True)
         path = out / f"paged_render_{args.scene}{'' if kind == 'quantized' else '_float'}.json"
         run(args.triangles, args.width, args.height, args.page_kb, args.device, args.budgets,
-            quantize=kind == "quantized", defers=args.defer, scene_name=args.scene,
+            quantize=kind == "quantized", defers=args.defer, scene_name=args.scene, profile=args.profile,
             save=lambda result: path.write_text(json.dumps(result, indent=1)))
     return 0
 

@@ -61,25 +61,26 @@ def gather_pages(pages: np.ndarray, ids: np.ndarray, out: np.ndarray) -> None:
 
 
 @wp.kernel
-def scatter_pages(staging: wp.array(dtype=wp.uint32), slots: wp.array(dtype=int), page_words: int,
-                  arena: wp.array(dtype=wp.uint32)):
+def scatter_pages(staging: wp.array(dtype=wp.uint32), indices: wp.array(dtype=int), first_slot: int,
+                  page_words: int, arena: wp.array(dtype=wp.uint32)):
+    """Staged page k into the slot ``indices[first_slot + k]``."""
     i = wp.tid()
     k = i // page_words
-    arena[slots[k] * page_words + i % page_words] = staging[i]
+    arena[indices[first_slot + k] * page_words + i % page_words] = staging[i]
 
 
 @wp.kernel
-def load_slots(pages: wp.array(dtype=int), slots: wp.array(dtype=int), page_table: wp.array(dtype=int),
-               referenced: wp.array(dtype=int)):
-    """The loaded pages into the table, their slots marked used (a hand's lap within one upload passes them)."""
+def update_table(indices: wp.array(dtype=int), loaded: int, evicted: int, page_table: wp.array(dtype=int),
+                 referenced: wp.array(dtype=int)):
+    """One upload's table change from its index block (slots, then pages, then evicted pages): the evicted
+    pages absent, the loaded ones in their slots, marked used (a hand's lap within one upload passes them).
+    Evicted pages were resident and loaded ones absent, so no page is both."""
     i = wp.tid()
-    page_table[pages[i]] = slots[i]
-    referenced[slots[i]] = 1
-
-
-@wp.kernel
-def absent_pages(pages: wp.array(dtype=int), page_table: wp.array(dtype=int)):
-    page_table[pages[wp.tid()]] = -1
+    if i < evicted:
+        page_table[indices[2 * loaded + i]] = -1
+    if i < loaded:
+        page_table[indices[loaded + i]] = indices[i]
+        referenced[indices[i]] = 1
 
 
 @dataclass
@@ -124,6 +125,9 @@ class PageCache:
         self.staging_pages = min(self.slot_count, max(1, STAGING_BYTES // page_bytes))
         self._staging = wp.empty(self.staging_pages * words, dtype=wp.uint32, device="cpu", pinned=pinned)
         self._device_staging = wp.empty(self.staging_pages * words, dtype=wp.uint32, device=self.device)
+        # an upload's slots, pages and evicted pages (at most a slot each), one copy (``upload``)
+        self._indices = wp.empty(3 * self.slot_count, dtype=int, device="cpu", pinned=pinned)
+        self._device_indices = wp.empty(3 * self.slot_count, dtype=int, device=self.device)
         self.stats = CacheStats()
 
     @property
@@ -143,18 +147,30 @@ class PageCache:
         for part in self._wrapped(start, length):
             self.referenced[part].zero_()
 
-    def _victims(self, count: int, protect: np.ndarray | None = None) -> np.ndarray:
+    @property
+    def flag_window(self) -> tuple[int, int]:
+        """(first slot, count): the flags the next upload's hand reads first (``upload``'s ``flags``)."""
+        return self.hand, min(self.slot_count, CLOCK_WINDOW)
+
+    def _victims(self, count: int, protect: np.ndarray | None = None, flags: np.ndarray | None = None) -> np.ndarray:
         """``count`` slots to fill: free ones first, then CLOCK: the hand takes unreferenced slots in order and
         clears the flags it passes, a window of flags at a time (the slots it takes are marked used when
-        loaded, so one upload never takes a slot twice); never a slot ``protect`` (bool per slot) marks."""
+        loaded, so one upload never takes a slot twice); never a slot ``protect`` (bool per slot) marks.
+        ``flags``: the ``flag_window``'s flags as the caller read them back already (with other results of
+        its round, so the round crosses once); a wider window is read here."""
         free = min(count, self.slot_count - self.filled)
         chosen = [np.arange(self.filled, self.filled + free)]
         self.filled += free
         need = count - free
         while need > 0:
             start, length = self.hand, min(self.slot_count, max(4 * need, CLOCK_WINDOW))
+            if flags is not None and len(flags) >= length:
+                length, read = len(flags), np.asarray(flags)
+            else:
+                read = self._flags(start, length)
+            flags = None  # (a second lap reads what the first cleared)
             window = (start + np.arange(length)) % self.slot_count
-            open_slot = self._flags(start, length) == 0
+            open_slot = read == 0
             open_slot &= ~np.isin(window, np.concatenate(chosen))  # (a second lap meets this call's picks)
             if protect is not None:
                 open_slot &= ~protect[window]
@@ -167,50 +183,54 @@ class PageCache:
             need -= len(taken)
         return np.concatenate(chosen)
 
-    def upload(self, requested: np.ndarray, protect: np.ndarray | None = None) -> int:
+    def upload(self, requested: np.ndarray, protect: np.ndarray | None = None,
+               flags: np.ndarray | None = None) -> int:
         """Bring in the requested pages (absent ones, at most a slot each, in the order given; the rest wait
         for a later round), evicting none of the slots ``protect`` (bool per slot) marks; returns how many
-        were loaded."""
+        were loaded. ``flags``: the referenced flags of ``flag_window``, read back by the caller.
+
+        What crosses to the device: the pages (one copy a staging buffer's worth) and one block of indices
+        (slots, pages, evicted pages), all from page-locked memory and queued without a wait; one kernel
+        scatters each staged chunk, one updates the table."""
         room = self.slot_count - (int(np.count_nonzero(protect[: self.filled])) if protect is not None else 0)
         requested = np.asarray(requested, np.int64)[: max(room, 0)]
-        if len(requested) == 0:
+        n = len(requested)
+        if n == 0:
             return 0
-        slots = self._victims(len(requested), protect)
+        slots = self._victims(n, protect, flags)
         evicted = self.slot_page[slots]
         evicted = evicted[evicted >= 0]
+        indices = self._indices.numpy()
+        indices[:n], indices[n:2 * n], indices[2 * n:2 * n + len(evicted)] = slots, requested, evicted
+        wp.copy(self._device_indices, self._indices, count=2 * n + len(evicted))
         words = self.paged.page_words
         staging = self._staging.numpy().reshape(self.staging_pages, words)
-        for a in range(0, len(requested), self.staging_pages):
+        for a in range(0, n, self.staging_pages):
             chunk = requested[a:a + self.staging_pages]
             if a:  # the last chunk's copy reads the staging buffer until it is done
                 wp.synchronize_device(self.device)
             gather_pages(self.paged.pages, chunk, staging[: len(chunk)])
             if self.paged.verify is not None:  # pages read from a file: each checked before it reaches the device
                 self.paged.verify(chunk, staging[: len(chunk)])
-            n = len(chunk) * words
-            wp.copy(self._device_staging, self._staging, count=n)
-            wp.launch(scatter_pages, dim=n, device=self.device,
-                      inputs=[self._device_staging, wp.array(slots[a:a + len(chunk)].astype(np.int32), dtype=int,
-                                                             device=self.device), words, self.arena])
-        slot_array = wp.array(slots.astype(np.int32), dtype=int, device=self.device)
-        if len(evicted):
-            wp.launch(absent_pages, dim=len(evicted), device=self.device,
-                      inputs=[wp.array(evicted.astype(np.int32), dtype=int, device=self.device), self.page_table])
-        wp.launch(load_slots, dim=len(requested), device=self.device,
-                  inputs=[wp.array(requested.astype(np.int32), dtype=int, device=self.device), slot_array,
-                          self.page_table, self.referenced])
+            wp.copy(self._device_staging, self._staging, count=len(chunk) * words)
+            wp.launch(scatter_pages, dim=len(chunk) * words, device=self.device,
+                      inputs=[self._device_staging, self._device_indices, a, words, self.arena])
+        wp.launch(update_table, dim=n, device=self.device,
+                  inputs=[self._device_indices, n, len(evicted), self.page_table, self.referenced])
         self.slot_page[slots] = requested
-        self.stats.pages_uploaded += len(requested)
-        self.stats.bytes_uploaded += len(requested) * words * 4
+        self.stats.pages_uploaded += n
+        self.stats.bytes_uploaded += n * words * 4
         self.stats.evictions += len(evicted)
         self.stats.uploads += 1
-        return len(requested)
+        return n
 
     @property
     def nbytes(self) -> int:
         """Its device memory: the slots, the page table, the flags and the staging buffer."""
-        return sum(a.capacity for a in (self.storage, self.page_table, self.referenced, self._device_staging))
+        return sum(a.capacity for a in (self.storage, self.page_table, self.referenced, self._device_staging,
+                                        self._device_indices))
 
     def release(self) -> None:
-        for name in ("arena", "storage", "page_table", "referenced", "_staging", "_device_staging"):
+        for name in ("arena", "storage", "page_table", "referenced", "_staging", "_device_staging", "_indices",
+                     "_device_indices"):
             setattr(self, name, None)

@@ -14,6 +14,7 @@ bit for bit the fully resident one, and no work is repeated.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,7 @@ wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 STACK_DEPTH = 64  # references a ray's stack holds (the top tree and one page's treelet, nearer child first)
 ACTIVE, PARKED, DONE = 0, 1, 2
 DEFER_PAGES = 8  # absent pages a ray sets aside in a round before it parks (bench/bench_paged_render.py --defer)
+REPORT_PAGES = 4096  # requested pages a round's one read-back carries (more come in a second)
 MAX_DEFERRED = 8  # the kernel's room for them (a ray's registers); the tracer clamps defer_pages to it
 deferred_refs = wp.types.vector(length=MAX_DEFERRED, dtype=wp.int32)
 deferred_ts = wp.types.vector(length=MAX_DEFERRED, dtype=wp.float32)
@@ -124,16 +126,16 @@ def page_vertex(arena: wp.array(dtype=wp.uint32), v: PageView, index: int) -> wp
 
 
 @wp.func
-def push(stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), overflow: wp.array(dtype=int), r: int,
-         sp: int, ref: int, t: float) -> int:
+def push(stack_ref: wp.array(dtype=int), stack_t: wp.array(dtype=float), overflow: wp.array(dtype=int), sp: int,
+         ref: int, t: float) -> int:
     """Push a child the ray entered (``t`` >= 0) onto its stack; a full stack counts an overflow."""
     if t < 0.0:
         return sp
     if sp >= STACK_DEPTH:
         wp.atomic_add(overflow, 0, 1)
         return sp
-    stack_ref[r, sp] = ref
-    stack_t[r, sp] = t
+    stack_ref[sp] = ref
+    stack_t[sp] = t
     return sp + 1
 
 
@@ -207,10 +209,17 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
     deferred = int(0)
     held_refs = deferred_refs()
     held_ts = deferred_ts()
+    # the walk's stack in the thread's own memory; the parked ray's copy (global) is read here and written back
+    # only if it parks again: most rays of a round never touch it but for their first entry
+    local_ref = wp.zeros(shape=STACK_DEPTH, dtype=int)
+    local_t = wp.zeros(shape=STACK_DEPTH, dtype=float)
+    for i in range(sp):
+        local_ref[i] = stack_ref[r, i]
+        local_t[i] = stack_t[r, i]
     while sp > 0:
         sp -= 1
-        ref = stack_ref[r, sp]
-        entry = stack_t[r, sp]
+        ref = local_ref[sp]
+        entry = local_t[sp]
         if entry > t_best:
             continue
         far_ref = int(0)
@@ -284,8 +293,8 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
             swap_t = near_t
             near_ref, near_t = far_ref, far_t
             far_ref, far_t = swap_ref, swap_t
-        sp = push(stack_ref, stack_t, overflow, r, sp, far_ref, far_t)
-        sp = push(stack_ref, stack_t, overflow, r, sp, near_ref, near_t)
+        sp = push(local_ref, local_t, overflow, sp, far_ref, far_t)
+        sp = push(local_ref, local_t, overflow, sp, near_ref, near_t)
     if absent > 0:
         wp.atomic_add(visits, 1, absent)
     if entered > 0:
@@ -293,10 +302,13 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
     for j in range(deferred):  # the pages set aside back on the stack, the nearest on top
         i = deferred - 1 - j
         if held_ts[i] <= t_best:
-            sp = push(stack_ref, stack_t, overflow, r, sp, held_refs[i], held_ts[i])
+            sp = push(local_ref, local_t, overflow, sp, held_refs[i], held_ts[i])
     if sp > 0:
         status[r] = PARKED
         parked_ids[wp.atomic_add(request_count, 1, 1)] = r
+        for i in range(sp):
+            stack_ref[r, i] = local_ref[i]
+            stack_t[r, i] = local_t[i]
     else:
         status[r] = DONE
     depth[r] = sp
@@ -311,9 +323,32 @@ def gather_demand(pages: wp.array(dtype=int), demand: wp.array(dtype=int), out: 
 
 
 @wp.kernel
-def clear_requests(pages: wp.array(dtype=int), requested: wp.array(dtype=int), demand: wp.array(dtype=int)):
+def report_round(requests: wp.array(dtype=int), demand: wp.array(dtype=int), request_count: wp.array(dtype=int),
+                 referenced: wp.array(dtype=int), hand: int, window: int, capacity: int,
+                 report: wp.array(dtype=int)):
+    """What the host needs of a round, in one block (``PagedTracer.trace``): the counts, the first
+    ``capacity`` requested pages with the rays waiting on each, and the cache's referenced flags from its
+    hand on (``PageCache.flag_window``)."""
+    i = wp.tid()
+    if i == 0:
+        report[0] = request_count[0]
+        report[1] = request_count[1]
+    if i < wp.min(request_count[0], capacity):
+        page = requests[i]
+        report[2 + 2 * i] = page
+        report[3 + 2 * i] = demand[page]
+    if i < window:
+        report[2 + 2 * capacity + i] = referenced[(hand + i) % referenced.shape[0]]
+
+
+@wp.kernel
+def clear_requests(pages: wp.array(dtype=int), requested: wp.array(dtype=int), demand: wp.array(dtype=int),
+                   request_count: wp.array(dtype=int)):
     requested[pages[wp.tid()]] = 0
     demand[pages[wp.tid()]] = 0
+    if wp.tid() == 0:
+        request_count[0] = 0
+        request_count[1] = 0
 
 
 @dataclass
@@ -352,7 +387,13 @@ class DevicePagedMesh:
 
 class PagedTracer:
     """Closest hits through a page cache for batches of up to ``capacity`` rays (growing on demand), its
-    buffers kept from batch to batch: a ray's stack, best hit so far and status, and the round's requests."""
+    buffers kept from batch to batch: a ray's stack, best hit so far and status, and the round's requests.
+
+    A round crosses between host and device once each way: one read-back of the round's report (its counts,
+    requests and the cache hand's flags, ``report_round``), and the upload's copies queued behind it. Its
+    launches are recorded once a batch and only their changing arguments set (a launch of 27 arguments packs
+    them each time, a Python cost a small cache's hundreds of rounds pay). ``profile``, a dict, collects the
+    seconds of each part of a round (the device synchronized after each: for benchmarks only)."""
 
     def __init__(self, mesh: DevicePagedMesh, cache: PageCache):
         self.mesh, self.cache, self.device = mesh, cache, cache.device
@@ -361,8 +402,14 @@ class PagedTracer:
         self.requested, self.requests, self.request_count = zeros(pages, int), zeros(pages, int), zeros(2, int)
         self.demand, self.request_demand = zeros(pages, int), zeros(pages, int)  # rays parked on each page
         self.overflow, self.visits = zeros(1, int), zeros(2, int)
+        self.report_pages = min(pages, REPORT_PAGES)
+        self.window = cache.flag_window[1]
+        size = 2 + 2 * self.report_pages + self.window
+        self.report = zeros(size, int)
+        self.host_report = wp.zeros(size, dtype=int, device="cpu", pinned=self.device.is_cuda)
         self.capacity = 0
         self.defer_pages = DEFER_PAGES
+        self.profile: dict[str, float] | None = None
 
     def _ensure(self, n: int) -> None:
         if n <= self.capacity:
@@ -383,11 +430,20 @@ class PagedTracer:
     @property
     def nbytes(self) -> int:
         held = [self.requested, self.requests, self.request_count, self.overflow, self.visits, self.demand,
-                self.request_demand]
+                self.request_demand, self.report]
         if self.capacity:
             held += [self.stack_ref, self.stack_t, self.depth, self.best_t, self.best_triangle, self.best_uv,
                      self.status, self.all_rays, *self.parked]
         return sum(a.capacity for a in held)
+
+    def _lap(self, part: str, start: float) -> float:
+        """Profiling: the device's work so far and the host's since ``start`` charged to ``part``."""
+        if self.profile is None:
+            return start
+        wp.synchronize_device(self.device)
+        now = time.perf_counter()
+        self.profile[part] = self.profile.get(part, 0.0) + now - start
+        return now
 
     def trace(self, origins: wp.array, directions: wp.array, t_min: wp.array, t_max: wp.array, count: int,
               max_rounds: int = 100_000, on_upload=None, cancelled=None, any_hit_rays: int = 0) -> PagedTraceStats:
@@ -403,45 +459,70 @@ class PagedTracer:
             return stats
         self._ensure(count)
         device, mesh, cache, paged = self.device, self.mesh, self.cache, self.mesh.paged
+        clock = time.perf_counter() if self.profile is not None else 0.0
         wp.launch(start_rays, dim=count, device=device,
                   inputs=[mesh.root, t_max, self.stack_ref, self.stack_t, self.depth, self.best_t,
                           self.best_triangle, self.status])
         self.visits.zero_()
-        ray_ids, n = self.all_rays, count
         self.request_count.zero_()
+        round_launch = wp.launch(
+            trace_round, dim=count, device=device, record_cmd=True,
+            inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
+                    paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t, self.depth,
+                    self.best_t, self.best_triangle, self.best_uv, self.status, self.requested, self.demand,
+                    self.requests, self.request_count, self.overflow, self.visits, self.all_rays, self.parked[0],
+                    int(any_hit_rays), min(max(int(self.defer_pages), 0), MAX_DEFERRED)])
+        ray_ids_at = [a.label for a in trace_round.adj.args].index("ray_ids")
+        report_launch = wp.launch(
+            report_round, dim=max(self.report_pages, self.window), device=device, record_cmd=True,
+            inputs=[self.requests, self.demand, self.request_count, cache.referenced, 0, self.window,
+                    self.report_pages, self.report])
+        host_report = self.host_report.numpy()
+        parked = count
         while True:
-            parked_ids = self.parked[stats.rounds % 2]
-            wp.launch(trace_round, dim=n, device=device,
-                      inputs=[origins, directions, t_min, mesh.top_children, mesh.top_lo, mesh.top_hi, cache.arena,
-                              paged.page_words, cache.page_table, cache.referenced, self.stack_ref, self.stack_t,
-                              self.depth, self.best_t, self.best_triangle, self.best_uv, self.status, self.requested,
-                              self.demand, self.requests, self.request_count, self.overflow, self.visits, ray_ids,
-                              parked_ids, int(any_hit_rays), min(max(int(self.defer_pages), 0), MAX_DEFERRED)])
+            if stats.rounds:  # the next round runs the parked rays only
+                round_launch.set_dim(parked)
+                round_launch.set_param_at_index(ray_ids_at, self.parked[(stats.rounds - 1) % 2])
+                round_launch.set_param_at_index(ray_ids_at + 1, self.parked[stats.rounds % 2])
+            round_launch.launch()
             stats.rounds += 1
-            requests, parked = (int(x) for x in self.request_count.numpy())  # the round's one read-back
+            hand, _ = cache.flag_window
+            report_launch.set_param_at_index(4, hand)
+            report_launch.launch()
+            wp.copy(self.host_report, self.report)
+            wp.synchronize_device(device)  # the round's one wait
+            clock = self._lap("trace", clock)
+            requests, parked = int(host_report[0]), int(host_report[1])
             if requests == 0:
                 break
-            if cancelled is not None and cancelled():
-                stats.cancelled = True
+            if (cancelled is not None and cancelled()) or parked == 0:  # (parked 0: what it asked is not needed)
+                stats.cancelled = parked > 0
                 self._clear_requests(requests)
                 break
             if stats.rounds >= max_rounds:
                 self._clear_requests(requests)
                 raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
-            pages = self.requests[:requests].numpy()  # (only the round's requests cross: O(pages loaded))
-            if requests > cache.slot_count:  # more pages asked than slots: the ones most rays wait on first
+            if requests <= self.report_pages:
+                pages = host_report[2:2 + 2 * requests:2].astype(np.int64)
+                demand = host_report[3:3 + 2 * requests:2]
+            else:  # (more than a report holds: read them all)
+                pages = self.requests[:requests].numpy().astype(np.int64)
                 wp.launch(gather_demand, dim=requests, inputs=[self.requests, self.demand, self.request_demand],
                           device=device)
-                pages = pages[np.argsort(-self.request_demand[:requests].numpy(), kind="stable")]
+                demand = self.request_demand[:requests].numpy()
+            if requests > cache.slot_count:  # more pages asked than slots: the ones most rays wait on first
+                pages = pages[np.argsort(-demand, kind="stable")]
             stats.pages_requested += requests
             stats.parked_rays += parked
-            ray_ids, n = parked_ids, parked  # the next round runs the parked rays only
-            loaded = cache.upload(pages)
+            start = 2 + 2 * self.report_pages
+            loaded = cache.upload(pages, flags=host_report[start:start + self.window])
+            clock = self._lap("upload", clock)
             if on_upload is not None:
                 waiting = self.status.numpy()[:count] == PARKED
                 tops = self.stack_ref.numpy()[:count][waiting, self.depth.numpy()[:count][waiting] - 1]
                 on_upload(pages[:loaded], np.unique((-tops - 1) // NODES_PER_PAGE_REF))
             self._clear_requests(requests)
+            clock = self._lap("clear", clock)
         stats.page_visits, stats.page_faults = (int(x) for x in self.visits.numpy())
         overflowed = int(self.overflow.numpy()[0])
         if overflowed:
@@ -450,9 +531,8 @@ class PagedTracer:
         return stats
 
     def _clear_requests(self, requests: int) -> None:
-        wp.launch(clear_requests, dim=requests, inputs=[self.requests, self.requested, self.demand],
-                  device=self.device)
-        self.request_count.zero_()
+        wp.launch(clear_requests, dim=requests, inputs=[self.requests, self.requested, self.demand,
+                                                         self.request_count], device=self.device)
 
 
 def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, directions: wp.array,
