@@ -50,12 +50,13 @@ def gather_pages(pages: np.ndarray, ids: np.ndarray, out: np.ndarray) -> None:
     global _gather_pool
     parts = min(GATHER_THREADS, max(1, int(len(ids) * pages.shape[1] * 4 // GATHER_CHUNK_BYTES)))
     if parts == 1:
-        np.take(pages, ids, axis=0, out=out)
+        np.take(pages, ids, axis=0, out=out, mode="clip")  # (the default mode buffers ``out``: 1.7x slower)
         return
     if _gather_pool is None:
         _gather_pool = ThreadPoolExecutor(GATHER_THREADS, thread_name_prefix="lantern-pages")
     bounds = np.linspace(0, len(ids), parts + 1).astype(np.int64)
-    done = [_gather_pool.submit(np.take, pages, ids[a:b], 0, out[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+    done = [_gather_pool.submit(np.take, pages, ids[a:b], 0, out[a:b], "clip")
+            for a, b in zip(bounds[:-1], bounds[1:])]
     for f in done:
         f.result()
 
@@ -67,6 +68,12 @@ def scatter_pages(staging: wp.array(dtype=wp.uint32), indices: wp.array(dtype=in
     i = wp.tid()
     k = i // page_words
     arena[indices[first_slot + k] * page_words + i % page_words] = staging[i]
+
+
+@wp.kernel
+def clear_flags(referenced: wp.array(dtype=int), start: int):
+    """The referenced flags of slots start, start + 1, ... (past the last back to 0), one a thread."""
+    referenced[(start + wp.tid()) % referenced.shape[0]] = 0
 
 
 @wp.kernel
@@ -128,6 +135,14 @@ class PageCache:
         # an upload's slots, pages and evicted pages (at most a slot each), one copy (``upload``)
         self._indices = wp.empty(3 * self.slot_count, dtype=int, device="cpu", pinned=pinned)
         self._device_indices = wp.empty(3 * self.slot_count, dtype=int, device=self.device)
+        self._host_staging = self._staging.numpy().reshape(self.staging_pages, words)
+        self._host_indices = self._indices.numpy()
+        # a small cache's hundreds of rounds a pass each launch these: recorded once, their counts set each time
+        # (packing a launch's arguments is a Python cost of about 0.1 ms; PagedTracer says more)
+        record = lambda kernel, inputs: wp.launch(kernel, dim=1, inputs=inputs, device=self.device, record_cmd=True)
+        self._scatter_launch = record(scatter_pages, [self._device_staging, self._device_indices, 0, words, self.arena])
+        self._table_launch = record(update_table, [self._device_indices, 0, 0, self.page_table, self.referenced])
+        self._clear_launch = record(clear_flags, [self.referenced, 0])
         self.stats = CacheStats()
 
     @property
@@ -144,8 +159,11 @@ class PageCache:
         return np.concatenate([self.referenced[part].numpy() for part in self._wrapped(start, length)])
 
     def _clear(self, start: int, length: int) -> None:
-        for part in self._wrapped(start, length):
-            self.referenced[part].zero_()
+        if length == 0:
+            return
+        self._clear_launch.set_dim(length)
+        self._clear_launch.set_param_at_index(1, start)
+        self._clear_launch.launch()
 
     @property
     def flag_window(self) -> tuple[int, int]:
@@ -162,13 +180,16 @@ class PageCache:
         chosen = [np.arange(self.filled, self.filled + free)]
         self.filled += free
         need = count - free
+        cleared = 0  # flags this call's laps cleared: after a whole lap, every flag is known to be clear
         while need > 0:
             start, length = self.hand, min(self.slot_count, max(4 * need, CLOCK_WINDOW))
-            if flags is not None and len(flags) >= length:
+            if cleared >= self.slot_count:
+                read = np.zeros(length, np.int64)
+            elif flags is not None and len(flags) >= length:
                 length, read = len(flags), np.asarray(flags)
             else:
                 read = self._flags(start, length)
-            flags = None  # (a second lap reads what the first cleared)
+            flags = None  # (a later lap meets what this one clears)
             window = (start + np.arange(length)) % self.slot_count
             open_slot = read == 0
             open_slot &= ~np.isin(window, np.concatenate(chosen))  # (a second lap meets this call's picks)
@@ -179,6 +200,7 @@ class PageCache:
             taken = unreferenced[:need]
             chosen.append(window[taken])
             self._clear(start, passed)
+            cleared += passed
             self.hand = (start + passed) % self.slot_count
             need -= len(taken)
         return np.concatenate(chosen)
@@ -200,11 +222,11 @@ class PageCache:
         slots = self._victims(n, protect, flags)
         evicted = self.slot_page[slots]
         evicted = evicted[evicted >= 0]
-        indices = self._indices.numpy()
+        indices = self._host_indices
         indices[:n], indices[n:2 * n], indices[2 * n:2 * n + len(evicted)] = slots, requested, evicted
         wp.copy(self._device_indices, self._indices, count=2 * n + len(evicted))
         words = self.paged.page_words
-        staging = self._staging.numpy().reshape(self.staging_pages, words)
+        staging = self._host_staging
         for a in range(0, n, self.staging_pages):
             chunk = requested[a:a + self.staging_pages]
             if a:  # the last chunk's copy reads the staging buffer until it is done
@@ -213,10 +235,13 @@ class PageCache:
             if self.paged.verify is not None:  # pages read from a file: each checked before it reaches the device
                 self.paged.verify(chunk, staging[: len(chunk)])
             wp.copy(self._device_staging, self._staging, count=len(chunk) * words)
-            wp.launch(scatter_pages, dim=len(chunk) * words, device=self.device,
-                      inputs=[self._device_staging, self._device_indices, a, words, self.arena])
-        wp.launch(update_table, dim=n, device=self.device,
-                  inputs=[self._device_indices, n, len(evicted), self.page_table, self.referenced])
+            self._scatter_launch.set_dim(len(chunk) * words)
+            self._scatter_launch.set_param_at_index(2, a)
+            self._scatter_launch.launch()
+        self._table_launch.set_dim(n)
+        self._table_launch.set_param_at_index(1, n)
+        self._table_launch.set_param_at_index(2, len(evicted))
+        self._table_launch.launch()
         self.slot_page[slots] = requested
         self.stats.pages_uploaded += n
         self.stats.bytes_uploaded += n * words * 4
@@ -232,5 +257,6 @@ class PageCache:
 
     def release(self) -> None:
         for name in ("arena", "storage", "page_table", "referenced", "_staging", "_device_staging", "_indices",
-                     "_device_indices"):
+                     "_device_indices", "_host_staging", "_host_indices", "_scatter_launch", "_table_launch",
+                     "_clear_launch"):
             setattr(self, name, None)

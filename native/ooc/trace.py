@@ -211,6 +211,8 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
     held_ts = deferred_ts()
     # the walk's stack in the thread's own memory; the parked ray's copy (global) is read here and written back
     # only if it parks again: most rays of a round never touch it but for their first entry
+    view = PageView()
+    view_page = int(-1)
     local_ref = wp.zeros(shape=STACK_DEPTH, dtype=int)
     local_t = wp.zeros(shape=STACK_DEPTH, dtype=float)
     for i in range(sp):
@@ -235,20 +237,22 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
             code = -ref - 1
             page = code // NODES_PER_PAGE_REF
             local = code % NODES_PER_PAGE_REF
-            slot = page_table[page]
-            if slot < 0:  # absent: ask for it, and set it aside or park
-                absent += 1
-                request_page(requested, requests, request_count, demand, page)
-                if deferred < defer_pages:
-                    held_refs[deferred] = ref
-                    held_ts[deferred] = entry
-                    deferred += 1
-                    continue
-                sp += 1  # (the reference back on the stack)
-                break
-            referenced[slot] = 1
+            if page != view_page:  # (a walk stays in one page for most of its nodes: its view is kept)
+                slot = page_table[page]
+                if slot < 0:  # absent: ask for it, and set it aside or park
+                    absent += 1
+                    request_page(requested, requests, request_count, demand, page)
+                    if deferred < defer_pages:
+                        held_refs[deferred] = ref
+                        held_ts[deferred] = entry
+                        deferred += 1
+                        continue
+                    sp += 1  # (the reference back on the stack)
+                    break
+                referenced[slot] = 1
+                view = page_view(arena, slot * page_words)
+                view_page = page
             entered += 1
-            view = page_view(arena, slot * page_words)
             for side in range(2):
                 lo, hi, child = page_child(arena, view, local, side)
                 if child == NO_CHILD:
@@ -385,6 +389,16 @@ class DevicePagedMesh:
         self.root = paged.root
 
 
+def most_wanted(demand: np.ndarray, count: int) -> np.ndarray:
+    """Indices of the ``count`` largest demands, largest first, ties to the earlier (a stable sort's first
+    ``count``, without sorting the rest: a round may ask for thousands of pages and load 35)."""
+    if count >= len(demand):
+        return np.argsort(-demand, kind="stable")
+    keyed = -np.asarray(demand, np.int64) * len(demand) + np.arange(len(demand))  # (unique keys: ties by index)
+    top = np.argpartition(keyed, count - 1)[:count]
+    return top[np.argsort(keyed[top])]
+
+
 class PagedTracer:
     """Closest hits through a page cache for batches of up to ``capacity`` rays (growing on demand), its
     buffers kept from batch to batch: a ray's stack, best hit so far and status, and the round's requests.
@@ -410,6 +424,8 @@ class PagedTracer:
         self.capacity = 0
         self.defer_pages = DEFER_PAGES
         self.profile: dict[str, float] | None = None
+        self._clear_launch = wp.launch(clear_requests, dim=1, device=self.device, record_cmd=True,
+                                       inputs=[self.requests, self.requested, self.demand, self.request_count])
 
     def _ensure(self, n: int) -> None:
         if n <= self.capacity:
@@ -511,7 +527,7 @@ class PagedTracer:
                           device=device)
                 demand = self.request_demand[:requests].numpy()
             if requests > cache.slot_count:  # more pages asked than slots: the ones most rays wait on first
-                pages = pages[np.argsort(-demand, kind="stable")]
+                pages = pages[most_wanted(demand, cache.slot_count)]
             stats.pages_requested += requests
             stats.parked_rays += parked
             start = 2 + 2 * self.report_pages
@@ -531,8 +547,8 @@ class PagedTracer:
         return stats
 
     def _clear_requests(self, requests: int) -> None:
-        wp.launch(clear_requests, dim=requests, inputs=[self.requests, self.requested, self.demand,
-                                                         self.request_count], device=self.device)
+        self._clear_launch.set_dim(requests)
+        self._clear_launch.launch()
 
 
 def trace_paged(mesh: DevicePagedMesh, cache: PageCache, origins: wp.array, directions: wp.array,

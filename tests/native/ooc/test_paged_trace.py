@@ -11,6 +11,7 @@ import warp as wp
 from native.bvh import build_triangle_bvh
 from native.errors import BudgetError
 from native.ooc.cache import PageCache
+from native.ooc.page_source import PageSource
 from native.ooc.page_builder import build_pages
 from native.ooc.pages import (HEADER_WORDS, ID_DELTAS, ID_IMPLICIT, ID_WORDS, NO_CHILD, triangle_ids, triangle_words,
                               unpack_page_ref)
@@ -393,3 +394,51 @@ def test_a_page_file_round_trips_and_a_corrupt_one_is_named(tmp_path):
     (tmp_path / "other.pages").write_bytes(b"not a page file at all")
     with pytest.raises(SceneError, match="not a Lantern page file"):
         PageFile(tmp_path / "other.pages")
+
+
+def test_most_wanted_pages_are_a_stable_sorts_first():
+    """The round's pick of the pages most rays wait on (argpartition, not a full sort) equals a stable sort's
+    first pages, ties to the page asked first."""
+    from native.ooc.trace import most_wanted
+
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        demand = rng.integers(0, 5, int(rng.integers(1, 300)))
+        count = int(rng.integers(1, 320))
+        np.testing.assert_array_equal(most_wanted(demand, count), np.argsort(-demand, kind="stable")[:count])
+
+
+class _Pages(PageSource):
+    def __init__(self, count: int, words: int = 8):
+        self.pages = np.arange(count * words, dtype=np.uint32).reshape(count, words)
+        self.top_bytes = 0
+        self.verify = None
+
+
+@pytest.mark.parametrize("given", [False, True])
+def test_clock_evicts_unreferenced_slots_from_its_hand_and_clears_what_it_passes(given):
+    """CLOCK: a full cache's upload takes the unreferenced slots from the hand on, clearing the flags it passes;
+    when every slot is referenced it laps once, clearing all, and takes from where it began. The flags a round
+    read back already (``flags``, ``flag_window``) give the same picks as the cache's own read."""
+    source = _Pages(20)
+    cache = PageCache(source, 6 * 8 * 4, "cpu")
+    assert cache.upload(np.arange(6)) == 6 and cache.hand == 0
+    np.testing.assert_array_equal(cache.arena.numpy().reshape(6, 8), source.pages[:6])
+
+    def upload(pages, referenced):
+        cache.referenced.assign(np.asarray(referenced, np.int32))
+        start, length = cache.flag_window
+        flags = cache.referenced.numpy()[(start + np.arange(length)) % cache.slot_count] if given else None
+        return cache.upload(np.asarray(pages), flags=flags)
+
+    upload([10, 11], [1, 0, 1, 0, 1, 1])  # slots 1 and 3 are free of use: they go, 0 and 2 are passed and cleared
+    np.testing.assert_array_equal(cache.slot_page, [0, 10, 2, 11, 4, 5])
+    np.testing.assert_array_equal(cache.referenced.numpy(), [0, 1, 0, 1, 1, 1])  # (loaded slots are marked used)
+    assert cache.hand == 4
+    upload([12, 13, 14], [1, 1, 1, 1, 1, 1])  # all used: a whole lap clears every flag, then 4, 5, 0 go
+    np.testing.assert_array_equal(cache.slot_page, [14, 10, 2, 11, 12, 13])
+    assert cache.hand == 1
+    table = cache.page_table.numpy()
+    np.testing.assert_array_equal(np.flatnonzero(table >= 0), sorted([14, 10, 2, 11, 12, 13]))
+    np.testing.assert_array_equal(table[[14, 10, 2, 11, 12, 13]], np.arange(6))
+    np.testing.assert_array_equal(cache.arena.numpy().reshape(6, 8), source.pages[cache.slot_page])
