@@ -102,17 +102,22 @@ def relmse(image: np.ndarray, reference: np.ndarray) -> float:
     return float(((image - reference) ** 2 / (reference ** 2 + 0.01)).mean())
 
 
-def warm_pass(r, camera) -> float:
+def warm_pass(r, camera, repeats: int = 1) -> float:
+    """Seconds of a warm pass (after one that fills the cache): the least of ``repeats`` (a GPU's passes of a
+    few milliseconds spread by 10-30% from pass to pass)."""
     import warp as wp
 
     r.set_camera(camera)
     r.render(samples=1)  # the first pass fills the cache
-    r.set_camera(camera)
-    wp.synchronize_device(r.device)
-    start = time.perf_counter()
-    r.render(samples=1)
-    wp.synchronize_device(r.device)
-    return time.perf_counter() - start
+    best = float("inf")
+    for _ in range(repeats):
+        r.set_camera(camera)
+        wp.synchronize_device(r.device)
+        start = time.perf_counter()
+        r.render(samples=1)
+        wp.synchronize_device(r.device)
+        best = min(best, time.perf_counter() - start)
+    return best
 
 
 def profiled_pass(r, camera) -> dict:
@@ -133,7 +138,7 @@ def profiled_pass(r, camera) -> dict:
 
 def run(triangles: int, width: int, height: int, page_kb: int, device: str, budgets=BUDGETS,
         quantize: bool = True, defers=(None,), save=lambda result: None, scene_name: str = "terrain",
-        profile: bool = False) -> dict:
+        profile: bool = False, repeats: int = 1) -> dict:
     """The table's rows; ``save(result)`` after each, so a run cut short keeps the rows it finished.
     ``profile``: each row also gets a profiled pass (``profiled_pass``)."""
     from native.render.paged_layer import MIN_CACHE_PAGES, minimum_cache_bytes, tree_bytes
@@ -143,7 +148,7 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
     r = Renderer(device)
     r.page_bytes = page_kb * 1024
     r.update(scene)
-    resident_s = warm_pass(r, scene.camera)
+    resident_s = warm_pass(r, scene.camera, repeats)
     resident = r.image()[..., :3].astype(np.float64)
     # the noise floor the paged images' difference is judged against: the resident render with the next seed
     scene.settings = dataclasses.replace(scene.settings, seed=scene.settings.seed + 1)
@@ -188,12 +193,12 @@ def run(triangles: int, width: int, height: int, page_kb: int, device: str, budg
         for defer in defers:  # (None: the tracer's own DEFER_PAGES)
             if defer is not None:
                 r.layer.tracer.defer_pages = defer
-            seconds = warm_pass(r, scene.camera)
+            seconds = warm_pass(r, scene.camera, repeats)
             stats = r.last_paging
             image = r.image()[..., :3].astype(np.float64)
             row = {"share": share, "cache_share": r.layer.cache.slot_count / paged.page_count,
                    "slots": r.layer.cache.slot_count, "defer": r.layer.tracer.defer_pages, "warm_s": seconds,
-                   "slowdown": seconds / resident_s, "rounds": stats.rounds, "pages_moved": stats.pages_uploaded,
+                   "slowdown": seconds / resident_s, "repeats": repeats, "rounds": stats.rounds, "pages_moved": stats.pages_uploaded,
                    "mb_moved": stats.bytes_uploaded / 2**20,
                    "transfer_s_at_46gbs": stats.bytes_uploaded / (HOST_TO_DEVICE_GBS * 1e9), "hit_rate": stats.hit_rate,
                    "relmse_to_resident": relmse(image, resident)}
@@ -225,6 +230,8 @@ def main(argv=None) -> int:
                     help="absent pages a ray sets aside before it parks (ooc/trace.py), each in the same run")
     ap.add_argument("--profile", action="store_true", help="a profiled pass a row: the seconds of each part of "
                     "the paged rounds (the device synchronized after each)")
+    ap.add_argument("--repeats", type=int, default=1, help="warm passes a row (and for the resident render): "
+                    "the least is its time")
     ap.add_argument("--out", default="out/bench")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -234,6 +241,7 @@ def main(argv=None) -> int:
         path = out / f"paged_render_{args.scene}{'' if kind == 'quantized' else '_float'}.json"
         run(args.triangles, args.width, args.height, args.page_kb, args.device, args.budgets,
             quantize=kind == "quantized", defers=args.defer, scene_name=args.scene, profile=args.profile,
+            repeats=args.repeats,
             save=lambda result: path.write_text(json.dumps(result, indent=1)))
     return 0
 
