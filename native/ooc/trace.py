@@ -211,8 +211,6 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
     held_ts = deferred_ts()
     # the walk's stack in the thread's own memory; the parked ray's copy (global) is read here and written back
     # only if it parks again: most rays of a round never touch it but for their first entry
-    view = PageView()
-    view_page = int(-1)
     local_ref = wp.zeros(shape=STACK_DEPTH, dtype=int)
     local_t = wp.zeros(shape=STACK_DEPTH, dtype=float)
     for i in range(sp):
@@ -237,22 +235,20 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
             code = -ref - 1
             page = code // NODES_PER_PAGE_REF
             local = code % NODES_PER_PAGE_REF
-            if page != view_page:  # (a walk stays in one page for most of its nodes: its view is kept)
-                slot = page_table[page]
-                if slot < 0:  # absent: ask for it, and set it aside or park
-                    absent += 1
-                    request_page(requested, requests, request_count, demand, page)
-                    if deferred < defer_pages:
-                        held_refs[deferred] = ref
-                        held_ts[deferred] = entry
-                        deferred += 1
-                        continue
-                    sp += 1  # (the reference back on the stack)
-                    break
-                referenced[slot] = 1
-                view = page_view(arena, slot * page_words)
-                view_page = page
+            slot = page_table[page]
+            if slot < 0:  # absent: ask for it, and set it aside or park
+                absent += 1
+                request_page(requested, requests, request_count, demand, page)
+                if deferred < defer_pages:
+                    held_refs[deferred] = ref
+                    held_ts[deferred] = entry
+                    deferred += 1
+                    continue
+                sp += 1  # (the reference back on the stack)
+                break
+            referenced[slot] = 1
             entered += 1
+            view = page_view(arena, slot * page_words)
             for side in range(2):
                 lo, hi, child = page_child(arena, view, local, side)
                 if child == NO_CHILD:
