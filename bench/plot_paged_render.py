@@ -42,7 +42,8 @@ def plot(runs: dict[str, dict], png: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--json", nargs="+", default=[str(ROOT / "docs" / f"paged_render_{run}.json") for run in
-                                                 ("h100_field_100m", "h200_100m", "h200_terrain_10m",
+                                                 ("h100_field_100m_rounds", "h100_field_100m", "h200_100m",
+                                                  "h200_terrain_10m",
                                                   "cpu_field_10m", "cpu_10m")])
     ap.add_argument("--png", default=str(ROOT / "paged_render.png"))
     args = ap.parse_args()
@@ -52,7 +53,8 @@ def main() -> int:
         stem = Path(path).stem  # (the card is in the file's name: the JSON knows only "cuda:0")
         device = next((card.upper() for card in ("h100", "h200") if card in stem), "CPU" if run["device"] == "cpu"
                       else run["device"])
-        runs[f"{run.get('scene', 'terrain')} {run['triangles'] / 1e6:.0f}M, {device}, {run['pixels']} px"] = run
+        at = f" at {run['commit']}" if "commit" in run else ""
+        runs[f"{run.get('scene', 'terrain')} {run['triangles'] / 1e6:.0f}M, {device}, {run['pixels']} px{at}"] = run
     plot(runs, Path(args.png))
     return 0
 
