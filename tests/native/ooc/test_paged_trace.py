@@ -15,7 +15,7 @@ from native.ooc.page_source import PageSource
 from native.ooc.page_builder import build_pages
 from native.ooc.pages import (HEADER_WORDS, ID_DELTAS, ID_IMPLICIT, ID_WORDS, NO_CHILD, triangle_ids, triangle_words,
                               unpack_page_ref)
-from native.ooc.trace import DevicePagedMesh, trace_paged
+from native.ooc.trace import DevicePagedMesh, PagedTracer, trace_paged
 from native.scene.procedural import displaced_grid, uv_sphere
 from tests.conftest import devices
 from tests.embree_reference import compare_with_embree
@@ -442,3 +442,24 @@ def test_clock_evicts_unreferenced_slots_from_its_hand_and_clears_what_it_passes
     np.testing.assert_array_equal(np.flatnonzero(table >= 0), sorted([14, 10, 2, 11, 12, 13]))
     np.testing.assert_array_equal(table[[14, 10, 2, 11, 12, 13]], np.arange(6))
     np.testing.assert_array_equal(cache.arena.numpy().reshape(6, 8), source.pages[cache.slot_page])
+
+
+def test_rounds_past_the_report_and_profiled_are_bit_exact():
+    """A round that asks for more pages than its one read-back carries reads them all in a second one, and a
+    profiled trace (the device synchronized after each part) only adds timings: the hits are the fully
+    resident cache's either way, and the profile names the round's parts."""
+    positions, triangles = displaced_grid(64)
+    paged = paged_mesh("cpu", positions, triangles, quantize=True)
+    o, d = rays(positions, 4000, seed=3)
+    t_full, tri_full, _, _ = cast(paged, 1 << 30, "cpu", o, d)
+    mesh = DevicePagedMesh(paged, "cpu")
+    cache = PageCache(paged, paged.top_bytes + 3 * PAGE_BYTES, "cpu")
+    tracer = PagedTracer(mesh, cache)
+    tracer.report_pages, tracer.profile = 2, {}  # (a report of two pages: most rounds ask for more)
+    n = len(o)
+    stats = tracer.trace(wp.array(o, dtype=wp.vec3, device="cpu"), wp.array(d, dtype=wp.vec3, device="cpu"),
+                         wp.zeros(n, dtype=float, device="cpu"), wp.full(n, 1.0e30, dtype=float, device="cpu"), n)
+    assert stats.rounds > 10 and stats.pages_requested > 2 * stats.rounds
+    assert np.array_equal(tracer.best_t.numpy()[:n], t_full)
+    assert np.array_equal(tracer.best_triangle.numpy()[:n], tri_full)
+    assert set(tracer.profile) == {"trace", "upload", "clear"} and min(tracer.profile.values()) > 0.0
