@@ -26,7 +26,7 @@ import numpy as np
 
 from ..bvh.layout import HostBvh2, LEAF_COUNT_BITS, LEAF_COUNT_MASK
 from .pages import (DEFAULT_PAGE_BYTES, FLOAT_CHILD_WORDS, FLOAT_VERTEX_HALVES, GRID_LIMIT, HEADER_WORDS,
-                    ID_DELTA_RANGE, ID_DELTAS, ID_IMPLICIT, ID_WORDS, MAX_PAGE_VERTICES, NO_CHILD,
+                    ID_DELTA_RANGE, ID_DELTAS, ID_IMPLICIT, ID_WORDS, MAX_PAGE_VERTICES, NO_CHILD, TOP_WIDTH,
                     NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, QUANTIZED_RANGE, QUANTIZED_VERTEX_HALVES, PagedMesh,
                     dequantize, page_ref, triangle_words, vertex_words)
 from .page_writer import write_pages
@@ -143,7 +143,7 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
                 positions, grid, float_page)
     if grid is not None:  # the top tree's float boxes: the grid points the snapped boxes sit on
         lo, hi = dequantize(lo, grid[0], grid[1]), dequantize(hi, grid[0], grid[1])
-    top_children, top_lo, top_hi = _top_tree(tree, treelets, page_of, nodes, lo, hi)
+    top_children, top_lo, top_hi = widen_top(*_top_tree(tree, treelets, page_of, nodes, lo, hi))
     root = 0 if len(top_children) else page_ref(int(page_of[0]), int(nodes.treelet_root[0]))
     order = None
     if renumber:
@@ -529,3 +529,33 @@ def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, 
     refs = page_ref(page_of, nodes.treelet_root)
     top_children[top_index[treelets.parent[in_top]], treelets.side[in_top]] = refs[in_top]
     return (top_children.astype(np.int32), lo[top].astype(np.float32), hi[top].astype(np.float32))
+
+
+def widen_top(children: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """The binary top tree (children [N, 2], boxes [N, 2, 3]; node 0 the root) as a four-wide one: each wide
+    node holds its binary node's children, a top node among them replaced by its own two (two levels in one),
+    ``NO_CHILD`` filling the rest. On the 10M boulder field a camera ray walked 31 binary top nodes and 11 page
+    nodes: the top tree's walk was most of the traversal, as the resident four-wide tree's is not."""
+    if len(children) == 0:
+        return (np.zeros((0, TOP_WIDTH), np.int32), np.zeros((0, TOP_WIDTH, 3), np.float32),
+                np.zeros((0, TOP_WIDTH, 3), np.float32))
+    binary, wide_children, wide_lo, wide_hi = [0], [], [], []
+    for b in binary:  # (grows as it goes: the wide nodes in the order they are made, breadth first)
+        row = np.full(TOP_WIDTH, NO_CHILD, np.int64)
+        row_lo = np.zeros((TOP_WIDTH, 3), np.float32)
+        row_hi = np.zeros((TOP_WIDTH, 3), np.float32)
+        k = 0
+        for s in range(2):
+            ref = int(children[b, s])
+            pulled = [(int(children[ref, g]), lo[ref, g], hi[ref, g]) for g in range(2)] if ref >= 0 else \
+                [(ref, lo[b, s], hi[b, s])]
+            for child, child_lo, child_hi in pulled:
+                if child >= 0:  # a top node two levels down: a wide node of its own
+                    binary.append(child)
+                    child = len(binary) - 1
+                row[k], row_lo[k], row_hi[k] = child, child_lo, child_hi
+                k += 1
+        wide_children.append(row)
+        wide_lo.append(row_lo)
+        wide_hi.append(row_hi)
+    return np.asarray(wide_children, np.int32), np.asarray(wide_lo), np.asarray(wide_hi)

@@ -25,6 +25,8 @@ A page is ``page_words`` 32-bit words:
     vertices 3 words each (float bits), or quantized three 16-bit halves x, y, z each, packed two vertices to 3
              words (vertex w's halves are the vertex block's 3w, 3w + 1, 3w + 2; an even half is a word's low 16
              bits)
+The top tree is four-wide (``TOP_WIDTH`` children a node, ``NO_CHILD`` where fewer): the builder's binary top
+levels collapsed two to one (``page_builder.widen_top``), so a ray walks half as many top nodes.
 References in the top tree and on the traversal stack: a top node t >= 0, or ``page_ref(page, node)`` < 0.
 """
 
@@ -46,6 +48,7 @@ FLOAT_VERTEX_HALVES, QUANTIZED_VERTEX_HALVES = 6, 3  # 16-bit halves of a word a
 MAX_PAGE_VERTICES = 1 << 10  # a corner's index in its page has 10 bits
 NODES_PER_PAGE_REF = 1 << 12  # page_ref packs the page's node index in 12 bits
 NO_CHILD = 0x7FFFFFFF
+TOP_WIDTH = 4  # children a top node holds
 QUANTIZED_RANGE = 65535  # largest 16-bit offset from a page's origin
 GRID_LIMIT = 1 << 24  # grid indices below this are exact in float32
 DEFAULT_PAGE_BYTES = 64 * 1024
@@ -93,8 +96,8 @@ class PagedMesh(PageSource):
     """A mesh cut into pages (host arrays: the pages are what the cache uploads, the top tree stays resident)."""
 
     pages: np.ndarray  # uint32 [P, page_words]
-    top_children: np.ndarray  # int32 [N, 2]: references (top node or page_ref)
-    top_lo: np.ndarray  # float32 [N, 2, 3]: each child's box
+    top_children: np.ndarray  # int32 [N, TOP_WIDTH]: references (top node or page_ref), NO_CHILD
+    top_lo: np.ndarray  # float32 [N, TOP_WIDTH, 3]: each child's box
     top_hi: np.ndarray
     root: int  # the reference a ray starts from (top node 0, or the one page's root)
     triangle_count: int

@@ -22,10 +22,10 @@ import warp as wp
 
 from ..kernel_options import KERNEL_OPTIONS
 from ..intrinsics import float_as_int, int_as_float
-from ..trace.intersect import intersect_box, intersect_triangle, make_ray_frame
+from ..trace.intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
 from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, HEADER_WORDS, ID_DELTAS, ID_IMPLICIT,
-                    NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, PagedMesh)
+                    NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, TOP_WIDTH, PagedMesh)
 
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
@@ -140,6 +140,23 @@ def push(stack_ref: wp.array(dtype=int), stack_t: wp.array(dtype=float), overflo
 
 
 @wp.func
+def top_child(f: RayFrame, top_children: wp.array(dtype=int), top_lo: wp.array(dtype=wp.vec3),
+              top_hi: wp.array(dtype=wp.vec3), at: int, t_min: float, t_max: float):
+    """(reference, entry distance or -1) of a top node's child slot ``at`` (-1 for ``NO_CHILD``)."""
+    child = top_children[at]
+    if child == NO_CHILD:
+        return child, -1.0
+    return child, intersect_box(f, top_lo[at], top_hi[at], t_min, t_max)
+
+
+@wp.func
+def farther_first(ra: int, ta: float, rb: int, tb: float):
+    if tb > ta:
+        return rb, tb, ra, ta
+    return ra, ta, rb, tb
+
+
+@wp.func
 def request_page(requested: wp.array(dtype=int), requests: wp.array(dtype=int), request_count: wp.array(dtype=int),
                  demand: wp.array(dtype=int), page: int):
     """Ask for ``page`` (listed once a round however many rays ask) and count one more ray waiting on it."""
@@ -174,7 +191,7 @@ def start_rays(root: int, t_max: wp.array(dtype=float), stack_ref: wp.array2d(dt
 
 @wp.kernel
 def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.vec3), t_min: wp.array(dtype=float),
-                top_children: wp.array(dtype=wp.vec2i), top_lo: wp.array(dtype=wp.vec3),
+                top_children: wp.array(dtype=int), top_lo: wp.array(dtype=wp.vec3),
                 top_hi: wp.array(dtype=wp.vec3), arena: wp.array(dtype=wp.uint32), page_words: int,
                 page_table: wp.array(dtype=int), referenced: wp.array(dtype=int),
                 stack_ref: wp.array2d(dtype=int), stack_t: wp.array2d(dtype=float), depth: wp.array(dtype=int),
@@ -226,11 +243,23 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
         far_t = float(-1.0)
         near_ref = int(0)
         near_t = float(-1.0)
-        if ref >= 0:  # a top node: both children's boxes
-            pair = top_children[ref]
-            ta = intersect_box(f, top_lo[2 * ref], top_hi[2 * ref], ray_t_min, t_best)
-            tb = intersect_box(f, top_lo[2 * ref + 1], top_hi[2 * ref + 1], ray_t_min, t_best)
-            near_ref, near_t, far_ref, far_t = pair[0], ta, pair[1], tb
+        if ref >= 0:  # a top node: its four children's boxes, pushed farthest first
+            at = TOP_WIDTH * ref
+            r0, t0 = top_child(f, top_children, top_lo, top_hi, at, ray_t_min, t_best)
+            r1, t1 = top_child(f, top_children, top_lo, top_hi, at + 1, ray_t_min, t_best)
+            r2, t2 = top_child(f, top_children, top_lo, top_hi, at + 2, ray_t_min, t_best)
+            r3, t3 = top_child(f, top_children, top_lo, top_hi, at + 3, ray_t_min, t_best)
+            # a sorting network, farthest first (a miss, -1, last: push drops it)
+            r0, t0, r1, t1 = farther_first(r0, t0, r1, t1)
+            r2, t2, r3, t3 = farther_first(r2, t2, r3, t3)
+            r0, t0, r2, t2 = farther_first(r0, t0, r2, t2)
+            r1, t1, r3, t3 = farther_first(r1, t1, r3, t3)
+            r1, t1, r2, t2 = farther_first(r1, t1, r2, t2)
+            sp = push(local_ref, local_t, overflow, sp, r0, t0)
+            sp = push(local_ref, local_t, overflow, sp, r1, t1)
+            sp = push(local_ref, local_t, overflow, sp, r2, t2)
+            sp = push(local_ref, local_t, overflow, sp, r3, t3)
+            continue
         else:
             code = -ref - 1
             page = code // NODES_PER_PAGE_REF
@@ -372,14 +401,14 @@ class DevicePagedMesh:
     def __init__(self, paged: PagedMesh, device):
         device = wp.get_device(device)
         n = max(len(paged.top_children), 1)
-        children = np.zeros((n, 2), np.int32)
-        lo = np.zeros((n, 2, 3), np.float32)
-        hi = np.zeros((n, 2, 3), np.float32)
+        children = np.full((n, TOP_WIDTH), NO_CHILD, np.int32)
+        lo = np.zeros((n, TOP_WIDTH, 3), np.float32)
+        hi = np.zeros((n, TOP_WIDTH, 3), np.float32)
         children[: len(paged.top_children)] = paged.top_children
         lo[: len(paged.top_children)] = paged.top_lo
         hi[: len(paged.top_children)] = paged.top_hi
         self.paged = paged
-        self.top_children = wp.array(children, dtype=wp.vec2i, device=device)
+        self.top_children = wp.array(children.reshape(-1), dtype=int, device=device)
         self.top_lo = wp.array(lo.reshape(-1, 3), dtype=wp.vec3, device=device)
         self.top_hi = wp.array(hi.reshape(-1, 3), dtype=wp.vec3, device=device)
         self.root = paged.root

@@ -63,12 +63,17 @@ def test_pages_partition_the_mesh_and_fit(builder):
         inner = refs[(refs >= 0) & (refs != NO_CHILD)]
         assert (inner < nodes).all()
     assert (seen == 1).all(), f"{int((seen == 0).sum())} triangles in no page, {int((seen > 1).sum())} in two"
-    for ref in paged.top_children.reshape(-1):
+    refs = paged.top_children.reshape(-1)
+    for ref in refs[refs != NO_CHILD]:
         if ref < 0:
             page, node = unpack_page_ref(int(ref))
             assert page < paged.page_count and node < int(paged.pages[page, 0])
         else:
-            assert ref < len(paged.top_children)
+            assert 0 < ref < len(paged.top_children)
+    inner = refs[(refs >= 0) & (refs != NO_CHILD)]
+    assert len(np.unique(inner)) == len(inner) == len(paged.top_children) - 1  # a tree: each node once, the root none
+    treelets = refs[refs < 0]
+    assert len(np.unique(treelets)) == len(treelets)  # each treelet hangs from one top slot
     assert paged.page_count > 20 and paged.bytes_per_triangle() < 80
     header = paged.pages[:, :8].astype(np.int64)  # nodes, triangles, vertices, ..., id coding
     assert (header[:, 7] == ID_DELTAS).mean() > 0.9  # a grid's treelets span few ids: nearly all 16-bit offsets
@@ -463,3 +468,37 @@ def test_rounds_past_the_report_and_profiled_are_bit_exact():
     assert np.array_equal(tracer.best_t.numpy()[:n], t_full)
     assert np.array_equal(tracer.best_triangle.numpy()[:n], tri_full)
     assert set(tracer.profile) == {"trace", "upload", "clear"} and min(tracer.profile.values()) > 0.0
+
+
+def test_the_four_wide_top_tree_holds_the_binary_ones_slots_two_levels_a_node():
+    """``widen_top``: every page slot of the binary top tree hangs from the wide tree once, with its box; a wide
+    node holds its binary node's children, a top node among them replaced by its two; the depth halves."""
+    from native.ooc.page_builder import widen_top
+    from native.ooc.pages import TOP_WIDTH
+
+    rng = np.random.default_rng(5)
+    count = 300  # a random binary tree: node i > 0 hangs from an earlier node's free slot
+    children = np.full((count, 2), 0, np.int64)
+    free = [(0, 0), (0, 1)]
+    for node in range(1, count):
+        parent, side = free.pop(int(rng.integers(len(free))))
+        children[parent, side] = node
+        free += [(node, 0), (node, 1)]
+    for k, (parent, side) in enumerate(free):
+        children[parent, side] = -(k + 1)  # the page slots
+    lo = rng.normal(size=(count, 2, 3)).astype(np.float32)
+    hi = lo + 1.0
+    wide, wide_lo, wide_hi = widen_top(children.astype(np.int32), lo, hi)
+    assert wide.shape[1] == TOP_WIDTH
+    slots = wide < 0
+    assert sorted(wide[slots]) == sorted(children[children < 0])
+    leaf_box = {int(children[p, s]): lo[p, s] for p, s in free}
+    for (n, c) in zip(*np.nonzero(slots)):
+        np.testing.assert_array_equal(wide_lo[n, c], leaf_box[int(wide[n, c])])
+        np.testing.assert_array_equal(wide_hi[n, c], leaf_box[int(wide[n, c])] + 1.0)
+
+    def depth(kids, node, wide_tree):
+        inner = [int(c) for c in kids[node] if c >= 0 and (not wide_tree or c != NO_CHILD)]
+        return 1 + max((depth(kids, c, wide_tree) for c in inner), default=0)
+
+    assert depth(wide, 0, True) == (depth(children, 0, False) + 1) // 2
