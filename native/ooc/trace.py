@@ -30,6 +30,9 @@ from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, HEADER_
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
 STACK_DEPTH = 64  # references a ray's stack holds (the top tree and one page's treelet, nearer child first)
+# device bytes a ray of a batch holds in the tracer: its parked stack (a reference and a distance an entry), its
+# depth, best distance, triangle, barycentrics, status, id and two rounds' parked lists
+TRACER_RAY_BYTES = 2 * 4 * STACK_DEPTH + 4 * 4 + 8 + 3 * 4
 ACTIVE, PARKED, DONE = 0, 1, 2
 DEFER_PAGES = 8  # absent pages a ray sets aside in a round before it parks (bench/bench_paged_render.py --defer)
 REPORT_PAGES = 4096  # requested pages a round's one read-back carries (more come in a second)
@@ -455,8 +458,7 @@ class PagedTracer:
     def _ensure(self, n: int) -> None:
         if n <= self.capacity:
             return
-        n = max(n, 2 * self.capacity)
-        d = self.device
+        d = self.device  # (grown to the batch, not doubled: a batch's rays cost TRACER_RAY_BYTES each)
         self.stack_ref = wp.zeros((n, STACK_DEPTH), dtype=int, device=d)
         self.stack_t = wp.zeros((n, STACK_DEPTH), dtype=float, device=d)
         self.depth = wp.zeros(n, dtype=int, device=d)

@@ -33,7 +33,7 @@ from ..errors import BudgetError, Cancelled
 from ..ooc.cache import PageCache
 from ..ooc.page_builder import build_pages
 from ..ooc.pages import DEFAULT_PAGE_BYTES
-from ..ooc.trace import DevicePagedMesh, PagedTracer, PagedTraceStats
+from ..ooc.trace import TRACER_RAY_BYTES, DevicePagedMesh, PagedTracer, PagedTraceStats
 from ..scene import ChangeKind, MeshArrays, SceneArrays
 
 # Resident tree bytes a triangle costs (four-wide nodes, leaf corners, binary tree kept for refits): the
@@ -41,6 +41,7 @@ from ..scene import ChangeKind, MeshArrays, SceneArrays
 TREE_BYTES_PER_TRIANGLE = 170
 PAGED_BYTES_PER_TRIANGLE = 64  # at most, pages of 16 to 64 KiB: 40 float, 20-30 quantized (terrains, boulders)
 MIN_CACHE_PAGES = 16  # page slots a cache keeps at least: a scene that leaves fewer pages more meshes
+RAY_BYTES = TRACER_RAY_BYTES + 2 * 12 + 2 * 4  # a paged trace's ray: the tracer's and the batch's (``rays``)
 
 
 def tree_bytes(triangles: int) -> int:
@@ -242,8 +243,7 @@ class PagedLayer:
     def rays(self, count: int):
         """The layer's ray batch arrays (origins, directions, t_min, t_max), at least ``count`` long."""
         if count > self._capacity:
-            n = max(count, 2 * self._capacity)
-            d = self.device
+            n, d = count, self.device  # (grown to the batch: a render's batches grow over its first pass only)
             self._rays = (wp.zeros(n, dtype=wp.vec3, device=d), wp.zeros(n, dtype=wp.vec3, device=d),
                           wp.zeros(n, dtype=float, device=d), wp.zeros(n, dtype=float, device=d))
             self._capacity = n
@@ -276,10 +276,17 @@ class PagedLayer:
         return done
 
     @property
-    def nbytes(self) -> int:
+    def cache_nbytes(self) -> int:
+        """What the GPU cache budget holds of it: the cache, the top tree and the instances' arrays."""
         held = [self.mesh.top_children, self.mesh.top_lo, self.mesh.top_hi, self.instance_first, self.instance_id]
+        return sum(a.capacity for a in held) + self.cache.nbytes
+
+    @property
+    def nbytes(self) -> int:
+        """All its device memory: ``cache_nbytes`` and the ray batch's working memory (``RAY_BYTES`` a ray), which
+        the budget leaves beside it (``renderer.render_reserve_bytes``)."""
         rays = list(self._rays) if self._capacity else []
-        return sum(a.capacity for a in held + rays) + self.cache.nbytes + self.tracer.nbytes
+        return self.cache_nbytes + sum(a.capacity for a in rays) + self.tracer.nbytes
 
     def release(self) -> None:
         self.cache.release()

@@ -37,7 +37,7 @@ from .budget import scene_tree_bytes, split_budget
 from .film import Film
 from .geometry import GeometryPool
 from .mesh_slot import FrameStats
-from .paged_layer import PagedLayer, PagingStats, choose_paged, layer_signature, tree_bytes
+from .paged_layer import RAY_BYTES, PagedLayer, PagingStats, choose_paged, layer_signature, tree_bytes
 
 LAUNCH_TARGET_SECONDS = 0.08
 FIRST_LAUNCH_PIXELS = 1024
@@ -62,10 +62,15 @@ DEFAULT_CAMERA = Camera(to_world=np.array([[1, 0, 0, 0], [0, 0, -1, -10], [0, 1,
 
 
 def render_reserve_bytes(scene: SceneArrays) -> int:
-    """Device memory an automatic budget leaves free for what a render allocates after the caches: the film and
-    the wave state (at most ``PAGED_WAVE_PATHS`` paths of about 0.5 KB) with room to spare."""
+    """Device memory an automatic budget leaves free for what a render allocates after the caches: the film, the
+    wave state (at most ``PAGED_WAVE_PATHS`` paths of about 0.5 KB) and a paged trace's rays (a wave's paths
+    and their shadow rays, at most one a light and two more, of ``paged_layer.RAY_BYTES``: 0.6 KB each, 4.6 GB
+    at 1024x768 under 8 lights), with room to spare."""
     s = scene.settings
-    return RESERVE_SPARE_BYTES + PAGED_WAVE_PATHS["cuda"] * 512 + 2 * s.width * s.height * 16
+    paths = min(PAGED_WAVE_PATHS["cuda"], s.width * s.height)
+    paged_rays = paths * (1 + len(scene.lights) + 2)
+    return RESERVE_SPARE_BYTES + PAGED_WAVE_PATHS["cuda"] * 512 + 2 * s.width * s.height * 16 + \
+        paged_rays * RAY_BYTES
 
 
 def next_texture_launch(limit: int, count: int, rounds: int) -> int:
@@ -180,7 +185,7 @@ class Renderer:
         if mb > 0:
             return int(mb * 2**20)
         if self.device.is_cuda:
-            held = self.pool.nbytes + (self.layer.nbytes if self.layer else 0) + self._textures.nbytes
+            held = self.pool.nbytes + (self.layer.cache_nbytes if self.layer else 0) + self._textures.nbytes
             return max(int(self.device.free_memory + held - render_reserve_bytes(scene)), 0)
         return None
 

@@ -280,3 +280,24 @@ def test_a_budget_without_room_for_the_deforming_meshes_names_one():
     with pytest.raises(BudgetError, match="terrain"):
         r.update(scene)
     assert r.layer is None and r.device_bytes == 0
+
+
+def test_an_automatic_budget_leaves_the_paged_rays_beside_the_cache():
+    """The paged trace's rays (the tracer's stacks and the batch) are render memory, not cache: the automatic
+    budget's reserve grows with the shadow rays a path may add (a light each), and the layer's bytes that a
+    budget counts as its own (``cache_nbytes``) leave them out."""
+    from native.render.paged_layer import RAY_BYTES
+    from native.render.renderer import render_reserve_bytes
+    from native.scene import Light, LightType
+
+    scene = cornell_box(width=64, height=48, samples=1)
+    one = render_reserve_bytes(scene)
+    scene.lights = list(scene.lights) + [Light(f"extra{i}", LightType.POINT, (1.0, 1.0, 1.0), position=(0, 0, 1))
+                                         for i in range(3)]
+    assert render_reserve_bytes(scene) - one == 3 * 64 * 48 * RAY_BYTES
+    r, _, _ = render("cpu", terrain_scene(slots_budget_mb(MIN_CACHE_PAGES, cornell_box), samples=1,
+                                          base=cornell_box), samples=1)
+    layer = r.layer
+    assert layer is not None and layer.nbytes - layer.cache_nbytes >= layer.tracer.capacity * 2 * 4 * 64
+    assert layer.cache_nbytes >= layer.cache.nbytes
+    r.release()
