@@ -7,13 +7,16 @@ pages no ray came back to go first. Pages requested in a round are never evicted
 resident yet), and a round loads at most one page a slot, so every round lets the rays waiting on the pages it
 loaded move on: the loop ends even when one ray's walk needs more pages than the cache holds.
 
-A round's host work is in proportion to the pages it loads, not to the cache: the hand reads back and clears
-only the window of flags it passes (a cache of 100M triangles has 300K slots and a round may load 30).
+A round's host work is in proportion to the pages it loads, not to the cache: the hand reads and clears only
+the window of flags it passes (a cache of 100M triangles has 300K slots and a round may load 30), and the
+window's first flags come with the tracer's round report (``upload``'s ``flags``), so a round crosses once.
 
 Uploads: the host gathers the round's pages into one page-locked staging buffer (``np.take`` straight into it,
-on several threads: numpy's take releases the GIL, and one thread's gather, not the copy, was most of a round's
-time on the H100 machine), one copy moves it to the device, one kernel scatters the pages into their slots and
-the page table follows.
+unbuffered, on several threads when large: numpy's take releases the GIL, and the gather, not the copy, is most
+of an upload on the GPU machines' hosts), one copy moves it to the device with one more for the upload's
+indices (slots, pages, evicted pages), one kernel scatters the pages into their slots and one updates the page
+table; the launches are recorded once (a small cache's hundreds of rounds a pass pay Python's argument packing
+otherwise).
 
 The same cache serves geometry pages (``ooc.pages.PagedMesh``) and texture tiles (``ooc.texture_tiles``), both
 ``PageSource``s: it needs of its source only the host pages (``pages``, uint32 [count, page_words]), ``top_bytes``

@@ -4,8 +4,10 @@ stack of references and entry distances, its best hit) and stops. The host then 
 (``cache.PageCache.upload``) and launches again; parked rays resume exactly where they stopped. The loop ends
 when a round requests nothing.
 
-Each round after the first runs only the rays that parked (their ids compacted on the host from the status
-array), so a small cache's many rounds cost in proportion to the rays still waiting, not to all of them.
+Each round after the first runs only the rays that parked (their ids listed by the round that parked them), so
+a small cache's many rounds cost in proportion to the rays still waiting, not to all of them. A round's walk
+keeps its stack in the thread's own memory; the global copy is read when a parked ray resumes and written when
+it parks. The host and the device meet once a round (``PagedTracer``: one read-back, then the upload's copies).
 
 Why the state is kept, not restarted: a ray resumed from its own stack does the same box and triangle tests,
 in the same order, as if every page had been resident, so a render through a cache of a handful of pages is
