@@ -25,8 +25,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..bvh.layout import HostBvh2, LEAF_COUNT_BITS, LEAF_COUNT_MASK
+from ..errors import SceneError
 from .pages import (DEFAULT_PAGE_BYTES, FLOAT_CHILD_WORDS, FLOAT_VERTEX_HALVES, GRID_LIMIT, HEADER_WORDS,
-                    ID_DELTA_RANGE, ID_DELTAS, ID_IMPLICIT, ID_WORDS, MAX_PAGE_VERTICES, NO_CHILD, TOP_WIDTH,
+                    ID_DELTA_RANGE, ID_DELTAS, ID_IMPLICIT, ID_WORDS, MAX_DEFERRED, MAX_PAGE_VERTICES, NO_CHILD,
+                    STACK_DEPTH, TOP_WIDTH,
                     NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, QUANTIZED_RANGE, QUANTIZED_VERTEX_HALVES, PagedMesh,
                     dequantize, page_ref, triangle_words, vertex_words)
 from .page_writer import write_pages
@@ -143,7 +145,9 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
                 positions, grid, float_page)
     if grid is not None:  # the top tree's float boxes: the grid points the snapped boxes sit on
         lo, hi = dequantize(lo, grid[0], grid[1]), dequantize(hi, grid[0], grid[1])
-    top_children, top_lo, top_hi = widen_top(*_top_tree(tree, treelets, page_of, nodes, lo, hi))
+    # the top tree's walk may stack what a page's walk and the set-aside pages leave of the stack
+    room = STACK_DEPTH - MAX_DEFERRED - (nodes.levels + 1)
+    top_children, top_lo, top_hi = widen_top(*_top_tree(tree, treelets, page_of, nodes, lo, hi), room=room)
     root = 0 if len(top_children) else page_ref(int(page_of[0]), int(nodes.treelet_root[0]))
     order = None
     if renumber:
@@ -461,9 +465,10 @@ class _PageNodes:
     page, local index, and per child slot the box and the reference (a local node, a leaf of the page's
     triangles, or NO_CHILD)."""
 
-    def __init__(self, page, local, box_lo, box_hi, refs, treelet_root):
+    def __init__(self, page, local, box_lo, box_hi, refs, treelet_root, levels):
         self.page, self.local, self.box_lo, self.box_hi, self.refs = page, local, box_lo, box_hi, refs
         self.treelet_root = treelet_root  # each treelet's root: its local index in its page
+        self.levels = levels  # the most node levels one page's treelet has (a walk in it stacks one a level)
 
     def per_page(self, pages: int) -> np.ndarray:
         return np.bincount(self.page, minlength=pages)
@@ -514,7 +519,9 @@ def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, lo, hi) -
         refs[k:, 0] = _leaf_ref(treelets.start[single] - page_start[page[k:]], treelets.count[single])
     root = np.where(inner_roots, local_kept[np.maximum(treelets.node, 0)], -1)
     root[single] = local[k:]
-    return _PageNodes(page, local, box_lo, box_hi, refs, root)
+    root_depth = np.where(inner_roots, tree.depth[np.maximum(treelets.node, 0)], 0)
+    levels = int((tree.depth[kept] - root_depth[treelet_of[kept]]).max(initial=0)) + 1
+    return _PageNodes(page, local, box_lo, box_hi, refs, root, levels)
 
 
 def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, hi):
@@ -531,31 +538,53 @@ def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, 
     return (top_children.astype(np.int32), lo[top].astype(np.float32), hi[top].astype(np.float32))
 
 
-def widen_top(children: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+def widen_top(children: np.ndarray, lo: np.ndarray, hi: np.ndarray, room: int = STACK_DEPTH):
     """The binary top tree (children [N, 2], boxes [N, 2, 3]; node 0 the root) as a four-wide one: each wide
     node holds its binary node's children, a top node among them replaced by its own two (two levels in one),
     ``NO_CHILD`` filling the rest. On the 10M boulder field a camera ray walked 31 binary top nodes and 11 page
-    nodes: the top tree's walk was most of the traversal, as the resident four-wide tree's is not."""
+    nodes: the top tree's walk was most of the traversal, as the resident four-wide tree's is not.
+
+    ``room``: the stack entries the top tree's walk may take. A node's walk pops it and pushes its children, so
+    a path stacks one entry more for each child its nodes hold beyond the first. Top down, a node is widened
+    where that still leaves room for its subtree kept binary below it (one entry a level), else it stays binary:
+    the most-walked levels, near the root, are widened first. ``errors.SceneError`` when even the binary tree
+    needs more."""
     if len(children) == 0:
         return (np.zeros((0, TOP_WIDTH), np.int32), np.zeros((0, TOP_WIDTH, 3), np.float32),
                 np.zeros((0, TOP_WIDTH, 3), np.float32))
-    binary, wide_children, wide_lo, wide_hi = [0], [], [], []
-    for b in binary:  # (grows as it goes: the wide nodes in the order they are made, breadth first)
+    height = np.ones(len(children), np.int64)  # binary levels from a node down
+    order = [0]  # (top nodes parents first, for the heights: breadth first from the root)
+    for b in order:
+        order.extend(int(c) for c in children[b] if c >= 0)
+    for b in reversed(order):
+        below = [height[int(c)] for c in children[b] if c >= 0]
+        height[b] = 1 + max(below, default=0)
+    binary, stacked = [0], [1]  # the wide nodes' binary nodes, and what a walk has stacked on reaching each
+    wide_children, wide_lo, wide_hi, deepest = [], [], [], 1
+    for b, held in zip(binary, stacked):  # (both grow as it goes: the wide nodes in the order they are made)
         row = np.full(TOP_WIDTH, NO_CHILD, np.int64)
         row_lo = np.zeros((TOP_WIDTH, 3), np.float32)
         row_hi = np.zeros((TOP_WIDTH, 3), np.float32)
-        k = 0
+        slots = []
         for s in range(2):
             ref = int(children[b, s])
-            pulled = [(int(children[ref, g]), lo[ref, g], hi[ref, g]) for g in range(2)] if ref >= 0 else \
+            slots += [(int(children[ref, g]), lo[ref, g], hi[ref, g]) for g in range(2)] if ref >= 0 else \
                 [(ref, lo[b, s], hi[b, s])]
-            for child, child_lo, child_hi in pulled:
-                if child >= 0:  # a top node two levels down: a wide node of its own
-                    binary.append(child)
-                    child = len(binary) - 1
-                row[k], row_lo[k], row_hi[k] = child, child_lo, child_hi
-                k += 1
+        # widened if the walk below still fits when everything below it stays binary (one entry a level)
+        below = max((int(height[c]) for c, _, _ in slots if c >= 0), default=0)
+        if held + len(slots) - 1 + below > room:
+            slots = [(int(children[b, s]), lo[b, s], hi[b, s]) for s in range(2)]
+        for k, (child, child_lo, child_hi) in enumerate(slots):
+            if child >= 0:  # a top node below: a wide node of its own
+                binary.append(child)
+                stacked.append(held + len(slots) - 1)
+                child = len(binary) - 1
+            row[k], row_lo[k], row_hi[k] = child, child_lo, child_hi
+        deepest = max(deepest, held + len(slots) - 1)
         wide_children.append(row)
         wide_lo.append(row_lo)
         wide_hi.append(row_hi)
+    if deepest > room:
+        raise SceneError("paged meshes", f"their tree needs a traversal stack of {deepest} entries above its pages, "
+                                         f"more than the {room} the paged traversal leaves: try another BVH builder")
     return np.asarray(wide_children, np.int32), np.asarray(wide_lo), np.asarray(wide_hi)

@@ -27,18 +27,18 @@ from ..intrinsics import float_as_int, int_as_float
 from ..trace.intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
 from .pages import (CORNER_WORDS, FLOAT_CHILD_WORDS, FLOAT_VERTEX_WORDS, HEADER_WORDS, ID_DELTAS, ID_IMPLICIT,
-                    NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, TOP_WIDTH, PagedMesh)
+                    MAX_DEFERRED, NO_CHILD, NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, STACK_DEPTH, TOP_WIDTH,
+                    PagedMesh)
 
 wp.set_module_options(KERNEL_OPTIONS)  # (native/kernel_options.py says why)
 
-STACK_DEPTH = 64  # references a ray's stack holds (the top tree and one page's treelet, nearer child first)
 # device bytes a ray of a batch holds in the tracer: its parked stack (a reference and a distance an entry), its
 # depth, best distance, triangle, barycentrics, status, id and two rounds' parked lists
 TRACER_RAY_BYTES = 2 * 4 * STACK_DEPTH + 4 * 4 + 8 + 3 * 4
 ACTIVE, PARKED, DONE = 0, 1, 2
 DEFER_PAGES = 8  # absent pages a ray sets aside in a round before it parks (bench/bench_paged_render.py --defer)
 REPORT_PAGES = 4096  # requested pages a round's one read-back carries (more come in a second)
-MAX_DEFERRED = 8  # the kernel's room for them (a ray's registers); the tracer clamps defer_pages to it
+# (MAX_DEFERRED, pages.py: the kernel's room for them, a ray's registers; the tracer clamps defer_pages to it)
 deferred_refs = wp.types.vector(length=MAX_DEFERRED, dtype=wp.int32)
 deferred_ts = wp.types.vector(length=MAX_DEFERRED, dtype=wp.float32)
 

@@ -502,3 +502,35 @@ def test_the_four_wide_top_tree_holds_the_binary_ones_slots_two_levels_a_node():
         return 1 + max((depth(kids, c, wide_tree) for c in inner), default=0)
 
     assert depth(wide, 0, True) == (depth(children, 0, False) + 1) // 2
+
+
+def test_the_wide_top_tree_keeps_a_walk_within_the_stack_it_has():
+    """Where widening would let a walk stack more than ``room`` entries the top tree stays binary; a binary tree
+    already too deep is named (``SceneError``), not left to overflow mid-render."""
+    from native.errors import SceneError
+    from native.ooc.page_builder import widen_top
+
+    levels = 12  # a complete binary tree: node i's children 2i + 1 and 2i + 2, page slots below the last level
+    count = 2 ** levels - 1
+    kids = 2 * np.arange(count)[:, None] + np.array([1, 2])
+    children = np.where(kids < count, kids, -(kids - count + 1))
+    lo = np.zeros((count, 2, 3), np.float32)
+    hi = np.ones((count, 2, 3), np.float32)
+
+    def deepest(wide):
+        worst, stack = 0, [(0, 1)]
+        while stack:
+            node, held = stack.pop()
+            kids = [int(c) for c in wide[node] if c != NO_CHILD]
+            worst = max(worst, held + len(kids) - 1)
+            stack += [(c, held + len(kids) - 1) for c in kids if c >= 0]
+        return worst
+
+    full = widen_top(children, lo, hi, room=200)[0]
+    assert deepest(full) == 1 + 3 * levels // 2  # (widened everywhere: three entries a wide level)
+    bounded = widen_top(children, lo, hi, room=16)[0]
+    assert deepest(bounded) <= 16 and len(full) < len(bounded) < count  # widened where it had room, binary below
+    assert sorted(bounded[bounded < 0]) == sorted(children[children < 0])
+    assert deepest(widen_top(children, lo, hi, room=levels + 1)[0]) == levels + 1  # (binary: one a level)
+    with pytest.raises(SceneError, match="traversal stack"):
+        widen_top(children, lo, hi, room=levels)
