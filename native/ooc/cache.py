@@ -165,7 +165,7 @@ class PageCache:
         if length == 0:
             return
         self._clear_launch.set_dim(length)
-        self._clear_launch.set_param_at_index(1, start)
+        self._clear_launch.set_param_by_name("start", start)
         self._clear_launch.launch()
 
     @property
@@ -239,11 +239,11 @@ class PageCache:
                 self.paged.verify(chunk, staging[: len(chunk)])
             wp.copy(self._device_staging, self._staging, count=len(chunk) * words)
             self._scatter_launch.set_dim(len(chunk) * words)
-            self._scatter_launch.set_param_at_index(2, a)
+            self._scatter_launch.set_param_by_name("first_slot", a)
             self._scatter_launch.launch()
         self._table_launch.set_dim(n)
-        self._table_launch.set_param_at_index(1, n)
-        self._table_launch.set_param_at_index(2, len(evicted))
+        self._table_launch.set_param_by_name("loaded", n)
+        self._table_launch.set_param_by_name("evicted", len(evicted))
         self._table_launch.launch()
         self.slot_page[slots] = requested
         self.stats.pages_uploaded += n

@@ -356,23 +356,29 @@ def gather_demand(pages: wp.array(dtype=int), demand: wp.array(dtype=int), out: 
     out[wp.tid()] = demand[pages[wp.tid()]]
 
 
+REPORT_HEADER = 5  # a round report's counts: pages requested, rays parked, page visits and faults, overflows
+
+
 @wp.kernel
 def report_round(requests: wp.array(dtype=int), demand: wp.array(dtype=int), request_count: wp.array(dtype=int),
-                 referenced: wp.array(dtype=int), hand: int, window: int, capacity: int,
-                 report: wp.array(dtype=int)):
-    """What the host needs of a round, in one block (``PagedTracer.trace``): the counts, the first
-    ``capacity`` requested pages with the rays waiting on each, and the cache's referenced flags from its
-    hand on (``PageCache.flag_window``)."""
+                 visits: wp.array(dtype=int), overflow: wp.array(dtype=int), referenced: wp.array(dtype=int),
+                 hand: int, window: int, capacity: int, report: wp.array(dtype=int)):
+    """What the host needs of a round, in one block (``PagedTracer.trace``): the counts (``REPORT_HEADER``),
+    the first ``capacity`` requested pages with the rays waiting on each, and the cache's referenced flags
+    from its hand on (``PageCache.flag_window``)."""
     i = wp.tid()
     if i == 0:
         report[0] = request_count[0]
         report[1] = request_count[1]
+        report[2] = visits[0]
+        report[3] = visits[1]
+        report[4] = overflow[0]
     if i < wp.min(request_count[0], capacity):
         page = requests[i]
-        report[2 + 2 * i] = page
-        report[3 + 2 * i] = demand[page]
+        report[REPORT_HEADER + 2 * i] = page
+        report[REPORT_HEADER + 1 + 2 * i] = demand[page]
     if i < window:
-        report[2 + 2 * capacity + i] = referenced[(hand + i) % referenced.shape[0]]
+        report[REPORT_HEADER + 2 * capacity + i] = referenced[(hand + i) % referenced.shape[0]]
 
 
 @wp.kernel
@@ -448,7 +454,7 @@ class PagedTracer:
         self.overflow, self.visits = zeros(1, int), zeros(2, int)
         self.report_pages = min(pages, REPORT_PAGES)
         self.window = cache.flag_window[1]
-        size = 2 + 2 * self.report_pages + self.window
+        size = REPORT_HEADER + 2 * self.report_pages + self.window
         self.report = zeros(size, int)
         self.host_report = wp.zeros(size, dtype=int, device="cpu", pinned=self.device.is_cuda)
         self.capacity = 0
@@ -517,22 +523,21 @@ class PagedTracer:
                     self.best_t, self.best_triangle, self.best_uv, self.status, self.requested, self.demand,
                     self.requests, self.request_count, self.overflow, self.visits, self.all_rays, self.parked[0],
                     int(any_hit_rays), min(max(int(self.defer_pages), 0), MAX_DEFERRED)])
-        ray_ids_at = [a.label for a in trace_round.adj.args].index("ray_ids")
         report_launch = wp.launch(
             report_round, dim=max(self.report_pages, self.window), device=device, record_cmd=True,
-            inputs=[self.requests, self.demand, self.request_count, cache.referenced, 0, self.window,
-                    self.report_pages, self.report])
+            inputs=[self.requests, self.demand, self.request_count, self.visits, self.overflow, cache.referenced, 0,
+                    self.window, self.report_pages, self.report])
         host_report = self.host_report.numpy()
         parked = count
         while True:
             if stats.rounds:  # the next round runs the parked rays only
                 round_launch.set_dim(parked)
-                round_launch.set_param_at_index(ray_ids_at, self.parked[(stats.rounds - 1) % 2])
-                round_launch.set_param_at_index(ray_ids_at + 1, self.parked[stats.rounds % 2])
+                round_launch.set_param_by_name("ray_ids", self.parked[(stats.rounds - 1) % 2])
+                round_launch.set_param_by_name("parked_ids", self.parked[stats.rounds % 2])
             round_launch.launch()
             stats.rounds += 1
             hand, _ = cache.flag_window
-            report_launch.set_param_at_index(4, hand)
+            report_launch.set_param_by_name("hand", hand)
             report_launch.launch()
             wp.copy(self.host_report, self.report)
             wp.synchronize_device(device)  # the round's one wait
@@ -548,8 +553,8 @@ class PagedTracer:
                 self._clear_requests(requests)
                 raise RuntimeError(f"paged tracing made no end after {max_rounds} rounds")
             if requests <= self.report_pages:
-                pages = host_report[2:2 + 2 * requests:2].astype(np.int64)
-                demand = host_report[3:3 + 2 * requests:2]
+                pages = host_report[REPORT_HEADER:REPORT_HEADER + 2 * requests:2].astype(np.int64)
+                demand = host_report[REPORT_HEADER + 1:REPORT_HEADER + 2 * requests:2]
             else:  # (more than a report holds: read them all)
                 pages = self.requests[:requests].numpy().astype(np.int64)
                 wp.launch(gather_demand, dim=requests, inputs=[self.requests, self.demand, self.request_demand],
@@ -559,7 +564,7 @@ class PagedTracer:
                 pages = pages[most_wanted(demand, cache.slot_count)]
             stats.pages_requested += requests
             stats.parked_rays += parked
-            start = 2 + 2 * self.report_pages
+            start = REPORT_HEADER + 2 * self.report_pages
             loaded = cache.upload(pages, flags=host_report[start:start + self.window])
             clock = self._lap("upload", clock)
             if on_upload is not None:
@@ -568,8 +573,8 @@ class PagedTracer:
                 on_upload(pages[:loaded], np.unique((-tops - 1) // NODES_PER_PAGE_REF))
             self._clear_requests(requests)
             clock = self._lap("clear", clock)
-        stats.page_visits, stats.page_faults = (int(x) for x in self.visits.numpy())
-        overflowed = int(self.overflow.numpy()[0])
+        # (the last round's report holds the batch's visits and overflows: nothing more to read back)
+        stats.page_visits, stats.page_faults, overflowed = (int(x) for x in host_report[2:5])
         if overflowed:
             self.overflow.zero_()
             raise RuntimeError(f"{overflowed} pushes overflowed the paged traversal's stack of {STACK_DEPTH}")
