@@ -244,10 +244,6 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
         entry = local_t[sp]
         if entry > t_best:
             continue
-        far_ref = int(0)
-        far_t = float(-1.0)
-        near_ref = int(0)
-        near_t = float(-1.0)
         if ref >= 0:  # a top node: its four children's boxes, pushed farthest first
             at = TOP_WIDTH * ref
             r0, t0 = top_child(f, top_children, top_lo, top_hi, at, ray_t_min, t_best)
@@ -264,7 +260,6 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
             sp = push(local_ref, local_t, overflow, sp, r1, t1)
             sp = push(local_ref, local_t, overflow, sp, r2, t2)
             sp = push(local_ref, local_t, overflow, sp, r3, t3)
-            continue
         else:
             code = -ref - 1
             page = code // NODES_PER_PAGE_REF
@@ -281,54 +276,66 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 sp += 1  # (the reference back on the stack)
                 break
             referenced[slot] = 1
-            entered += 1
             view = page_view(arena, slot * page_words)
-            for side in range(2):
-                lo, hi, child = page_child(arena, view, local, side)
-                if child == NO_CHILD:
-                    continue
-                t_box = intersect_box(f, lo, hi, ray_t_min, t_best)
-                if t_box < 0.0:
-                    continue
-                if child < 0:  # a leaf: its triangles now
-                    leaf = ~child
-                    first = leaf >> 4
-                    count = (leaf & 15) + 1
-                    for k in range(count):
-                        corners = int(arena[view.tris_at + (first + k) * CORNER_WORDS])
-                        a = page_vertex(arena, view, corners & 1023)
-                        b = page_vertex(arena, view, (corners >> 10) & 1023)
-                        c = page_vertex(arena, view, (corners >> 20) & 1023)
-                        found, t, u, v = intersect_triangle(f, a, b, c, ray_t_min, just_above(t_best))
-                        triangle = int(-1)
-                        if found:  # (its id read only for a hit)
-                            triangle = page_triangle_id(arena, view, first + k)
-                        if found and (t < t_best or (hit >= 0 and triangle < hit)):
-                            t_best = t
-                            hit = triangle
-                            uv = wp.vec2(u, v)
-                            if any_hit != 0:  # a shadow ray: any hit will do
-                                sp = 0
-                                deferred = 0
-                                near_t = -1.0
-                                far_t = -1.0
-                                break
-                    if any_hit != 0 and hit >= 0:
-                        break
-                else:
-                    child_ref = -(1 + page * NODES_PER_PAGE_REF + child)
-                    if side == 0:
-                        near_ref, near_t = child_ref, t_box
+            # the page's subtree walked here, its view read once: the nearer child entered at once, the farther
+            # pushed (a node index: nothing above ``floor`` outlives this loop), so a page costs one look-up
+            floor = int(sp)
+            node = int(local)
+            while node >= 0:
+                entered += 1
+                near_node = int(-1)
+                near_t = float(-1.0)
+                far_node = int(-1)
+                far_t = float(-1.0)
+                for side in range(2):
+                    lo, hi, child = page_child(arena, view, node, side)
+                    if child == NO_CHILD:
+                        continue
+                    t_box = intersect_box(f, lo, hi, ray_t_min, t_best)
+                    if t_box < 0.0:
+                        continue
+                    if child < 0:  # a leaf: its triangles now
+                        leaf = ~child
+                        first = leaf >> 4
+                        count = (leaf & 15) + 1
+                        for k in range(count):
+                            corners = int(arena[view.tris_at + (first + k) * CORNER_WORDS])
+                            a = page_vertex(arena, view, corners & 1023)
+                            b = page_vertex(arena, view, (corners >> 10) & 1023)
+                            c = page_vertex(arena, view, (corners >> 20) & 1023)
+                            found, t, u, v = intersect_triangle(f, a, b, c, ray_t_min, just_above(t_best))
+                            triangle = int(-1)
+                            if found:  # (its id read only for a hit)
+                                triangle = page_triangle_id(arena, view, first + k)
+                            if found and (t < t_best or (hit >= 0 and triangle < hit)):
+                                t_best = t
+                                hit = triangle
+                                uv = wp.vec2(u, v)
+                                if any_hit != 0:  # a shadow ray: any hit will do
+                                    break
+                        if any_hit != 0 and hit >= 0:
+                            break
+                    elif side == 0:
+                        near_node, near_t = child, t_box
                     else:
-                        far_ref, far_t = child_ref, t_box
-        # push the farther of the two first, so the nearer is walked first
-        if near_t >= 0.0 and far_t >= 0.0 and far_t < near_t:
-            swap_ref = near_ref
-            swap_t = near_t
-            near_ref, near_t = far_ref, far_t
-            far_ref, far_t = swap_ref, swap_t
-        sp = push(local_ref, local_t, overflow, sp, far_ref, far_t)
-        sp = push(local_ref, local_t, overflow, sp, near_ref, near_t)
+                        far_node, far_t = child, t_box
+                if any_hit != 0 and hit >= 0:  # (its walk ends here, pages set aside too)
+                    sp = 0
+                    deferred = 0
+                    break
+                if near_t >= 0.0 and far_t >= 0.0 and far_t < near_t:
+                    swap_node = near_node
+                    swap_t = near_t
+                    near_node, near_t = far_node, far_t
+                    far_node, far_t = swap_node, swap_t
+                sp = push(local_ref, local_t, overflow, sp, far_node, far_t)
+                node = int(-1)
+                if near_t >= 0.0 and near_t <= t_best:  # (a leaf beside it may have hit nearer)
+                    node = near_node
+                while node < 0 and sp > floor:  # else the page's next pushed node still in reach
+                    sp -= 1
+                    if local_t[sp] <= t_best:
+                        node = local_ref[sp]
     if absent > 0:
         wp.atomic_add(visits, 1, absent)
     if entered > 0:
