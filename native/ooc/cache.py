@@ -11,12 +11,15 @@ A round's host work is in proportion to the pages it loads, not to the cache: th
 the window of flags it passes (a cache of 100M triangles has 300K slots and a round may load 30), and the
 window's first flags come with the tracer's round report (``upload``'s ``flags``), so a round crosses once.
 
-Uploads: the host gathers the round's pages into one page-locked staging buffer (``np.take`` straight into it,
-unbuffered, on several threads when large: numpy's take releases the GIL, and the gather, not the copy, is most
-of an upload on the GPU machines' hosts), one copy moves it to the device with one more for the upload's
-indices (slots, pages, evicted pages), one kernel scatters the pages into their slots and one updates the page
-table; the launches are recorded once (a small cache's hundreds of rounds a pass pay Python's argument packing
-otherwise).
+Uploads: one copy moves the upload's indices (slots, pages, evicted pages) to the device, one kernel copies
+the pages into their slots and one updates the page table; the launches are recorded once (a small cache's
+hundreds of rounds a pass pay Python's argument packing otherwise). Where the pages are held in host memory
+(a paged layer's, a texture set's tiles) the device reads them there itself (``mapped_pages``: page-locked
+memory that a CUDA kernel reads over the bus; on the CPU, the array as it is), so the host does no per-page
+work: its gather had been most of an upload on the GPU machines' hosts (0.28 of a 0.32 ms upload of 34 pages
+on the H200's, ``np.take`` at about 2 GB/s). Pages read from a file (``verify``: each is checked before it
+reaches the device) are gathered on the host into one page-locked staging buffer (``np.take`` straight into
+it, unbuffered, on several threads when large) and copied, then scattered into their slots.
 
 The same cache serves geometry pages (``ooc.pages.PagedMesh``) and texture tiles (``ooc.texture_tiles``), both
 ``PageSource``s: it needs of its source only the host pages (``pages``, uint32 [count, page_words]), ``top_bytes``
@@ -62,6 +65,43 @@ def gather_pages(pages: np.ndarray, ids: np.ndarray, out: np.ndarray) -> None:
             for a, b in zip(bounds[:-1], bounds[1:])]
     for f in done:
         f.result()
+
+
+MAPPED_LAUNCH_WORDS = 1 << 28  # words one launch of ``copy_mapped_pages`` copies at most (a thread a word)
+
+
+def mapped_pages(source: PageSource, device) -> wp.array | None:
+    """``source``'s pages as one flat array a kernel on ``device`` reads (``PageCache.upload``), or None where
+    they are read from a file (``verify``) or cannot be page-locked. On a CUDA device the pages move once into
+    page-locked host memory (``source.pages`` then views it, and ``source.pinned`` holds it for the next cache
+    over the same source): with unified addressing a kernel reads that memory at its host address."""
+    if source.verify is not None:
+        return None
+    device = wp.get_device(device)
+    words = source.page_count * source.page_words
+    if not device.is_cuda:
+        flat = np.ascontiguousarray(source.pages, dtype=np.uint32).reshape(-1)
+        return wp.array(flat, dtype=wp.uint32, device=device, copy=False)
+    if source.pinned is None:
+        try:
+            pinned = wp.empty(words, dtype=wp.uint32, device="cpu", pinned=True)
+        except RuntimeError:  # (page-locked memory refused: the pages are gathered instead)
+            return None
+        host = pinned.numpy().reshape(source.page_count, source.page_words)
+        host[...] = source.pages
+        source.pages, source.pinned = host, pinned
+    return wp.array(ptr=source.pinned.ptr, dtype=wp.uint32, shape=(words,), device=device)
+
+
+@wp.kernel
+def copy_mapped_pages(source: wp.array(dtype=wp.uint32), indices: wp.array(dtype=int), loaded: int, first: int,
+                      page_words: int, arena: wp.array(dtype=wp.uint32)):
+    """Word ``first + tid`` of the upload's pages, read where the host holds them (``mapped_pages``): page k
+    is ``indices[loaded + k]`` into slot ``indices[k]``."""
+    i = first + wp.tid()
+    k = i // page_words
+    w = i % page_words
+    arena[indices[k] * page_words + w] = source[indices[loaded + k] * page_words + w]
 
 
 @wp.kernel
@@ -132,18 +172,25 @@ class PageCache:
         self.filled = 0  # slots [0, filled) hold a page (slots are taken in order and never emptied)
         self.hand = 0
         pinned = self.device.is_cuda
-        self.staging_pages = min(self.slot_count, max(1, STAGING_BYTES // page_bytes))
-        self._staging = wp.empty(self.staging_pages * words, dtype=wp.uint32, device="cpu", pinned=pinned)
-        self._device_staging = wp.empty(self.staging_pages * words, dtype=wp.uint32, device=self.device)
         # an upload's slots, pages and evicted pages (at most a slot each), one copy (``upload``)
         self._indices = wp.empty(3 * self.slot_count, dtype=int, device="cpu", pinned=pinned)
         self._device_indices = wp.empty(3 * self.slot_count, dtype=int, device=self.device)
-        self._host_staging = self._staging.numpy().reshape(self.staging_pages, words)
         self._host_indices = self._indices.numpy()
         # a small cache's hundreds of rounds a pass each launch these: recorded once, their counts set each time
         # (packing a launch's arguments is a Python cost of about 0.1 ms; PagedTracer says more)
         record = lambda kernel, inputs: wp.launch(kernel, dim=1, inputs=inputs, device=self.device, record_cmd=True)
-        self._scatter_launch = record(scatter_pages, [self._device_staging, self._device_indices, 0, words, self.arena])
+        self._mapped = mapped_pages(paged, self.device)
+        if self._mapped is not None:
+            self._device_staging = None
+            self._scatter_launch = record(copy_mapped_pages,
+                                          [self._mapped, self._device_indices, 0, 0, words, self.arena])
+        else:  # (pages from a file: gathered on the host, staged, copied)
+            self.staging_pages = min(self.slot_count, max(1, STAGING_BYTES // page_bytes))
+            self._staging = wp.empty(self.staging_pages * words, dtype=wp.uint32, device="cpu", pinned=pinned)
+            self._device_staging = wp.empty(self.staging_pages * words, dtype=wp.uint32, device=self.device)
+            self._host_staging = self._staging.numpy().reshape(self.staging_pages, words)
+            self._scatter_launch = record(scatter_pages,
+                                          [self._device_staging, self._device_indices, 0, words, self.arena])
         self._table_launch = record(update_table, [self._device_indices, 0, 0, self.page_table, self.referenced])
         self._clear_launch = record(clear_flags, [self.referenced, 0])
         self.stats = CacheStats()
@@ -214,9 +261,10 @@ class PageCache:
         for a later round), evicting none of the slots ``protect`` (bool per slot) marks; returns how many
         were loaded. ``flags``: the referenced flags of ``flag_window``, read back by the caller.
 
-        What crosses to the device: the pages (one copy a staging buffer's worth) and one block of indices
-        (slots, pages, evicted pages), all from page-locked memory and queued without a wait; one kernel
-        scatters each staged chunk, one updates the table."""
+        What crosses to the device: one block of indices (slots, pages, evicted pages) from page-locked
+        memory, queued without a wait, and the pages: read by the kernel that copies them into their slots
+        where the host holds them (module docstring), else gathered and copied a staging buffer's worth at
+        a time, each chunk scattered; one more kernel updates the table."""
         room = self.slot_count - (int(np.count_nonzero(protect[: self.filled])) if protect is not None else 0)
         requested = np.asarray(requested, np.int64)[: max(room, 0)]
         n = len(requested)
@@ -228,38 +276,54 @@ class PageCache:
         indices = self._host_indices
         indices[:n], indices[n:2 * n], indices[2 * n:2 * n + len(evicted)] = slots, requested, evicted
         wp.copy(self._device_indices, self._indices, count=2 * n + len(evicted))
-        words = self.paged.page_words
-        staging = self._host_staging
-        for a in range(0, n, self.staging_pages):
-            chunk = requested[a:a + self.staging_pages]
-            if a:  # the last chunk's copy reads the staging buffer until it is done
-                wp.synchronize_device(self.device)
-            gather_pages(self.paged.pages, chunk, staging[: len(chunk)])
-            if self.paged.verify is not None:  # pages read from a file: each checked before it reaches the device
-                self.paged.verify(chunk, staging[: len(chunk)])
-            wp.copy(self._device_staging, self._staging, count=len(chunk) * words)
-            self._scatter_launch.set_dim(len(chunk) * words)
-            self._scatter_launch.set_param_by_name("first_slot", a)
-            self._scatter_launch.launch()
+        if self._mapped is not None:
+            self._copy_mapped(n)
+        else:
+            self._gather_and_copy(requested)
         self._table_launch.set_dim(n)
         self._table_launch.set_param_by_name("loaded", n)
         self._table_launch.set_param_by_name("evicted", len(evicted))
         self._table_launch.launch()
         self.slot_page[slots] = requested
         self.stats.pages_uploaded += n
-        self.stats.bytes_uploaded += n * words * 4
+        self.stats.bytes_uploaded += n * self.paged.page_words * 4
         self.stats.evictions += len(evicted)
         self.stats.uploads += 1
         return n
 
+    def _copy_mapped(self, n: int) -> None:
+        """The upload's ``n`` pages, each read by the device where the host holds it (``mapped_pages``)."""
+        words = n * self.paged.page_words
+        self._scatter_launch.set_param_by_name("loaded", n)
+        for first in range(0, words, MAPPED_LAUNCH_WORDS):
+            self._scatter_launch.set_dim(min(MAPPED_LAUNCH_WORDS, words - first))
+            self._scatter_launch.set_param_by_name("first", first)
+            self._scatter_launch.launch()
+
+    def _gather_and_copy(self, requested: np.ndarray) -> None:
+        """Pages read from a file: gathered on the host and checked, a staging buffer's worth a copy."""
+        words, staging = self.paged.page_words, self._host_staging
+        for a in range(0, len(requested), self.staging_pages):
+            chunk = requested[a:a + self.staging_pages]
+            if a:  # the last chunk's copy reads the staging buffer until it is done
+                wp.synchronize_device(self.device)
+            gather_pages(self.paged.pages, chunk, staging[: len(chunk)])
+            if self.paged.verify is not None:
+                self.paged.verify(chunk, staging[: len(chunk)])
+            wp.copy(self._device_staging, self._staging, count=len(chunk) * words)
+            self._scatter_launch.set_dim(len(chunk) * words)
+            self._scatter_launch.set_param_by_name("first_slot", a)
+            self._scatter_launch.launch()
+
     @property
     def nbytes(self) -> int:
-        """Its device memory: the slots, the page table, the flags and the staging buffer."""
-        return sum(a.capacity for a in (self.storage, self.page_table, self.referenced, self._device_staging,
-                                        self._device_indices))
+        """Its device memory: the slots, the page table, the flags, the index block and a staging buffer
+        (pages read from a file)."""
+        held = (self.storage, self.page_table, self.referenced, self._device_staging, self._device_indices)
+        return sum(a.capacity for a in held if a is not None)
 
     def release(self) -> None:
-        for name in ("arena", "storage", "page_table", "referenced", "_staging", "_device_staging", "_indices",
+        for name in ("arena", "storage", "page_table", "referenced", "_mapped", "_staging", "_device_staging", "_indices",
                      "_device_indices", "_host_staging", "_host_indices", "_scatter_launch", "_table_launch",
                      "_clear_launch"):
             setattr(self, name, None)

@@ -9,6 +9,8 @@ class PageSource:
     """What a page cache reads of its source (module docstring): a class with ``pages`` gets the counts here."""
 
     pages: np.ndarray
+    pinned = None  # the page-locked host array ``pages`` views, once a CUDA cache has moved them there
+    verify = None  # verify(page ids, their gathered words): a page file's checksum test (page_file.py)
 
     @property
     def page_words(self) -> int:

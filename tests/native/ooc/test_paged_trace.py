@@ -449,6 +449,36 @@ def test_clock_evicts_unreferenced_slots_from_its_hand_and_clears_what_it_passes
     np.testing.assert_array_equal(cache.arena.numpy().reshape(6, 8), source.pages[cache.slot_page])
 
 
+@pytest.mark.parametrize("device", devices())
+def test_pages_read_where_the_host_holds_them_and_gathered_from_a_file_land_alike(device):
+    """Pages held in host memory are read by the device itself (page-locked on CUDA, where the source then
+    views that memory); pages with a checksum test (a file's) are gathered, checked and copied. Over the same
+    uploads and evictions both leave the same slots, table and flags; each gathered page was checked once."""
+    checked = []
+    held, read = _Pages(40, words=64), _Pages(40, words=64)
+    read.verify = lambda ids, words: checked.extend((int(i), w.copy()) for i, w in zip(ids, words))
+    caches = [PageCache(source, 9 * 64 * 4, device) for source in (held, read)]
+    assert caches[0]._device_staging is None and caches[1]._device_staging is not None
+    assert caches[0].nbytes < caches[1].nbytes
+    if wp.get_device(device).is_cuda:
+        assert held.pinned is not None and held.pages.ctypes.data == held.pinned.ptr and read.pinned is None
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        pages = rng.choice(40, 7, replace=False)
+        for cache in caches:
+            absent = pages[cache.page_table.numpy()[pages] < 0]
+            cache.upload(absent)
+    first, second = caches
+    np.testing.assert_array_equal(first.slot_page, second.slot_page)
+    np.testing.assert_array_equal(first.page_table.numpy(), second.page_table.numpy())
+    np.testing.assert_array_equal(first.referenced.numpy(), second.referenced.numpy())
+    expected = np.arange(40 * 64, dtype=np.uint32).reshape(40, 64)[first.slot_page]
+    np.testing.assert_array_equal(first.arena.numpy().reshape(9, 64), expected)
+    np.testing.assert_array_equal(second.arena.numpy().reshape(9, 64), expected)
+    assert len(checked) == second.stats.pages_uploaded
+    assert all(np.array_equal(w, 64 * i + np.arange(64, dtype=np.uint32)) for i, w in checked)
+
+
 def test_rounds_past_the_report_and_profiled_are_bit_exact():
     """A round that asks for more pages than its one read-back carries reads them all in a second one, and a
     profiled trace (the device synchronized after each part) only adds timings: the hits are the fully
