@@ -7,8 +7,11 @@ roots are the top tree. Treelets are packed into pages in depth-first order, so 
 that does not fit where an eighth of a page or more is left is split into its two subtrees (its root joins the top
 tree), so pages are about 90% full rather than 70%. Subtrees of at most ``LEAF_TRIANGLES`` (16) triangles
 become one leaf: half the nodes of 8-triangle leaves (1M boulder field: 11.5 bytes a triangle against 14.6, 17%
-fewer pages moved at the smallest cache, for 3% more time a resident ray; 8% on the 1M terrain; this CPU). The
-builder is numpy over whole levels and ranges, with a Python loop only over treelets (a few hundred thousand at
+fewer pages moved at the smallest cache, for 3% more time a resident ray; 8% on the 1M terrain; this CPU). A
+treelet's nodes are four-wide (``_page_nodes``: two binary levels a node, its 2 to 4 children's slots in a run):
+a ray enters half the page nodes, and the slots take a third fewer bytes than binary nodes' (1M terrain 12.67 to
+12.00 bytes a triangle, field 11.72 to 11.35; less than a third of the nodes' share, as the 10-bit corner index
+caps a page's vertices, which now bind). The builder is numpy over whole levels and ranges, with a Python loop only over treelets (a few hundred thousand at
 100M triangles).
 
 Quantized pages (``quantize=True``; ``pages.py``: one grid O + N h for the whole mesh): h is the smallest power
