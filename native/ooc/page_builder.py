@@ -131,7 +131,7 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     coding = sizer.ids
     step = _grid_step(positions, treelets, capacity, coding, tree, lo, hi) if quantize else None
     step_to("packing the pages")
-    treelets, page_of, page_start, page_end, float_page = _pack(treelets, capacity, step, coding,
+    treelets, page_of, page_start, page_end, float_page = _pack(treelets, capacity, step, coding, halves,
                                                                 _Splitter(tree, sizer, lo, hi))
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
@@ -327,7 +327,7 @@ def _grid_step(positions, treelets: _Treelets, capacity: int, ids: _IdCoding, tr
     ground beside boulders), the extents are measured without them and those leaves go to float pages, so that
     they do not coarsen the grid either. And every grid index below GRID_LIMIT. (``lo``, ``hi``: slot boxes.)"""
     t_lo, t_hi = (b.astype(np.float64) for b in treelets.box)
-    _, page_of, _, _, _ = _pack(treelets, capacity, None, ids)
+    _, page_of, _, _, _ = _pack(treelets, capacity, None, ids, QUANTIZED_VERTEX_HALVES)
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
     page_extent = (np.maximum.reduceat(t_hi, first, axis=0) - np.minimum.reduceat(t_lo, first, axis=0)).max(axis=1)
     widest = float((t_hi - t_lo).max())
@@ -350,9 +350,10 @@ def _grid_step(positions, treelets: _Treelets, capacity: int, ids: _IdCoding, tr
     return float(max(step, 2.0 ** np.ceil(np.log2(max(span, 1e-30) / (GRID_LIMIT - 2)))))
 
 
-def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding, split=None):
+def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding, halves: int, split=None):
     """Treelets into pages in depth-first order, a new page when the next one does not fit: its words, its
-    vertex count (the treelets' sum: an upper bound, shared ones are stored once), its triangle ids' words
+    vertices (``halves`` 16-bit halves each: with ``split``, the page's distinct vertices, as stored; without, the
+    treelets' sum, an upper bound: treelets side by side share their edges' vertices), its triangle ids' words
     (``ids``: none while they count up by one, delta-coded while they span at most ID_DELTA_RANGE, a word each
     once a treelet far from the others in ids joins) and, quantized on grid ``step``, the page's extent. With
     ``split`` (``_Splitter``), a treelet that does not fit where at least 1/SPLIT_FILL of the page is free is
@@ -361,6 +362,8 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
     triangles are one range)."""
     lo_rows, hi_rows = (b.tolist() for b in treelets.box)
     id_lo, id_hi = id_range(ids.ids, treelets.start, treelets.count)
+    distinct = None if split is None else \
+        (lambda begin, end: int(split.sizer.vertices(np.array([begin]), np.array([end - begin]))[0]))
     fields = zip(treelets.parent.tolist(), treelets.side.tolist(), treelets.node.tolist(), treelets.start.tolist(),
                  treelets.count.tolist(), treelets.slots.tolist(), treelets.vertices.tolist(),
                  treelets.words.tolist(), lo_rows, hi_rows, id_lo.tolist(), id_hi.tolist())
@@ -391,7 +394,8 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
             continue
         if used and page_float:
             page, used, used_vertices, used_triangles, page_float = page + 1, 0, 0, 0, False
-        words = item[7] - ids.words_one(start, start + count, item[10], item[11])
+        # (here ``used`` is the page's node and corner words; its ids and vertices are counted for the whole page)
+        fixed = item[7] - ids.words_one(start, start + count, item[10], item[11]) - vertex_words(vertices, halves)
         if step is not None and used:
             joined_lo, joined_hi = list(map(min, page_lo, lo)), list(map(max, page_hi, hi))
             too_wide = max(b - a for a, b in zip(joined_lo, joined_hi)) > widest
@@ -400,18 +404,20 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
         joined_ids = (min(page_ids[0], item[10]), max(page_ids[1], item[11])) if used else (item[10], item[11])
         begin = page_begin if used else start
         id_words_joined = ids.words_one(begin, start + count, *joined_ids)
-        if used and (too_wide or used + words + id_words_joined > capacity or
-                     used_vertices + vertices > MAX_PAGE_VERTICES):
-            if split is not None and item[2] >= 0 and count > LEAF_TRIANGLES and \
-                    capacity - used - ids.words_one(page_begin, start, *page_ids) >= capacity // SPLIT_FILL:
+        joined_vertices = vertices if not used else distinct(begin, start + count) if distinct is not None else \
+            used_vertices + vertices
+        if used and (too_wide or used + fixed + id_words_joined + vertex_words(joined_vertices, halves) > capacity
+                     or joined_vertices > MAX_PAGE_VERTICES):
+            free = capacity - used - ids.words_one(page_begin, start, *page_ids) - vertex_words(used_vertices, halves)
+            if split is not None and item[2] >= 0 and count > LEAF_TRIANGLES and free >= capacity // SPLIT_FILL:
                 split_nodes.append(item[2])
                 work.extend(split.children(item[2])[::-1])
                 continue
             page, used, used_vertices, used_triangles = page + 1, 0, 0, 0
-            joined_lo, joined_hi, joined_ids, begin = lo, hi, (item[10], item[11]), start
+            joined_lo, joined_hi, joined_ids, begin, joined_vertices = lo, hi, (item[10], item[11]), start, vertices
         packed.append(item)
         page_of.append(page)
-        used, used_vertices, used_triangles = used + words, used_vertices + vertices, used_triangles + count
+        used, used_vertices, used_triangles = used + fixed, joined_vertices, used_triangles + count
         page_lo, page_hi, page_ids, page_begin = joined_lo, joined_hi, joined_ids, begin
     page_of = np.asarray(page_of, np.int64)
     columns = [np.asarray(c, np.int64) for c in list(zip(*packed))[:8]]

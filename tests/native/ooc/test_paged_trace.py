@@ -46,7 +46,7 @@ def cast(paged, budget, device, o, d, **kw):
 
 @pytest.mark.parametrize("builder", ["hlbvh2", "grid_sah"])
 def test_pages_partition_the_mesh_and_fit(builder):
-    positions, triangles = displaced_grid(48)
+    positions, triangles = displaced_grid(56)
     paged = paged_mesh("cpu", positions, triangles, builder)
     seen = np.zeros(len(triangles), np.int64)
     for words in paged.pages:
