@@ -9,10 +9,10 @@ tree), so pages are about 90% full rather than 70%. Subtrees of at most ``LEAF_T
 become one leaf: half the nodes of 8-triangle leaves (1M boulder field: 11.5 bytes a triangle against 14.6, 17%
 fewer pages moved at the smallest cache, for 3% more time a resident ray; 8% on the 1M terrain; this CPU). A
 treelet's nodes are four-wide (``_page_nodes``: two binary levels a node, its 2 to 4 children's slots in a run):
-a ray enters half the page nodes, and the slots take a third fewer bytes than binary nodes' (1M terrain 12.67 to
-12.00 bytes a triangle, field 11.72 to 11.35; less than a third of the nodes' share, as the 10-bit corner index
-caps a page's vertices, which now bind). The builder is numpy over whole levels and ranges, with a Python loop only over treelets (a few hundred thousand at
-100M triangles).
+a ray enters half the page nodes, and the slots take a quarter fewer bytes than binary nodes' (1M terrain 12.67
+to 12.00 bytes a triangle, field 11.72 to 11.35). A page's vertices are counted as stored, its treelets' shared
+ones once (to 11.07 and 11.13). The builder is numpy over whole levels and ranges, with a Python loop only over
+treelets (a few hundred thousand at 100M triangles).
 
 Quantized pages (``quantize=True``; ``pages.py``: one grid O + N h for the whole mesh): h is the smallest power
 of two that fits in 16 bits the widest treelet and all but the widest ``WIDE_PAGES`` of the pages a first packing
@@ -253,8 +253,8 @@ class _Sizer:
         return nodes * self.slot_words + triangle_words(count, coding) + vertex_words(vertices, self.halves)
 
     def fit(self, node, start, count):
-        """(fits in a page, wide node slots, vertices, words) of each slot; vertices and id codings are counted only where
-        the rest fits."""
+        """(fits in a page, wide node slots, vertices, words) of each slot; vertices and id codings are counted
+        only where the rest fits."""
         nodes = self.slots(node, count)
         vertices = np.zeros(len(start), np.int64)
         coding = np.full(len(start), ID_WORDS, np.int64)
@@ -436,10 +436,10 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
 
 def _float_words(item) -> int:
     """The words a packable item (``_Splitter``'s fields) takes in a float page: its words less its quantized
-    nodes and vertices, plus float ones."""
-    nodes, vertices, words = item[5], item[6], item[7]
-    return words - nodes * (QUANTIZED_CHILD_WORDS - FLOAT_CHILD_WORDS) - vertex_words(vertices, QUANTIZED_VERTEX_HALVES) \
-        + vertex_words(vertices, FLOAT_VERTEX_HALVES)
+    node slots and vertices, plus float ones."""
+    slots, vertices, words = item[5], item[6], item[7]
+    return words - slots * (QUANTIZED_CHILD_WORDS - FLOAT_CHILD_WORDS) - \
+        vertex_words(vertices, QUANTIZED_VERTEX_HALVES) + vertex_words(vertices, FLOAT_VERTEX_HALVES)
 
 
 class _Splitter:
