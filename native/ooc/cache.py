@@ -85,7 +85,7 @@ def mapped_pages(source: PageSource, device) -> wp.array | None:
     if source.pinned is None:
         try:
             pinned = wp.empty(words, dtype=wp.uint32, device="cpu", pinned=True)
-        except RuntimeError:  # (page-locked memory refused: the pages are gathered instead)
+        except (RuntimeError, MemoryError):  # (page-locked memory refused: the pages are gathered instead)
             return None
         host = pinned.numpy().reshape(source.page_count, source.page_words)
         host[...] = source.pages
