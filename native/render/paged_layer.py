@@ -39,7 +39,7 @@ from ..scene import ChangeKind, MeshArrays, SceneArrays
 # Resident tree bytes a triangle costs (four-wide nodes, leaf corners, binary tree kept for refits): the
 # pool's nbytes over its triangles, measured on the dragon and the Cornell box (HLBVH2): 150 and 170.
 TREE_BYTES_PER_TRIANGLE = 170
-PAGED_BYTES_PER_TRIANGLE = 64  # at most, pages of 16 to 64 KiB: 40 float, 20-30 quantized (terrains, boulders)
+PAGED_BYTES_PER_TRIANGLE = 64  # at most (16 KiB pages: about 40 float, 11-13 quantized on terrains and boulders)
 MIN_CACHE_PAGES = 16  # page slots a cache keeps at least: a scene that leaves fewer pages more meshes
 RAY_BYTES = TRACER_RAY_BYTES + 2 * 12 + 2 * 4  # a paged trace's ray: the tracer's and the batch's (``rays``)
 
