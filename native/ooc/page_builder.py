@@ -8,10 +8,9 @@ that does not fit where an eighth of a page or more is left is split into its tw
 tree), so pages are about 90% full rather than 70%. Subtrees of at most ``LEAF_TRIANGLES`` (16) triangles
 become one leaf: half the nodes of 8-triangle leaves (1M boulder field: 11.5 bytes a triangle against 14.6, 17%
 fewer pages moved at the smallest cache, for 3% more time a resident ray; 8% on the 1M terrain; this CPU). A
-treelet's nodes are four-wide (``_page_nodes``: two binary levels a node, its 2 to 4 children's slots in a run):
-a ray enters half the page nodes, and the slots take a quarter fewer bytes than binary nodes' (1M terrain 12.67
-to 12.00 bytes a triangle, field 11.72 to 11.35). A page's vertices are counted as stored, its treelets' shared
-ones once (to 11.07 and 11.13). The builder is numpy over whole levels and ranges, with a Python loop only over
+page's vertices are counted as stored, its treelets' shared ones once, so pages fill up (BENCHMARKS.md's bytes).
+Page nodes stay binary: four-wide ones (tried, BENCHMARKS.md's "tried and removed") cost a GPU's walk more than
+they saved in bytes. The builder is numpy over whole levels and ranges, with a Python loop only over
 treelets (a few hundred thousand at 100M triangles).
 
 Quantized pages (``quantize=True``; ``pages.py``: one grid O + N h for the whole mesh): h is the smallest power
@@ -33,7 +32,7 @@ from .pages import (DEFAULT_PAGE_BYTES, FLOAT_CHILD_WORDS, FLOAT_VERTEX_HALVES, 
                     ID_DELTA_RANGE, ID_DELTAS, ID_IMPLICIT, ID_WORDS, MAX_DEFERRED, MAX_PAGE_VERTICES, NO_CHILD,
                     STACK_DEPTH, TOP_WIDTH,
                     NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, QUANTIZED_RANGE, QUANTIZED_VERTEX_HALVES, PagedMesh,
-                    dequantize, page_ref, triangle_words, vertex_words, wide_ref)
+                    dequantize, page_ref, triangle_words, vertex_words)
 from .page_writer import write_pages
 from .ranges import id_range, spans
 
@@ -66,10 +65,6 @@ class _Tree:
             frontier = kids[kids >= 0]
         self.count = np.zeros(size, np.int64)
         self.collapsed = np.ones(size, np.int64)  # nodes a treelet keeps of the subtree (LEAF_TRIANGLES collapse)
-        # kept nodes of the subtree at an even and at an odd depth below it: a treelet rooted here keeps the even
-        # ones as its four-wide nodes (``_page_nodes``)
-        self.even = np.ones(size, np.int64)
-        self.odd = np.zeros(size, np.int64)
         self.slot_count = np.zeros((size, 2), np.int64)
         for level in reversed(self.levels):
             kids = children[level]
@@ -79,8 +74,6 @@ class _Tree:
             self.count[level] = slot.sum(axis=1)
             big = inner & (slot > LEAF_TRIANGLES)
             self.collapsed[level] = 1 + np.where(big, self.collapsed[np.maximum(kids, 0)], 0).sum(axis=1)
-            self.even[level] = 1 + np.where(big, self.odd[np.maximum(kids, 0)], 0).sum(axis=1)
-            self.odd[level] = np.where(big, self.even[np.maximum(kids, 0)], 0).sum(axis=1)
         self.start = np.zeros(size, np.int64)
         self.slot_start = np.zeros((size, 2), np.int64)
         for level in self.levels:
@@ -114,7 +107,7 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     child_words = QUANTIZED_CHILD_WORDS if quantize else FLOAT_CHILD_WORDS
     halves = QUANTIZED_VERTEX_HALVES if quantize else FLOAT_VERTEX_HALVES
     capacity = page_words - HEADER_WORDS
-    smallest = child_words + int(triangle_words(LEAF_TRIANGLES, ID_WORDS)) + \
+    smallest = 2 * child_words + int(triangle_words(LEAF_TRIANGLES, ID_WORDS)) + \
         vertex_words(3 * LEAF_TRIANGLES, halves)
     if capacity < smallest:
         raise ValueError(f"a page of {page_bytes} bytes cannot hold one leaf: use at least "
@@ -155,7 +148,7 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     if grid is not None:  # the top tree's float boxes: the grid points the snapped boxes sit on
         lo, hi = dequantize(lo, grid[0], grid[1]), dequantize(hi, grid[0], grid[1])
     # the top tree's walk may stack what a page's walk and the set-aside pages leave of the stack
-    room = STACK_DEPTH - MAX_DEFERRED - (nodes.stack_need + 1)
+    room = STACK_DEPTH - MAX_DEFERRED - (nodes.levels + 1)
     top_children, top_lo, top_hi = widen_top(*_top_tree(tree, treelets, page_of, nodes, lo, hi), room=room)
     root = 0 if len(top_children) else page_ref(int(page_of[0]), int(nodes.treelet_root[0]))
     order = None
@@ -212,10 +205,10 @@ class _IdCoding:
 class _Treelets:
     """The cut: treelet roots (a node, or a leaf's child slot) depth first, and the top nodes above them."""
 
-    def __init__(self, parent, side, node, start, count, slots, vertices, words, box_lo, box_hi, top_nodes):
+    def __init__(self, parent, side, node, start, count, nodes, vertices, words, box_lo, box_hi, top_nodes):
         order = np.argsort(start, kind="stable")
         self.parent, self.side, self.node = parent[order], side[order], node[order]  # node -1: a leaf slot
-        self.start, self.count, self.slots = start[order], count[order], slots[order]  # (slots: its wide nodes')
+        self.start, self.count, self.nodes = start[order], count[order], nodes[order]
         self.vertices, self.words = vertices[order], words[order]
         self.box = (box_lo[order], box_hi[order])  # (unsnapped: the packer's extents)
         self.top_nodes = top_nodes
@@ -236,29 +229,27 @@ class _Sizer:
         self.previous = np.full(len(corners), -1, np.int64)
         same = corners[order[1:]] == corners[order[:-1]]
         self.previous[order[1:][same]] = order[:-1][same]
-        self.tree, self.capacity, self.slot_words, self.halves = tree, capacity, child_words, halves
+        self.tree, self.capacity, self.node_words, self.halves = tree, capacity, 2 * child_words, halves
 
-    def slots(self, node, count):
-        """The child slots its four-wide nodes take (``_page_nodes``): one a wide node but its root and one a
-        leaf, so the kept nodes at an even depth plus the kept nodes (a binary tree of B kept nodes has B + 1
-        leaves); one for a treelet that is one leaf (a leaf slot, or LEAF_TRIANGLES or fewer)."""
-        kept = np.maximum(node, 0)
-        return np.where((node >= 0) & (count > LEAF_TRIANGLES), self.tree.even[kept] + self.tree.collapsed[kept], 1)
+    def nodes(self, node, count):
+        """Its collapsed internal nodes, or one node holding a leaf (a leaf slot, or LEAF_TRIANGLES or fewer)."""
+        return np.where((node >= 0) & (count > LEAF_TRIANGLES), self.tree.collapsed[np.maximum(node, 0)], 1)
 
     def vertices(self, start, count):
         index, offsets = spans(3 * start, 3 * count)
         return np.add.reduceat(self.previous[index] < np.repeat(3 * start, 3 * count), offsets)
 
     def words(self, nodes, count, vertices, coding):
-        return nodes * self.slot_words + triangle_words(count, coding) + vertex_words(vertices, self.halves)
+        return nodes * self.node_words + triangle_words(count, coding) + vertex_words(vertices, self.halves)
 
     def fit(self, node, start, count):
-        """(fits in a page, wide node slots, vertices, words) of each slot; vertices and id codings are counted
-        only where the rest fits."""
-        nodes = self.slots(node, count)
+        """(fits in a page, nodes, vertices, words) of each slot; vertices and id codings are counted only
+        where the rest fits."""
+        nodes = self.nodes(node, count)
         vertices = np.zeros(len(start), np.int64)
         coding = np.full(len(start), ID_WORDS, np.int64)
-        maybe = np.flatnonzero(self.words(nodes, count, 3, ID_IMPLICIT) <= self.capacity)
+        maybe = np.flatnonzero((self.words(nodes, count, 3, ID_IMPLICIT) <= self.capacity) &
+                               (nodes < NODES_PER_PAGE_REF))
         if len(maybe):
             vertices[maybe] = self.vertices(start[maybe], count[maybe])
             coding[maybe] = self.ids.of(start[maybe], count[maybe])
@@ -365,7 +356,7 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
     distinct = None if split is None else \
         (lambda begin, end: int(split.sizer.vertices(np.array([begin]), np.array([end - begin]))[0]))
     fields = zip(treelets.parent.tolist(), treelets.side.tolist(), treelets.node.tolist(), treelets.start.tolist(),
-                 treelets.count.tolist(), treelets.slots.tolist(), treelets.vertices.tolist(),
+                 treelets.count.tolist(), treelets.nodes.tolist(), treelets.vertices.tolist(),
                  treelets.words.tolist(), lo_rows, hi_rows, id_lo.tolist(), id_hi.tolist())
     work = list(fields)[::-1]  # (popped from the end: depth first)
     packed, page_of, split_nodes = [], [], []
@@ -436,14 +427,14 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
 
 def _float_words(item) -> int:
     """The words a packable item (``_Splitter``'s fields) takes in a float page: its words less its quantized
-    node slots and vertices, plus float ones."""
-    slots, vertices, words = item[5], item[6], item[7]
-    return words - slots * (QUANTIZED_CHILD_WORDS - FLOAT_CHILD_WORDS) - \
+    nodes and vertices, plus float ones."""
+    nodes, vertices, words = item[5], item[6], item[7]
+    return words - nodes * 2 * (QUANTIZED_CHILD_WORDS - FLOAT_CHILD_WORDS) - \
         vertex_words(vertices, QUANTIZED_VERTEX_HALVES) + vertex_words(vertices, FLOAT_VERTEX_HALVES)
 
 
 class _Splitter:
-    """A treelet's two subtrees as packable items (parent, side, node or -1, start, count, wide node slots, distinct
+    """A treelet's two subtrees as packable items (parent, side, node or -1, start, count, kept nodes, distinct
     vertices, words, box lo, box hi), for ``_pack``."""
 
     def __init__(self, tree: _Tree, sizer: _Sizer, lo, hi):
@@ -454,7 +445,7 @@ class _Splitter:
         child = tree.children[node]
         child = np.where(child >= 0, child, -1)
         start, count = tree.slot_start[node], tree.slot_count[node]
-        nodes, vertices = sizer.slots(child, count), sizer.vertices(start, count)
+        nodes, vertices = sizer.nodes(child, count), sizer.vertices(start, count)
         id_lo, id_hi = id_range(sizer.ids.ids, start, count)
         words = sizer.words(nodes, count, vertices, sizer.ids.coding(start, start + count, id_lo, id_hi))
         return [(node, side, int(child[side]), int(start[side]), int(count[side]), int(nodes[side]),
@@ -477,17 +468,15 @@ def _snap(positions, step: float, lo, hi):
 
 
 class _PageNodes:
-    """Every page's four-wide nodes as runs of child slots: a treelet's kept nodes (those of more than
-    LEAF_TRIANGLES triangles) at an even depth below its root, each holding its kept children's two slots in
-    their place (two binary levels in one) and its own leaf slots, in child order (2 to 4 slots); one slot for a
-    treelet that is a single leaf. In a page the treelets' roots come first (a top tree's reference names one
-    in 12 bits), then the other nodes depth first. Per slot: its page, its index among the page's slots, its
-    box, and its reference: a wide node (``wide_ref``), or a leaf of the page's triangles."""
+    """Every page's nodes: the treelets' collapsed internal nodes (a node with more than LEAF_TRIANGLES
+    triangles), depth first in page order, and one node for each treelet that is a single leaf. Per node: its
+    page, local index, and per child slot the box and the reference (a local node, a leaf of the page's
+    triangles, or NO_CHILD)."""
 
-    def __init__(self, page, local, box_lo, box_hi, refs, treelet_root, stack_need):
+    def __init__(self, page, local, box_lo, box_hi, refs, treelet_root, levels):
         self.page, self.local, self.box_lo, self.box_hi, self.refs = page, local, box_lo, box_hi, refs
-        self.treelet_root = treelet_root  # each treelet's root: its wide node reference in its page
-        self.stack_need = stack_need  # the most entries a walk through one treelet stacks (it pushes all but one)
+        self.treelet_root = treelet_root  # each treelet's root: its local index in its page
+        self.levels = levels  # the most node levels one page's treelet has (a walk in it stacks one a level)
 
     def per_page(self, pages: int) -> np.ndarray:
         return np.bincount(self.page, minlength=pages)
@@ -508,73 +497,39 @@ def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, lo, hi) -
         for s in range(2):
             c = children[member, s]
             treelet_of[c[c >= 0]] = treelet_of[member[c >= 0]]
-    kept_node = (treelet_of >= 0) & (tree.count > LEAF_TRIANGLES) & (tree.depth >= 0)
-    root_depth = np.where(inner_roots, tree.depth[np.maximum(treelets.node, 0)], 0)
-    below_root = tree.depth - root_depth[np.maximum(treelet_of, 0)]
-    wide = np.flatnonzero(kept_node & (below_root % 2 == 0))
+    kept = np.flatnonzero((treelet_of >= 0) & (tree.count > LEAF_TRIANGLES) & (tree.depth >= 0))
     single = np.flatnonzero((treelets.node < 0) | (treelets.count <= LEAF_TRIANGLES))
-    # each wide node's slots as binary child slots (node, side): a kept child's two, else its own slot
-    big = (children[wide] >= 0) & (tree.slot_count[wide] > LEAF_TRIANGLES)
-    source_node = np.stack([np.where(big[:, 0], children[wide, 0], wide), children[wide, 0],
-                            np.where(big[:, 1], children[wide, 1], wide), children[wide, 1]], axis=1)
-    source_side = np.stack([np.zeros(len(wide), np.int64), np.ones(len(wide), np.int64),
-                            np.where(big[:, 1], 0, 1), np.ones(len(wide), np.int64)], axis=1)
-    used = np.stack([np.ones(len(wide), bool), big[:, 0], np.ones(len(wide), bool), big[:, 1]], axis=1)
-    slots = used.sum(axis=1)
-    # the groups (wide nodes, then single-leaf treelets) in page order: roots first, then depth first
-    is_root = np.zeros(len(children), bool)
-    is_root[treelets.node[inner_roots & (treelets.count > LEAF_TRIANGLES)]] = True
-    page = np.concatenate([page_of[treelet_of[wide]], page_of[single]])
-    group_slots = np.concatenate([slots, np.ones(len(single), np.int64)])
-    later = np.concatenate([~is_root[wide], np.zeros(len(single), bool)])
-    start = np.concatenate([tree.start[wide], treelets.start[single]])
-    depth = np.concatenate([tree.depth[wide], np.full(len(single), -1, np.int64)])
-    order = np.lexsort((depth, start, later, page))
-    placed = group_slots[order]
-    page_first = np.searchsorted(page[order], np.arange(len(page_start)))  # (each page's first group in order)
-    before = np.cumsum(placed) - placed
-    first_slot = np.empty(len(order), np.int64)
-    first_slot[order] = before - before[np.minimum(page_first, len(order) - 1)][page[order]]
-    group_ref = wide_ref(first_slot, group_slots)
-    node_ref = np.full(len(children), -1, np.int64)
-    node_ref[wide] = group_ref[: len(wide)]
-    # every slot: page, index in the page, box and reference (a wide node, or a leaf of the page's triangles)
-    n_wide = len(wide)
-    s_node, s_side = source_node[used], source_side[used]
-    s_group = np.repeat(np.arange(n_wide), slots)
-    s_local = first_slot[s_group] + (np.arange(len(s_node)) - np.repeat(np.cumsum(slots) - slots, slots))
-    s_page = page[s_group]
-    target = children[s_node, s_side]
-    target_big = (target >= 0) & (tree.slot_count[s_node, s_side] > LEAF_TRIANGLES)
-    leaf = _leaf_ref(tree.slot_start[s_node, s_side] - page_start[s_page], tree.slot_count[s_node, s_side])
-    s_ref = np.where(target_big, node_ref[np.maximum(target, 0)], leaf)
-    s_lo, s_hi = lo[s_node, s_side], hi[s_node, s_side]
-    if len(single):  # one slot holding the treelet's leaf, with the box its parent holds for it
+    # one list: kept nodes then single-leaf treelets; depth first in each page (by range start, then depth)
+    page = np.concatenate([page_of[treelet_of[kept]], page_of[single]])
+    start = np.concatenate([tree.start[kept], treelets.start[single]])
+    depth = np.concatenate([tree.depth[kept], np.full(len(single), -1, np.int64)])
+    order = np.lexsort((depth, start, page))
+    local = np.empty(len(order), np.int64)
+    counts = np.bincount(page, minlength=len(page_start))
+    local[order] = np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)
+    local_kept = np.full(len(children), -1, np.int64)
+    local_kept[kept] = local[: len(kept)]
+    box_lo = np.zeros((len(order), 2, 3), lo.dtype)  # (grid indices when quantized)
+    box_hi = np.zeros((len(order), 2, 3), hi.dtype)
+    refs = np.full((len(order), 2), NO_CHILD, np.int64)
+    k = len(kept)
+    box_lo[:k], box_hi[:k] = lo[kept], hi[kept]
+    base = page_start[page[:k]]
+    for s in range(2):
+        c = children[kept, s]
+        big = (c >= 0) & (tree.slot_count[kept, s] > LEAF_TRIANGLES)
+        leaf = _leaf_ref(tree.slot_start[kept, s] - base, tree.slot_count[kept, s])
+        refs[:k, s] = np.where(big, local_kept[np.maximum(c, 0)], leaf)
+    if len(single):  # one node holding the treelet's leaf, with the box its parent holds for it
         one_lo, one_hi = _treelet_boxes(treelets.parent[single], treelets.side[single], lo, hi)
-        one_page = page[n_wide:]
-        s_page = np.concatenate([s_page, one_page])
-        s_local = np.concatenate([s_local, first_slot[n_wide:]])
-        s_ref = np.concatenate([s_ref, _leaf_ref(treelets.start[single] - page_start[one_page],
-                                                 treelets.count[single])])
-        s_lo, s_hi = np.concatenate([s_lo, one_lo]), np.concatenate([s_hi, one_hi])
-    root = np.where(inner_roots, node_ref[np.maximum(treelets.node, 0)], -1)
-    root[single] = group_ref[n_wide:]
-    if len(root) and root.max() >= NODES_PER_PAGE_REF:
-        raise ValueError("a page holds too many treelets for a page reference to name their roots: use smaller "
-                         "pages")
-    # a walk stacks all of a wide node's slots but the one it enters: the most along any path, bottom up
-    need = np.zeros(len(children), np.int64)
-    s_target_wide = np.where(target_big, target, -1)
-    by_depth = np.argsort(-tree.depth[wide], kind="stable")
-    wide_depth = tree.depth[wide]
-    slot_first = np.cumsum(slots) - slots
-    for d in np.unique(wide_depth)[::-1]:
-        at = by_depth[wide_depth[by_depth] == d]
-        spans_at, offsets = spans(slot_first[at], slots[at])
-        below = np.where(s_target_wide[spans_at] >= 0, need[np.maximum(s_target_wide[spans_at], 0)], 0)
-        need[wide[at]] = slots[at] - 1 + np.maximum.reduceat(below, offsets)
-    stack_need = int(need[wide].max(initial=0))
-    return _PageNodes(s_page, s_local, s_lo, s_hi, s_ref, root, stack_need)
+        box_lo[k:, 0] = box_lo[k:, 1] = one_lo
+        box_hi[k:, 0] = box_hi[k:, 1] = one_hi
+        refs[k:, 0] = _leaf_ref(treelets.start[single] - page_start[page[k:]], treelets.count[single])
+    root = np.where(inner_roots, local_kept[np.maximum(treelets.node, 0)], -1)
+    root[single] = local[k:]
+    root_depth = np.where(inner_roots, tree.depth[np.maximum(treelets.node, 0)], 0)
+    levels = int((tree.depth[kept] - root_depth[treelet_of[kept]]).max(initial=0)) + 1
+    return _PageNodes(page, local, box_lo, box_hi, refs, root, levels)
 
 
 def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, hi):

@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import SceneError
 from .pages import PagedMesh
 
-MAGIC = b"LANTERN-PAGES-4\n"  # (2: pages may store no ids, ``ID_IMPLICIT``; 3: a four-wide top tree; 4: and pages)
+MAGIC = b"LANTERN-PAGES-3\n"  # (2: pages may store no ids, ``ID_IMPLICIT``; 3: a four-wide top tree)
 ARRAYS = ("pages", "top_children", "top_lo", "top_hi", "positions")
 OPTIONAL = ("triangle_order",)  # saved where the paged mesh has it
 ALIGN = 64

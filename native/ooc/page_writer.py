@@ -20,16 +20,16 @@ def write_pages(pages, nodes, page_start, page_tris, first_vertex, page_vertices
     is_float = np.ones(page_count, bool) if grid is None else np.asarray(float_page, bool)
     child_words = np.where(is_float, FLOAT_CHILD_WORDS, QUANTIZED_CHILD_WORDS)
     halves = np.where(is_float, FLOAT_VERTEX_HALVES, QUANTIZED_VERTEX_HALVES)
-    slot_count = nodes.per_page(page_count)  # (the wide nodes' child slots)
+    node_count = nodes.per_page(page_count)
     ordered = coding.ids
     id_low, id_high = id_range(ordered, page_start, page_tris)
     page_coding = coding.coding(page_start, page_start + page_tris, id_low, id_high)
-    at_tris = HEADER_WORDS + child_words * slot_count
+    at_tris = HEADER_WORDS + 2 * child_words * node_count
     at_ids = at_tris + CORNER_WORDS * page_tris
     at_verts = at_tris + triangle_words(page_tris, page_coding)
     end = at_verts + vertex_words(page_vertices, halves)
     assert (end <= page_words).all() and (page_vertices <= MAX_PAGE_VERTICES).all(), "page overflow"
-    pages[:, :8] = np.stack([slot_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
+    pages[:, :8] = np.stack([node_count, page_tris, page_vertices, np.full(page_count, HEADER_WORDS), at_tris,
                              at_verts, (~is_float).astype(np.int64), page_coding], axis=1)
     pages[:, 15] = id_low.astype(np.uint32)
     flat = pages.reshape(-1)
@@ -41,11 +41,11 @@ def write_pages(pages, nodes, page_start, page_tris, first_vertex, page_vertices
         origin, step, index = grid
         box_lo = dequantize(box_lo[node_float], origin, step)
         box_hi = dequantize(box_hi[node_float], origin, step)
-    rows = np.zeros((int(node_float.sum()), FLOAT_CHILD_WORDS), np.uint32)
+    rows = np.zeros((int(node_float.sum()), 2, FLOAT_CHILD_WORDS), np.uint32)
     rows[..., 0:3] = box_lo.astype(np.float32).view(np.uint32)
     rows[..., 3:6] = box_hi.astype(np.float32).view(np.uint32)
     rows[..., 6] = refs[node_float]
-    _write_rows(flat, nodes.page[node_float] * page_words + HEADER_WORDS + nodes.local[node_float] *
+    _write_rows(flat, nodes.page[node_float] * page_words + HEADER_WORDS + nodes.local[node_float] * 2 *
                 FLOAT_CHILD_WORDS, rows)
     vertex_float = is_float[vertex_page]
     within = np.arange(len(vertex_ids)) - np.repeat(first_vertex, page_vertices)
@@ -60,16 +60,16 @@ def write_pages(pages, nodes, page_start, page_tris, first_vertex, page_vertices
         pages[:, 11] = np.float32(step).view(np.uint32)
         pages[:, 12:15] = base.astype(np.uint32)
         quantized = ~node_float
-        node_base = base[nodes.page[quantized]]
+        node_base = base[nodes.page[quantized]][:, None, :]
         # (a box reaching past the page's vertices is clipped to them: the page's triangles lie within)
         q_lo = np.clip(nodes.box_lo[quantized] - node_base, 0, QUANTIZED_RANGE).astype(np.uint32)
         q_hi = np.clip(nodes.box_hi[quantized] - node_base, 0, QUANTIZED_RANGE).astype(np.uint32)
-        rows = np.zeros((int(quantized.sum()), QUANTIZED_CHILD_WORDS), np.uint32)
+        rows = np.zeros((int(quantized.sum()), 2, QUANTIZED_CHILD_WORDS), np.uint32)
         rows[..., 0] = q_lo[..., 0] | (q_lo[..., 1] << 16)
         rows[..., 1] = q_lo[..., 2] | (q_hi[..., 0] << 16)
         rows[..., 2] = q_hi[..., 1] | (q_hi[..., 2] << 16)
         rows[..., 3] = refs[quantized]
-        _write_rows(flat, nodes.page[quantized] * page_words + HEADER_WORDS + nodes.local[quantized] *
+        _write_rows(flat, nodes.page[quantized] * page_words + HEADER_WORDS + nodes.local[quantized] * 2 *
                     QUANTIZED_CHILD_WORDS, rows)
         # vertex w's halves are the page's 3w, 3w + 1, 3w + 2: half h in word h // 2, low 16 bits when h is even
         q = ~vertex_float

@@ -10,14 +10,12 @@ quantized mesh's few leaves too wide for 16 bits on its grid are float pages (he
 grid's points, so they meet the quantized ones watertight too.
 
 A page is ``page_words`` 32-bit words:
-    header   [node slot count, triangle count, vertex count, nodes at, triangles at, vertices at, quantized,
+    header   [node count, triangle count, vertex count, nodes at, triangles at, vertices at, quantized,
               id coding, O xyz (float bits), h (float bits), page origin N xyz, lowest triangle id]
-    nodes    four-wide nodes as runs of child slots: a node is its first slot and its slot count, 1 to 4
-             (``wide_ref``: first << 2 | count - 1); a slot is its box, then its reference: >= 0 a
-             node of this page, < 0 a leaf ~(first triangle << 4 | (count - 1)) of this page's triangles. The
-             box is lo xyz, hi xyz as float bits (7 words a slot), or, quantized, 16-bit offsets lo.x|lo.y,
-             lo.z|hi.x, hi.y|hi.z (4 words a slot). The treelets' roots come first, so a top tree's reference
-             names each in 12 bits
+    nodes    per child: its box, then its reference: >= 0 a node of this page, < 0 a leaf ~(first triangle << 4 |
+             (count - 1)) of this page's triangles, ``NO_CHILD`` none (a treelet of one leaf). The box is lo xyz,
+             hi xyz as float bits (7 words a child), or, quantized, 16-bit offsets lo.x|lo.y, lo.z|hi.x,
+             hi.y|hi.z (4 words a child)
     triangles a word each: the three corners' vertex indices in this page (10 bits each); then their mesh
              triangle ids, coded as header word 7 says: ``ID_IMPLICIT``, none: the page's triangles are the ids
              lowest, lowest + 1, ... in order (a mesh renumbered in page order, ``build_pages``' ``renumber``: 4
@@ -40,7 +38,7 @@ import numpy as np
 
 from .page_source import PageSource
 
-HEADER_WORDS = 16  # (word 0: the page's node slots)
+HEADER_WORDS = 16
 CORNER_WORDS = 1  # a triangle's corners: one word
 ID_DELTA_RANGE = 65535  # the widest span of a page's triangle ids that 16-bit offsets hold
 ID_WORDS, ID_DELTAS, ID_IMPLICIT = 0, 1, 2  # a page's id coding (header word 7)
@@ -48,7 +46,7 @@ FLOAT_CHILD_WORDS, QUANTIZED_CHILD_WORDS = 7, 4
 FLOAT_VERTEX_WORDS = 3
 FLOAT_VERTEX_HALVES, QUANTIZED_VERTEX_HALVES = 6, 3  # 16-bit halves of a word a vertex takes
 MAX_PAGE_VERTICES = 1 << 10  # a corner's index in its page has 10 bits
-NODES_PER_PAGE_REF = 1 << 12  # page_ref packs the page's node (a treelet's root: ``wide_ref``) in 12 bits
+NODES_PER_PAGE_REF = 1 << 12  # page_ref packs the page's node index in 12 bits
 NO_CHILD = 0x7FFFFFFF
 TOP_WIDTH = 4  # children a top node holds
 STACK_DEPTH = 64  # references the paged traversal's stack holds (``trace.py``); the builder keeps walks within it
@@ -91,17 +89,6 @@ def vertex_words(count, halves: int):
 
 def page_ref(page: int, node: int) -> int:
     return -(1 + page * NODES_PER_PAGE_REF + node)
-
-
-def wide_ref(first_slot, slots):
-    """A page's wide node: its first slot and its slot count (1 to 4) in one non-negative word."""
-    return (np.asarray(first_slot, np.int64) << 2) | (np.asarray(slots, np.int64) - 1)
-
-
-def unpack_wide_ref(ref):
-    """(first slot, slot count) of a page's wide node."""
-    ref = np.asarray(ref, np.int64)
-    return ref >> 2, (ref & 3) + 1
 
 
 def unpack_page_ref(ref: int) -> tuple[int, int]:

@@ -84,9 +84,9 @@ def on_grid(v: PageView, qx: int, qy: int, qz: int) -> wp.vec3:
 
 
 @wp.func
-def page_child(arena: wp.array(dtype=wp.uint32), v: PageView, slot: int):
-    """(lo, hi, reference) of the page's child slot ``slot``."""
-    at = v.nodes_at + slot * v.child_words
+def page_child(arena: wp.array(dtype=wp.uint32), v: PageView, node: int, side: int):
+    """(lo, hi, reference) of a node's child."""
+    at = v.nodes_at + (2 * node + side) * v.child_words
     if v.quantized != 0:
         w0 = int(arena[at])
         w1 = int(arena[at + 1])
@@ -178,55 +178,6 @@ def just_above(t: float) -> float:
     if t >= 3.0e38:  # (the largest floats and infinity stay: one more would be infinity or a NaN)
         return t
     return int_as_float(float_as_int(t) + 1)
-
-
-@wp.func
-def visit_slot(arena: wp.array(dtype=wp.uint32), view: PageView, f: RayFrame, slot: int, t_min: float,
-               t_best: float, hit: int, uv: wp.vec2, any_hit: int):
-    """One child slot of a page's wide node: a leaf whose box the ray enters has its triangles tested now; a
-    node's reference and entry distance are returned (-1 and -1: none) for the walk to order. Returns (node,
-    its entry distance, best distance, triangle, barycentrics)."""
-    lo, hi, child = page_child(arena, view, slot)
-    t_box = intersect_box(f, lo, hi, t_min, t_best)
-    if t_box < 0.0:
-        return int(-1), float(-1.0), t_best, hit, uv
-    if child >= 0:
-        return child, t_box, t_best, hit, uv
-    leaf = ~child
-    first = leaf >> 4
-    count = (leaf & 15) + 1
-    for k in range(count):
-        corners = int(arena[view.tris_at + (first + k) * CORNER_WORDS])
-        a = page_vertex(arena, view, corners & 1023)
-        b = page_vertex(arena, view, (corners >> 10) & 1023)
-        c = page_vertex(arena, view, (corners >> 20) & 1023)
-        found, t, u, v = intersect_triangle(f, a, b, c, t_min, just_above(t_best))
-        if found:  # (its id read only for a hit)
-            triangle = page_triangle_id(arena, view, first + k)
-            if t < t_best or (hit >= 0 and triangle < hit):
-                t_best = t
-                hit = triangle
-                uv = wp.vec2(u, v)
-                if any_hit != 0:  # a shadow ray: any hit will do
-                    break
-    return int(-1), float(-1.0), t_best, hit, uv
-
-
-@wp.func
-def nearer_first(ra: int, ta: float, rb: int, tb: float):
-    """A compare-and-swap of a sorting network, nearest first, a miss (distance -1) last."""
-    if tb >= 0.0 and (ta < 0.0 or tb < ta):
-        return rb, tb, ra, ta
-    return ra, ta, rb, tb
-
-
-@wp.func
-def push_within(stack_ref: wp.array(dtype=int), stack_t: wp.array(dtype=float), overflow: wp.array(dtype=int),
-                sp: int, ref: int, t: float, t_best: float) -> int:
-    """Push a node the ray entered no farther than its best hit so far (a leaf beside it may have hit nearer)."""
-    if t > t_best:
-        return sp
-    return push(stack_ref, stack_t, overflow, sp, ref, t)
 
 
 @wp.kernel
@@ -326,45 +277,61 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 break
             referenced[slot] = 1
             view = page_view(arena, slot * page_words)
-            # the page's subtree walked here, its view read once: of a wide node's children the nearest is
-            # entered at once, the others pushed (node references: nothing above ``floor`` outlives this loop)
+            # the page's subtree walked here, its view read once: the nearer child entered at once, the farther
+            # pushed (a node index: nothing above ``floor`` outlives this loop), so a page costs one look-up
             floor = int(sp)
             node = int(local)
             while node >= 0:
                 entered += 1
-                first = node >> 2
-                slots = (node & 3) + 1
-                c0, t0, t_best, hit, uv = visit_slot(arena, view, f, first, ray_t_min, t_best, hit, uv, any_hit)
-                c1 = int(-1)
-                t1 = float(-1.0)
-                c2 = int(-1)
-                t2 = float(-1.0)
-                c3 = int(-1)
-                t3 = float(-1.0)
-                if slots > 1 and (any_hit == 0 or hit < 0):
-                    c1, t1, t_best, hit, uv = visit_slot(arena, view, f, first + 1, ray_t_min, t_best, hit, uv,
-                                                         any_hit)
-                if slots > 2 and (any_hit == 0 or hit < 0):
-                    c2, t2, t_best, hit, uv = visit_slot(arena, view, f, first + 2, ray_t_min, t_best, hit, uv,
-                                                         any_hit)
-                if slots > 3 and (any_hit == 0 or hit < 0):
-                    c3, t3, t_best, hit, uv = visit_slot(arena, view, f, first + 3, ray_t_min, t_best, hit, uv,
-                                                         any_hit)
+                near_node = int(-1)
+                near_t = float(-1.0)
+                far_node = int(-1)
+                far_t = float(-1.0)
+                for side in range(2):
+                    lo, hi, child = page_child(arena, view, node, side)
+                    if child == NO_CHILD:
+                        continue
+                    t_box = intersect_box(f, lo, hi, ray_t_min, t_best)
+                    if t_box < 0.0:
+                        continue
+                    if child < 0:  # a leaf: its triangles now
+                        leaf = ~child
+                        first = leaf >> 4
+                        count = (leaf & 15) + 1
+                        for k in range(count):
+                            corners = int(arena[view.tris_at + (first + k) * CORNER_WORDS])
+                            a = page_vertex(arena, view, corners & 1023)
+                            b = page_vertex(arena, view, (corners >> 10) & 1023)
+                            c = page_vertex(arena, view, (corners >> 20) & 1023)
+                            found, t, u, v = intersect_triangle(f, a, b, c, ray_t_min, just_above(t_best))
+                            triangle = int(-1)
+                            if found:  # (its id read only for a hit)
+                                triangle = page_triangle_id(arena, view, first + k)
+                            if found and (t < t_best or (hit >= 0 and triangle < hit)):
+                                t_best = t
+                                hit = triangle
+                                uv = wp.vec2(u, v)
+                                if any_hit != 0:  # a shadow ray: any hit will do
+                                    break
+                        if any_hit != 0 and hit >= 0:
+                            break
+                    elif side == 0:
+                        near_node, near_t = child, t_box
+                    else:
+                        far_node, far_t = child, t_box
                 if any_hit != 0 and hit >= 0:  # (its walk ends here, pages set aside too)
                     sp = 0
                     deferred = 0
                     break
-                c0, t0, c1, t1 = nearer_first(c0, t0, c1, t1)
-                c2, t2, c3, t3 = nearer_first(c2, t2, c3, t3)
-                c0, t0, c2, t2 = nearer_first(c0, t0, c2, t2)
-                c1, t1, c3, t3 = nearer_first(c1, t1, c3, t3)
-                c1, t1, c2, t2 = nearer_first(c1, t1, c2, t2)
-                sp = push_within(local_ref, local_t, overflow, sp, c3, t3, t_best)
-                sp = push_within(local_ref, local_t, overflow, sp, c2, t2, t_best)
-                sp = push_within(local_ref, local_t, overflow, sp, c1, t1, t_best)
+                if near_t >= 0.0 and far_t >= 0.0 and far_t < near_t:
+                    swap_node = near_node
+                    swap_t = near_t
+                    near_node, near_t = far_node, far_t
+                    far_node, far_t = swap_node, swap_t
+                sp = push(local_ref, local_t, overflow, sp, far_node, far_t)
                 node = int(-1)
-                if t0 >= 0.0 and t0 <= t_best:
-                    node = c0
+                if near_t >= 0.0 and near_t <= t_best:  # (a leaf beside it may have hit nearer)
+                    node = near_node
                 while node < 0 and sp > floor:  # else the page's next pushed node still in reach
                     sp -= 1
                     if local_t[sp] <= t_best:

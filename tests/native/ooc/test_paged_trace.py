@@ -14,7 +14,7 @@ from native.ooc.cache import PageCache
 from native.ooc.page_source import PageSource
 from native.ooc.page_builder import build_pages
 from native.ooc.pages import (HEADER_WORDS, ID_DELTAS, ID_IMPLICIT, ID_WORDS, NO_CHILD, triangle_ids, triangle_words,
-                              unpack_page_ref, unpack_wide_ref)
+                              unpack_page_ref)
 from native.ooc.trace import DevicePagedMesh, PagedTracer, trace_paged
 from native.scene.procedural import displaced_grid, uv_sphere
 from tests.conftest import devices
@@ -50,8 +50,8 @@ def test_pages_partition_the_mesh_and_fit(builder):
     paged = paged_mesh("cpu", positions, triangles, builder)
     seen = np.zeros(len(triangles), np.int64)
     for words in paged.pages:
-        slots, tris, verts, at_nodes, at_tris, at_verts = (int(x) for x in words[:6])
-        assert at_nodes == HEADER_WORDS and at_tris == at_nodes + 7 * slots  # (float pages: 7 words a slot)
+        nodes, tris, verts, at_nodes, at_tris, at_verts = (int(x) for x in words[:6])
+        assert at_nodes == HEADER_WORDS and at_tris == at_nodes + 14 * nodes  # (float pages: 7 words a child)
         coding = int(words[7])
         assert at_verts == at_tris + triangle_words(tris, coding) and at_verts + 3 * verts <= paged.page_words
         ids = triangle_ids(words)
@@ -59,18 +59,15 @@ def test_pages_partition_the_mesh_and_fit(builder):
         np.add.at(seen, ids, 1)
         corners = words[at_tris:at_tris + tris]
         assert ((corners & 1023) < verts).all() and (((corners >> 20) & 1023) < verts).all()
-        refs = words[at_nodes:at_tris].reshape(-1, 7)[:, 6].view(np.int32)
-        first, count = unpack_wide_ref(refs[refs >= 0])
-        assert (first + count <= slots).all()  # (wide nodes of 1 to 4 slots, each slot of the page's nodes once)
-        leaves = ~refs[refs < 0]
-        assert ((leaves >> 4) + (leaves & 15) + 1 <= tris).all()
+        refs = words[at_nodes:at_tris].reshape(-1, 14)[:, [6, 13]].view(np.int32)
+        inner = refs[(refs >= 0) & (refs != NO_CHILD)]
+        assert (inner < nodes).all()
     assert (seen == 1).all(), f"{int((seen == 0).sum())} triangles in no page, {int((seen > 1).sum())} in two"
     refs = paged.top_children.reshape(-1)
     for ref in refs[refs != NO_CHILD]:
         if ref < 0:
             page, node = unpack_page_ref(int(ref))
-            first, count = unpack_wide_ref(node)
-            assert page < paged.page_count and first + count <= int(paged.pages[page, 0])
+            assert page < paged.page_count and node < int(paged.pages[page, 0])
         else:
             assert 0 < ref < len(paged.top_children)
     inner = refs[(refs >= 0) & (refs != NO_CHILD)]
@@ -80,7 +77,7 @@ def test_pages_partition_the_mesh_and_fit(builder):
     assert paged.page_count > 20 and paged.bytes_per_triangle() < 80
     header = paged.pages[:, :8].astype(np.int64)  # nodes, triangles, vertices, ..., id coding
     assert (header[:, 7] == ID_DELTAS).mean() > 0.9  # a grid's treelets span few ids: nearly all 16-bit offsets
-    used = HEADER_WORDS + 7 * header[:, 0] + triangle_words(header[:, 1], header[:, 7]) + 3 * header[:, 2]
+    used = HEADER_WORDS + 14 * header[:, 0] + triangle_words(header[:, 1], header[:, 7]) + 3 * header[:, 2]
     assert used[:-1].mean() > 0.8 * paged.page_words  # the packer splits treelets to fill pages (70% without)
 
 
@@ -486,7 +483,7 @@ def test_rounds_past_the_report_and_profiled_are_bit_exact():
     """A round that asks for more pages than its one read-back carries reads them all in a second one, and a
     profiled trace (the device synchronized after each part) only adds timings: the hits are the fully
     resident cache's either way, and the profile names the round's parts."""
-    positions, triangles = displaced_grid(80)
+    positions, triangles = displaced_grid(80)  # (pages enough for many rounds through 3 slots)
     paged = paged_mesh("cpu", positions, triangles, quantize=True)
     o, d = rays(positions, 4000, seed=3)
     t_full, tri_full, _, _ = cast(paged, 1 << 30, "cpu", o, d)
