@@ -55,7 +55,7 @@ QUANTIZED_RANGE = 65535  # largest 16-bit offset from a page's origin
 GRID_LIMIT = 1 << 24  # grid indices below this are exact in float32
 # A page holds at most MAX_PAGE_VERTICES vertices (10-bit corner indices), about 1,800 triangles of a closed
 # surface: about 16 KiB of quantized pages at 11 bytes a triangle. Larger pages stay that full and waste the rest
-# (64 KiB pages: 39 bytes a triangle on the 1M boulder field, 25% full, against 11.1 at 16 KiB).
+# (64 KiB pages: about 39 bytes a triangle on the 1M boulder field, 25% full, against 11-12 at 16 KiB).
 DEFAULT_PAGE_BYTES = 16 * 1024
 
 
