@@ -235,9 +235,12 @@ class _Sizer:
         """Its collapsed internal nodes, or one node holding a leaf (a leaf slot, or LEAF_TRIANGLES or fewer)."""
         return np.where((node >= 0) & (count > LEAF_TRIANGLES), self.tree.collapsed[np.maximum(node, 0)], 1)
 
-    def vertices(self, start, count):
+    def vertices(self, start, count, since=None):
+        """Distinct vertices of each range, less those the triangles from ``since`` on (default: the range's
+        start) used before it: the vertices the range adds to a page holding [since, start)."""
+        since = start if since is None else since
         index, offsets = spans(3 * start, 3 * count)
-        return np.add.reduceat(self.previous[index] < np.repeat(3 * start, 3 * count), offsets)
+        return np.add.reduceat(self.previous[index] < np.repeat(3 * since, 3 * count), offsets)
 
     def words(self, nodes, count, vertices, coding):
         return nodes * self.node_words + triangle_words(count, coding) + vertex_words(vertices, self.halves)
@@ -353,8 +356,8 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
     triangles are one range)."""
     lo_rows, hi_rows = (b.tolist() for b in treelets.box)
     id_lo, id_hi = id_range(ids.ids, treelets.start, treelets.count)
-    distinct = None if split is None else \
-        (lambda begin, end: int(split.sizer.vertices(np.array([begin]), np.array([end - begin]))[0]))
+    added = None if split is None else \
+        (lambda begin, start, count: int(split.sizer.vertices(np.array([start]), np.array([count]), begin)[0]))
     fields = zip(treelets.parent.tolist(), treelets.side.tolist(), treelets.node.tolist(), treelets.start.tolist(),
                  treelets.count.tolist(), treelets.nodes.tolist(), treelets.vertices.tolist(),
                  treelets.words.tolist(), lo_rows, hi_rows, id_lo.tolist(), id_hi.tolist())
@@ -395,8 +398,8 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
         joined_ids = (min(page_ids[0], item[10]), max(page_ids[1], item[11])) if used else (item[10], item[11])
         begin = page_begin if used else start
         id_words_joined = ids.words_one(begin, start + count, *joined_ids)
-        joined_vertices = vertices if not used else distinct(begin, start + count) if distinct is not None else \
-            used_vertices + vertices
+        joined_vertices = vertices if not used else \
+            used_vertices + (added(begin, start, count) if added is not None else vertices)
         if used and (too_wide or used + fixed + id_words_joined + vertex_words(joined_vertices, halves) > capacity
                      or joined_vertices > MAX_PAGE_VERTICES):
             free = capacity - used - ids.words_one(page_begin, start, *page_ids) - vertex_words(used_vertices, halves)
