@@ -122,10 +122,10 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
     sizer = _Sizer(tree, corners, capacity, child_words, halves, _IdCoding(_renumbered(tree.ordered, renumber)))
     treelets = _cut(tree, sizer, lo, hi)
     coding = sizer.ids
-    step = _grid_step(positions, treelets, capacity, coding, tree, lo, hi) if quantize else None
+    splitter = _Splitter(tree, sizer, lo, hi)
+    step = _grid_step(positions, treelets, capacity, coding, tree, lo, hi, splitter) if quantize else None
     step_to("packing the pages")
-    treelets, page_of, page_start, page_end, float_page = _pack(treelets, capacity, step, coding, halves,
-                                                                _Splitter(tree, sizer, lo, hi))
+    treelets, page_of, page_start, page_end, float_page = _pack(treelets, capacity, step, coding, halves, splitter)
     # each page's distinct vertices, sorted by id (np.unique over page * V + vertex), and every corner's index
     page_tris = page_end - page_start
     corner_page = np.repeat(np.arange(len(page_start), dtype=np.int64), 3 * page_tris)
@@ -313,15 +313,17 @@ def _treelet_boxes(parent, side, lo, hi):
     return t_lo, t_hi
 
 
-def _grid_step(positions, treelets: _Treelets, capacity: int, ids: _IdCoding, tree: _Tree, lo, hi) -> float:
+def _grid_step(positions, treelets: _Treelets, capacity: int, ids: _IdCoding, tree: _Tree, lo, hi, split) -> float:
     """h: the smallest power of two whose 16-bit offsets (two steps spare for rounding) span the widest treelet
-    and all but the widest ``WIDE_PAGES`` of the pages a first packing makes without an extent limit (those are
-    packed again narrower, ``_pack``, so that one page across distant treelets does not coarsen every page's
-    grid). Where some of the builder's leaves are wider than ``WIDE_LEAF`` median pages (a few huge triangles: a
+    and all but the widest ``WIDE_PAGES`` of the pages a first packing makes without an extent limit, its treelets
+    split to fill pages as the real packing's are (a first packing without the splits, 70% full, measured pages
+    narrower than the real ones, whose grid then stopped them short: the 1M terrain 12.62 bytes a triangle, 11.42
+    so). The widest are packed again narrower (``_pack``), so that one page across distant treelets does not
+    coarsen every page's grid. Where some of the builder's leaves are wider than ``WIDE_LEAF`` median pages (a few huge triangles: a
     ground beside boulders), the extents are measured without them and those leaves go to float pages, so that
     they do not coarsen the grid either. And every grid index below GRID_LIMIT. (``lo``, ``hi``: slot boxes.)"""
+    treelets, page_of, _, _, _ = _pack(treelets, capacity, None, ids, QUANTIZED_VERTEX_HALVES, split)
     t_lo, t_hi = (b.astype(np.float64) for b in treelets.box)
-    _, page_of, _, _, _ = _pack(treelets, capacity, None, ids, QUANTIZED_VERTEX_HALVES)
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
     page_extent = (np.maximum.reduceat(t_hi, first, axis=0) - np.minimum.reduceat(t_lo, first, axis=0)).max(axis=1)
     widest = float((t_hi - t_lo).max())
