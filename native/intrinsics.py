@@ -356,3 +356,30 @@ def block_barrier():
     (``__syncthreads``). For kernels launched as one block whose every thread reaches each barrier; the CPU
     backend runs such a kernel as one thread, where it is a no-op."""
     ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+return (int)__ldg(reinterpret_cast<const unsigned int*>(wp::address(a, index)));
+#else
+return (int)wp::index(a, index);
+#endif
+""")
+def load_word_read_only(a: wp.array(dtype=wp.uint32), index: int) -> int:
+    """a[index] as an int through the read-only data cache (``ld.global.nc``): for arrays no thread of the
+    kernel writes (a page arena between uploads), which the compiler cannot prove beside the kernel's stores."""
+    ...
+
+
+@wp.func_native("""
+#if defined(__CUDA_ARCH__)
+uint4 v = __ldg(reinterpret_cast<const uint4*>(wp::address(a, index)));
+return wp::vec4i((int)v.x, (int)v.y, (int)v.z, (int)v.w);
+#else
+return wp::vec4i((int)wp::index(a, index), (int)wp::index(a, index + 1), (int)wp::index(a, index + 2),
+                 (int)wp::index(a, index + 3));
+#endif
+""")
+def load_words4_read_only(a: wp.array(dtype=wp.uint32), index: int) -> wp.vec4i:
+    """a[index .. index + 3] in one 128-bit read-only load; ``index`` a multiple of 4 (16-byte aligned)."""
+    ...

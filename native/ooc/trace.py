@@ -23,7 +23,7 @@ import numpy as np
 import warp as wp
 
 from ..kernel_options import KERNEL_OPTIONS
-from ..intrinsics import float_as_int, int_as_float
+from ..intrinsics import float_as_int, int_as_float, load_word_read_only
 from ..trace.intersect import RayFrame, intersect_box, intersect_triangle, make_ray_frame
 from .cache import PageCache
 from .page_read import page_child, page_triangle_id, page_vertex, page_view
@@ -211,7 +211,7 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                         first = leaf >> 4
                         count = (leaf & 15) + 1
                         for k in range(count):
-                            corners = int(arena[view.tris_at + (first + k) * CORNER_WORDS])
+                            corners = load_word_read_only(arena, view.tris_at + (first + k) * CORNER_WORDS)
                             a = page_vertex(arena, view, corners & 1023)
                             b = page_vertex(arena, view, (corners >> 10) & 1023)
                             c = page_vertex(arena, view, (corners >> 20) & 1023)
