@@ -1,5 +1,6 @@
 """The paged path tracing plot beside BENCHMARKS.md, from bench_paged_render.py's JSON: a warm pass's time over
-the fully resident render's, and the pages moved per pass, against the cache budget (share of the paged size).
+the resident render's (float four-wide trees, no pages) and over the same run's 100% pass (every page resident),
+and the pages moved per pass, against the cache budget (share of the paged size).
 
     .venv/bin/python bench/plot_paged_render.py [--json docs/paged_render_cpu.json ...]
 """
@@ -19,15 +20,20 @@ def plot(runs: dict[str, dict], png: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, (slow_ax, pages_ax) = plt.subplots(1, 2, figsize=(10, 3.8))
+    figure, (slow_ax, own_ax, pages_ax) = plt.subplots(1, 3, figsize=(15, 3.8))
     for label, run in runs.items():
         defer = max((b.get("defer") or 0) for b in run["budgets"])  # (a --defer sweep: the tracer's own rows)
         rows = [b for b in run["budgets"] if (b.get("defer") or 0) == defer]
         shares = [100 * b["share"] for b in rows]
         slow_ax.plot(shares, [b["slowdown"] for b in rows], "o-", label=label)
+        full = next((b["warm_s"] for b in rows if b["share"] == 1.0), None)
+        if full:
+            own_ax.plot(shares, [b["warm_s"] / full for b in rows], "o-", label=label)
         pages_ax.plot(shares, [b["pages_moved"] for b in rows], "o-", label=label)
-    slow_ax.axhline(3.0, color="grey", linestyle="--", label="goal at 0.5%: 3x")
-    for ax, title in ((slow_ax, "warm pass / fully resident render"), (pages_ax, "pages moved a pass")):
+    for ax in (slow_ax, own_ax):
+        ax.axhline(3.0, color="grey", linestyle="--", label="goal at 0.5%: 3x")
+    for ax, title in ((slow_ax, "warm pass / resident render (no pages)"),
+                      (own_ax, "warm pass / its 100% pass (every page resident)"), (pages_ax, "pages moved a pass")):
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.invert_xaxis()
@@ -42,9 +48,8 @@ def plot(runs: dict[str, dict], png: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--json", nargs="+", default=[str(ROOT / "docs" / f"paged_render_{run}.json") for run in
-                                                 ("h100_field_100m_rounds", "h100_field_100m", "h200_100m",
-                                                  "h200_terrain_10m",
-                                                  "cpu_field_10m", "cpu_10m")])
+                                                 ("h200_field_100m_session26", "h200_100m",
+                                                  "h200_terrain_10m", "cpu_field_10m", "cpu_10m")])
     ap.add_argument("--png", default=str(ROOT / "paged_render.png"))
     args = ap.parse_args()
     runs = {}
