@@ -242,6 +242,11 @@ class _Sizer:
         index, offsets = spans(3 * start, 3 * count)
         return np.add.reduceat(self.previous[index] < np.repeat(3 * since, 3 * count), offsets)
 
+    def vertices_one(self, start: int, count: int, since: int) -> int:
+        """``vertices`` of one range (the packer's loop asks it once a treelet: a slice, where ``spans`` costs
+        ten times as much for one range)."""
+        return int(np.count_nonzero(self.previous[3 * start:3 * (start + count)] < 3 * since))
+
     def words(self, nodes, count, vertices, coding):
         return nodes * self.node_words + triangle_words(count, coding) + vertex_words(vertices, self.halves)
 
@@ -358,8 +363,7 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
     triangles are one range)."""
     lo_rows, hi_rows = (b.tolist() for b in treelets.box)
     id_lo, id_hi = id_range(ids.ids, treelets.start, treelets.count)
-    added = None if split is None else \
-        (lambda begin, start, count: int(split.sizer.vertices(np.array([start]), np.array([count]), begin)[0]))
+    added = None if split is None else split.sizer.vertices_one
     fields = zip(treelets.parent.tolist(), treelets.side.tolist(), treelets.node.tolist(), treelets.start.tolist(),
                  treelets.count.tolist(), treelets.nodes.tolist(), treelets.vertices.tolist(),
                  treelets.words.tolist(), lo_rows, hi_rows, id_lo.tolist(), id_hi.tolist())
@@ -401,7 +405,7 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
         begin = page_begin if used else start
         id_words_joined = ids.words_one(begin, start + count, *joined_ids)
         joined_vertices = vertices if not used else \
-            used_vertices + (added(begin, start, count) if added is not None else vertices)
+            used_vertices + (added(start, count, begin) if added is not None else vertices)
         if used and (too_wide or used + fixed + id_words_joined + vertex_words(joined_vertices, halves) > capacity
                      or joined_vertices > MAX_PAGE_VERTICES):
             free = capacity - used - ids.words_one(page_begin, start, *page_ids) - vertex_words(used_vertices, halves)
@@ -446,16 +450,21 @@ class _Splitter:
         self.tree, self.sizer, self.lo, self.hi = tree, sizer, lo, hi
 
     def children(self, node: int) -> list[tuple]:
+        """(One side at a time, in scalars and slices: the packer splits tens of thousands of treelets, one by
+        one, and numpy's many-range idiom costs more than the work for two ranges.)"""
         tree, sizer = self.tree, self.sizer
-        child = tree.children[node]
-        child = np.where(child >= 0, child, -1)
-        start, count = tree.slot_start[node], tree.slot_count[node]
-        nodes, vertices = sizer.nodes(child, count), sizer.vertices(start, count)
-        id_lo, id_hi = id_range(sizer.ids.ids, start, count)
-        words = sizer.words(nodes, count, vertices, sizer.ids.coding(start, start + count, id_lo, id_hi))
-        return [(node, side, int(child[side]), int(start[side]), int(count[side]), int(nodes[side]),
-                 int(vertices[side]), int(words[side]), self.lo[node, side].tolist(), self.hi[node, side].tolist(),
-                 int(id_lo[side]), int(id_hi[side])) for side in range(2)]
+        items = []
+        for side in range(2):
+            child = max(int(tree.children[node, side]), -1)
+            start, count = int(tree.slot_start[node, side]), int(tree.slot_count[node, side])
+            nodes = int(tree.collapsed[child]) if child >= 0 and count > LEAF_TRIANGLES else 1
+            vertices = sizer.vertices_one(start, count, start)
+            ids = sizer.ids.ids[start:start + count]
+            id_lo, id_hi = int(ids.min()), int(ids.max())
+            words = int(sizer.words(nodes, count, vertices, sizer.ids.coding(start, start + count, id_lo, id_hi)))
+            items.append((node, side, child, start, count, nodes, vertices, words, self.lo[node, side].tolist(),
+                          self.hi[node, side].tolist(), id_lo, id_hi))
+        return items
 
 
 def _snap(positions, step: float, lo, hi):
