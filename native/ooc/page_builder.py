@@ -324,9 +324,9 @@ def _grid_step(positions, treelets: _Treelets, capacity: int, ids: _IdCoding, tr
     split to fill pages as the real packing's are (a first packing without the splits, 70% full, measured pages
     narrower than the real ones, whose grid then stopped them short: the 1M terrain 12.62 bytes a triangle, 11.42
     so). The widest are packed again narrower (``_pack``), so that one page across distant treelets does not
-    coarsen every page's grid. Where some of the builder's leaves are wider than ``WIDE_LEAF`` median pages (a few huge triangles: a
-    ground beside boulders), the extents are measured without them and those leaves go to float pages, so that
-    they do not coarsen the grid either. And every grid index below GRID_LIMIT. (``lo``, ``hi``: slot boxes.)"""
+    coarsen every page's grid. Where some of the builder's leaves are wider than ``WIDE_LEAF`` median pages (a
+    few huge triangles: a ground beside boulders), the extents are measured without them and those leaves go to
+    float pages, so that they do not coarsen the grid either. And every grid index below GRID_LIMIT. (``lo``, ``hi``: slot boxes.)"""
     treelets, page_of, _, _, _ = _pack(treelets, capacity, None, ids, QUANTIZED_VERTEX_HALVES, split)
     t_lo, t_hi = (b.astype(np.float64) for b in treelets.box)
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
