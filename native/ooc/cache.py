@@ -324,7 +324,6 @@ class PageCache:
 
     def release(self) -> None:
         for name in ("arena", "storage", "page_table", "referenced", "_mapped", "_staging", "_device_staging",
-                     "_indices",
-                     "_device_indices", "_host_staging", "_host_indices", "_scatter_launch", "_table_launch",
-                     "_clear_launch"):
+                     "_indices", "_device_indices", "_host_staging", "_host_indices", "_scatter_launch",
+                     "_table_launch", "_clear_launch"):
             setattr(self, name, None)

@@ -17,9 +17,9 @@ Quantized pages (``quantize=True``; ``pages.py``: one grid O + N h for the whole
 of two that fits in 16 bits the widest treelet and all but the widest ``WIDE_PAGES`` of the pages a first packing
 makes; the packer then starts a new page rather than pack one wider (so one page across two distant treelets does
 not coarsen every page's grid). Leaves far wider than a page (``WIDE_LEAF``: a ground beside boulders) are left
-out of that measure and go to float pages, which hold the snapped positions, so they meet the rest watertight. The snapped mesh is what is traced: every box (nodes in pages as 16-bit grid
-offsets, the float top tree) is the builder's snapped outwards by more than the vertices move (``_snap``), so no
-hit of the snapped mesh is lost.
+out of that measure and go to float pages, which hold the snapped positions, so they meet the rest watertight.
+The snapped mesh is what is traced: every box (nodes in pages as 16-bit grid offsets, the float top tree) is the
+builder's snapped outwards by more than the vertices move (``_snap``), so no hit of the snapped mesh is lost.
 """
 
 from __future__ import annotations
@@ -27,13 +27,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..bvh.layout import HostBvh2, LEAF_COUNT_BITS, LEAF_COUNT_MASK
-from ..errors import SceneError
 from .pages import (DEFAULT_PAGE_BYTES, FLOAT_CHILD_WORDS, FLOAT_VERTEX_HALVES, GRID_LIMIT, HEADER_WORDS,
                     ID_DELTA_RANGE, ID_DELTAS, ID_IMPLICIT, ID_WORDS, MAX_DEFERRED, MAX_PAGE_VERTICES, NO_CHILD,
-                    STACK_DEPTH, TOP_WIDTH,
-                    NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, QUANTIZED_RANGE, QUANTIZED_VERTEX_HALVES, PagedMesh,
-                    dequantize, page_ref, triangle_words, vertex_words)
+                    NODES_PER_PAGE_REF, QUANTIZED_CHILD_WORDS, QUANTIZED_RANGE, QUANTIZED_VERTEX_HALVES, STACK_DEPTH,
+                    PagedMesh, dequantize, page_ref, triangle_words, vertex_words)
 from .page_writer import write_pages
+from .top_tree import binary_top_tree, widen_top
 from .ranges import id_range, spans
 
 LEAF_TRIANGLES = 16  # a subtree of at most this many triangles is one leaf (the most a leaf reference holds)
@@ -149,7 +148,8 @@ def build_pages(host: HostBvh2, positions: np.ndarray, triangles: np.ndarray,
         lo, hi = dequantize(lo, grid[0], grid[1]), dequantize(hi, grid[0], grid[1])
     # the top tree's walk may stack what a page's walk and the set-aside pages leave of the stack
     room = STACK_DEPTH - MAX_DEFERRED - (nodes.levels + 1)
-    top_children, top_lo, top_hi = widen_top(*_top_tree(tree, treelets, page_of, nodes, lo, hi), room=room)
+    top_children, top_lo, top_hi = widen_top(*binary_top_tree(tree, treelets, page_of, nodes.treelet_root, lo, hi),
+                                             room=room)
     root = 0 if len(top_children) else page_ref(int(page_of[0]), int(nodes.treelet_root[0]))
     order = None
     if renumber:
@@ -235,16 +235,15 @@ class _Sizer:
         """Its collapsed internal nodes, or one node holding a leaf (a leaf slot, or LEAF_TRIANGLES or fewer)."""
         return np.where((node >= 0) & (count > LEAF_TRIANGLES), self.tree.collapsed[np.maximum(node, 0)], 1)
 
-    def vertices(self, start, count, since=None):
-        """Distinct vertices of each range, less those the triangles from ``since`` on (default: the range's
-        start) used before it: the vertices the range adds to a page holding [since, start)."""
-        since = start if since is None else since
+    def vertices(self, start, count):
+        """Distinct vertices of each range."""
         index, offsets = spans(3 * start, 3 * count)
-        return np.add.reduceat(self.previous[index] < np.repeat(3 * since, 3 * count), offsets)
+        return np.add.reduceat(self.previous[index] < np.repeat(3 * start, 3 * count), offsets)
 
     def vertices_one(self, start: int, count: int, since: int) -> int:
-        """``vertices`` of one range (the packer's loop asks it once a treelet: a slice, where ``spans`` costs
-        ten times as much for one range)."""
+        """The vertices one range adds to a page holding the triangles [since, start): its distinct ones less
+        those used since ``since`` (the packer's loop asks it once a treelet: a slice, where ``spans`` costs ten
+        times as much for one range)."""
         return int(np.count_nonzero(self.previous[3 * start:3 * (start + count)] < 3 * since))
 
     def words(self, nodes, count, vertices, coding):
@@ -326,7 +325,8 @@ def _grid_step(positions, treelets: _Treelets, capacity: int, ids: _IdCoding, tr
     so). The widest are packed again narrower (``_pack``), so that one page across distant treelets does not
     coarsen every page's grid. Where some of the builder's leaves are wider than ``WIDE_LEAF`` median pages (a
     few huge triangles: a ground beside boulders), the extents are measured without them and those leaves go to
-    float pages, so that they do not coarsen the grid either. And every grid index below GRID_LIMIT. (``lo``, ``hi``: slot boxes.)"""
+    float pages, so that they do not coarsen the grid either. And every grid index below GRID_LIMIT. (``lo``,
+    ``hi``: slot boxes.)"""
     treelets, page_of, _, _, _ = _pack(treelets, capacity, None, ids, QUANTIZED_VERTEX_HALVES, split)
     t_lo, t_hi = (b.astype(np.float64) for b in treelets.box)
     first = np.flatnonzero(np.r_[True, page_of[1:] != page_of[:-1]])
@@ -358,9 +358,9 @@ def _pack(treelets: _Treelets, capacity: int, step: float | None, ids: _IdCoding
     (``ids``: none while they count up by one, delta-coded while they span at most ID_DELTA_RANGE, a word each
     once a treelet far from the others in ids joins) and, quantized on grid ``step``, the page's extent. With
     ``split`` (``_Splitter``), a treelet that does not fit where at least 1/SPLIT_FILL of the page is free is
-    split into its two subtrees instead (its root joins the top tree), and those are tried in its place: pages fill up (70% full without, on the terrains). Returns the treelets as
-    packed, each one's page, and each page's range of ``ordered`` triangles (treelets partition it, so a page's
-    triangles are one range)."""
+    split into its two subtrees instead (its root joins the top tree), and those are tried in its place: pages
+    fill up (70% full without, on the terrains). Returns the treelets as packed, each one's page, and each page's
+    range of ``ordered`` triangles (treelets partition it, so a page's triangles are one range)."""
     lo_rows, hi_rows = (b.tolist() for b in treelets.box)
     id_lo, id_hi = id_range(ids.ids, treelets.start, treelets.count)
     added = None if split is None else split.sizer.vertices_one
@@ -544,69 +544,3 @@ def _page_nodes(tree: _Tree, treelets: _Treelets, page_of, page_start, lo, hi) -
     root_depth = np.where(inner_roots, tree.depth[np.maximum(treelets.node, 0)], 0)
     levels = int((tree.depth[kept] - root_depth[treelet_of[kept]]).max(initial=0)) + 1
     return _PageNodes(page, local, box_lo, box_hi, refs, root, levels)
-
-
-def _top_tree(tree: _Tree, treelets: _Treelets, page_of, nodes: _PageNodes, lo, hi):
-    top = treelets.top_nodes
-    top_index = np.full(len(tree.children), -1, np.int64)
-    top_index[top] = np.arange(len(top))
-    top_children = np.zeros((len(top), 2), np.int64)
-    for s in range(2):
-        c = tree.children[top, s]
-        top_children[:, s] = np.where(c >= 0, top_index[np.maximum(c, 0)], 0)
-    in_top = treelets.parent >= 0
-    refs = page_ref(page_of, nodes.treelet_root)
-    top_children[top_index[treelets.parent[in_top]], treelets.side[in_top]] = refs[in_top]
-    return (top_children.astype(np.int32), lo[top].astype(np.float32), hi[top].astype(np.float32))
-
-
-def widen_top(children: np.ndarray, lo: np.ndarray, hi: np.ndarray, room: int = STACK_DEPTH):
-    """The binary top tree (children [N, 2], boxes [N, 2, 3]; node 0 the root) as a four-wide one: each wide
-    node holds its binary node's children, a top node among them replaced by its own two (two levels in one),
-    ``NO_CHILD`` filling the rest. On the 10M boulder field a camera ray walked 31 binary top nodes and 11 page
-    nodes: the top tree's walk was most of the traversal, as the resident four-wide tree's is not.
-
-    ``room``: the stack entries the top tree's walk may take. A node's walk pops it and pushes its children, so
-    a path stacks one entry more for each child its nodes hold beyond the first. Top down, a node is widened
-    where that still leaves room for its subtree kept binary below it (one entry a level), else it stays binary:
-    the most-walked levels, near the root, are widened first. ``errors.SceneError`` when even the binary tree
-    needs more."""
-    if len(children) == 0:
-        return (np.zeros((0, TOP_WIDTH), np.int32), np.zeros((0, TOP_WIDTH, 3), np.float32),
-                np.zeros((0, TOP_WIDTH, 3), np.float32))
-    height = np.ones(len(children), np.int64)  # binary levels from a node down
-    order = [0]  # (top nodes parents first, for the heights: breadth first from the root)
-    for b in order:
-        order.extend(int(c) for c in children[b] if c >= 0)
-    for b in reversed(order):
-        below = [height[int(c)] for c in children[b] if c >= 0]
-        height[b] = 1 + max(below, default=0)
-    binary, stacked = [0], [1]  # the wide nodes' binary nodes, and what a walk has stacked on reaching each
-    wide_children, wide_lo, wide_hi, deepest = [], [], [], 1
-    for b, held in zip(binary, stacked):  # (both grow as it goes: the wide nodes in the order they are made)
-        row = np.full(TOP_WIDTH, NO_CHILD, np.int64)
-        row_lo = np.zeros((TOP_WIDTH, 3), np.float32)
-        row_hi = np.zeros((TOP_WIDTH, 3), np.float32)
-        slots = []
-        for s in range(2):
-            ref = int(children[b, s])
-            slots += [(int(children[ref, g]), lo[ref, g], hi[ref, g]) for g in range(2)] if ref >= 0 else \
-                [(ref, lo[b, s], hi[b, s])]
-        # widened if the walk below still fits when everything below it stays binary (one entry a level)
-        below = max((int(height[c]) for c, _, _ in slots if c >= 0), default=0)
-        if held + len(slots) - 1 + below > room:
-            slots = [(int(children[b, s]), lo[b, s], hi[b, s]) for s in range(2)]
-        for k, (child, child_lo, child_hi) in enumerate(slots):
-            if child >= 0:  # a top node below: a wide node of its own
-                binary.append(child)
-                stacked.append(held + len(slots) - 1)
-                child = len(binary) - 1
-            row[k], row_lo[k], row_hi[k] = child, child_lo, child_hi
-        deepest = max(deepest, held + len(slots) - 1)
-        wide_children.append(row)
-        wide_lo.append(row_lo)
-        wide_hi.append(row_hi)
-    if deepest > room:
-        raise SceneError("paged meshes", f"their tree needs a traversal stack of {deepest} entries above its pages, "
-                                         f"more than the {room} the paged traversal leaves: try another BVH builder")
-    return np.asarray(wide_children, np.int32), np.asarray(wide_lo), np.asarray(wide_hi)

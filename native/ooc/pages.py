@@ -26,7 +26,7 @@ A page is ``page_words`` 32-bit words:
              words (vertex w's halves are the vertex block's 3w, 3w + 1, 3w + 2; an even half is a word's low 16
              bits)
 The top tree is four-wide (``TOP_WIDTH`` children a node, ``NO_CHILD`` where fewer): the builder's binary top
-levels collapsed two to one (``page_builder.widen_top``), so a ray walks half as many top nodes.
+levels collapsed two to one (``top_tree.widen_top``), so a ray walks half as many top nodes.
 References in the top tree and on the traversal stack: a top node t >= 0, or ``page_ref(page, node)`` < 0.
 """
 

@@ -118,9 +118,9 @@ def trace_round(origins: wp.array(dtype=wp.vec3), directions: wp.array(dtype=wp.
                 overflow: wp.array(dtype=int), visits: wp.array(dtype=int), ray_ids: wp.array(dtype=int),
                 parked_ids: wp.array(dtype=int), any_hit_rays: int, defer_pages: int):
     """One round over the rays ``ray_ids`` names (all of them first, then the parked ones); the first
-    ``any_hit_rays`` of the batch end at the first triangle they hit (shadow rays), the others at the closest. A ray that meets an absent page requests it and sets it
-    aside, walking on through the rest of its stack (``defer_pages`` of them; then, or when nothing else is
-    left, it parks with them back on its stack): a small cache then serves a ray from whichever of its pages
+    ``any_hit_rays`` of the batch end at the first triangle they hit (shadow rays), the others at the closest. A
+    ray that meets an absent page requests it and sets it aside, walking on through the rest of its stack
+    (``defer_pages`` of them; then, or when nothing else is left, it parks with them back on its stack): a small cache then serves a ray from whichever of its pages
     are resident, and a round asks for several pages a ray, so far fewer rounds. Pages are then entered out
     of near-to-far order, so equal distances go to the lower triangle id and boxes are culled only when
     strictly farther than the best hit: the result does not depend on which pages were resident when.

@@ -503,7 +503,7 @@ def test_rounds_past_the_report_and_profiled_are_bit_exact():
 def test_the_four_wide_top_tree_holds_the_binary_ones_slots_two_levels_a_node():
     """``widen_top``: every page slot of the binary top tree hangs from the wide tree once, with its box; a wide
     node holds its binary node's children, a top node among them replaced by its two; the depth halves."""
-    from native.ooc.page_builder import widen_top
+    from native.ooc.top_tree import widen_top
     from native.ooc.pages import TOP_WIDTH
 
     rng = np.random.default_rng(5)
@@ -538,7 +538,7 @@ def test_the_wide_top_tree_keeps_a_walk_within_the_stack_it_has():
     """Where widening would let a walk stack more than ``room`` entries the top tree stays binary; a binary tree
     already too deep is named (``SceneError``), not left to overflow mid-render."""
     from native.errors import SceneError
-    from native.ooc.page_builder import widen_top
+    from native.ooc.top_tree import widen_top
 
     levels = 12  # a complete binary tree: node i's children 2i + 1 and 2i + 2, page slots below the last level
     count = 2 ** levels - 1
